@@ -1,0 +1,199 @@
+"""Contour documents (``workbench.contours/1``) and polygon geometry.
+
+A document holds closed contours drawn or fitted on the slices of one volume::
+
+    {"format": "workbench.contours/1", "axis": "axial", "spacing": [dz, dy, dx],
+     "origin": [x, y, z] (optional, mm), "slice_positions": [...] (optional, mm along the axis),
+     "contours": [{"label": "humerus", "slice": 12, "points": [[row, col], ...],
+                   "preset": "bone" (optional), ...}]}
+
+Points are ``(row, col)`` in the slice's own array coordinates (pixel centres at integers).
+Several contours per label per slice are allowed; one inside another of the same label is a
+hole.  Unknown fields -- on the document and on each contour -- are kept on a round trip.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from workbench.errors import WorkbenchError
+
+FORMAT = "workbench.contours/1"
+
+
+class Contour(BaseModel):
+    """One closed polygon on one slice; ``points`` are ``(row, col)`` pixel coordinates."""
+
+    model_config = ConfigDict(extra="allow")
+
+    label: str = Field(min_length=1)
+    slice: int = Field(ge=0)
+    points: list[tuple[float, float]]
+    preset: str | None = None
+
+    @field_validator("points")
+    @classmethod
+    def _closed_polygon(cls, points):
+        array = np.asarray(points, dtype=float)
+        if len(array) < 3:
+            raise ValueError(f"a closed contour needs at least 3 points, got {len(array)}")
+        if not np.isfinite(array).all():
+            raise ValueError("points contain NaN or infinity")
+        return points
+
+    def array(self) -> np.ndarray:
+        """Points as an ``(N, 2)`` float array of ``(row, col)``."""
+        return np.asarray(self.points, dtype=float)
+
+
+class ContourDocument(BaseModel):
+    """A ``workbench.contours/1`` document."""
+
+    model_config = ConfigDict(extra="allow")
+
+    format: Literal["workbench.contours/1"] = FORMAT
+    axis: Literal["axial", "coronal", "sagittal"] = "axial"
+    spacing: tuple[float, float, float] | None = None
+    origin: tuple[float, float, float] | None = None
+    slice_positions: list[float] | None = None
+    contours: list[Contour] = Field(default_factory=list)
+
+    @field_validator("spacing")
+    @classmethod
+    def _positive_spacing(cls, spacing):
+        if spacing is not None and (min(spacing) <= 0 or not np.isfinite(spacing).all()):
+            raise ValueError(f"spacing must be positive and finite, got {list(spacing)}")
+        return spacing
+
+    @model_validator(mode="after")
+    def _positions_cover_slices(self):
+        if self.slice_positions is not None and self.contours:
+            highest = max(c.slice for c in self.contours)
+            if highest >= len(self.slice_positions):
+                raise ValueError(f"slice {highest} has no entry in slice_positions ({len(self.slice_positions)} given)")
+        return self
+
+    def labels(self) -> list[str]:
+        """Labels in order of first appearance."""
+        return list(dict.fromkeys(c.label for c in self.contours))
+
+    def to_json(self) -> dict:
+        return self.model_dump(mode="json", exclude_none=True)
+
+
+def parse_document(data: dict, *, source: str | Path | None = None) -> ContourDocument:
+    """Validate a contour document, raising a one-line :class:`WorkbenchError` naming the field."""
+    if data.get("format") != FORMAT:
+        raise WorkbenchError(f"not a contour document (format is {data.get('format')!r}, expected {FORMAT!r})", source=source)
+    try:
+        return ContourDocument.model_validate(data)
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        where = ".".join(str(part) for part in error["loc"])
+        message = error["msg"].removeprefix("Value error, ")
+        raise WorkbenchError(f"{where}: {message}", source=source) from None
+
+
+def load_document(path: str | Path) -> ContourDocument:
+    """Read and validate a contour document file."""
+    from workbench.io import read_json
+
+    return parse_document(read_json(path), source=path)
+
+
+def save_document(document: ContourDocument, path: str | Path) -> Path:
+    """Write a contour document atomically."""
+    from workbench.io import write_json
+
+    return write_json(path, document.to_json())
+
+
+# ----------------------------------------------------------------------------------------------
+# polygon geometry on (row, col) points
+# ----------------------------------------------------------------------------------------------
+def signed_area(points: np.ndarray) -> float:
+    """Shoelace area in (row, col) axes: positive when the polygon turns counter-clockwise
+    as seen with rows pointing down the screen (i.e. clockwise in (x=col, y=row) maths axes)."""
+    rows, cols = points[:, 0], points[:, 1]
+    return 0.5 * float(np.dot(rows, np.roll(cols, -1)) - np.dot(cols, np.roll(rows, -1)))
+
+
+def perimeter(points: np.ndarray) -> float:
+    return float(np.linalg.norm(np.roll(points, -1, axis=0) - points, axis=1).sum())
+
+
+def resample_closed(points: np.ndarray, *, count: int | None = None, spacing: float | None = None) -> np.ndarray:
+    """Resample a closed polygon to ``count`` points (or a point every ``spacing`` px) uniformly
+    spaced in arc length, starting at the first point."""
+    points = np.asarray(points, dtype=float)
+    closed = np.vstack([points, points[:1]])
+    lengths = np.linalg.norm(np.diff(closed, axis=0), axis=1)
+    keep = np.concatenate([[True], lengths > 1e-12])
+    closed = closed[keep] if keep.sum() >= 3 else closed
+    lengths = np.linalg.norm(np.diff(closed, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(lengths)])
+    total = arc[-1]
+    if count is None:
+        count = max(8, int(round(total / (spacing or 1.0))))
+    targets = np.linspace(0.0, total, count, endpoint=False)
+    return np.column_stack([np.interp(targets, arc, closed[:, 0]), np.interp(targets, arc, closed[:, 1])])
+
+
+def self_intersections(points: np.ndarray) -> np.ndarray:
+    """Pairs ``(i, j)``, ``i < j``, of non-adjacent edges of a closed polygon that cross.
+
+    Edge ``i`` joins point ``i`` to ``i + 1`` (cyclically).  Two edges can only cross if their
+    midpoints are closer than the longest edge, so candidate pairs come from a k-d tree and
+    only those are tested exactly (near-linear for contours).
+    """
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(points, dtype=float)
+    n = len(p)
+    a, b = p, np.roll(p, -1, axis=0)
+    reach = float(np.linalg.norm(b - a, axis=1).max())
+    pairs = cKDTree(0.5 * (a + b)).query_pairs(reach * (1 + 1e-9), output_type="ndarray")
+    if not len(pairs):
+        return np.empty((0, 2), dtype=int)
+    i, j = np.sort(pairs, axis=1).T
+    keep = (j - i > 1) & ~((i == 0) & (j == n - 1))
+    i, j = i[keep], j[keep]
+    d1 = b[i] - a[i]
+    d2 = b[j] - a[j]
+
+    def cross(u, v):
+        return u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+
+    hits = (cross(d1, a[j] - a[i]) * cross(d1, b[j] - a[i]) < 0) & (cross(d2, a[i] - a[j]) * cross(d2, b[i] - a[j]) < 0)
+    found = np.column_stack([i[hits], j[hits]])
+    return found[np.lexsort((found[:, 1], found[:, 0]))]
+
+
+def point_to_polyline_distance(points: np.ndarray, polyline: np.ndarray, *, closed: bool = True) -> np.ndarray:
+    """Exact distance from each point to a (closed) polyline, vectorised over segments."""
+    points = np.asarray(points, dtype=float)
+    a = np.asarray(polyline, dtype=float)
+    b = np.roll(a, -1, axis=0) if closed else a[1:]
+    a = a if closed else a[:-1]
+    distances = np.empty(len(points))
+    for start in range(0, len(points), 256):
+        chunk = points[start : start + 256, None, :]
+        ab = b - a
+        t = np.clip(np.einsum("psk,sk->ps", chunk - a, ab) / np.maximum(np.einsum("sk,sk->s", ab, ab), 1e-300), 0, 1)
+        nearest = a + t[..., None] * ab
+        distances[start : start + 256] = np.sqrt(((chunk - nearest) ** 2).sum(-1)).min(axis=1)
+    return distances
+
+
+def boundary_distances(fitted: np.ndarray, truth: np.ndarray, *, step: float = 0.25) -> np.ndarray:
+    """Symmetric boundary distances (px): both curves sampled every ``step`` px, each sample's
+    distance to the other closed curve, pooled."""
+    fitted_dense = resample_closed(fitted, spacing=step)
+    truth_dense = resample_closed(truth, spacing=step)
+    return np.concatenate(
+        [point_to_polyline_distance(fitted_dense, truth), point_to_polyline_distance(truth_dense, fitted)]
+    )
