@@ -130,6 +130,27 @@ def read_volume(path: str | Path, *, spacing=None) -> Volume:
     return volume
 
 
+def volume_has_geometry(path: str | Path) -> bool:
+    """True when ``path`` stores spacing/origin itself (3-D files, DICOM series), False for
+    2-D slice images, whose spacing must come from elsewhere."""
+    path = Path(path)
+    if path.is_dir():
+        return bool(_dicom_series(path))
+    return _suffix(path) in VOLUME_SUFFIXES and not _is_plain_2d_tiff(path)
+
+
+def _is_plain_2d_tiff(path: Path) -> bool:
+    if _suffix(path) not in (".tif", ".tiff"):
+        return False
+    import tifffile
+
+    try:
+        with tifffile.TiffFile(path) as tif:
+            return len(tif.pages) == 1
+    except Exception:
+        return False
+
+
 def read_slice_directory(path: str | Path) -> Volume:
     """Stack the 2-D images of a folder in natural sort order into a volume (1 mm spacing)."""
     path = Path(path)

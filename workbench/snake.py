@@ -60,6 +60,8 @@ class SnakeParameters:
     capture_range: float = 8.0
     search_decay: float = 0.3
     balloon: float = 0.0
+    region_tolerance: float = 0.0
+    region_speed: float = 0.0
     neighbour_weight: float = 0.3
     point_spacing: float = 1.0
     max_iterations: int = 200
@@ -173,21 +175,28 @@ def cyclic_matrix(n: int, alpha: float, beta: float, tau: float) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 @dataclass
 class EdgeField:
-    """In-plane and weighted through-plane gradient of a slice region, ``(h, w, 3)`` float32
-    channels ``(d/drow, d/dcol, w * d/dz)``, with the region's offset in the slice."""
+    """In-plane and weighted through-plane gradient of a slice region plus its grey level,
+    ``(h, w, 4)`` float32 channels ``(d/drow, d/dcol, w * d/dz, grey)``, with the region's
+    offset in the slice."""
 
     channels: np.ndarray
     offset: tuple[int, int]
     shape: tuple[int, int]
 
     @classmethod
-    def from_gradient(cls, gradient: np.ndarray, box, transverse_weight: float) -> "EdgeField":
+    def from_gradient(cls, gradient: np.ndarray, grey: np.ndarray, box, transverse_weight: float, smoothing: float) -> "EdgeField":
+        import cv2
+
         (r0, r1), (c0, c1) = box
         crop = gradient[:, r0:r1, c0:c1]
-        channels = np.empty(crop.shape[1:] + (3,), dtype=np.float32)
+        channels = np.empty(crop.shape[1:] + (4,), dtype=np.float32)
         channels[..., 0] = crop[1]
         channels[..., 1] = crop[2]
         channels[..., 2] = crop[0] * np.float32(transverse_weight)
+        region = np.ascontiguousarray(grey[r0:r1, c0:c1], dtype=np.float32)
+        if smoothing > 0:  # the grey level is compared with the structure's: denoise it like the gradient
+            region = cv2.GaussianBlur(region, (0, 0), smoothing, borderType=cv2.BORDER_REPLICATE)
+        channels[..., 3] = region
         return cls(channels, (r0, c0), gradient.shape[1:])
 
     @classmethod
@@ -206,13 +215,14 @@ class EdgeField:
             crop = cv2.GaussianBlur(crop, (0, 0), smoothing, borderType=cv2.BORDER_REPLICATE)
         gradient = sobel3d(crop[None])[:, 0]
         (a0, a1), (b0, b1) = (r0 - p0, r1 - p0), (c0 - q0, c1 - q0)
-        channels = np.zeros((a1 - a0, b1 - b0, 3), dtype=np.float32)
+        channels = np.zeros((a1 - a0, b1 - b0, 4), dtype=np.float32)
         channels[..., 0] = gradient[1, a0:a1, b0:b1]
         channels[..., 1] = gradient[2, a0:a1, b0:b1]
+        channels[..., 3] = crop[a0:a1, b0:b1]
         return cls(channels, (r0, c0), (rows, cols))
 
     def sample(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """Bilinear samples ``(..., 3)`` at slice coordinates (replicated beyond the region)."""
+        """Bilinear samples ``(..., 4)`` at slice coordinates (replicated beyond the region)."""
         import cv2
 
         map_rows = (rows - self.offset[0]).astype(np.float32)
@@ -320,7 +330,7 @@ def fit(image, polygon, *, preset="bone", gradient=None, neighbours=(), **overri
         gradient = np.asarray(gradient)
         if gradient.shape != (3,) + tuple(shape):
             raise WorkbenchError(f"gradient must have shape (3, {shape[0]}, {shape[1]}), got {gradient.shape}")
-        edge_field = EdgeField.from_gradient(gradient, box, params.transverse_weight)
+        edge_field = EdgeField.from_gradient(gradient, _grey(image, params), box, params.transverse_weight, params.smoothing)
     else:
         edge_field = EdgeField.from_image(_grey(image, params), box, params.smoothing)
     neighbour_trees = _neighbour_trees(neighbours)
@@ -364,9 +374,24 @@ class _Search:
         self.offsets = (np.arange(-half, half + 1) * _SEARCH_STEP).astype(np.float32)
         self.penalty = (1.0 - params.search_decay * np.abs(self.offsets) / params.capture_range).astype(np.float32)
         self.polarity = params.polarity
+        self.region_tolerance = params.region_tolerance
+        self.inner = int(round(1.5 / _SEARCH_STEP))  # samples from an edge to "just inside" it
+        self.tissue = None
+
+    def learn_tissue(self, field: EdgeField, points: np.ndarray, normals: np.ndarray) -> None:
+        """Robust grey level (median, MAD) of the structure, sampled 2 px inside the contour."""
+        inside = points - 2.0 * normals
+        grey = field.sample(inside[:, :1], inside[:, 1:])[..., 3].ravel()
+        centre = float(np.median(grey))
+        spread = 1.4826 * float(np.median(np.abs(grey - centre)))
+        self.tissue = (centre, max(spread, 1e-6))
 
     def best_edges(self, field: EdgeField, points: np.ndarray, normals: np.ndarray):
-        """Signed offset (px along the normal) of the strongest edge and its strength, per point."""
+        """Signed offset (px along the normal) of the strongest edge and its strength, per point.
+
+        With ``region_tolerance`` > 0, an edge only counts if the grey level just inside it
+        matches the structure's own (within that many robust standard deviations), so a muscle
+        contour is not captured by the skin or the air boundary beyond the fat."""
         t = self.offsets
         rows = points[:, :1] + normals[:, :1] * t
         cols = points[:, 1:] + normals[:, 1:] * t
@@ -379,7 +404,18 @@ class _Search:
         else:
             contrast = np.abs(along)
         score = np.sqrt(contrast * contrast + samples[..., 2] * samples[..., 2])
-        best = np.argmax(score * self.penalty, axis=1)
+        preference = score * self.penalty
+        if self.region_tolerance > 0 and self.tissue is not None:
+            grey = samples[..., 3]
+            inner = np.concatenate([np.repeat(grey[:, :1], self.inner, axis=1), grey[:, : -self.inner]], axis=1)
+            centre, spread = self.tissue
+            preference = preference * np.exp(-0.5 * ((inner - centre) / (self.region_tolerance * spread)) ** 2)
+        best = np.argmax(preference, axis=1)
+        self.tissue_here = None
+        if self.region_tolerance > 0 and self.tissue is not None:
+            centre, spread = self.tissue
+            here = samples[:, len(t) // 2, 3]
+            self.tissue_here = np.exp(-0.5 * ((here - centre) / (self.region_tolerance * spread)) ** 2)
         best = np.clip(best, 1, len(t) - 2)
         index = np.arange(len(points))
         left, centre, right = score[index, best - 1], score[index, best], score[index, best + 1]
@@ -394,6 +430,9 @@ class _Search:
 def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, shape) -> SnakeFit:
     search = _Search(params)
     x = resample_closed(points, spacing=params.point_spacing)
+    leash = _Leash(points, params.capture_range + 2.0)
+    if params.region_tolerance > 0:
+        search.learn_tissue(field, x, outward_normals(x))
     tau = params.speed
     solver = CyclicPentadiagonalSolver(len(x), params.elasticity, params.rigidity, tau)
     limits = np.array([shape[0] - 1, shape[1] - 1], dtype=float)
@@ -411,11 +450,15 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
         force = (params.edge_gain * weight * offset)[:, None] * normals
         if params.balloon:
             force += (params.balloon * (1.0 - weight))[:, None] * normals
+        if search.tissue_here is not None and params.region_speed:
+            # region competition where no edge holds the point: grow over the structure's own
+            # tissue, retreat from anything else
+            force += (params.region_speed * (1.0 - weight) * (2.0 * search.tissue_here - 1.0))[:, None] * normals
         if neighbour_trees and params.neighbour_weight:
             force += _neighbour_pull(x, neighbour_trees, params) * (params.neighbour_weight * (1.0 - weight))[:, None]
         length = np.linalg.norm(force, axis=1, keepdims=True)
         force *= np.minimum(1.0, params.capture_range / 2.0 / np.maximum(length, 1e-12)) * gain[:, None]
-        moved = np.clip(solver.solve(x + tau * force), 0.0, limits)
+        moved = leash.hold(np.clip(solver.solve(x + tau * force), 0.0, limits))
         step = moved - x
         # oscillation guard: a point whose step reverses is damped, a steady one recovers
         reversed_ = np.einsum("ij,ij->i", step, last_step) < 0
@@ -430,16 +473,39 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
             converged = True
             break
         if iteration % 10 == 0:
+            count = len(x)
             x = _repair(x)
             spacing = np.linalg.norm(np.roll(x, -1, axis=0) - x, axis=1)
             if spacing.max() > 1.5 * params.point_spacing or spacing.min() < 0.5 * params.point_spacing:
                 x = resample_closed(x, spacing=params.point_spacing)
+            if len(x) != count:
                 solver = CyclicPentadiagonalSolver(len(x), params.elasticity, params.rigidity, tau)
                 gain = np.ones(len(x))
                 last_step = np.zeros_like(x)
     x = _repair(x)
     energy = _energy(x, strength, params)
     return SnakeFit(x, iteration, converged, energy, strength, weight < 0.3)
+
+
+class _Leash:
+    """Keeps every point within ``reach`` px of the user's polygon: the polygon says where the
+    structure is, so a point drifting further has been captured by something else."""
+
+    def __init__(self, polygon: np.ndarray, reach: float):
+        from scipy.spatial import cKDTree
+
+        self.anchor = resample_closed(polygon, spacing=0.5)
+        self.tree = cKDTree(self.anchor)
+        self.reach = reach
+
+    def hold(self, x: np.ndarray) -> np.ndarray:
+        distance, index = self.tree.query(x)
+        over = distance > self.reach
+        if over.any():
+            base = self.anchor[index[over]]
+            x = x.copy()
+            x[over] = base + (x[over] - base) * (self.reach / distance[over])[:, None]
+        return x
 
 
 def _confidence(strength: np.ndarray) -> np.ndarray:
