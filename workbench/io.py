@@ -354,7 +354,8 @@ def write_slice_directory(volume: Volume, folder: str | Path, *, slice_format: s
         if writer is None:
             raise WorkbenchError(f"cannot write images of this type ({_first_line(oiio.geterror())})", source=file)
         spec = oiio.ImageSpec(image.shape[1], image.shape[0], channels, type_desc)
-        if not (writer.open(str(file), spec) and writer.write_image(np.ascontiguousarray(image))):
+        pixels = np.ascontiguousarray(image.reshape(image.shape[0], image.shape[1], channels))
+        if not (writer.open(str(file), spec) and writer.write_image(pixels)):
             raise WorkbenchError(f"cannot write image ({_first_line(writer.geterror())})", source=file)
         writer.close()
 

@@ -281,12 +281,12 @@ def validate_polygon(polygon, shape, *, name: str = "polygon") -> np.ndarray:
         raise WorkbenchError(
             f"{name}: {int(outside.sum())} point(s) outside the {rows}x{cols} image, e.g. (row {first[0]:g}, col {first[1]:g})"
         )
-    if abs(signed_area(points)) < 1e-9:
-        raise WorkbenchError(f"{name}: polygon has zero area")
     crossings = self_intersections(points)
     if len(crossings):
         i, j = crossings[0]
         raise WorkbenchError(f"{name}: polygon crosses itself (edges {i} and {j})")
+    if abs(signed_area(points)) < 1e-9:
+        raise WorkbenchError(f"{name}: polygon has zero area")
     return points
 
 

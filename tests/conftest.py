@@ -1,0 +1,40 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+REAL_CT = REPO.parent / "shared" / "real_ct" / "vhp_male_ct_neck"
+
+
+@pytest.fixture(scope="session")
+def phantom():
+    from workbench.phantom import make_phantom
+
+    return make_phantom(0)
+
+
+@pytest.fixture(scope="session")
+def real_ct_dir():
+    if not REAL_CT.is_dir():
+        pytest.skip(f"real CT slices not found at {REAL_CT} (they live in ../shared/real_ct, never in the repo)")
+    return REAL_CT
+
+
+def disk_image(shape=(160, 160), centre=(80.3, 77.6), radius=35.2, inside=100.0, outside=0.0, blur=1.0, noise=2.0, seed=0):
+    """Partial-volume disk (8x8 supersampled), blurred and noisy: an analytic boundary."""
+    from scipy.ndimage import gaussian_filter
+
+    s = 8
+    rows = (np.arange(shape[0] * s) + 0.5) / s - 0.5
+    cols = (np.arange(shape[1] * s) + 0.5) / s - 0.5
+    r, c = np.meshgrid(rows, cols, indexing="ij")
+    cover = ((r - centre[0]) ** 2 + (c - centre[1]) ** 2 < radius**2).reshape(shape[0], s, shape[1], s).mean((1, 3))
+    image = outside + (inside - outside) * cover
+    image = gaussian_filter(image, blur) + np.random.default_rng(seed).normal(0, noise, shape)
+    return image.astype(np.float32)
+
+
+def circle(centre, radius, n=2000):
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return np.column_stack([centre[0] + radius * np.sin(t), centre[1] + radius * np.cos(t)])

@@ -1,0 +1,119 @@
+import numpy as np
+import pytest
+
+from conftest import circle, disk_image
+from workbench.contours import boundary_distances, self_intersections, signed_area
+from workbench.errors import WorkbenchError
+from workbench.snake import CyclicPentadiagonalSolver, cyclic_matrix, fit, fit_contour, outward_normals, presets
+
+
+@pytest.mark.parametrize("n,alpha,beta,tau", [(5, 0.1, 0.0, 1.0), (17, 0.05, 0.02, 1.0), (300, 0.3, 0.2, 0.5)])
+def test_cyclic_solver_matches_dense_system(n, alpha, beta, tau):
+    rhs = np.random.default_rng(n).normal(size=(n, 2))
+    expected = np.linalg.solve(cyclic_matrix(n, alpha, beta, tau), rhs)
+    np.testing.assert_allclose(CyclicPentadiagonalSolver(n, alpha, beta, tau).solve(rhs), expected, atol=1e-10)
+
+
+def rough_circle(centre, radius, vertices=12, offset=5.0, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.uniform(0, 2 * np.pi, vertices)) if False else np.linspace(0, 2 * np.pi, vertices, endpoint=False)
+    r = radius + rng.uniform(-offset, offset, vertices)
+    return np.column_stack([centre[0] + r * np.sin(t), centre[1] + r * np.cos(t)])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_fits_analytic_disk_to_subpixel_accuracy(seed):
+    centre, radius = (80.3, 77.6), 35.2
+    image = disk_image(centre=centre, radius=radius, seed=seed)
+    result = fit(image, rough_circle(centre, radius, seed=seed), preset="bone")
+    d = boundary_distances(result.points, circle(centre, radius))
+    assert result.converged
+    assert np.median(d) < 0.15 and np.percentile(d, 90) < 0.3
+    assert abs(np.hypot(*(result.points - centre).T).mean() - radius) < 0.1
+
+
+def test_polarity_selects_the_right_edge():
+    # bright ring between radius 25 and 35: a bright_inside snake started near r=30 from
+    # outside must land on r=35; a dark_inside one on r=25
+    centre = (80.0, 80.0)
+    outer = disk_image(centre=centre, radius=35.0, noise=0.5)
+    inner = disk_image(centre=centre, radius=25.0, noise=0.5, seed=1)
+    ring = outer - inner
+    start = rough_circle(centre, 30.0, vertices=12, offset=1.0)
+    bright = fit_contour(ring, start, preset="bone", polarity="bright_inside", capture_range=8)
+    dark = fit_contour(ring, start, preset="bone", polarity="dark_inside", capture_range=8)
+    assert np.median(np.hypot(*(bright - centre).T)) == pytest.approx(35.0, abs=0.2)
+    assert np.median(np.hypot(*(dark - centre).T)) == pytest.approx(25.0, abs=0.2)
+
+
+def test_result_is_a_simple_closed_contour_with_outward_normals():
+    image = disk_image()
+    points = fit_contour(image, rough_circle((80.3, 77.6), 35.2), preset="skin")
+    assert len(self_intersections(points)) == 0
+    normals = outward_normals(points if signed_area(points) > 0 else points[::-1])
+    centre = points.mean(axis=0)
+    assert np.mean(np.einsum("ij,ij->i", normals, (points if signed_area(points) > 0 else points[::-1]) - centre) > 0) > 0.99
+
+
+def test_neighbours_pull_where_the_edge_is_missing():
+    # the disk's edge is erased on one side; neighbour contours at the true radius hold it
+    centre, radius = (80.0, 80.0), 30.0
+    image = disk_image(centre=centre, radius=radius, noise=1.0)
+    image[:, 95:] = image[80, 79]
+    start = rough_circle(centre, radius, offset=4.0, seed=3)
+    truth = circle(centre, radius)
+    alone = fit_contour(image, start, preset="muscle", neighbour_weight=0.8)
+    helped = fit_contour(image, start, preset="muscle", neighbour_weight=0.8, neighbours=[truth, truth])
+    assert np.percentile(boundary_distances(helped, truth), 90) < 0.5 * np.percentile(boundary_distances(alone, truth), 90)
+
+
+def test_gradient_argument_matches_internal_gradient():
+    from workbench.gradient import sobel3d
+    import cv2
+
+    image = disk_image()
+    smoothed = cv2.GaussianBlur(image, (0, 0), presets()["bone"].smoothing, borderType=cv2.BORDER_REPLICATE)
+    start = rough_circle((80.3, 77.6), 35.2)
+    a = fit_contour(image, start, preset="bone")
+    b = fit_contour(image, start, preset="bone", gradient=sobel3d(smoothed[None])[:, 0])
+    np.testing.assert_allclose(a, b, atol=1e-3)
+
+
+def test_colour_image_uses_the_preset_channel():
+    grey = disk_image(noise=0.5)
+    rgb = np.zeros(grey.shape + (3,), np.float32)
+    rgb[..., 1] = grey  # structure only visible in green
+    start = rough_circle((80.3, 77.6), 35.2)
+    green = fit_contour(rgb, start, preset="bone", channel="green")
+    assert np.median(boundary_distances(green, circle((80.3, 77.6), 35.2))) < 0.2
+
+
+@pytest.mark.parametrize(
+    "polygon,message",
+    [
+        ([[10, 10], [20, 20]], "at least 3"),
+        ([[10, 10], [10, 40], [40, 10], [40, 40]], "crosses itself"),
+        ([[10, 10], [10, 400], [40, 10]], "outside"),
+        ([[10, 10], [np.nan, 20], [40, 10]], "NaN"),
+        ([[10, 10], [20, 20], [30, 30]], "zero area"),
+    ],
+)
+def test_bad_polygons_are_rejected(polygon, message):
+    with pytest.raises(WorkbenchError, match=message):
+        fit_contour(np.zeros((100, 100), np.float32), polygon)
+
+
+def test_unknown_preset_and_parameter():
+    image = disk_image()
+    start = rough_circle((80.3, 77.6), 35.2)
+    with pytest.raises(WorkbenchError, match="unknown preset"):
+        fit_contour(image, start, preset="cartilage")
+    with pytest.raises(WorkbenchError, match="unknown parameter"):
+        fit_contour(image, start, stiffness=3)
+    with pytest.raises(WorkbenchError, match="polarity"):
+        fit_contour(image, start, polarity="sideways")
+
+
+def test_presets_are_data_and_complete():
+    table = presets()
+    assert {"skin", "bone", "muscle", "fascia"} <= set(table)
