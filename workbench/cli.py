@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import List, Optional
+from typing import Optional, Tuple
 
 import typer
 
@@ -23,7 +23,7 @@ app = typer.Typer(
 )
 
 
-def _spacing_option(values: Optional[List[float]]):
+def _spacing_option(values):
     if values is None:
         return None
     if len(values) != 3 or min(values) <= 0:
@@ -38,7 +38,7 @@ def segment(
     out: Path = typer.Option(..., "--out", help="Where to write the fitted contour document."),
     preset: Optional[str] = typer.Option(None, "--preset", help="Preset for contours without their own."),
     axis: Optional[str] = typer.Option(None, "--axis", help="axial | coronal | sagittal (default: the document's)."),
-    spacing: Optional[List[float]] = typer.Option(None, "--spacing", help="DZ DY DX in mm, overriding file and document.", show_default=False),
+    spacing: Optional[Tuple[float, float, float]] = typer.Option(None, "--spacing", help="DZ DY DX in mm, overriding file and document.", show_default=False),
     no_neighbours: bool = typer.Option(False, "--no-neighbours", help="Fit each contour on its own."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ):
@@ -61,7 +61,10 @@ def segment(
 
         resolve_parameters(preset)
     progress = None if quiet or not sys.stderr.isatty() else _progress("fitting")
-    fitted = segment_document(volume, document, preset=preset, neighbours=not no_neighbours, progress=progress)
+    try:
+        fitted = segment_document(volume, document, preset=preset, neighbours=not no_neighbours, progress=progress)
+    except WorkbenchError as exc:
+        raise (exc if exc.source else WorkbenchError(str(exc), source=contours)) from None
     fitted = fitted.model_copy(update={"spacing": tuple(volume.spacing)})
     save_document(fitted, out)
     converged = sum(bool(c.model_extra.get("fit", {}).get("converged")) for c in fitted.contours)
@@ -121,7 +124,7 @@ def phantom(
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: one-line errors, ``--debug`` for tracebacks."""
-    import click
+    from typer._click import exceptions as click_errors
 
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
@@ -134,12 +137,12 @@ def main(argv: list[str] | None = None) -> int:
             raise
         sys.stderr.write(f"workbench: error: {exc}\n")
         return 2
-    except click.exceptions.Exit as exc:
+    except typer.Exit as exc:
         return exc.exit_code
-    except click.ClickException as exc:
+    except click_errors.ClickException as exc:
         exc.show()
         return exc.exit_code
-    except click.exceptions.Abort:
+    except typer.Abort:
         sys.stderr.write("workbench: aborted\n")
         return 130
     except MemoryError:

@@ -109,7 +109,7 @@ def save_document(document: ContourDocument, path: str | Path) -> Path:
     """Write a contour document atomically."""
     from workbench.io import write_json
 
-    return write_json(path, document.to_json())
+    return write_json(path, document.to_json(), compact=sum(len(c.points) for c in document.contours) > 2000)
 
 
 # ----------------------------------------------------------------------------------------------

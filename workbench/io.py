@@ -74,9 +74,14 @@ def write_text(path: str | Path, text: str) -> Path:
     return Path(path)
 
 
-def write_json(path: str | Path, document) -> Path:
-    """Write a JSON document atomically (2-space indent, UTF-8, trailing newline)."""
-    return write_text(path, json.dumps(document, indent=2, ensure_ascii=False) + "\n")
+def write_json(path: str | Path, document, *, compact: bool = False) -> Path:
+    """Write a JSON document atomically (UTF-8, trailing newline; 2-space indent unless
+    ``compact``, which puts it on one line for large point lists)."""
+    if compact:
+        text = json.dumps(document, separators=(",", ":"), ensure_ascii=False)
+    else:
+        text = json.dumps(document, indent=2, ensure_ascii=False)
+    return write_text(path, text + "\n")
 
 
 def read_json(path: str | Path) -> dict:

@@ -386,8 +386,8 @@ def write_phantom(phantom: Phantom, out_dir: str | Path) -> Path:
     write_volume(phantom.cryo, out / "cryo")
     write_volume(phantom.cryo_labels, out / "cryo_labels.nii.gz")
     for modality in ("ct", "cryo"):
-        write_json(out / f"truth_{modality}.json", phantom.truth[modality])
-        write_json(out / f"rough_{modality}.json", phantom.rough[modality])
+        write_json(out / f"truth_{modality}.json", phantom.truth[modality], compact=True)
+        write_json(out / f"rough_{modality}.json", phantom.rough[modality], compact=True)
     files = sorted(p for p in out.rglob("*") if p.is_file() and p.name != "phantom.json")
     manifest = {
         "format": "workbench.phantom/1",

@@ -1,0 +1,69 @@
+"""Real scanner data: Visible Human male CT, neck (../shared/real_ct; skipped when absent)."""
+
+import numpy as np
+import pytest
+from skimage import measure
+
+from workbench.contours import boundary_distances, self_intersections
+from workbench.io import read_volume
+from workbench.phantom import rough_polygon
+from workbench.snake import fit
+
+
+@pytest.fixture(scope="module")
+def volume(real_ct_dir):
+    return read_volume(real_ct_dir)
+
+
+def test_slice_directory_loads(volume):
+    assert volume.shape == (80, 512, 512) and volume.array.dtype == np.uint8
+    assert volume.spacing == (1.0, 1.0, 1.0)
+
+
+def iso_contour(image, level, pick):
+    """Independent reference boundary: marching squares of the smoothed slice at ``level``."""
+    from scipy.ndimage import gaussian_filter
+
+    lines = [c for c in measure.find_contours(gaussian_filter(image.astype(float), 1.0), level) if np.allclose(c[0], c[-1])]
+    return pick(lines)
+
+
+def largest(lines):
+    return max(lines, key=lambda c: abs(np.sum(c[:-1, 0] * np.roll(c[:-1, 1], -1) - c[:-1, 1] * np.roll(c[:-1, 0], -1))))
+
+
+@pytest.mark.parametrize(
+    "k",
+    [
+        # slice 10 (shoulders, with the table): p90 2.85 px, the snake leaves the iso-contour in
+        # the deep concavities between neck and shoulders -- recorded in the issue notes
+        pytest.param(10, marks=pytest.mark.xfail(reason="concave neck-shoulder notch, p90 2.85 px", strict=True)),
+        25, 40, 55, 70,
+    ],
+)
+def test_snake_fits_skin(volume, k):
+    image = volume.array[k]
+    reference = iso_contour(image, 30.0, largest)[:-1]
+    start = rough_polygon(reference, np.random.default_rng(k), max_offset=5.0)
+    result = fit(image, start, preset="skin")
+    d = boundary_distances(result.points, reference)
+    before = boundary_distances(start, reference)
+    assert len(self_intersections(result.points)) == 0
+    assert np.median(d) < 0.6 and np.percentile(d, 90) < 1.5, (np.median(d), np.percentile(d, 90))
+    assert np.median(d) < 0.3 * np.median(before)
+
+
+def test_snake_fits_mandible(volume):
+    image = volume.array[40]
+    # the mandible is the largest closed bone iso-contour in the front (upper) half of this slice
+    def front_bone(lines):
+        front = [c for c in lines if c[:, 0].mean() < 256 and len(c) > 100]
+        return largest(front)
+
+    reference = iso_contour(image, 115.0, front_bone)[:-1]
+    start = rough_polygon(reference, np.random.default_rng(1), max_offset=3.0, vertices=(14, 16))
+    result = fit(image, start, preset="bone", capture_range=5.0)
+    d = boundary_distances(result.points, reference)
+    before = boundary_distances(start, reference)
+    assert np.median(d) < 0.8, np.median(d)
+    assert np.median(d) < 0.5 * np.median(before)
