@@ -16,7 +16,7 @@ def test_cyclic_solver_matches_dense_system(n, alpha, beta, tau):
 
 def rough_circle(centre, radius, vertices=12, offset=5.0, seed=0):
     rng = np.random.default_rng(seed)
-    t = np.sort(rng.uniform(0, 2 * np.pi, vertices)) if False else np.linspace(0, 2 * np.pi, vertices, endpoint=False)
+    t = np.linspace(0, 2 * np.pi, vertices, endpoint=False)
     r = radius + rng.uniform(-offset, offset, vertices)
     return np.column_stack([centre[0] + r * np.sin(t), centre[1] + r * np.cos(t)])
 

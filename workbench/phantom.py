@@ -224,7 +224,7 @@ def _composite(coverage, values, background):
 def _ct(anatomy, spec, rng):
     from scipy.ndimage import gaussian_filter
 
-    origin = _ct_origin(spec)
+    origin = _centred_origin(spec.ct_shape, spec.ct_spacing, spec.length_mm)
     coverage = _rendered_coverage(anatomy, spec.ct_shape, spec.ct_spacing, origin, np.eye(3))
     hu = _composite(coverage, HU, HU["air"])
     hu = gaussian_filter(hu, np.asarray(spec.ct_blur_mm) / np.asarray(spec.ct_spacing), mode="nearest")
@@ -234,16 +234,11 @@ def _ct(anatomy, spec, rng):
     return Volume(stored, spacing=spec.ct_spacing, origin=origin), Volume(labels, spacing=spec.ct_spacing, origin=origin)
 
 
-def _ct_origin(spec):
-    nz, ny, nx = spec.ct_shape
-    dz, dy, dx = spec.ct_spacing
-    return (-(nx - 1) * dx / 2, -(ny - 1) * dy / 2, (spec.length_mm - (nz - 1) * dz) / 2)
-
-
-def _cryo_origin(spec):
-    nz, ny, nx = spec.cryo_shape
-    dz, dy, dx = spec.cryo_spacing
-    return (-(nx - 1) * dx / 2, -(ny - 1) * dy / 2, (spec.length_mm - (nz - 1) * dz) / 2)
+def _centred_origin(shape, spacing, length_mm):
+    """Origin of a grid centred on the limb axis in x/y and on the limb's length in z."""
+    nz, ny, nx = shape
+    dz, dy, dx = spacing
+    return (-(nx - 1) * dx / 2, -(ny - 1) * dy / 2, (length_mm - (nz - 1) * dz) / 2)
 
 
 def _misalignment(rng) -> np.ndarray:
@@ -262,7 +257,7 @@ def _misalignment(rng) -> np.ndarray:
 def _cryo(anatomy, spec, rng, to_world):
     import cv2
 
-    origin = _cryo_origin(spec)
+    origin = _centred_origin(spec.cryo_shape, spec.cryo_spacing, spec.length_mm)
     coverage = _rendered_coverage(anatomy, spec.cryo_shape, spec.cryo_spacing, origin, np.eye(3), to_world)
     points = _grid_points(spec.cryo_shape, spec.cryo_spacing, origin, np.eye(3))
     world = points @ to_world[:3, :3].T + to_world[:3, 3]

@@ -33,12 +33,11 @@ from importlib import resources
 
 import numpy as np
 
-from workbench.contours import perimeter, resample_closed, self_intersections, signed_area
+from workbench.contours import resample_closed, self_intersections, signed_area
 from workbench.errors import WorkbenchError
 
 POLARITIES = ("bright_inside", "dark_inside", "any")
 _SEARCH_STEP = 0.5  # px between samples along a normal
-_DEBUG = False
 
 
 # ----------------------------------------------------------------------------------------------
@@ -466,8 +465,6 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
         last_step = step
         x = moved
         motion = float(np.percentile(np.abs(step).max(axis=1), 95))
-        if _DEBUG:
-            print(iteration, round(motion, 4), round(float(np.abs(step).max()), 4), len(x))
         settled = settled + 1 if motion < params.tolerance else 0
         if settled >= 2:
             converged = True
@@ -547,8 +544,3 @@ def _energy(x: np.ndarray, strength: np.ndarray, params: SnakeParameters) -> flo
     internal = params.elasticity * (first**2).sum() + params.rigidity * (second**2).sum()
     external = strength.sum() if len(strength) == len(x) else 0.0
     return float((internal - external) / max(len(x), 1))
-
-
-def contour_perimeter(points) -> float:
-    """Perimeter in px of a closed ``(row, col)`` contour."""
-    return perimeter(np.asarray(points, dtype=float))
