@@ -46,7 +46,7 @@ def downsample(volume: Volume, *, factors=(1, 2, 2)) -> Volume:
     image = to_sitk(volume.with_array(volume.array.astype(np.float32)))
     sigmas_mm = (0.5 * (factors - 1) * np.asarray(volume.spacing))[::-1]
     if np.any(sigmas_mm > 0):
-        image = sitk.SmoothingRecursiveGaussian(image, [max(s, 1e-6) for s in sigmas_mm]) if not volume.is_colour else image
+        image = sitk.SmoothingRecursiveGaussian(image, [max(s, 1e-6) for s in sigmas_mm])
     # keep the footprint: the new first centre sits half a new voxel in from the old edge
     shift_index = 0.5 * (factors - 1)
     origin = volume.index_to_physical(shift_index)

@@ -109,8 +109,7 @@ def resolve_parameters(preset: str | SnakeParameters = "bone", **overrides) -> S
         base = table[preset]
     if not overrides:
         return base
-    merged = {**base.__dict__, **overrides}
-    return _parameters(merged, getattr(preset, "description", preset) if not isinstance(preset, str) else preset)
+    return _parameters({**base.__dict__, **overrides}, preset if isinstance(preset, str) else "custom")
 
 
 # ----------------------------------------------------------------------------------------------
