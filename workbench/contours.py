@@ -4,6 +4,7 @@ A document holds closed contours drawn or fitted on the slices of one volume::
 
     {"format": "workbench.contours/1", "axis": "axial", "spacing": [dz, dy, dx],
      "origin": [x, y, z] (optional, mm), "slice_positions": [...] (optional, mm along the axis),
+     "direction": 3 x 3 ITK direction matrix of the volume (optional, default identity),
      "contours": [{"label": "humerus", "slice": 12, "points": [[row, col], ...],
                    "preset": "bone" (optional), ...}]}
 
@@ -60,6 +61,7 @@ class ContourDocument(BaseModel):
     spacing: tuple[float, float, float] | None = None
     origin: tuple[float, float, float] | None = None
     slice_positions: list[float] | None = None
+    direction: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] | None = None
     contours: list[Contour] = Field(default_factory=list)
 
     @field_validator("spacing")

@@ -1,0 +1,466 @@
+"""Contour stacks to closed surfaces: one watertight triangle mesh per label, in millimetres.
+
+Method (shape-based interpolation of signed distance, after Raya & Udupa 1990 and Herman et
+al. 1992, with an exact in-plane distance and a monotone through-plane interpolant):
+
+1. On every slice that has contours of the label, a 2-D signed distance field is computed on a
+   regular grid: the *exact* Euclidean distance to the drawn polylines, negative inside.  The
+   sign follows the even-odd rule over all contours of the label on that slice, so several
+   components and holes need no special case.
+2. The fields of consecutive contour slices are interpolated along the stack axis at their real
+   positions (uneven spacing is native) with PCHIP, a piecewise cubic that is monotone on every
+   interval: a grid column that is inside on both slices stays inside between them, and one
+   that changes side crosses zero exactly once.  Branching and merging (1 -> 2, N : M), holes
+   that open or close, and slices without contours inside a structure's range (interpolated
+   across) therefore come out of the interpolation without any correspondence search.
+3. Marching cubes (scikit-image) extracts the zero level set on levels that include every
+   contour plane, so the mesh's section at an input plane is the marching-squares contour of
+   the exact distance -- the drawn contour to within a few micrometres.
+4. Beyond the first and last contour the surface is closed by a cap (see :data:`CAPS`).
+
+Why by hand: no maintained Python library joins planar contours into a surface.  VTK's ruled
+surface filter leaves holes and cannot branch; SlicerRT's planar-contour converter lives only
+inside 3D Slicer.  The heavy lifting is still done by libraries: scipy (k-d tree, PCHIP),
+OpenCV (polygon rasterisation), scikit-image (point-in-polygon, marching cubes), trimesh.
+
+Coordinates: contour points are ``(row, col)`` in the slice's own array coordinates.  A stack
+point ``(slice, row, col)`` maps to the original volume index by undoing the reorientation of
+the document's ``axis`` (see :func:`workbench.preprocess.reorient`), then to physical
+``(x, y, z)`` mm as in SimpleITK: ``origin + direction @ (spacing * index)`` in ITK axis order.
+Along the stack axis ``slice_positions`` (mm, measured like the origin's own coordinate on that
+axis) replace ``slice * spacing`` when given.  Meshes are ``(x, y, z)`` in millimetres.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from workbench.contours import ContourDocument, signed_area, resample_closed
+from workbench.errors import WorkbenchError
+from workbench.volume import axis_index
+
+#: End caps beyond the first and last contour of a structure:
+#: ``flat`` closes the surface in the end contour's own plane; ``half`` extrudes the end
+#: contour by half the local slice spacing, then closes flat (the unbiased guess of where a
+#: structure ends between two slices); ``rounded`` does the same with a quarter-circle fillet
+#: of radius half the spacing, so the end is a dome rather than a prism.
+CAPS = ("flat", "half", "rounded")
+
+#: Stack axes (slice, row, col) -> original array axes (z, y, x), per reconstruction axis.
+#: ``_STACK_TO_ARRAY[a][k]`` is the original array axis of stack axis ``k``.
+_STACK_TO_ARRAY = {0: (0, 1, 2), 1: (1, 0, 2), 2: (2, 0, 1)}
+
+
+# ----------------------------------------------------------------------------------------------
+# geometry of a contour stack
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class StackGeometry:
+    """Where the slices of a contour document lie in physical space.
+
+    Parameters
+    ----------
+    axis : int
+        Reconstruction axis of the stack (0 axial, 1 coronal, 2 sagittal).
+    spacing : (3,) tuple
+        ``(d_slice, d_row, d_col)`` in mm, in stack order (what ``workbench segment`` writes).
+    origin : (3,) tuple
+        Physical ``(x, y, z)`` mm of voxel ``(0, 0, 0)`` of the original volume.
+    direction : (3, 3) array
+        ITK direction matrix of the original volume (columns: x, y, z index axes).
+    positions : (S,) array or None
+        Slice positions along the stack axis in mm (``slice_positions``), else ``None``.
+    """
+
+    axis: int
+    spacing: tuple[float, float, float]
+    origin: tuple[float, float, float]
+    direction: np.ndarray
+    positions: np.ndarray | None = None
+
+    def slice_offset(self, slices) -> np.ndarray:
+        """Offset (mm) of each slice along the stack axis from the origin."""
+        slices = np.asarray(slices)
+        if self.positions is None:
+            return slices * self.spacing[0]
+        origin_on_axis = self.origin[2 - _STACK_TO_ARRAY[self.axis][0]]
+        return self.positions[slices] - origin_on_axis
+
+    def to_physical(self, stack_mm: np.ndarray) -> np.ndarray:
+        """Map ``(..., 3)`` stack offsets ``(t, u, v)`` mm -- along the slice axis, down the
+        rows, along the columns -- to physical ``(x, y, z)`` mm."""
+        stack_mm = np.asarray(stack_mm, dtype=float)
+        array_mm = np.empty_like(stack_mm)
+        for k, array_axis in enumerate(_STACK_TO_ARRAY[self.axis]):
+            array_mm[..., array_axis] = stack_mm[..., k]
+        itk_mm = array_mm[..., ::-1]
+        return itk_mm @ self.direction.T + np.asarray(self.origin)
+
+    @property
+    def handedness(self) -> float:
+        """+1 if stack ``(t, u, v)`` -> physical keeps orientation, -1 if it mirrors it."""
+        return float(np.sign(np.linalg.det(self.to_physical(np.eye(3)) - self.to_physical(np.zeros(3)))))
+
+
+def stack_geometry(document: ContourDocument) -> tuple[StackGeometry, list[str]]:
+    """Geometry of ``document``'s stack, plus warnings (e.g. no spacing given: 1 mm assumed)."""
+    warnings = []
+    spacing = document.spacing
+    if spacing is None:
+        warnings.append("the document gives no spacing; 1 mm assumed")
+        spacing = (1.0, 1.0, 1.0)
+    direction = np.asarray(document.direction if document.direction is not None else np.eye(3), dtype=float)
+    if direction.shape != (3, 3) or not np.allclose(direction.T @ direction, np.eye(3), atol=1e-4):
+        raise WorkbenchError("direction must be an orthonormal 3 x 3 matrix")
+    positions = None
+    if document.slice_positions is not None:
+        positions = np.asarray(document.slice_positions, dtype=float)
+        if not np.isfinite(positions).all():
+            raise WorkbenchError("slice_positions contain NaN or infinity")
+        steps = np.diff(positions)
+        if len(steps) and not ((steps > 0).all() or (steps < 0).all()):
+            bad = int(np.flatnonzero(steps * np.sign(steps.sum() or 1) <= 0)[0])
+            raise WorkbenchError(
+                f"slice_positions must be strictly monotonic; slices {bad} and {bad + 1} are at {positions[bad]:g} and {positions[bad + 1]:g} mm"
+            )
+    geometry = StackGeometry(
+        axis=axis_index(document.axis),
+        spacing=tuple(float(s) for s in spacing),
+        origin=tuple(float(o) for o in (document.origin or (0.0, 0.0, 0.0))),
+        direction=direction,
+        positions=positions,
+    )
+    return geometry, warnings
+
+
+# ----------------------------------------------------------------------------------------------
+# results
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class Surface:
+    """A reconstructed structure.
+
+    Attributes
+    ----------
+    label : str
+    mesh : trimesh.Trimesh
+        Closed, outward-oriented triangle surface; vertices ``(x, y, z)`` in mm.
+    contour_points : (P, 3) ndarray
+        The input contour points that were used, as physical ``(x, y, z)`` mm (for fidelity).
+    slices : list of int
+        Slices that had contours of the label.
+    warnings : list of str
+        What was dropped, interpolated or assumed.
+    """
+
+    label: str
+    mesh: object
+    contour_points: np.ndarray
+    slices: list[int]
+    warnings: list[str] = field(default_factory=list)
+
+
+# ----------------------------------------------------------------------------------------------
+# public entry points
+# ----------------------------------------------------------------------------------------------
+def reconstruct(
+    document: ContourDocument,
+    *,
+    labels=None,
+    caps: str = "rounded",
+    resolution: float | None = None,
+    z_step: float | None = None,
+    min_area: float = 1.0,
+) -> dict[str, Surface]:
+    """Reconstruct one closed surface per label of a contour document.
+
+    Parameters
+    ----------
+    document : ContourDocument
+        Contours with ``(row, col)`` points per slice (see :mod:`workbench.contours`).
+    labels : iterable of str, optional
+        Labels to reconstruct (default: all, in order of appearance).
+    caps : {"flat", "half", "rounded"}
+        How structures are closed beyond their first and last contour (:data:`CAPS`).
+    resolution : float, optional
+        In-plane grid step in mm for the distance fields (default: the finer pixel spacing).
+    z_step : float, optional
+        Largest step in mm between interpolated levels along the stack axis (default: twice
+        ``resolution``).
+    min_area : float
+        Contours enclosing less than this many square pixels are dropped with a warning.
+
+    Returns
+    -------
+    dict of str -> Surface
+        Meshes in physical ``(x, y, z)`` millimetres.
+    """
+    wanted = list(labels) if labels is not None else document.labels()
+    known = set(document.labels())
+    for label in wanted:
+        if label not in known:
+            raise WorkbenchError(f"label {label!r}: no contours (labels present: {', '.join(sorted(known)) or 'none'})")
+    return {
+        label: reconstruct_label(document, label, caps=caps, resolution=resolution, z_step=z_step, min_area=min_area)
+        for label in wanted
+    }
+
+
+def reconstruct_label(
+    document: ContourDocument,
+    label: str,
+    *,
+    caps: str = "rounded",
+    resolution: float | None = None,
+    z_step: float | None = None,
+    min_area: float = 1.0,
+) -> Surface:
+    """Reconstruct the closed surface of one label; see :func:`reconstruct` for parameters."""
+    if caps not in CAPS:
+        raise WorkbenchError(f"unknown cap kind {caps!r}; choose one of {', '.join(CAPS)}")
+    geometry, warnings = stack_geometry(document)
+    sections, dropped = _label_sections(document, label, geometry, min_area=min_area)
+    warnings += dropped
+    slices = sorted(sections)
+    if len(slices) < 2:
+        where = f"only slice {slices[0]} has contours" if slices else "no usable contours"
+        raise WorkbenchError(f"label {label!r}: {where}; a surface needs contours on at least two slices")
+    missing = sorted(set(range(slices[0], slices[-1] + 1)) - set(slices))
+    if missing:
+        warnings.append(f"label {label!r}: no contour on slice(s) {_ranges(missing)} inside its range; interpolated across")
+    h = float(resolution or min(geometry.spacing[1:]))
+    hz = float(z_step or 2.0 * h)
+    if h <= 0 or hz <= 0:
+        raise WorkbenchError("resolution and z_step must be positive")
+    offsets = geometry.slice_offset(slices)
+    order = np.argsort(offsets)
+    offsets = offsets[order]
+    ordered = [sections[slices[i]] for i in order]
+    if np.any(np.diff(offsets) <= 0):
+        raise WorkbenchError(f"label {label!r}: two contour slices lie at the same position")
+    grid = _Grid.around(ordered, step=h, margin=_cap_reach(offsets, caps) + 3 * h)
+    fields = np.stack([grid.signed_distance(polylines) for polylines in ordered])
+    levels, volume = _interpolate_levels(offsets, fields, z_step=hz)
+    levels, volume = _add_caps(levels, volume, offsets, caps=caps, z_step=hz)
+    mesh = _extract_surface(volume, levels, grid, geometry)
+    points = np.concatenate([np.column_stack([np.full(len(p), offsets[k]), p]) for k, polylines in enumerate(ordered) for p in polylines])
+    return Surface(label, mesh, geometry.to_physical(points), slices, warnings)
+
+
+# ----------------------------------------------------------------------------------------------
+# contours of one label
+# ----------------------------------------------------------------------------------------------
+def _label_sections(document, label, geometry, *, min_area):
+    """Per slice, the label's polylines as ``(N, 2)`` arrays of ``(u, v)`` = (row, col) mm."""
+    scale = np.asarray(geometry.spacing[1:])
+    sections: dict[int, list[np.ndarray]] = defaultdict(list)
+    warnings = []
+    for index, contour in enumerate(document.contours):
+        if contour.label != label:
+            continue
+        points = contour.array()
+        if geometry.positions is not None and contour.slice >= len(geometry.positions):
+            raise WorkbenchError(f"label {label!r}, slice {contour.slice}: no entry in slice_positions")
+        area = abs(signed_area(points))
+        if area < min_area or len(np.unique(points, axis=0)) < 3:
+            warnings.append(f"label {label!r}, slice {contour.slice}: contours[{index}] encloses {area:.2g} px^2; dropped as degenerate")
+            continue
+        sections[contour.slice].append(points * scale)
+    return dict(sections), warnings
+
+
+def _ranges(values) -> str:
+    """``[1, 2, 3, 7]`` -> ``"1-3, 7"``."""
+    runs = []
+    start = previous = values[0]
+    for value in values[1:]:
+        if value != previous + 1:
+            runs.append((start, previous))
+            start = value
+        previous = value
+    runs.append((start, previous))
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
+
+
+# ----------------------------------------------------------------------------------------------
+# in-plane signed distance
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Grid:
+    """A regular in-plane grid: node ``(i, j)`` is at ``(u0 + i h, v0 + j h)`` mm."""
+
+    u0: float
+    v0: float
+    step: float
+    shape: tuple[int, int]
+
+    @classmethod
+    def around(cls, sections, *, step, margin):
+        stacked = np.concatenate([p for polylines in sections for p in polylines])
+        low = stacked.min(axis=0) - margin
+        high = stacked.max(axis=0) + margin
+        shape = tuple(int(n) for n in np.ceil((high - low) / step).astype(int) + 1)
+        return cls(float(low[0]), float(low[1]), float(step), shape)
+
+    def nodes(self) -> np.ndarray:
+        u = self.u0 + self.step * np.arange(self.shape[0])
+        v = self.v0 + self.step * np.arange(self.shape[1])
+        return np.stack(np.meshgrid(u, v, indexing="ij"), axis=-1).reshape(-1, 2)
+
+    def signed_distance(self, polylines) -> np.ndarray:
+        """Exact distance (mm) from every node to the closed ``polylines``; negative inside
+        under the even-odd rule."""
+        nodes = self.nodes()
+        distance = _distance_to_polylines(nodes, polylines, fine=self.step / 2)
+        inside = self._even_odd(polylines, nodes, distance)
+        return np.where(inside, -distance, distance).reshape(self.shape).astype(np.float32)
+
+    def _even_odd(self, polylines, nodes, distance):
+        """Inside test: OpenCV rasterisation (fast, may err within a node of an edge), redone
+        exactly with point-in-polygon where a node is that close to a contour."""
+        import cv2
+        from skimage.measure import points_in_poly
+
+        shift = 8
+        parity = np.zeros(self.shape, dtype=np.uint8)  # rows u, columns v
+        for polyline in polylines:
+            nodes_xy = ((polyline[:, ::-1] - (self.v0, self.u0)) / self.step * (1 << shift)).round().astype(np.int32)
+            mask = np.zeros_like(parity)
+            cv2.fillPoly(mask, [nodes_xy], 1, lineType=cv2.LINE_8, shift=shift)
+            parity ^= mask
+        inside = parity.reshape(-1).astype(bool)
+        near = np.flatnonzero(distance < 1.5 * self.step)
+        exact = np.zeros(len(near), dtype=bool)
+        for polyline in polylines:
+            exact ^= points_in_poly(nodes[near], polyline)
+        inside[near] = exact
+        return inside
+
+
+def _distance_to_polylines(points: np.ndarray, polylines, *, fine: float) -> np.ndarray:
+    """Exact distance from ``points`` to a set of closed polylines (same 2-D units).
+
+    The polylines are resampled to segments no longer than ``fine``; the nearest vertex (k-d
+    tree) then always belongs to the segment holding the nearest point, so only its two
+    adjacent segments are measured exactly.
+    """
+    from scipy.spatial import cKDTree
+
+    starts, ends_index = [], []
+    offset = 0
+    for polyline in polylines:
+        length = float(np.linalg.norm(np.diff(np.vstack([polyline, polyline[:1]]), axis=0), axis=1).sum())
+        dense = _densify(polyline, fine=fine, count=max(len(polyline), math.ceil(length / fine)))
+        n = len(dense)
+        starts.append(dense)
+        ends_index.append(offset + (np.arange(n) + 1) % n)
+        offset += n
+    vertices = np.concatenate(starts)
+    following = np.concatenate(ends_index)
+    preceding = np.empty_like(following)
+    preceding[following] = np.arange(len(following))
+    _, nearest = cKDTree(vertices).query(points, workers=-1)
+    here = vertices[nearest]
+    return np.minimum(
+        _segment_distance(points, here, vertices[following[nearest]]),
+        _segment_distance(points, vertices[preceding[nearest]], here),
+    )
+
+
+def _densify(polyline: np.ndarray, *, fine: float, count: int) -> np.ndarray:
+    """Keep every drawn vertex and subdivide edges longer than ``fine``."""
+    closed = np.vstack([polyline, polyline[:1]])
+    edges = np.diff(closed, axis=0)
+    pieces = np.maximum(1, np.ceil(np.linalg.norm(edges, axis=1) / fine).astype(int))
+    fractions = np.concatenate([np.arange(n) / n for n in pieces])
+    owners = np.repeat(np.arange(len(polyline)), pieces)
+    dense = polyline[owners] + fractions[:, None] * edges[owners]
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(dense, axis=0), axis=1) > 1e-9])
+    return dense[keep]
+
+
+def _segment_distance(p, a, b):
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+
+
+# ----------------------------------------------------------------------------------------------
+# through-plane interpolation and caps
+# ----------------------------------------------------------------------------------------------
+def _interpolate_levels(offsets, fields, *, z_step):
+    """Levels along the stack axis (every contour plane plus evenly spread levels between
+    them, no further apart than ``z_step``) and the PCHIP-interpolated fields there."""
+    from scipy.interpolate import PchipInterpolator
+
+    levels = [offsets[:1]]
+    for low, high in zip(offsets[:-1], offsets[1:]):
+        pieces = max(1, math.ceil((high - low) / z_step - 1e-9))
+        levels.append(low + (high - low) * np.arange(1, pieces + 1) / pieces)
+    levels = np.concatenate(levels)
+    volume = PchipInterpolator(offsets, fields, axis=0)(levels).astype(np.float32)
+    at_nodes = np.searchsorted(levels, offsets)
+    volume[at_nodes] = fields  # exact at the contour planes
+    return levels, volume
+
+
+def _cap_reach(offsets, caps) -> float:
+    if caps == "flat":
+        return 0.0
+    return 0.5 * float(max(offsets[1] - offsets[0], offsets[-1] - offsets[-2]))
+
+
+def _add_caps(levels, volume, offsets, *, caps, z_step):
+    """Append the levels that close the surface beyond both end planes."""
+    outside = np.float32(1e4 * max(float(np.abs(volume).max()), 1.0))
+    before = _cap(volume[0], offsets[1] - offsets[0], caps=caps, z_step=z_step, outside=outside)
+    after = _cap(volume[-1], offsets[-1] - offsets[-2], caps=caps, z_step=z_step, outside=outside)
+    levels = np.concatenate([levels[0] - before[0][::-1], levels, levels[-1] + after[0]])
+    volume = np.concatenate([before[1][::-1], volume, after[1]])
+    return levels, volume
+
+
+def _cap(end_field, spacing, *, caps, z_step, outside):
+    """(distances beyond the end plane, fields there) for one end, ordered outwards."""
+    sliver = 0.05 * min(z_step, spacing)
+    if caps == "flat":
+        return np.array([sliver]), np.full((1,) + end_field.shape, outside, dtype=np.float32)
+    radius = 0.5 * spacing
+    if caps == "half":
+        distances = np.array([radius, radius + sliver])
+        fields = [end_field, np.full_like(end_field, outside)]
+    else:
+        steps = max(2, math.ceil(radius / z_step))
+        distances = radius * np.arange(1, steps + 1) / steps
+        fields = [end_field + radius - np.sqrt(radius**2 - t**2) for t in distances]
+        distances = np.append(distances, radius + sliver)
+        fields.append(np.full_like(end_field, outside))
+    return distances, np.stack(fields).astype(np.float32)
+
+
+# ----------------------------------------------------------------------------------------------
+# iso-surface
+# ----------------------------------------------------------------------------------------------
+def _extract_surface(volume, levels, grid: _Grid, geometry: StackGeometry):
+    """Marching cubes on the zero level, mapped to physical mm and oriented outwards."""
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    # a node exactly on the level makes marching cubes emit degenerate, non-manifold pieces
+    volume = np.where(volume == 0, np.float32(1e-6 * grid.step), volume)
+    vertices, faces, _, _ = marching_cubes(volume, level=0.0, allow_degenerate=False, method="lewiner")
+    stack_mm = np.column_stack(
+        [
+            np.interp(vertices[:, 0], np.arange(len(levels)), levels),
+            grid.u0 + grid.step * vertices[:, 1],
+            grid.v0 + grid.step * vertices[:, 2],
+        ]
+    )
+    mesh = trimesh.Trimesh(geometry.to_physical(stack_mm), faces, process=True, validate=True)
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
