@@ -19,34 +19,7 @@ import time
 
 import numpy as np
 
-
-def rasterised_marching_cubes(document, label):
-    """Baseline: marching cubes on stacked even-odd masks, z mapped to the slice positions."""
-    import trimesh
-    from skimage.draw import polygon2mask
-    from skimage.measure import marching_cubes
-
-    from workbench.reconstruct import stack_geometry
-
-    geometry, _ = stack_geometry(document)
-    contours = [c for c in document.contours if c.label == label]
-    slices = sorted({c.slice for c in contours})
-    points = np.concatenate([c.array() for c in contours])
-    shape = tuple(int(v) for v in np.ceil(points.max(axis=0)) + 3)
-    masks = np.zeros((len(slices) + 2,) + shape, dtype=np.float32)
-    for c in contours:
-        k = slices.index(c.slice) + 1
-        masks[k] = np.logical_xor(masks[k] > 0, polygon2mask(shape, c.array()))
-    offsets = geometry.slice_offset(slices)
-    padded = np.concatenate([[2 * offsets[0] - offsets[1]], offsets, [2 * offsets[-1] - offsets[-2]]])
-    vertices, faces, _, _ = marching_cubes(masks, 0.5)
-    stack_mm = np.column_stack(
-        [np.interp(vertices[:, 0], np.arange(len(padded)), padded), vertices[:, 1] * geometry.spacing[1], vertices[:, 2] * geometry.spacing[2]]
-    )
-    mesh = trimesh.Trimesh(geometry.to_physical(stack_mm), faces, process=True)
-    if mesh.volume < 0:
-        mesh.invert()
-    return mesh
+from workbench.shapes import rasterised_marching_cubes
 
 
 def measure(mesh, shape, z_range, contour_points):

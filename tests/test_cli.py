@@ -115,3 +115,72 @@ def test_presets_and_headless_imports():
         capture_output=True, text=True,
     )
     assert probe.stdout.strip() == "[]", probe.stdout + probe.stderr
+
+
+# -- reconstruct ------------------------------------------------------------------------------
+def test_reconstruct_folder_has_a_closed_mesh_per_label_and_a_report(tmp_path):
+    from workbench.mesh import read_mesh
+
+    out = tmp_path / "surfaces"
+    result = run("reconstruct", SAMPLE / "truth_ct.json", "--out", out)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    labels = json.loads((SAMPLE / "truth_ct.json").read_text())
+    expected = {c["label"] for c in labels["contours"]}
+    assert set(report["labels"]) == expected
+    for label in expected:
+        mesh = read_mesh(out / f"{label}.ply")
+        assert mesh.is_watertight and mesh.volume > 0
+        quality = report["labels"][label]["quality"]
+        assert quality["euler_characteristic"] == 2 and quality["contour_fidelity_mm"]["mean"] < 0.1
+        assert quality["radius_ratio"]["p5"] >= 0.5
+
+
+def test_reconstruct_one_label_to_a_mesh_file_and_skin_thickness(tmp_path):
+    from workbench import shapes
+    from workbench.contours import save_document
+    from workbench.mesh import read_mesh
+
+    outer = shapes.Ellipsoid((0.0, 0.0, 0.0), (12.0, 10.0, 14.0))
+    inner = shapes.Ellipsoid((0.0, 0.0, 0.0), (10.0, 8.0, 12.0))
+    document = shapes.contour_stack({"skin": outer, "fascia": inner}, shapes.uneven_positions(-12.0, 12.0, seed=1))
+    source = save_document(document, tmp_path / "nested.json")
+    single = run("reconstruct", source, "--out", tmp_path / "fascia.stl", "--label", "fascia", "--edge-length", "0.8")
+    assert single.returncode == 0, single.stderr
+    assert read_mesh(tmp_path / "fascia.stl").is_watertight
+    both = run("reconstruct", source, "--out", tmp_path / "skin", "--skin-thickness", "skin:fascia")
+    assert both.returncode == 0, both.stderr
+    skin = read_mesh(tmp_path / "skin" / "skin.ply")
+    thickness = skin.vertex_attributes["thickness"]
+    middle = np.abs(skin.vertices[:, 2]) < 6
+    assert thickness.shape == (len(skin.vertices),)
+    np.testing.assert_allclose(thickness[middle], np.abs(inner.distance(skin.vertices[middle])), atol=0.3)
+
+
+@pytest.mark.parametrize(
+    "edit, needles",
+    [
+        (lambda d: d["contours"].__setitem__(slice(None), [c for c in d["contours"] if c["slice"] == 0]), ["only slice 0 has contours"]),
+        (lambda d: d["contours"][1]["points"][2].__setitem__(0, float("nan")), ["contours[1]", "slice 1", "NaN"]),
+        (lambda d: d.__setitem__("slice_positions", [0.0, 1.0, 0.5]), ["strictly monotonic"]),
+        (lambda d: d.__setitem__("spacing", [0.0, 0.5, 0.5]), ["spacing must be positive"]),
+    ],
+)
+def test_reconstruct_bad_input_is_one_line_and_leaves_nothing(tmp_path, edit, needles):
+    t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    disk = np.column_stack([20 + 8 * np.sin(t), 20 + 8 * np.cos(t)]).tolist()
+    document = {"format": "workbench.contours/1", "spacing": [2.0, 0.5, 0.5], "contours": [{"label": "rod", "slice": k, "points": [list(p) for p in disk]} for k in range(3)]}
+    edit(document)
+    source = tmp_path / "bad.json"
+    source.write_text(json.dumps(document))
+    result = run("reconstruct", source, "--out", tmp_path / "out")
+    assert_one_line_error(result, "bad.json", *needles)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json"]
+
+
+def test_reconstruct_refuses_a_mesh_file_for_several_labels(tmp_path):
+    result = run("reconstruct", SAMPLE / "truth_ct.json", "--out", tmp_path / "all.ply")
+    assert_one_line_error(result, "all.ply", "give a folder")
+    unknown = run("reconstruct", SAMPLE / "truth_ct.json", "--out", tmp_path / "x", "--label", "humerus")
+    assert_one_line_error(unknown, "truth_ct.json", "label 'humerus': no contours")
+    assert not list(tmp_path.iterdir())

@@ -51,10 +51,13 @@ def segment(
     document = load_document(contours)
     if axis is not None:
         document = document.model_copy(update={"axis": axis})
-    volume = orient_for(read_volume(image), document)
+    source = read_volume(image)
+    volume = orient_for(source, document)
+    has_geometry = volume_has_geometry(image)
+    geometry = {"origin": tuple(source.origin), "direction": tuple(map(tuple, source.direction))} if has_geometry else {}
     if spacing_override is not None:
         volume = volume.with_array(volume.array, spacing=spacing_override)
-    elif not volume_has_geometry(image) and document.spacing is not None:
+    elif not has_geometry and document.spacing is not None:
         volume = volume.with_array(volume.array, spacing=document.spacing)
     if preset is not None:
         from workbench.snake import resolve_parameters
@@ -65,7 +68,7 @@ def segment(
         fitted = segment_document(volume, document, preset=preset, neighbours=not no_neighbours, progress=progress)
     except WorkbenchError as exc:
         raise (exc if exc.source else WorkbenchError(str(exc), source=contours)) from None
-    fitted = fitted.model_copy(update={"spacing": tuple(volume.spacing)})
+    fitted = fitted.model_copy(update=geometry | {"spacing": tuple(volume.spacing)})
     save_document(fitted, out)
     converged = sum(bool(c.model_extra.get("fit", {}).get("converged")) for c in fitted.contours)
     typer.echo(f"fitted {len(fitted.contours)} contours ({converged} converged) -> {out}", err=quiet)
@@ -120,6 +123,60 @@ def phantom(
 
     write_phantom(make_phantom(seed), out_dir)
     typer.echo(f"phantom (seed {seed}) -> {out_dir}")
+
+
+@app.command()
+def reconstruct(
+    contours: Path = typer.Argument(..., help="Contour document (workbench.contours/1 JSON), e.g. from `workbench segment`."),
+    out: Path = typer.Option(..., "--out", help="Mesh file (.ply/.stl/.obj) for one label, else a folder for <label>.ply + report.json."),
+    label: Optional[list[str]] = typer.Option(None, "--label", help="Label to reconstruct (repeatable; default: all)."),
+    edge_length: Optional[float] = typer.Option(None, "--edge-length", help="Remesh to this edge length in mm (default: twice the pixel size; 0: raw)."),
+    caps: str = typer.Option("rounded", "--caps", help="End caps: flat | half | rounded."),
+    smooth: int = typer.Option(0, "--smooth", help="Taubin smoothing iterations before remeshing."),
+    resolution: Optional[float] = typer.Option(None, "--resolution", help="In-plane grid step in mm (default: the pixel size)."),
+    skin: Optional[str] = typer.Option(None, "--skin-thickness", help="OUTER:INNER labels: store the skin thickness on OUTER's vertices."),
+):
+    """Join the contours of every label into a closed, outward-oriented surface in mm."""
+    from workbench.contours import load_document
+    from workbench.reconstruct import export_surfaces, finish
+    from workbench.reconstruct import reconstruct as build
+
+    from workbench.mesh import MESH_SUFFIXES
+
+    document = load_document(contours)
+    thickness = _label_pair(skin)
+    wanted = list(label) if label else None
+    if thickness and wanted:
+        wanted += [name for name in thickness if name not in wanted]
+    count = len(wanted or document.labels())
+    if out.suffix.lower() in MESH_SUFFIXES and count != 1:
+        raise WorkbenchError(f"{count} labels to reconstruct; give a folder, or one --label, for a mesh file", source=out)
+    try:
+        surfaces = build(document, labels=wanted, caps=caps, resolution=resolution)
+        surfaces = {name: finish(s, edge_length=edge_length, smooth_iterations=smooth) for name, s in surfaces.items()}
+    except WorkbenchError as exc:
+        raise (exc if exc.source else WorkbenchError(str(exc), source=contours)) from None
+    for surface in surfaces.values():
+        for warning in surface.warnings:
+            sys.stderr.write(f"workbench: warning: {contours}: {warning}\n")
+    parameters = {"caps": caps, "edge_length_mm": edge_length, "smooth": smooth, "resolution_mm": resolution, "source": str(contours)}
+    report = export_surfaces(surfaces, out, thickness=thickness, parameters=parameters)
+    for name, entry in report["labels"].items():
+        quality = entry["quality"]
+        typer.echo(
+            f"{name}: {quality['faces']} triangles, closed={quality['watertight']}, euler={quality['euler_characteristic']}, "
+            f"volume={quality['volume_mm3'] or 0:.1f} mm^3, fidelity={quality['contour_fidelity_mm']['mean']:.3f} mm"
+        )
+    typer.echo(f"-> {out}")
+
+
+def _label_pair(text: Optional[str]):
+    if text is None:
+        return None
+    parts = text.split(":")
+    if len(parts) != 2 or not all(parts):
+        raise WorkbenchError(f"--skin-thickness needs OUTER:INNER labels, got {text!r}")
+    return tuple(parts)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -95,9 +95,19 @@ def parse_document(data: dict, *, source: str | Path | None = None) -> ContourDo
         return ContourDocument.model_validate(data)
     except ValidationError as exc:
         error = exc.errors()[0]
-        where = ".".join(str(part) for part in error["loc"])
         message = error["msg"].removeprefix("Value error, ")
-        raise WorkbenchError(f"{where}: {message}", source=source) from None
+        raise WorkbenchError(f"{_error_location(data, error['loc'])}: {message}", source=source) from None
+
+
+def _error_location(data: dict, loc: tuple) -> str:
+    """``contours.3.points`` -> ``contours[3] (label 'ulna', slice 12).points``."""
+    where = ".".join(str(part) for part in loc)
+    if len(loc) >= 2 and loc[0] == "contours" and isinstance(loc[1], int):
+        entry = (data.get("contours") or [None] * (loc[1] + 1))[loc[1]]
+        about = f" (label {entry.get('label')!r}, slice {entry.get('slice')})" if isinstance(entry, dict) else ""
+        rest = "".join(f".{part}" for part in loc[2:])
+        where = f"contours[{loc[1]}]{about}{rest}"
+    return where
 
 
 def load_document(path: str | Path) -> ContourDocument:

@@ -233,9 +233,23 @@ def read_mesh(path: str | Path):
     if not path.is_file():
         raise WorkbenchError("no such mesh file", source=path)
     try:
-        mesh = trimesh.load(path, force="mesh", process=True)
+        mesh = trimesh.load(path, force="mesh", process=False)
     except Exception as exc:  # trimesh raises many kinds for corrupt files
         raise WorkbenchError(f"cannot read mesh ({exc.__class__.__name__}: {exc})", source=path) from None
     if not len(mesh.faces):
         raise WorkbenchError("mesh has no triangles", source=path)
+    if path.suffix.lower() == ".stl":
+        mesh.merge_vertices()  # STL stores every triangle's corners separately
+    else:
+        _restore_vertex_attributes(mesh)
     return mesh
+
+
+def _restore_vertex_attributes(mesh) -> None:
+    """trimesh keeps extra PLY vertex properties (e.g. ``thickness``) only in its raw metadata."""
+    raw = mesh.metadata.get("_ply_raw", {}).get("vertex", {}).get("data")
+    if raw is None or len(raw) != len(mesh.vertices):
+        return
+    for name in raw.dtype.names or ():
+        if name not in ("x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "alpha"):
+            mesh.vertex_attributes[name] = np.asarray(raw[name]).reshape(len(raw), -1).squeeze()

@@ -153,6 +153,8 @@ class Surface:
         The input contour points that were used, as physical ``(x, y, z)`` mm (for fidelity).
     slices : list of int
         Slices that had contours of the label.
+    resolution : float
+        In-plane grid step (mm) the surface was extracted at.
     warnings : list of str
         What was dropped, interpolated or assumed.
     """
@@ -161,6 +163,7 @@ class Surface:
     mesh: object
     contour_points: np.ndarray
     slices: list[int]
+    resolution: float
     warnings: list[str] = field(default_factory=list)
 
 
@@ -248,7 +251,7 @@ def reconstruct_label(
     levels, volume = _add_caps(levels, volume, offsets, caps=caps, z_step=hz)
     mesh = _extract_surface(volume, levels, grid, geometry)
     points = np.concatenate([np.column_stack([np.full(len(p), offsets[k]), p]) for k, polylines in enumerate(ordered) for p in polylines])
-    return Surface(label, mesh, geometry.to_physical(points), slices, warnings)
+    return Surface(label, mesh, geometry.to_physical(points), slices, h, warnings)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -434,9 +437,11 @@ def _cap(end_field, spacing, *, caps, z_step, outside):
         distances = np.array([radius, radius + sliver])
         fields = [end_field, np.full_like(end_field, outside)]
     else:
-        steps = max(2, math.ceil(radius / z_step))
-        distances = radius * np.arange(1, steps + 1) / steps
-        fields = [end_field + radius - np.sqrt(radius**2 - t**2) for t in distances]
+        # even steps in angle, so the quarter circle is as well resolved where it turns vertical
+        steps = max(8, math.ceil(0.5 * math.pi * radius / z_step))
+        angles = 0.5 * math.pi * np.arange(1, steps + 1) / steps
+        distances = radius * np.sin(angles)
+        fields = [end_field + radius * (1 - np.cos(a)) for a in angles]
         distances = np.append(distances, radius + sliver)
         fields.append(np.full_like(end_field, outside))
     return distances, np.stack(fields).astype(np.float32)
@@ -464,3 +469,94 @@ def _extract_surface(volume, levels, grid: _Grid, geometry: StackGeometry):
     if mesh.volume < 0:
         mesh.invert()
     return mesh
+
+
+# ----------------------------------------------------------------------------------------------
+# finishing and export
+# ----------------------------------------------------------------------------------------------
+def finish(surface: Surface, *, edge_length: float | None = None, smooth_iterations: int = 0) -> Surface:
+    """FE-ready triangles: optional Taubin smoothing, then isotropic remeshing to
+    ``edge_length`` mm (``None`` = twice the surface's grid step; 0 = keep the raw marching
+    cubes mesh).  Repair runs only if the result is not a closed 2-manifold, with a warning."""
+    from workbench import mesh as meshes
+
+    mesh = surface.mesh
+    if smooth_iterations:
+        mesh = meshes.smooth(mesh, iterations=smooth_iterations)
+    if edge_length is None:
+        edge_length = 2.0 * surface.resolution
+    if edge_length:
+        mesh = meshes.remesh(mesh, edge_length=edge_length)
+    warnings = list(surface.warnings)
+    if not (mesh.is_watertight and mesh.is_winding_consistent):
+        warnings.append(f"label {surface.label!r}: post-processing opened the surface; repaired")
+        mesh = meshes.repair(mesh)
+    return Surface(surface.label, mesh, surface.contour_points, surface.slices, surface.resolution, warnings)
+
+
+def export_surfaces(
+    surfaces: dict[str, Surface],
+    out,
+    *,
+    thickness: tuple[str, str] | None = None,
+    parameters: dict | None = None,
+) -> dict:
+    """Write the surfaces and return the report.
+
+    ``out`` is a mesh file (``.ply``/``.stl``/``.obj``/``.off``) for exactly one surface, else
+    a folder that receives ``<label>.ply`` per label and ``report.json`` -- written atomically
+    as a whole.  ``thickness = (outer, inner)`` stores the skin thickness of the ``outer``
+    surface over the ``inner`` one as the PLY vertex attribute ``thickness`` (mm).
+    """
+    from pathlib import Path
+
+    from workbench import mesh as meshes
+    from workbench.io import atomic_path, write_json
+
+    out = Path(out)
+    meshes_out = {label: s.mesh for label, s in surfaces.items()}
+    report = {"format": "workbench.surfaces/1", "parameters": parameters or {}, "labels": {}}
+    if thickness is not None:
+        outer, inner = thickness
+        for name in thickness:
+            if name not in surfaces:
+                raise WorkbenchError(f"skin thickness needs label {name!r}, which was not reconstructed")
+        meshes_out[outer] = meshes.with_thickness(surfaces[outer].mesh, surfaces[inner].mesh)
+        values = meshes_out[outer].vertex_attributes["thickness"]
+        report["skin_thickness_mm"] = {"outer": outer, "inner": inner} | _summary(values)
+    for label, surface in surfaces.items():
+        report["labels"][label] = {
+            "slices": [min(surface.slices), max(surface.slices)],
+            "contours_on_slices": len(surface.slices),
+            "warnings": surface.warnings,
+            "quality": meshes.quality_report(surface.mesh, contour_points=surface.contour_points),
+        }
+    if out.suffix.lower() in meshes.MESH_SUFFIXES:
+        if len(surfaces) != 1:
+            raise WorkbenchError(f"{len(surfaces)} labels reconstructed; give a folder, or one --label, for a mesh file", source=out)
+        meshes.write_mesh(next(iter(meshes_out.values())), out)
+        return report
+    with atomic_path(out) as folder:
+        folder.mkdir()
+        for label, mesh in meshes_out.items():
+            meshes.write_mesh(mesh, folder / f"{safe_filename(label)}.ply")
+        write_json(folder / "report.json", report)
+    return report
+
+
+def _summary(values) -> dict:
+    return {
+        "mean": float(np.mean(values)),
+        "min": float(np.min(values)),
+        "p5": float(np.percentile(values, 5)),
+        "p95": float(np.percentile(values, 95)),
+        "max": float(np.max(values)),
+    }
+
+
+def safe_filename(label: str) -> str:
+    """A label as a file name: path separators and other awkward characters become ``_``."""
+    import re
+
+    name = re.sub(r"[^\w.+-]+", "_", label).strip("._")
+    return name or "label"
