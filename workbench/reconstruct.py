@@ -250,6 +250,9 @@ def reconstruct_label(
     levels, volume = _interpolate_levels(offsets, fields, z_step=hz)
     levels, volume = _add_caps(levels, volume, offsets, caps=caps, z_step=hz)
     mesh = _extract_surface(volume, levels, grid, geometry)
+    mesh, specks = _drop_specks(mesh, cell_volume=h * h * hz)
+    if specks:
+        warnings.append(f"label {label!r}: dropped {specks} speck(s) smaller than the grid can resolve (features thinner than {h:g} mm)")
     points = np.concatenate([np.column_stack([np.full(len(p), offsets[k]), p]) for k, polylines in enumerate(ordered) for p in polylines])
     return Surface(label, mesh, geometry.to_physical(points), slices, h, warnings)
 
@@ -469,6 +472,20 @@ def _extract_surface(volume, levels, grid: _Grid, geometry: StackGeometry):
     if mesh.volume < 0:
         mesh.invert()
     return mesh
+
+
+def _drop_specks(mesh, *, cell_volume: float):
+    """Remove closed pieces smaller than a few grid cells: marching cubes turns a feature
+    thinner than the grid (a spike of a contour on an end plane) into isolated blobs."""
+    import trimesh
+
+    parts = mesh.split(only_watertight=False)
+    if len(parts) <= 1:
+        return mesh, 0
+    keep = [part for part in parts if abs(part.volume) >= 8 * cell_volume]
+    if not keep:
+        keep = [max(parts, key=lambda part: abs(part.volume))]
+    return (trimesh.util.concatenate(keep) if len(keep) < len(parts) else mesh), len(parts) - len(keep)
 
 
 # ----------------------------------------------------------------------------------------------
