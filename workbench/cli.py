@@ -179,6 +179,20 @@ def _label_pair(text: Optional[str]):
     return tuple(parts)
 
 
+@app.command()
+def plugins():
+    """List the registered steps (built-in and third-party plugins) and any that failed to load."""
+    from workbench.plugins import discover
+
+    found = discover()
+    for step_id, step in sorted(found.steps.items()):
+        parameters = ", ".join(step.Parameters.model_fields) or "-"
+        typer.echo(f"{step_id} {step.version}: {step.summary}")
+        typer.echo(f"    reads {', '.join(step.reads) or '-'}; writes {', '.join(step.writes) or '-'}; parameters {parameters}")
+    for name, problem in sorted(found.errors.items()):
+        typer.echo(f"{name}: failed to load ({problem})", err=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: one-line errors, ``--debug`` for tracebacks."""
     from typer._click import exceptions as click_errors

@@ -1,0 +1,153 @@
+"""Plugins: the steps that pipeline recipes name and that third parties add.
+
+A plugin is any object satisfying :class:`Step` -- an ``id``, a ``version``, a pydantic
+``Parameters`` schema, the artefact kinds it ``reads`` and ``writes``, and ``run(context,
+parameters)``.  Built-in steps and third-party packages register the same way, through the
+entry-point group :data:`ENTRY_POINT_GROUP` in their ``pyproject.toml``::
+
+    [project.entry-points."workbench.plugins"]
+    my_step = "my_package.module:STEP"
+
+:func:`discover` loads them with :mod:`importlib.metadata`; a recipe names a step by its ``id``,
+never by a Python path.  A broken plugin is reported, not fatal, so one bad package cannot take
+the workbench down.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable, Protocol, runtime_checkable
+
+from pydantic import BaseModel, ConfigDict
+
+from workbench.errors import WorkbenchError
+
+ENTRY_POINT_GROUP = "workbench.plugins"
+
+
+class NoParameters(BaseModel):
+    """Schema of a step that takes no parameters."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+@dataclass
+class RunContext:
+    """What a step sees while it runs.
+
+    Attributes
+    ----------
+    out_dir : Path
+        The step's own output folder (inside the run folder); write outputs here.
+    inputs : dict
+        Artefact kind -> path of what earlier steps wrote (e.g. ``"contours/ct"``).
+    progress : callable or None
+        ``progress(done, total, what)`` for slice-level progress bars.
+    scheduler : str or None
+        Dask scheduler address for steps that scale out (``None``: local threads).
+    """
+
+    out_dir: Path
+    inputs: dict[str, Path] = field(default_factory=dict)
+    progress: Callable[[int, int, str], None] | None = None
+    scheduler: str | None = None
+
+    def input(self, kind: str) -> Path:
+        try:
+            return self.inputs[kind]
+        except KeyError:
+            known = ", ".join(sorted(self.inputs)) or "nothing yet"
+            raise WorkbenchError(f"needs {kind!r}, which no earlier step wrote (available: {known})") from None
+
+
+@runtime_checkable
+class Step(Protocol):
+    """The plugin interface (structural: any object with these members is a step)."""
+
+    id: str
+    version: str
+    summary: str
+    Parameters: type[BaseModel]
+    reads: tuple[str, ...]
+    writes: tuple[str, ...]
+
+    def run(self, context: RunContext, parameters: BaseModel) -> dict[str, Path]:
+        """Do the work; return artefact kind -> written path (inside ``context.out_dir``)."""
+
+
+@dataclass(frozen=True)
+class FunctionStep:
+    """A :class:`Step` made from a plain function ``run(context, parameters) -> outputs``."""
+
+    id: str
+    run_function: Callable[[RunContext, Any], dict[str, Path]]
+    Parameters: type[BaseModel] = NoParameters
+    reads: tuple[str, ...] = ()
+    writes: tuple[str, ...] = ()
+    version: str = "1"
+    summary: str = ""
+
+    def run(self, context: RunContext, parameters: BaseModel) -> dict[str, Path]:
+        return self.run_function(context, parameters)
+
+
+@dataclass(frozen=True)
+class Discovery:
+    """Result of :func:`discover`: the steps by id, and plugins that failed to load."""
+
+    steps: dict[str, Step]
+    errors: dict[str, str]
+
+
+def discover() -> Discovery:
+    """Load every step registered under :data:`ENTRY_POINT_GROUP` (built-ins included)."""
+    steps: dict[str, Step] = {}
+    errors: dict[str, str] = {}
+    for entry in sorted(metadata.entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name):
+        try:
+            loaded = entry.load()
+        except Exception as exc:  # a third party's import error must not break the workbench
+            errors[entry.name] = f"{exc.__class__.__name__}: {exc}"
+            continue
+        for step in loaded if isinstance(loaded, (list, tuple)) else [loaded]:
+            problem = _interface_problem(step)
+            if problem:
+                errors[entry.name] = problem
+            elif step.id in steps:
+                errors[entry.name] = f"step id {step.id!r} is already registered"
+            else:
+                steps[step.id] = step
+    return Discovery(steps, errors)
+
+
+def _interface_problem(step) -> str | None:
+    if not isinstance(step, Step):
+        missing = [name for name in ("id", "version", "summary", "Parameters", "reads", "writes", "run") if not hasattr(step, name)]
+        return f"not a workbench step (missing {', '.join(missing)})"
+    if not (isinstance(step.Parameters, type) and issubclass(step.Parameters, BaseModel)):
+        return "Parameters must be a pydantic model class"
+    return None
+
+
+def get_step(step_id: str, *, discovery: Discovery | None = None) -> Step:
+    """The registered step ``step_id``, or a one-line error listing the known ones."""
+    discovery = discovery or discover()
+    try:
+        return discovery.steps[step_id]
+    except KeyError:
+        hint = f" (failed to load: {discovery.errors[step_id]})" if step_id in discovery.errors else ""
+        raise WorkbenchError(f"unknown step {step_id!r}{hint}; known steps: {', '.join(sorted(discovery.steps))}") from None
+
+
+def validate_parameters(step: Step, values: dict) -> BaseModel:
+    """Check ``values`` against the step's schema; one-line error naming step and field."""
+    from pydantic import ValidationError
+
+    try:
+        return step.Parameters.model_validate(values or {})
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        where = ".".join(str(part) for part in error["loc"]) or "parameters"
+        raise WorkbenchError(f"step {step.id!r}: {where}: {error['msg']}") from None
