@@ -76,6 +76,7 @@ class Phantom:
     cryo_to_ct: np.ndarray
     truth: dict = field(default_factory=dict)  # modality -> contour document (dict)
     rough: dict = field(default_factory=dict)
+    landmarks: dict = field(default_factory=dict)  # modality -> {label: (x, y, z) mm, as picked}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -115,11 +116,15 @@ class Anatomy:
         slope = (boundary(theta + eps) - boundary(theta - eps)) / (2 * eps)
         return (r - rho) / np.sqrt(1.0 + (slope / np.maximum(r, 1e-9)) ** 2)
 
+    def body_centre(self, z):
+        u = self._u(z)
+        return 0.6 * np.sin(2 * u), 0.4 * u
+
     def body(self, x, y, z):
         u = self._u(z)
         a, b = self.body_axes
         shrink = 1.0 - self.taper * u
-        return self._star(x, y, 0.6 * np.sin(2 * u), 0.4 * u, a * shrink, b * shrink, self.body_twist * u, self.body_modes)
+        return self._star(x, y, *self.body_centre(z), a * shrink, b * shrink, self.body_twist * u, self.body_modes)
 
     def _bone_centre(self, bone, z):
         u = self._u(z)
@@ -366,7 +371,49 @@ def make_phantom(seed: int = 0, spec: PhantomSpec | None = None) -> Phantom:
         "cryo": _truth_document(anatomy, spec.cryo_shape, spec.cryo_spacing, cryo.origin, cryo_to_ct),
     }
     rough = {modality: _rough_document(doc, np.random.default_rng([seed, 2, i])) for i, (modality, doc) in enumerate(truth.items())}
-    return Phantom(spec, seed, ct, ct_labels, cryo, cryo_labels, cryo_to_ct, truth, rough)
+    landmarks = _landmarks(anatomy, cryo_to_ct, np.random.default_rng([seed, 3]))
+    return Phantom(spec, seed, ct, ct_labels, cryo, cryo_labels, cryo_to_ct, truth, rough, landmarks)
+
+
+#: root-mean-square picking error (mm) of the phantom's landmarks
+PICKING_ERROR_MM = 0.5
+
+
+def _landmarks(anatomy, cryo_to_ct, rng) -> dict:
+    """Anatomical feature points an anatomist would pick in both modalities: the centres of
+    radius and ulna and four skin points (left, front, right, back of the body centre) at
+    three levels along the limb, each picked with ``PICKING_ERROR_MM`` RMS error.  CT physical
+    space is the world; cryosection points are the world mapped by ``inv(cryo_to_ct)``."""
+    world = {}
+    for name, u in (("proximal", 0.15), ("middle", 0.5), ("distal", 0.85)):
+        z = u * anatomy.spec.length_mm
+        for bone in ("radius", "ulna"):
+            world[f"{bone}_{name}"] = (*anatomy._bone_centre(getattr(anatomy, bone), z), z)
+        for side, angle in (("left", 0.0), ("front", 90.0), ("right", 180.0), ("back", 270.0)):
+            world[f"skin_{side}_{name}"] = _skin_point(anatomy, z, np.deg2rad(angle))
+    points = np.array(list(world.values()))
+    cryo = points @ np.linalg.inv(cryo_to_ct)[:3, :3].T + np.linalg.inv(cryo_to_ct)[:3, 3]
+    sigma = PICKING_ERROR_MM / np.sqrt(3)
+    picked = {
+        "ct": points + rng.normal(0, sigma, points.shape),
+        "cryo": cryo + rng.normal(0, sigma, points.shape),
+    }
+    return {modality: dict(zip(world, np.round(values, 4).tolist())) for modality, values in picked.items()}
+
+
+def _skin_point(anatomy, z, angle):
+    """Where the ray from the body's centre line at angle ``angle`` leaves the skin (bisection)."""
+    cx, cy = anatomy.body_centre(z)
+    inside, outside = 0.0, 2.0 * max(anatomy.body_axes)
+    for _ in range(60):
+        middle = 0.5 * (inside + outside)
+        x, y = cx + middle * np.cos(angle), cy + middle * np.sin(angle)
+        if anatomy.body(np.array([x]), np.array([y]), np.array([z]))[0] > 0:
+            inside = middle
+        else:
+            outside = middle
+    r = 0.5 * (inside + outside)
+    return (cx + r * np.cos(angle), cy + r * np.sin(angle), z)
 
 
 def write_phantom(phantom: Phantom, out_dir: str | Path) -> Path:
@@ -383,6 +430,7 @@ def write_phantom(phantom: Phantom, out_dir: str | Path) -> Path:
     for modality in ("ct", "cryo"):
         write_json(out / f"truth_{modality}.json", phantom.truth[modality], compact=True)
         write_json(out / f"rough_{modality}.json", phantom.rough[modality], compact=True)
+        write_landmarks_csv(out / f"landmarks_{modality}.csv", phantom.landmarks[modality])
     files = sorted(p for p in out.rglob("*") if p.is_file() and p.name != "phantom.json")
     manifest = {
         "format": "workbench.phantom/1",
@@ -395,10 +443,19 @@ def write_phantom(phantom: Phantom, out_dir: str | Path) -> Path:
         "hounsfield": HU,
         "colours": {k: list(v) for k, v in COLOURS.items()},
         "cryo_to_ct": np.round(phantom.cryo_to_ct, 12).tolist(),
+        "landmarks": {"files": ["landmarks_ct.csv", "landmarks_cryo.csv"], "picking_error_rms_mm": PICKING_ERROR_MM},
         "sha256": {str(p.relative_to(out)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files},
     }
     write_json(out / "phantom.json", manifest)
     return out
+
+
+def write_landmarks_csv(path: str | Path, landmarks: dict) -> Path:
+    """``label,x,y,z`` (mm) rows, written atomically."""
+    from workbench.io import write_text
+
+    rows = ["label,x,y,z"] + [f"{label},{x:.4f},{y:.4f},{z:.4f}" for label, (x, y, z) in landmarks.items()]
+    return write_text(path, "\n".join(rows) + "\n")
 
 
 def load_manifest(out_dir: str | Path) -> dict:
