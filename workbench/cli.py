@@ -193,6 +193,34 @@ def plugins():
         typer.echo(f"{name}: failed to load ({problem})", err=True)
 
 
+@app.command()
+def run(
+    recipe: Path = typer.Argument(..., help="Pipeline recipe (TOML or YAML), e.g. pipeline/phantom_arm.toml."),
+    out: Path = typer.Option(..., "--out", help="Run folder: one sub-folder per step, metrics.json, provenance.json."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="dask.distributed scheduler address (default: local threads)."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
+):
+    """Run a recipe; unchanged steps are skipped by hash and outputs are byte-identical."""
+    from workbench.pipeline import run_recipe
+
+    progress = None if quiet else _line_progress()
+    result = run_recipe(recipe, out, scheduler=scheduler, progress=progress)
+    if progress:
+        sys.stderr.write("\n")
+    ran = sum(not s.skipped for s in result.steps)
+    typer.echo(f"{len(result.steps)} steps ({ran} ran, {len(result.steps) - ran} unchanged) -> {out}")
+
+
+def _line_progress():
+    interactive = sys.stderr.isatty()
+
+    def report(text: str) -> None:
+        sys.stderr.write(("\r\033[K" if interactive else "") + text + ("" if interactive else "\n"))
+        sys.stderr.flush()
+
+    return report
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: one-line errors, ``--debug`` for tracebacks."""
     from typer._click import exceptions as click_errors

@@ -47,12 +47,20 @@ class RunContext:
         ``progress(done, total, what)`` for slice-level progress bars.
     scheduler : str or None
         Dask scheduler address for steps that scale out (``None``: local threads).
+    base_dir : Path or None
+        Folder that relative input paths in parameters start from (the recipe's folder).
     """
 
     out_dir: Path
     inputs: dict[str, Path] = field(default_factory=dict)
     progress: Callable[[int, int, str], None] | None = None
     scheduler: str | None = None
+    base_dir: Path | None = None
+
+    def path(self, value: str | Path) -> Path:
+        """A parameter's path, relative to :attr:`base_dir` unless absolute."""
+        value = Path(value)
+        return value if value.is_absolute() or self.base_dir is None else self.base_dir / value
 
     def input(self, kind: str) -> Path:
         try:

@@ -1,0 +1,113 @@
+"""Accuracy of a pipeline run against the phantom's ground truth.
+
+Given the artefacts of a run (see :mod:`workbench.steps`), whatever can be checked is:
+
+* ``segmentation`` -- boundary distance (px) of fitted to true contours, per modality and label;
+* ``surfaces`` -- two-way distance (mm) between each surface reconstructed from fitted
+  contours and the surface reconstructed the same way from the true contours;
+* ``matching`` -- target registration error (mm) of the estimated transform against the
+  phantom's true one, at every vertex of the moving modality's surfaces, plus FRE / LOO;
+* ``assembly`` -- for labels reconstructed in both modalities, the two-way distance (mm) between
+  the matched moving-modality surface and the reference-modality surface.
+
+Points and meshes are physical ``(x, y, z)`` mm.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _stats(values) -> dict:
+    values = np.asarray(values, dtype=float)
+    return {
+        "mean": round(float(values.mean()), 4),
+        "median": round(float(np.median(values)), 4),
+        "p95": round(float(np.percentile(values, 95)), 4),
+        "max": round(float(values.max()), 4),
+    }
+
+
+def mesh_distances(a, b, *, samples: int = 20000, seed: int = 0) -> dict:
+    """Two-way surface distance (mm): points spread by area on each mesh, to the other mesh."""
+    import trimesh
+
+    from workbench.mesh import point_distance
+
+    on_a, _ = trimesh.sample.sample_surface(a, samples, seed=seed)
+    on_b, _ = trimesh.sample.sample_surface(b, samples, seed=seed + 1)
+    return _stats(np.concatenate([point_distance(b, on_a), point_distance(a, on_b)]))
+
+
+def run_metrics(inputs: dict[str, Path], *, modalities, samples: int = 20000) -> dict:
+    """Every metric the artefacts in ``inputs`` (kind -> path) allow."""
+    metrics: dict = {"format": "workbench.metrics/1"}
+    segmentation = {m: _segmentation(inputs, m) for m in modalities if {f"contours/fitted/{m}", f"contours/truth/{m}"} <= set(inputs)}
+    if segmentation:
+        metrics["segmentation_px"] = segmentation
+    surfaces = {m: _surfaces(inputs, m, samples) for m in modalities if {f"surfaces/{m}", f"contours/truth/{m}"} <= set(inputs)}
+    if surfaces:
+        metrics["surfaces_mm"] = surfaces
+    for kind in sorted(k for k in inputs if k.startswith("transform/")):
+        moving, fixed = kind.removeprefix("transform/").split("_to_")
+        if "phantom" in inputs and f"surfaces/{moving}" in inputs:
+            metrics.setdefault("matching_mm", {})[f"{moving}_to_{fixed}"] = _matching(inputs, kind, moving)
+        if f"surfaces/{fixed}" in inputs and f"surfaces/{moving}" in inputs:
+            metrics.setdefault("assembly_mm", {})[f"{moving}_to_{fixed}"] = _assembly(inputs, kind, moving, fixed, samples)
+    return metrics
+
+
+def _segmentation(inputs, modality) -> dict:
+    from workbench.contours import load_document
+    from workbench.metrics import accuracy_table, match_contours
+
+    fitted = load_document(inputs[f"contours/fitted/{modality}"])
+    truth = load_document(inputs[f"contours/truth/{modality}"])
+    table = accuracy_table(match_contours(fitted, truth))
+    return {label: {k: round(float(v), 4) if isinstance(v, float) else v for k, v in row.items()} for label, row in table.items()}
+
+
+def _surfaces(inputs, modality, samples) -> dict:
+    from workbench.contours import load_document
+    from workbench.mesh import read_mesh
+    from workbench.reconstruct import reconstruct, safe_filename
+
+    folder = inputs[f"surfaces/{modality}"]
+    truth = load_document(inputs[f"contours/truth/{modality}"])
+    out = {}
+    for label, surface in reconstruct(truth).items():
+        path = folder / f"{safe_filename(label)}.ply"
+        if path.is_file():
+            out[label] = mesh_distances(read_mesh(path), surface.mesh, samples=samples)
+    return out
+
+
+def _matching(inputs, kind, moving) -> dict:
+    from workbench.io import read_json
+    from workbench.mesh import read_mesh
+
+    estimated = np.asarray(read_json(inputs[kind])["matrix"], dtype=float)
+    document = read_json(inputs[kind])
+    truth = np.asarray(read_json(inputs["phantom"])[f"{moving}_to_ct"], dtype=float)
+    targets = np.concatenate([read_mesh(p).vertices for p in sorted(inputs[f"surfaces/{moving}"].glob("*.ply"))])
+    homogeneous = np.column_stack([targets, np.ones(len(targets))])
+    error = np.linalg.norm(homogeneous @ (estimated - truth)[:3].T, axis=1)
+    return {"tre_at_surface_vertices": _stats(error), "fre": document.get("fre_mm"), "loo_tre_rms": (document.get("loo_tre_mm") or {}).get("rms"), "model": document.get("model"), "outliers": document.get("outliers")}
+
+
+def _assembly(inputs, kind, moving, fixed, samples) -> dict:
+    from workbench.io import read_json
+    from workbench.mesh import read_mesh
+
+    matrix = np.asarray(read_json(inputs[kind])["matrix"], dtype=float)
+    out = {}
+    fixed_folder, moving_folder = inputs[f"surfaces/{fixed}"], inputs[f"surfaces/{moving}"]
+    for path in sorted(moving_folder.glob("*.ply")):
+        counterpart = fixed_folder / path.name
+        if counterpart.is_file():
+            mesh = read_mesh(path)
+            mesh.apply_transform(matrix)
+            out[path.stem] = mesh_distances(mesh, read_mesh(counterpart), samples=samples)
+    return out

@@ -1,0 +1,413 @@
+"""Reproducible pipeline runs: a recipe of registered steps, executed into a run folder.
+
+A recipe (TOML or YAML, loaded with ``tomllib`` / ``yaml.safe_load`` -- data only, never
+code) names steps by their registered id (:mod:`workbench.plugins`)::
+
+    format = "workbench.recipe/1"
+    name = "phantom_arm"
+
+    [[steps]]
+    id = "phantom"
+    [steps.parameters]
+    seed = 0
+
+    [[steps]]
+    id = "segment"
+    name = "segment_ct"          # unique within the recipe; default: the id
+    [steps.parameters]
+    modality = "ct"
+
+Steps exchange *artefacts* by kind (``"volume/ct"``, ``"contours/fitted/ct"`` ...).  A step
+declares what it reads and writes; ``{parameter}`` in a kind is filled from its parameters, so
+the whole chain is checked before anything runs.  Each step writes into ``RUN/<name>/``
+(atomically, as a whole) with a ``step.json`` recording its cache key: the SHA-256 of the step
+id, version, validated parameters and the content hashes of its inputs.  Re-running a recipe
+skips every step whose key and outputs are unchanged; outputs are deterministic, so the same
+recipe gives byte-identical files.  ``RUN/provenance.json`` records the recipe hash, per-step
+parameters, input/output SHA-256, timings, package versions and the git commit;
+``RUN/metrics.json`` is the evaluation step's output.
+
+``scheduler`` runs the per-slice / per-label tasks of a step on a ``dask.distributed`` cluster
+(an address such as ``tcp://127.0.0.1:8786``); by default they run on local threads.  Tasks
+are pure functions of file paths and parameters, so both give the same bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import platform
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from workbench.errors import WorkbenchError
+from workbench.plugins import RunContext, Step, discover, get_step, validate_parameters
+
+RECIPE_FORMAT = "workbench.recipe/1"
+#: a step that reads this sees every artefact written before it (evaluation, assembly)
+ALL_ARTEFACTS = "*"
+PACKAGES = ("anatomy-workbench", "numpy", "scipy", "scikit-image", "SimpleITK", "opencv-contrib-python-headless", "OpenImageIO", "pymeshlab", "trimesh", "pydantic", "dask", "distributed")
+
+
+# ----------------------------------------------------------------------------------------------
+# recipes
+# ----------------------------------------------------------------------------------------------
+class RecipeStep(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    id: str = Field(min_length=1)
+    name: str | None = None
+    parameters: dict[str, Any] = Field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        return self.name or self.id
+
+
+class Recipe(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    format: str = RECIPE_FORMAT
+    name: str = "recipe"
+    description: str = ""
+    steps: list[RecipeStep] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _unique_names(self):
+        seen = set()
+        for step in self.steps:
+            if step.label in seen:
+                raise ValueError(f"two steps are named {step.label!r}; give one a distinct 'name'")
+            seen.add(step.label)
+        return self
+
+
+def load_recipe(path: str | Path) -> tuple[Recipe, Path]:
+    """Read a TOML or YAML recipe; returns it with the folder its relative paths start from."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise WorkbenchError("recipe not found", source=path) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise WorkbenchError(f"cannot read recipe ({exc})", source=path) from None
+    data = _parse_recipe_text(text, path)
+    if data.get("format", RECIPE_FORMAT) != RECIPE_FORMAT:
+        raise WorkbenchError(f"not a recipe (format is {data.get('format')!r}, expected {RECIPE_FORMAT!r})", source=path)
+    try:
+        return Recipe.model_validate(data), path.parent.resolve()
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        where = ".".join(str(p) for p in error["loc"]) or "recipe"
+        raise WorkbenchError(f"{where}: {error['msg'].removeprefix('Value error, ')}", source=path) from None
+
+
+def _parse_recipe_text(text: str, path: Path) -> dict:
+    if path.suffix.lower() in (".yaml", ".yml"):
+        import yaml
+
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise WorkbenchError(f"not valid YAML ({str(exc).splitlines()[0]})", source=path) from None
+    else:
+        import tomllib
+
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise WorkbenchError(f"not valid TOML ({exc})", source=path) from None
+    if not isinstance(data, dict):
+        raise WorkbenchError("a recipe must be a table/mapping at the top level", source=path)
+    return data
+
+
+# ----------------------------------------------------------------------------------------------
+# hashing
+# ----------------------------------------------------------------------------------------------
+def content_hash(path: Path) -> str:
+    """SHA-256 of a file, or of a folder's sorted (relative name, file hash) list."""
+    path = Path(path)
+    if path.is_file():
+        digest = hashlib.sha256()
+        with path.open("rb") as handle:
+            for block in iter(lambda: handle.read(1 << 20), b""):
+                digest.update(block)
+        return digest.hexdigest()
+    if path.is_dir():
+        entries = [f"{p.relative_to(path).as_posix()}:{content_hash(p)}" for p in sorted(path.rglob("*")) if p.is_file()]
+        return hashlib.sha256("\n".join(entries).encode()).hexdigest()
+    raise WorkbenchError("missing", source=path)
+
+
+def _canonical(value) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), default=str)
+
+
+# ----------------------------------------------------------------------------------------------
+# planning
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class PlannedStep:
+    spec: RecipeStep
+    step: Step
+    parameters: BaseModel
+    reads: list[str]
+    writes: list[str]
+
+
+def resolve_kinds(kinds, parameters: BaseModel) -> list[str]:
+    """Fill ``{name}`` placeholders of artefact kinds from the step's parameters."""
+    values = parameters.model_dump()
+    try:
+        return [kind.format(**values) for kind in kinds]
+    except KeyError as exc:
+        raise WorkbenchError(f"artefact kind uses unknown parameter {exc}") from None
+
+
+def plan(recipe: Recipe, *, available=()) -> list[PlannedStep]:
+    """Check the whole recipe before running: known steps, valid parameters, and every read
+    artefact written by an earlier step (or in ``available``)."""
+    discovery = discover()
+    produced = set(available)
+    planned = []
+    for spec in recipe.steps:
+        step = get_step(spec.id, discovery=discovery)
+        parameters = validate_parameters(step, spec.parameters)
+        reads = resolve_kinds(step.reads, parameters)
+        writes = resolve_kinds(step.writes, parameters)
+        missing = [kind for kind in reads if kind not in produced and kind != ALL_ARTEFACTS]
+        if missing:
+            raise WorkbenchError(f"step {spec.label!r} reads {', '.join(missing)}, which no earlier step writes")
+        produced.update(writes)
+        planned.append(PlannedStep(spec, step, parameters, reads, writes))
+    return planned
+
+
+# ----------------------------------------------------------------------------------------------
+# running
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class StepRecord:
+    name: str
+    id: str
+    version: str
+    parameters: dict
+    key: str
+    inputs: dict[str, str]
+    outputs: dict[str, str]
+    seconds: float
+    skipped: bool
+
+
+@dataclass
+class RunResult:
+    out_dir: Path
+    steps: list[StepRecord] = field(default_factory=list)
+    metrics: dict | None = None
+
+
+def run_recipe(
+    recipe_path: str | Path,
+    out_dir: str | Path,
+    *,
+    scheduler: str | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> RunResult:
+    """Run a recipe file into ``out_dir`` (see the module docstring)."""
+    recipe, base = load_recipe(recipe_path)
+    out_dir = Path(out_dir)
+    planned = plan(recipe)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    artefacts: dict[str, Path] = {}
+    result = RunResult(out_dir)
+    started = time.perf_counter()
+    for number, item in enumerate(planned, start=1):
+        say = (lambda text, n=number, name=item.spec.label: progress(f"[{n}/{len(planned)}] {name}: {text}")) if progress else None
+        record = _run_step(item, artefacts, out_dir, base=base, scheduler=scheduler, say=say)
+        result.steps.append(record)
+    metrics_source = artefacts.get("metrics")
+    if metrics_source is not None:
+        from workbench.io import read_json, write_json
+
+        result.metrics = read_json(metrics_source)
+        write_json(out_dir / "metrics.json", result.metrics)
+    _write_provenance(recipe_path, recipe, result, seconds=time.perf_counter() - started, scheduler=scheduler)
+    return result
+
+
+def _run_step(item: PlannedStep, artefacts, out_dir: Path, *, base: Path, scheduler, say) -> StepRecord:
+    from workbench.io import atomic_path, read_json, write_json
+
+    wanted = artefacts if ALL_ARTEFACTS in item.reads else item.reads
+    inputs = {kind: artefacts[kind] for kind in wanted if kind in artefacts}
+    input_hashes = {kind: content_hash(path) for kind, path in sorted(inputs.items())}
+    parameters = item.parameters.model_dump(mode="json")
+    key = hashlib.sha256(_canonical([item.step.id, item.step.version, parameters, input_hashes, _external_hashes(parameters, base)]).encode()).hexdigest()
+    folder = out_dir / item.spec.label
+    cached = _cached_outputs(folder, key)
+    started = time.perf_counter()
+    if cached is not None:
+        if say:
+            say("unchanged, skipped")
+        outputs = cached
+    else:
+        if say:
+            say("running")
+        with atomic_path(folder) as tmp:
+            tmp.mkdir()
+            context = RunContext(out_dir=tmp, inputs=inputs, progress=_slice_progress(say), scheduler=scheduler, base_dir=base)
+            try:
+                written = item.step.run(context, item.parameters)
+            except WorkbenchError as exc:
+                raise WorkbenchError(f"step {item.spec.label!r}: {exc}") from None
+            relative = {kind: Path(path).resolve().relative_to(tmp.resolve()).as_posix() for kind, path in written.items()}
+            hashes = {kind: content_hash(tmp / rel) for kind, rel in sorted(relative.items())}
+            write_json(tmp / "step.json", {"id": item.step.id, "version": item.step.version, "key": key, "outputs": relative, "sha256": hashes})
+        outputs = {kind: folder / rel for kind, rel in relative.items()}
+    artefacts.update(outputs)
+    recorded = read_json(folder / "step.json")
+    return StepRecord(
+        name=item.spec.label,
+        id=item.step.id,
+        version=item.step.version,
+        parameters=parameters,
+        key=key,
+        inputs=input_hashes,
+        outputs=recorded["sha256"],
+        seconds=round(time.perf_counter() - started, 3),
+        skipped=cached is not None,
+    )
+
+
+def _external_hashes(parameters: dict, base: Path) -> dict:
+    """Files named by path-like parameters (``image``, ``contours`` ... relative to the recipe)
+    are part of the cache key too."""
+    hashes = {}
+    for name, value in sorted(parameters.items()):
+        if isinstance(value, str) and name in PATH_PARAMETERS:
+            path = (base / value).resolve()
+            hashes[name] = content_hash(path) if path.exists() else "missing"
+    return hashes
+
+
+#: parameter names whose string values are paths to input files, relative to the recipe
+PATH_PARAMETERS = {"image", "contours", "landmarks", "path"}
+
+
+def _cached_outputs(folder: Path, key: str) -> dict[str, Path] | None:
+    record_path = folder / "step.json"
+    if not record_path.is_file():
+        return None
+    try:
+        record = json.loads(record_path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if record.get("key") != key:
+        return None
+    outputs = {kind: folder / rel for kind, rel in record.get("outputs", {}).items()}
+    try:
+        if any(content_hash(path) != record["sha256"][kind] for kind, path in outputs.items()):
+            return None
+    except (WorkbenchError, KeyError):
+        return None
+    return outputs
+
+
+def _slice_progress(say):
+    if say is None:
+        return None
+
+    def report(done: int, total: int, what: str = "") -> None:
+        say(f"{what} {done}/{total}".strip())
+
+    return report
+
+
+def _write_provenance(recipe_path, recipe: Recipe, result: RunResult, *, seconds: float, scheduler) -> None:
+    from importlib import metadata
+
+    from workbench.io import write_json
+
+    versions = {}
+    for package in PACKAGES:
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = None
+    provenance = {
+        "format": "workbench.provenance/1",
+        "recipe": {
+            "path": str(recipe_path),
+            "sha256": content_hash(Path(recipe_path)),
+            "canonical_sha256": hashlib.sha256(_canonical(recipe.model_dump()).encode()).hexdigest(),
+            "name": recipe.name,
+        },
+        "steps": [record.__dict__ for record in result.steps],
+        "seconds": round(seconds, 3),
+        "scheduler": scheduler or "local threads",
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "packages": versions,
+        "git_commit": _git_commit(),
+    }
+    write_json(result.out_dir / "provenance.json", provenance)
+
+
+def _git_commit() -> str | None:
+    source = Path(__file__).resolve().parent.parent
+    try:
+        done = subprocess.run(["git", "-C", str(source), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    if done.returncode != 0:
+        return None
+    dirty = subprocess.run(["git", "-C", str(source), "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, timeout=5)
+    return done.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+
+
+# ----------------------------------------------------------------------------------------------
+# task fan-out for steps
+# ----------------------------------------------------------------------------------------------
+def map_tasks(function, items, *, scheduler: str | None = None, progress=None, what: str = "tasks") -> list:
+    """``[function(item) for item in items]``, on a dask.distributed cluster at ``scheduler``
+    or on local threads; results come back in order whatever finishes first."""
+    items = list(items)
+    if not items:
+        return []
+    if scheduler:
+        return _map_distributed(function, items, scheduler, progress, what)
+    from concurrent.futures import ThreadPoolExecutor, as_completed
+
+    results: list = [None] * len(items)
+    with ThreadPoolExecutor(max_workers=min(len(items), 2)) as pool:
+        futures = {pool.submit(function, item): i for i, item in enumerate(items)}
+        for done, future in enumerate(as_completed(futures), start=1):
+            results[futures[future]] = future.result()
+            if progress:
+                progress(done, len(items), what)
+    return results
+
+
+def _map_distributed(function, items, scheduler, progress, what):
+    from distributed import Client, as_completed
+
+    try:
+        client = Client(scheduler, timeout="10s", set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        raise WorkbenchError(f"cannot reach the dask scheduler at {scheduler} ({exc.__class__.__name__})") from None
+    with client:
+        futures = client.map(function, items, pure=False)
+        order = {future.key: i for i, future in enumerate(futures)}
+        results: list = [None] * len(items)
+        for done, future in enumerate(as_completed(futures), start=1):
+            results[order[future.key]] = future.result()
+            if progress:
+                progress(done, len(items), what)
+    return results

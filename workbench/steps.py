@@ -1,0 +1,331 @@
+"""The built-in pipeline steps, registered under ``workbench.plugins`` like any plugin.
+
+Artefact kinds (``{m}`` is a modality name such as ``ct`` or ``cryo``):
+
+* ``volume/{m}`` -- an image (``.mha``, geometry included);
+* ``contours/rough/{m}``, ``contours/fitted/{m}``, ``contours/truth/{m}`` -- contour documents;
+* ``landmarks/{m}`` -- ``label,x,y,z`` CSV in the modality's physical mm;
+* ``surfaces/{m}`` -- a folder of ``<label>.ply`` + ``report.json``;
+* ``transform/{moving}_to_{fixed}`` -- a ``workbench.transform/1`` document;
+* ``model`` -- the assembled folder (``assembly.json`` + meshes in the reference space);
+* ``phantom`` -- the phantom manifest (true misalignment, spacing);
+* ``metrics`` -- the evaluation against ground truth.
+
+Each step is a small function of its inputs and validated parameters; fan-out over labels goes
+through :func:`workbench.pipeline.map_tasks`, so the same step runs on local threads or on a
+dask.distributed cluster with identical results.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from workbench.errors import WorkbenchError
+from workbench.plugins import FunctionStep, RunContext
+
+
+class _Parameters(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# ----------------------------------------------------------------------------------------------
+# phantom / load / preprocess
+# ----------------------------------------------------------------------------------------------
+class PhantomParameters(_Parameters):
+    seed: int = 0
+
+
+def _phantom(context: RunContext, parameters: PhantomParameters) -> dict[str, Path]:
+    from workbench.io import write_volume
+    from workbench.phantom import make_phantom, write_phantom
+
+    folder = write_phantom(make_phantom(parameters.seed), context.out_dir / "phantom")
+    # the cryosection slices carry no geometry on disk; keep one self-describing volume
+    write_volume(_cryo_volume(folder), context.out_dir / "cryo.mha")
+    outputs = {
+        "phantom": folder / "phantom.json",
+        "volume/ct": folder / "ct.nii.gz",
+        "volume/cryo": context.out_dir / "cryo.mha",
+    }
+    for modality in ("ct", "cryo"):
+        outputs[f"contours/rough/{modality}"] = folder / f"rough_{modality}.json"
+        outputs[f"contours/truth/{modality}"] = folder / f"truth_{modality}.json"
+        outputs[f"landmarks/{modality}"] = folder / f"landmarks_{modality}.csv"
+    return outputs
+
+
+def _cryo_volume(folder: Path):
+    """The cryosection slices with the geometry the manifest records for them."""
+    from workbench.io import read_volume
+    from workbench.phantom import load_manifest
+    from workbench.volume import Volume
+
+    manifest = load_manifest(folder)["cryo"]
+    slices = read_volume(folder / manifest["folder"])
+    return Volume(slices.array, spacing=tuple(manifest["spacing"]), origin=tuple(manifest["origin"]))
+
+
+class LoadParameters(_Parameters):
+    modality: str = Field(pattern=r"^[A-Za-z0-9_]+$")
+    image: str
+    contours: str | None = None
+    landmarks: str | None = None
+    spacing: tuple[float, float, float] | None = None
+
+
+def _load(context: RunContext, parameters: LoadParameters) -> dict[str, Path]:
+    from workbench.io import read_volume, write_volume
+
+    volume = read_volume(context.path(parameters.image), spacing=parameters.spacing)
+    m = parameters.modality
+    outputs = {f"volume/{m}": write_volume(volume, context.out_dir / f"{m}.mha")}
+    for kind, value, name in (("contours/rough", parameters.contours, "rough.json"), ("landmarks", parameters.landmarks, "landmarks.csv")):
+        if value is not None:
+            source = context.path(value)
+            if not source.is_file():
+                raise WorkbenchError("file not found", source=source)
+            target = context.out_dir / f"{m}_{name}"
+            shutil.copyfile(source, target)
+            outputs[f"{kind}/{m}"] = target
+    return outputs
+
+
+class Operation(_Parameters):
+    op: Literal["median", "gaussian", "edge_preserving", "window_level", "downsample"]
+    radius: int = 1
+    sigma_mm: float = 0.5
+    iterations: int = 5
+    window: float = 400.0
+    level: float = 40.0
+    factors: tuple[int, int, int] = (1, 2, 2)
+
+
+class PreprocessParameters(_Parameters):
+    modality: str
+    operations: list[Operation] = Field(default_factory=list)
+
+
+def _preprocess(context: RunContext, parameters: PreprocessParameters) -> dict[str, Path]:
+    from workbench import preprocess
+    from workbench.io import read_volume, write_volume
+
+    volume = read_volume(context.input(f"volume/{parameters.modality}"))
+    for operation in parameters.operations:
+        volume = _apply_operation(preprocess, volume, operation)
+    return {f"volume/{parameters.modality}": write_volume(volume, context.out_dir / f"{parameters.modality}.mha")}
+
+
+def _apply_operation(preprocess, volume, operation: Operation):
+    if operation.op == "median":
+        return preprocess.median(volume, radius=operation.radius)
+    if operation.op == "gaussian":
+        return preprocess.gaussian(volume, sigma_mm=operation.sigma_mm)
+    if operation.op == "edge_preserving":
+        return preprocess.edge_preserving(volume, iterations=operation.iterations)
+    if operation.op == "window_level":
+        return preprocess.window_level(volume, window=operation.window, level=operation.level)
+    return preprocess.downsample(volume, factors=operation.factors)
+
+
+# ----------------------------------------------------------------------------------------------
+# segment / reconstruct
+# ----------------------------------------------------------------------------------------------
+class SegmentParameters(_Parameters):
+    modality: str
+    preset: str | None = None
+    neighbours: bool = True
+
+
+def segment_label_task(task: tuple) -> list[dict]:
+    """Fit one label's contours (a picklable task: image path, document JSON, label, options)."""
+    from workbench.contours import parse_document
+    from workbench.io import read_volume
+    from workbench.segment import orient_for, segment_document
+
+    image, document_json, label, preset, neighbours = task
+    document = parse_document(document_json)
+    document = document.model_copy(update={"contours": [c for c in document.contours if c.label == label]})
+    volume = orient_for(read_volume(image), document)
+    fitted = segment_document(volume, document, preset=preset, neighbours=neighbours)
+    return [c.model_dump(mode="json", exclude_none=True) for c in fitted.contours]
+
+
+def _segment(context: RunContext, parameters: SegmentParameters) -> dict[str, Path]:
+    from workbench.contours import load_document, parse_document, save_document
+    from workbench.io import read_volume
+    from workbench.pipeline import map_tasks
+
+    m = parameters.modality
+    image = context.input(f"volume/{m}")
+    document = load_document(context.input(f"contours/rough/{m}"))
+    data = document.to_json()
+    tasks = [(str(image), data, label, parameters.preset, parameters.neighbours) for label in document.labels()]
+    results = map_tasks(segment_label_task, tasks, scheduler=context.scheduler, progress=context.progress, what="labels fitted")
+    by_label = {label: iter(contours) for label, contours in zip(document.labels(), results)}
+    contours = [next(by_label[c.label]) for c in document.contours]  # keep the document's order
+    volume = read_volume(image)
+    fitted = parse_document(data | {"contours": contours, "origin": list(volume.origin), "direction": volume.direction.tolist()})
+    fitted = fitted.model_copy(update={"spacing": tuple(_oriented_spacing(volume, document.axis))})
+    return {f"contours/fitted/{m}": save_document(fitted, context.out_dir / f"fitted_{m}.json")}
+
+
+def _oriented_spacing(volume, axis):
+    from workbench.preprocess import reorient
+    from workbench.volume import Volume
+
+    return reorient(Volume(np.zeros((1, 1, 1)), spacing=volume.spacing, direction=volume.direction), axis).spacing
+
+
+class ReconstructParameters(_Parameters):
+    modality: str
+    caps: Literal["flat", "half", "rounded"] = "rounded"
+    edge_length: float | None = None
+    labels: list[str] | None = None
+    source: Literal["fitted", "truth", "rough"] = "fitted"
+
+
+def reconstruct_label_task(task: tuple):
+    """Reconstruct and finish one label (picklable task)."""
+    from workbench.contours import parse_document
+    from workbench.reconstruct import finish, reconstruct_label
+
+    document_json, label, caps, edge_length = task
+    surface = reconstruct_label(parse_document(document_json), label, caps=caps)
+    return finish(surface, edge_length=edge_length)
+
+
+def _reconstruct(context: RunContext, parameters: ReconstructParameters) -> dict[str, Path]:
+    from workbench.contours import load_document
+    from workbench.pipeline import map_tasks
+    from workbench.reconstruct import export_surfaces
+
+    m = parameters.modality
+    document = load_document(context.input(f"contours/{parameters.source}/{m}"))
+    labels = parameters.labels or document.labels()
+    data = document.to_json()
+    surfaces = map_tasks(
+        reconstruct_label_task,
+        [(data, label, parameters.caps, parameters.edge_length) for label in labels],
+        scheduler=context.scheduler,
+        progress=context.progress,
+        what="surfaces",
+    )
+    out = context.out_dir / f"surfaces_{m}"
+    export_surfaces(dict(zip(labels, surfaces)), out, parameters=parameters.model_dump(mode="json"))
+    return {f"surfaces/{m}": out}
+
+
+# ----------------------------------------------------------------------------------------------
+# match / assemble
+# ----------------------------------------------------------------------------------------------
+class MatchParameters(_Parameters):
+    fixed: str = "ct"
+    moving: str = "cryo"
+    model: Literal["rigid", "similarity", "affine", "auto"] = "auto"
+    ransac: bool = True
+    ransac_threshold: float | None = None
+    seed: int = 0
+
+
+def _match(context: RunContext, parameters: MatchParameters) -> dict[str, Path]:
+    from workbench.io import write_json
+    from workbench.matching import match_landmarks, read_landmarks
+
+    fixed = read_landmarks(context.input(f"landmarks/{parameters.fixed}"))
+    moving = read_landmarks(context.input(f"landmarks/{parameters.moving}"))
+    result = match_landmarks(
+        fixed, moving, model=parameters.model, ransac=parameters.ransac, ransac_threshold=parameters.ransac_threshold, seed=parameters.seed
+    )
+    kind = f"transform/{parameters.moving}_to_{parameters.fixed}"
+    path = write_json(context.out_dir / f"{parameters.moving}_to_{parameters.fixed}.json", result.to_json(fixed=parameters.fixed, moving=parameters.moving))
+    return {kind: path}
+
+
+class AssembleParameters(_Parameters):
+    reference: str = "ct"
+    #: label -> modality it is taken from; labels not listed come from the reference
+    components: dict[str, str] = Field(default_factory=dict)
+
+
+def _assemble(context: RunContext, parameters: AssembleParameters) -> dict[str, Path]:
+    from workbench.io import write_json
+    from workbench.mesh import read_mesh, write_mesh
+    from workbench.pipeline import content_hash
+
+    folder = context.out_dir / "model"
+    folder.mkdir()
+    reference = context.input(f"surfaces/{parameters.reference}")
+    wanted = {p.stem: parameters.reference for p in sorted(reference.glob("*.ply"))} | parameters.components
+    components = {}
+    for label, modality in sorted(wanted.items()):
+        source = context.input(f"surfaces/{modality}") / f"{label}.ply"
+        if not source.is_file():
+            raise WorkbenchError(f"component {label!r}: no surface from modality {modality!r}", source=source)
+        matrix = np.eye(4)
+        transform_kind = None
+        if modality != parameters.reference:
+            transform_kind = f"transform/{modality}_to_{parameters.reference}"
+            matrix = _read_matrix(context.input(transform_kind))
+        mesh = read_mesh(source)
+        mesh.apply_transform(matrix)
+        write_mesh(mesh, folder / f"{label}.ply")
+        components[label] = {
+            "file": f"{label}.ply",
+            "modality": modality,
+            "source_sha256": content_hash(source),
+            "transform": None if transform_kind is None else {"kind": transform_kind, "matrix": np.round(matrix, 12).tolist()},
+        }
+    write_json(folder / "assembly.json", {"format": "workbench.assembly/1", "space": parameters.reference, "units": "mm", "components": components})
+    return {"model": folder}
+
+
+def _read_matrix(path: Path) -> np.ndarray:
+    from workbench.io import read_json
+
+    matrix = np.asarray(read_json(path).get("matrix"), dtype=float)
+    if matrix.shape != (4, 4) or not np.isfinite(matrix).all():
+        raise WorkbenchError("'matrix' must be a finite 4 x 4 array", source=path)
+    return matrix
+
+
+# ----------------------------------------------------------------------------------------------
+# evaluate
+# ----------------------------------------------------------------------------------------------
+class EvaluateParameters(_Parameters):
+    modalities: list[str] = Field(default_factory=lambda: ["ct", "cryo"])
+    samples: int = 20000
+
+
+def _evaluate(context: RunContext, parameters: EvaluateParameters) -> dict[str, Path]:
+    from workbench import evaluation
+    from workbench.io import write_json
+
+    metrics = evaluation.run_metrics(context.inputs, modalities=parameters.modalities, samples=parameters.samples)
+    return {"metrics": write_json(context.out_dir / "metrics.json", metrics)}
+
+
+STEPS = [
+    FunctionStep("phantom", _phantom, PhantomParameters, reads=(), version="1",
+                 writes=("phantom", "volume/ct", "volume/cryo", "contours/rough/ct", "contours/rough/cryo", "contours/truth/ct",
+                         "contours/truth/cryo", "landmarks/ct", "landmarks/cryo"),
+                 summary="the two-modality forearm phantom with ground truth, rough polygons and landmarks"),
+    FunctionStep("load", _load, LoadParameters, reads=(), writes=("volume/{modality}",), version="1",
+                 summary="read an image (and optional rough contours / landmarks) for one modality"),
+    FunctionStep("preprocess", _preprocess, PreprocessParameters, reads=("volume/{modality}",), writes=("volume/{modality}",),
+                 version="1", summary="filter a modality's volume (median, gaussian, edge-preserving, window/level, downsample)"),
+    FunctionStep("segment", _segment, SegmentParameters, reads=("volume/{modality}", "contours/rough/{modality}"),
+                 writes=("contours/fitted/{modality}",), version="1", summary="fit every rough polygon with discrete snakes"),
+    FunctionStep("reconstruct", _reconstruct, ReconstructParameters, reads=("contours/{source}/{modality}",),
+                 writes=("surfaces/{modality}",), version="1", summary="join each label's contours into a closed surface"),
+    FunctionStep("match", _match, MatchParameters, reads=("landmarks/{fixed}", "landmarks/{moving}"),
+                 writes=("transform/{moving}_to_{fixed}",), version="1", summary="landmark-based transform between two modalities"),
+    FunctionStep("assemble", _assemble, AssembleParameters, reads=("surfaces/{reference}", "*"), writes=("model",), version="1",
+                 summary="gather the components of all modalities into one space (mm)"),
+    FunctionStep("evaluate", _evaluate, EvaluateParameters, reads=("*",), writes=("metrics",), version="1",
+                 summary="accuracy against the phantom's ground truth: boundary, surface and target errors"),
+]
