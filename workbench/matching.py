@@ -1,0 +1,773 @@
+"""Landmark-based matching of two modalities: moving (x, y, z) mm -> fixed (x, y, z) mm.
+
+Every point in this module is a physical ``(x, y, z)`` position in millimetres in the
+workbench's frame, which is ITK's (LPS, like SimpleITK); transforms are 4 x 4 row-major
+homogeneous matrices applied as ``fixed = matrix @ [moving, 1]``.
+
+What comes from libraries and what is written here, and why:
+
+* the rotation of rigid and similarity fits is ``scipy.spatial.transform.Rotation.align_vectors``
+  (Kabsch/Umeyama with the proper-rotation correction); the scale of a similarity follows in
+  closed form (Umeyama 1991, eq. 42) from that rotation;
+* affine fits are ``scipy.linalg.lstsq``; the decomposition uses ``scipy.linalg.polar`` and
+  ``scipy.linalg.qr``; the landmark hull is ``scipy.spatial.Delaunay``;
+* written here: the robust loop (LMedS hypothesis selection with a residual scale estimated
+  from the data, then iterated refits) -- ``skimage.measure.ransac`` needs a fixed threshold and
+  a 3-D model class, and no library estimates the threshold from the landmarks themselves;
+  leave-one-out model choice; and the predicted target error (Fitzpatrick, West & Maurer 1998,
+  IEEE TMI 17:694 for rigid and similarity; the least-squares leverage formula for affine),
+  which no Python library provides.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from workbench.errors import WorkbenchError
+
+#: landmarks needed to determine each model, and its number of parameters
+MODELS = {"rigid": (3, 6), "similarity": (3, 7), "affine": (4, 12)}
+FORMAT = "workbench.transform/1"
+FRAME = "moving -> fixed, physical (x, y, z) mm, ITK/LPS"
+#: residual norms of inliers stay below this quantile of their chi distribution (3 dof)
+_INLIER_QUANTILE = 0.999
+#: relative size of the smallest landmark spread below which a configuration is degenerate
+_DEGENERATE = 1e-3
+#: a model whose leave-one-out error is within this factor of the best counts as equally good
+_SIMPLER_WINS = 1.02
+
+
+# ----------------------------------------------------------------------------------------------
+# landmark sets and files
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Landmarks:
+    """Named points in physical ``(x, y, z)`` mm (ITK/LPS frame).
+
+    Parameters
+    ----------
+    labels : sequence of str
+        Unique names; pairs between modalities are formed by label.
+    points : (N, 3) array_like
+        Physical ``(x, y, z)`` mm, one row per label.
+    source : str, optional
+        Where the landmarks came from (a file name), used in error messages.
+    """
+
+    labels: tuple[str, ...]
+    points: np.ndarray
+    source: str | None = None
+
+    def __post_init__(self):
+        labels = tuple(str(label) for label in self.labels)
+        points = np.asarray(self.points, dtype=float).reshape(-1, 3) if len(labels) else np.zeros((0, 3))
+        if len(points) != len(labels):
+            raise WorkbenchError(f"{len(labels)} labels but {len(points)} points", source=self.source)
+        duplicates = sorted({label for label in labels if labels.count(label) > 1})
+        if duplicates:
+            raise WorkbenchError(f"duplicate landmark label(s) {', '.join(duplicates)}", source=self.source)
+        bad = [label for label, point in zip(labels, points) if not np.isfinite(point).all()]
+        if bad:
+            raise WorkbenchError(f"non-finite coordinates for landmark(s) {', '.join(bad)}", source=self.source)
+        object.__setattr__(self, "labels", labels)
+        object.__setattr__(self, "points", points)
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    def with_points(self, points) -> "Landmarks":
+        """The same labels at new ``(x, y, z)`` mm positions."""
+        return Landmarks(self.labels, points, self.source)
+
+
+def read_landmarks(path: str | Path) -> Landmarks:
+    """Read landmarks from a CSV file (header ``label,x,y,z``) or a 3D Slicer ``.mrk.json``.
+
+    CSV coordinates are physical ``(x, y, z)`` mm in the workbench (ITK/LPS) frame.  Slicer
+    markups are converted from their ``coordinateSystem`` (``LPS`` or ``RAS``; RAS negates x
+    and y) and ``coordinateUnits`` (``mm`` or ``um``); undefined control points are skipped.
+
+    Returns
+    -------
+    Landmarks
+        Points in physical ``(x, y, z)`` mm, ITK/LPS.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise WorkbenchError("landmark file not found", source=path)
+    if path.name.lower().endswith(".json"):
+        return _read_markups(path)
+    return _read_csv(path)
+
+
+def _read_csv(path: Path) -> Landmarks:
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as handle:
+            rows = list(csv.DictReader(handle))
+            header = [name.strip().lower() for name in (rows[0].keys() if rows else [])]
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise WorkbenchError(f"cannot read landmark CSV ({exc})", source=path) from None
+    if not rows:
+        raise WorkbenchError("no landmarks (expected a header 'label,x,y,z' and one row per landmark)", source=path)
+    missing = [name for name in ("label", "x", "y", "z") if name not in header]
+    if missing:
+        raise WorkbenchError(f"CSV header lacks column(s) {', '.join(missing)} (expected 'label,x,y,z')", source=path)
+    labels, points = [], []
+    for line, row in enumerate(rows, start=2):
+        row = {key.strip().lower(): (value or "").strip() for key, value in row.items() if key is not None}
+        try:
+            points.append([float(row[axis]) for axis in "xyz"])
+        except ValueError:
+            raise WorkbenchError(f"line {line}: coordinates of {row['label']!r} are not numbers", source=path) from None
+        labels.append(row["label"])
+    return Landmarks(labels, points, str(path))
+
+
+def _read_markups(path: Path) -> Landmarks:
+    from workbench.io import read_json
+
+    document = read_json(path)
+    markups = document.get("markups")
+    if not isinstance(markups, list) or not markups:
+        raise WorkbenchError("not a Slicer markups file (no 'markups' list)", source=path)
+    labels, points = [], []
+    for markup in markups:
+        to_lps = _markup_to_lps(markup, path)
+        for index, control in enumerate(markup.get("controlPoints") or []):
+            if control.get("positionStatus", "defined") == "undefined" or "position" not in control:
+                continue
+            position = np.asarray(control["position"], dtype=float)
+            if position.shape != (3,):
+                raise WorkbenchError(f"control point {index} has no 3-D position", source=path)
+            labels.append(str(control.get("label") or control.get("id") or f"point-{index}"))
+            points.append(position * to_lps)
+    if not labels:
+        raise WorkbenchError("no defined control points in the markups", source=path)
+    return Landmarks(labels, points, str(path))
+
+
+def _markup_to_lps(markup: dict, path: Path) -> np.ndarray:
+    """Per-axis factors taking a markup's coordinates to LPS millimetres."""
+    system = str(markup.get("coordinateSystem", "LPS")).upper()
+    units = str(markup.get("coordinateUnits", "mm")).lower()
+    if system not in ("LPS", "RAS"):
+        raise WorkbenchError(f"unknown markups coordinateSystem {system!r} (expected LPS or RAS)", source=path)
+    if units not in ("mm", "um"):
+        raise WorkbenchError(f"unknown markups coordinateUnits {units!r} (expected mm or um)", source=path)
+    flip = np.array([-1.0, -1.0, 1.0]) if system == "RAS" else np.ones(3)
+    return flip * (1e-3 if units == "um" else 1.0)
+
+
+def write_landmarks(landmarks: Landmarks, path: str | Path, *, coordinate_system: str = "LPS") -> Path:
+    """Write landmarks atomically as CSV (``label,x,y,z`` mm, ITK/LPS) or, for a ``.json`` path,
+    as a Slicer ``.mrk.json`` fiducial list in ``coordinate_system`` (``LPS`` or ``RAS``)."""
+    from workbench.io import write_json, write_text
+
+    path = Path(path)
+    if not path.name.lower().endswith(".json"):
+        lines = ["label,x,y,z"] + [f"{label},{x!r},{y!r},{z!r}" for label, (x, y, z) in zip(landmarks.labels, landmarks.points.tolist())]
+        return write_text(path, "\n".join(lines) + "\n")
+    system = coordinate_system.upper()
+    flip = _markup_to_lps({"coordinateSystem": system}, path)
+    controls = [
+        {"id": str(i + 1), "label": label, "position": (point * flip).tolist(), "positionStatus": "defined"}
+        for i, (label, point) in enumerate(zip(landmarks.labels, landmarks.points))
+    ]
+    document = {
+        "@schema": "https://raw.githubusercontent.com/slicer/slicer/master/Modules/Loadable/Markups/Resources/Schema/markups-schema-v1.0.3.json#",
+        "markups": [{"type": "Fiducial", "coordinateSystem": system, "coordinateUnits": "mm", "controlPoints": controls}],
+    }
+    return write_json(path, document)
+
+
+def markups_coordinate_system(path: str | Path) -> str:
+    """The ``coordinateSystem`` of the first markup in a Slicer ``.mrk.json`` (``LPS`` default)."""
+    from workbench.io import read_json
+
+    markups = read_json(path).get("markups") or [{}]
+    return str(markups[0].get("coordinateSystem", "LPS")).upper()
+
+
+@dataclass(frozen=True)
+class Pairs:
+    """Landmarks present in both sets, in the fixed set's order (all ``(x, y, z)`` mm)."""
+
+    labels: tuple[str, ...]
+    fixed: np.ndarray
+    moving: np.ndarray
+    warnings: tuple[str, ...] = ()
+
+
+def pair_landmarks(fixed: Landmarks, moving: Landmarks) -> Pairs:
+    """Pair two landmark sets by label (never by row order); labels in only one set are
+    reported in ``warnings``."""
+    index = {label: i for i, label in enumerate(moving.labels)}
+    common = [label for label in fixed.labels if label in index]
+    warnings = []
+    for name, only in (
+        (fixed.source or "fixed", [label for label in fixed.labels if label not in index]),
+        (moving.source or "moving", [label for label in moving.labels if label not in set(fixed.labels)]),
+    ):
+        if only:
+            warnings.append(f"{name}: {len(only)} landmark(s) without a partner, ignored: {', '.join(only)}")
+    fixed_points = fixed.points[[fixed.labels.index(label) for label in common]] if common else np.zeros((0, 3))
+    moving_points = moving.points[[index[label] for label in common]] if common else np.zeros((0, 3))
+    return Pairs(tuple(common), fixed_points, moving_points, tuple(warnings))
+
+
+# ----------------------------------------------------------------------------------------------
+# closed-form fits
+# ----------------------------------------------------------------------------------------------
+def apply_matrix(matrix, points) -> np.ndarray:
+    """Map ``(..., 3)`` physical ``(x, y, z)`` mm through a 4 x 4 homogeneous ``matrix``."""
+    matrix = np.asarray(matrix, dtype=float)
+    return np.asarray(points, dtype=float) @ matrix[:3, :3].T + matrix[:3, 3]
+
+
+def configuration_rank(points, *, tolerance: float = _DEGENERATE) -> int:
+    """Number of independent directions spanned by ``(N, 3)`` points: 0 (one point), 1
+    (collinear), 2 (coplanar) or 3; spreads below ``tolerance`` times the largest count as 0."""
+    points = np.asarray(points, dtype=float)
+    if len(points) < 2:
+        return 0
+    spread = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    if spread[0] == 0:
+        return 0
+    return int(np.count_nonzero(spread > tolerance * spread[0]))
+
+
+def _is_degenerate(moving: np.ndarray, model: str) -> bool:
+    needed = 3 if model == "affine" else 2
+    return len(moving) < MODELS[model][0] or configuration_rank(moving) < needed
+
+
+def fit_transform(moving, fixed, *, model: str = "affine") -> np.ndarray:
+    """Least-squares transform mapping ``moving`` onto ``fixed`` points.
+
+    Parameters
+    ----------
+    moving, fixed : (N, 3) array_like
+        Corresponding physical ``(x, y, z)`` mm points, row ``i`` of one paired with row ``i``
+        of the other.
+    model : {"rigid", "similarity", "affine"}
+        Rigid and similarity are Umeyama's closed form (always a proper rotation: a reflection
+        is never fitted); affine is linear least squares (which can reflect).
+
+    Returns
+    -------
+    (4, 4) ndarray
+        Homogeneous matrix, ``fixed ≈ matrix @ [moving, 1]``.
+
+    Raises
+    ------
+    WorkbenchError
+        Too few points, or points too degenerate (collinear; coplanar for affine).
+    """
+    moving = np.asarray(moving, dtype=float)
+    fixed = np.asarray(fixed, dtype=float)
+    _check_model(model)
+    if _is_degenerate(moving, model):
+        shape = "coplanar or collinear" if model == "affine" else "collinear"
+        raise WorkbenchError(f"{len(moving)} landmark(s) are too few or {shape} for a {model} fit")
+    if model == "affine":
+        return _fit_affine(moving, fixed)
+    return _fit_similarity(moving, fixed, scaling=model == "similarity")
+
+
+def _check_model(model: str) -> None:
+    if model not in MODELS:
+        raise WorkbenchError(f"unknown model {model!r}; choose one of {', '.join(MODELS)} or auto")
+
+
+def _fit_similarity(moving: np.ndarray, fixed: np.ndarray, *, scaling: bool) -> np.ndarray:
+    import warnings
+
+    from scipy.spatial.transform import Rotation
+
+    moving_mean, fixed_mean = moving.mean(axis=0), fixed.mean(axis=0)
+    moving_c, fixed_c = moving - moving_mean, fixed - fixed_mean
+    with warnings.catch_warnings():  # three points define a rotation; scipy warns about fewer
+        warnings.simplefilter("ignore", UserWarning)
+        rotation = Rotation.align_vectors(fixed_c, moving_c)[0].as_matrix()
+    scale = 1.0
+    if scaling:
+        # Umeyama eq. 42 given the optimal rotation: s = sum(y . R x) / sum(|x|^2)
+        scale = float(np.sum(fixed_c * (moving_c @ rotation.T)) / np.sum(moving_c**2))
+    matrix = np.eye(4)
+    matrix[:3, :3] = scale * rotation
+    matrix[:3, 3] = fixed_mean - scale * rotation @ moving_mean
+    return matrix
+
+
+def _fit_affine(moving: np.ndarray, fixed: np.ndarray) -> np.ndarray:
+    from scipy.linalg import lstsq
+
+    design = np.column_stack([moving, np.ones(len(moving))])
+    solution = lstsq(design, fixed)[0]  # (4, 3): fixed = design @ solution
+    matrix = np.eye(4)
+    matrix[:3, :] = solution.T
+    return matrix
+
+
+def residuals(matrix, moving, fixed) -> np.ndarray:
+    """Distances (mm) between ``matrix`` applied to ``moving`` and ``fixed`` (both ``(N, 3)``
+    physical ``(x, y, z)`` mm)."""
+    return np.linalg.norm(apply_matrix(matrix, moving) - np.asarray(fixed, dtype=float), axis=1)
+
+
+# ----------------------------------------------------------------------------------------------
+# robust fitting
+# ----------------------------------------------------------------------------------------------
+def _chi3(quantile: float) -> float:
+    from scipy.stats import chi2
+
+    return math.sqrt(chi2.ppf(quantile, 3))
+
+
+def _minimal_samples(count: int, size: int, *, max_trials: int, rng) -> list:
+    if math.comb(count, size) <= max_trials:
+        return [list(c) for c in itertools.combinations(range(count), size)]
+    return [sorted(rng.choice(count, size, replace=False)) for _ in range(max_trials)]
+
+
+def robust_inliers(
+    moving, fixed, *, model: str, threshold: float | None = None, max_trials: int = 2000, seed: int = 0
+) -> tuple[np.ndarray, float]:
+    """Split paired points into inliers and outliers (RANSAC-style, on minimal samples).
+
+    Without ``threshold`` the best hypothesis has the least median squared residual over the
+    points outside its sample (LMedS), and the threshold is estimated from the data: the
+    robust per-axis residual scale ``sigma`` times the 99.9 % quantile of a 3-D Gaussian
+    residual norm (about ``4.0 sigma``), re-estimated from the inliers until the split is
+    stable.  With ``threshold`` (mm) the hypothesis with most inliers wins.
+
+    Parameters
+    ----------
+    moving, fixed : (N, 3) array_like
+        Paired physical ``(x, y, z)`` mm points.
+    model : {"rigid", "similarity", "affine"}
+    threshold : float, optional
+        Largest inlier residual in mm.
+    max_trials : int
+        Minimal samples drawn (all combinations when there are fewer).
+    seed : int
+        Seed for the sample draws: the same input gives the same split.
+
+    Returns
+    -------
+    inliers : (N,) bool ndarray
+    threshold : float
+        The threshold in mm that was used (estimated or given).
+    """
+    moving = np.asarray(moving, dtype=float)
+    fixed = np.asarray(fixed, dtype=float)
+    size, parameters = MODELS[model]
+    rng = np.random.default_rng(seed)
+    best_score, inliers = np.inf, None
+    for sample in _minimal_samples(len(moving), size, max_trials=max_trials, rng=rng):
+        if _is_degenerate(moving[sample], model):
+            continue
+        error = residuals(fit_transform(moving[sample], fixed[sample], model=model), moving, fixed)
+        if threshold is None:
+            score = float(np.median(np.delete(error, sample) ** 2))
+        else:
+            inside = error <= threshold
+            score = -inside.sum() + float(np.sum(error[inside])) / (threshold * (len(error) + 1))
+        if score < best_score:
+            best_score, inliers = score, error
+    if inliers is None:
+        raise WorkbenchError(f"every minimal sample of the landmarks is degenerate for a {model} fit")
+    limit = threshold
+    if threshold is None:
+        # Rousseeuw & Leroy's small-sample correction of the LMedS scale
+        sigma = math.sqrt(best_score / _chi3(0.5) ** 2) * (1 + 5 / max(len(moving) - size, 1))
+        limit = _chi3(_INLIER_QUANTILE) * sigma
+    mask = inliers <= limit
+    for _ in range(20):
+        if mask.sum() < size or _is_degenerate(moving[mask], model):
+            break
+        error = residuals(fit_transform(moving[mask], fixed[mask], model=model), moving, fixed)
+        if threshold is None:
+            dof = max(3 * int(mask.sum()) - parameters, 1)
+            limit = _chi3(_INLIER_QUANTILE) * math.sqrt(np.sum(error[mask] ** 2) / dof)
+        updated = error <= limit
+        if np.array_equal(updated, mask):
+            break
+        mask = updated
+    return mask, float(limit)
+
+
+def leave_one_out(moving, fixed, *, model: str) -> np.ndarray:
+    """Leave-one-out error (mm) of each pair: the distance between point ``i`` mapped by the
+    fit to all other pairs and its partner (``nan`` where the rest is degenerate).  It
+    estimates the target error plus the landmark's own picking error.  Points are
+    ``(N, 3)`` physical ``(x, y, z)`` mm."""
+    moving = np.asarray(moving, dtype=float)
+    fixed = np.asarray(fixed, dtype=float)
+    errors = np.full(len(moving), np.nan)
+    for i in range(len(moving)):
+        rest = np.arange(len(moving)) != i
+        if not _is_degenerate(moving[rest], model):
+            matrix = fit_transform(moving[rest], fixed[rest], model=model)
+            errors[i] = residuals(matrix, moving[i : i + 1], fixed[i : i + 1])[0]
+    return errors
+
+
+def _rms(values) -> float:
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return float(np.sqrt(np.mean(values**2))) if len(values) else float("nan")
+
+
+# ----------------------------------------------------------------------------------------------
+# error prediction and decomposition
+# ----------------------------------------------------------------------------------------------
+def fle_from_fre(fre: float, count: int, *, model: str) -> float:
+    """Fiducial localisation error (RMS, mm) implied by an observed FRE of ``count`` pairs:
+    ``<FRE^2> = (1 - p / 3N) <FLE^2>`` for a model with ``p`` parameters (Fitzpatrick et al.
+    1998 for rigid, ``p = 6``; the same least-squares argument for the others)."""
+    parameters = MODELS[model][1]
+    if 3 * count <= parameters:
+        return float("nan")
+    return float(fre * math.sqrt(3 * count / (3 * count - parameters)))
+
+
+def predicted_tre(fiducials, targets, *, fle: float, model: str = "rigid") -> np.ndarray:
+    """Expected RMS target registration error (mm) at ``targets``.
+
+    Rigid and similarity use Fitzpatrick, West & Maurer (1998)::
+
+        TRE^2(r) = FLE^2 / N * (1 + 1/3 * sum_k d_k^2 / f_k^2)
+
+    with ``d_k`` the target's distance from principal axis ``k`` of the fiducials and ``f_k``
+    the fiducials' RMS distance from it.  Affine uses the least-squares leverage
+    ``TRE^2(r) = FLE^2 [r, 1] (X^T X)^-1 [r, 1]^T`` with ``X = [fiducials, 1]``.
+
+    Parameters
+    ----------
+    fiducials : (N, 3) array_like
+        The landmarks used by the fit, physical ``(x, y, z)`` mm.
+    targets : (M, 3) array_like
+        Target points in the same frame, ``(x, y, z)`` mm.
+    fle : float
+        RMS fiducial localisation error (3-D, mm), e.g. from :func:`fle_from_fre`.
+    model : {"rigid", "similarity", "affine"}
+    """
+    fiducials = np.asarray(fiducials, dtype=float)
+    targets = np.asarray(targets, dtype=float).reshape(-1, 3)
+    if model == "affine":
+        design = np.column_stack([fiducials, np.ones(len(fiducials))])
+        homogeneous = np.column_stack([targets, np.ones(len(targets))])
+        leverage = np.einsum("ij,jk,ik->i", homogeneous, np.linalg.pinv(design.T @ design), homogeneous)
+        return fle * np.sqrt(leverage)
+    centre = fiducials.mean(axis=0)
+    _, axes = np.linalg.eigh((fiducials - centre).T @ (fiducials - centre))
+
+    def squared_axis_distances(points):  # (P, 3): squared distance of each point from each axis
+        offsets = points - centre
+        return np.sum(offsets**2, axis=1, keepdims=True) - (offsets @ axes) ** 2
+
+    f2 = squared_axis_distances(fiducials).mean(axis=0)
+    d2 = squared_axis_distances(targets)
+    return fle * np.sqrt((1.0 + np.sum(d2 / f2, axis=1) / 3.0) / len(fiducials))
+
+
+def decompose(matrix) -> dict:
+    """Rotation, scales and shear of a 4 x 4 transform (acting on ``(x, y, z)`` mm).
+
+    ``principal_scales`` are the singular values (polar decomposition ``A = U P``); ``scales``
+    and ``shear`` come from ``A = R @ diag(scales) @ (I + S)`` with ``S`` strictly upper
+    triangular (QR).  ``rotation`` is the nearest rotation (the orthogonal polar factor, with
+    its sign flipped when ``reflection`` is true).
+    """
+    from scipy.linalg import polar, qr
+    from scipy.spatial.transform import Rotation
+
+    linear = np.asarray(matrix, dtype=float)[:3, :3]
+    orthogonal, _ = polar(linear)
+    determinant = float(np.linalg.det(linear))
+    rotation = orthogonal * np.sign(determinant) if determinant else orthogonal
+    q, upper = qr(linear)
+    upper = np.diag(np.sign(np.diag(upper))) @ upper
+    scales = np.diag(upper)
+    unit_upper = upper / scales[:, None]
+    as_rotation = Rotation.from_matrix(rotation)
+    return {
+        "rotation": rotation.tolist(),
+        "rotation_angle_deg": float(np.degrees(np.linalg.norm(as_rotation.as_rotvec()))),
+        "rotation_euler_xyz_deg": as_rotation.as_euler("xyz", degrees=True).tolist(),
+        "translation": np.asarray(matrix, dtype=float)[:3, 3].tolist(),
+        "scales": scales.tolist(),
+        "principal_scales": np.linalg.svd(linear, compute_uv=False).tolist(),
+        "shear": {"xy": float(unit_upper[0, 1]), "xz": float(unit_upper[0, 2]), "yz": float(unit_upper[1, 2])},
+        "determinant": determinant,
+        "reflection": determinant < 0,
+    }
+
+
+def _plausibility_warnings(decomposition: dict, *, plausible_scale, max_shear) -> list[str]:
+    warnings = []
+    low, high = plausible_scale
+    scales = decomposition["principal_scales"]
+    if min(scales) < low or max(scales) > high:
+        warnings.append(f"implausible scale: principal scales {', '.join(f'{s:.3f}' for s in scales)} outside [{low}, {high}]")
+    shear = max(abs(value) for value in decomposition["shear"].values())
+    if shear > max_shear:
+        warnings.append(f"implausible shear: {shear:.3f} > {max_shear}")
+    if decomposition["reflection"]:
+        warnings.append("the transform is a reflection (determinant < 0): check the LPS/RAS convention of the landmark files")
+    return warnings
+
+
+def _mirrored_warning(moving: np.ndarray, fixed: np.ndarray, model: str) -> list[str]:
+    """Rigid/similarity fits never reflect; say so when a mirror image would fit much better."""
+    if model == "affine" or _is_degenerate(moving, model):
+        return []
+    mirror = np.diag([-1.0, 1.0, 1.0, 1.0])
+    proper = np.sum(residuals(fit_transform(moving, fixed, model=model), moving, fixed) ** 2)
+    mirrored = np.sum(residuals(fit_transform(moving @ mirror[:3, :3], fixed, model=model) @ mirror, moving, fixed) ** 2)
+    if mirrored < 0.25 * proper:
+        return ["a reflection fits the landmarks far better than any rotation: are the files in different LPS/RAS conventions?"]
+    return []
+
+
+def _outside_hull(fiducials: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    from scipy.spatial import Delaunay, QhullError
+
+    try:
+        return Delaunay(fiducials).find_simplex(targets) < 0
+    except QhullError:  # a flat landmark set has no interior
+        return np.ones(len(targets), dtype=bool)
+
+
+# ----------------------------------------------------------------------------------------------
+# the whole match
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class MatchResult:
+    """Outcome of :func:`match_landmarks`; every point and distance is physical mm."""
+
+    matrix: np.ndarray
+    model: str
+    labels: tuple[str, ...]
+    inliers: tuple[str, ...]
+    outliers: tuple[str, ...]
+    residuals: dict
+    fre: float
+    loo: dict
+    loo_rms: float
+    decomposition: dict
+    ransac: dict
+    models: dict = field(default_factory=dict)
+    targets: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+
+    def to_json(self, **extra) -> dict:
+        """The ``workbench.transform/1`` document (``matrix`` maps moving -> fixed)."""
+        return _json_safe({
+            "format": FORMAT,
+            "frame": FRAME,
+            **extra,
+            "matrix": np.asarray(self.matrix).tolist(),
+            "model": self.model,
+            "landmarks": len(self.labels),
+            "inliers": list(self.inliers),
+            "outliers": list(self.outliers),
+            "residuals_mm": self.residuals,
+            "fre_mm": self.fre,
+            "loo_tre_mm": {"rms": self.loo_rms, "per_landmark": self.loo},
+            "models_loo_rms_mm": self.models,
+            "ransac": self.ransac,
+            "decomposition": self.decomposition,
+            "targets": self.targets,
+            "warnings": list(self.warnings),
+        })
+
+
+def _json_safe(value):
+    """Plain JSON types, NaN as ``null`` (strict JSON has no NaN)."""
+    if isinstance(value, dict):
+        return {key: _json_safe(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(item) for item in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if np.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def match_landmarks(
+    fixed: Landmarks,
+    moving: Landmarks,
+    *,
+    model: str = "auto",
+    ransac: bool = True,
+    ransac_threshold: float | None = None,
+    targets: Landmarks | None = None,
+    plausible_scale: tuple[float, float] = (0.8, 1.25),
+    max_shear: float = 0.1,
+    seed: int = 0,
+) -> MatchResult:
+    """Fit the transform taking ``moving`` landmarks onto ``fixed`` ones, with a full report.
+
+    Parameters
+    ----------
+    fixed, moving : Landmarks
+        Physical ``(x, y, z)`` mm (ITK/LPS) in each modality, paired by label.
+    model : {"auto", "rigid", "similarity", "affine"}
+        ``auto`` keeps the model with the least leave-one-out error (a simpler one wins
+        within 2 %), computed on the inliers of the most general model the landmarks allow.
+    ransac : bool
+        Reject outliers (reported, never dropped silently).  Needs three landmarks more than
+        the model's minimum; with fewer a warning says it was skipped.
+    ransac_threshold : float, optional
+        Inlier residual limit in mm; estimated from the data when omitted.
+    targets : Landmarks, optional
+        Points of interest in the *moving* frame, ``(x, y, z)`` mm: their mapped positions and
+        predicted target errors are reported, with a warning for those outside the landmark hull.
+    plausible_scale, max_shear
+        Principal scales and shear beyond these raise a warning.
+    seed : int
+        Seed of the robust sampling (results are deterministic).
+
+    Returns
+    -------
+    MatchResult
+        ``matrix`` (4 x 4, moving -> fixed) and the report.
+
+    Raises
+    ------
+    WorkbenchError
+        Too few common landmarks for the model, or a degenerate configuration.
+    """
+    if model != "auto":
+        _check_model(model)
+    pairs = pair_landmarks(fixed, moving)
+    where = f"{moving.source or 'moving'} -> {fixed.source or 'fixed'}"
+    warnings = list(pairs.warnings)
+    candidates = _candidate_models(pairs, model, where, warnings)
+    robust_model = candidates[-1]  # the most general feasible model finds the outliers
+    inliers, ransac_report = _split_outliers(pairs, robust_model, ransac, ransac_threshold, seed, warnings)
+    if inliers.sum() < MODELS[candidates[0]][0]:
+        raise WorkbenchError(f"only {int(inliers.sum())} landmarks agree with each other; too few for a fit", source=where)
+    moving_in, fixed_in = pairs.moving[inliers], pairs.fixed[inliers]
+    loo_by_model = {name: leave_one_out(moving_in, fixed_in, model=name) for name in candidates}
+    models = {name: _rms(errors) for name, errors in loo_by_model.items()}
+    chosen = _choose(models) if model == "auto" else model
+    matrix = fit_transform(moving_in, fixed_in, model=chosen)
+    error = residuals(matrix, pairs.moving, pairs.fixed)
+    fre = _rms(error[inliers])
+    decomposition = decompose(matrix)
+    warnings += _plausibility_warnings(decomposition, plausible_scale=plausible_scale, max_shear=max_shear)
+    warnings += _mirrored_warning(moving_in, fixed_in, chosen)
+    labels = np.asarray(pairs.labels, dtype=object)
+    result = MatchResult(
+        matrix=matrix,
+        model=chosen,
+        labels=pairs.labels,
+        inliers=tuple(labels[inliers]),
+        outliers=tuple(labels[~inliers]),
+        residuals={label: float(e) for label, e in zip(pairs.labels, error)},
+        fre=fre,
+        loo={label: _finite_or_none(e) for label, e in zip(labels[inliers], loo_by_model[chosen])},
+        loo_rms=models[chosen],
+        decomposition=decomposition,
+        ransac=ransac_report,
+        models=models if model == "auto" else {},
+        warnings=warnings,
+    )
+    if targets is not None and len(targets):
+        result.targets = _target_report(result, moving_in, targets, warnings)
+    return result
+
+
+def _finite_or_none(value: float):
+    return float(value) if np.isfinite(value) else None
+
+
+def _candidate_models(pairs: Pairs, model: str, where: str, warnings: list) -> list[str]:
+    count = len(pairs.labels)
+    names = list(MODELS) if model == "auto" else [model]
+    feasible = [name for name in names if count >= MODELS[name][0] and not _is_degenerate(pairs.moving, name)]
+    if model != "auto" and not feasible:
+        needed = MODELS[model][0]
+        if count < needed:
+            raise WorkbenchError(f"only {count} common landmark(s) ({', '.join(pairs.labels) or 'none'}); the {model} model needs at least {needed}", source=where)
+        shape = "coplanar or collinear" if model == "affine" else "collinear"
+        raise WorkbenchError(f"the {count} common landmarks are {shape}; a {model} transform is undetermined", source=where)
+    if not feasible:
+        raise WorkbenchError(f"only {count} common landmark(s) ({', '.join(pairs.labels) or 'none'}), or collinear; at least 3 non-collinear are needed", source=where)
+    if model == "auto" and "affine" not in feasible:
+        warnings.append("affine not considered: fewer than 4 common landmarks or they are coplanar")
+    # rank leave-one-out only where the rest still determines the model
+    if model == "auto":
+        feasible = [name for name in feasible if count - 1 >= MODELS[name][0]] or feasible[:1]
+    return feasible
+
+
+def _split_outliers(pairs: Pairs, model: str, ransac: bool, threshold, seed: int, warnings: list):
+    count = len(pairs.labels)
+    everyone = np.ones(count, dtype=bool)
+    if not ransac:
+        return everyone, {"enabled": False}
+    if count < MODELS[model][0] + 3:
+        warnings.append(f"outlier rejection skipped: {count} landmarks, a {model} fit needs {MODELS[model][0] + 3} for it")
+        return everyone, {"enabled": False, "reason": "too few landmarks"}
+    if threshold is not None and not (np.isfinite(threshold) and threshold > 0):
+        raise WorkbenchError(f"--ransac-threshold must be a positive number of mm, got {threshold}")
+    inliers, limit = robust_inliers(pairs.moving, pairs.fixed, model=model, threshold=threshold, seed=seed)
+    outliers = [label for label, keep in zip(pairs.labels, inliers) if not keep]
+    if outliers:
+        warnings.append(f"{len(outliers)} outlier landmark(s) left out of the fit (residual > {limit:.2f} mm): {', '.join(outliers)}")
+    report = {"enabled": True, "model": model, "threshold_mm": limit, "threshold": "given" if threshold is not None else "estimated"}
+    return inliers, report
+
+
+def _choose(models: dict) -> str:
+    best = min(value for value in models.values() if np.isfinite(value))
+    return next(name for name, value in models.items() if np.isfinite(value) and value <= best * _SIMPLER_WINS)
+
+
+def _target_report(result: MatchResult, moving_in: np.ndarray, targets: Landmarks, warnings: list) -> list[dict]:
+    fixed_fiducials = apply_matrix(result.matrix, moving_in)
+    fixed_targets = apply_matrix(result.matrix, targets.points)
+    fle = fle_from_fre(result.fre, len(moving_in), model=result.model)
+    predicted = predicted_tre(fixed_fiducials, fixed_targets, fle=fle, model=result.model)
+    outside = _outside_hull(moving_in, targets.points)
+    if outside.any():
+        names = [label for label, out in zip(targets.labels, outside) if out]
+        warnings.append(f"{len(names)} target(s) outside the landmark hull (extrapolated, less reliable): {', '.join(names)}")
+    return [
+        {"label": label, "moving": m.tolist(), "fixed": f.tolist(), "predicted_tre_mm": _finite_or_none(p), "inside_hull": not out}
+        for label, m, f, p, out in zip(targets.labels, targets.points, fixed_targets, predicted, outside)
+    ]
+
+
+# ----------------------------------------------------------------------------------------------
+# transform documents
+# ----------------------------------------------------------------------------------------------
+def read_transform(path: str | Path) -> np.ndarray:
+    """The 4 x 4 ``matrix`` (moving -> fixed, ``(x, y, z)`` mm) of a transform JSON document."""
+    from workbench.io import read_json
+
+    document = read_json(path)
+    try:
+        matrix = np.asarray(document["matrix"], dtype=float)
+    except KeyError:
+        raise WorkbenchError("no 'matrix' in the transform document", source=path) from None
+    except (TypeError, ValueError):
+        raise WorkbenchError("'matrix' is not a 4 x 4 array of numbers", source=path) from None
+    if matrix.shape != (4, 4) or not np.isfinite(matrix).all():
+        raise WorkbenchError("'matrix' must be a finite 4 x 4 array", source=path)
+    if not np.allclose(matrix[3], [0, 0, 0, 1]) or abs(np.linalg.det(matrix[:3, :3])) < 1e-12:
+        raise WorkbenchError("'matrix' is not an invertible affine transform (last row must be 0 0 0 1)", source=path)
+    return matrix
