@@ -122,6 +122,12 @@ def phantom(
     typer.echo(f"phantom (seed {seed}) -> {out_dir}")
 
 
+from workbench.matching_cli import apply, match  # noqa: E402  (landmark matching, issue 5)
+
+app.command()(match)
+app.command()(apply)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: one-line errors, ``--debug`` for tracebacks."""
     from typer._click import exceptions as click_errors

@@ -690,6 +690,27 @@ def match_landmarks(
     return result
 
 
+def with_matrix(result: MatchResult, matrix, fixed: Landmarks, moving: Landmarks) -> MatchResult:
+    """The report of ``result`` for another moving -> fixed ``matrix`` (e.g. an intensity
+    refinement): residuals, FRE, decomposition and mapped targets are recomputed; the
+    leave-one-out errors and predicted target errors stay those of the landmark fit."""
+    from dataclasses import replace
+
+    pairs = pair_landmarks(fixed, moving)
+    matrix = np.asarray(matrix, dtype=float)
+    error = residuals(matrix, pairs.moving, pairs.fixed)
+    inliers = np.isin(np.asarray(pairs.labels, dtype=object), list(result.inliers))
+    targets = [target | {"fixed": apply_matrix(matrix, target["moving"]).tolist()} for target in result.targets]
+    return replace(
+        result,
+        matrix=matrix,
+        residuals={label: float(e) for label, e in zip(pairs.labels, error)},
+        fre=_rms(error[inliers]),
+        decomposition=decompose(matrix),
+        targets=targets,
+    )
+
+
 def _finite_or_none(value: float):
     return float(value) if np.isfinite(value) else None
 

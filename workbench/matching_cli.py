@@ -1,0 +1,87 @@
+"""The ``workbench match`` and ``workbench apply`` commands (registered in :mod:`workbench.cli`).
+
+Heavy libraries are imported inside the commands so that ``workbench --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from workbench.errors import WorkbenchError
+
+
+def _warn(lines) -> None:
+    for line in lines:
+        sys.stderr.write(f"workbench: warning: {line}\n")
+
+
+def match(
+    fixed: Path = typer.Option(..., "--fixed", help="Landmarks in the fixed space (CSV label,x,y,z mm or Slicer .mrk.json)."),
+    moving: Path = typer.Option(..., "--moving", help="Landmarks in the moving space, paired with the fixed ones by label."),
+    out: Path = typer.Option(..., "--out", help="Transform JSON to write (matrix maps moving -> fixed)."),
+    model: str = typer.Option("auto", "--model", help="rigid | similarity | affine | auto (least leave-one-out error)."),
+    ransac_threshold: Optional[float] = typer.Option(None, "--ransac-threshold", help="Inlier residual limit in mm (default: estimated from the data).", show_default=False),
+    no_ransac: bool = typer.Option(False, "--no-ransac", help="Use every common landmark (no outlier rejection)."),
+    targets: Optional[Path] = typer.Option(None, "--targets", help="Target points (moving space) to predict the error at.", show_default=False),
+    fixed_image: Optional[Path] = typer.Option(None, "--fixed-image", help="Refine with Mattes mutual information between this volume ...", show_default=False),
+    moving_image: Optional[Path] = typer.Option(None, "--moving-image", help="... and this one (both needed).", show_default=False),
+    holdout: float = typer.Option(0.25, "--holdout", help="With refinement: fraction of inlier landmarks held out to check it."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the outlier search and image sampling."),
+):
+    """Fit the transform taking MOVING landmarks onto FIXED ones and write it with its error report."""
+    from workbench.io import write_json
+    from workbench.matching import read_landmarks
+
+    if (fixed_image is None) != (moving_image is None):
+        raise WorkbenchError("intensity refinement needs both --fixed-image and --moving-image")
+    fixed_landmarks, moving_landmarks = read_landmarks(fixed), read_landmarks(moving)
+    target_landmarks = read_landmarks(targets) if targets is not None else None
+    options = dict(model=model, ransac=not no_ransac, ransac_threshold=ransac_threshold, targets=target_landmarks, seed=seed)
+    extra = {"fixed": str(fixed), "moving": str(moving)}
+    if fixed_image is None:
+        from workbench.matching import match_landmarks
+
+        result = match_landmarks(fixed_landmarks, moving_landmarks, **options)
+    else:
+        from workbench.io import read_volume
+        from workbench.registration import match_and_refine
+
+        result, refinement = match_and_refine(
+            fixed_landmarks, moving_landmarks, read_volume(fixed_image), read_volume(moving_image), holdout=holdout, **options
+        )
+        extra["refinement"] = refinement.to_json() | {"fixed_image": str(fixed_image), "moving_image": str(moving_image)}
+    write_json(out, result.to_json(**extra))
+    _warn(result.warnings)
+    loo = f"{result.loo_rms:.3f}" if result.loo_rms == result.loo_rms else "n/a"
+    typer.echo(
+        f"{result.model}: {len(result.inliers)} inliers, {len(result.outliers)} outliers, "
+        f"FRE {result.fre:.3f} mm, leave-one-out {loo} mm -> {out}"
+    )
+
+
+def apply(
+    transform: Path = typer.Argument(..., help="Transform JSON (as written by `workbench match`)."),
+    inputs: List[Path] = typer.Argument(..., help="Meshes (.ply/.stl/.obj/.off/.glb), landmark files (.csv/.mrk.json) or volumes."),
+    out: Path = typer.Option(..., "--out", help="Output file (one input) or folder."),
+    labels: Optional[bool] = typer.Option(None, "--labels/--image", help="Resample volumes nearest (labels) or linear (images); default: by dtype and name.", show_default=False),
+    reference: Optional[Path] = typer.Option(None, "--reference", help="Resample volumes onto this volume's grid.", show_default=False),
+    inverse: bool = typer.Option(False, "--inverse", help="Apply the inverse (fixed -> moving)."),
+    allow_reflection: bool = typer.Option(False, "--allow-reflection", help="Apply a transform that mirrors."),
+):
+    """Map INPUTS from the moving space of TRANSFORM into its fixed space (physical mm)."""
+    import numpy as np
+
+    from workbench.io import read_volume
+    from workbench.matching import read_transform
+    from workbench.transforms import apply_to_files
+
+    matrix = read_transform(transform)
+    if inverse:
+        matrix = np.linalg.inv(matrix)
+    grid = read_volume(reference) if reference is not None else None
+    written = apply_to_files(matrix, inputs, out, labels=labels, reference=grid, allow_reflection=allow_reflection, source=transform)
+    typer.echo(f"transformed {len(written)} file(s) -> {out}")
