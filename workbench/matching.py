@@ -652,9 +652,10 @@ def match_landmarks(
     if model != "auto":
         _check_model(model)
     pairs = pair_landmarks(fixed, moving)
-    where = f"{moving.source or 'moving'} -> {fixed.source or 'fixed'}"
+    sources = (fixed.source or "fixed", moving.source or "moving")
+    where = f"{sources[1]} -> {sources[0]}"
     warnings = list(pairs.warnings)
-    candidates = _candidate_models(pairs, model, where, warnings)
+    candidates = _candidate_models(pairs, model, sources, warnings)
     robust_model = candidates[-1]  # the most general feasible model finds the outliers
     inliers, ransac_report = _split_outliers(pairs, robust_model, ransac, ransac_threshold, seed, warnings)
     if inliers.sum() < MODELS[candidates[0]][0]:
@@ -715,18 +716,24 @@ def _finite_or_none(value: float):
     return float(value) if np.isfinite(value) else None
 
 
-def _candidate_models(pairs: Pairs, model: str, where: str, warnings: list) -> list[str]:
+def _candidate_models(pairs: Pairs, model: str, sources: tuple[str, str], warnings: list) -> list[str]:
+    """The models the common landmarks determine (simplest first); an error if none.  Both
+    sets are checked: flat fixed landmarks would give a singular transform."""
     count = len(pairs.labels)
     names = list(MODELS) if model == "auto" else [model]
-    feasible = [name for name in names if count >= MODELS[name][0] and not _is_degenerate(pairs.moving, name)]
-    if model != "auto" and not feasible:
-        needed = MODELS[model][0]
-        if count < needed:
-            raise WorkbenchError(f"only {count} common landmark(s) ({', '.join(pairs.labels) or 'none'}); the {model} model needs at least {needed}", source=where)
-        shape = "coplanar or collinear" if model == "affine" else "collinear"
-        raise WorkbenchError(f"the {count} common landmarks are {shape}; a {model} transform is undetermined", source=where)
+    where = f"{sources[1]} -> {sources[0]}"
+    enough = [name for name in names if count >= MODELS[name][0]]
+    if not enough:
+        needed = min(MODELS[name][0] for name in names)
+        raise WorkbenchError(
+            f"only {count} common landmark(s) ({', '.join(pairs.labels) or 'none'}); the {'rigid' if model == 'auto' else model} model needs at least {needed}",
+            source=where,
+        )
+    feasible = [name for name in enough if not (_is_degenerate(pairs.moving, name) or _is_degenerate(pairs.fixed, name))]
     if not feasible:
-        raise WorkbenchError(f"only {count} common landmark(s) ({', '.join(pairs.labels) or 'none'}), or collinear; at least 3 non-collinear are needed", source=where)
+        flat = sources[0] if _is_degenerate(pairs.fixed, enough[0]) else sources[1]
+        shape = "coplanar or collinear" if enough == ["affine"] else "collinear"
+        raise WorkbenchError(f"the {count} common landmarks are {shape}; a {'/'.join(enough)} transform is undetermined", source=flat)
     if model == "auto" and "affine" not in feasible:
         warnings.append("affine not considered: fewer than 4 common landmarks or they are coplanar")
     # rank leave-one-out only where the rest still determines the model

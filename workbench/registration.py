@@ -127,7 +127,7 @@ def refine_mutual_information(
     smoothing_mm=(2.0, 1.0, 0.0),
     bins: int = 32,
     sampling: float = 0.2,
-    iterations: int = 200,
+    iterations: int = 100,
     seed: int = 0,
 ) -> Refinement:
     """Refine ``initial`` (4 x 4, moving -> fixed ``(x, y, z)`` mm) by Mattes mutual information.
@@ -149,7 +149,7 @@ def refine_mutual_information(
         The resolution pyramid: shrink factor and Gaussian sigma (mm) per level.
     bins, sampling, iterations, seed
         Histogram bins, fraction of fixed voxels sampled (random, seeded), gradient-descent
-        iterations per level.
+        iterations per level (conjugate gradients with line search).
     """
     import SimpleITK as sitk
 
@@ -163,8 +163,12 @@ def refine_mutual_information(
     method.SetMetricSamplingStrategy(method.RANDOM)
     method.SetMetricSamplingPercentage(sampling, seed)
     method.SetInterpolator(sitk.sitkLinear)
-    method.SetOptimizerAsGradientDescent(
-        learningRate=1.0, numberOfIterations=iterations, convergenceMinimumValue=1e-7, convergenceWindowSize=20,
+    # conjugate gradients with a line search, steps capped at 0.5 mm (scales from physical
+    # shift): on the phantom and on blob volumes this converged closest to the truth of the
+    # v4 optimizers tried; plain regular-step descent wanders along the limb's weak z axis
+    method.SetOptimizerAsConjugateGradientLineSearch(
+        learningRate=1.0, numberOfIterations=iterations, convergenceMinimumValue=1e-6, convergenceWindowSize=10,
+        lineSearchLowerLimit=0.0, lineSearchUpperLimit=2.0, lineSearchEpsilon=0.01, lineSearchMaximumIterations=20,
         estimateLearningRate=method.EachIteration, maximumStepSizeInPhysicalUnits=0.5,
     )
     method.SetOptimizerScalesFromPhysicalShift()
