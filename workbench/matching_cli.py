@@ -66,7 +66,7 @@ def match(
 def apply(
     transform: Path = typer.Argument(..., help="Transform JSON (as written by `workbench match`)."),
     inputs: List[Path] = typer.Argument(..., help="Meshes (.ply/.stl/.obj/.off/.glb), landmark files (.csv/.mrk.json) or volumes."),
-    out: Path = typer.Option(..., "--out", help="Output file (one input) or folder."),
+    out: Path = typer.Option(..., "--out", help="Output folder, or the output file of a single input (a name with a suffix)."),
     labels: Optional[bool] = typer.Option(None, "--labels/--image", help="Resample volumes nearest (labels) or linear (images); default: by dtype and name.", show_default=False),
     reference: Optional[Path] = typer.Option(None, "--reference", help="Resample volumes onto this volume's grid.", show_default=False),
     inverse: bool = typer.Option(False, "--inverse", help="Apply the inverse (fixed -> moving)."),

@@ -125,6 +125,9 @@ def transform_volume(
     transform.SetMatrix(inverse[:3, :3].ravel().tolist())
     transform.SetTranslation(inverse[:3, 3].tolist())
     source = volume.with_array(volume.array.astype(np.uint8)) if volume.array.dtype == bool else volume
+    # interpolate integers in float and round: ITK would truncate 129.9999 to 129
+    as_float = not labels and volume.array.dtype.kind in "iu"
+    pixel_type = (sitk.sitkVectorFloat32 if volume.is_colour else sitk.sitkFloat32) if as_float else sitk.sitkUnknown
     resampled = sitk.Resample(
         to_sitk(source),
         [int(n) for n in grid.shape[::-1]],
@@ -134,9 +137,14 @@ def transform_volume(
         [float(v) for v in grid.spacing[::-1]],
         np.asarray(grid.direction, dtype=float).ravel().tolist(),
         float(fill),
+        pixel_type,
     )
     result = from_sitk(resampled)
-    return result.with_array(result.array.astype(volume.array.dtype, copy=False))
+    array = result.array
+    if as_float:
+        limits = np.iinfo(volume.array.dtype)
+        array = np.clip(np.rint(array), limits.min, limits.max)
+    return result.with_array(array.astype(volume.array.dtype, copy=False))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -234,15 +242,16 @@ def apply_to_files(
 ) -> list[Path]:
     """Transform every input file and write the results (atomically, all or nothing).
 
-    One input and ``out`` that is not an existing folder: ``out`` is the output file.
-    Otherwise ``out`` is a folder receiving each result under :func:`output_name`.
+    ``out`` is a folder receiving each result under :func:`output_name` when there are
+    several inputs, when it is an existing folder or when its name has no suffix; otherwise
+    it is the output file of the one input.
     ``labels`` forces nearest (True) or linear (False) resampling for volumes; by default
     it is decided per volume by :func:`is_label_volume`.
     """
     check_reflection(matrix, allow_reflection=allow_reflection, source=source)
     inputs = [Path(p) for p in inputs]
     out = Path(out)
-    to_folder = len(inputs) > 1 or out.is_dir()
+    to_folder = len(inputs) > 1 or out.is_dir() or not out.suffix
     targets = [out / output_name(p) for p in inputs] if to_folder else [out]
     clashes = sorted({t.name for t in targets if targets.count(t) > 1})
     if clashes:
