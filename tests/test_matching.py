@@ -112,6 +112,19 @@ def test_decomposition_recovers_rotation_scales_and_shear():
     np.testing.assert_allclose(decompose(rigid)["rotation"], rotation, atol=1e-12)
 
 
+@pytest.mark.parametrize("model, size", [("rigid", 3), ("similarity", 5), ("affine", 4)])
+def test_batched_minimal_fits_equal_single_fits(model, size):
+    from workbench.matching import minimal_fits
+
+    _, moving, fixed, _ = noisy_pairs(model, count=12, noise=2.0, seed=6)
+    samples = np.array([[0, 1, 2, 3, 4], [5, 6, 7, 8, 9], [2, 4, 6, 8, 10]])[:, :size]
+    collinear = np.vstack([moving, [[0, 0, 0], [1, 1, 1], [2, 2, 2], [3, 3, 3], [4, 4, 4]]])
+    matrices, valid = minimal_fits(collinear, np.vstack([fixed, np.zeros((5, 3))]), np.vstack([samples, np.arange(12, 12 + size)]), model=model)
+    assert valid.tolist() == [True, True, True, False]
+    for sample, matrix in zip(samples, matrices):
+        np.testing.assert_allclose(matrix, fit_transform(moving[sample], fixed[sample], model=model), atol=1e-9)
+
+
 def test_leave_one_out_is_the_error_of_the_fit_without_each_landmark():
     _, moving, fixed, _ = noisy_pairs("similarity", count=8, noise=1.0, seed=5)
     errors = leave_one_out(moving, fixed, model="similarity")
@@ -558,3 +571,16 @@ def test_debug_shows_the_traceback(tmp_path, pair_files):
     _, fixed, _, _ = pair_files
     with pytest.raises(WorkbenchError):
         main(["match", "--fixed", str(fixed), "--moving", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "T.json"), "--debug"])
+
+
+def test_console_entry_point_prints_one_line_without_traceback(tmp_path):
+    import subprocess
+    import sys
+
+    write_csv(tmp_path / "f.csv", ["a", "b"], _points(2))
+    result = subprocess.run(
+        [sys.executable, "-m", "workbench.cli", "match", "--fixed", str(tmp_path / "f.csv"), "--moving", str(tmp_path / "f.csv"), "--out", str(tmp_path / "T.json")],
+        capture_output=True, text=True,
+    )
+    assert_one_line_error(result.returncode, result.stderr, "only 2 common landmark(s)")
+    assert not (tmp_path / "T.json").exists()

@@ -330,10 +330,50 @@ def _chi3(quantile: float) -> float:
     return math.sqrt(chi2.ppf(quantile, 3))
 
 
-def _minimal_samples(count: int, size: int, *, max_trials: int, rng) -> list:
+def _minimal_samples(count: int, size: int, *, max_trials: int, rng) -> np.ndarray:
     if math.comb(count, size) <= max_trials:
-        return [list(c) for c in itertools.combinations(range(count), size)]
-    return [sorted(rng.choice(count, size, replace=False)) for _ in range(max_trials)]
+        return np.array(list(itertools.combinations(range(count), size)))
+    return np.sort(rng.random((max_trials, count)).argsort(axis=1)[:, :size], axis=1)
+
+
+def minimal_fits(moving, fixed, samples, *, model: str) -> tuple[np.ndarray, np.ndarray]:
+    """Fits to many minimal samples at once: ``(T, 4, 4)`` matrices and a ``(T,)`` mask of the
+    samples that determine the model (others hold the identity).  Affine samples have
+    exactly four points; rigid and similarity samples any number.
+
+    The same closed forms as :func:`fit_transform` (Kabsch/Umeyama by a batched SVD, affine by
+    batched solves), vectorised because robust fitting tries thousands of samples.  Points are
+    ``(N, 3)`` physical ``(x, y, z)`` mm; ``samples`` is ``(T, k)`` row indices.
+    """
+    moving_s, fixed_s = np.asarray(moving, float)[samples], np.asarray(fixed, float)[samples]
+    moving_c = moving_s - moving_s.mean(axis=1, keepdims=True)
+    fixed_c = fixed_s - fixed_s.mean(axis=1, keepdims=True)
+    spread = np.linalg.svd(moving_c, compute_uv=False)
+    valid = spread[:, 2 if model == "affine" else 1] > _DEGENERATE * spread[:, 0]
+    matrices = np.tile(np.eye(4), (len(samples), 1, 1))
+    if model == "affine":
+        design = np.concatenate([moving_s[valid], np.ones(moving_s[valid].shape[:2] + (1,))], axis=2)
+        solution = np.linalg.solve(design, fixed_s[valid])  # four points: exactly determined
+        matrices[valid, :3, :] = np.swapaxes(solution, 1, 2)
+        return matrices, valid
+    u, singular, vt = np.linalg.svd(np.einsum("tni,tnj->tij", moving_c, fixed_c))
+    proper = np.sign(np.linalg.det(np.einsum("tji,tkj->tik", vt, u)))  # det(V U^T)
+    correction = np.ones((len(samples), 3))
+    correction[:, 2] = proper
+    rotation = np.einsum("tji,tj,tkj->tik", vt, correction, u)  # V diag(1, 1, d) U^T
+    scale = np.ones(len(samples))
+    if model == "similarity":
+        scale = np.sum(singular * correction, axis=1) / np.maximum(np.sum(moving_c**2, axis=(1, 2)), 1e-300)
+    linear = scale[:, None, None] * rotation
+    matrices[:, :3, :3] = linear
+    matrices[:, :3, 3] = fixed_s.mean(axis=1) - np.einsum("tij,tj->ti", linear, moving_s.mean(axis=1))
+    matrices[~valid] = np.eye(4)
+    return matrices, valid
+
+
+def _all_residuals(matrices: np.ndarray, moving: np.ndarray, fixed: np.ndarray) -> np.ndarray:
+    mapped = np.einsum("tij,nj->tni", matrices[:, :3, :3], moving) + matrices[:, None, :3, 3]
+    return np.linalg.norm(mapped - fixed, axis=2)
 
 
 def robust_inliers(
@@ -368,21 +408,20 @@ def robust_inliers(
     moving = np.asarray(moving, dtype=float)
     fixed = np.asarray(fixed, dtype=float)
     size, parameters = MODELS[model]
-    rng = np.random.default_rng(seed)
-    best_score, inliers = np.inf, None
-    for sample in _minimal_samples(len(moving), size, max_trials=max_trials, rng=rng):
-        if _is_degenerate(moving[sample], model):
-            continue
-        error = residuals(fit_transform(moving[sample], fixed[sample], model=model), moving, fixed)
-        if threshold is None:
-            score = float(np.median(np.delete(error, sample) ** 2))
-        else:
-            inside = error <= threshold
-            score = -inside.sum() + float(np.sum(error[inside])) / (threshold * (len(error) + 1))
-        if score < best_score:
-            best_score, inliers = score, error
-    if inliers is None:
+    samples = _minimal_samples(len(moving), size, max_trials=max_trials, rng=np.random.default_rng(seed))
+    matrices, valid = minimal_fits(moving, fixed, samples, model=model)
+    if not valid.any():
         raise WorkbenchError(f"every minimal sample of the landmarks is degenerate for a {model} fit")
+    samples, errors = samples[valid], _all_residuals(matrices[valid], moving, fixed)
+    if threshold is None:
+        outside_sample = errors.copy()
+        np.put_along_axis(outside_sample, samples, np.nan, axis=1)
+        scores = np.nanmedian(outside_sample**2, axis=1)
+    else:
+        inside = errors <= threshold
+        scores = -inside.sum(axis=1) + np.sum(np.where(inside, errors, 0.0), axis=1) / (threshold * (errors.shape[1] + 1))
+    best = int(np.argmin(scores))  # the first of equals: deterministic
+    best_score, inliers = float(scores[best]), errors[best]
     limit = threshold
     if threshold is None:
         # Rousseeuw & Leroy's small-sample correction of the LMedS scale
