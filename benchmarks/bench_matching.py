@@ -53,15 +53,11 @@ def trial(rng, *, count, noise, outlier_fraction):
 def sitk_initializer(moving, fixed):
     import SimpleITK as sitk
 
-    # ITK transforms map fixed -> moving points: initialise that, then invert
+    from workbench.registration import matrix_from_sitk
+
+    # ITK transforms map fixed -> moving points; matrix_from_sitk inverts to moving -> fixed
     transform = sitk.LandmarkBasedTransformInitializer(sitk.AffineTransform(3), fixed.ravel().tolist(), moving.ravel().tolist())
-    transform = sitk.AffineTransform(transform)
-    linear = np.asarray(transform.GetMatrix()).reshape(3, 3)
-    centre = np.asarray(transform.GetCenter())
-    inverse = np.eye(4)
-    inverse[:3, :3] = linear
-    inverse[:3, 3] = np.asarray(transform.GetTranslation()) + centre - linear @ centre
-    return np.linalg.inv(inverse), None
+    return matrix_from_sitk(transform), None
 
 
 def skimage_lstsq(moving, fixed):

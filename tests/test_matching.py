@@ -170,6 +170,13 @@ def test_auto_chooses_by_leave_one_out(truth_model, allowed):
     assert result.models[result.model] <= min(result.models.values()) * 1.02
 
 
+def test_auto_with_three_landmarks_falls_back_to_rigid_and_says_so():
+    _, moving, fixed, _ = noisy_pairs("rigid", count=3, noise=0.0)
+    result = match_landmarks(labelled(fixed), labelled(moving), model="auto")
+    assert result.model == "rigid" and result.to_json()["loo_tre_mm"]["rms"] is None
+    assert any("too few landmarks to compare models" in w for w in result.warnings)
+
+
 def test_fit_with_outliers_stays_close_to_ideal_target_error():
     truth, moving, fixed, bad = noisy_pairs("affine", count=40, outliers=6, seed=9)
     grid = np.random.default_rng(0).uniform(-50, 50, (500, 3))
@@ -408,6 +415,27 @@ def test_refinement_is_rejected_when_held_out_landmarks_disagree(blob_pair):
     )
     assert not result.accepted and "held-out" in result.reason
     np.testing.assert_array_equal(result.matrix, start)
+
+
+def test_cli_match_with_intensity_refinement(tmp_path, capsys, blob_pair):
+    from workbench.io import write_volume
+
+    fixed, moving, truth, _ = blob_pair
+    write_volume(fixed, tmp_path / "fixed.nii.gz")
+    write_volume(moving, tmp_path / "moving.mha")
+    rng = np.random.default_rng(9)
+    points = rng.uniform(-15, 15, (10, 3))
+    labels = [f"p{i}" for i in range(10)]
+    write_csv(tmp_path / "f.csv", labels, points + rng.normal(0, 0.5, points.shape))
+    write_csv(tmp_path / "m.csv", labels, apply_matrix(np.linalg.inv(truth), points) + rng.normal(0, 0.5, points.shape))
+    code, _, err = run_cli(
+        capsys, "match", "--fixed", tmp_path / "f.csv", "--moving", tmp_path / "m.csv", "--model", "similarity", "--out", tmp_path / "T.json",
+        "--fixed-image", tmp_path / "fixed.nii.gz", "--moving-image", tmp_path / "moving.mha",
+    )
+    assert code == 0, err
+    refinement = json.loads((tmp_path / "T.json").read_text())["refinement"]
+    assert refinement["fixed_image"].endswith("fixed.nii.gz") and isinstance(refinement["accepted"], bool)
+    assert refinement["held_out_rms_mm"]["initial"] > 0 and "max_displacement_mm" in refinement["moved"]
 
 
 def test_match_and_refine_reports_the_refinement(blob_pair):

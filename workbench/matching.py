@@ -703,6 +703,8 @@ def match_landmarks(
     loo_by_model = {name: leave_one_out(moving_in, fixed_in, model=name) for name in candidates}
     models = {name: _rms(errors) for name, errors in loo_by_model.items()}
     chosen = _choose(models) if model == "auto" else model
+    if model == "auto" and not np.isfinite(models[chosen]):
+        warnings.append(f"too few landmarks to compare models by leave-one-out error; {chosen} chosen")
     matrix = fit_transform(moving_in, fixed_in, model=chosen)
     error = residuals(matrix, pairs.moving, pairs.fixed)
     fre = _rms(error[inliers])
@@ -800,8 +802,13 @@ def _split_outliers(pairs: Pairs, model: str, ransac: bool, threshold, seed: int
 
 
 def _choose(models: dict) -> str:
-    best = min(value for value in models.values() if np.isfinite(value))
-    return next(name for name, value in models.items() if np.isfinite(value) and value <= best * _SIMPLER_WINS)
+    """The simplest model within ``_SIMPLER_WINS`` of the least leave-one-out error (the
+    simplest of all when none could be left out)."""
+    finite = {name: value for name, value in models.items() if np.isfinite(value)}
+    if not finite:
+        return next(iter(models))
+    best = min(finite.values())
+    return next(name for name, value in finite.items() if value <= best * _SIMPLER_WINS)
 
 
 def _target_report(result: MatchResult, moving_in: np.ndarray, targets: Landmarks, warnings: list) -> list[dict]:

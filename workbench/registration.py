@@ -16,6 +16,7 @@ import numpy as np
 
 from workbench.errors import WorkbenchError
 from workbench.matching import MODELS, Landmarks, apply_matrix, fit_transform, match_landmarks, pair_landmarks, with_matrix
+from workbench.transforms import corner_points
 from workbench.volume import Volume
 
 
@@ -76,11 +77,14 @@ def _sitk_transform(matrix: np.ndarray, model: str, centre):
     return transform
 
 
-def _matrix_of(transform) -> np.ndarray:
-    """4 x 4 moving -> fixed matrix of a (fixed -> moving) SimpleITK matrix-offset transform."""
+def matrix_from_sitk(transform) -> np.ndarray:
+    """4 x 4 moving -> fixed matrix of a (fixed -> moving) SimpleITK matrix-offset transform
+    (Euler3D, Similarity3D, Affine, or a composite holding one)."""
     import SimpleITK as sitk
 
-    transform = sitk.CompositeTransform(transform).GetNthTransform(0) if transform.GetName() == "CompositeTransform" else transform
+    if transform.GetName() == "CompositeTransform":
+        transform = sitk.CompositeTransform(transform).GetNthTransform(0)
+    transform = transform.Downcast()  # the concrete class has GetMatrix/GetCenter
     linear = np.asarray(transform.GetMatrix()).reshape(3, 3)
     centre = np.asarray(transform.GetCenter())
     inverse = np.eye(4)
@@ -107,11 +111,6 @@ def describe_change(before, after, *, region) -> dict:
         "rotation_deg": change["rotation_angle_deg"],
         "principal_scale_change": [s - 1.0 for s in change["principal_scales"]],
     }
-
-
-def _corners(volume: Volume) -> np.ndarray:
-    corners = np.array(np.meshgrid(*[[0, n - 1] for n in volume.shape], indexing="ij")).reshape(3, -1).T
-    return volume.index_to_physical(corners)
 
 
 def refine_mutual_information(
@@ -157,7 +156,7 @@ def refine_mutual_information(
         raise WorkbenchError(f"unknown model {model!r} for refinement")
     initial = np.asarray(initial, dtype=float)
     fixed, moving = _grey_float(fixed_image), _grey_float(moving_image)
-    centre = _corners(fixed_image).mean(axis=0)
+    centre = corner_points(fixed_image).mean(axis=0)
     method = sitk.ImageRegistrationMethod()
     method.SetMetricAsMattesMutualInformation(numberOfHistogramBins=bins)
     method.SetMetricSamplingStrategy(method.RANDOM)
@@ -181,7 +180,7 @@ def refine_mutual_information(
         final = method.Execute(fixed, moving)
     except RuntimeError as exc:
         raise WorkbenchError(f"mutual-information registration failed ({str(exc).strip().splitlines()[-1]})") from None
-    refined = _matrix_of(final)
+    refined = matrix_from_sitk(final)
     method.SetInitialTransform(_sitk_transform(refined, model, centre), inPlace=False)
     metric_final = method.MetricEvaluate(fixed, moving)
     before, after = _held_out_rms(initial, held_out_fixed, held_out_moving), _held_out_rms(refined, held_out_fixed, held_out_moving)
@@ -196,7 +195,7 @@ def refine_mutual_information(
         held_out_rms_initial=before,
         held_out_rms_final=after,
         tolerance_mm=float(tolerance_mm),
-        moved=describe_change(initial, refined, region=_corners(fixed_image)),
+        moved=describe_change(initial, refined, region=corner_points(fixed_image)),
         optimizer=method.GetOptimizerStopConditionDescription(),
     )
 

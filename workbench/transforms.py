@@ -57,6 +57,12 @@ def is_label_volume(volume: Volume, name: str = "") -> bool:
     return kind in "iu" and not volume.is_colour and any(hint in name.lower() for hint in LABEL_NAME_HINTS)
 
 
+def corner_points(volume: Volume) -> np.ndarray:
+    """Physical ``(x, y, z)`` mm of the centres of the eight corner voxels, ``(8, 3)``."""
+    corners = np.array(np.meshgrid(*[[0, n - 1] for n in volume.shape], indexing="ij")).reshape(3, -1).T
+    return volume.index_to_physical(corners)
+
+
 @dataclass(frozen=True)
 class Grid:
     """A voxel grid in physical space: shape ``(z, y, x)``, spacing ``(dz, dy, dx)`` mm,
@@ -81,8 +87,7 @@ def output_grid(volume: Volume, matrix) -> Grid:
     direction = np.asarray(decompose(matrix)["rotation"]) @ volume.direction
     step = direction @ np.diag(volume.spacing[::-1])  # columns: one voxel along x, y, z
     start = apply_matrix(matrix, volume.origin)
-    corners = np.array(np.meshgrid(*[[0, n - 1] for n in volume.shape], indexing="ij")).reshape(3, -1).T
-    mapped = apply_matrix(matrix, volume.index_to_physical(corners))
+    mapped = apply_matrix(matrix, corner_points(volume))
     offsets = np.linalg.solve(step, (mapped - start).T).T  # (x, y, z) voxel units from `start`
     # a small tolerance keeps a rigid move on exactly the input lattice despite rounding
     low = np.floor(offsets.min(axis=0) + 1e-6)
