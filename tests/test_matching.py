@@ -190,7 +190,7 @@ def test_fit_with_outliers_stays_close_to_ideal_target_error():
 # ----------------------------------------------------------------------------------------------
 # predicted target error
 # ----------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("model", ["rigid", "affine"])
+@pytest.mark.parametrize("model", ["rigid", "similarity", "affine"])
 def test_predicted_tre_agrees_with_monte_carlo(model):
     rng = np.random.default_rng(21)
     truth = known_transform(model, rng)
@@ -555,6 +555,7 @@ def test_cli_match_bad_landmarks(tmp_path, capsys, case):
         ("label,x,y,z\na,1,two,3\n", ["line 2", "not numbers"]),
         ("label,x,y,z\na,1,inf,3\nb,1,2,3\nc,4,5,6\n", ["non-finite", "a"]),
         ("", ["no landmarks"]),
+        ("label,x,y,z\n,1,2,3\n", ["empty label"]),
     ],
 )
 def test_cli_match_malformed_csv(tmp_path, capsys, text, needles):

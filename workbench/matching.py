@@ -15,8 +15,10 @@ What comes from libraries and what is written here, and why:
   from the data, then iterated refits) -- ``skimage.measure.ransac`` needs a fixed threshold and
   a 3-D model class, and no library estimates the threshold from the landmarks themselves;
   leave-one-out model choice; and the predicted target error (Fitzpatrick, West & Maurer 1998,
-  IEEE TMI 17:694 for rigid and similarity; the least-squares leverage formula for affine),
-  which no Python library provides.
+  IEEE TMI 17:694 for rigid, plus a first-order scale term for similarity; the least-squares
+  leverage formula for affine), which no Python library provides;
+* the batched minimal-sample fits repeat the closed forms with numpy because the robust loop
+  tries thousands of samples and scipy's ``align_vectors`` fits one at a time.
 """
 
 from __future__ import annotations
@@ -69,6 +71,8 @@ class Landmarks:
         points = np.asarray(self.points, dtype=float).reshape(-1, 3) if len(labels) else np.zeros((0, 3))
         if len(points) != len(labels):
             raise WorkbenchError(f"{len(labels)} labels but {len(points)} points", source=self.source)
+        if any(not label.strip() for label in labels):
+            raise WorkbenchError("a landmark has an empty label", source=self.source)
         duplicates = sorted({label for label in labels if labels.count(label) > 1})
         if duplicates:
             raise WorkbenchError(f"duplicate landmark label(s) {', '.join(duplicates)}", source=self.source)
@@ -480,12 +484,14 @@ def fle_from_fre(fre: float, count: int, *, model: str) -> float:
 def predicted_tre(fiducials, targets, *, fle: float, model: str = "rigid") -> np.ndarray:
     """Expected RMS target registration error (mm) at ``targets``.
 
-    Rigid and similarity use Fitzpatrick, West & Maurer (1998)::
+    Rigid uses Fitzpatrick, West & Maurer (1998)::
 
         TRE^2(r) = FLE^2 / N * (1 + 1/3 * sum_k d_k^2 / f_k^2)
 
     with ``d_k`` the target's distance from principal axis ``k`` of the fiducials and ``f_k``
-    the fiducials' RMS distance from it.  Affine uses the least-squares leverage
+    the fiducials' RMS distance from it.  Similarity adds the first-order error of the scale,
+    ``FLE^2 / 3 * |r - c|^2 / sum_i |f_i - c|^2`` (``c`` the fiducial centroid).  Affine uses
+    the least-squares leverage
     ``TRE^2(r) = FLE^2 [r, 1] (X^T X)^-1 [r, 1]^T`` with ``X = [fiducials, 1]``.
 
     Parameters
@@ -514,7 +520,12 @@ def predicted_tre(fiducials, targets, *, fle: float, model: str = "rigid") -> np
 
     f2 = squared_axis_distances(fiducials).mean(axis=0)
     d2 = squared_axis_distances(targets)
-    return fle * np.sqrt((1.0 + np.sum(d2 / f2, axis=1) / 3.0) / len(fiducials))
+    tre2 = fle**2 * (1.0 + np.sum(d2 / f2, axis=1) / 3.0) / len(fiducials)
+    if model == "similarity":
+        # the least-squares scale has variance sigma^2 / sum|f - c|^2 (sigma^2 = FLE^2 / 3 per
+        # axis) and moves a target by its distance from the centroid times that error
+        tre2 += fle**2 / 3.0 * np.sum((targets - centre) ** 2, axis=1) / np.sum((fiducials - centre) ** 2)
+    return np.sqrt(tre2)
 
 
 def decompose(matrix) -> dict:
