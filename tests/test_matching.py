@@ -148,6 +148,14 @@ def test_ransac_flags_every_gross_outlier(model, seed):
     assert any("outlier" in w for w in result.warnings)
 
 
+@pytest.mark.parametrize("model", ["rigid", "affine"])
+def test_exact_landmarks_with_one_outlier(model):
+    truth, moving, fixed, bad = noisy_pairs(model, count=12, noise=0.0, outliers=1, seed=3)
+    result = match_landmarks(labelled(fixed), labelled(moving), model=model)
+    assert set(result.outliers) == bad
+    np.testing.assert_allclose(result.matrix, truth, atol=1e-9)
+
+
 def test_given_ransac_threshold_is_used():
     _, moving, fixed, bad = noisy_pairs("affine", count=30, outliers=4, seed=7)
     result = match_landmarks(labelled(fixed), labelled(moving), model="affine", ransac_threshold=6.0)

@@ -426,11 +426,13 @@ def robust_inliers(
         scores = -inside.sum(axis=1) + np.sum(np.where(inside, errors, 0.0), axis=1) / (threshold * (errors.shape[1] + 1))
     best = int(np.argmin(scores))  # the first of equals: deterministic
     best_score, inliers = float(scores[best]), errors[best]
+    # exact (synthetic) landmarks leave rounding-level residuals: never a threshold below them
+    floor = 1e-9 * float(np.sqrt(np.mean(np.sum((fixed - fixed.mean(axis=0)) ** 2, axis=1))))
     limit = threshold
     if threshold is None:
         # Rousseeuw & Leroy's small-sample correction of the LMedS scale
         sigma = math.sqrt(best_score / _chi3(0.5) ** 2) * (1 + 5 / max(len(moving) - size, 1))
-        limit = _chi3(_INLIER_QUANTILE) * sigma
+        limit = max(_chi3(_INLIER_QUANTILE) * sigma, floor)
     mask = inliers <= limit
     for _ in range(20):
         if mask.sum() < size or _is_degenerate(moving[mask], model):
@@ -438,7 +440,7 @@ def robust_inliers(
         error = residuals(fit_transform(moving[mask], fixed[mask], model=model), moving, fixed)
         if threshold is None:
             dof = max(3 * int(mask.sum()) - parameters, 1)
-            limit = _chi3(_INLIER_QUANTILE) * math.sqrt(np.sum(error[mask] ** 2) / dof)
+            limit = max(_chi3(_INLIER_QUANTILE) * math.sqrt(np.sum(error[mask] ** 2) / dof), floor)
         updated = error <= limit
         if np.array_equal(updated, mask):
             break
@@ -716,7 +718,10 @@ def match_landmarks(
     chosen = _choose(models) if model == "auto" else model
     if model == "auto" and not np.isfinite(models[chosen]):
         warnings.append(f"too few landmarks to compare models by leave-one-out error; {chosen} chosen")
-    matrix = fit_transform(moving_in, fixed_in, model=chosen)
+    try:
+        matrix = fit_transform(moving_in, fixed_in, model=chosen)
+    except WorkbenchError as exc:  # the inliers alone can be degenerate: say which files
+        raise WorkbenchError(f"inlier landmarks: {exc}", source=where) from None
     error = residuals(matrix, pairs.moving, pairs.fixed)
     fre = _rms(error[inliers])
     decomposition = decompose(matrix)
