@@ -180,10 +180,11 @@ def test_mesh_vertices_are_mapped_and_round_trip(tmp_path, capsys, suffix):
     write_transform(tmp_path / "T.json", matrix)
     assert run_cli(capsys, "apply", tmp_path / "T.json", tmp_path / f"bone{suffix}", "--out", tmp_path / f"moved{suffix}")[0] == 0
     moved = trimesh.load(tmp_path / f"moved{suffix}", force="mesh", process=False)
-    np.testing.assert_allclose(moved.vertices, apply_matrix(matrix, original.vertices), atol=1e-4)
+    # triangles, not vertices: readers may merge an STL's duplicated corners
+    np.testing.assert_allclose(moved.triangles, apply_matrix(matrix, original.triangles), atol=1e-4)
     assert moved.volume == pytest.approx(original.volume * np.linalg.det(matrix[:3, :3]), rel=1e-4)
     assert run_cli(capsys, "apply", tmp_path / "T.json", tmp_path / f"moved{suffix}", "--inverse", "--out", tmp_path / f"back{suffix}")[0] == 0
-    np.testing.assert_allclose(trimesh.load(tmp_path / f"back{suffix}", force="mesh", process=False).vertices, original.vertices, atol=1e-4)
+    np.testing.assert_allclose(trimesh.load(tmp_path / f"back{suffix}", force="mesh", process=False).triangles, original.triangles, atol=1e-4)
 
 
 def test_reflection_is_refused_unless_allowed(tmp_path, capsys):

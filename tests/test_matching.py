@@ -292,11 +292,28 @@ def test_ras_and_lps_files_of_the_same_points_match_with_identity(tmp_path):
 # ----------------------------------------------------------------------------------------------
 # the phantom end to end
 # ----------------------------------------------------------------------------------------------
+def skin_point(anatomy, z, degrees):
+    """Where the ray from the body's centre line at level ``z`` towards ``degrees`` leaves the skin."""
+    from scipy.optimize import brentq
+
+    u = anatomy._u(z)
+    centre = np.array([0.6 * np.sin(2 * u), 0.4 * u])  # the centre line of Anatomy.body
+    heading = np.array([np.cos(np.radians(degrees)), np.sin(np.radians(degrees))])
+    distance = brentq(lambda d: float(anatomy.body(*(centre + d * heading), z)), 0.0, 100.0, xtol=1e-9)
+    return np.array([*(centre + distance * heading), z])
+
+
 @pytest.fixture(scope="module")
 def phantom_points(phantom):
-    from workbench.phantom_landmarks import phantom_landmarks
+    """Exact anatomical landmarks (bone centres, skin points) in world = CT physical mm and,
+    through the inverse of ``cryo_to_ct``, in the cryosection's physical mm."""
+    from workbench.phantom import Anatomy
 
-    return phantom_landmarks(phantom)
+    anatomy = Anatomy(phantom.seed, phantom.spec)
+    world = {f"{bone}_centre_z{z:g}": [*anatomy._bone_centre(getattr(anatomy, bone), z), z] for bone in ("radius", "ulna") for z in (8.0, 16.0, 24.0, 32.0)}
+    world |= {f"skin_{degrees}_z{z:g}": skin_point(anatomy, z, degrees) for degrees in (0, 90, 180, 270) for z in (10.0, 20.0, 30.0)}
+    ct = Landmarks(list(world), list(world.values()), "phantom ct")
+    return {"ct": ct, "cryo": ct.with_points(apply_matrix(np.linalg.inv(phantom.cryo_to_ct), ct.points))}
 
 
 def test_phantom_landmarks_lie_on_their_structures_in_both_label_volumes(phantom, phantom_points):
