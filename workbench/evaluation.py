@@ -30,18 +30,21 @@ def _stats(values) -> dict:
     }
 
 
-def mesh_distances(a, b, *, samples: int = 20000, seed: int = 0) -> dict:
-    """Two-way surface distance (mm): points spread by area on each mesh, to the other mesh."""
+def mesh_distances(a, b, *, samples: int = 5000, seed: int = 0, z_range=None) -> dict:
+    """Two-way surface distance (mm): points spread by area on each mesh, to the other mesh;
+    only points with ``z_range[0] <= z <= z_range[1]`` count when a range is given."""
     import trimesh
 
     from workbench.mesh import point_distance
 
     on_a, _ = trimesh.sample.sample_surface(a, samples, seed=seed)
     on_b, _ = trimesh.sample.sample_surface(b, samples, seed=seed + 1)
+    if z_range is not None:
+        on_a, on_b = (p[(p[:, 2] >= z_range[0]) & (p[:, 2] <= z_range[1])] for p in (on_a, on_b))
     return _stats(np.concatenate([point_distance(b, on_a), point_distance(a, on_b)]))
 
 
-def run_metrics(inputs: dict[str, Path], *, modalities, samples: int = 20000) -> dict:
+def run_metrics(inputs: dict[str, Path], *, modalities, samples: int = 5000) -> dict:
     """Every metric the artefacts in ``inputs`` (kind -> path) allow."""
     metrics: dict = {"format": "workbench.metrics/1"}
     segmentation = {m: _segmentation(inputs, m) for m in modalities if {f"contours/fitted/{m}", f"contours/truth/{m}"} <= set(inputs)}
@@ -104,10 +107,18 @@ def _assembly(inputs, kind, moving, fixed, samples) -> dict:
     matrix = np.asarray(read_json(inputs[kind])["matrix"], dtype=float)
     out = {}
     fixed_folder, moving_folder = inputs[f"surfaces/{fixed}"], inputs[f"surfaces/{moving}"]
-    for path in sorted(moving_folder.glob("*.ply")):
-        counterpart = fixed_folder / path.name
-        if counterpart.is_file():
-            mesh = read_mesh(path)
-            mesh.apply_transform(matrix)
-            out[path.stem] = mesh_distances(mesh, read_mesh(counterpart), samples=samples)
+    fixed_report, moving_report = (read_json(folder / "report.json")["labels"] for folder in (fixed_folder, moving_folder))
+    for label in sorted(set(fixed_report) & set(moving_report)):
+        mesh = read_mesh(moving_folder / f"{label}.ply")
+        mesh.apply_transform(matrix)
+        z_range = _common_z(fixed_report[label]["contour_bounds_mm"], moving_report[label]["contour_bounds_mm"], matrix)
+        out[label] = mesh_distances(mesh, read_mesh(fixed_folder / f"{label}.ply"), samples=samples, z_range=z_range)
     return out
+
+
+def _common_z(fixed_bounds, moving_bounds, matrix):
+    """z interval (mm, fixed space) covered by the contours of both modalities: the caps
+    beyond the last contour are guesses and differ between stacks of different extent."""
+    corners = np.array(np.meshgrid(*zip(*moving_bounds), indexing="ij")).reshape(3, -1).T
+    moved = corners @ matrix[:3, :3].T + matrix[:3, 3]
+    return max(fixed_bounds[0][2], moved[:, 2].min()), min(fixed_bounds[1][2], moved[:, 2].max())

@@ -9,6 +9,9 @@ trimesh.  Nothing here is hand-written beyond the glue and the triangle radius r
 
 from __future__ import annotations
 
+import functools
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +19,21 @@ import numpy as np
 from workbench.errors import WorkbenchError
 
 MESH_SUFFIXES = (".ply", ".stl", ".obj", ".off")
+
+# MeshLab keeps per-thread state: filters run from several threads corrupt the heap even when
+# they take turns ("malloc_consolidate(): unaligned fastbin chunk" at exit), so every filter
+# call runs on one dedicated thread.
+_MESHLAB_THREAD = ThreadPoolExecutor(max_workers=1, thread_name_prefix="meshlab")
+
+
+def _one_at_a_time(function):
+    @functools.wraps(function)
+    def on_meshlab_thread(*args, **kwargs):
+        if threading.current_thread().name.startswith("meshlab"):
+            return function(*args, **kwargs)
+        return _MESHLAB_THREAD.submit(function, *args, **kwargs).result()
+
+    return on_meshlab_thread
 
 
 # ----------------------------------------------------------------------------------------------
@@ -40,6 +58,7 @@ def _current(meshset):
     return trimesh.Trimesh(current.vertex_matrix(), current.face_matrix(), process=True)
 
 
+@_one_at_a_time
 def point_distance(mesh, points, *, signed: bool = False) -> np.ndarray:
     """Exact distance (mm) from each ``(x, y, z)`` point to the surface (positive outside when
     ``signed``)."""
@@ -57,6 +76,7 @@ def point_distance(mesh, points, *, signed: bool = False) -> np.ndarray:
     return distance if signed else np.abs(distance)
 
 
+@_one_at_a_time
 def remesh(mesh, *, edge_length: float, iterations: int = 5):
     """Isotropic remeshing to a target edge length (mm): split, collapse, flip and tangential
     smoothing, every vertex reprojected onto the input surface after each pass (so contour
@@ -77,6 +97,7 @@ def remesh(mesh, *, edge_length: float, iterations: int = 5):
     return _oriented(_current(meshset))
 
 
+@_one_at_a_time
 def decimate(mesh, *, faces: int):
     """Quadric edge-collapse decimation to about ``faces`` triangles, keeping topology."""
     meshset = _meshset(mesh)
@@ -86,6 +107,7 @@ def decimate(mesh, *, faces: int):
     return _oriented(_current(meshset))
 
 
+@_one_at_a_time
 def smooth(mesh, *, iterations: int = 10):
     """Taubin (lambda | mu) smoothing: removes faceting without shrinking the volume."""
     meshset = _meshset(mesh)
@@ -93,6 +115,7 @@ def smooth(mesh, *, iterations: int = 10):
     return _oriented(_current(meshset))
 
 
+@_one_at_a_time
 def repair(mesh):
     """Last-resort repair for a surface that is not a closed 2-manifold: non-manifold edges and
     vertices, holes, winding.  Reconstruction output does not need it; imported meshes may."""

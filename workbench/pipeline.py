@@ -171,6 +171,16 @@ def resolve_kinds(kinds, parameters: BaseModel) -> list[str]:
         raise WorkbenchError(f"artefact kind uses unknown parameter {exc}") from None
 
 
+def step_artefacts(step: Step, parameters: BaseModel) -> tuple[list[str], list[str]]:
+    """What a step reads and writes with these parameters: its ``artefacts(parameters)`` if it
+    has one (for outputs that depend on options), else its templated ``reads``/``writes``."""
+    dynamic = getattr(step, "artefacts", None)
+    if callable(dynamic):
+        reads, writes = dynamic(parameters)
+        return list(reads), list(writes)
+    return resolve_kinds(step.reads, parameters), resolve_kinds(step.writes, parameters)
+
+
 def plan(recipe: Recipe, *, available=()) -> list[PlannedStep]:
     """Check the whole recipe before running: known steps, valid parameters, and every read
     artefact written by an earlier step (or in ``available``)."""
@@ -180,8 +190,7 @@ def plan(recipe: Recipe, *, available=()) -> list[PlannedStep]:
     for spec in recipe.steps:
         step = get_step(spec.id, discovery=discovery)
         parameters = validate_parameters(step, spec.parameters)
-        reads = resolve_kinds(step.reads, parameters)
-        writes = resolve_kinds(step.writes, parameters)
+        reads, writes = step_artefacts(step, parameters)
         missing = [kind for kind in reads if kind not in produced and kind != ALL_ARTEFACTS]
         if missing:
             raise WorkbenchError(f"step {spec.label!r} reads {', '.join(missing)}, which no earlier step writes")
@@ -396,7 +405,7 @@ def map_tasks(function, items, *, scheduler: str | None = None, progress=None, w
 
 
 def _map_distributed(function, items, scheduler, progress, what):
-    from distributed import Client, as_completed
+    from distributed import Client
 
     try:
         client = Client(scheduler, timeout="10s", set_as_default=False)
@@ -404,10 +413,9 @@ def _map_distributed(function, items, scheduler, progress, what):
         raise WorkbenchError(f"cannot reach the dask scheduler at {scheduler} ({exc.__class__.__name__})") from None
     with client:
         futures = client.map(function, items, pure=False)
-        order = {future.key: i for i, future in enumerate(futures)}
-        results: list = [None] * len(items)
-        for done, future in enumerate(as_completed(futures), start=1):
-            results[order[future.key]] = future.result()
+        results = []
+        for done, future in enumerate(futures, start=1):
+            results.append(future.result())
             if progress:
                 progress(done, len(items), what)
     return results

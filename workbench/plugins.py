@@ -96,9 +96,18 @@ class FunctionStep:
     writes: tuple[str, ...] = ()
     version: str = "1"
     summary: str = ""
+    #: optional ``(parameters) -> (reads, writes)`` for outputs that depend on the options
+    artefacts_function: Callable[[Any], tuple[list[str], list[str]]] | None = None
 
     def run(self, context: RunContext, parameters: BaseModel) -> dict[str, Path]:
         return self.run_function(context, parameters)
+
+    def artefacts(self, parameters: BaseModel) -> tuple[list[str], list[str]]:
+        """Kinds read and written with these parameters (``{name}`` filled from them)."""
+        if self.artefacts_function is not None:
+            return self.artefacts_function(parameters)
+        values = parameters.model_dump()
+        return [k.format(**values) for k in self.reads], [k.format(**values) for k in self.writes]
 
 
 @dataclass(frozen=True)

@@ -545,6 +545,7 @@ def export_surfaces(
         report["labels"][label] = {
             "slices": [min(surface.slices), max(surface.slices)],
             "contours_on_slices": len(surface.slices),
+            "contour_bounds_mm": [np.round(surface.contour_points.min(axis=0), 4).tolist(), np.round(surface.contour_points.max(axis=0), 4).tolist()],
             "warnings": surface.warnings,
             "quality": meshes.quality_report(surface.mesh, contour_points=surface.contour_points),
         }

@@ -78,6 +78,14 @@ class LoadParameters(_Parameters):
     spacing: tuple[float, float, float] | None = None
 
 
+def _load_artefacts(parameters: LoadParameters):
+    m = parameters.modality
+    writes = [f"volume/{m}"]
+    writes += [f"contours/rough/{m}"] if parameters.contours else []
+    writes += [f"landmarks/{m}"] if parameters.landmarks else []
+    return [], writes
+
+
 def _load(context: RunContext, parameters: LoadParameters) -> dict[str, Path]:
     from workbench.io import read_volume, write_volume
 
@@ -298,7 +306,7 @@ def _read_matrix(path: Path) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 class EvaluateParameters(_Parameters):
     modalities: list[str] = Field(default_factory=lambda: ["ct", "cryo"])
-    samples: int = 20000
+    samples: int = 5000
 
 
 def _evaluate(context: RunContext, parameters: EvaluateParameters) -> dict[str, Path]:
@@ -314,7 +322,8 @@ STEPS = [
                  writes=("phantom", "volume/ct", "volume/cryo", "contours/rough/ct", "contours/rough/cryo", "contours/truth/ct",
                          "contours/truth/cryo", "landmarks/ct", "landmarks/cryo"),
                  summary="the two-modality forearm phantom with ground truth, rough polygons and landmarks"),
-    FunctionStep("load", _load, LoadParameters, reads=(), writes=("volume/{modality}",), version="1",
+    FunctionStep("load", _load, LoadParameters, reads=(), writes=("volume/{modality}", "contours/rough/{modality}", "landmarks/{modality}"),
+                 artefacts_function=_load_artefacts, version="1",
                  summary="read an image (and optional rough contours / landmarks) for one modality"),
     FunctionStep("preprocess", _preprocess, PreprocessParameters, reads=("volume/{modality}",), writes=("volume/{modality}",),
                  version="1", summary="filter a modality's volume (median, gaussian, edge-preserving, window/level, downsample)"),
