@@ -122,10 +122,11 @@ def phantom(
     typer.echo(f"phantom (seed {seed}) -> {out_dir}")
 
 
-from workbench.matching_cli import apply, match  # noqa: E402  (landmark matching, issue 5)
+from workbench.matching_cli import apply, assemble, match  # noqa: E402  (matching and assembly, issue 5)
 
 app.command()(match)
 app.command()(apply)
+app.command()(assemble)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,4 +1,4 @@
-"""The ``workbench match`` and ``workbench apply`` commands (registered in :mod:`workbench.cli`).
+"""The ``workbench match``, ``apply`` and ``assemble`` commands (registered in :mod:`workbench.cli`).
 
 Heavy libraries are imported inside the commands so that ``workbench --help`` stays fast.
 """
@@ -85,3 +85,33 @@ def apply(
     grid = read_volume(reference) if reference is not None else None
     written = apply_to_files(matrix, inputs, out, labels=labels, reference=grid, allow_reflection=allow_reflection, source=transform)
     typer.echo(f"transformed {len(written)} file(s) -> {out}")
+
+
+def _pairs(values, separator: str, option: str) -> list[tuple[str, str]]:
+    pairs = []
+    for value in values or []:
+        key, found, rest = value.partition(separator)
+        if not found or not key or not rest:
+            raise WorkbenchError(f"{option} needs MODALITY{separator}PATH, got {value!r}")
+        pairs.append((key, rest))
+    return pairs
+
+
+def assemble(
+    out: Path = typer.Option(..., "--out", help="Model folder to write (replaced atomically)."),
+    mesh: List[str] = typer.Option(..., "--mesh", help="MODALITY:PATH of a mesh or a folder of meshes (repeatable)."),
+    transform: Optional[List[str]] = typer.Option(None, "--transform", help="MODALITY=T.json into the model space (repeatable).", show_default=False),
+    space: str = typer.Option("ct", "--space", help="The modality whose physical frame is the model space."),
+    allow_reflection: bool = typer.Option(False, "--allow-reflection", help="Accept transforms that mirror."),
+):
+    """Gather the surfaces of all modalities into one model folder in one space (mm), with provenance."""
+    from workbench.assemble import assemble_model, components_from
+
+    transforms = dict(_pairs(transform, "=", "--transform"))
+    components = [
+        component
+        for modality, path in _pairs(mesh, ":", "--mesh")
+        for component in components_from(modality, path, transform=transforms.get(modality))
+    ]
+    manifest = assemble_model(components, out, space=space, allow_reflection=allow_reflection)
+    typer.echo(f"assembled {len(manifest['components'])} components in the {space} space -> {out}")

@@ -1,0 +1,123 @@
+"""Model assembly: the surfaces of every modality in one space, one unit system, one folder.
+
+Each component is a mesh (``(x, y, z)`` mm in its modality's physical frame) with the
+transform (moving -> model space, ``workbench.transform/1``) of its modality, or none for the
+modality that defines the model space.  The model folder holds ``<modality>/<name>.<suffix>``
+meshes already mapped into the model space and ``model.json``, which records for every
+component where it came from: source file and SHA-256, modality, transform file, SHA-256 and
+matrix, plus its size in the model.  The folder is written atomically.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from workbench.errors import WorkbenchError
+
+FORMAT = "workbench.model/1"
+
+
+@dataclass(frozen=True)
+class Component:
+    """One surface to assemble: its ``name``, ``modality``, mesh ``path`` (``(x, y, z)`` mm in
+    the modality's frame) and the ``transform`` JSON taking that frame into the model space
+    (``None``: already there)."""
+
+    name: str
+    modality: str
+    path: Path
+    transform: Path | None = None
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def components_from(modality: str, path: str | Path, *, transform: str | Path | None = None) -> list[Component]:
+    """Components of one modality: a mesh file, or every mesh in a folder (e.g. the output of
+    ``workbench reconstruct``), named by file stem."""
+    from workbench.transforms import MESH_SUFFIXES
+
+    path = Path(path)
+    files = sorted(p for p in path.iterdir() if p.suffix.lower() in MESH_SUFFIXES) if path.is_dir() else [path]
+    if not files:
+        raise WorkbenchError(f"no meshes ({', '.join(MESH_SUFFIXES)}) in this folder", source=path)
+    return [Component(file.stem, modality, file, None if transform is None else Path(transform)) for file in files]
+
+
+def assemble_model(components, out_dir: str | Path, *, space: str, allow_reflection: bool = False) -> dict:
+    """Map every component into the model space and write the model folder.
+
+    Parameters
+    ----------
+    components : sequence of Component
+        Meshes with their modality's transform; components of modality ``space`` need none.
+    out_dir : str or Path
+        The model folder (replaced atomically).
+    space : str
+        The modality whose physical ``(x, y, z)`` mm frame is the model's.
+    allow_reflection : bool
+        Accept transforms that mirror (refused by default).
+
+    Returns
+    -------
+    dict
+        The ``model.json`` manifest.
+    """
+    from workbench.io import atomic_path, write_json
+    from workbench.matching import read_transform
+    from workbench.transforms import check_reflection, read_mesh, transform_mesh, write_mesh
+
+    components = list(components)
+    _check_components(components, space)
+    entries, meshes = [], []
+    for component in components:
+        mesh = read_mesh(component.path)
+        matrix = np.eye(4) if component.transform is None else read_transform(component.transform)
+        check_reflection(matrix, allow_reflection=allow_reflection, source=component.transform)
+        meshes.append(transform_mesh(mesh, matrix))
+        entries.append(_entry(component, matrix, meshes[-1]))
+    manifest = {"format": FORMAT, "space": space, "units": "mm", "frame": "physical (x, y, z) mm, ITK/LPS", "components": entries}
+    with atomic_path(out_dir) as tmp:
+        for entry, mesh in zip(entries, meshes):
+            write_mesh(mesh, tmp / entry["file"])
+        write_json(tmp / "model.json", manifest)
+    return manifest
+
+
+def _check_components(components: list[Component], space: str) -> None:
+    if not components:
+        raise WorkbenchError("nothing to assemble: no components")
+    seen = set()
+    for component in components:
+        key = (component.modality, component.name)
+        if key in seen:
+            raise WorkbenchError(f"two {component.modality} components are named {component.name!r}", source=component.path)
+        seen.add(key)
+        if component.transform is None and component.modality != space:
+            raise WorkbenchError(
+                f"{component.modality} component {component.name!r} has no transform into the {space} space", source=component.path
+            )
+
+
+def _entry(component: Component, matrix: np.ndarray, mesh) -> dict:
+    transform = None
+    if component.transform is not None:
+        transform = {"file": str(component.transform), "sha256": _sha256(component.transform), "matrix": matrix.tolist()}
+    return {
+        "name": component.name,
+        "modality": component.modality,
+        "file": f"{component.modality}/{component.name}{component.path.suffix.lower()}",
+        "source": str(component.path),
+        "source_sha256": _sha256(component.path),
+        "transform": transform,
+        "vertices": int(len(mesh.vertices)),
+        "faces": int(len(mesh.faces)),
+        "bounds_mm": mesh.bounds.tolist(),
+        "watertight": bool(mesh.is_watertight),
+        "volume_mm3": float(mesh.volume) if mesh.is_watertight else None,
+    }
