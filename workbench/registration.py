@@ -254,10 +254,13 @@ def match_and_refine(
     pairs = pair_landmarks(fixed, moving)
     index = {label: i for i, label in enumerate(pairs.labels)}
     fit, held = split_holdout(result.inliers, fraction=holdout, keep=MODELS[result.model][0] + 1, seed=options.get("seed", 0))
-    if not held:
-        result.warnings.append("intensity refinement not checked: too few inlier landmarks to hold any out")
     fit_rows, held_rows = [index[label] for label in fit], [index[label] for label in held]
-    start = fit_transform(pairs.moving[fit_rows], pairs.fixed[fit_rows], model=result.model)
+    try:
+        start = fit_transform(pairs.moving[fit_rows], pairs.fixed[fit_rows], model=result.model)
+    except WorkbenchError:  # the rest alone is degenerate: nothing can be held out
+        start, held_rows = result.matrix, []
+    if not held_rows:
+        result.warnings.append("intensity refinement not checked: too few inlier landmarks to hold any out")
     tolerance = tolerance_mm if tolerance_mm is not None else max(float(np.nan_to_num(result.loo_rms, nan=0.5)), 0.1)
     refinement = refine_mutual_information(
         fixed_image, moving_image, start, model=result.model,
