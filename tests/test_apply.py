@@ -137,15 +137,23 @@ def test_images_are_interpolated_unless_labels_are_asked_for(tmp_path, capsys, l
     assert set(np.unique(read_volume(tmp_path / "nearest.nii.gz").array)) <= set(np.unique(ct.array)) | {0}
 
 
-def test_colour_volume_from_a_slice_folder_becomes_nifti(tmp_path, capsys):
+def test_colour_volume_keeps_its_channels(tmp_path, capsys):
     rgb = np.random.default_rng(1).integers(0, 255, (4, 16, 18, 3)).astype(np.uint8)
-    write_volume(Volume(rgb), tmp_path / "cryo")
+    write_volume(oblique_volume(rgb), tmp_path / "cryo.nrrd")
     write_transform(tmp_path / "T.json", rigid_matrix())
-    code, _, err = run_cli(capsys, "apply", tmp_path / "T.json", tmp_path / "cryo", "--out", tmp_path / "out")
+    code, _, err = run_cli(capsys, "apply", tmp_path / "T.json", tmp_path / "cryo.nrrd", "--out", tmp_path / "out")
     assert code == 0, err
-    moved = read_volume(tmp_path / "out" / "cryo.nii.gz")
+    moved = read_volume(tmp_path / "out" / "cryo.nrrd")
     np.testing.assert_array_equal(moved.array, rgb)
-    np.testing.assert_allclose(moved.direction, ROTATION, atol=1e-6)
+    np.testing.assert_allclose(moved.direction, ROTATION @ oblique_volume(rgb).direction, atol=1e-6)
+
+
+def test_slices_without_geometry_are_refused(tmp_path, capsys):
+    write_volume(Volume(np.zeros((3, 8, 8), np.uint8)), tmp_path / "slices")
+    write_transform(tmp_path / "T.json", rigid_matrix())
+    code, _, err = run_cli(capsys, "apply", tmp_path / "T.json", tmp_path / "slices", "--out", tmp_path / "out")
+    assert_one_line_error(code, err, "slices", "no physical geometry")
+    assert not (tmp_path / "out").exists()
 
 
 # ----------------------------------------------------------------------------------------------

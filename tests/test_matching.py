@@ -614,6 +614,13 @@ def test_cli_match_missing_file_unknown_model_and_half_refinement(tmp_path, caps
     assert_one_line_error(code, err, "unknown model", "spline")
     code, _, err = run_cli(capsys, "match", "--fixed", fixed, "--moving", moving, "--out", tmp_path / "T.json", "--fixed-image", fixed)
     assert_one_line_error(code, err, "--moving-image")
+    from workbench.io import write_volume
+    from workbench.volume import Volume
+
+    write_volume(Volume(np.zeros((3, 8, 8), np.uint8)), tmp_path / "slices")
+    write_volume(Volume(np.zeros((3, 8, 8), np.uint8)), tmp_path / "volume.nii.gz")
+    code, _, err = run_cli(capsys, "match", "--fixed", fixed, "--moving", moving, "--out", tmp_path / "T.json", "--fixed-image", tmp_path / "volume.nii.gz", "--moving-image", tmp_path / "slices")
+    assert_one_line_error(code, err, "slices", "no physical geometry")
     code, _, err = run_cli(capsys, "match", "--fixed", fixed, "--moving", moving, "--out", tmp_path / "T.json", "--ransac-threshold", "-1")
     assert_one_line_error(code, err, "--ransac-threshold")
     assert not (tmp_path / "T.json").exists()

@@ -47,12 +47,11 @@ def match(
 
         result = match_landmarks(fixed_landmarks, moving_landmarks, **options)
     else:
-        from workbench.io import read_volume
         from workbench.registration import match_and_refine
+        from workbench.transforms import read_physical_volume
 
-        result, refinement = match_and_refine(
-            fixed_landmarks, moving_landmarks, read_volume(fixed_image), read_volume(moving_image), holdout=holdout, **options
-        )
+        images = read_physical_volume(fixed_image), read_physical_volume(moving_image)
+        result, refinement = match_and_refine(fixed_landmarks, moving_landmarks, *images, holdout=holdout, **options)
         extra["refinement"] = refinement.to_json() | {"fixed_image": str(fixed_image), "moving_image": str(moving_image)}
     write_json(out, result.to_json(**extra))
     _warn(result.warnings)
@@ -75,14 +74,13 @@ def apply(
     """Map INPUTS from the moving space of TRANSFORM into its fixed space (physical mm)."""
     import numpy as np
 
-    from workbench.io import read_volume
     from workbench.matching import read_transform
-    from workbench.transforms import apply_to_files
+    from workbench.transforms import apply_to_files, read_physical_volume
 
     matrix = read_transform(transform)
     if inverse:
         matrix = np.linalg.inv(matrix)
-    grid = read_volume(reference) if reference is not None else None
+    grid = read_physical_volume(reference) if reference is not None else None
     written = apply_to_files(matrix, inputs, out, labels=labels, reference=grid, allow_reflection=allow_reflection, source=transform)
     typer.echo(f"transformed {len(written)} file(s) -> {out}")
 

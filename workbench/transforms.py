@@ -176,15 +176,18 @@ def input_kind(path: str | Path) -> str:
     )
 
 
-def output_name(path: str | Path) -> str:
-    """File name of the transformed ``path``: the same name; volumes without geometry in
-    their format (slice folders, 2-D images) become NIfTI so the geometry is kept."""
-    from workbench.io import volume_has_geometry
+def read_physical_volume(path: str | Path) -> Volume:
+    """Read a volume that stores its physical geometry (NIfTI, MHA/MHD, NRRD, DICOM series):
+    transforms act in millimetres, so a folder of 2-D slices, whose spacing and origin are
+    unknown, is refused rather than silently taken as 1 mm voxels at the origin."""
+    from workbench.io import read_volume, volume_has_geometry
 
-    path = Path(path)
-    if input_kind(path) == "volume" and not volume_has_geometry(path):
-        return f"{path.stem if path.is_file() else path.name}.nii.gz"
-    return path.name
+    if Path(path).exists() and not volume_has_geometry(path):
+        raise WorkbenchError(
+            "has no physical geometry (2-D slices have no spacing or origin); write it as NIfTI, MHA or NRRD with its geometry first",
+            source=path,
+        )
+    return read_volume(path)
 
 
 def read_mesh(path: str | Path):
@@ -218,7 +221,7 @@ def write_mesh(mesh, path: str | Path) -> Path:
 def prepare(path: str | Path, matrix, *, labels: bool | None = None, reference: Volume | None = None):
     """Read and transform one input; returns a function writing the result to a path, so that
     every input of a command is transformed before anything is written."""
-    from workbench.io import read_volume, write_volume
+    from workbench.io import write_volume
 
     path = Path(path)
     kind = input_kind(path)
@@ -229,7 +232,7 @@ def prepare(path: str | Path, matrix, *, labels: bool | None = None, reference: 
         moved = transform_landmarks(read_landmarks(path), matrix)
         system = markups_coordinate_system(path) if path.name.lower().endswith(".json") else "LPS"
         return lambda out: write_landmarks(moved, out, coordinate_system=system)
-    volume = read_volume(path)
+    volume = read_physical_volume(path)
     nearest = is_label_volume(volume, path.name) if labels is None else labels
     resampled = transform_volume(volume, matrix, labels=nearest, reference=reference)
     return lambda out: write_volume(resampled, out)
@@ -247,7 +250,7 @@ def apply_to_files(
 ) -> list[Path]:
     """Transform every input file and write the results (atomically, all or nothing).
 
-    ``out`` is a folder receiving each result under :func:`output_name` when there are
+    ``out`` is a folder receiving each result under the input's name when there are
     several inputs, when it is an existing folder or when its name has no suffix; otherwise
     it is the output file of the one input.
     ``labels`` forces nearest (True) or linear (False) resampling for volumes; by default
@@ -257,7 +260,7 @@ def apply_to_files(
     inputs = [Path(p) for p in inputs]
     out = Path(out)
     to_folder = len(inputs) > 1 or out.is_dir() or not out.suffix
-    targets = [out / output_name(p) for p in inputs] if to_folder else [out]
+    targets = [out / p.name for p in inputs] if to_folder else [out]
     clashes = sorted({t.name for t in targets if targets.count(t) > 1})
     if clashes:
         raise WorkbenchError(f"several inputs would be written to the same name(s) {', '.join(clashes)}", source=out)
