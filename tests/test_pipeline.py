@@ -76,8 +76,11 @@ def test_run_writes_outputs_metrics_and_provenance(first_run):
     out = result.out_dir
     assert [s.name for s in result.steps] == ["phantom", "bones_ct", "bones_cryo", "match", "assemble", "evaluate"]
     assembly = json.loads((out / "assemble" / "model" / "assembly.json").read_text())
-    assert assembly["space"] == "ct" and assembly["components"]["ulna"]["modality"] == "cryo"
-    assert assembly["components"]["ulna"]["transform"]["kind"] == "transform/cryo_to_ct"
+    components = {c["name"]: c for c in assembly["components"]}
+    assert assembly["space"] == "ct" and set(components) == {"radius", "ulna"}
+    assert components["radius"]["modality"] == "ct" and components["radius"]["transform"] is None
+    assert components["ulna"]["modality"] == "cryo" and components["ulna"]["transform"]["file"] == "../match/cryo_to_ct.json"
+    assert (out / "assemble" / components["ulna"]["source"]).resolve() == (out / "bones_cryo" / "surfaces_cryo" / "ulna.ply").resolve()
     metrics = json.loads((out / "metrics.json").read_text())
     # matched cryosection bones lie within 1 mm of their CT counterparts; the landmark fit's
     # error at the surfaces stays near the 0.5 mm picking error

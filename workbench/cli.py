@@ -221,10 +221,11 @@ def _line_progress():
     return report
 
 
-from workbench.matching_cli import apply, match  # noqa: E402  (landmark matching, issue 5)
+from workbench.matching_cli import apply, assemble, match  # noqa: E402  (matching and assembly, issue 5)
 
 app.command()(match)
 app.command()(apply)
+app.command()(assemble)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,4 +1,4 @@
-"""The ``workbench match`` and ``workbench apply`` commands (registered in :mod:`workbench.cli`).
+"""The ``workbench match``, ``apply`` and ``assemble`` commands (registered in :mod:`workbench.cli`).
 
 Heavy libraries are imported inside the commands so that ``workbench --help`` stays fast.
 """
@@ -47,12 +47,11 @@ def match(
 
         result = match_landmarks(fixed_landmarks, moving_landmarks, **options)
     else:
-        from workbench.io import read_volume
         from workbench.registration import match_and_refine
+        from workbench.transforms import read_physical_volume
 
-        result, refinement = match_and_refine(
-            fixed_landmarks, moving_landmarks, read_volume(fixed_image), read_volume(moving_image), holdout=holdout, **options
-        )
+        images = read_physical_volume(fixed_image), read_physical_volume(moving_image)
+        result, refinement = match_and_refine(fixed_landmarks, moving_landmarks, *images, holdout=holdout, **options)
         extra["refinement"] = refinement.to_json() | {"fixed_image": str(fixed_image), "moving_image": str(moving_image)}
     write_json(out, result.to_json(**extra))
     _warn(result.warnings)
@@ -75,13 +74,42 @@ def apply(
     """Map INPUTS from the moving space of TRANSFORM into its fixed space (physical mm)."""
     import numpy as np
 
-    from workbench.io import read_volume
     from workbench.matching import read_transform
-    from workbench.transforms import apply_to_files
+    from workbench.transforms import apply_to_files, read_physical_volume
 
     matrix = read_transform(transform)
     if inverse:
         matrix = np.linalg.inv(matrix)
-    grid = read_volume(reference) if reference is not None else None
+    grid = read_physical_volume(reference) if reference is not None else None
     written = apply_to_files(matrix, inputs, out, labels=labels, reference=grid, allow_reflection=allow_reflection, source=transform)
     typer.echo(f"transformed {len(written)} file(s) -> {out}")
+
+
+def _pairs(values, separator: str, option: str) -> list[tuple[str, str]]:
+    pairs = []
+    for value in values or []:
+        key, found, rest = value.partition(separator)
+        if not found or not key or not rest:
+            raise WorkbenchError(f"{option} needs MODALITY{separator}PATH, got {value!r}")
+        pairs.append((key, rest))
+    return pairs
+
+
+def assemble(
+    out: Path = typer.Option(..., "--out", help="Model folder to write (replaced atomically)."),
+    mesh: List[str] = typer.Option(..., "--mesh", help="MODALITY:PATH of a mesh or a folder of meshes (repeatable)."),
+    transform: Optional[List[str]] = typer.Option(None, "--transform", help="MODALITY=T.json into the model space (repeatable).", show_default=False),
+    space: str = typer.Option("ct", "--space", help="The modality whose physical frame is the model space."),
+    allow_reflection: bool = typer.Option(False, "--allow-reflection", help="Accept transforms that mirror."),
+):
+    """Gather the surfaces of all modalities into one model folder in one space (mm), with provenance."""
+    from workbench.assemble import assemble_model, components_from
+
+    transforms = dict(_pairs(transform, "=", "--transform"))
+    components = [
+        component
+        for modality, path in _pairs(mesh, ":", "--mesh")
+        for component in components_from(modality, path, transform=transforms.get(modality))
+    ]
+    manifest = assemble_model(components, out, space=space, allow_reflection=allow_reflection)
+    typer.echo(f"assembled {len(manifest['components'])} components in the {space} space -> {out}")

@@ -18,7 +18,7 @@ import numpy as np
 
 from workbench.errors import WorkbenchError
 
-MESH_SUFFIXES = (".ply", ".stl", ".obj", ".off")
+MESH_SUFFIXES = (".ply", ".stl", ".obj", ".off", ".glb")
 
 # MeshLab keeps per-thread state: filters run from several threads corrupt the heap even when
 # they take turns ("malloc_consolidate(): unaligned fastbin chunk" at exit), so every filter
@@ -255,13 +255,16 @@ def read_mesh(path: str | Path):
 
     path = Path(path)
     if not path.is_file():
-        raise WorkbenchError("no such mesh file", source=path)
+        raise WorkbenchError("mesh file not found", source=path)
     try:
         mesh = trimesh.load(path, force="mesh", process=False)
     except Exception as exc:  # trimesh raises many kinds for corrupt files
-        raise WorkbenchError(f"cannot read mesh ({exc.__class__.__name__}: {exc})", source=path) from None
-    if not len(mesh.faces):
-        raise WorkbenchError("mesh has no triangles", source=path)
+        first_line = str(exc).splitlines()[0] if str(exc) else ""
+        raise WorkbenchError(f"cannot read mesh ({exc.__class__.__name__}: {first_line})", source=path) from None
+    if not isinstance(mesh, trimesh.Trimesh) or not len(mesh.faces):
+        raise WorkbenchError("no triangle mesh in the file", source=path)
+    if not np.isfinite(mesh.vertices).all():
+        raise WorkbenchError("non-finite vertex coordinates", source=path)
     if path.suffix.lower() == ".stl":
         mesh.merge_vertices()  # STL stores every triangle's corners separately
     else:

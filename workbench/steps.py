@@ -261,44 +261,20 @@ class AssembleParameters(_Parameters):
 
 
 def _assemble(context: RunContext, parameters: AssembleParameters) -> dict[str, Path]:
-    from workbench.io import write_json
-    from workbench.mesh import read_mesh, write_mesh
-    from workbench.pipeline import content_hash
+    from workbench.assemble import Component, assemble_model
 
-    folder = context.out_dir / "model"
-    folder.mkdir()
     reference = context.input(f"surfaces/{parameters.reference}")
-    wanted = {p.stem: parameters.reference for p in sorted(reference.glob("*.ply"))} | parameters.components
-    components = {}
-    for label, modality in sorted(wanted.items()):
+    chosen = {p.stem: parameters.reference for p in sorted(reference.glob("*.ply"))} | parameters.components
+    components = []
+    for label, modality in sorted(chosen.items()):
         source = context.input(f"surfaces/{modality}") / f"{label}.ply"
         if not source.is_file():
             raise WorkbenchError(f"component {label!r}: no surface from modality {modality!r}", source=source)
-        matrix = np.eye(4)
-        transform_kind = None
-        if modality != parameters.reference:
-            transform_kind = f"transform/{modality}_to_{parameters.reference}"
-            matrix = _read_matrix(context.input(transform_kind))
-        mesh = read_mesh(source)
-        mesh.apply_transform(matrix)
-        write_mesh(mesh, folder / f"{label}.ply")
-        components[label] = {
-            "file": f"{label}.ply",
-            "modality": modality,
-            "source_sha256": content_hash(source),
-            "transform": None if transform_kind is None else {"kind": transform_kind, "matrix": np.round(matrix, 12).tolist()},
-        }
-    write_json(folder / "assembly.json", {"format": "workbench.assembly/1", "space": parameters.reference, "units": "mm", "components": components})
+        transform = None if modality == parameters.reference else context.input(f"transform/{modality}_to_{parameters.reference}")
+        components.append(Component(label, modality, source, transform))
+    folder = context.out_dir / "model"
+    assemble_model(components, folder, space=parameters.reference, relative_to=context.out_dir.parent)
     return {"model": folder}
-
-
-def _read_matrix(path: Path) -> np.ndarray:
-    from workbench.io import read_json
-
-    matrix = np.asarray(read_json(path).get("matrix"), dtype=float)
-    if matrix.shape != (4, 4) or not np.isfinite(matrix).all():
-        raise WorkbenchError("'matrix' must be a finite 4 x 4 array", source=path)
-    return matrix
 
 
 # ----------------------------------------------------------------------------------------------
