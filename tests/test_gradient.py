@@ -63,3 +63,27 @@ def test_bad_input():
         sobel3d(np.zeros((2, 3, 4, 3)))
     with pytest.raises(WorkbenchError, match="spacing"):
         sobel3d(np.zeros((2, 3, 4)), spacing=(1, 0, 1))
+
+
+@pytest.mark.parametrize("magnitude", [False, True])
+def test_chunked_dask_input_matches_the_in_memory_result(magnitude):
+    da = pytest.importorskip("dask.array")
+    volume = np.random.default_rng(3).normal(size=(23, 31, 40)).astype(np.float32)
+    chunked = da.from_array(volume, chunks=(7, 12, 15))  # blocks smaller than the volume in every axis
+    lazy = sobel3d(chunked, spacing=(2.0, 0.5, 0.7), transverse_weight=0.4, magnitude=magnitude)
+    assert type(lazy).__module__.startswith("dask")
+    expected = sobel3d(volume, spacing=(2.0, 0.5, 0.7), transverse_weight=0.4, magnitude=magnitude)
+    np.testing.assert_allclose(lazy.compute(), expected, rtol=1e-5, atol=1e-5)
+
+
+def test_zarr_volume_round_trip_through_sobel(tmp_path):
+    da = pytest.importorskip("dask.array")
+    pytest.importorskip("zarr")
+    volume = np.random.default_rng(4).normal(size=(20, 24, 24)).astype(np.float32)
+    da.from_array(volume, chunks=(5, 24, 24)).to_zarr(str(tmp_path / "v.zarr"))
+    sobel3d(da.from_zarr(str(tmp_path / "v.zarr")), magnitude=True).to_zarr(str(tmp_path / "g.zarr"))
+    stored = np.asarray(da.from_zarr(str(tmp_path / "g.zarr")))
+    from scipy import ndimage
+
+    reference = np.sqrt(sum((ndimage.sobel(volume.astype(float), axis=a, mode="nearest") / 32) ** 2 for a in range(3)))
+    np.testing.assert_allclose(stored, reference, rtol=1e-4, atol=1e-4)

@@ -69,3 +69,21 @@ def test_colour_to_grey():
     assert preprocess.to_grey(volume, channel="red").array[0, 1, 1] == 232
     distance = preprocess.to_grey(volume, channel="colour_distance", colour=(142, 40, 42)).array
     assert distance[0, 0, 0] == pytest.approx(0.0, abs=1e-3) and distance[0, 1, 1] > 30
+
+
+def test_map_slices_runs_per_slice_on_dask_and_numpy_alike():
+    import cv2
+
+    da = pytest.importorskip("dask.array")
+    volume = np.random.default_rng(5).normal(size=(9, 30, 33)).astype(np.float32)
+
+    def blur(image):
+        return cv2.GaussianBlur(image, (0, 0), 1.5, borderType=cv2.BORDER_REPLICATE)
+
+    from workbench.preprocess import map_slices
+
+    expected = np.stack([blur(image) for image in volume])
+    np.testing.assert_array_equal(map_slices(blur, volume), expected)
+    # chunks that split slices in-plane are merged first, so every slice is blurred whole
+    lazy = map_slices(blur, da.from_array(volume, chunks=(2, 10, 11)))
+    np.testing.assert_array_equal(lazy.compute(), expected)

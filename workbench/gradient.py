@@ -43,9 +43,11 @@ def sobel3d(
 
     Parameters
     ----------
-    volume : (Z, Y, X) ndarray or Volume
+    volume : (Z, Y, X) ndarray, dask array or Volume
         Grey volume indexed ``(z, y, x)``.  A 2-D ``(Y, X)`` image is treated as one slice
-        (its ``d/dz`` is then zero).
+        (its ``d/dz`` is then zero).  A chunked dask array (e.g. ``dask.array.from_zarr``) is
+        processed out of core, block by block with a one-voxel overlap, and a lazy dask array
+        of the same contract is returned.
     spacing : sequence of 3 floats, optional
         ``(dz, dy, dx)`` in mm.  Defaults to the Volume's spacing, else 1 mm.
     transverse_weight : float
@@ -65,6 +67,10 @@ def sobel3d(
     if isinstance(volume, Volume):
         spacing = volume.spacing if spacing is None else spacing
         volume = volume.array
+    if _is_dask(volume):
+        if out is not None:
+            raise WorkbenchError("out= is for numpy input; store a dask result with dask.array.to_zarr")
+        return _sobel3d_chunked(volume, spacing=spacing, transverse_weight=transverse_weight, magnitude=magnitude)
     array = np.asarray(volume)
     if array.ndim == 2:
         array = array[None]
@@ -132,6 +138,29 @@ def _sobel_slab(array, out, slab, scales, magnitude) -> None:
             cv2.accumulateSquare(gy, gx)
             cv2.accumulateSquare(gz, gx)
             cv2.sqrt(gx, out[k])
+
+
+def _is_dask(array) -> bool:
+    return type(array).__module__.startswith("dask.")
+
+
+def _sobel3d_chunked(array, *, spacing, transverse_weight, magnitude):
+    """Out-of-core :func:`sobel3d`: every block is extended by one voxel on each side (edge
+    voxels replicated at the volume's border, exactly scipy's ``mode="nearest"``), filtered in
+    memory and trimmed back, so the result equals the in-memory one."""
+    import dask.array as da
+
+    if array.ndim != 3:
+        raise WorkbenchError(f"sobel3d needs a grey (z, y, x) volume, got shape {array.shape}")
+    padded = da.overlap.overlap(array, depth={0: 1, 1: 1, 2: 1}, boundary={0: "nearest", 1: "nearest", 2: "nearest"})
+
+    def block(piece):
+        result = sobel3d(piece, spacing=spacing, transverse_weight=transverse_weight, magnitude=magnitude, workers=1)
+        return result[..., 1:-1, 1:-1, 1:-1]
+
+    if magnitude:
+        return padded.map_blocks(block, dtype=np.float32, chunks=array.chunks)
+    return padded.map_blocks(block, dtype=np.float32, chunks=((3,),) + array.chunks, new_axis=0)
 
 
 def gradient_magnitude(components: np.ndarray) -> np.ndarray:

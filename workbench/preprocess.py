@@ -78,6 +78,16 @@ def gaussian(volume: Volume, *, sigma_mm: float) -> Volume:
     return volume.with_array(sitk.GetArrayFromImage(smoothed))
 
 
+def map_slices(function, array):
+    """Apply ``function(slice_2d) -> slice_2d`` to every ``(y, x)`` slice of a ``(z, y, x)``
+    array.  A dask array is processed out of core, one task per block of whole slices (it is
+    rechunked to full slices first), and a lazy dask array is returned."""
+    if type(array).__module__.startswith("dask."):
+        whole = array.rechunk({1: -1, 2: -1})
+        return whole.map_blocks(lambda block: np.stack([function(image) for image in block]), dtype=np.float32)
+    return np.stack([function(image) for image in np.asarray(array)]).astype(np.float32, copy=False)
+
+
 def smooth_slices(volume: Volume, *, sigma_px: float) -> Volume:
     """In-plane Gaussian of ``sigma_px`` pixels on every slice (OpenCV), no mixing across slices."""
     import cv2
