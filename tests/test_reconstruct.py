@@ -242,3 +242,16 @@ def test_ellipsoid_distance_matches_dense_sampling():
     points = np.random.default_rng(0).uniform(-10, 14, size=(50, 3))
     brute = np.linalg.norm(points[:, None] - surface[None], axis=-1).min(axis=1)
     np.testing.assert_allclose(np.abs(ellipsoid.distance(points)), brute, atol=0.05)
+
+
+def test_smoothing_and_decimation_keep_the_surface_closed_and_faithful(scene_surfaces):
+    from workbench.mesh import decimate, smooth
+
+    _, labelled, positions, surfaces = scene_surfaces["y_branch"]
+    surface = surfaces["vessel"]
+    z_range = (positions[min(surface.slices)], positions[max(surface.slices)])
+    for mesh in (smooth(surface.mesh, iterations=10), decimate(surface.mesh, faces=len(surface.mesh.faces) // 4)):
+        assert mesh.is_watertight and mesh.is_winding_consistent and mesh.euler_number == 2
+        distances = shapes.surface_distances(mesh, labelled["vessel"], z_range=z_range, count=8000)
+        assert max(np.percentile(d, 95) for d in distances.values()) <= 0.35
+        assert quality_report(mesh, contour_points=surface.contour_points)["contour_fidelity_mm"]["mean"] <= 0.10

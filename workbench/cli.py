@@ -209,6 +209,25 @@ def run(
         sys.stderr.write("\n")
     ran = sum(not s.skipped for s in result.steps)
     typer.echo(f"{len(result.steps)} steps ({ran} ran, {len(result.steps) - ran} unchanged) -> {out}")
+    if result.metrics and not quiet:
+        for line in _metrics_lines(result.metrics):
+            typer.echo(line)
+
+
+def _metrics_lines(metrics: dict):
+    """A short table of a run's metrics.json."""
+    for modality, table in metrics.get("segmentation_px", {}).items():
+        cells = ", ".join(f"{label} {row['median']:.2f}/{row['p90']:.2f}" for label, row in table.items())
+        yield f"boundary distance {modality} (median/p90 px): {cells}"
+    for modality, table in metrics.get("surfaces_mm", {}).items():
+        cells = ", ".join(f"{label} {row['median']:.2f}/{row['p95']:.2f}" for label, row in table.items())
+        yield f"surface distance {modality} (median/p95 mm): {cells}"
+    for pair, row in metrics.get("matching_mm", {}).items():
+        tre = row["tre_at_surface_vertices"]
+        yield f"{pair} transform ({row.get('model')}): error at surface vertices mean {tre['mean']:.2f} mm, max {tre['max']:.2f} mm"
+    for pair, table in metrics.get("assembly_mm", {}).items():
+        cells = ", ".join(f"{label} {row['mean']:.2f}/{row['p95']:.2f}" for label, row in table.items())
+        yield f"matched {pair} components vs reference (mean/p95 mm): {cells}"
 
 
 def _line_progress():
