@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import resource
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -27,16 +29,39 @@ def peak_rss_gb() -> float:
 
 
 def synthetic_block(block, block_info=None):
-    """Smooth blobs plus noise, deterministic per block position."""
-    (z0, _), (y0, _), (x0, _) = block_info[None]["array-location"]
-    shape = block_info[None]["chunk-shape"]
-    z, y, x = np.meshgrid(*(np.arange(o, o + n, dtype=np.float32) for o, n in zip((z0, y0, x0), shape)), indexing="ij")
-    field = 100 * np.sin(z / 37.0) * np.cos(y / 23.0) + 80 * np.sin(x / 29.0 + z / 51.0)
-    rng = np.random.default_rng(abs(hash((z0, y0, x0))) % 2**32)
-    return (field + rng.normal(0, 5, shape)).astype(np.float32)
+    """Smooth waves plus noise, deterministic per block position, built slice by slice in
+    float32 so that generating the data does not dominate the memory being measured."""
+    (z0, z1), (y0, y1), (x0, x1) = block_info[None]["array-location"]
+    y = np.arange(y0, y1, dtype=np.float32)[:, None]
+    x = np.arange(x0, x1, dtype=np.float32)[None, :]
+    rng = np.random.default_rng([z0, y0, x0])
+    out = np.empty((z1 - z0, y1 - y0, x1 - x0), dtype=np.float32)
+    for k, z in enumerate(range(z0, z1)):
+        out[k] = 100 * np.sin(z / 37.0) * np.cos(y / 23.0) + 80 * np.sin(x / 29.0 + z / 51.0)
+        out[k] += rng.standard_normal(out[k].shape, dtype=np.float32) * 5
+    return out
+
+
+def process(source: str, target: str) -> None:
+    """The measured work: per-slice Gaussian, then the 3-D Sobel magnitude, zarr to zarr."""
+    import cv2
+    import dask
+    import dask.array as da
+
+    from workbench.gradient import sobel3d
+    from workbench.preprocess import map_slices
+
+    dask.config.set(scheduler="threads", num_workers=2)
+    start = time.perf_counter()
+    stored = da.from_zarr(source)
+    smoothed = map_slices(lambda image: cv2.GaussianBlur(image, (0, 0), 1.0, borderType=cv2.BORDER_REPLICATE), stored)
+    sobel3d(smoothed, spacing=(1.0, 0.5, 0.5), magnitude=True).to_zarr(target, overwrite=True)
+    print(time.perf_counter() - start, peak_rss_gb())
 
 
 def main():
+    if len(sys.argv) == 4 and sys.argv[1] == "--process":
+        return process(sys.argv[2], sys.argv[3])
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=1024)
     parser.add_argument("--chunk", type=int, default=128)
@@ -48,7 +73,6 @@ def main():
     import dask.array as da
 
     from workbench.gradient import sobel3d
-    from workbench.preprocess import map_slices
 
     folder = Path(args.folder or tempfile.mkdtemp(prefix="bench_scale_", dir="."))
     folder.mkdir(parents=True, exist_ok=True)
@@ -61,17 +85,16 @@ def main():
         lazy = da.zeros((n, n, n), dtype=np.float32, chunks=(c, n, n)).map_blocks(synthetic_block, dtype=np.float32)
         lazy.to_zarr(str(source), overwrite=True)
         generated = time.perf_counter() - start
-        print(f"generated {n}^3 float32 = {volume_gb:.2f} GB zarr in {generated:.1f} s (chunks {c} x {n} x {n}); peak RSS {peak_rss_gb():.2f} GB")
+        print(f"generated {n}^3 float32 = {volume_gb:.2f} GB zarr in {generated:.1f} s (chunks {c} x {n} x {n})", flush=True)
+
+        # a fresh process, so that its peak memory is the processing's alone
+        child = subprocess.run([sys.executable, __file__, "--process", str(source), str(target)], capture_output=True, text=True, check=True)
+        out_of_core, peak = map(float, child.stdout.split())
+        print(f"out of core (smooth + sobel3d magnitude, zarr -> zarr): {out_of_core:.1f} s, {volume_gb / out_of_core * 1000:.0f} MB/s, peak RSS {peak:.2f} GB ({peak / volume_gb:.2f}x the volume)", flush=True)
 
         import cv2
 
-        start = time.perf_counter()
         stored = da.from_zarr(str(source))
-        smoothed = map_slices(lambda image: cv2.GaussianBlur(image, (0, 0), 1.0, borderType=cv2.BORDER_REPLICATE), stored)
-        sobel3d(smoothed, spacing=(1.0, 0.5, 0.5), magnitude=True).to_zarr(str(target), overwrite=True)
-        out_of_core = time.perf_counter() - start
-        peak = peak_rss_gb()
-        print(f"out of core (smooth + sobel3d magnitude, zarr -> zarr): {out_of_core:.1f} s, {volume_gb / out_of_core * 1000:.0f} MB/s, peak RSS {peak:.2f} GB ({peak / volume_gb:.2f}x the volume)")
 
         check = slice(n // 2 - 8, n // 2 + 8)
         reference = sobel3d(
