@@ -67,3 +67,43 @@ def test_snake_fits_mandible(volume):
     before = boundary_distances(start, reference)
     assert np.median(d) < 0.8, np.median(d)
     assert np.median(d) < 0.5 * np.median(before)
+
+
+def _fitted_skin_document(volume, slices):
+    from workbench.contours import ContourDocument
+
+    contours = []
+    for k in slices:
+        reference = iso_contour(volume.array[k], 30.0, largest)[:-1]
+        start = rough_polygon(reference, np.random.default_rng(k), max_offset=5.0)
+        contours.append({"label": "skin", "slice": k, "points": fit(volume.array[k], start, preset="skin").points.tolist()})
+    return ContourDocument.model_validate({"spacing": list(volume.spacing), "contours": contours})
+
+
+def test_skin_surface_from_fitted_real_contours(volume):
+    """Fitted skin contours every 3 mm join into one closed, outward surface whose volume
+    matches the trapezoid rule over the contours' own areas (an independent estimate)."""
+    from workbench.contours import signed_area
+    from workbench.reconstruct import reconstruct_label
+
+    slices = list(range(28, 56, 3))
+    document = _fitted_skin_document(volume, slices)
+    mesh = reconstruct_label(document, "skin", caps="flat").mesh
+    assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
+    assert len(mesh.split(only_watertight=False)) == 1
+    areas = [abs(signed_area(c.array())) for c in document.contours]
+    trapezoid = float(np.trapezoid(areas, dx=3.0))
+    assert abs(mesh.volume - trapezoid) / trapezoid < 0.02
+    z = mesh.vertices[:, 2]
+    assert z.min() == pytest.approx(slices[0], abs=0.05) and z.max() == pytest.approx(slices[-1], abs=0.05)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="fitted real contours with near self-touching wiggles leave small handles (euler -4 on slices 28-55, 1 mm grid); issue 4 notes",
+)
+def test_real_skin_surface_has_sphere_topology(volume):
+    from workbench.reconstruct import reconstruct_label
+
+    mesh = reconstruct_label(_fitted_skin_document(volume, list(range(28, 56, 3))), "skin", caps="flat").mesh
+    assert mesh.euler_number == 2

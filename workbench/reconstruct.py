@@ -247,6 +247,14 @@ def reconstruct_label(
         raise WorkbenchError(f"label {label!r}: two contour slices lie at the same position")
     grid = _Grid.around(ordered, step=h, margin=_cap_reach(offsets, caps) + 3 * h)
     fields = np.stack([grid.signed_distance(polylines) for polylines in ordered])
+    for k, field in enumerate(fields):
+        closed = _close_subgrid_features(field, tiny=1e-3 * h)
+        if closed:
+            slice_ = slices[order[k]]
+            warnings.append(
+                f"label {label!r}, slice {slice_}: {closed} inlet(s) or spike(s) thinner than the {h:g} mm grid smoothed over "
+                f"(a contour that nearly touches itself; a finer --resolution keeps them)"
+            )
     levels, volume = _interpolate_levels(offsets, fields, z_step=hz)
     levels, volume = _add_caps(levels, volume, offsets, caps=caps, z_step=hz)
     mesh = _extract_surface(volume, levels, grid, geometry)
@@ -393,6 +401,34 @@ def _segment_distance(p, a, b):
     ab = b - a
     t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0.0, 1.0)
     return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+
+
+def _close_subgrid_features(field: np.ndarray, *, tiny: float, largest: int = 2) -> int:
+    """Flip, in place, enclosed groups of at most ``largest`` nodes whose sign differs from
+    all around them, and return how many there were.
+
+    Such a group is a hairline inlet or spike of a contour that comes back within a grid step
+    of itself: sampled, it is an isolated node, which marching cubes turns into a pin-hole at
+    the plane and, between planes, a tunnel -- a spurious handle.  Genuine holes and islands
+    (nested contours) span more nodes than that and are kept; the background (outside, touching
+    the border) is never flipped.
+    """
+    from scipy import ndimage
+
+    flipped = 0
+    for inside in (True, False):
+        mask = field < 0 if inside else field >= 0
+        labels, count = ndimage.label(mask)
+        if count <= 1:
+            continue
+        sizes = np.bincount(labels.ravel(), minlength=count + 1)
+        border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+        small = np.flatnonzero(sizes <= largest)
+        small = small[(small > 0) & ~np.isin(small, border)]
+        if len(small):
+            field[np.isin(labels, small)] = tiny if inside else -tiny
+            flipped += len(small)
+    return flipped
 
 
 # ----------------------------------------------------------------------------------------------
