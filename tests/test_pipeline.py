@@ -206,3 +206,10 @@ def test_shipped_recipe_plans():
             load_recipe(tmp)
         finally:
             tmp.unlink()
+
+
+def test_unreachable_scheduler_fails_before_any_step(tmp_path):
+    pytest.importorskip("distributed")
+    result = _cli("run", _recipe(tmp_path), "--out", tmp_path / "run", "--scheduler", "tcp://127.0.0.1:9", "--quiet")
+    assert result.returncode == 2 and "cannot reach the dask scheduler at tcp://127.0.0.1:9" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and not (tmp_path / "run").exists()

@@ -233,6 +233,8 @@ def run_recipe(
     recipe, base = load_recipe(recipe_path)
     out_dir = Path(out_dir)
     planned = plan(recipe)
+    if scheduler:
+        _connect(scheduler).close()  # fail before any step runs
     out_dir.mkdir(parents=True, exist_ok=True)
     artefacts: dict[str, Path] = {}
     result = RunResult(out_dir)
@@ -404,14 +406,17 @@ def map_tasks(function, items, *, scheduler: str | None = None, progress=None, w
     return results
 
 
-def _map_distributed(function, items, scheduler, progress, what):
+def _connect(scheduler: str):
     from distributed import Client
 
     try:
-        client = Client(scheduler, timeout="10s", set_as_default=False)
-    except (OSError, TimeoutError) as exc:
+        return Client(scheduler, timeout="10s", set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
         raise WorkbenchError(f"cannot reach the dask scheduler at {scheduler} ({exc.__class__.__name__})") from None
-    with client:
+
+
+def _map_distributed(function, items, scheduler, progress, what):
+    with _connect(scheduler) as client:
         futures = client.map(function, items, pure=False)
         results = []
         for done, future in enumerate(futures, start=1):
