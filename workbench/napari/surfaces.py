@@ -1,0 +1,152 @@
+"""Reconstructed surfaces in the stack view: napari Surface layers in mm, rebuilt on demand from
+the current contours, with each surface's quality report in a dock panel.
+
+Meshes are physical ``(x, y, z)`` mm (:mod:`workbench.reconstruct`); napari's world axes are the
+image layers' ``(z, y, x)`` mm (``scale`` = spacing, ``translate`` = origin reversed), so
+vertices are expressed along the volume's own index axes, in that order, before they are shown.
+The faces keep their winding: napari reverses the axes again when it hands the mesh to vispy, so
+the rendered orientation is the physical one (outward normals, correct lighting).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+SURFACE_PREFIX = "surface: "
+
+
+def world_from_physical(points, *, origin=(0.0, 0.0, 0.0), direction=None) -> np.ndarray:
+    """Physical ``(x, y, z)`` mm -> napari world ``(z, y, x)`` mm of an image layer whose
+    ``scale`` is the spacing and ``translate`` the origin reversed (ITK ``direction`` undone)."""
+    points = np.asarray(points, dtype=float)
+    direction = np.eye(3) if direction is None else np.asarray(direction, dtype=float)
+    along_axes = (points - np.asarray(origin)) @ direction  # offsets along the index axes, ITK order
+    return along_axes[:, ::-1] + np.asarray(origin)[::-1]
+
+
+def surface_layer_tuples(surfaces: dict, *, origin=(0.0, 0.0, 0.0), direction=None, colours: dict | None = None) -> list[tuple]:
+    """napari layer-data tuples ``((vertices, faces), kwargs, "surface")``, one per surface."""
+    colours = colours or {}
+    layers = []
+    for label, surface in surfaces.items():
+        mesh = surface.mesh
+        vertices = world_from_physical(mesh.vertices, origin=origin, direction=direction).astype(np.float32)
+        faces = np.asarray(mesh.faces, dtype=np.int32)
+        kwargs = {
+            "name": f"{SURFACE_PREFIX}{label}",
+            "opacity": 0.6,
+            "blending": "translucent_no_depth",
+            "shading": "smooth",
+            "metadata": {"workbench_surface": label, "quality": getattr(surface, "quality", None)},
+        }
+        if label in colours:
+            kwargs["colormap"] = _single_colour_map(colours[label])
+        layers.append(((vertices, faces), kwargs, "surface"))
+    return layers
+
+
+def _single_colour_map(colour):
+    from napari.utils.colormaps import Colormap
+
+    rgba = np.asarray(_rgba(colour), dtype=float)
+    return Colormap(np.stack([rgba, rgba]), name=f"workbench-{'-'.join(f'{c:.3f}' for c in rgba)}")
+
+
+def _rgba(colour):
+    from napari.utils.colormaps.standardize_color import transform_color
+
+    return transform_color(colour)[0]
+
+
+def report_text(reports: dict, warnings: dict | None = None) -> str:
+    """A plain-text quality table for the dock (one line per surface, then warnings)."""
+    lines = [f"{'label':<12} {'closed':>6} {'euler':>5} {'volume mm3':>11} {'fidelity mm':>11} {'rr p5':>6}"]
+    for label, quality in reports.items():
+        fidelity = quality.get("contour_fidelity_mm", {}).get("mean")
+        lines.append(
+            f"{label:<12} {str(quality['watertight']):>6} {quality['euler_characteristic']:>5} "
+            f"{(quality['volume_mm3'] or 0):>11.1f} {fidelity if fidelity is not None else float('nan'):>11.3f} "
+            f"{quality['radius_ratio']['p5']:>6.2f}"
+        )
+    for label, messages in (warnings or {}).items():
+        lines += [f"! {message}" for message in messages]
+    return "\n".join(lines)
+
+
+def build_surfaces(document, *, caps: str = "rounded", edge_length: float | None = None) -> tuple[dict, dict, dict]:
+    """Reconstruct and finish every label of ``document``: (surfaces, quality reports, warnings).
+    Pure (no Qt): runs in a napari ``thread_worker``."""
+    from workbench.mesh import quality_report
+    from workbench.reconstruct import finish, reconstruct
+
+    built, reports, warnings = {}, {}, {}
+    labels = [label for label in document.labels() if len({c.slice for c in document.contours if c.label == label}) >= 2]
+    for label, surface in reconstruct(document, labels=labels, caps=caps).items():
+        surface = finish(surface, edge_length=edge_length)
+        built[label] = surface
+        reports[label] = quality_report(surface.mesh, contour_points=surface.contour_points)
+        warnings[label] = surface.warnings
+    return built, reports, warnings
+
+
+class SurfacesPanel:
+    """Dock panel: *rebuild surfaces* from the current contours (in a ``thread_worker``), caps and
+    edge length options, and the quality report.  ``document_provider()`` returns the current
+    ``ContourDocument``; ``geometry_provider()`` the image's ``(origin, direction)``."""
+
+    def __init__(self, viewer, document_provider: Callable, *, geometry_provider: Callable | None = None, colours: Callable | None = None):
+        from magicgui.widgets import ComboBox, Container, FloatSpinBox, PushButton, TextEdit
+
+        self.viewer = viewer
+        self.document_provider = document_provider
+        self.geometry_provider = geometry_provider or (lambda: ((0.0, 0.0, 0.0), None))
+        self.colours = colours or (lambda: {})
+        self.caps = ComboBox(label="caps", choices=["rounded", "half", "flat"], value="rounded")
+        self.edge_length = FloatSpinBox(label="edge mm (0 raw)", value=1.0, min=0.0, max=20.0, step=0.25)
+        self.button = PushButton(text="Rebuild surfaces")
+        self.report = TextEdit(value="no surfaces yet")
+        self.report.read_only = True
+        self.widget = Container(widgets=[self.caps, self.edge_length, self.button, self.report], labels=True)
+        self.button.changed.connect(lambda *_: self.rebuild())
+        self.worker = None
+
+    def rebuild(self):
+        """Start reconstructing in the background; layers and report update when it returns."""
+        from napari.qt.threading import thread_worker
+
+        document = self.document_provider()
+        if document is None or not document.contours:
+            self.report.value = "no contours to reconstruct"
+            return None
+        edge = float(self.edge_length.value) or 0.0
+        self.button.enabled = False
+        self.report.value = "reconstructing ..."
+        worker = thread_worker(build_surfaces)(document, caps=self.caps.value, edge_length=edge)
+        worker.returned.connect(self._show)
+        worker.errored.connect(self._failed)
+        worker.finished.connect(lambda: setattr(self.button, "enabled", True))
+        self.worker = worker
+        worker.start()
+        return worker
+
+    def _show(self, result) -> None:
+        surfaces, reports, warnings = result
+        origin, direction = self.geometry_provider()
+        for data, kwargs, _ in surface_layer_tuples(surfaces, origin=origin, direction=direction, colours=self.colours()):
+            name = kwargs["name"]
+            if name in self.viewer.layers:
+                layer = self.viewer.layers[name]
+                layer.data = data
+                layer.metadata = kwargs["metadata"] | {"quality": reports[kwargs["metadata"]["workbench_surface"]]}
+            else:
+                kwargs["metadata"] = kwargs["metadata"] | {"quality": reports[kwargs["metadata"]["workbench_surface"]]}
+                self.viewer.add_surface(data, **kwargs)
+        stale = [layer.name for layer in self.viewer.layers if layer.name.startswith(SURFACE_PREFIX) and layer.name[len(SURFACE_PREFIX):] not in surfaces]
+        for name in stale:
+            self.viewer.layers.remove(name)
+        self.report.value = report_text(reports, warnings)
+
+    def _failed(self, error) -> None:
+        self.report.value = f"reconstruction failed: {error}"
