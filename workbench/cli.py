@@ -193,6 +193,11 @@ def plugins():
         typer.echo(f"{name}: failed to load ({problem})", err=True)
 
 
+from workbench.model.cli import app as _model_app  # noqa: E402  (the `workbench model ...` commands)
+
+app.add_typer(_model_app, name="model")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: one-line errors, ``--debug`` for tracebacks."""
     from typer._click import exceptions as click_errors

@@ -1,0 +1,141 @@
+"""``workbench model ...``: the topological model on the command line (headless).
+
+Added to the main app with ``app.add_typer(model.cli.app, name="model")``.  Errors are
+:class:`~workbench.errors.WorkbenchError` one-liners (printed by ``workbench.cli.main``); every
+output is written to a temporary file or folder and renamed, after all validation.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from workbench.errors import WorkbenchError
+
+app = typer.Typer(no_args_is_help=True, help="Topological model: template, check, pose, export.")
+
+TEMPLATES = ("upper-limb",)
+
+
+@app.command()
+def template(
+    name: str = typer.Argument(..., help="Template name: upper-limb."),
+    out: Path = typer.Option(..., "--out", help="Folder for model.json and meshes/ (created; replaced if it holds a model)."),
+    meshes: Optional[Path] = typer.Option(None, "--meshes", help="Folder of reconstructed <bone>.ply surfaces (mm, O0) to bind."),
+    patch_radius: float = typer.Option(2.0, "--patch-radius", help="Attachment patch radius on bound meshes, mm."),
+):
+    """Write a template model (placeholder bone geometry unless --meshes binds reconstructions)."""
+    from workbench.model import template as templates
+
+    if name not in TEMPLATES:
+        raise WorkbenchError(f"unknown template {name!r}; known: {', '.join(TEMPLATES)}")
+    _check_output_folder(out)
+    model, files = templates.upper_limb()
+    if meshes is not None:
+        model, bound, snapped = templates.bind_meshes(model, templates.read_bone_meshes(meshes), patch_radius_mm=patch_radius)
+        files |= bound
+        if snapped:
+            far = max(snapped, key=snapped.get)
+            typer.echo(f"bound {len(bound)} bone surface(s); {len(snapped)} attachments snapped, farthest {far} by {snapped[far]:.2f} mm")
+    _write_model_folder(model, files, out)
+    typer.echo(f"{name}: {len(model.bones)} bones, {len(model.joints)} joints, {len(model.muscles)} muscles, "
+               f"{len(model.action_lines)} action lines, {len(model.attachments)} attachments -> {out / 'model.json'}")
+
+
+def _check_output_folder(out: Path) -> None:
+    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "model.json").is_file())):
+        raise WorkbenchError("exists and is not a model folder; not overwriting it", source=out)
+
+
+def _write_model_folder(model, files: dict, out: Path) -> None:
+    from workbench.io import atomic_path
+    from workbench.model.entities import save_model
+
+    with atomic_path(out) as folder:
+        folder.mkdir()
+        save_model(model, folder / "model.json", meshes=files)
+
+
+@app.command()
+def check(model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Model document.")):
+    """Validate a model (entities, references, joint tree, mesh files) and summarise it."""
+    from workbench.model.entities import load_model
+
+    model = load_model(model_file)
+    typer.echo(f"{model_file}: valid {model.format}: {len(model.bones)} bones, {len(model.joints)} joints, "
+               f"{len(model.attachments)} attachments, {len(model.action_lines)} action lines, {len(model.muscles)} muscles, "
+               f"{len(model.skins)} skins")
+
+
+@app.command()
+def pose(
+    model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Model document."),
+    pose_file: Optional[Path] = typer.Option(None, "--pose", help='JSON {"joints": {"GH": {"theta_h": 30}}} (deg / mm; default rest).'),
+    out: Path = typer.Option(..., "--out", help="Where to write the frames (JSON)."),
+):
+    """Forward kinematics: every joint's reference and relative frame in O0 (4x4, mm, row-major)
+    and the scapulo-thoracic contact point."""
+    from workbench.io import read_json, write_json
+    from workbench.model.entities import load_model
+
+    model = load_model(model_file, check_meshes=False)
+    values = None
+    if pose_file is not None:
+        document = read_json(pose_file)
+        values = document.get("joints", document)
+    try:
+        result = posture_document(model, values)
+    except WorkbenchError as exc:
+        raise (exc if exc.source else WorkbenchError(str(exc), source=pose_file or model_file)) from None
+    write_json(out, result)
+    typer.echo(f"{len(result['joints'])} joints posed -> {out}")
+
+
+def posture_document(model, pose: dict | None) -> dict:
+    """The ``workbench model pose`` output for ``pose`` (see :func:`pose`)."""
+    from workbench.model.kinematics import forward_kinematics
+
+    posture = forward_kinematics(model, pose)
+    joints = {}
+    for joint in model.joints:
+        entry = {"reference": posture.reference[joint.name].tolist(), "relative": posture.relative[joint.name].tolist()}
+        if joint.name in posture.values:
+            entry["values"] = posture.values[joint.name]
+        if joint.name in posture.contacts:
+            contact = posture.contacts[joint.name]
+            entry |= {"contact": contact.point.tolist(), "ellipsoidal_angles_deg": list(contact.angles_deg),
+                      "gap_mm": contact.gap_mm, "within_limits": contact.within_limits}
+        joints[joint.name] = entry
+    contact = posture.contacts.get("ST") or next(iter(posture.contacts.values()), None)
+    return {
+        "frame": "O0",
+        "units": {"length": "mm", "angle": "deg"},
+        "joints": joints,
+        "bones": {name: frame.tolist() for name, frame in posture.bones.items()},
+        "scapulothoracic_contact": contact.point.tolist() if contact is not None else None,
+    }
+
+
+@app.command()
+def export(
+    model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Model document."),
+    format: str = typer.Option("osim", "--format", help="osim | json | csv."),
+    out: Path = typer.Option(..., "--out", help="Output .osim / .json file, or folder for csv."),
+):
+    """Export to OpenSim (.osim + STL geometry) or plain tables (JSON file / CSV folder)."""
+    from workbench.model import export as exports
+    from workbench.model.entities import load_model
+
+    if format not in ("osim", "json", "csv"):
+        raise WorkbenchError(f"unknown export format {format!r}; use osim, json or csv")
+    model = load_model(model_file)
+    try:
+        if format == "osim":
+            exports.export_osim(model, out, model_dir=model_file.parent)
+        else:
+            exports.export_tables(model, out, format=format)
+    except WorkbenchError as exc:
+        raise (exc if exc.source else WorkbenchError(str(exc), source=model_file)) from None
+    typer.echo(f"{format}: {len(model.bones)} bodies, {len(model.tree_joints())} joints, {len(model.action_lines)} muscle paths -> {out}")

@@ -1,0 +1,519 @@
+"""The topological model: bones, joints, attachments, action lines, muscles and skin.
+
+The entities mirror the classes of the CHARM data structure (seed thesis §5.1.4, §5.2) and their
+cardinalities: a bone carries many attachments and joints, an attachment lies on exactly one
+bone, an action line is an ordered list of attachments (origin, guides, insertion) and belongs to
+exactly one muscle, a muscle has one or more action lines, a joint connects a reference bone and
+a moving bone.  This is the *non-hierarchical* form of the seed: every bone has its global frame
+at the assembly (rest) posture, and joint frames are given in the frames of their bones;
+:mod:`workbench.model.kinematics` converts to and from the hierarchical form (eq. 5.1-5.3).
+
+Conventions (every coordinate in a model document):
+
+* Lengths and points are millimetres, ``(x, y, z)``.  The absolute frame is ``O0`` (the frame
+  of the scan the bones were reconstructed from).
+* Frames are 4 x 4 homogeneous matrices, row-major, column-vector convention: ``p_parent =
+  M @ p_local``.  ``Bone.frame`` is the bone's geometric frame (the frame its mesh vertices and
+  attachment centroids are expressed in) in ``O0`` at the assembly posture.
+* Angles are degrees; masses kg; inertia kg mm^2; PCSA cm^2; material strength MPa (= MN/m^2).
+
+Validation is done by pydantic (per-entity fields) plus :func:`check_integrity` (references
+between entities and the joint tree); :func:`parse_model` turns the first problem into a one-line
+:class:`~workbench.errors.WorkbenchError` naming the entity.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal, Optional
+
+import numpy as np
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from workbench.errors import WorkbenchError
+
+FORMAT = "workbench.model/1"
+#: Largest |R^T R - I| entry accepted for the rotation part of a frame (matrices typed with
+#: six decimals pass; the seed's three-decimal tables are snapped to the nearest rotation).
+ROTATION_TOLERANCE = 1e-4
+JOINT_TYPES = ("ball_and_socket", "hinge", "ellipsoid")
+ATTACHMENT_KINDS = ("origin", "insertion", "guide")
+#: Material strength k of F = k * PCSA when a muscle sets none (seed: 0.7 MN/m^2).
+DEFAULT_STRENGTH_MPA = 0.7
+
+Matrix4 = Annotated[list[Annotated[list[float], Field(min_length=4, max_length=4)]], Field(min_length=4, max_length=4)]
+Point3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Name = Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.+-]+$")]
+
+
+class _Entity(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+def rotation_problem(matrix) -> str | None:
+    """Why ``matrix`` (4 x 4, row-major) is not a rigid frame, or ``None`` when it is."""
+    m = np.asarray(matrix, dtype=float)
+    if m.shape != (4, 4) or not np.isfinite(m).all():
+        return "must be a finite 4 x 4 matrix"
+    if not np.allclose(m[3], [0, 0, 0, 1], atol=1e-9):
+        return f"last row must be [0, 0, 0, 1], got {m[3].tolist()}"
+    rotation = m[:3, :3]
+    error = float(np.abs(rotation.T @ rotation - np.eye(3)).max())
+    if error > ROTATION_TOLERANCE:
+        return f"rotation part is not orthonormal (|R^T R - I| = {error:.2g} > {ROTATION_TOLERANCE:g})"
+    if np.linalg.det(rotation) < 0:
+        return "rotation part is a reflection (determinant -1), not a rotation"
+    return None
+
+
+def _frame(value):
+    problem = rotation_problem(value)
+    if problem:
+        raise ValueError(f"not a rotation frame: {problem}")
+    return value
+
+
+IDENTITY: list[list[float]] = np.eye(4).tolist()
+#: A rigid frame: 4 x 4, row-major, rotation part orthonormal with determinant +1.
+Frame = Annotated[Matrix4, AfterValidator(_frame)]
+
+
+def _identity() -> list[list[float]]:
+    return [row[:] for row in IDENTITY]
+
+
+# ----------------------------------------------------------------------------------------------
+# joints
+# ----------------------------------------------------------------------------------------------
+class Parameter(_Entity):
+    """One joint coordinate with its range: millimetres (Cartesian) or degrees (angular)."""
+
+    name: Name
+    min: float = 0.0
+    max: float = 0.0
+    rest: float = 0.0
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if self.min > self.max:
+            raise ValueError(f"parameter {self.name!r}: min {self.min:g} > max {self.max:g}")
+        if not self.min <= self.rest <= self.max:
+            raise ValueError(f"parameter {self.name!r}: rest {self.rest:g} outside [{self.min:g}, {self.max:g}]")
+        return self
+
+    @property
+    def free(self) -> bool:
+        return self.max > self.min
+
+
+def _fixed(name: str) -> Parameter:
+    return Parameter(name=name)
+
+
+class Ellipsoid(_Entity):
+    """The thorax ellipsoid of an ellipsoid (gliding contact) joint.
+
+    Semi-axes ``a, b, c`` (mm) lie along x, y, z of the joint's reference frame, centred at its
+    origin; the contact at ellipsoidal longitude ``theta`` and latitude ``phi`` (degrees) is
+    ``(a cos(phi) cos(theta), b cos(phi) sin(theta), c sin(phi))``.
+    """
+
+    semi_axes_mm: Point3
+    longitude: Parameter = Field(default_factory=lambda: Parameter(name="theta", min=-180, max=180))
+    latitude: Parameter = Field(default_factory=lambda: Parameter(name="phi", min=-90, max=90))
+
+    @field_validator("semi_axes_mm")
+    @classmethod
+    def _positive(cls, value):
+        if min(value) <= 0:
+            raise ValueError(f"semi-axes must be positive, got {value}")
+        return value
+
+
+class Joint(_Entity):
+    """A joint between a reference bone and a moving bone (seed §2.3.3, §5.2.2).
+
+    ``reference_frame`` is the joint's reference frame in the reference bone's geometric frame,
+    ``relative_frame`` its relative frame in the moving bone's geometric frame (4 x 4, mm).  The
+    joint transform (relative frame in reference frame) is ``Trans(x, y, z) @ Rot(theta, phi,
+    psi)`` with the side's Euler sequence (see :func:`workbench.model.kinematics.euler_to_matrix`).
+    ``translation`` holds x, y, z (mm), ``rotation`` theta (about Z), phi (X), psi (Y) in degrees.
+    A hinge rotates about Z only.  An ellipsoid joint is the scapulo-thoracic gliding contact: it
+    does not move its bone (the shoulder loop is opened there); its contact point follows from
+    the moving bone's position and the ``ellipsoid``.
+    """
+
+    name: Name
+    type: Literal["ball_and_socket", "hinge", "ellipsoid"]
+    side: Literal["left", "right"] = "left"
+    reference_bone: Name
+    moving_bone: Name
+    reference_frame: Frame = Field(default_factory=_identity)
+    relative_frame: Frame = Field(default_factory=_identity)
+    translation: list[Parameter] = Field(default_factory=lambda: [_fixed("x"), _fixed("y"), _fixed("z")], min_length=3, max_length=3)
+    rotation: list[Parameter] = Field(default_factory=lambda: [_fixed("theta"), _fixed("phi"), _fixed("psi")], min_length=3, max_length=3)
+    ellipsoid: Optional[Ellipsoid] = None
+
+
+    @model_validator(mode="after")
+    def _type_rules(self):
+        if self.reference_bone == self.moving_bone:
+            raise ValueError(f"reference and moving bone are both {self.moving_bone!r}")
+        if self.type == "hinge" and (self.rotation[1].free or self.rotation[2].free):
+            raise ValueError("a hinge rotates about Z only (phi and psi must have min = max)")
+        if (self.type == "ellipsoid") != (self.ellipsoid is not None):
+            raise ValueError("an ellipsoid joint needs 'ellipsoid' and only an ellipsoid joint may have one")
+        names = [p.name for p in self.parameters()]
+        if len(set(names)) != len(names):
+            raise ValueError(f"parameter names repeat: {names}")
+        return self
+
+    def parameters(self) -> list[Parameter]:
+        """Cartesian (mm), Euler (degrees) and, for ellipsoid joints, ellipsoidal (degrees)."""
+        extra = [self.ellipsoid.longitude, self.ellipsoid.latitude] if self.ellipsoid else []
+        return [*self.translation, *self.rotation, *extra]
+
+    def rest(self) -> dict[str, float]:
+        return {p.name: p.rest for p in self.parameters()}
+
+    @property
+    def closes_loop(self) -> bool:
+        """True for the gliding contact joints where the seed opens kinematic loops."""
+        return self.type == "ellipsoid"
+
+
+# ----------------------------------------------------------------------------------------------
+# bones
+# ----------------------------------------------------------------------------------------------
+class Cylinder(_Entity):
+    """Homogeneous cylinder of a rigid body (seed App. A.3): axis = z of the inertial frame,
+    centre of mass at its origin; radius and height in mm."""
+
+    radius_mm: float = Field(gt=0)
+    height_mm: float = Field(gt=0)
+
+
+class RigidBody(_Entity):
+    """Mass (kg), inertia (kg mm^2, about the centre of mass, in the inertial frame) and the
+    inertial frame (4 x 4, mm) in the bone's geometric frame."""
+
+    mass_kg: float = Field(gt=0)
+    inertia_kg_mm2: Annotated[list[Annotated[list[float], Field(min_length=3, max_length=3)]], Field(min_length=3, max_length=3)]
+    inertial_frame: Frame = Field(default_factory=_identity)
+    cylinder: Optional[Cylinder] = None
+    shared_with: list[Name] = Field(default_factory=list, description="bones sharing one equivalent body (e.g. ulna + radius)")
+
+
+    @field_validator("inertia_kg_mm2")
+    @classmethod
+    def _inertia(cls, value):
+        matrix = np.asarray(value, dtype=float)
+        if not np.allclose(matrix, matrix.T, atol=1e-9 * max(1.0, np.abs(matrix).max())):
+            raise ValueError("inertia matrix must be symmetric")
+        if np.linalg.eigvalsh(matrix).min() < 0:
+            raise ValueError("inertia matrix must be positive semi-definite")
+        return value
+
+
+class Bone(_Entity):
+    """A bone: its mesh file (relative to the model file; vertices in the bone's geometric frame,
+    mm), the geometric frame in ``O0`` at the assembly posture, and rigid-body properties."""
+
+    name: Name
+    mesh: Optional[str] = None
+    frame: Frame = Field(default_factory=_identity)
+    placeholder: bool = Field(False, description="mesh is stand-in geometry, not a reconstruction")
+    rigid_body: Optional[RigidBody] = None
+
+
+
+# ----------------------------------------------------------------------------------------------
+# muscles
+# ----------------------------------------------------------------------------------------------
+class Attachment(_Entity):
+    """An attachment site: triangles (face indices) of its bone's mesh and their centroid
+    ``(x, y, z)`` in mm in the bone's geometric frame; empty ``triangles`` when only the point is
+    known (e.g. the template before meshes are bound)."""
+
+    name: Name
+    bone: Name
+    kind: Literal["origin", "insertion", "guide"]
+    centroid: Point3
+    triangles: list[Annotated[int, Field(ge=0)]] = Field(default_factory=list)
+
+    @field_validator("triangles")
+    @classmethod
+    def _unique(cls, value):
+        if len(set(value)) != len(value):
+            raise ValueError("triangle indices repeat")
+        return value
+
+
+class ActionLine(_Entity):
+    """A line of action (seed §5.2.3): ordered attachments from origin through guides to
+    insertion, mass (kg), activation (0..1) and physiological cross-section area (cm^2)."""
+
+    name: Name
+    attachments: list[Name] = Field(min_length=2)
+    pcsa_cm2: Optional[float] = Field(None, gt=0)
+    mass_kg: Optional[float] = Field(None, gt=0)
+    activation: float = Field(0.0, ge=0, le=1)
+
+
+class Muscle(_Entity):
+    """A muscle: its action lines and the material strength (MPa = MN/m^2) common to them."""
+
+    name: Name
+    action_lines: list[Name]
+    material_strength_mpa: Optional[float] = Field(None, gt=0)
+
+    @field_validator("action_lines")
+    @classmethod
+    def _some(cls, value):
+        if not value:
+            raise ValueError("a muscle needs at least one action line")
+        return value
+
+    @property
+    def strength_mpa(self) -> float:
+        return self.material_strength_mpa or DEFAULT_STRENGTH_MPA
+
+
+class Skin(_Entity):
+    """Skin (seed §5.2.5): outer and inner reconstructed surfaces (files relative to the model);
+    the outer PLY carries the per-vertex ``thickness`` (mm) attribute; ``thickness_mm`` its
+    summary (mean/min/max)."""
+
+    name: Name = "skin"
+    outer: str
+    inner: Optional[str] = None
+    thickness_mm: dict[str, float] = Field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------------------------
+# the model
+# ----------------------------------------------------------------------------------------------
+class Model(_Entity):
+    """A whole topological model (``"format": "workbench.model/1"``); see the module docstring."""
+
+    format: Literal["workbench.model/1"] = FORMAT
+    name: str = "model"
+    frame: Literal["O0"] = "O0"
+    units: dict[str, str] = Field(default_factory=lambda: {"length": "mm", "angle": "deg", "mass": "kg", "inertia": "kg mm^2", "pcsa": "cm^2", "strength": "MPa"})
+    source: dict = Field(default_factory=dict, description="provenance (free form)")
+    bones: list[Bone] = Field(default_factory=list)
+    joints: list[Joint] = Field(default_factory=list)
+    attachments: list[Attachment] = Field(default_factory=list)
+    action_lines: list[ActionLine] = Field(default_factory=list)
+    muscles: list[Muscle] = Field(default_factory=list)
+    skins: list[Skin] = Field(default_factory=list)
+
+    # lookups -------------------------------------------------------------------------------
+    def bone(self, name: str) -> Bone:
+        return _find(self.bones, name, "bone")
+
+    def joint(self, name: str) -> Joint:
+        return _find(self.joints, name, "joint")
+
+    def attachment(self, name: str) -> Attachment:
+        return _find(self.attachments, name, "attachment")
+
+    def action_line(self, name: str) -> ActionLine:
+        return _find(self.action_lines, name, "action line")
+
+    def muscle(self, name: str) -> Muscle:
+        return _find(self.muscles, name, "muscle")
+
+    def muscle_of(self, action_line: str) -> Muscle:
+        return next(m for m in self.muscles if action_line in m.action_lines)
+
+    def tree_joints(self) -> list[Joint]:
+        """The joints that move bones, parents before children (ellipsoid joints excluded)."""
+        return _tree_order(self)
+
+    def to_json(self) -> dict:
+        return self.model_dump(mode="json")
+
+
+def _find(items, name, what):
+    for item in items:
+        if item.name == name:
+            return item
+    raise WorkbenchError(f"no {what} named {name!r}")
+
+
+# ----------------------------------------------------------------------------------------------
+# referential integrity
+# ----------------------------------------------------------------------------------------------
+def check_integrity(model: Model) -> None:
+    """Raise a one-line :class:`WorkbenchError` for the first broken relation between entities."""
+    for items, what in ((model.bones, "bone"), (model.joints, "joint"), (model.attachments, "attachment"),
+                        (model.action_lines, "action line"), (model.muscles, "muscle"), (model.skins, "skin")):
+        seen = set()
+        for item in items:
+            if item.name in seen:
+                raise WorkbenchError(f"{what} {item.name!r}: defined twice")
+            seen.add(item.name)
+    bones = {b.name for b in model.bones}
+    for joint in model.joints:
+        for role in ("reference_bone", "moving_bone"):
+            if getattr(joint, role) not in bones:
+                raise WorkbenchError(f"joint {joint.name!r}: {role} {getattr(joint, role)!r} is not a bone of the model")
+    for attachment in model.attachments:
+        if attachment.bone not in bones:
+            raise WorkbenchError(f"attachment {attachment.name!r}: bone {attachment.bone!r} is not a bone of the model")
+    _check_action_lines(model)
+    _check_muscles(model)
+    _tree_order(model)
+    from workbench.model.kinematics import assembly_problems  # kinematics builds on these entities
+
+    problems = assembly_problems(model)
+    if problems:
+        raise WorkbenchError(problems[0])
+
+
+def _check_action_lines(model: Model) -> None:
+    attachments = {a.name: a for a in model.attachments}
+    for line in model.action_lines:
+        for name in line.attachments:
+            if name not in attachments:
+                raise WorkbenchError(f"action line {line.name!r}: attachment {name!r} does not exist")
+        if len(set(line.attachments)) != len(line.attachments):
+            raise WorkbenchError(f"action line {line.name!r}: an attachment appears twice")
+        kinds = [attachments[name].kind for name in line.attachments]
+        if kinds[0] != "origin" or kinds[-1] != "insertion" or any(k != "guide" for k in kinds[1:-1]):
+            raise WorkbenchError(f"action line {line.name!r}: needs origin, guides..., insertion in order, got {', '.join(kinds)}")
+
+
+def _check_muscles(model: Model) -> None:
+    lines = {line.name for line in model.action_lines}
+    owner: dict[str, str] = {}
+    for muscle in model.muscles:
+        for name in muscle.action_lines:
+            if name not in lines:
+                raise WorkbenchError(f"muscle {muscle.name!r}: action line {name!r} does not exist")
+            if name in owner:
+                raise WorkbenchError(f"muscle {muscle.name!r}: action line {name!r} already belongs to muscle {owner[name]!r}")
+            owner[name] = muscle.name
+    for line in model.action_lines:
+        if line.name not in owner:
+            raise WorkbenchError(f"action line {line.name!r}: belongs to no muscle")
+
+
+def _tree_order(model: Model) -> list[Joint]:
+    """Tree joints parents-first; error if a bone has two moving joints or the joints cycle.
+
+    Bones no joint moves are fixed in ``O0`` (the ground): with the ground as one node and the
+    loop-closing ellipsoid joints removed, the joint graph must be a tree.
+    """
+    tree = [j for j in model.joints if not j.closes_loop]
+    mover: dict[str, Joint] = {}
+    for joint in tree:
+        if joint.moving_bone in mover:
+            raise WorkbenchError(
+                f"joint {joint.name!r}: bone {joint.moving_bone!r} is already moved by joint {mover[joint.moving_bone].name!r} "
+                "(the joint graph must be a tree once the loop is opened at the ellipsoid joint)"
+            )
+        mover[joint.moving_bone] = joint
+    ordered: list[Joint] = []
+    placed: set[str] = set()
+    for joint in tree:
+        chain, bone = [], joint.moving_bone
+        while bone in mover and mover[bone].name not in placed:
+            if mover[bone] in chain:
+                raise WorkbenchError(f"joint {joint.name!r}: the joints form a closed loop ({' -> '.join(j.name for j in chain)}); open it with an ellipsoid joint")
+            chain.append(mover[bone])
+            bone = mover[bone].reference_bone
+        for link in reversed(chain):
+            ordered.append(link)
+            placed.add(link.name)
+    return ordered
+
+
+# ----------------------------------------------------------------------------------------------
+# documents
+# ----------------------------------------------------------------------------------------------
+def parse_model(data: dict, *, source: str | Path | None = None) -> Model:
+    """Validate a model document; one-line :class:`WorkbenchError` naming the entity."""
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        found = data.get("format") if isinstance(data, dict) else None
+        raise WorkbenchError(f"not a {FORMAT} document (format is {found!r})", source=source)
+    try:
+        model = Model.model_validate(data)
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        message = error["msg"].removeprefix("Value error, ")
+        raise WorkbenchError(f"{_entity_location(data, error['loc'])}: {message}", source=source) from None
+    try:
+        check_integrity(model)
+    except WorkbenchError as exc:
+        raise WorkbenchError(str(exc), source=source) from None
+    return model
+
+
+_SINGULAR = {"bones": "bone", "joints": "joint", "attachments": "attachment", "action_lines": "action line", "muscles": "muscle", "skins": "skin"}
+
+
+def _entity_location(data: dict, loc: tuple) -> str:
+    """``('joints', 2, 'reference_frame')`` -> ``joint 'GH': reference_frame``."""
+    if len(loc) >= 2 and loc[0] in _SINGULAR and isinstance(loc[1], int):
+        entries = data.get(loc[0]) or []
+        entry = entries[loc[1]] if loc[1] < len(entries) else None
+        name = entry.get("name") if isinstance(entry, dict) else None
+        label = f"{_SINGULAR[loc[0]]} {name!r}" if name else f"{loc[0]}[{loc[1]}]"
+        rest = ".".join(str(part) for part in loc[2:])
+        return f"{label}: {rest}" if rest else label
+    return ".".join(str(part) for part in loc) or "model"
+
+
+def load_model(path: str | Path, *, check_meshes: bool = True) -> Model:
+    """Read and validate ``model.json``; with ``check_meshes`` also check that every mesh file
+    exists and that attachment triangle indices fit their bone's mesh."""
+    from workbench.io import read_json
+
+    path = Path(path)
+    model = parse_model(read_json(path), source=path)
+    if check_meshes:
+        _check_mesh_files(model, path.parent, source=path)
+    return model
+
+
+def _check_mesh_files(model: Model, folder: Path, *, source) -> None:
+    from workbench.mesh import read_mesh
+
+    faces: dict[str, int] = {}
+    for bone in model.bones:
+        if bone.mesh is None:
+            continue
+        file = folder / bone.mesh
+        if not file.is_file():
+            raise WorkbenchError(f"bone {bone.name!r}: mesh file {bone.mesh!r} not found beside the model", source=source)
+        faces[bone.name] = len(read_mesh(file).faces)
+    for skin in model.skins:
+        for role in ("outer", "inner"):
+            name = getattr(skin, role)
+            if name is not None and not (folder / name).is_file():
+                raise WorkbenchError(f"skin {skin.name!r}: {role} surface {name!r} not found beside the model", source=source)
+    for attachment in model.attachments:
+        if not attachment.triangles:
+            continue
+        if attachment.bone not in faces:
+            raise WorkbenchError(f"attachment {attachment.name!r}: has triangles but bone {attachment.bone!r} has no mesh", source=source)
+        if max(attachment.triangles) >= faces[attachment.bone]:
+            raise WorkbenchError(
+                f"attachment {attachment.name!r}: triangle {max(attachment.triangles)} does not exist "
+                f"(bone {attachment.bone!r} has {faces[attachment.bone]})", source=source)
+
+
+def save_model(model: Model, path: str | Path, *, meshes: dict | None = None) -> Path:
+    """Validate, then write ``meshes`` (file name -> trimesh, vertices in mm) beside ``path`` and
+    the model document, every file atomically; nothing is written when validation fails."""
+    from workbench.io import write_json
+    from workbench.mesh import write_mesh
+
+    path = Path(path)
+    model = parse_model(model.to_json(), source=path)
+    for name, mesh in (meshes or {}).items():
+        write_mesh(mesh, path.parent / name)
+    _check_mesh_files(model, path.parent, source=path)
+    return write_json(path, model.to_json())

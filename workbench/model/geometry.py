@@ -1,0 +1,72 @@
+"""Geometry on bone meshes shared by the template and the annotation plugins: attachment
+centroids from triangle selections, snapping a point to the nearest surface patch, frames from
+an axis, cylinder inertia.
+
+Meshes are :class:`trimesh.Trimesh` with vertices ``(x, y, z)`` in mm (in whatever frame the
+caller uses; results are in the same frame).  Closest points come from trimesh.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from workbench.errors import WorkbenchError
+
+
+def attachment_centroid(mesh, triangles) -> np.ndarray:
+    """Area-weighted centroid (mm, mesh frame) of the selected triangles (face indices)."""
+    triangles = np.asarray(triangles, dtype=np.int64)
+    if triangles.size == 0:
+        raise WorkbenchError("an attachment needs at least one triangle")
+    if triangles.min() < 0 or triangles.max() >= len(mesh.faces):
+        raise WorkbenchError(f"triangle index out of range (the mesh has {len(mesh.faces)} triangles)")
+    areas = mesh.area_faces[triangles]
+    if areas.sum() <= 0:
+        raise WorkbenchError("the selected triangles have no area")
+    return (mesh.triangles_center[triangles] * areas[:, None]).sum(axis=0) / areas.sum()
+
+
+def surface_patch(mesh, point, *, radius_mm: float = 2.0) -> tuple[np.ndarray, float]:
+    """Triangles of the surface patch nearest ``point`` (mm, mesh frame) and the distance to it.
+
+    The patch is every triangle whose centre lies within ``radius_mm`` of the closest surface
+    point, and at least the triangle containing that point.
+    """
+    import trimesh
+
+    closest, distance, face = trimesh.proximity.closest_point(mesh, np.asarray(point, float).reshape(1, 3))
+    near = np.flatnonzero(np.linalg.norm(mesh.triangles_center - closest[0], axis=1) <= radius_mm)
+    return np.union1d(near, face[:1]).astype(int), float(distance[0])
+
+
+def frame_from_axis(origin, z_axis, x_hint=(1.0, 0.0, 0.0)) -> np.ndarray:
+    """A direct frame (4 x 4, mm) at ``origin`` with z along ``z_axis`` and x as close to
+    ``x_hint`` as orthogonality allows."""
+    z = np.asarray(z_axis, float)
+    z = z / np.linalg.norm(z)
+    x = np.asarray(x_hint, float) - np.dot(x_hint, z) * z
+    if np.linalg.norm(x) < 1e-9:  # hint parallel to the axis: any perpendicular will do
+        x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+    x = x / np.linalg.norm(x)
+    frame = np.eye(4)
+    frame[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    frame[:3, 3] = origin
+    return frame
+
+
+def cylinder_inertia(mass_kg: float, radius_mm: float, height_mm: float) -> np.ndarray:
+    """Inertia (kg mm^2) of a homogeneous cylinder about its centre, axis z (seed eq. A.3.8):
+    ``I_x = I_y = m (r^2/4 + h^2/12)``, ``I_z = m r^2 / 2``."""
+    transverse = mass_kg * (radius_mm**2 / 4 + height_mm**2 / 12)
+    return np.diag([transverse, transverse, mass_kg * radius_mm**2 / 2])
+
+
+def closest_point_of_lines(point_a, direction_a, point_b, direction_b) -> np.ndarray:
+    """Midpoint of the shortest segment between two lines (mm): where two hinge axes meet."""
+    da, db = np.asarray(direction_a, float), np.asarray(direction_b, float)
+    pa, pb = np.asarray(point_a, float), np.asarray(point_b, float)
+    matrix = np.array([[da @ da, -da @ db], [da @ db, -db @ db]])
+    if abs(np.linalg.det(matrix)) < 1e-12:
+        raise WorkbenchError("the two axes are parallel; they have no closest point")
+    s, t = np.linalg.solve(matrix, [(pb - pa) @ da, (pb - pa) @ db])
+    return 0.5 * (pa + s * da + pb + t * db)

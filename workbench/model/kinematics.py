@@ -1,0 +1,342 @@
+"""Kinematics of the topological model: Euler angles, joint transforms, forward kinematics,
+the hierarchical <-> non-hierarchical conversion (seed eq. 5.1-5.3) and the scapulo-thoracic
+contact on the thorax ellipsoid.
+
+Conventions: frames are 4 x 4 homogeneous matrices (column vectors, ``p_parent = M @ p_local``)
+with translations in millimetres; every frame below is in the absolute frame ``O0`` unless its
+name says otherwise.  Angles are degrees.
+
+Euler sequence (seed §2.3.3, Fig. 2.24, and the header of ``joint_limits.csv``): for the left
+side the gyroscopic sequence ``M(theta, phi, psi) = R_Z(theta) R_X(phi) R_Y(psi)`` (rotations
+about the moving axes, i.e. scipy's intrinsic ``"ZXY"``).  The right side uses the mirrored
+sequence: a right-side joint frame is the mirror image of the left one with its X axis reversed
+so that it stays direct, so the same anatomical motion has the same angles when ``M_right =
+D M_left D`` with ``D = diag(-1, 1, 1)``, i.e. ``R_Z(-theta) R_X(phi) R_Y(-psi)``.
+
+What is hand-written and why: rotations and Euler decompositions are scipy's
+(:class:`scipy.spatial.transform.Rotation`); the frame chaining of the seed's data structure,
+the choice among equivalent Euler triples by joint limits and the ellipsoidal coordinates are
+specific to this model and exist in no library.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import ValidationError
+from scipy.spatial.transform import Rotation
+
+from workbench.errors import WorkbenchError
+from workbench.model.entities import Joint, Model
+
+#: Per side, the sign applied to (theta, phi, psi) before the left-side sequence.
+_MIRROR = {"left": np.array([1.0, 1.0, 1.0]), "right": np.array([-1.0, 1.0, -1.0])}
+#: Largest disagreement between stored bone frames and the rest posture (mm, degrees).
+ASSEMBLY_TOLERANCE_MM = 1e-3
+ASSEMBLY_TOLERANCE_DEG = 1e-3
+
+
+# ----------------------------------------------------------------------------------------------
+# small frame algebra
+# ----------------------------------------------------------------------------------------------
+def homogeneous(rotation=None, translation=None) -> np.ndarray:
+    """A 4 x 4 frame from a 3 x 3 rotation and a translation (mm)."""
+    m = np.eye(4)
+    if rotation is not None:
+        m[:3, :3] = rotation
+    if translation is not None:
+        m[:3, 3] = translation
+    return m
+
+
+def inverse(frame) -> np.ndarray:
+    """Inverse of a rigid frame (transpose of the rotation, no general matrix inverse)."""
+    frame = np.asarray(frame, dtype=float)
+    rotation = frame[:3, :3].T
+    return homogeneous(rotation, -rotation @ frame[:3, 3])
+
+
+def nearest_rigid(frame) -> np.ndarray:
+    """The rigid frame nearest to ``frame`` (rotation part projected on SO(3) by scipy)."""
+    frame = np.asarray(frame, dtype=float)
+    return homogeneous(Rotation.from_matrix(frame[:3, :3]).as_matrix(), frame[:3, 3])
+
+
+def frame_difference(a, b) -> tuple[float, float]:
+    """Translation (mm) and rotation angle (degrees) between two frames."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    angle = Rotation.from_matrix(a[:3, :3].T @ b[:3, :3]).magnitude()
+    return float(np.linalg.norm(a[:3, 3] - b[:3, 3])), float(np.degrees(angle))
+
+
+# ----------------------------------------------------------------------------------------------
+# Euler angles
+# ----------------------------------------------------------------------------------------------
+def euler_to_matrix(theta: float, phi: float, psi: float, *, side: str) -> np.ndarray:
+    """Rotation of the gyroscopic sequence for ``side`` (angles in degrees, see module doc)."""
+    angles = _MIRROR[side] * np.array([theta, phi, psi], dtype=float)
+    return Rotation.from_euler("ZXY", angles, degrees=True).as_matrix()
+
+
+def matrix_to_euler(rotation, *, side: str, limits=None) -> np.ndarray:
+    """``(theta, phi, psi)`` in degrees with ``euler_to_matrix(*angles, side=side) == rotation``.
+
+    Every rotation has two Euler triples (``phi`` in [-90, 90] and its mirror beyond); with
+    ``limits`` (three ``(min, max)`` pairs, degrees) the triple inside the limits is returned
+    when there is one, else the one closest to them.
+    """
+    first = Rotation.from_matrix(np.asarray(rotation, float)).as_euler("ZXY", degrees=True)
+    second = np.array([first[0] + 180.0, 180.0 - first[1], first[2] + 180.0])
+    # the mirror signs are their own inverse: side angles = signs * left-sequence angles
+    candidates = [_wrap(c) * _MIRROR[side] for c in (first, second)]
+    if limits is not None:
+        low, high = np.asarray(limits, float).T
+        candidates = [_nearest_turn(c, low, high) for c in candidates]
+        candidates.sort(key=lambda c: float(np.sum(np.clip(low - c, 0, None) + np.clip(c - high, 0, None))))
+    return candidates[0]
+
+
+def _wrap(angles) -> np.ndarray:
+    return (np.asarray(angles) + 180.0) % 360.0 - 180.0
+
+
+def _nearest_turn(angles, low, high) -> np.ndarray:
+    """Shift each angle by whole turns to the value nearest the range [low, high]."""
+    centre = 0.5 * (low + high)
+    return angles + 360.0 * np.round((centre - angles) / 360.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# joints
+# ----------------------------------------------------------------------------------------------
+def joint_values(joint: Joint, values: dict | None = None, *, check: bool = True) -> dict[str, float]:
+    """The joint's parameter values (rest where not given); with ``check``, a one-line error for
+    an unknown parameter or a value outside [min, max]."""
+    values = dict(values or {})
+    known = {p.name: p for p in joint.parameters()}
+    for name in values:
+        if name not in known:
+            raise WorkbenchError(f"joint {joint.name!r}: no parameter {name!r} (has {', '.join(known)})")
+    out = {}
+    for name, parameter in known.items():
+        value = float(values.get(name, parameter.rest))
+        if check and not parameter.min - 1e-9 <= value <= parameter.max + 1e-9:
+            raise WorkbenchError(f"joint {joint.name!r}: {name} = {value:g} outside its limits [{parameter.min:g}, {parameter.max:g}]")
+        out[name] = value
+    return out
+
+
+def joint_transform(joint: Joint, values: dict | None = None, *, check: bool = True) -> np.ndarray:
+    """The joint's relative frame in its reference frame: ``Trans(x, y, z) @ Rot(theta, phi,
+    psi)`` (mm, degrees; rest values where not given)."""
+    values = joint_values(joint, values, check=check)
+    translation = [values[p.name] for p in joint.translation]
+    angles = [values[p.name] for p in joint.rotation]
+    return homogeneous(euler_to_matrix(*angles, side=joint.side), translation)
+
+
+def transform_to_values(joint: Joint, transform) -> dict[str, float]:
+    """Inverse of :func:`joint_transform`: Cartesian (mm) and Euler (degrees) values of a
+    relative-in-reference frame, Euler triple chosen within the joint's limits."""
+    transform = np.asarray(transform, float)
+    limits = [(p.min, p.max) for p in joint.rotation]
+    angles = matrix_to_euler(transform[:3, :3], side=joint.side, limits=limits)
+    names = [p.name for p in (*joint.translation, *joint.rotation)]
+    return dict(zip(names, [*map(float, transform[:3, 3]), *map(float, angles)]))
+
+
+# ----------------------------------------------------------------------------------------------
+# forward kinematics (non-hierarchical form)
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class Contact:
+    """A gliding contact on an ellipsoid: the point (mm, ``O0``), its ellipsoidal angles
+    (degrees) and the distance (mm) from the moving bone's contact frame origin to it."""
+
+    point: np.ndarray
+    angles_deg: tuple[float, float]
+    gap_mm: float
+    within_limits: bool
+
+
+@dataclass
+class Posture:
+    """Frames at one pose, all in ``O0`` (4 x 4, mm): bones' geometric frames, each joint's
+    reference and relative frames, the contacts of ellipsoid joints and the values used."""
+
+    bones: dict[str, np.ndarray]
+    reference: dict[str, np.ndarray]
+    relative: dict[str, np.ndarray]
+    contacts: dict[str, Contact] = field(default_factory=dict)
+    values: dict[str, dict[str, float]] = field(default_factory=dict)
+
+
+def resolve_pose(model: Model, pose: dict | None, *, check: bool = True) -> dict[str, dict[str, float]]:
+    """Joint name -> parameter values for every tree joint (rest where ``pose`` says nothing).
+
+    ``pose`` maps joint names to ``{parameter: value}`` (mm / degrees).  Ellipsoid joints are not
+    posed: their angles follow from the moving bone (seed §2.3.2).
+    """
+    pose = dict(pose or {})
+    joints = {j.name: j for j in model.joints}
+    for name in pose:
+        if name not in joints:
+            raise WorkbenchError(f"pose: no joint {name!r} in the model")
+        if joints[name].closes_loop:
+            raise WorkbenchError(f"pose: joint {name!r} is a gliding contact; its angles follow from the other joints")
+        if not isinstance(pose[name], dict):
+            raise WorkbenchError(f"pose: joint {name!r} needs an object of parameter values")
+    return {j.name: joint_values(j, pose.get(j.name), check=check) for j in model.tree_joints()}
+
+
+def forward_kinematics(model: Model, pose: dict | None = None, *, check: bool = True) -> Posture:
+    """Bone and joint frames in ``O0`` at ``pose`` (default: every joint at rest).
+
+    A bone no joint moves keeps its assembly ``frame``; a moving bone follows
+    ``M_moving = M_reference @ reference_frame @ J(values) @ inverse(relative_frame)``.
+    """
+    values = resolve_pose(model, pose, check=check)
+    bones = {b.name: np.asarray(b.frame, float) for b in model.bones}
+    reference, relative = {}, {}
+    for joint in model.tree_joints():
+        reference[joint.name] = bones[joint.reference_bone] @ np.asarray(joint.reference_frame, float)
+        relative[joint.name] = reference[joint.name] @ joint_transform(joint, values[joint.name], check=False)
+        bones[joint.moving_bone] = relative[joint.name] @ inverse(joint.relative_frame)
+    posture = Posture(bones, reference, relative, values=values)
+    for joint in model.joints:
+        if joint.closes_loop:
+            reference[joint.name] = bones[joint.reference_bone] @ np.asarray(joint.reference_frame, float)
+            relative[joint.name] = bones[joint.moving_bone] @ np.asarray(joint.relative_frame, float)
+            posture.contacts[joint.name] = ellipsoid_contact(joint, reference[joint.name], relative[joint.name][:3, 3])
+    return posture
+
+
+# ----------------------------------------------------------------------------------------------
+# the scapulo-thoracic ellipsoid
+# ----------------------------------------------------------------------------------------------
+def ellipsoid_point(semi_axes, theta: float, phi: float) -> np.ndarray:
+    """``(a cos(phi) cos(theta), b cos(phi) sin(theta), c sin(phi))`` in mm in the ellipsoid's
+    frame; ``theta`` longitude and ``phi`` latitude in degrees (seed Table 5.6)."""
+    a, b, c = semi_axes
+    t, p = np.radians(theta), np.radians(phi)
+    return np.array([a * np.cos(p) * np.cos(t), b * np.cos(p) * np.sin(t), c * np.sin(p)])
+
+
+def ellipsoid_angles(semi_axes, point) -> tuple[float, float]:
+    """Ellipsoidal longitude and latitude (degrees) of a point (mm, ellipsoid frame): the
+    angles of its central projection in the coordinates scaled to the unit sphere."""
+    u = np.asarray(point, float) / np.asarray(semi_axes, float)
+    return float(np.degrees(np.arctan2(u[1], u[0]))), float(np.degrees(np.arctan2(u[2], np.hypot(u[0], u[1]))))
+
+
+def ellipsoid_contact(joint: Joint, reference_frame, point) -> Contact:
+    """Contact of ``point`` (mm, ``O0``; the moving bone's contact frame origin) on the joint's
+    ellipsoid placed at ``reference_frame`` (``O0``): same ellipsoidal angles, on the surface."""
+    local = (inverse(reference_frame) @ np.append(point, 1.0))[:3]
+    theta, phi = ellipsoid_angles(joint.ellipsoid.semi_axes_mm, local)
+    surface = (np.asarray(reference_frame) @ np.append(ellipsoid_point(joint.ellipsoid.semi_axes_mm, theta, phi), 1.0))[:3]
+    inside = all(p.min <= v <= p.max for p, v in ((joint.ellipsoid.longitude, theta), (joint.ellipsoid.latitude, phi)))
+    return Contact(surface, (theta, phi), float(np.linalg.norm(surface - np.asarray(point, float))), inside)
+
+
+# ----------------------------------------------------------------------------------------------
+# hierarchical form (seed §5.3.1, eq. 5.1-5.3)
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class Hierarchy:
+    """The hierarchical form: every frame expressed in its *father* frame.
+
+    The father frame of a bone is the relative frame of the joint that moves it, or ``O0`` for a
+    bone no joint moves.  ``joints[j]`` is joint j's reference frame in the father frame of its
+    reference bone (``N_A1``, ``N_AB`` of the seed), ``bones[b]`` bone b's geometric frame in its
+    father frame (``N_A2 = M_A2^-1``; ``M_b`` itself for fixed bones), ``contacts[j] = (reference,
+    relative)`` the two frames of a loop-closing ellipsoid joint in the father frames of its
+    bones.  Joint parameters are unchanged and stay in the model.
+    """
+
+    joints: dict[str, np.ndarray]
+    bones: dict[str, np.ndarray]
+    contacts: dict[str, tuple[np.ndarray, np.ndarray]]
+
+
+def _mover(model: Model) -> dict[str, Joint]:
+    return {j.moving_bone: j for j in model.tree_joints()}
+
+
+def to_hierarchical(model: Model) -> Hierarchy:
+    """Father-relative frames from the non-hierarchical model (eq. 5.1, 5.2)."""
+    mover = _mover(model)
+
+    def in_father(bone: str, frame) -> np.ndarray:  # a frame given in ``bone``'s geometric frame
+        frame = np.asarray(frame, float)
+        if bone in mover:
+            return inverse(mover[bone].relative_frame) @ frame
+        return np.asarray(model.bone(bone).frame, float) @ frame
+
+    joints = {j.name: in_father(j.reference_bone, j.reference_frame) for j in model.tree_joints()}
+    bones = {b.name: in_father(b.name, np.eye(4)) for b in model.bones}
+    contacts = {
+        j.name: (in_father(j.reference_bone, j.reference_frame), in_father(j.moving_bone, j.relative_frame))
+        for j in model.joints if j.closes_loop
+    }
+    return Hierarchy(joints, bones, contacts)
+
+
+def from_hierarchical(hierarchy: Hierarchy, model: Model) -> Model:
+    """Back to global bone frames and bone-relative joint frames at the rest posture (eq. 5.3),
+    using ``model`` for the joints' bones and parameters; returns a new model."""
+    father: dict[str, np.ndarray] = {b.name: np.eye(4) for b in model.bones}
+    reference, relative = {}, {}
+    for joint in model.tree_joints():
+        reference[joint.name] = father[joint.reference_bone] @ hierarchy.joints[joint.name]
+        relative[joint.name] = reference[joint.name] @ joint_transform(joint, check=False)
+        father[joint.moving_bone] = relative[joint.name]
+    frames = {name: father[name] @ hierarchy.bones[name] for name in father}
+
+    def local(bone: str, global_frame) -> list:
+        return (inverse(frames[bone]) @ global_frame).tolist()
+
+    joints = []
+    for joint in model.joints:
+        if joint.closes_loop:
+            ref, rel = hierarchy.contacts[joint.name]
+            update = {"reference_frame": local(joint.reference_bone, father[joint.reference_bone] @ ref),
+                      "relative_frame": local(joint.moving_bone, father[joint.moving_bone] @ rel)}
+        else:
+            update = {"reference_frame": local(joint.reference_bone, reference[joint.name]),
+                      "relative_frame": local(joint.moving_bone, relative[joint.name])}
+        joints.append(joint.model_copy(update=update))
+    bones = [b.model_copy(update={"frame": frames[b.name].tolist()}) for b in model.bones]
+    return model.model_copy(update={"bones": bones, "joints": joints})
+
+
+def assembly_problems(model: Model) -> list[str]:
+    """Tree joints whose stored bone frames are not at the joint's rest values (the assembly
+    posture must be the rest posture for the two forms to convert into each other)."""
+    problems = []
+    for joint in model.tree_joints():
+        expected = (np.asarray(model.bone(joint.reference_bone).frame) @ np.asarray(joint.reference_frame)
+                    @ joint_transform(joint, check=False) @ inverse(joint.relative_frame))
+        distance, angle = frame_difference(expected, model.bone(joint.moving_bone).frame)
+        if distance > ASSEMBLY_TOLERANCE_MM or angle > ASSEMBLY_TOLERANCE_DEG:
+            problems.append(f"joint {joint.name!r}: bone {joint.moving_bone!r} is {distance:.3g} mm / {angle:.3g} deg away from the joint's rest posture")
+    return problems
+
+
+def rest_from_assembly(model: Model, joint: Joint) -> Joint:
+    """The joint with rest values read off the bones' assembly frames (seed §5.2.2: "the resting
+    state of the skeleton was automatically derived from the skeleton assembly"), limits widened
+    to include them."""
+    transform = (inverse(np.asarray(model.bone(joint.reference_bone).frame) @ np.asarray(joint.reference_frame))
+                 @ np.asarray(model.bone(joint.moving_bone).frame) @ np.asarray(joint.relative_frame))
+    values = transform_to_values(joint, transform)
+    document = joint.model_dump()
+    for group in ("translation", "rotation"):
+        for parameter in document[group]:
+            value = values[parameter["name"]]
+            parameter.update(rest=value, min=min(parameter["min"], value), max=max(parameter["max"], value))
+    try:
+        return Joint.model_validate(document)
+    except ValidationError as exc:
+        raise WorkbenchError(f"joint {joint.name!r}: the assembly does not fit the joint ({exc.errors()[0]['msg'].removeprefix('Value error, ')})") from None
