@@ -505,15 +505,36 @@ def _check_mesh_files(model: Model, folder: Path, *, source) -> None:
                 f"(bone {attachment.bone!r} has {faces[attachment.bone]})", source=source)
 
 
-def save_model(model: Model, path: str | Path, *, meshes: dict | None = None) -> Path:
-    """Validate, then write ``meshes`` (file name -> trimesh, vertices in mm) beside ``path`` and
-    the model document, every file atomically; nothing is written when validation fails."""
-    from workbench.io import write_json
+def referenced_files(model: Model) -> list[str]:
+    """Every file the model names (bone meshes, skin surfaces), relative to the model file."""
+    files = [b.mesh for b in model.bones if b.mesh is not None]
+    files += [name for skin in model.skins for name in (skin.outer, skin.inner) if name is not None]
+    return files
+
+
+def save_model(model: Model, path: str | Path, *, meshes: dict | None = None, copy_from: str | Path | None = None) -> Path:
+    """Validate, then write ``meshes`` (file name -> trimesh, vertices in mm) beside ``path``,
+    copy the other referenced files from the folder ``copy_from`` (when the model moves to a
+    new folder) and write the model document -- every file atomically, nothing at all when
+    validation fails."""
+    import shutil
+
+    from workbench.io import atomic_path, write_json
     from workbench.mesh import write_mesh
 
     path = Path(path)
     model = parse_model(model.to_json(), source=path)
-    for name, mesh in (meshes or {}).items():
+    meshes = dict(meshes or {})
+    if copy_from is not None:
+        for name in referenced_files(model):
+            source, target = Path(copy_from) / name, path.parent / name
+            if name in meshes or (target.exists() and target.resolve() == source.resolve()):
+                continue
+            if not source.is_file():
+                raise WorkbenchError(f"file {name!r} named by the model is missing", source=Path(copy_from))
+            with atomic_path(target) as tmp:
+                shutil.copyfile(source, tmp)
+    for name, mesh in meshes.items():
         write_mesh(mesh, path.parent / name)
     _check_mesh_files(model, path.parent, source=path)
     return write_json(path, model.to_json())
