@@ -70,3 +70,36 @@ def closest_point_of_lines(point_a, direction_a, point_b, direction_b) -> np.nda
         raise WorkbenchError("the two axes are parallel; they have no closest point")
     s, t = np.linalg.solve(matrix, [(pb - pa) @ da, (pb - pa) @ db])
     return 0.5 * (pa + s * da + pb + t * db)
+
+
+def fit_cylinder_axis(points) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Least-squares cylinder through surface points (mm): ``(point_on_axis, unit_direction,
+    radius_mm, rms_mm)``.
+
+    scipy's ``least_squares`` minimises each point's distance to the axis minus the radius,
+    started from each principal direction of the points (a short wide patch such as a trochlea
+    has its axis along the *largest* spread, a long shaft too, a flat one along the smallest);
+    the best of the three fits wins.  No library fits a cylinder to a partial surface patch.
+    """
+    from scipy.optimize import least_squares
+
+    points = np.asarray(points, float).reshape(-1, 3)
+    centre = points.mean(axis=0)
+    _, _, axes = np.linalg.svd(points - centre, full_matrices=False)
+    best = None
+    for k in range(3):
+        d0, e1, e2 = axes[k], axes[(k + 1) % 3], axes[(k + 2) % 3]
+
+        def residuals(x, d0=d0, e1=e1, e2=e2):
+            direction = d0 + x[0] * e1 + x[1] * e2
+            direction = direction / np.linalg.norm(direction)
+            offset = points - (centre + x[2] * e1 + x[3] * e2)
+            return np.linalg.norm(np.cross(offset, direction), axis=1) - x[4]
+
+        start_radius = float(np.linalg.norm(np.cross(points - centre, d0), axis=1).mean())
+        fit = least_squares(residuals, [0.0, 0.0, 0.0, 0.0, start_radius])
+        rms = float(np.sqrt(np.mean(fit.fun**2)))
+        if best is None or rms < best[3]:
+            direction = d0 + fit.x[0] * e1 + fit.x[1] * e2
+            best = (centre + fit.x[2] * e1 + fit.x[3] * e2, direction / np.linalg.norm(direction), abs(float(fit.x[4])), rms)
+    return best

@@ -7,7 +7,8 @@ reference frame on the reference bone, the relative frame on the moving bone -- 
 "pink" in the seed), converted to each bone's geometric frame, and its rest values are read off
 the assembly ("the resting state of the skeleton was automatically derived from the skeleton
 assembly").  Frame helpers: permute a frame's axes, align it with another frame, centre it on a
-sphere or an axis fitted to surface points (trimesh's n-sphere and minimum-cylinder fits).
+sphere (trimesh's n-sphere fit) or a cylinder axis (scipy least squares, see
+:func:`workbench.model.geometry.fit_cylinder_axis`) fitted to surface points.
 
 Steps (entry point ``workbench_joints:STEPS``): ``joints.create``, ``joints.limits``.
 """
@@ -79,19 +80,16 @@ def centre_on_axis(frame, points) -> tuple[np.ndarray, float]:
     """Lay ``frame``'s z axis along the axis of the cylinder fitted to ``points`` (mm, e.g. the
     trochlea), keeping z's sense, the origin moved onto that axis nearest the old origin; x as
     close to the old x as orthogonality allows.  Returns the frame and the cylinder radius."""
-    import trimesh
-
-    from workbench.model.geometry import frame_from_axis
+    from workbench.model.geometry import fit_cylinder_axis, frame_from_axis
 
     points = np.asarray(points, float).reshape(-1, 3)
     if len(points) < 6:
         raise WorkbenchError(f"an axis fit needs at least 6 points, got {len(points)}")
-    fitted = trimesh.bounds.minimum_cylinder(points)
+    centre, axis, radius, _ = fit_cylinder_axis(points)
     frame = np.asarray(frame, float)
-    axis = fitted["transform"][:3, 2] * np.sign(fitted["transform"][:3, 2] @ frame[:3, 2] or 1.0)
-    centre = fitted["transform"][:3, 3]
+    axis = axis * (1.0 if axis @ frame[:3, 2] >= 0 else -1.0)
     origin = centre + ((frame[:3, 3] - centre) @ axis) * axis
-    return frame_from_axis(origin, axis, frame[:3, 0]), float(fitted["radius"])
+    return frame_from_axis(origin, axis, frame[:3, 0]), radius
 
 
 # ----------------------------------------------------------------------------------------------
