@@ -115,14 +115,35 @@ def test_osim_export_parses_with_bodies_joints_and_muscles(template_dir, tmp_pat
 
 
 def test_osim_loads_in_opensim_when_installed(template_dir, tmp_path):
+    """Where the optional opensim wheel is installed: the model loads, and OpenSim's own
+    kinematics put every body where ours does, at rest and at a pose, with the same path lengths."""
     opensim = pytest.importorskip("opensim", reason="the opensim wheel is an optional extra")
+    from workbench_muscles import action_line_polylines
+
     out = tmp_path / "arm.osim"
     assert main(["model", "export", str(template_dir / "model.json"), "--out", str(out)]) == 0
     loaded = opensim.Model(str(out))
     state = loaded.initSystem()
-    assert loaded.getMuscles().getSize() == 34
-    assert loaded.getCoordinateSet().getSize() == 11
-    assert state is not None
+    assert loaded.getMuscles().getSize() == 34 and loaded.getCoordinateSet().getSize() == 11
+    model = load_model(template_dir / "model.json")
+    pose = {"SC": {"theta_c": 5.0, "phi_c": 30.0}, "GH": {"theta_h": 60.0, "phi_h": -40.0, "psi_h": 25.0}, "UH": {"theta_u": -110.0}, "UR": {"theta_r": 20.0}}
+    for values in (None, pose):
+        for joint, parameters in (values or {}).items():
+            for name, value in parameters.items():
+                loaded.getCoordinateSet().get(name).setValue(state, np.radians(value), False)
+        loaded.assemble(state)
+        loaded.realizePosition(state)
+        posture = kin.forward_kinematics(model, values)
+        for bone in ("clavicle", "scapula", "humerus", "ulna", "radius"):
+            transform = loaded.getBodySet().get(bone).getTransformInGround(state)
+            position = np.array([transform.p().get(i) for i in range(3)]) * 1000
+            rotation = np.array([[transform.R().get(i, j) for j in range(3)] for i in range(3)])
+            np.testing.assert_allclose(position, posture.bones[bone][:3, 3], atol=1e-6)
+            np.testing.assert_allclose(rotation, posture.bones[bone][:3, :3], atol=1e-9)
+        loaded.realizeVelocity(state)
+        for line, points in action_line_polylines(model, values).items():
+            length = np.linalg.norm(np.diff(points, axis=0), axis=1).sum()
+            assert loaded.getMuscles().get(line).getLength(state) * 1000 == pytest.approx(length, abs=1e-6)
 
 
 def test_table_exports(template_dir, tmp_path):
@@ -250,6 +271,10 @@ def test_missing_mesh_and_bad_template_arguments(template_dir, tmp_path, capsys)
     path = _broken(template_dir, tmp_path, lambda d: None)
     (tmp_path / "broken" / "meshes" / "ulna.ply").unlink()
     one_line_error(capsys, main(["model", "check", path]), "bone 'ulna': mesh file 'meshes/ulna.ply' not found")
+    path = _broken(template_dir, tmp_path, lambda d: next(a for a in d["attachments"] if a["bone"] == "humerus").update(triangles=[10**6]))
+    one_line_error(capsys, main(["model", "check", path]), "triangle 1000000 does not exist (bone 'humerus' has")
+    path = _broken(template_dir, tmp_path, lambda d: next(a for a in d["attachments"] if a["bone"] == "humerus").update(triangles=[0, 1]))
+    one_line_error(capsys, main(["model", "check", path]), "mm from the centroid of its triangles")
     one_line_error(capsys, main(["model", "template", "lower-limb", "--out", str(tmp_path / "x")]), "unknown template 'lower-limb'")
     occupied = tmp_path / "occupied"
     occupied.mkdir()

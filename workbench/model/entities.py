@@ -478,17 +478,24 @@ def load_model(path: str | Path, *, check_meshes: bool = True) -> Model:
     return model
 
 
-def _check_mesh_files(model: Model, folder: Path, *, source) -> None:
-    from workbench.mesh import read_mesh
+#: Largest distance (mm) between a stored attachment centroid and its triangles' centroid.
+CENTROID_TOLERANCE_MM = 1e-3
 
-    faces: dict[str, int] = {}
+
+def _check_mesh_files(model: Model, folder: Path, *, source) -> None:
+    """Mesh files exist; attachment triangles exist on their bone's mesh and their area-weighted
+    centroid is the stored one."""
+    from workbench.mesh import read_mesh
+    from workbench.model.geometry import attachment_centroid
+
+    meshes = {}
     for bone in model.bones:
         if bone.mesh is None:
             continue
         file = folder / bone.mesh
         if not file.is_file():
             raise WorkbenchError(f"bone {bone.name!r}: mesh file {bone.mesh!r} not found beside the model", source=source)
-        faces[bone.name] = len(read_mesh(file).faces)
+        meshes[bone.name] = read_mesh(file)
     for skin in model.skins:
         for role in ("outer", "inner"):
             name = getattr(skin, role)
@@ -497,12 +504,16 @@ def _check_mesh_files(model: Model, folder: Path, *, source) -> None:
     for attachment in model.attachments:
         if not attachment.triangles:
             continue
-        if attachment.bone not in faces:
+        mesh = meshes.get(attachment.bone)
+        if mesh is None:
             raise WorkbenchError(f"attachment {attachment.name!r}: has triangles but bone {attachment.bone!r} has no mesh", source=source)
-        if max(attachment.triangles) >= faces[attachment.bone]:
+        if max(attachment.triangles) >= len(mesh.faces):
             raise WorkbenchError(
                 f"attachment {attachment.name!r}: triangle {max(attachment.triangles)} does not exist "
-                f"(bone {attachment.bone!r} has {faces[attachment.bone]})", source=source)
+                f"(bone {attachment.bone!r} has {len(mesh.faces)})", source=source)
+        offset = float(np.linalg.norm(attachment_centroid(mesh, attachment.triangles) - np.asarray(attachment.centroid)))
+        if offset > CENTROID_TOLERANCE_MM:
+            raise WorkbenchError(f"attachment {attachment.name!r}: centroid is {offset:.3g} mm from the centroid of its triangles", source=source)
 
 
 def referenced_files(model: Model) -> list[str]:

@@ -45,6 +45,13 @@ def max_isometric_force(model: Model, line_name: str) -> float | None:
     return model.muscle_of(line_name).strength_mpa * line.pcsa_cm2 * 100.0
 
 
+def osim_name(name: str) -> str:
+    """A name OpenSim accepts (no spaces, slashes, ``\\ * +`` or tabs)."""
+    import re
+
+    return re.sub(r"[\s/\\*+]+", "_", name).strip("_") or "model"
+
+
 def _vec(values, scale: float = 1.0) -> str:
     return " ".join(f"{float(v) * scale:.10g}" for v in values)
 
@@ -71,12 +78,12 @@ def _orientation(frame) -> str:
 def osim_document(model: Model, *, geometry_folder: str | None = None) -> ET.ElementTree:
     """The ``.osim`` XML tree; ``geometry_folder`` (relative to the .osim) holds ``<bone>.stl``."""
     root = ET.Element("OpenSimDocument", Version=OSIM_VERSION)
-    xml_model = _sub(root, "Model", name=model.name)
+    xml_model = _sub(root, "Model", name=osim_name(model.name))
     _sub(xml_model, "credits", "workbench topological model export")
     _sub(xml_model, "length_units", "meters")
     _sub(xml_model, "force_units", "N")
     _sub(xml_model, "gravity", "0 0 -9.80665")  # O0: z grows upwards
-    _sub(xml_model, "ground", name="ground")
+    _sub(xml_model, "Ground", name="ground")
     moved = {j.moving_bone for j in model.tree_joints()}
     bodies = _sub(_sub(xml_model, "BodySet", name="bodyset"), "objects")
     for bone in model.bones:
