@@ -311,3 +311,20 @@ def test_skin_attach_stores_the_thickness_map(template_dir, tmp_path):
     with pytest.raises(WorkbenchError, match="no surface 'dermis'"):
         step.run(RunContext(out_dir=out, inputs={"model": template_dir / "model.json", "surfaces": surfaces}),
                  validate_parameters(step, {"inner": "dermis"}))
+
+
+def test_headless_discovery_and_model_commands_import_no_gui(tmp_path):
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from workbench.plugins import discover\n"
+        "from workbench.cli import main\n"
+        "assert len(discover().steps) >= 8\n"
+        f"assert main(['model', 'template', 'upper-limb', '--out', {str(tmp_path / 'arm')!r}]) == 0\n"
+        "loaded = sorted(m for m in sys.modules if m.split('.')[0] in ('napari', 'PyQt6', 'PyQt5', 'qtpy', 'magicgui', 'vispy'))\n"
+        "assert not loaded, loaded\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr

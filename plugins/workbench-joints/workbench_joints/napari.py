@@ -1,0 +1,90 @@
+"""napari dock widget of the joints plugin: open a model, pick a joint and a parameter, move it
+through its range with a slider, set min / max / rest from the slider, save.
+
+Bones, reference (blue) and relative (pink) joint frames and action lines are drawn in 3-D
+(:mod:`workbench.model.display`, napari ``(z, y, x)`` mm); all logic is in
+:class:`workbench_joints.editor.JointEditor`.  Registered through ``napari.yaml`` (npe2).
+"""
+
+from __future__ import annotations
+
+from magicgui.widgets import ComboBox, Container, FileEdit, FloatSlider, Label, PushButton
+
+from workbench.errors import WorkbenchError
+from workbench.model.display import show_model
+from workbench_joints.editor import JointEditor
+
+
+class JointsWidget(Container):
+    """Joint editing on ``napari_viewer``; ``model_path`` opens a model at once."""
+
+    def __init__(self, napari_viewer, model_path=None):
+        super().__init__(labels=True)
+        self.viewer = napari_viewer
+        self.editor: JointEditor | None = None
+        self.path = FileEdit(label="model", filter="*.json")
+        self.joint = ComboBox(label="joint", choices=[])
+        self.parameter = ComboBox(label="parameter", choices=[])
+        self.slider = FloatSlider(label="value (deg / mm)", min=-180, max=180)
+        self.status = Label(value="")
+        self.limit_buttons = {which: PushButton(text=f"set {which}") for which in ("min", "max", "rest")}
+        self.save_button = PushButton(text="save")
+        self.extend([self.path, self.joint, self.parameter, self.slider, *self.limit_buttons.values(), self.save_button, self.status])
+        self.path.changed.connect(lambda value: self.open(value))
+        self.joint.changed.connect(lambda _: self._parameters())
+        self.parameter.changed.connect(lambda _: self._range())
+        self.slider.changed.connect(lambda value: self._guard(self._move, value))
+        for which, button in self.limit_buttons.items():
+            button.changed.connect(lambda _=None, which=which: self._guard(self._set_limit, which))
+        self.save_button.changed.connect(lambda _=None: self._guard(self._save))
+        if model_path is not None:
+            self.path.value = model_path
+
+    def open(self, path) -> None:
+        self._guard(self._open, path)
+
+    def _guard(self, action, *args):
+        try:
+            action(*args)
+            return True
+        except WorkbenchError as exc:  # bad input shows in the widget, never as a traceback
+            self.status.value = f"error: {exc}"
+            return False
+
+    def _open(self, path):
+        self.editor = JointEditor.open(path)
+        self.joint.choices = [j.name for j in self.editor.model.tree_joints()]
+        self._parameters()
+        self._draw()
+        self.status.value = f"{len(self.editor.model.joints)} joints"
+
+    def _parameters(self):
+        if self.editor and self.joint.value:
+            self.parameter.choices = self.editor.parameters(self.joint.value)
+            self._range()
+
+    def _range(self):
+        if not (self.editor and self.joint.value and self.parameter.value):
+            return
+        spec = {p.name: p for p in self.editor.model.joint(self.joint.value).parameters()}[self.parameter.value]
+        with self.slider.changed.blocked():
+            self.slider.min, self.slider.max = spec.min, spec.max
+            self.slider.value = self.editor.value(self.joint.value, self.parameter.value)
+
+    def _move(self, value):
+        if self.editor and self.joint.value and self.parameter.value:
+            self.editor.move(self.joint.value, self.parameter.value, value)
+            self._draw()
+
+    def _set_limit(self, which):
+        self.editor.set_limit(self.joint.value, self.parameter.value, which)
+        spec = {p.name: p for p in self.editor.model.joint(self.joint.value).parameters()}[self.parameter.value]
+        self.status.value = f"{self.joint.value}.{self.parameter.value}: min {spec.min:g}, max {spec.max:g}, rest {spec.rest:g}"
+        self._draw()
+
+    def _save(self):
+        written = self.editor.save(self.path.value)
+        self.status.value = f"saved {written}"
+
+    def _draw(self):
+        show_model(self.viewer, self.editor.model, self.editor.model_dir, self.editor.posture())

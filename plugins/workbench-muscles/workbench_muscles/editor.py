@@ -1,0 +1,60 @@
+"""The muscle editor's state, independent of any GUI: attachments brushed on bone surfaces,
+action lines from ordered attachments, muscles (headless, testable; the napari dock widget in
+:mod:`workbench_muscles.napari` only wires controls to it).
+
+Brush points are ``(x, y, z)`` mm in ``O0`` at the model's assembly posture (what the 3-D view
+shows before any joint moves); attachments store bone-frame centroids.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from workbench.model import kinematics as kin
+from workbench.model.entities import Model, load_model, save_model
+from workbench_muscles import add_action_line, add_attachment, add_muscle, bone_mesh, select_triangles
+
+
+@dataclass
+class MuscleEditor:
+    """A model open for muscle editing (bone meshes read once, on first use)."""
+
+    model: Model
+    model_dir: Path
+    meshes: dict = field(default_factory=dict)
+
+    @classmethod
+    def open(cls, path) -> "MuscleEditor":
+        path = Path(path)
+        return cls(load_model(path), path.parent)
+
+    def mesh(self, bone: str):
+        if bone not in self.meshes:
+            self.meshes[bone] = bone_mesh(self.model, self.model_dir, bone)
+        return self.meshes[bone]
+
+    def brush(self, bone: str, point_o0, *, radius_mm: float = 2.0) -> np.ndarray:
+        """Triangles of ``bone`` within ``radius_mm`` of the surface point nearest ``point_o0``."""
+        local = (kin.inverse(self.model.bone(bone).frame) @ np.append(np.asarray(point_o0, float), 1.0))[:3]
+        return select_triangles(self.mesh(bone), centre_mm=local, radius_mm=radius_mm)
+
+    def add_attachment(self, *, name: str, bone: str, kind: str, point_o0=None, triangles=None, radius_mm: float = 2.0) -> None:
+        """Add (or replace) an attachment from ``triangles`` or a brush at ``point_o0``."""
+        if triangles is None:
+            triangles = self.brush(bone, point_o0, radius_mm=radius_mm)
+        self.model = add_attachment(self.model, name=name, bone=bone, kind=kind, triangles=triangles, mesh=self.mesh(bone))
+
+    def add_action_line(self, **line) -> None:
+        """See :func:`workbench_muscles.add_action_line`."""
+        self.model = add_action_line(self.model, **line)
+
+    def add_muscle(self, **muscle) -> None:
+        """See :func:`workbench_muscles.add_muscle`."""
+        self.model = add_muscle(self.model, **muscle)
+
+    def save(self, path) -> Path:
+        """Write the edited model (and its meshes) atomically to ``path``."""
+        return save_model(self.model, path, copy_from=self.model_dir)
