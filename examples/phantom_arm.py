@@ -1,6 +1,6 @@
 """Annotate the phantom forearm into a topological model with the built-in plugins, end to end.
 
-    .venv/bin/python examples/phantom_arm.py OUT_DIR
+    .venv/bin/python examples/phantom_arm.py OUT_DIR [--screenshot PNG]   # PNG: xvfb-run, GUI extra
 
 1. Reconstruct radius, ulna, skin and the two muscle compartments from the phantom's truth
    contours (seed 0), in mm in the phantom's CT frame (= ``O0`` here).
@@ -104,8 +104,43 @@ def build(out_dir: str | Path) -> Path:
     return final
 
 
+def screenshot(model_path: str | Path, png: str | Path, *, pose: dict | None = None) -> Path:
+    """Render bones, joint frames (reference blue, relative pink) and action lines in 3-D with
+    napari (needs the GUI extra and a display, e.g. ``xvfb-run``)."""
+    import napari
+
+    from workbench.model import kinematics as kin
+    from workbench.model.display import show_model
+    from workbench.model.entities import load_model
+
+    model_path = Path(model_path)
+    model = load_model(model_path)
+    from qtpy.QtWidgets import QApplication
+
+    viewer = napari.Viewer(show=True)  # an unshown canvas renders black
+    viewer.window.resize(900, 1000)
+    try:
+        show_model(viewer, model, model_path.parent, kin.forward_kinematics(model, pose))
+        for layer in viewer.layers:
+            if layer.name.startswith("bone "):
+                layer.colormap, layer.opacity = "bone", 0.35
+        viewer.layers["action lines"].edge_width = 0.6
+        viewer.dims.ndisplay = 3
+        QApplication.processEvents()
+        viewer.reset_view()
+        camera = viewer.scene.camera if hasattr(viewer, "scene") else viewer.camera  # renamed in napari 0.9
+        camera.angles = (-30.0, -30.0, 60.0)
+        camera.zoom *= 0.6
+        viewer.screenshot(str(png), canvas_only=True, flash=False)
+    finally:
+        viewer.close()
+    return Path(png)
+
+
 if __name__ == "__main__":
-    if len(sys.argv) != 2:
-        sys.exit("usage: phantom_arm.py OUT_DIR")
+    if len(sys.argv) not in (2, 4) or (len(sys.argv) == 4 and sys.argv[2] != "--screenshot"):
+        sys.exit("usage: phantom_arm.py OUT_DIR [--screenshot PNG]")
     path = build(sys.argv[1])
     print(f"annotated phantom forearm -> {path}")
+    if len(sys.argv) == 4:
+        print(f"3-D view -> {screenshot(path, sys.argv[3], pose={'UR': {'theta_r': 45.0}})}")
