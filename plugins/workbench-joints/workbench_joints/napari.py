@@ -8,50 +8,33 @@ Bones, reference (blue) and relative (pink) joint frames and action lines are dr
 
 from __future__ import annotations
 
-from magicgui.widgets import ComboBox, Container, FileEdit, FloatSlider, Label, PushButton
+from magicgui.widgets import ComboBox, FloatSlider, PushButton
 
-from workbench.errors import WorkbenchError
 from workbench.model.display import show_model
+from workbench.model.dock import ModelDock
 from workbench_joints.editor import JointEditor
 
 
-class JointsWidget(Container):
+class JointsWidget(ModelDock):
     """Joint editing on ``napari_viewer``; ``model_path`` opens a model at once."""
 
     def __init__(self, napari_viewer, model_path=None):
-        super().__init__(labels=True)
-        self.viewer = napari_viewer
         self.editor: JointEditor | None = None
-        self.path = FileEdit(label="model", filter="*.json")
         self.joint = ComboBox(label="joint", choices=[])
         self.parameter = ComboBox(label="parameter", choices=[])
         self.slider = FloatSlider(label="value (deg / mm)", min=-180, max=180)
-        self.status = Label(value="")
         self.limit_buttons = {which: PushButton(text=f"set {which}") for which in ("min", "max", "rest")}
         self.save_button = PushButton(text="save")
-        self.extend([self.path, self.joint, self.parameter, self.slider, *self.limit_buttons.values(), self.save_button, self.status])
-        self.path.changed.connect(lambda value: self.open(value))
         self.joint.changed.connect(lambda _: self._parameters())
         self.parameter.changed.connect(lambda _: self._range())
-        self.slider.changed.connect(lambda value: self._guard(self._move, value))
+        self.slider.changed.connect(lambda value: self.guard(self._move, value))
         for which, button in self.limit_buttons.items():
-            button.changed.connect(lambda _=None, which=which: self._guard(self._set_limit, which))
-        self.save_button.changed.connect(lambda _=None: self._guard(self._save))
-        if model_path is not None:
-            self.path.value = model_path
+            button.changed.connect(lambda _=None, which=which: self.guard(self._set_limit, which))
+        self.save_button.changed.connect(lambda _=None: self.guard(self._save))
+        controls = [self.joint, self.parameter, self.slider, *self.limit_buttons.values(), self.save_button]
+        super().__init__(napari_viewer, controls, model_path=model_path)
 
-    def open(self, path) -> None:
-        self._guard(self._open, path)
-
-    def _guard(self, action, *args):
-        try:
-            action(*args)
-            return True
-        except WorkbenchError as exc:  # bad input shows in the widget, never as a traceback
-            self.status.value = f"error: {exc}"
-            return False
-
-    def _open(self, path):
+    def load(self, path):
         self.editor = JointEditor.open(path)
         self.joint.choices = [j.name for j in self.editor.model.tree_joints()]
         self._parameters()

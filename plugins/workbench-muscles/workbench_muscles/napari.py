@@ -11,11 +11,12 @@ through the attachment centroids) are drawn with :mod:`workbench.model.display`;
 from __future__ import annotations
 
 import numpy as np
-from magicgui.widgets import ComboBox, Container, FileEdit, FloatSpinBox, Label, LineEdit, PushButton
+from magicgui.widgets import ComboBox, FloatSpinBox, LineEdit, PushButton
 
 from workbench.errors import WorkbenchError
 from workbench.model import kinematics as kin
 from workbench.model.display import show, show_model
+from workbench.model.dock import ModelDock
 from workbench_muscles.editor import MuscleEditor
 
 BRUSH_LAYER = "attachment brush"
@@ -25,14 +26,11 @@ def _names(text: str) -> list[str]:
     return [part.strip() for part in text.split(",") if part.strip()]
 
 
-class MusclesWidget(Container):
+class MusclesWidget(ModelDock):
     """Muscle editing on ``napari_viewer``; ``model_path`` opens a model at once."""
 
     def __init__(self, napari_viewer, model_path=None):
-        super().__init__(labels=True)
-        self.viewer = napari_viewer
         self.editor: MuscleEditor | None = None
-        self.path = FileEdit(label="model", filter="*.json")
         self.bone = ComboBox(label="bone", choices=[])
         self.kind = ComboBox(label="kind", choices=["origin", "guide", "insertion"])
         self.attachment_name = LineEdit(label="attachment")
@@ -47,30 +45,16 @@ class MusclesWidget(Container):
         self.group_lines = LineEdit(label="muscle's action lines")
         self.add_muscle_button = PushButton(text="group into muscle")
         self.save_button = PushButton(text="save")
-        self.status = Label(value="")
-        self.extend([self.path, self.bone, self.kind, self.attachment_name, self.radius, self.add_attachment_button,
-                     self.line_name, self.line_attachments, self.muscle_name, self.pcsa, self.add_line_button,
-                     self.strength, self.group_lines, self.add_muscle_button, self.save_button, self.status])
-        self.path.changed.connect(lambda value: self.open(value))
-        self.add_attachment_button.changed.connect(lambda _=None: self._guard(self._add_attachment))
-        self.add_line_button.changed.connect(lambda _=None: self._guard(self._add_line))
-        self.add_muscle_button.changed.connect(lambda _=None: self._guard(self._add_muscle))
-        self.save_button.changed.connect(lambda _=None: self._guard(lambda: self._saved(self.editor.save(self.path.value))))
-        if model_path is not None:
-            self.path.value = model_path
+        self.add_attachment_button.changed.connect(lambda _=None: self.guard(self._add_attachment))
+        self.add_line_button.changed.connect(lambda _=None: self.guard(self._add_line))
+        self.add_muscle_button.changed.connect(lambda _=None: self.guard(self._add_muscle))
+        self.save_button.changed.connect(lambda _=None: self.guard(self._save))
+        controls = [self.bone, self.kind, self.attachment_name, self.radius, self.add_attachment_button, self.line_name,
+                    self.line_attachments, self.muscle_name, self.pcsa, self.add_line_button, self.strength, self.group_lines,
+                    self.add_muscle_button, self.save_button]
+        super().__init__(napari_viewer, controls, model_path=model_path)
 
-    def open(self, path) -> None:
-        self._guard(self._open, path)
-
-    def _guard(self, action, *args):
-        try:
-            action(*args)
-            return True
-        except WorkbenchError as exc:  # bad input shows in the widget, never as a traceback
-            self.status.value = f"error: {exc}"
-            return False
-
-    def _open(self, path):
+    def load(self, path):
         self.editor = MuscleEditor.open(path)
         self.bone.choices = [b.name for b in self.editor.model.bones if b.mesh is not None]
         self._draw()
@@ -101,8 +85,8 @@ class MusclesWidget(Container):
                                material_strength_mpa=self.strength.value)
         self.status.value = f"muscle {self.muscle_name.value.strip()}"
 
-    def _saved(self, written):
-        self.status.value = f"saved {written}"
+    def _save(self):
+        self.status.value = f"saved {self.editor.save(self.path.value)}"
 
     def _draw(self):
         show_model(self.viewer, self.editor.model, self.editor.model_dir, kin.forward_kinematics(self.editor.model))
