@@ -128,6 +128,37 @@ def test_recreating_a_joint_from_its_frames_recovers_rest_and_motion(template_di
     np.testing.assert_allclose(kin.forward_kinematics(rebuilt, pose).bones["radius"], kin.forward_kinematics(model, pose).bones["radius"], atol=1e-8)
 
 
+@pytest.mark.parametrize("name", ["GH", "ST"])
+def test_recreating_ball_and_socket_and_ellipsoid_joints(template_dir, name):
+    """The other two joint types: GH (3 rotations, rest -13/3/0) and the ST gliding contact."""
+    from workbench_joints import create_joint
+
+    model = load_model(template_dir / "model.json")
+    original = model.joint(name)
+    posture = kin.forward_kinematics(model)
+    data = model.to_json()
+    data["joints"] = [j for j in data["joints"] if j["name"] != name]
+    stripped = Model.model_validate(data)
+    if name == "GH":
+        limits = {p.name: (p.min, p.max) for p in original.rotation}
+        rebuilt = create_joint(stripped, name=name, type="ball_and_socket", reference_bone="scapula", moving_bone="humerus",
+                               reference_frame_o0=posture.reference[name], relative_frame_o0=posture.relative[name],
+                               limits=limits, parameter_names=[p.name for p in original.rotation])
+        assert [p.rest for p in rebuilt.joint(name).rotation] == pytest.approx([-13.0, 3.0, 0.0], abs=1e-9)
+        pose = {"GH": {"theta_h": 70.0, "phi_h": -80.0, "psi_h": 45.0}}
+        np.testing.assert_allclose(kin.forward_kinematics(rebuilt, pose).bones["radius"], kin.forward_kinematics(model, pose).bones["radius"], atol=1e-8)
+    else:
+        ellipsoid = original.ellipsoid
+        rebuilt = create_joint(stripped, name=name, type="ellipsoid", reference_bone="thorax", moving_bone="scapula",
+                               reference_frame_o0=posture.reference[name], relative_frame_o0=posture.relative[name],
+                               ellipsoid_semi_axes_mm=ellipsoid.semi_axes_mm, parameter_names=["theta_ost", "phi_ost"],
+                               limits={"theta_ost": (120, 140), "phi_ost": (20, 40)})
+        pose = {"SC": {"theta_c": 10.0}, "AC": {"phi_s": -2.0}}
+        np.testing.assert_allclose(kin.forward_kinematics(rebuilt, pose).contacts[name].point, kin.forward_kinematics(model, pose).contacts[name].point, atol=1e-9)
+    with pytest.raises(WorkbenchError, match="no bone 'femur'"):
+        create_joint(stripped, name=name, type="hinge", reference_bone="femur", moving_bone="humerus", reference_frame_o0=np.eye(4))
+
+
 def test_frame_helpers():
     from workbench_joints import align_to, centre_on_axis, centre_on_sphere, permute_axes
 
@@ -328,3 +359,28 @@ def test_headless_discovery_and_model_commands_import_no_gui(tmp_path):
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
+
+
+def test_editors_without_a_gui(template_dir, tmp_path):
+    """The widgets' state classes work headlessly: sliders, limits, brushing, saving."""
+    from workbench_joints.editor import JointEditor
+    from workbench_muscles.editor import MuscleEditor
+
+    joints = JointEditor.open(template_dir / "model.json")
+    assert joints.parameters("UR") == ["theta_r"]
+    moved = joints.move("UR", "theta_r", 150.0)
+    np.testing.assert_allclose(moved.bones["radius"], kin.forward_kinematics(joints.model, {"UR": {"theta_r": 150.0}}).bones["radius"])
+    with pytest.raises(WorkbenchError, match="theta_r = 200 outside"):
+        joints.move("UR", "theta_r", 200.0)
+    assert joints.value("UR", "theta_r") == 150.0  # a refused move leaves the slider where it was
+    joints.set_limit("UR", "theta_r", "max")
+    assert joints.model.joint("UR").rotation[0].max == 150.0
+    muscles = MuscleEditor.open(template_dir / "model.json")
+    frame = np.asarray(muscles.model.bone("ulna").frame)
+    vertex = (frame @ np.append(muscles.mesh("ulna").vertices[0], 1))[:3]
+    muscles.add_attachment(name="ulna.site", bone="ulna", kind="guide", point_o0=vertex, radius_mm=4.0)
+    site = muscles.model.attachment("ulna.site")
+    # placeholder edges are at most 5 mm, so the patch centroid is within brush radius + edge
+    assert len(site.triangles) >= 3 and np.linalg.norm(np.asarray(site.centroid) - muscles.mesh("ulna").vertices[0]) < 4.0 + 5.0
+    saved = load_model(muscles.save(tmp_path / "edited" / "model.json"))
+    assert saved.attachment("ulna.site").triangles == site.triangles

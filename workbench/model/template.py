@@ -42,6 +42,9 @@ JOINT_BONES = {
 FRAME_NAMES = {"O0": None, "SC": "SC", "AC": "AC", "H": "GH", "U": "UH"}
 KINDS = {"O": "origin", "I": "insertion", "G": "guide"}
 PLACEHOLDER_SPHERE_MM = 5.0
+#: Longest placeholder edge (mm): hull faces are split so brushing attachments on a placeholder
+#: selects patches of about this size, not hull slivers tens of millimetres long.
+PLACEHOLDER_EDGE_MM = 5.0
 
 
 def read_table(name: str) -> list[dict]:
@@ -181,7 +184,8 @@ def _rigid_bodies(model: Model, frames) -> dict[str, dict]:
 # ----------------------------------------------------------------------------------------------
 def placeholder_meshes(model: Model) -> dict[str, object]:
     """Stand-in bone surfaces in each bone's geometric frame (mm): the hull of 5 mm spheres
-    around the joint centres and attachment points on the bone; the thorax is its ellipsoid."""
+    around the joint centres and attachment points on the bone, split to edges of at most 5 mm;
+    the thorax is its ellipsoid."""
     import trimesh
 
     posture = kin.forward_kinematics(model)
@@ -198,14 +202,22 @@ def placeholder_meshes(model: Model) -> dict[str, object]:
             st = model.joint("ST")
             sphere = trimesh.creation.icosphere(subdivisions=3)
             sphere.apply_scale(st.ellipsoid.semi_axes_mm)
+            sphere = _split(sphere)
             sphere.apply_transform(to_local @ posture.reference["ST"])
             meshes[bone.name] = sphere
             continue
         balls = [trimesh.creation.icosphere(subdivisions=1, radius=PLACEHOLDER_SPHERE_MM).vertices + p for p in points[bone.name]]
         hull = trimesh.convex.convex_hull(np.vstack(balls))
+        hull = _split(hull)
         hull.apply_transform(to_local)
         meshes[bone.name] = hull
     return meshes
+
+
+def _split(mesh):
+    import trimesh
+
+    return trimesh.Trimesh(*trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=PLACEHOLDER_EDGE_MM))
 
 
 def mesh_file(bone: str) -> str:
