@@ -253,6 +253,7 @@ BAD_POSES = {
     "unknown joint": ({"elbow": {"theta": 1}}, ["no joint 'elbow'"]),
     "unknown parameter": ({"GH": {"alpha": 1}}, ["joint 'GH': no parameter 'alpha'"]),
     "posing the gliding contact": ({"ST": {"theta_ost": 125}}, ["joint 'ST' is a gliding contact"]),
+    "not a number": ({"GH": {"theta_h": "ten"}}, ["joint 'GH': theta_h must be a number, got 'ten'"]),
 }
 
 
@@ -287,6 +288,9 @@ def test_missing_mesh_and_bad_template_arguments(template_dir, tmp_path, capsys)
     one_line_error(capsys, main(["model", "template", "upper-limb", "--out", str(tmp_path / "y"), "--meshes", str(surfaces)]), "no bone named 'femur'")
     assert not (tmp_path / "y").exists()
     one_line_error(capsys, main(["model", "export", str(template_dir / "model.json"), "--format", "fbx", "--out", str(tmp_path / "a")]), "unknown export format 'fbx'")
+    one_line_error(capsys, main(["model", "export", str(template_dir / "model.json"), "--out", str(occupied)]), "is a folder")
+    one_line_error(capsys, main(["model", "export", str(template_dir / "model.json"), "--format", "csv", "--out", str(occupied)]), "more than CSV tables")
+    assert (occupied / "notes.txt").read_text() == "keep me"
 
 
 def test_error_through_the_console_script_has_no_traceback(template_dir, tmp_path):

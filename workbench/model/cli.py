@@ -49,6 +49,14 @@ def _check_output_folder(out: Path) -> None:
         raise WorkbenchError("exists and is not a model folder; not overwriting it", source=out)
 
 
+def _check_export_target(out: Path, *, folder: bool) -> None:
+    """Refuse to replace a folder with a file, or a folder holding anything but tables."""
+    if not folder and out.is_dir():
+        raise WorkbenchError("is a folder; give a file name", source=out)
+    if folder and out.exists() and (not out.is_dir() or any(p.suffix != ".csv" for p in out.iterdir())):
+        raise WorkbenchError("exists and holds more than CSV tables; not overwriting it", source=out)
+
+
 def _write_model_folder(model, files: dict, out: Path) -> None:
     from workbench.io import atomic_path
     from workbench.model.entities import save_model
@@ -130,6 +138,7 @@ def export(
 
     if format not in ("osim", "json", "csv"):
         raise WorkbenchError(f"unknown export format {format!r}; use osim, json or csv")
+    _check_export_target(out, folder=format == "csv")
     model = load_model(model_file)
     try:
         if format == "osim":

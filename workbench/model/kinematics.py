@@ -120,7 +120,10 @@ def joint_values(joint: Joint, values: dict | None = None, *, check: bool = True
             raise WorkbenchError(f"joint {joint.name!r}: no parameter {name!r} (has {', '.join(known)})")
     out = {}
     for name, parameter in known.items():
-        value = float(values.get(name, parameter.rest))
+        try:
+            value = float(values.get(name, parameter.rest))
+        except (TypeError, ValueError):
+            raise WorkbenchError(f"joint {joint.name!r}: {name} must be a number, got {values[name]!r}") from None
         if check and not parameter.min - 1e-9 <= value <= parameter.max + 1e-9:
             raise WorkbenchError(f"joint {joint.name!r}: {name} = {value:g} outside its limits [{parameter.min:g}, {parameter.max:g}]")
         out[name] = value
