@@ -173,9 +173,11 @@ def test_template_binds_reconstructed_meshes_and_snaps_attachments(template_dir,
     sphere = trimesh.creation.icosphere(subdivisions=6, radius=radius)  # edges ~0.6 mm
     sphere.apply_translation(centre)
     sphere.export(surfaces / "humerus.ply")
+    trimesh.creation.icosphere().export(surfaces / "skin.ply")  # not a bone: left out, said so
     out = tmp_path / "bound"
     assert main(["model", "template", "upper-limb", "--out", str(out), "--meshes", str(surfaces)]) == 0
-    assert "bound 1 bone surface(s)" in capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert "bound 1 bone surface(s)" in captured.out and "not bones, left out: skin" in captured.err
     bound = load_model(out / "model.json")
     assert not bound.bone("humerus").placeholder and bound.bone("scapula").placeholder
     bound_frame = np.asarray(bound.bone("humerus").frame)
@@ -285,7 +287,8 @@ def test_missing_mesh_and_bad_template_arguments(template_dir, tmp_path, capsys)
     surfaces = tmp_path / "surfaces"
     surfaces.mkdir()
     trimesh.creation.icosphere().export(surfaces / "femur.ply")
-    one_line_error(capsys, main(["model", "template", "upper-limb", "--out", str(tmp_path / "y"), "--meshes", str(surfaces)]), "no bone named 'femur'")
+    one_line_error(capsys, main(["model", "template", "upper-limb", "--out", str(tmp_path / "y"), "--meshes", str(surfaces)]),
+                   "none of the surfaces (femur) is named after a bone")
     assert not (tmp_path / "y").exists()
     one_line_error(capsys, main(["model", "export", str(template_dir / "model.json"), "--format", "fbx", "--out", str(tmp_path / "a")]), "unknown export format 'fbx'")
     one_line_error(capsys, main(["model", "export", str(template_dir / "model.json"), "--out", str(occupied)]), "is a folder")

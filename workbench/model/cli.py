@@ -34,8 +34,12 @@ def template(
     _check_output_folder(out)
     model, files = templates.upper_limb()
     if meshes is not None:
-        model, bound, snapped = templates.bind_meshes(model, templates.read_bone_meshes(meshes), patch_radius_mm=patch_radius)
+        surfaces = templates.read_bone_meshes(meshes)
+        model, bound, snapped = templates.bind_meshes(model, surfaces, patch_radius_mm=patch_radius)
         files |= bound
+        ignored = sorted(set(surfaces) - {b.name for b in model.bones})
+        if ignored:
+            typer.echo(f"not bones, left out: {', '.join(ignored)}", err=True)
         if snapped:
             far = max(snapped, key=snapped.get)
             typer.echo(f"bound {len(bound)} bone surface(s); {len(snapped)} attachments snapped, farthest {far} by {snapped[far]:.2f} mm")

@@ -254,15 +254,15 @@ def upper_limb() -> tuple[Model, dict]:
 def bind_meshes(model: Model, meshes: dict[str, object], *, patch_radius_mm: float = 2.0) -> tuple[Model, dict, dict]:
     """Replace bone geometry by reconstructed surfaces and snap attachments onto them.
 
-    ``meshes`` maps bone names to surfaces in ``O0`` (mm) at the assembly posture (as
-    ``workbench reconstruct`` writes them).  Each is moved into its bone's geometric frame; every
+    ``meshes`` maps labels to surfaces in ``O0`` (mm) at the assembly posture (as ``workbench
+    reconstruct`` writes them); labels that name no bone (skin, muscles) are left out.  Each is moved into its bone's geometric frame; every
     attachment of a bound bone becomes the surface patch nearest its centroid (triangles within
     ``patch_radius_mm`` of the closest surface point) with that patch's area-weighted centroid.
     Returns the new model, the mesh files to write and each moved attachment's snap distance (mm).
     """
-    unknown = sorted(set(meshes) - {b.name for b in model.bones})
-    if unknown:
-        raise WorkbenchError(f"no bone named {unknown[0]!r} in the model (bones: {', '.join(b.name for b in model.bones)})")
+    if not set(meshes) & {b.name for b in model.bones}:
+        raise WorkbenchError(f"none of the surfaces ({', '.join(sorted(meshes))}) is named after a bone of the model "
+                             f"({', '.join(b.name for b in model.bones)})")
     bones, files, snapped = [], {}, {}
     local_meshes = {}
     for bone in model.bones:
