@@ -246,6 +246,10 @@ app.command()(match)
 app.command()(apply)
 app.command()(assemble)
 
+from workbench.model.cli import app as _model_app  # noqa: E402  (the `workbench model ...` commands)
+
+app.add_typer(_model_app, name="model")
+
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: one-line errors, ``--debug`` for tracebacks."""
