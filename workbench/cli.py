@@ -19,7 +19,7 @@ app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
-    help="Anatomy workbench: segment image slices into contours, reconstruct, assemble models.",
+    help="Anatomy workbench: segment image slices into contours, reconstruct surfaces, match modalities, assemble and annotate models, run pipelines.",
 )
 
 
