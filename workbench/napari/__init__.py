@@ -1,0 +1,1 @@
+"""napari plugin (placeholder during setup)."""

@@ -1,0 +1,344 @@
+"""The labelling actions behind the napari widgets: fit, fit a slice, propagate, fit a range --
+pure Python (no Qt), so the same code runs in a ``thread_worker`` and in the unit tests.
+
+Conventions: volumes are ``(z, y, x)``; the slices of ``axis`` are those of
+:func:`workbench.preprocess.reorient` (axial: z, coronal: y, sagittal: x) and contour points are
+``(row, col)`` of such a slice.  In napari the volume is shown unreoriented, with
+``viewer.dims.order = dims_order(axis)``; :func:`slice_to_data` / :func:`data_to_slice` convert
+between ``(slice, row, col)`` and the layer's ``(z, y, x)`` data coordinates.
+
+An action is split in three steps so that only the middle one leaves the Qt main thread:
+build :class:`FitJob` s from the session (cheap), :func:`run_job` (the snake, any thread),
+:func:`apply_outcomes` (back on the main thread; one undo step).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Iterator
+
+import numpy as np
+
+from workbench.errors import WorkbenchError
+from workbench.napari.session import ContourRecord, Session
+from workbench.volume import AXES, Volume, axis_index
+
+
+# ----------------------------------------------------------------------------------------------
+# geometry between slices and napari layers
+# ----------------------------------------------------------------------------------------------
+def dims_order(axis: str) -> tuple[int, int, int]:
+    """``viewer.dims.order`` showing the slices of ``axis``: the slice axis first, then the
+    ``(row, col)`` axes in the order :func:`workbench.preprocess.reorient` gives them."""
+    index = axis_index(axis)
+    return (index, *(a for a in range(3) if a != index))
+
+
+def slice_to_data(axis: str, slice_index: int, points) -> np.ndarray:
+    """``(N, 2)`` ``(row, col)`` points of slice ``slice_index`` along ``axis`` -> ``(N, 3)``
+    ``(z, y, x)`` data coordinates of the unreoriented volume."""
+    points = np.asarray(points, dtype=float)
+    order = dims_order(axis)
+    data = np.empty((len(points), 3))
+    data[:, order[0]] = slice_index
+    data[:, order[1]] = points[:, 0]
+    data[:, order[2]] = points[:, 1]
+    return data
+
+
+def data_to_slice(axis: str, vertices) -> tuple[int, np.ndarray]:
+    """Inverse of :func:`slice_to_data`: ``(N, 3)`` ``(z, y, x)`` vertices drawn on one slice ->
+    (slice index, ``(N, 2)`` ``(row, col)`` points)."""
+    vertices = np.asarray(vertices, dtype=float)
+    order = dims_order(axis)
+    slice_index = int(round(float(np.median(vertices[:, order[0]]))))
+    return slice_index, vertices[:, list(order[1:])].copy()
+
+
+def layer_geometry(volume: Volume) -> dict:
+    """napari layer keywords placing ``volume``'s ``(z, y, x)`` data in physical mm: ``scale``
+    and ``translate`` (world axes ``(z, y, x)``), or a full ``affine`` when the direction matrix
+    is not the identity."""
+    if np.allclose(volume.direction, np.eye(3)):
+        return {"scale": tuple(volume.spacing), "translate": tuple(volume.origin[::-1]), "units": ("mm",) * 3}
+    world_zyx = volume.affine[[2, 1, 0, 3]]
+    return {"affine": world_zyx, "units": ("mm",) * 3}
+
+
+# ----------------------------------------------------------------------------------------------
+# fitting on one volume
+# ----------------------------------------------------------------------------------------------
+class Labeller:
+    """Fits contours on ``volume`` along any axis, caching each slice's edge field.
+
+    Parameters
+    ----------
+    volume : Volume
+        ``(z, y, x)`` or ``(z, y, x, c)``, as loaded (not reoriented).
+    cache_slices : int
+        Edge fields kept (most recently used first); one is ``4 Y X`` float32.
+    """
+
+    def __init__(self, volume: Volume, *, cache_slices: int = 48):
+        self.volume = volume
+        self._oriented: dict[str, Volume] = {}
+        self._edges: OrderedDict = OrderedDict()
+        self._cache_slices = cache_slices
+        self._lock = threading.Lock()
+
+    def oriented(self, axis: str) -> Volume:
+        """The volume re-sliced along ``axis`` (computed once per axis)."""
+        from workbench.preprocess import reorient
+
+        axis = AXES[axis_index(axis)]
+        with self._lock:
+            if axis not in self._oriented:
+                self._oriented[axis] = reorient(self.volume, axis)
+            return self._oriented[axis]
+
+    def depth(self, axis: str) -> int:
+        """Number of slices along ``axis``."""
+        return self.volume.shape[axis_index(axis)]
+
+    def check_slice(self, axis: str, slice_index: int) -> int:
+        depth = self.depth(axis)
+        if not 0 <= slice_index < depth:
+            raise WorkbenchError(f"slice {slice_index} is outside the {depth} {axis} slices")
+        return int(slice_index)
+
+    def edge_slice(self, axis: str, params, slice_index: int) -> tuple[np.ndarray, np.ndarray]:
+        """(grey ``(Y, X)``, 3-D Sobel gradient ``(3, Y, X)``) of one slice for ``params``' grey
+        conversion and smoothing -- what ``workbench segment`` computes for the same slice."""
+        from workbench.segment import _edge_volume
+
+        slice_index = self.check_slice(axis, slice_index)
+        key = (AXES[axis_index(axis)], params.channel, params.colour, params.smoothing, slice_index)
+        with self._lock:
+            if key in self._edges:
+                self._edges.move_to_end(key)
+                return self._edges[key]
+        volume = self.oriented(axis)
+        first = max(slice_index - 1, 0)
+        grey, gradient = _edge_volume(volume, params, (first, min(slice_index + 2, volume.shape[0])))
+        entry = (grey[slice_index - first], np.ascontiguousarray(gradient[:, slice_index - first]))
+        with self._lock:
+            self._edges[key] = entry
+            while len(self._edges) > self._cache_slices:
+                self._edges.popitem(last=False)
+        return entry
+
+    def snake_input(self, axis: str, params, slice_index: int) -> np.ndarray:
+        """The smoothed grey slice the snake's gradient is computed from (preprocessing preview)."""
+        import cv2
+
+        grey, _ = self.edge_slice(axis, params, slice_index)
+        if params.smoothing <= 0:
+            return grey
+        return cv2.GaussianBlur(np.ascontiguousarray(grey, dtype=np.float32), (0, 0), params.smoothing, borderType=cv2.BORDER_REPLICATE)
+
+    def fit(self, axis: str, params, slice_index: int, polygon, *, neighbours=()):
+        """:func:`workbench.snake.fit` of a ``(row, col)`` polygon on one slice."""
+        from workbench.snake import fit
+
+        grey, gradient = self.edge_slice(axis, params, slice_index)
+        return fit(grey, polygon, preset=params, gradient=gradient, neighbours=neighbours)
+
+
+# ----------------------------------------------------------------------------------------------
+# jobs: what to fit, from the session
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class FitJob:
+    """Fit ``polygon`` (``(row, col)``) of ``structure`` on slice ``slice`` along ``axis``;
+    the result updates contour ``uid`` or, when ``uid`` is ``None``, becomes a new contour
+    replacing the contours ``replaces``."""
+
+    structure: str
+    axis: str
+    slice: int
+    polygon: np.ndarray
+    params: object
+    uid: int | None = None
+    neighbours: tuple = ()
+    replaces: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
+class FitOutcome:
+    job: FitJob
+    result: object  # workbench.snake.SnakeFit
+    error: str | None = None
+
+
+def _fitted_neighbours(session: Session, structure: str, axis: str, slice_index: int, *, exclude=()) -> tuple:
+    """Fitted contours of ``structure`` on the slices next to ``slice_index``."""
+    return tuple(
+        c.points
+        for offset in (-1, 1)
+        for c in session.contours(structure=structure, axis=axis, slice=slice_index + offset)
+        if c.fit is not None and c.uid not in exclude
+    )
+
+
+def refit_jobs(session: Session, uids) -> list[FitJob]:
+    """Refit contours from their rough polygons with their structure's parameters, neighbour
+    reinforcement from the fitted contours on the adjacent slices."""
+    jobs = []
+    for uid in uids:
+        record = session.contour(uid)
+        params = session.state.structure(record.structure).parameters()
+        polygon = record.rough if record.rough is not None else record.points
+        neighbours = _fitted_neighbours(session, record.structure, record.axis, record.slice)
+        jobs.append(FitJob(record.structure, record.axis, record.slice, polygon, params, uid=uid, neighbours=neighbours))
+    return jobs
+
+
+def slice_jobs(session: Session, *, axis: str, slice_index: int) -> list[FitJob]:
+    """Refit every contour (all structures) on one slice."""
+    return refit_jobs(session, [c.uid for c in session.contours(axis=axis, slice=slice_index)])
+
+
+def propagate_jobs(session: Session, labeller: Labeller, structure: str, *, axis: str, slice_index: int, step: int) -> list[FitJob]:
+    """Carry the structure's contours of ``slice_index`` to ``slice_index + step`` and refit them
+    there, the source contours acting as neighbours; they replace what the structure had there."""
+    sources = session.contours(structure=structure, axis=axis, slice=slice_index)
+    if not sources:
+        raise WorkbenchError(f"no {structure} contour on {axis} slice {slice_index} to propagate")
+    target = labeller.check_slice(axis, slice_index + step)
+    return _carry(session, sources, target, replaces=tuple(c.uid for c in session.contours(structure=structure, axis=axis, slice=target)))
+
+
+def _carry(session: Session, sources: list[ContourRecord], target: int, *, replaces=()) -> list[FitJob]:
+    structure, axis = sources[0].structure, sources[0].axis
+    params = session.state.structure(structure).parameters()
+    beyond = tuple(
+        c.points for c in session.contours(structure=structure, axis=axis, slice=target + int(np.sign(target - sources[0].slice)))
+        if c.fit is not None
+    )
+    neighbours = tuple(s.points for s in sources) + beyond
+    return [
+        FitJob(structure, axis, target, source.points, params, neighbours=neighbours, replaces=replaces if i == 0 else ())
+        for i, source in enumerate(sources)
+    ]
+
+
+def run_job(labeller: Labeller, job: FitJob) -> FitOutcome:
+    """Fit one job (safe in a worker thread); a polygon the snake rejects becomes an error
+    message instead of an exception, so one bad polygon does not stop a batch."""
+    try:
+        result = labeller.fit(job.axis, job.params, job.slice, job.polygon, neighbours=job.neighbours)
+    except WorkbenchError as exc:
+        return FitOutcome(job, None, f"{job.structure} on slice {job.slice}: {exc}")
+    return FitOutcome(job, result)
+
+
+def apply_outcomes(session: Session, outcomes, *, description: str, merge_key=None) -> list[int]:
+    """Store fitted contours in the session as one undo step; returns the ids written."""
+    uids = []
+    with session.change(description, merge_key=merge_key):
+        for outcome in outcomes:
+            if outcome.result is None:
+                continue
+            job, result = outcome.job, outcome.result
+            record = dict(points=result.points, rough=job.polygon, fit=result.info(), weak=result.weak)
+            if job.uid is not None and session.has_contour(job.uid):
+                session.update_contour(job.uid, **record)
+                uids.append(job.uid)
+            else:
+                session.remove_contours(job.replaces)
+                uids.append(session.add_contour(job.structure, axis=job.axis, slice=job.slice, **record))
+    return uids
+
+
+def fit_range(session: Session, labeller: Labeller, structure: str, *, axis: str, start: int, stop: int) -> Iterator[tuple[int, int, list[FitOutcome]]]:
+    """Fit ``structure`` on slices ``start`` .. ``stop`` (inclusive, either direction), one slice
+    at a time: a slice with contours of its own is refitted from its polygons, an empty one
+    receives the previous slice's contours (propagation).  Yields ``(done, total, outcomes)``
+    after each slice, so a worker can report progress and stop between slices.
+    """
+    start, stop = labeller.check_slice(axis, start), labeller.check_slice(axis, stop)
+    step = 1 if stop >= start else -1
+    slices = list(range(start, stop + step, step))
+    previous: list[ContourRecord] = []
+    for done, k in enumerate(slices, start=1):
+        own = session.contours(structure=structure, axis=axis, slice=k)
+        if own:
+            jobs = refit_jobs(session, [c.uid for c in own])
+            if previous:
+                jobs = [_with_neighbours(job, previous) for job in jobs]
+        elif previous:
+            jobs = _carry(session, previous, k)
+        else:
+            raise WorkbenchError(f"no {structure} contour on {axis} slice {k} to start the range from")
+        outcomes = [run_job(labeller, job) for job in jobs]
+        previous = [_as_record(o) for o in outcomes if o.result is not None] or previous
+        yield done, len(slices), outcomes
+
+
+def _with_neighbours(job: FitJob, previous: list[ContourRecord]) -> FitJob:
+    extra = tuple(p.points for p in previous)
+    return FitJob(job.structure, job.axis, job.slice, job.polygon, job.params, uid=job.uid, neighbours=extra + job.neighbours)
+
+
+def _as_record(outcome: FitOutcome) -> ContourRecord:
+    job = outcome.job
+    return ContourRecord(-1, job.structure, job.axis, job.slice, outcome.result.points, fit=outcome.result.info())
+
+
+# ----------------------------------------------------------------------------------------------
+# what the views show
+# ----------------------------------------------------------------------------------------------
+def weak_stretches(points, weak, *, min_points: int = 3) -> list[np.ndarray]:
+    """Runs of at least ``min_points`` consecutive weak points of a closed ``(row, col)``
+    contour (wrapping around), as open polylines."""
+    if weak is None:
+        return []
+    points = np.asarray(points, dtype=float)
+    weak = np.asarray(weak, dtype=bool)
+    if not weak.any() or len(weak) != len(points):
+        return []
+    if weak.all():
+        return [np.vstack([points, points[:1]])]
+    start = int(np.argmin(weak))  # begin the scan on a strong point so no run wraps
+    order = np.roll(np.arange(len(points)), -start)
+    runs, current = [], []
+    for index in order:
+        if weak[index]:
+            current.append(index)
+        elif current:
+            runs.append(current)
+            current = []
+    if current:
+        runs.append(current)
+    return [points[run] for run in runs if len(run) >= min_points]
+
+
+def quality_text(record: ContourRecord) -> str:
+    """One line on how a contour's fit went (or that it is not fitted)."""
+    if record.fit is None:
+        return f"{record.structure}, slice {record.slice}: not fitted"
+    fit = record.fit
+    state = "converged" if fit.get("converged") else "NOT converged"
+    return (
+        f"{record.structure}, slice {record.slice}: {state} in {fit.get('iterations')} it, "
+        f"edge {fit.get('mean_edge_strength', 0):.1f}, weak {100 * fit.get('weak_fraction', 0):.0f}%"
+    )
+
+
+def label_volume(session: Session, shape, *, axis: str | None = None) -> np.ndarray:
+    """Rasterise the contours into a ``(z, y, x)`` uint16 label volume of ``shape`` (the volume as
+    loaded): structure ``i`` of the session's list gets label ``i + 1``; contours of every axis
+    (or only ``axis``) are filled on their slices, later structures painting over earlier ones."""
+    from skimage.draw import polygon as fill_polygon
+
+    shape = tuple(int(n) for n in shape[:3])
+    labels = np.zeros(shape, dtype=np.uint16)
+    value = {s.name: i + 1 for i, s in enumerate(session.state.structures)}
+    for record in sorted(session.contours(axis=axis), key=lambda c: value[c.structure]):
+        order = dims_order(record.axis)
+        plane = np.moveaxis(labels, order, (0, 1, 2))[record.slice]  # a view into labels
+        rows, cols = fill_polygon(record.points[:, 0], record.points[:, 1], shape=plane.shape)
+        plane[rows, cols] = value[record.structure]
+    return labels
