@@ -342,3 +342,20 @@ def label_volume(session: Session, shape, *, axis: str | None = None) -> np.ndar
         rows, cols = fill_polygon(record.points[:, 0], record.points[:, 1], shape=plane.shape)
         plane[rows, cols] = value[record.structure]
     return labels
+
+
+def import_document(session: Session, document, *, axis: str | None = None) -> list[int]:
+    """Add the contours of a ``workbench.contours/1`` document (``(row, col)`` points of the
+    slices of its axis, or ``axis``) to the session as one undo step: each new label becomes a
+    structure with the preset of its first contour; a contour's ``fit`` record is kept."""
+    axis = AXES[axis_index(axis or document.axis)]
+    uids = []
+    with session.change(f"import {len(document.contours)} contours"):
+        existing = {s.name for s in session.state.structures}
+        for contour in document.contours:
+            if contour.label not in existing:
+                session.add_structure(contour.label, preset=contour.preset or "bone")
+                existing.add(contour.label)
+            fit = (contour.model_extra or {}).get("fit")
+            uids.append(session.add_contour(contour.label, axis=axis, slice=contour.slice, points=contour.array(), rough=contour.array(), fit=fit))
+    return uids

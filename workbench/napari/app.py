@@ -1,0 +1,96 @@
+"""``workbench gui``: a napari viewer with the labelling widget on an image or a sample, and
+one-frame screenshots for the docs and tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from workbench.errors import WorkbenchError
+
+VIEWS = ("slice", "stack")
+
+
+def open_viewer(
+    image: str | Path | None = None,
+    *,
+    sample: str | None = None,
+    axis: str = "axial",
+    contours: str | Path | None = None,
+    show: bool = True,
+    autosave: bool = True,
+):
+    """A napari viewer showing ``image`` (a file or folder :func:`workbench.io.read_volume`
+    reads) or the sample ``sample`` with the labelling widget docked; returns
+    ``(viewer, widget)``.  ``contours`` (a ``workbench.contours/1`` document in the slices of
+    ``axis``) is imported into the session, each label becoming a structure with its preset."""
+    import napari
+
+    from workbench.napari.plugin import image_layer_data, read_volume_layers, sample_volume
+    from workbench.napari.widget import LabellingWidget
+    from workbench.volume import axis_index
+
+    axis_index(axis)
+    if (image is None) == (sample is None):
+        raise WorkbenchError("give either an IMAGE or --sample NAME")
+    if sample is not None:
+        layer_data = [image_layer_data(sample_volume(sample), name=sample)]
+    else:
+        layer_data = read_volume_layers(image)
+    document = _load_contours(contours) if contours is not None else None
+    viewer = napari.Viewer(title="Anatomy workbench", show=show)
+    data, kwargs, _ = layer_data[0]
+    viewer.add_image(data, **kwargs)
+    widget = LabellingWidget(viewer, autosave=autosave)
+    viewer.window.add_dock_widget(widget, name="Labelling", area="right")
+    widget.set_axis(axis)
+    if document is not None:
+        from workbench.napari.labelling import import_document
+
+        import_document(widget.session, document, axis=axis)
+    return viewer, widget
+
+
+def _load_contours(path):
+    from workbench.contours import load_document
+
+    return load_document(path)
+
+
+def screenshot(viewer, path: str | Path, *, view: str = "slice", slice_index: int | None = None, widget=None) -> Path:
+    """Render one frame of ``viewer`` (canvas only) to a PNG, atomically."""
+    import imageio.v3 as iio
+
+    from workbench.io import atomic_path
+
+    if view not in VIEWS:
+        raise WorkbenchError(f"unknown view {view!r}; choose one of {', '.join(VIEWS)}")
+    if widget is not None:
+        if slice_index is not None:
+            widget.go_to_slice(slice_index)
+        widget.set_stack_view(view == "stack")
+    if view == "stack":
+        viewer.camera.angles = (-20.0, 35.0, 130.0)
+    viewer.reset_view()
+    frame = viewer.screenshot(canvas_only=True, flash=False)
+    with atomic_path(path) as tmp:
+        iio.imwrite(tmp, frame, extension=".png")
+    return Path(path)
+
+
+def run(image=None, *, sample=None, axis="axial", contours=None, screenshot_path=None, view="slice", slice_index=None) -> None:
+    """What ``workbench gui`` does: open the viewer; with ``screenshot_path`` render one frame
+    to it and exit, else run the Qt event loop until the window is closed."""
+    import napari
+
+    if view not in VIEWS:
+        raise WorkbenchError(f"unknown view {view!r}; choose one of {', '.join(VIEWS)}")
+    viewer, widget = open_viewer(image, sample=sample, axis=axis, contours=contours, autosave=screenshot_path is None)
+    if screenshot_path is None:
+        if slice_index is not None:
+            widget.go_to_slice(slice_index)
+        napari.run()
+        return
+    try:
+        screenshot(viewer, screenshot_path, view=view, slice_index=slice_index, widget=widget)
+    finally:
+        viewer.close()
