@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from phantom_truth import distance_to_truth, phantom_contour
+from support import distance_to_truth, phantom_contour
 
 from workbench.errors import WorkbenchError
 from workbench.napari.labelling import (

@@ -8,6 +8,7 @@ from pathlib import Path
 from workbench.errors import WorkbenchError
 
 VIEWS = ("slice", "stack")
+WINDOW_SIZE = (1500, 950)
 
 
 def open_viewer(
@@ -38,6 +39,7 @@ def open_viewer(
         layer_data = read_volume_layers(image)
     document = _load_contours(contours) if contours is not None else None
     viewer = napari.Viewer(title="Anatomy workbench", show=show)
+    viewer.window.resize(*WINDOW_SIZE)
     data, kwargs, _ = layer_data[0]
     viewer.add_image(data, **kwargs)
     widget = LabellingWidget(viewer, autosave=autosave)
@@ -50,14 +52,23 @@ def open_viewer(
     return viewer, widget
 
 
+def require_display() -> None:
+    """Fail with one line, not a Qt abort, when there is no screen to open a window on."""
+    import os
+    import sys
+
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise WorkbenchError("no display to open the viewer on (DISPLAY is not set); on a headless machine run it under xvfb-run -a")
+
+
 def _load_contours(path):
     from workbench.contours import load_document
 
     return load_document(path)
 
 
-def screenshot(viewer, path: str | Path, *, view: str = "slice", slice_index: int | None = None, widget=None) -> Path:
-    """Render one frame of ``viewer`` (canvas only) to a PNG, atomically."""
+def screenshot(viewer, path: str | Path, *, view: str = "slice", slice_index: int | None = None, widget=None, canvas_only: bool = True) -> Path:
+    """Render one frame of ``viewer`` (the canvas, or the whole window) to a PNG, atomically."""
     import imageio.v3 as iio
 
     from workbench.io import atomic_path
@@ -68,10 +79,11 @@ def screenshot(viewer, path: str | Path, *, view: str = "slice", slice_index: in
         if slice_index is not None:
             widget.go_to_slice(slice_index)
         widget.set_stack_view(view == "stack")
-    if view == "stack":
-        viewer.camera.angles = (-20.0, 35.0, 130.0)
     viewer.reset_view()
-    frame = viewer.screenshot(canvas_only=True, flash=False)
+    if view == "stack":
+        camera = viewer.scene.camera if hasattr(viewer, "scene") else viewer.camera  # renamed in napari 0.9
+        camera.angles = (-25.0, 30.0, 140.0)
+    frame = viewer.screenshot(canvas_only=canvas_only, flash=False)
     with atomic_path(path) as tmp:
         iio.imwrite(tmp, frame, extension=".png")
     return Path(path)
@@ -84,6 +96,7 @@ def run(image=None, *, sample=None, axis="axial", contours=None, screenshot_path
 
     if view not in VIEWS:
         raise WorkbenchError(f"unknown view {view!r}; choose one of {', '.join(VIEWS)}")
+    require_display()
     viewer, widget = open_viewer(image, sample=sample, axis=axis, contours=contours, autosave=screenshot_path is None)
     if screenshot_path is None:
         if slice_index is not None:
@@ -91,6 +104,6 @@ def run(image=None, *, sample=None, axis="axial", contours=None, screenshot_path
         napari.run()
         return
     try:
-        screenshot(viewer, screenshot_path, view=view, slice_index=slice_index, widget=widget)
+        screenshot(viewer, screenshot_path, view=view, slice_index=slice_index, widget=widget, canvas_only=False)
     finally:
         viewer.close()

@@ -117,10 +117,10 @@ class LabellingWidget(Container):
             self.progress,
             row(self.undo_button, self.redo_button),
             self.quality,
-            self.parameters,
             self.preview_check,
             self.stack_check,
         ])
+        self.native.layout().addWidget(_collapsible("Snake parameters", self.parameters.native))
         self.image_choice.changed.connect(self._on_image_chosen)
         self.axis_choice.changed.connect(lambda axis: self.set_axis(axis))
         self.structure_choice.changed.connect(self._on_structure_chosen)
@@ -549,6 +549,9 @@ class LabellingWidget(Container):
             self.stack_check.value = on
             return
         self.viewer.dims.ndisplay = 3 if on else 2
+        if not self.image_layer.rgb:  # see the labels inside the volume: translucent projection
+            self.image_layer.rendering = "attenuated_mip" if on else "mip"
+            self.image_layer.opacity = 0.6 if on else 1.0
         if on:
             self._update_label_volume()
         elif LABELS_LAYER in self.viewer.layers:
@@ -630,6 +633,14 @@ class ParameterPanel(Container):
     def _reset(self) -> None:
         if self.owner.structure_choice.value is not None:
             self.owner.session.reset_parameters(self.owner.structure)
+
+
+def _collapsible(title: str, content):
+    from superqt import QCollapsible
+
+    collapsible = QCollapsible(title)
+    collapsible.addWidget(content)
+    return collapsible
 
 
 def _parse_colour(text: str):

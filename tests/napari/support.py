@@ -17,3 +17,23 @@ def distance_to_truth(phantom, points, label: str, slice_index: int, *, modality
     """(median, p90) symmetric boundary distance in px to the phantom's true contour."""
     d = boundary_distances(np.asarray(points), phantom_contour(phantom, "truth", label, slice_index, modality=modality))
     return float(np.median(d)), float(np.percentile(d, 90))
+
+
+def gui_unavailable() -> str | None:
+    """Why the GUI tests cannot run here (``None`` when they can): they need napari, PyQt6
+    and a display (``scripts/test`` runs pytest under ``xvfb-run -a``)."""
+    import importlib.util
+    import os
+    import sys
+
+    missing = [name for name in ("napari", "PyQt6", "pytestqt") if importlib.util.find_spec(name) is None]
+    if missing:
+        return f"GUI tests need {', '.join(missing)} (pip install -e '.[test]')"
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        return "GUI tests need a display: run pytest under xvfb-run -a (as scripts/test does)"
+    return None
+
+
+def wait_idle(qtbot, widget, timeout=30000):
+    """Wait until the widget's background fit has finished and been applied."""
+    qtbot.waitUntil(lambda: widget.worker is None, timeout=timeout)
