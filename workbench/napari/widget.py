@@ -238,6 +238,7 @@ class LabellingWidget(Container):
     def _on_slice_changed(self, event=None) -> None:
         if self.labeller is not None:
             self._update_quality()
+            self._update_weak_layer()
             self._update_preview()
 
     def _require_image(self) -> None:
@@ -459,23 +460,38 @@ class LabellingWidget(Container):
         layer.metadata["workbench_axis"] = self.axis
         if layer.current_edge_color != structure.colour:
             layer.current_edge_color = structure.colour
-        shown = self._shown.get(structure.name)
-        same = shown is not None and shown[0] == structure.colour and len(shown[1]) == len(records) and all(a is b for a, b in zip(shown[1], records))
-        if same:
-            return
-        self._shown[structure.name] = (structure.colour, records)
+        wanted = {r.uid: r for r in records}
+        colour, shown = self._shown.get(structure.name, (None, None))
+        self._shown[structure.name] = (structure.colour, wanted)
         if self._origin_layer == structure.name:
-            layer.features = {"uid": [r.uid for r in records]}
-            return
+            return  # the layer already shows what was drawn; _on_layer_edited numbers the shapes
+        if shown is not None and colour == structure.colour:
+            in_layer = [int(uid) for uid in layer.features["uid"]]
+            stale = [i for i, uid in enumerate(in_layer) if wanted.get(uid) is not shown.get(uid) or uid not in wanted]
+            fresh = [r for r in records if shown.get(r.uid) is not r]
+            if not stale and not fresh:
+                return
+            if len(stale) + len(fresh) <= max(8, len(records) // 4):  # re-triangulate only what changed
+                self._replace_shapes(layer, structure, stale, fresh, [uid for i, uid in enumerate(in_layer) if i not in set(stale)])
+                return
+        self._replace_shapes(layer, structure, range(len(layer.data)), list(records), [])
+
+    def _replace_shapes(self, layer, structure, stale, fresh, kept_uids) -> None:
+        """Remove the shapes at indices ``stale`` and append the contours ``fresh``."""
         self._quiet = True
         try:
-            layer.data = []
-            if records:
+            stale = set(stale)
+            if stale and len(stale) == len(layer.data):
+                layer.data = []
+            elif stale:
+                layer.selected_data = stale
+                layer.remove_selected()
+            if fresh:
                 layer.add(
-                    [labelling.slice_to_data(r.axis, r.slice, r.points) for r in records],
+                    [labelling.slice_to_data(r.axis, r.slice, r.points) for r in fresh],
                     shape_type="polygon", edge_color=structure.colour, face_color="transparent", edge_width=_EDGE_WIDTH,
                 )
-            layer.features = {"uid": [r.uid for r in records]}
+            layer.features = {"uid": np.asarray(list(kept_uids) + [r.uid for r in fresh], dtype=int)}
         finally:
             self._quiet = False
 
@@ -485,22 +501,36 @@ class LabellingWidget(Container):
         if self._quiet or layer is None or layer._is_creating or not action.endswith(("added", "changed", "removed")):
             return
         column = layer.features["uid"].to_numpy() if "uid" in layer.features else np.full(len(layer.data), -1)
-        shapes = []
-        for vertices, shape_type, uid in zip(layer.data, layer.shape_type, column):
+        shapes, drawn = [], set()
+        for index, (vertices, shape_type, uid) in enumerate(zip(layer.data, layer.shape_type, column)):
             if shape_type in ("polygon", "rectangle") and len(vertices) >= 3:
                 slice_index, points = labelling.data_to_slice(self.axis, vertices)
                 shapes.append((int(uid) if uid >= 0 else None, slice_index, points))
+                drawn.add(index)
         self._origin_layer = name
         try:
-            self._guard(self.session.sync_drawn, name, axis=self.axis, shapes=shapes)
+            uids = self._guard(self.session.sync_drawn, name, axis=self.axis, shapes=shapes)
         finally:
             self._origin_layer = None
+        if uids is None:  # refused (e.g. a polygon off the image): show the session's state again
+            self._shown.pop(name, None)
+            self._show_structure(self.session.state.structure(name))
+            return
+        numbered = iter(uids)
+        column = [next(numbered) if index in drawn else -1 for index in range(len(layer.data))]
+        self._quiet = True
+        try:
+            layer.features = {"uid": np.asarray(column, dtype=int)}
+        finally:
+            self._quiet = False
 
     # -- what is shown besides the contours -------------------------------------------------
     def _update_weak_layer(self) -> None:
-        paths = [
+        if self.labeller is None:
+            return
+        paths = [  # the shown slice only: rebuilding every slice's paths would slow each change
             labelling.slice_to_data(record.axis, record.slice, run)
-            for record in self.session.contours(axis=self.axis)
+            for record in self.session.contours(axis=self.axis, slice=self.current_slice())
             for run in labelling.weak_stretches(record.points, record.weak)
         ]
         layer = self._overlay(WEAK_LAYER, "shapes", edge_color="magenta", edge_width=2 * _EDGE_WIDTH, face_color="transparent", ndim=3)
