@@ -5,10 +5,12 @@
 
 The volume is the phantom CT (seed 0) resampled in-plane to 512 x 512 (bicubic), the polygons
 its rough polygons scaled with it.  GUI latency runs from the Fit button's click to the moment
-the fitted contour is in the structure's Shapes layer, the session autosaved to its sidecar and
-the canvas repainted, with ``--contours`` other contours on the same structure and axis (the
+the fitted contour is in the structure's Shapes layer and the session autosaved to its sidecar
+("to layer"), and until the canvas has also been repainted (software OpenGL under Xvfb here), with ``--contours`` other contours on the same structure and axis (the
 "scrolling with 50 contours" situation).  "cold" clears the edge-field cache first (the first
-fit on a slice), "warm" refits on a slice seen before.  Also reported: the time to step one
+fit on a slice), "warm" refits on a slice seen before; "no Qt" is the widget's fit call alone
+(:meth:`workbench.napari.labelling.Labeller.fit`), separating the snake's own cost on this edge
+field from the GUI's.  Also reported: the time to step one
 slice with those contours shown.  Target (issue 3): <= 100 ms.
 """
 
@@ -55,8 +57,28 @@ def core_times(volume, polygon, slice_index, repeats):
     return times
 
 
+def labeller_times(volume, polygon, slice_index, repeats):
+    """The widget's own fit without Qt: ``workbench segment``'s edge field (3-D Sobel of the
+    smoothed slab, cached per slice) and the snake."""
+    from workbench.napari.labelling import Labeller
+    from workbench.snake import resolve_parameters
+
+    labeller = Labeller(volume)
+    params = resolve_parameters("bone")
+    times = {"cold": [], "warm": []}
+    for _ in range(repeats):
+        for kind in ("cold", "warm"):
+            if kind == "cold":
+                labeller._edges.clear()
+            start = time.perf_counter()
+            labeller.fit("axial", params, slice_index, polygon)
+            times[kind].append(time.perf_counter() - start)
+    return times
+
+
 def gui_times(volume, rough, label, slice_index, repeats, contours):
     import napari
+    from qtpy.QtCore import QEventLoop
     from qtpy.QtWidgets import QApplication
 
     from workbench.napari.labelling import slice_to_data
@@ -82,7 +104,9 @@ def gui_times(volume, rough, label, slice_index, repeats, contours):
         layer.add_polygons([slice_to_data("axial", slice_index, rough[(label, slice_index)])])
         app.processEvents()
         canvas = viewer.window._qt_viewer.canvas.native
-        results = {"cold": [], "warm": []}
+        updated = []  # subscribed after the widget, so called once the layers show the change
+        widget.session.subscribe(lambda description: updated.append(time.perf_counter()))
+        results = {"cold": [], "warm": [], "cold, to layer": [], "warm, to layer": []}
         for repeat in range(repeats):
             for kind in ("cold", "warm"):
                 if kind == "cold":
@@ -91,10 +115,13 @@ def gui_times(volume, rough, label, slice_index, repeats, contours):
                 app.processEvents()
                 start = time.perf_counter()
                 widget.fit_button.native.click()
-                while widget.worker is not None:
-                    app.processEvents()
+                if widget.worker is not None:  # idle in the event loop, as a user's session does
+                    loop = QEventLoop()
+                    widget.worker.finished.connect(loop.quit)
+                    loop.exec()
                 canvas.repaint()
                 results[kind].append(time.perf_counter() - start)
+                results[f"{kind}, to layer"].append(updated[-1] - start)
         steps = []
         for k in others[:repeats]:
             start = time.perf_counter()
@@ -124,15 +151,18 @@ def main():
         slice_index = 8
         polygon = rough[(label, slice_index)]
         core = core_times(volume, polygon, slice_index, args.repeats)
+        own = labeller_times(volume, polygon, slice_index, args.repeats)
         gui, steps = gui_times(volume, rough, label, slice_index, args.repeats, args.contours)
         core_ms = 1000 * statistics.median(core)
+        for kind, times in own.items():
+            rows.append((label, f"{kind}, no Qt", core_ms, 1000 * statistics.median(times), 1000 * max(times), statistics.median(times) * 1000 / core_ms))
         for kind, times in gui.items():
             gui_ms = 1000 * statistics.median(times)
             rows.append((label, kind, core_ms, gui_ms, 1000 * max(times), gui_ms / core_ms))
         rows.append((label, "slice step", float("nan"), 1000 * statistics.median(steps), 1000 * max(steps), float("nan")))
-    print(f"{'polygon':<8} {'case':<10} {'core fit ms':>11} {'GUI ms':>8} {'GUI max':>8} {'GUI/core':>9}")
+    print(f"{'polygon':<8} {'case':<16} {'fit_contour ms':>14} {'this ms':>8} {'max ms':>8} {'ratio':>7}")
     for label, kind, core_ms, gui_ms, worst, ratio in rows:
-        print(f"{label:<8} {kind:<10} {core_ms:>11.1f} {gui_ms:>8.1f} {worst:>8.1f} {ratio:>8.2f}x")
+        print(f"{label:<8} {kind:<16} {core_ms:>14.1f} {gui_ms:>8.1f} {worst:>8.1f} {ratio:>6.2f}x")
 
 
 if __name__ == "__main__":

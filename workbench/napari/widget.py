@@ -63,7 +63,8 @@ class LabellingWidget(Container):
         self._sidecar = sidecar
         self._autosave = autosave
         self._layers: dict = {}
-        self._shown: dict[str, tuple] = {}
+        self._shown: dict[str, tuple] = {}  # structure -> (colour, {uid: record}) in its layer
+        self._weak_shown: list | None = None  # the records whose weak stretches are shown
         self._quiet = False  # True while the widget itself writes to layers or widgets
         self._origin_layer: str | None = None
         self._build()
@@ -533,8 +534,13 @@ class LabellingWidget(Container):
             for record in self.session.contours(axis=self.axis, slice=self.current_slice())
             for run in labelling.weak_stretches(record.points, record.weak)
         ]
+        records = self.session.contours(axis=self.axis, slice=self.current_slice())
+        if WEAK_LAYER in self.viewer.layers and _same_records(self._weak_shown, records):
+            return
+        self._weak_shown = records
         layer = self._overlay(WEAK_LAYER, "shapes", edge_color="magenta", edge_width=2 * _EDGE_WIDTH, face_color="transparent", ndim=3)
-        layer.data = []
+        if len(layer.data) or paths:
+            layer.data = []
         if paths:
             layer.add(paths, shape_type="path", edge_color="magenta", edge_width=2 * _EDGE_WIDTH)
 
@@ -663,6 +669,11 @@ class ParameterPanel(Container):
     def _reset(self) -> None:
         if self.owner.structure_choice.value is not None:
             self.owner.session.reset_parameters(self.owner.structure)
+
+
+def _same_records(shown, records) -> bool:
+    """Whether ``shown`` are exactly the (immutable) ``records`` objects: nothing to redraw."""
+    return shown is not None and len(shown) == len(records) and all(a is b for a, b in zip(shown, records))
 
 
 def _collapsible(title: str, content):
