@@ -49,6 +49,7 @@ def open_viewer(
         from workbench.napari.labelling import import_document
 
         import_document(widget.session, document, axis=axis)
+        widget.show_status(f"imported {len(document.contours)} contours of {len(document.labels())} structures from {Path(contours).name}")
     return viewer, widget
 
 
@@ -79,6 +80,9 @@ def screenshot(viewer, path: str | Path, *, view: str = "slice", slice_index: in
         if slice_index is not None:
             widget.go_to_slice(slice_index)
         widget.set_stack_view(view == "stack")
+    from qtpy.QtWidgets import QApplication
+
+    QApplication.processEvents()  # lay out the docked widgets before the frame is grabbed
     viewer.reset_view()
     if view == "stack":
         camera = viewer.scene.camera if hasattr(viewer, "scene") else viewer.camera  # renamed in napari 0.9

@@ -218,6 +218,7 @@ class LabellingWidget(Container):
         last = self.labeller.depth(axis) - 1
         for spin in (self.range_start, self.range_stop):
             spin.max = last
+        self.range_stop.value = last
         self._shown.clear()
         self._on_session_changed("axis")
 
