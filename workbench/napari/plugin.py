@@ -43,14 +43,21 @@ def get_volume_reader(path):
     """npe2 reader: NIfTI/MHA/MHD/NRRD/TIFF files, DICOM series and slice folders."""
     from workbench.io import SLICE_SUFFIXES, VOLUME_SUFFIXES, _suffix
 
-    if isinstance(path, list):
-        if len(path) != 1:
-            return None
-        path = path[0]
-    path = Path(path)
+    path = _single_path(path)
+    if path is None:
+        return None
     if path.is_dir() or _suffix(path) in VOLUME_SUFFIXES + SLICE_SUFFIXES:
         return read_volume_layers
     return None
+
+
+def _single_path(path) -> Path | None:
+    """napari passes a path or a list of paths; these readers take exactly one."""
+    if isinstance(path, (list, tuple)):
+        if len(path) != 1:
+            return None
+        path = path[0]
+    return Path(path)
 
 
 def read_volume_layers(path) -> list[tuple]:
@@ -66,12 +73,8 @@ def read_volume_layers(path) -> list[tuple]:
 # ----------------------------------------------------------------------------------------------
 def get_contour_reader(path):
     """npe2 reader for ``workbench.contours/1`` JSON (other JSON is left to other readers)."""
-    if isinstance(path, list):
-        if len(path) != 1:
-            return None
-        path = path[0]
-    path = Path(path)
-    if path.suffix.lower() not in CONTOUR_SUFFIXES or not path.is_file():
+    path = _single_path(path)
+    if path is None or path.suffix.lower() not in CONTOUR_SUFFIXES or not path.is_file():
         return None
     try:
         head = path.read_text(encoding="utf-8", errors="replace")[:4096]

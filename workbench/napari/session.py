@@ -71,20 +71,17 @@ class ContourRecord:
         return points.shape == self.points.shape and np.allclose(points, self.points, atol=1e-6)
 
 
-def _frozen(points) -> np.ndarray | None:
-    if points is None:
+def _frozen(values, dtype=float) -> np.ndarray | None:
+    """A read-only copy, so records shared by the undo stack cannot change under it."""
+    if values is None:
         return None
-    array = np.array(points, dtype=float)
+    array = np.array(values, dtype=dtype)
     array.setflags(write=False)
     return array
 
 
 def _weak_flags(weak) -> np.ndarray | None:
-    if weak is None:
-        return None
-    array = np.array(weak, dtype=bool)
-    array.setflags(write=False)
-    return array
+    return _frozen(weak, dtype=bool)
 
 
 @dataclass(frozen=True)
