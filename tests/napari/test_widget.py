@@ -235,3 +235,27 @@ def test_weak_stretches_layer_and_label_volume(make_napari_viewer, qtbot, phanto
     (record,) = widget.session.contours(slice=8)
     assert record.weak.any()
     assert len(viewer.layers["weak stretches"].data) >= 1
+
+
+def test_reference_views_follow_the_cursor_and_show_the_labels(make_napari_viewer, qtbot, phantom, ct_copy):
+    viewer, widget = open_labelling(make_napari_viewer, ct_copy, autosave=False)
+    widget.add_structure("radius", preset="bone")
+    draw(widget, "radius", 8, phantom_contour(phantom, "truth", "radius", 8))
+    widget.reference_check.value = True
+    views = widget.reference_views
+    coronal, sagittal = views.models
+    assert views.axes == ["coronal", "sagittal"] and tuple(coronal.dims.order) == (1, 0, 2) and tuple(sagittal.dims.order) == (2, 0, 1)
+    assert coronal.layers[0].data is widget.image_layer.data  # shared, not copied
+    centre = phantom_contour(phantom, "truth", "radius", 8).mean(axis=0)
+    viewer.cursor.position = tuple(widget.image_layer.data_to_world((8, *centre)))
+    for model, axis in ((coronal, 1), (sagittal, 2)):
+        index = model.layers[0].world_to_data(model.dims.point)[axis]
+        assert abs(index - centre[axis - 1]) < 0.5
+    qtbot.waitUntil(lambda: (coronal.layers["labels"].data == 1).any(), timeout=5000)
+    row = int(round(centre[0]))
+    across = coronal.layers["labels"].data[:, row, :]  # the coronal plane through the radius
+    assert set(np.flatnonzero(across.any(axis=1))) == {8}  # labelled on slice 8 only
+    widget.set_axis("coronal")
+    assert widget.reference_views.axes == ["axial", "sagittal"]
+    widget.reference_check.value = False
+    assert widget.reference_views is None and "Reference views" not in viewer.window.dock_widgets

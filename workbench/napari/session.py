@@ -127,6 +127,9 @@ class Session:
         """Call ``listener(description)`` after every change, undo and redo."""
         self._listeners.append(listener)
 
+    def unsubscribe(self, listener: Callable[[str], None]) -> None:
+        self._listeners.remove(listener)
+
     def _notify(self, description: str) -> None:
         for listener in list(self._listeners):
             listener(description)

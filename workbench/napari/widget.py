@@ -65,6 +65,8 @@ class LabellingWidget(Container):
         self._layers: dict = {}
         self._shown: dict[str, tuple] = {}  # structure -> (colour, {uid: record}) in its layer
         self._weak_shown: list | None = None  # the records whose weak stretches are shown
+        self.reference_views = None
+        self._reference_dock = None
         self._quiet = False  # True while the widget itself writes to layers or widgets
         self._origin_layer: str | None = None
         self._build()
@@ -104,6 +106,7 @@ class LabellingWidget(Container):
         self.redo_button = PushButton(text="Redo", enabled=False)
         self.preview_check = CheckBox(text="preview snake input (preprocessed slice)")
         self.stack_check = CheckBox(text="stack view (3-D, label volume)")
+        self.reference_check = CheckBox(text="reference views (the other axes through the cursor)")
         self.quality = Label(value="")
         self.parameters = ParameterPanel(self)
         row = lambda *widgets: Container(widgets=widgets, layout="horizontal", labels=False)  # noqa: E731
@@ -120,6 +123,7 @@ class LabellingWidget(Container):
             self.quality,
             self.preview_check,
             self.stack_check,
+            self.reference_check,
         ])
         self.native.layout().addWidget(_collapsible("Snake parameters", self.parameters.native))
         self.image_choice.changed.connect(self._on_image_chosen)
@@ -140,6 +144,7 @@ class LabellingWidget(Container):
         self.redo_button.changed.connect(self.redo)
         self.preview_check.changed.connect(lambda _: self._update_preview())
         self.stack_check.changed.connect(lambda on: self.set_stack_view(on))
+        self.reference_check.changed.connect(lambda on: self._guard(self.set_reference_views, on))
 
     def _bind_keys(self) -> None:
         for key, (action, _) in SHORTCUTS.items():
@@ -182,6 +187,7 @@ class LabellingWidget(Container):
     def open_image(self, layer) -> None:
         """Label ``layer``: restore its session from the sidecar (or start one)."""
         volume = _layer_volume(layer)
+        self.set_reference_views(False)  # they belong to the previous image's session
         for old in list(self._layers.values()):
             self.viewer.layers.remove(old)
         self._layers.clear()
@@ -221,6 +227,9 @@ class LabellingWidget(Container):
         self.range_stop.value = last
         self._shown.clear()
         self._on_session_changed("axis")
+        if self.reference_views is not None:  # the references are the other two axes now
+            self.set_reference_views(False)
+            self.set_reference_views(True)
 
     def current_slice(self) -> int:
         """Index of the slice shown, along the labelling axis."""
@@ -351,6 +360,8 @@ class LabellingWidget(Container):
 
         self._require_idle()
         structure = self.structure
+        if not self.session.contours(structure=structure, axis=self.axis, slice=self.labeller.check_slice(self.axis, start)):
+            raise WorkbenchError(f"draw a {structure} polygon on {self.axis} slice {start} to start the range from")
         steps = labelling.fit_range(self.session, self.labeller, structure, axis=self.axis, start=start, stop=stop)
         merge_key = object()
 
@@ -451,7 +462,7 @@ class LabellingWidget(Container):
         if layer is None:
             layer = self.viewer.add_shapes(
                 name=structure.name, ndim=3, edge_color=structure.colour, face_color="transparent",
-                edge_width=_EDGE_WIDTH, metadata={"workbench_structure": structure.name}, **_geometry(self.image_layer),
+                edge_width=_EDGE_WIDTH, metadata={"workbench_structure": structure.name}, **layer_placement(self.image_layer),
                 features={"uid": np.zeros(0, dtype=int)}, feature_defaults={"uid": -1},
             )
             layer.current_edge_color = structure.colour
@@ -548,7 +559,7 @@ class LabellingWidget(Container):
     def _overlay(self, name: str, kind: str, **kwargs):
         if name in self.viewer.layers:
             return self.viewer.layers[name]
-        layer = getattr(self.viewer, f"add_{kind}")(name=name, **_geometry(self.image_layer), **kwargs)
+        layer = getattr(self.viewer, f"add_{kind}")(name=name, **layer_placement(self.image_layer), **kwargs)
         layer.editable = kind != "shapes" or layer.editable
         if self.structure_choice.value in self._layers:  # keep drawing in the structure's layer
             self.viewer.layers.selection.active = self._layers[self.structure_choice.value]
@@ -568,7 +579,7 @@ class LabellingWidget(Container):
         k = self.current_slice()
         params = self.session.state.structure(self.structure).parameters()
         plane = np.expand_dims(self.labeller.snake_input(self.axis, params, k), axis_index(self.axis))
-        geometry = _slab_geometry(self.image_layer, self.axis, k)
+        geometry = _slablayer_placement(self.image_layer, self.axis, k)
         if PREVIEW_LAYER in self.viewer.layers:
             layer = self.viewer.layers[PREVIEW_LAYER]
             layer.data = plane
@@ -603,11 +614,32 @@ class LabellingWidget(Container):
             layer.data = labels
             layer.visible = True
         else:
-            layer = self.viewer.add_labels(labels, name=LABELS_LAYER, opacity=0.6, **_geometry(self.image_layer))
-        colours = {0: "transparent"} | {i + 1: s.colour for i, s in enumerate(self.session.state.structures)}
+            layer = self.viewer.add_labels(labels, name=LABELS_LAYER, opacity=0.6, **layer_placement(self.image_layer))
+        layer.colormap = self.label_colours()
+
+    def label_colours(self):
+        """Label ``i + 1`` of :func:`labelling.label_volume` in structure ``i``'s colour."""
         from napari.utils.colormaps import DirectLabelColormap
 
-        layer.colormap = DirectLabelColormap(color_dict=colours | {None: "transparent"})
+        colours = {0: "transparent", None: "transparent"} | {i + 1: s.colour for i, s in enumerate(self.session.state.structures)}
+        return DirectLabelColormap(color_dict=colours)
+
+    # -- reference views ---------------------------------------------------------------------
+    def set_reference_views(self, on: bool) -> None:
+        """Dock (or remove) the two orthogonal reference views through the cursor."""
+        from workbench.napari.ortho import ReferenceViews
+
+        if self.reference_check.value != on:
+            self.reference_check.value = on  # re-enters through the checkbox
+            return
+        if self.reference_views is not None:
+            self.reference_views.close_views()
+            self.viewer.window.remove_dock_widget(self._reference_dock)
+            self.reference_views = self._reference_dock = None
+        if on:
+            self._require_image()
+            self.reference_views = ReferenceViews(self)
+            self._reference_dock = self.viewer.window.add_dock_widget(self.reference_views, area="bottom", name="Reference views")
 
 
 class ParameterPanel(Container):
@@ -718,8 +750,8 @@ def _layer_volume(layer) -> Volume:
     return Volume(data, spacing=tuple(layer.scale[-3:]), origin=tuple(layer.translate[-3:][::-1]))
 
 
-def _geometry(image_layer) -> dict:
-    """Layer keywords putting another layer on ``image_layer``'s voxel grid."""
+def layer_placement(image_layer) -> dict:
+    """Layer keywords putting another layer on ``image_layer``'s voxel grid (same mm placement)."""
     return {
         "scale": tuple(image_layer.scale),
         "translate": tuple(image_layer.translate),
@@ -728,9 +760,9 @@ def _geometry(image_layer) -> dict:
     }
 
 
-def _slab_geometry(image_layer, axis: str, slice_index: int) -> dict:
+def _slablayer_placement(image_layer, axis: str, slice_index: int) -> dict:
     """:func:`_geometry` for a one-slice-thick layer holding slice ``slice_index`` of ``axis``."""
-    geometry = _geometry(image_layer)
+    geometry = layer_placement(image_layer)
     translate = np.asarray(geometry["translate"], dtype=float)
     translate[axis_index(axis)] += slice_index * geometry["scale"][axis_index(axis)]
     geometry["translate"] = tuple(translate)
