@@ -92,3 +92,21 @@ def test_samples_are_the_phantom(phantom):
     assert kwargs["rgb"] and data.shape == phantom.cryo.array.shape and np.array_equal(data, phantom.cryo.array)
     with pytest.raises(WorkbenchError, match="unknown sample"):
         plugin.sample_volume("elbow")
+
+
+def test_label_volume_writer_keeps_geometry(phantom, tmp_path):
+    from workbench.io import read_volume
+    from workbench.napari.labelling import label_volume, layer_geometry
+    from workbench.napari.session import Session
+
+    session = Session()
+    session.add_structure("ulna")
+    for k in (3, 4):
+        session.add_contour("ulna", axis="axial", slice=k, points=phantom.truth["ct"]["contours"][0]["points"])
+    labels = label_volume(session, phantom.ct.shape)
+    geometry = layer_geometry(phantom.ct)
+    (written,) = plugin.write_label_volume(str(tmp_path / "labels.nii.gz"), labels, {"scale": geometry["scale"], "translate": geometry["translate"]})
+    back = read_volume(written)
+    assert np.array_equal(back.array, labels) and np.allclose(back.spacing, phantom.ct.spacing) and np.allclose(back.origin, phantom.ct.origin)
+    with pytest.raises(WorkbenchError, match="label volumes are written as"):
+        plugin.write_label_volume(str(tmp_path / "labels.png"), labels, {})

@@ -11,6 +11,9 @@ contributions:
     - id: anatomy-workbench.write_contours
       title: Save Shapes as a workbench contour document
       python_name: workbench.napari.plugin:write_contours
+    - id: anatomy-workbench.write_labels
+      title: Save a label volume with its geometry
+      python_name: workbench.napari.plugin:write_label_volume
     - id: anatomy-workbench.sample_forearm
       title: Forearm phantom (CT)
       python_name: workbench.napari.plugin:sample_forearm_ct
@@ -32,6 +35,10 @@ contributions:
       layer_types: ["shapes+"]
       filename_extensions: [".json"]
       display_name: workbench contours
+    - command: anatomy-workbench.write_labels
+      layer_types: ["labels"]
+      filename_extensions: [".nii.gz", ".nii", ".mha", ".nrrd"]
+      display_name: label volume
   sample_data:
     - key: forearm
       display_name: Forearm phantom (CT)

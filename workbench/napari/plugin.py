@@ -170,6 +170,23 @@ def _points_of(vertices, axis) -> list:
     return np.round(data_to_slice(axis, vertices)[1], 4).tolist()
 
 
+def write_label_volume(path: str, data, meta: dict) -> list[str]:
+    """npe2 writer: a Labels layer -> NIfTI/MHA/NRRD label volume with its physical geometry
+    (spacing from the layer's ``scale``, origin from its ``translate``), written atomically."""
+    from workbench.io import VOLUME_SUFFIXES, _suffix, write_volume
+
+    if _suffix(Path(path)) not in VOLUME_SUFFIXES:
+        raise WorkbenchError(f"label volumes are written as {', '.join(VOLUME_SUFFIXES)}", source=path)
+    array = np.asarray(data)
+    if array.ndim != 3:
+        raise WorkbenchError(f"expected a 3-D (z, y, x) label volume, got {array.ndim}-D", source=path)
+    dtype = np.uint8 if array.max(initial=0) < 256 else np.uint16
+    scale = meta.get("scale") if meta.get("scale") is not None else (1.0, 1.0, 1.0)
+    translate = meta.get("translate") if meta.get("translate") is not None else (0.0, 0.0, 0.0)
+    volume = Volume(array.astype(dtype), spacing=tuple(scale)[-3:], origin=tuple(translate)[-3:][::-1])
+    return [str(write_volume(volume, path))]
+
+
 # ----------------------------------------------------------------------------------------------
 # sample data: the forearm phantom
 # ----------------------------------------------------------------------------------------------
