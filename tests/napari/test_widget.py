@@ -259,3 +259,26 @@ def test_reference_views_follow_the_cursor_and_show_the_labels(make_napari_viewe
     assert widget.reference_views.axes == ["axial", "sagittal"]
     widget.reference_check.value = False
     assert widget.reference_views is None and "Reference views" not in viewer.window.dock_widgets
+
+
+def test_snap_preview_on_hover_does_not_commit(make_napari_viewer, qtbot, phantom, ct_copy):
+    viewer, widget = open_labelling(make_napari_viewer, ct_copy, autosave=False)
+    widget.add_structure("radius", preset="bone")
+    rough = phantom_contour(phantom, "rough", "radius", 8)
+    layer = draw(widget, "radius", 8, rough)
+    widget.snap_check.value = True
+    undo_depth = len(widget.session._undo)
+    from workbench.napari.labelling import slice_to_data
+
+    vertex = layer.data_to_world(slice_to_data("axial", 8, rough[:1])[0])
+    worker = widget.hover(vertex)
+    assert worker is not None
+    qtbot.waitUntil(lambda: "snap preview" in viewer.layers and len(viewer.layers["snap preview"].data) == 1, timeout=10000)
+    preview = viewer.layers["snap preview"].data[0]
+    assert np.allclose(preview[:, 0], 8)
+    assert distance_to_truth(phantom, preview[:, 1:], "radius", 8)[0] < 0.15  # where G would put it
+    (record,) = widget.session.contours()
+    assert record.fit is None and len(widget.session._undo) == undo_depth  # nothing committed
+    assert widget.hover(vertex) is None  # same contour: no second fit
+    widget.hover(layer.data_to_world((8.0, 1.0, 1.0)))  # off every contour: preview cleared
+    assert len(viewer.layers["snap preview"].data) == 0

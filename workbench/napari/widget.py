@@ -35,6 +35,7 @@ SHORTCUTS = {
 }
 WEAK_LAYER = "weak stretches"
 PREVIEW_LAYER = "snake input"
+SNAP_LAYER = "snap preview"
 LABELS_LAYER = "labels"
 _EDGE_WIDTH = 1.0  # data pixels
 
@@ -67,6 +68,8 @@ class LabellingWidget(Container):
         self._weak_shown: list | None = None  # the records whose weak stretches are shown
         self.reference_views = None
         self._reference_dock = None
+        self._hover = None  # (uid, record) under the cursor, or None
+        self._hover_worker = None
         self._quiet = False  # True while the widget itself writes to layers or widgets
         self._origin_layer: str | None = None
         self._build()
@@ -107,6 +110,7 @@ class LabellingWidget(Container):
         self.preview_check = CheckBox(text="preview snake input (preprocessed slice)")
         self.stack_check = CheckBox(text="stack view (3-D, label volume)")
         self.reference_check = CheckBox(text="reference views (the other axes through the cursor)")
+        self.snap_check = CheckBox(text="snap preview on hover (G commits)")
         self.quality = Label(value="")
         self.parameters = ParameterPanel(self)
         row = lambda *widgets: Container(widgets=widgets, layout="horizontal", labels=False)  # noqa: E731
@@ -124,6 +128,7 @@ class LabellingWidget(Container):
             self.preview_check,
             self.stack_check,
             self.reference_check,
+            self.snap_check,
         ])
         self.native.layout().addWidget(_collapsible("Snake parameters", self.parameters.native))
         self.image_choice.changed.connect(self._on_image_chosen)
@@ -145,6 +150,8 @@ class LabellingWidget(Container):
         self.preview_check.changed.connect(lambda _: self._update_preview())
         self.stack_check.changed.connect(lambda on: self.set_stack_view(on))
         self.reference_check.changed.connect(lambda on: self._guard(self.set_reference_views, on))
+        self.snap_check.changed.connect(lambda on: None if on else self._show_snap(None))
+        self.viewer.mouse_move_callbacks.append(self._on_mouse_move)
 
     def _bind_keys(self) -> None:
         for key, (action, _) in SHORTCUTS.items():
@@ -560,7 +567,6 @@ class LabellingWidget(Container):
         if name in self.viewer.layers:
             return self.viewer.layers[name]
         layer = getattr(self.viewer, f"add_{kind}")(name=name, **layer_placement(self.image_layer), **kwargs)
-        layer.editable = kind != "shapes" or layer.editable
         if self.structure_choice.value in self._layers:  # keep drawing in the structure's layer
             self.viewer.layers.selection.active = self._layers[self.structure_choice.value]
         return layer
@@ -623,6 +629,54 @@ class LabellingWidget(Container):
 
         colours = {0: "transparent", None: "transparent"} | {i + 1: s.colour for i, s in enumerate(self.session.state.structures)}
         return DirectLabelColormap(color_dict=colours)
+
+    # -- snap on hover ---------------------------------------------------------------------
+    def _on_mouse_move(self, viewer, event) -> None:
+        if self.snap_check.value and self.labeller is not None and self.structure_choice.value is not None:
+            self.hover(event.position)
+
+    def hover(self, world_position):
+        """Preview, without committing, where the contour under ``world_position`` (world mm,
+        napari order) would snap; returns the worker fitting it (``None`` if nothing to do)."""
+        from napari.qt.threading import create_worker
+
+        layer = self._layers.get(self.structure)
+        value = layer.get_value(world_position, world=True) if layer is not None else None
+        index = value[0] if isinstance(value, tuple) else value
+        uid = int(layer.features["uid"].iloc[index]) if index is not None and index < len(layer.features) else -1
+        if uid < 0 or not self.session.has_contour(uid):
+            self._hover = None
+            self._show_snap(None)
+            return None
+        record = self.session.contour(uid)
+        if self._hover is not None and self._hover[1] is record:
+            return None  # already previewed (or being fitted)
+        self._hover = (uid, record)
+        if self._hover_worker is not None:
+            self._hover_worker.quit()
+        (job,) = labelling.refit_jobs(self.session, [uid])
+        labeller = self.labeller
+        worker = create_worker(lambda: labelling.run_job(labeller, job), _start_thread=False, _ignore_errors=True)
+        worker.returned.connect(lambda outcome, record=record: self._on_snap(record, outcome))
+        worker.finished.connect(lambda: setattr(self, "_hover_worker", None))
+        self._hover_worker = worker
+        worker.start()
+        return worker
+
+    def _on_snap(self, record, outcome) -> None:
+        still_there = self._hover is not None and self._hover[1] is record
+        self._show_snap(outcome.result.points if still_there and outcome.result is not None else None, record)
+
+    def _show_snap(self, points, record=None) -> None:
+        """Draw (``points`` ``(row, col)`` of ``record``'s slice) or clear the snap preview."""
+        if points is None:
+            if SNAP_LAYER in self.viewer.layers:
+                self.viewer.layers[SNAP_LAYER].data = []
+            return
+        layer = self._overlay(SNAP_LAYER, "shapes", edge_color="white", edge_width=_EDGE_WIDTH, face_color="transparent", ndim=3, opacity=0.9)
+        layer.data = []
+        closed = np.vstack([points, points[:1]])
+        layer.add([labelling.slice_to_data(record.axis, record.slice, closed)], shape_type="path", edge_color="white", edge_width=_EDGE_WIDTH)
 
     # -- reference views ---------------------------------------------------------------------
     def set_reference_views(self, on: bool) -> None:
