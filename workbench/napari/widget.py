@@ -487,6 +487,10 @@ class LabellingWidget(Container):
             return  # the layer already shows what was drawn; _on_layer_edited numbers the shapes
         if shown is not None and colour == structure.colour:
             in_layer = [int(uid) for uid in layer.features["uid"]]
+            edited = {i: wanted[uid] for i, uid in enumerate(in_layer) if uid in shown and uid in wanted and wanted[uid] is not shown[uid]}
+            if edited and len(edited) <= 8:  # refits: new vertices for the same shapes
+                self._edit_shapes(layer, edited)
+                shown = shown | {r.uid: r for r in edited.values()}
             stale = [i for i, uid in enumerate(in_layer) if wanted.get(uid) is not shown.get(uid) or uid not in wanted]
             fresh = [r for r in records if shown.get(r.uid) is not r]
             if not stale and not fresh:
@@ -495,6 +499,20 @@ class LabellingWidget(Container):
                 self._replace_shapes(layer, structure, stale, fresh, [uid for i, uid in enumerate(in_layer) if i not in set(stale)])
                 return
         self._replace_shapes(layer, structure, range(len(layer.data)), list(records), [])
+
+    def _edit_shapes(self, layer, edited: dict) -> None:
+        """Give the shapes at the keys of ``edited`` their records' points in place: only they
+        are re-triangulated and the layer's extent is not recomputed (napari's own vertex
+        editing goes through the same ``ShapeList.edit``; Shapes has no public equivalent)."""
+        self._quiet = True
+        try:
+            with layer.events.set_data.blocker():
+                for index, record in edited.items():
+                    layer._data_view.edit(index, labelling.slice_to_data(record.axis, record.slice, record.points), new_type="polygon")
+            layer.events.data(value=layer.data, action="changed", data_indices=tuple(edited), vertex_indices=((),) * len(edited))
+            layer.refresh()
+        finally:
+            self._quiet = False
 
     def _replace_shapes(self, layer, structure, stale, fresh, kept_uids) -> None:
         """Remove the shapes at indices ``stale`` and append the contours ``fresh``."""
