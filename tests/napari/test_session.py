@@ -127,3 +127,30 @@ def test_corrupt_sidecar_is_kept_as_backup(tmp_path, content, reason):
     assert len(backups) == 1 and backups[0].read_text() == content
     session.add_structure("skin", preset="skin")  # the new session's autosave leaves the backup alone
     assert backups[0].read_text() == content and json.loads(sidecar.read_text())["structures"][0]["name"] == "skin"
+
+
+def test_background_saver_writes_the_newest_snapshot(tmp_path):
+    from workbench.napari.session import BackgroundSaver
+
+    saver = BackgroundSaver()
+    session = Session(sidecar=tmp_path / "s.json", saver=saver)
+    session.add_structure("skin", preset="skin")
+    for k in range(20):
+        session.add_contour("skin", axis="axial", slice=k, points=SQUARE + k)
+    session.flush()
+    saved = json.loads((tmp_path / "s.json").read_text())
+    assert len(saved["contours"]) == 20 and saved["contours"][-1]["slice"] == 19
+    assert Session.open(tmp_path / "s.json").contour(session.contours()[-1].uid).slice == 19
+    assert not list(tmp_path.glob(".*tmp"))
+
+
+def test_background_saver_reports_a_failed_write(tmp_path):
+    from workbench.napari.session import BackgroundSaver
+
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("")
+    session = Session(sidecar=blocker / "s.json", saver=BackgroundSaver())
+    session.add_structure("skin", preset="skin")  # the write fails on the worker thread...
+    session.flush()
+    with pytest.raises(WorkbenchError, match="autosave failed"):  # ...and the next change says so
+        session.add_structure("bone")

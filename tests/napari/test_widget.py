@@ -97,6 +97,7 @@ def test_draw_fit_propagate_undo_save_reopen(make_napari_viewer, qtbot, phantom,
     assert all(distance_to_truth(phantom, c.array(), "radius", c.slice)[0] < 0.15 for c in saved.contours)
 
     sidecar = ct_copy.parent / (ct_copy.name + ".workbench-session.json")
+    widget.session.flush()  # autosaves are written on a background thread
     assert json.loads(sidecar.read_text())["format"] == "workbench.session/1"
     viewer.close()
     viewer, reopened = open_labelling(make_napari_viewer, ct_copy)
@@ -204,6 +205,7 @@ def test_corrupt_sidecar_is_reported_and_backed_up(make_napari_viewer, ct_copy):
     backups = list(ct_copy.parent.glob("*.corrupt-*"))
     assert len(backups) == 1 and backups[0].read_text().endswith("[")
     widget.add_structure("skin", preset="skin")
+    widget.session.flush()
     assert json.loads(sidecar.read_text())["structures"][0]["name"] == "skin"
     assert backups[0].read_text().endswith("[")
 

@@ -14,6 +14,7 @@ starts empty, saying so in :attr:`Session.restore_message`.
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -110,10 +111,14 @@ class Session:
     image : dict, optional
         Identity of the labelled image (e.g. ``{"path": ..., "shape": [Z, Y, X]}``), stored in
         the sidecar and checked when it is reopened.
+    saver : BackgroundSaver, optional
+        Writes the autosaves on a thread (the GUI's choice: big sessions take a while to encode);
+        without it they are written before each change returns.
     """
 
-    def __init__(self, *, sidecar: str | Path | None = None, image: Mapping | None = None):
+    def __init__(self, *, sidecar: str | Path | None = None, image: Mapping | None = None, saver: "BackgroundSaver | None" = None):
         self.sidecar = Path(sidecar) if sidecar is not None else None
+        self.saver = saver
         self.image = dict(image or {})
         self.state = SessionState()
         self.restore_message = ""
@@ -174,8 +179,10 @@ class Session:
         self._after_change(description)
 
     def _after_change(self, description: str) -> None:
-        self.autosave()
-        self._notify(description)
+        try:
+            self.autosave()
+        finally:  # the views follow the state even when saving it failed
+            self._notify(description)
 
     # -- undo / redo ---------------------------------------------------------------------------
     @property
@@ -343,34 +350,38 @@ class Session:
 
     # -- persistence ---------------------------------------------------------------------------
     def to_json(self) -> dict:
-        state = self.state
-        return {
-            "format": SESSION_FORMAT,
-            "image": self.image,
-            "structures": [
-                {"name": s.name, "colour": s.colour, "preset": s.preset, "overrides": dict(s.overrides)} for s in state.structures
-            ],
-            "next_uid": state.next_uid,
-            "contours": [_record_json(c) for c in state.contours.values()],
-        }
+        return _session_json(self.state, self.image)
 
     def autosave(self) -> None:
-        """Write the session to its sidecar (atomically); no-op without a sidecar."""
+        """Write the session to its sidecar (atomically); no-op without a sidecar.
+
+        With a ``saver`` (e.g. :class:`BackgroundSaver`) the snapshot is handed to it and written
+        off the caller's thread; a failure of an earlier background write is raised here.
+        """
         if self.sidecar is None:
             return
-        from workbench.io import write_json
+        state, image = self.state, dict(self.image)
+        if self.saver is None:
+            from workbench.io import write_json
 
-        write_json(self.sidecar, self.to_json(), compact=True)
+            write_json(self.sidecar, _session_json(state, image), compact=True)
+        else:
+            self.saver.save(self.sidecar, lambda: _session_json(state, image))
+
+    def flush(self) -> None:
+        """Wait until every autosave handed to the background saver is on disk."""
+        if self.saver is not None:
+            self.saver.flush()
 
     @classmethod
-    def open(cls, sidecar: str | Path, *, image: Mapping | None = None) -> "Session":
+    def open(cls, sidecar: str | Path, *, image: Mapping | None = None, saver: "BackgroundSaver | None" = None) -> "Session":
         """Restore the session saved in ``sidecar`` (or start empty if there is none).
 
         A sidecar that is unreadable, of another format or saved for another image (different
         ``shape``) is renamed to ``<sidecar>.corrupt-<UTC time>`` and the new session starts
         empty; :attr:`restore_message` says what happened in one line.
         """
-        session = cls(sidecar=sidecar, image=image)
+        session = cls(sidecar=sidecar, image=image, saver=saver)
         sidecar = Path(sidecar)
         if not sidecar.exists():
             return session
@@ -384,6 +395,62 @@ class Session:
         count = len(session.state.contours)
         session.restore_message = f"restored {len(session.state.structures)} structure(s) and {count} contour(s) from {sidecar.name}"
         return session
+
+
+class BackgroundSaver:
+    """Writes session snapshots to their sidecars on a worker thread, newest first: a snapshot
+    still waiting when a newer one arrives is dropped (the newer one contains it).  The thread
+    ends when idle and is not a daemon, so the interpreter finishes a write before exiting."""
+
+    def __init__(self):
+        self._condition = threading.Condition()
+        self._pending: tuple[Path, Callable[[], dict]] | None = None
+        self._busy = False
+        self._error: Exception | None = None
+
+    def save(self, path: Path, document: Callable[[], dict]) -> None:
+        """Queue ``document()`` (a JSON-ready dict, built on the worker) for ``path``."""
+        with self._condition:
+            if self._error is not None:
+                error, self._error = self._error, None
+                raise WorkbenchError(f"autosave failed ({error})", source=path)
+            self._pending = (path, document)
+            if not self._busy:
+                self._busy = True
+                threading.Thread(target=self._run, name="session-autosave").start()
+
+    def flush(self) -> None:
+        """Block until nothing is pending or being written."""
+        with self._condition:
+            self._condition.wait_for(lambda: not self._busy)
+
+    def _run(self) -> None:
+        from workbench.io import write_json
+
+        while True:
+            with self._condition:
+                if self._pending is None:
+                    self._busy = False
+                    self._condition.notify_all()
+                    return
+                (path, document), self._pending = self._pending, None
+            try:
+                write_json(path, document(), compact=True)
+            except Exception as exc:  # reported by the next save(); the thread must not die silently
+                with self._condition:
+                    self._error = exc
+
+
+def _session_json(state: SessionState, image: Mapping) -> dict:
+    return {
+        "format": SESSION_FORMAT,
+        "image": dict(image),
+        "structures": [
+            {"name": s.name, "colour": s.colour, "preset": s.preset, "overrides": dict(s.overrides)} for s in state.structures
+        ],
+        "next_uid": state.next_uid,
+        "contours": [_record_json(c) for c in state.contours.values()],
+    }
 
 
 def _record(uid, structure, axis, slice_, points, *, rough=None, fit=None, weak=None) -> ContourRecord:

@@ -21,7 +21,7 @@ from magicgui.widgets import CheckBox, ComboBox, Container, FloatSpinBox, Label,
 
 from workbench.errors import WorkbenchError
 from workbench.napari import labelling
-from workbench.napari.session import Session
+from workbench.napari.session import BackgroundSaver, Session
 from workbench.volume import AXES, Volume, axis_index
 
 #: key -> (action, description); bound on the viewer, shown on the buttons
@@ -204,7 +204,7 @@ class LabellingWidget(Container):
         sidecar = self._sidecar or layer.metadata.get("workbench_sidecar")
         image = {"source": layer.metadata.get("workbench_source") or layer.name, "shape": list(volume.shape)}
         if self._autosave and sidecar:
-            self.session = Session.open(sidecar, image=image)
+            self.session = Session.open(sidecar, image=image, saver=BackgroundSaver())
             message = self.session.restore_message or f"autosaving to {self.session.sidecar.name}"
         else:
             self.session = Session(image=image)
