@@ -90,7 +90,7 @@ def test_sync_drawn_detects_new_edited_and_removed_shapes():
 
 def test_autosave_and_restore_round_trip(tmp_path):
     sidecar = sidecar_for(tmp_path / "ct.nii.gz")
-    assert sidecar.name == "ct.nii.gz.workbench-session.json"
+    assert sidecar == tmp_path / "ct.nii.gz.workbench-session.json"
     session = Session.open(sidecar, image={"shape": [4, 50, 50]})
     assert session.restore_message == ""
     session.add_structure("radius", preset="bone")
@@ -154,3 +154,17 @@ def test_background_saver_reports_a_failed_write(tmp_path):
     session.flush()
     with pytest.raises(WorkbenchError, match="autosave failed"):  # ...and the next change says so
         session.add_structure("bone")
+
+
+def test_sidecar_of_read_only_data_goes_to_the_state_folder(tmp_path, monkeypatch):
+    import os
+
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
+    writable = os.access
+    monkeypatch.setattr(os, "access", lambda path, mode: False if str(path) == str(tmp_path / "shared") else writable(path, mode))
+    first = sidecar_for(tmp_path / "shared" / "ct_slices")
+    assert first.parent == tmp_path / "state" / "anatomy-workbench" / "sessions" and first.name.endswith("-ct_slices.workbench-session.json")
+    assert sidecar_for(tmp_path / "shared" / "ct_slices") == first != sidecar_for(tmp_path / "shared" / "other")
+    session = Session.open(first)
+    session.add_structure("skin", preset="skin")  # the state folder is created on the first save
+    assert first.is_file()

@@ -534,6 +534,16 @@ def _hex_colour(colour) -> str:
 
 def sidecar_for(image_path: str | Path) -> Path:
     """The session sidecar of an image file or slice folder: ``<name>.workbench-session.json``
-    beside it."""
-    path = Path(image_path)
-    return path.parent / f"{path.name.rstrip('/')}.workbench-session.json"
+    beside it, or -- when that folder is not writable (shared, read-only data) -- in the user's
+    state folder (``$XDG_STATE_HOME/anatomy-workbench/sessions``), named after the image's
+    absolute path so that reopening the same image finds it again."""
+    import hashlib
+    import os
+
+    path = Path(image_path).absolute()
+    name = f"{path.name}.workbench-session.json"
+    if os.access(path.parent, os.W_OK):
+        return path.parent / name
+    state = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
+    digest = hashlib.sha256(str(path).encode()).hexdigest()[:12]
+    return state / "anatomy-workbench" / "sessions" / f"{digest}-{name}"

@@ -585,8 +585,8 @@ class LabellingWidget(Container):
         if name in self.viewer.layers:
             return self.viewer.layers[name]
         layer = getattr(self.viewer, f"add_{kind}")(name=name, **layer_placement(self.image_layer), **kwargs)
-        if self.structure_choice.value in self._layers:  # keep drawing in the structure's layer
-            self.viewer.layers.selection.active = self._layers[self.structure_choice.value]
+        # an overlay is never where the user draws: keep the structure's layer (or the image) active
+        self.viewer.layers.selection.active = self._layers.get(self.structure_choice.value, self.image_layer)
         return layer
 
     def _update_quality(self) -> None:
