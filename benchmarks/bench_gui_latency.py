@@ -11,7 +11,8 @@ background autosave ("to layer"), and until the canvas has also been repainted (
 fit on a slice), "warm" refits on a slice seen before; "no Qt" is the widget's fit call alone
 (:meth:`workbench.napari.labelling.Labeller.fit`), separating the snake's own cost on this edge
 field from the GUI's.  Also reported: the time to step one
-slice with those contours shown.  Target (issue 3): <= 100 ms.
+slice with those contours shown, and of a repaint alone (software OpenGL under Xvfb costs
+tens of ms per frame).  Target (issue 3): <= 100 ms.
 """
 
 from __future__ import annotations
@@ -129,8 +130,13 @@ def gui_times(volume, rough, label, slice_index, repeats, contours):
             app.processEvents()
             canvas.repaint()
             steps.append(time.perf_counter() - start)
+        paints = []  # what a frame costs by itself on this machine's OpenGL
+        for _ in range(repeats):
+            start = time.perf_counter()
+            canvas.repaint()
+            paints.append(time.perf_counter() - start)
         viewer.close()
-    return results, steps
+    return results, steps, paints
 
 
 def _uid(widget, slice_index):
@@ -152,7 +158,7 @@ def main():
         polygon = rough[(label, slice_index)]
         core = core_times(volume, polygon, slice_index, args.repeats)
         own = labeller_times(volume, polygon, slice_index, args.repeats)
-        gui, steps = gui_times(volume, rough, label, slice_index, args.repeats, args.contours)
+        gui, steps, paints = gui_times(volume, rough, label, slice_index, args.repeats, args.contours)
         core_ms = 1000 * statistics.median(core)
         for kind, times in own.items():
             rows.append((label, f"{kind}, no Qt", core_ms, 1000 * statistics.median(times), 1000 * max(times), statistics.median(times) * 1000 / core_ms))
@@ -160,9 +166,11 @@ def main():
             gui_ms = 1000 * statistics.median(times)
             rows.append((label, kind, core_ms, gui_ms, 1000 * max(times), gui_ms / core_ms))
         rows.append((label, "slice step", float("nan"), 1000 * statistics.median(steps), 1000 * max(steps), float("nan")))
+        rows.append((label, "repaint alone", float("nan"), 1000 * statistics.median(paints), 1000 * max(paints), float("nan")))
     print(f"{'polygon':<8} {'case':<16} {'fit_contour ms':>14} {'this ms':>8} {'max ms':>8} {'ratio':>7}")
     for label, kind, core_ms, gui_ms, worst, ratio in rows:
-        print(f"{label:<8} {kind:<16} {core_ms:>14.1f} {gui_ms:>8.1f} {worst:>8.1f} {ratio:>6.2f}x")
+        core_text, ratio_text = ("", "") if np.isnan(core_ms) else (f"{core_ms:.1f}", f"{ratio:.2f}x")
+        print(f"{label:<8} {kind:<16} {core_text:>14} {gui_ms:>8.1f} {worst:>8.1f} {ratio_text:>7}")
 
 
 if __name__ == "__main__":
