@@ -53,10 +53,10 @@ def drawn_contours(layer, axis="axial"):
 
 
 def add_structure_by_hand(widget, name, preset):
-    widget.name_edit.value = name
-    widget.preset_choice.value = preset
+    widget.new_name.value = name
+    widget.new_preset.value = preset
     widget.add_button.native.click()
-    assert widget.structure_choice.value == name
+    assert widget.structure_choice.value == name and widget.preset_choice.value == preset
 
 
 def test_draw_fit_propagate_undo_save_reopen(make_napari_viewer, qtbot, phantom, ct_copy, tmp_path):
@@ -284,3 +284,29 @@ def test_snap_preview_on_hover_does_not_commit(make_napari_viewer, qtbot, phanto
     assert widget.hover(vertex) is None  # same contour: no second fit
     widget.hover(layer.data_to_world((8.0, 1.0, 1.0)))  # off every contour: preview cleared
     assert len(viewer.layers["snap preview"].data) == 0
+
+
+def test_structure_list_add_rename_recolour_delete(make_napari_viewer, ct_copy):
+    viewer, widget = open_labelling(make_napari_viewer, ct_copy, autosave=False)
+    add_structure_by_hand(widget, "radius", "bone")
+    add_structure_by_hand(widget, "skin", "skin")
+    assert list(widget.structure_choice.choices) == [None, "radius", "skin"] and "skin" in viewer.layers
+    widget.new_name.value = "skin"
+    widget.add_button.native.click()
+    assert "already exists" in widget.status.value and widget.session.state.structure("radius").preset == "bone"
+    widget.structure_choice.value = "radius"
+    widget.name_edit.value = "Radius"
+    widget.rename_button.native.click()
+    assert "Radius" in viewer.layers and "radius" not in viewer.layers and widget.structure_choice.value == "Radius"
+    widget.colour_edit.value = "#ff0000"
+    widget.colour_edit.native.editingFinished.emit()
+    assert widget.session.state.structure("Radius").colour == "#ff0000"
+    from napari.utils.colormaps.standardize_color import transform_color
+
+    assert np.allclose(transform_color(viewer.layers["Radius"].current_edge_color)[0], [1, 0, 0, 1])
+    widget.preset_choice.value = "muscle"
+    assert widget.session.state.structure("Radius").preset == "muscle"
+    widget.delete_button.native.click()
+    assert "Radius" not in viewer.layers and list(widget.structure_choice.choices) == [None, "skin"]
+    widget.undo_button.native.click()
+    assert "Radius" in viewer.layers and widget.session.state.structure("Radius").preset == "muscle"

@@ -89,11 +89,13 @@ class LabellingWidget(Container):
         self.image_choice = ComboBox(label="image", choices=self._image_names, nullable=True)
         self.axis_choice = ComboBox(label="axis", choices=list(AXES), value="axial")
         self.status = Label(value="open an image to start labelling")
+        self.new_name = LineEdit(label="new structure")
+        self.new_preset = ComboBox(label="with preset", choices=list(presets()))
         self.structure_choice = ComboBox(label="structure", choices=self._structure_names, nullable=True)
         self.name_edit = LineEdit(label="name")
         self.preset_choice = ComboBox(label="preset", choices=list(presets()))
         self.colour_edit = LineEdit(label="colour")
-        self.add_button = PushButton(text="Add")
+        self.add_button = PushButton(text="Add structure")
         self.rename_button = PushButton(text="Rename")
         self.delete_button = PushButton(text="Delete")
         self.fit_button = PushButton(text="Fit selected [G]")
@@ -117,8 +119,10 @@ class LabellingWidget(Container):
         self.extend([
             Container(widgets=[self.image_choice, self.axis_choice]),
             self.status,
+            Container(widgets=[self.new_name, self.new_preset]),
+            self.add_button,
             Container(widgets=[self.structure_choice, self.name_edit, self.preset_choice, self.colour_edit]),
-            row(self.add_button, self.rename_button, self.delete_button),
+            row(self.rename_button, self.delete_button),
             row(self.fit_button, self.fit_slice_button),
             row(self.previous_button, self.next_button),
             row(self.range_start, self.range_stop, self.range_button, self.cancel_button),
@@ -135,8 +139,9 @@ class LabellingWidget(Container):
         self.axis_choice.changed.connect(lambda axis: self.set_axis(axis))
         self.structure_choice.changed.connect(self._on_structure_chosen)
         self.preset_choice.changed.connect(self._on_preset_edited)
-        self.colour_edit.changed.connect(self._on_colour_edited)
-        self.add_button.changed.connect(lambda: self._guard(self.add_structure, self.name_edit.value or None, preset=self.preset_choice.value))
+        # a colour applies when typed to the end (Enter / focus out), not at every keystroke
+        self.colour_edit.native.editingFinished.connect(lambda: self._on_colour_edited(self.colour_edit.value))
+        self.add_button.changed.connect(lambda: self._guard(self._add_typed_structure))
         self.rename_button.changed.connect(lambda: self._guard(self.rename_structure, self.name_edit.value))
         self.delete_button.changed.connect(lambda: self._guard(self.delete_structure))
         self.fit_button.changed.connect(lambda: self._guard(self.fit_selected))
@@ -281,6 +286,10 @@ class LabellingWidget(Container):
         self.session.add_structure(name, preset=preset, colour=colour)
         self.select_structure(name)
         return name
+
+    def _add_typed_structure(self) -> None:
+        self.add_structure(self.new_name.value.strip() or None, preset=self.new_preset.value)
+        self.new_name.value = ""
 
     def rename_structure(self, new: str) -> None:
         self.session.rename_structure(self.structure, new)
