@@ -175,10 +175,19 @@ def test_parameter_panel_edits_and_resets(make_napari_viewer, phantom, ct_copy):
     assert widget.session.state.structure("flexors").parameters().capture_range == 4.5
     widget.parameters.editors["polarity"].value = "dark_inside"
     assert dict(widget.session.state.structure("flexors").overrides) == {"capture_range": 4.5, "polarity": "dark_inside"}
+    widget.parameters.editors["channel"].value = "colour_distance"
+    colour = widget.parameters.editors["colour"]
+    colour.value = "142, 40"
+    colour.native.editingFinished.emit()
+    assert "three numbers" in widget.status.value and colour.value == ""  # refused, panel shows the session again
+    colour.value = "142, 40, 42"
+    colour.native.editingFinished.emit()
+    params = widget.session.state.structure("flexors").parameters()
+    assert params.channel == "colour_distance" and params.colour == (142.0, 40.0, 42.0)
     widget.parameters.reset_button.native.click()
     assert widget.session.state.structure("flexors").overrides == () and editor.value == 7.0
     widget.undo()
-    assert editor.value == 4.5
+    assert editor.value == 4.5 and colour.value == "142, 40, 42"
 
 
 def test_preprocessing_preview_shows_the_snake_input(make_napari_viewer, phantom, ct_copy):
