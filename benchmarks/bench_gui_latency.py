@@ -11,8 +11,8 @@ background autosave ("to layer"), and until the canvas has also been repainted (
 fit on a slice), "warm" refits on a slice seen before; "no Qt" is the widget's fit call alone
 (:meth:`workbench.napari.labelling.Labeller.fit`), separating the snake's own cost on this edge
 field from the GUI's.  Also reported: the time to step one
-slice with those contours shown, and of a repaint alone (software OpenGL under Xvfb costs
-tens of ms per frame).  Target (issue 3): <= 100 ms.
+slice with those contours shown (``--contours 0`` gives the bare cost of a frame, software
+OpenGL under Xvfb here).  Target (issue 3): <= 100 ms.
 """
 
 from __future__ import annotations
@@ -130,13 +130,8 @@ def gui_times(volume, rough, label, slice_index, repeats, contours):
             app.processEvents()
             canvas.repaint()
             steps.append(time.perf_counter() - start)
-        paints = []  # what a frame costs by itself on this machine's OpenGL
-        for _ in range(repeats):
-            start = time.perf_counter()
-            canvas.repaint()
-            paints.append(time.perf_counter() - start)
         viewer.close()
-    return results, steps, paints
+    return results, steps
 
 
 def _uid(widget, slice_index):
@@ -158,7 +153,7 @@ def main():
         polygon = rough[(label, slice_index)]
         core = core_times(volume, polygon, slice_index, args.repeats)
         own = labeller_times(volume, polygon, slice_index, args.repeats)
-        gui, steps, paints = gui_times(volume, rough, label, slice_index, args.repeats, args.contours)
+        gui, steps = gui_times(volume, rough, label, slice_index, args.repeats, args.contours)
         core_ms = 1000 * statistics.median(core)
         for kind, times in own.items():
             rows.append((label, f"{kind}, no Qt", core_ms, 1000 * statistics.median(times), 1000 * max(times), statistics.median(times) * 1000 / core_ms))
@@ -166,7 +161,6 @@ def main():
             gui_ms = 1000 * statistics.median(times)
             rows.append((label, kind, core_ms, gui_ms, 1000 * max(times), gui_ms / core_ms))
         rows.append((label, "slice step", float("nan"), 1000 * statistics.median(steps), 1000 * max(steps), float("nan")))
-        rows.append((label, "repaint alone", float("nan"), 1000 * statistics.median(paints), 1000 * max(paints), float("nan")))
     print(f"{'polygon':<8} {'case':<16} {'fit_contour ms':>14} {'this ms':>8} {'max ms':>8} {'ratio':>7}")
     for label, kind, core_ms, gui_ms, worst, ratio in rows:
         core_text, ratio_text = ("", "") if np.isnan(core_ms) else (f"{core_ms:.1f}", f"{ratio:.2f}x")

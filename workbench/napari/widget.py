@@ -67,6 +67,7 @@ class LabellingWidget(Container):
         self._weak_shown: list | None = None  # the records whose weak stretches are shown
         self.reference_views = None
         self._reference_dock = None
+        self._panel_structure = None  # the Structure whose fields the dock shows
         self._hover = None  # (uid, record) under the cursor, or None
         self._hover_worker = None
         self._quiet = False  # True while the widget itself writes to layers or widgets
@@ -204,6 +205,7 @@ class LabellingWidget(Container):
         self._layers.clear()
         self._shown.clear()
         self.image_layer = layer
+        self._panel_structure = None
         self.labeller = labelling.Labeller(volume)
         sidecar = self._sidecar or layer.metadata.get("workbench_sidecar")
         image = {"source": layer.metadata.get("workbench_source") or layer.name, "shape": list(volume.shape)}
@@ -304,10 +306,13 @@ class LabellingWidget(Container):
             self.viewer.layers.selection.active = layer
 
     def _on_structure_chosen(self, name) -> None:
-        if name is None:
+        structure = self.session.state.structure(name) if name is not None else None
+        if structure is self._panel_structure and structure is not None:
+            return  # unchanged (structures are immutable): refilling the fields would cost each change
+        self._panel_structure = structure
+        if structure is None:
             self.parameters.show(None)
             return
-        structure = self.session.state.structure(name)
         self._quiet = True
         try:
             self.name_edit.value = structure.name
@@ -466,6 +471,8 @@ class LabellingWidget(Container):
         for structure in self.session.state.structures:
             self._show_structure(structure)
         self._update_weak_layer()
+        self._update_quality()
+        self._update_preview()
         self.undo_button.enabled = self.session.can_undo
         self.redo_button.enabled = self.session.can_redo
         if self.stack_check.value:
