@@ -127,12 +127,12 @@ def gui(
     image: Optional[Path] = typer.Argument(None, help="Volume file, DICOM folder or folder of slices to label."),
     sample: Optional[str] = typer.Option(None, "--sample", help="Open sample data instead: forearm (phantom CT) or forearm_cryo."),
     axis: str = typer.Option("axial", "--axis", help="Labelling axis: axial | coronal | sagittal."),
-    contours: Optional[Path] = typer.Option(None, "--contours", help="Import a contour document into the session."),
+    contours: Optional[Path] = typer.Option(None, "--contours", help="Add the contours of a contour document to the session."),
     screenshot: Optional[Path] = typer.Option(None, "--screenshot", help="Render one frame to this PNG and exit."),
     view: str = typer.Option("slice", "--view", help="With --screenshot: slice | stack (3-D)."),
     slice_index: Optional[int] = typer.Option(None, "--slice", help="Slice to show first."),
 ):
-    """Open the napari labelling application (needs the [gui] extra)."""
+    """Open the napari labelling application (needs the gui extra: napari, PyQt6)."""
     try:  # napari and Qt are imported only here, so headless commands stay Qt-free and fast
         from workbench.napari.app import run
     except ImportError as exc:
