@@ -319,3 +319,35 @@ def test_structure_list_add_rename_recolour_delete(make_napari_viewer, ct_copy):
     assert "Radius" not in viewer.layers and list(widget.structure_choice.choices) == [None, "skin"]
     widget.undo_button.native.click()
     assert "Radius" in viewer.layers and widget.session.state.structure("Radius").preset == "muscle"
+
+
+def test_deleting_and_dragging_shapes_are_undoable_edits(make_napari_viewer, qtbot, phantom, ct_copy):
+    viewer, widget = open_labelling(make_napari_viewer, ct_copy, autosave=False)
+    widget.add_structure("ulna", preset="bone")
+    layer = draw(widget, "ulna", 4, phantom_contour(phantom, "rough", "ulna", 4))
+    draw(widget, "ulna", 5, phantom_contour(phantom, "rough", "ulna", 5))
+    widget.go_to_slice(4)
+    widget.fit_selected()
+    wait_idle(qtbot, widget)
+    (fitted,) = widget.session.contours(slice=4)
+    assert fitted.fit is not None
+    # drag one vertex the way napari's direct-select mode does it
+    index = int(np.flatnonzero(layer.features["uid"].to_numpy() == fitted.uid)[0])
+    vertices = layer.data[index].copy()
+    vertices[0, 1:] += (3.0, -2.0)
+    layer._data_view.edit(index, vertices)
+    layer.events.data(value=layer.data, action="changed", data_indices=(index,), vertex_indices=((0,),))
+    edited = widget.session.contour(fitted.uid)
+    assert edited.fit is None and np.allclose(edited.points[0], fitted.points[0] + (3.0, -2.0))
+    assert np.allclose(edited.rough, edited.points)  # the next fit starts from the edit
+    # delete the slice-5 polygon with the layer's own delete
+    other = int(np.flatnonzero(layer.features["uid"].to_numpy() != fitted.uid)[0])
+    layer.selected_data = {other}
+    layer.remove_selected()
+    assert [c.slice for c in widget.session.contours()] == [4]
+    widget.undo()
+    assert sorted(c.slice for c in widget.session.contours()) == [4, 5] and len(layer.data) == 2
+    widget.undo()
+    assert widget.session.contour(fitted.uid).fit is not None
+    restored = dict(drawn_contours(layer))
+    assert np.allclose(restored[4], fitted.points)
