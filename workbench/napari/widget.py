@@ -153,7 +153,7 @@ class LabellingWidget(Container):
         self.undo_button.changed.connect(self.undo)
         self.redo_button.changed.connect(self.redo)
         self.preview_check.changed.connect(lambda _: self._update_preview())
-        self.stack_check.changed.connect(lambda on: self.set_stack_view(on))
+        self.stack_check.changed.connect(lambda on: self._guard(self.set_stack_view, on))
         self.reference_check.changed.connect(lambda on: self._guard(self.set_reference_views, on))
         self.snap_check.changed.connect(lambda on: None if on else self._show_snap(None))
         self.viewer.mouse_move_callbacks.append(self._on_mouse_move)
@@ -635,6 +635,7 @@ class LabellingWidget(Container):
         if self.stack_check.value != on:
             self.stack_check.value = on
             return
+        self._require_image()
         self.viewer.dims.ndisplay = 3 if on else 2
         if not self.image_layer.rgb:  # see the labels inside the volume: translucent projection
             self.image_layer.rendering = "attenuated_mip" if on else "mip"
