@@ -351,3 +351,11 @@ def test_deleting_and_dragging_shapes_are_undoable_edits(make_napari_viewer, qtb
     assert widget.session.contour(fitted.uid).fit is not None
     restored = dict(drawn_contours(layer))
     assert np.allclose(restored[4], fitted.points)
+
+
+def test_plain_napari_finds_the_plugin_widget_and_samples(make_napari_viewer, phantom):
+    viewer = make_napari_viewer()
+    viewer.open_sample("anatomy-workbench", "forearm_cryo")
+    dock, widget = viewer.window.add_plugin_dock_widget("anatomy-workbench", "Labelling")
+    assert type(widget).__name__ == "LabellingWidget" and widget.image_layer.rgb
+    assert widget.labeller.volume.shape == phantom.cryo.shape and np.allclose(widget.image_layer.scale, phantom.cryo.spacing)
