@@ -260,13 +260,14 @@ def gui(
     screenshot: Optional[Path] = typer.Option(None, "--screenshot", help="Render one frame to this PNG and exit."),
     view: str = typer.Option("slice", "--view", help="With --screenshot: slice | stack (3-D)."),
     slice_index: Optional[int] = typer.Option(None, "--slice", help="Slice to show first."),
+    surfaces: bool = typer.Option(False, "--surfaces", help="Rebuild the structures' surfaces before showing (stack view)."),
 ):
     """Open the napari labelling application (needs the gui extra: napari, PyQt6)."""
     try:  # napari and Qt are imported only here, so headless commands stay Qt-free and fast
         from workbench.napari.app import run
     except ImportError as exc:
         raise WorkbenchError(f"the GUI needs napari and PyQt6 (pip install -e '.[gui]'): {exc}") from None
-    run(image, sample=sample, axis=axis, contours=contours, screenshot_path=screenshot, view=view, slice_index=slice_index)
+    run(image, sample=sample, axis=axis, contours=contours, screenshot_path=screenshot, view=view, slice_index=slice_index, surfaces=surfaces)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -192,6 +192,12 @@ def reorient(volume: Volume, axis: str | int) -> Volume:
     return permute_axes(volume, order)
 
 
+def oriented_spacing(spacing, axis: str | int, *, direction=None) -> tuple[float, float, float]:
+    """``(d_slice, d_row, d_col)`` mm of the stack :func:`reorient` makes along ``axis``."""
+    geometry = Volume(np.zeros((1, 1, 1)), spacing=spacing, direction=np.eye(3) if direction is None else direction)
+    return reorient(geometry, axis).spacing
+
+
 def permute_axes(volume: Volume, order) -> Volume:
     """Transpose the spatial ``(z, y, x)`` axes by ``order``, keeping physical positions."""
     order = tuple(int(o) for o in order)

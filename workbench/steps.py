@@ -167,6 +167,7 @@ def _segment(context: RunContext, parameters: SegmentParameters) -> dict[str, Pa
     from workbench.contours import load_document, parse_document, save_document
     from workbench.io import read_volume
     from workbench.pipeline import map_tasks
+    from workbench.preprocess import oriented_spacing
 
     m = parameters.modality
     image = context.input(f"volume/{m}")
@@ -178,15 +179,8 @@ def _segment(context: RunContext, parameters: SegmentParameters) -> dict[str, Pa
     contours = [next(by_label[c.label]) for c in document.contours]  # keep the document's order
     volume = read_volume(image)
     fitted = parse_document(data | {"contours": contours, "origin": list(volume.origin), "direction": volume.direction.tolist()})
-    fitted = fitted.model_copy(update={"spacing": tuple(_oriented_spacing(volume, document.axis))})
+    fitted = fitted.model_copy(update={"spacing": oriented_spacing(volume.spacing, document.axis)})
     return {f"contours/fitted/{m}": save_document(fitted, context.out_dir / f"fitted_{m}.json")}
-
-
-def _oriented_spacing(volume, axis):
-    from workbench.preprocess import reorient
-    from workbench.volume import Volume
-
-    return reorient(Volume(np.zeros((1, 1, 1)), spacing=volume.spacing, direction=volume.direction), axis).spacing
 
 
 class ReconstructParameters(_Parameters):

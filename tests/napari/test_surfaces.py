@@ -7,16 +7,21 @@ from workbench.napari.surfaces import build_surfaces, report_text, surface_layer
 from workbench.volume import Volume
 
 
-def test_world_frame_is_the_image_layers_scale_and_translate():
+def test_world_frame_is_where_image_layers_put_their_voxels():
     from scipy.spatial.transform import Rotation
 
-    direction = Rotation.from_euler("xyz", [10, -25, 40], degrees=True).as_matrix()
-    volume = Volume(np.zeros((5, 6, 7)), spacing=(2.0, 0.5, 0.7), origin=(4.0, -3.0, 11.0), direction=direction)
-    indices = np.array([[0, 0, 0], [4, 5, 6], [1.5, 2.25, 3.0]])
-    physical = volume.index_to_physical(indices)
-    # an image layer shows voxel (k, j, i) at translate + scale * (k, j, i)
-    expected = np.asarray(volume.origin)[::-1] + indices * np.asarray(volume.spacing)
-    np.testing.assert_allclose(world_from_physical(physical, origin=volume.origin, direction=direction), expected, atol=1e-9)
+    from workbench.napari.labelling import layer_geometry
+
+    for direction in (np.eye(3), Rotation.from_euler("xyz", [10, -25, 40], degrees=True).as_matrix()):
+        volume = Volume(np.zeros((5, 6, 7)), spacing=(2.0, 0.5, 0.7), origin=(4.0, -3.0, 11.0), direction=direction)
+        indices = np.array([[0, 0, 0], [4, 5, 6], [1.5, 2.25, 3.0]])
+        geometry = layer_geometry(volume)
+        if "affine" in geometry:
+            shown = np.column_stack([indices, np.ones(3)]) @ np.asarray(geometry["affine"]).T
+            shown = shown[:, :3]
+        else:
+            shown = np.asarray(geometry["translate"]) + indices * np.asarray(geometry["scale"])
+        np.testing.assert_allclose(world_from_physical(volume.index_to_physical(indices)), shown, atol=1e-9)
 
 
 def test_layers_keep_the_physical_winding_in_the_reversed_world_axes():
@@ -27,10 +32,48 @@ def test_layers_keep_the_physical_winding_in_the_reversed_world_axes():
     document = ContourDocument.model_validate(document.to_json() | {"contours": document.to_json()["contours"] + [{"label": "dot", "slice": 3, "points": [[1, 1], [1, 3], [3, 3]]}]})
     surfaces, reports, warnings = build_surfaces(document, edge_length=1.0)
     assert set(surfaces) == {"ball"}  # a label on one slice only is left out, not an error
-    (vertices, faces), kwargs, kind = surface_layer_tuples(surfaces, origin=document.origin)[0]
+    (vertices, faces), kwargs, kind = surface_layer_tuples(surfaces)[0]
     assert kind == "surface" and kwargs["name"] == "surface: ball"
     # napari reverses (z, y, x) back to (x, y, z) for vispy: there the volume must be positive
     a, b, c = (vertices[faces[:, i]][:, ::-1].astype(float) for i in range(3))
     signed = np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6
     assert signed == pytest.approx(reports["ball"]["volume_mm3"], rel=1e-3)
     assert "ball" in report_text(reports, warnings)
+
+
+def test_surfaces_panel_rebuilds_closed_surfaces_from_the_session(make_napari_viewer, qtbot, phantom, tmp_path):
+    """Import the phantom's true radius/ulna contours, press *Rebuild surfaces*: one Surface layer
+    per structure, placed over the CT in mm, matching `workbench reconstruct` on the same contours."""
+    from support import gui_unavailable
+
+    if gui_unavailable():
+        pytest.skip(gui_unavailable())
+    from workbench.contours import parse_document
+    from workbench.io import write_volume
+    from workbench.napari.app import surfaces_panel
+    from workbench.napari.labelling import import_document
+    from workbench.napari.widget import LabellingWidget
+    from workbench.reconstruct import finish, reconstruct
+
+    path = write_volume(phantom.ct, tmp_path / "forearm.nii.gz")
+    viewer = make_napari_viewer()
+    viewer.open(path, plugin="anatomy-workbench")
+    widget = LabellingWidget(viewer, autosave=False)
+    truth = parse_document(phantom.truth["ct"])
+    bones = truth.model_copy(update={"contours": [c for c in truth.contours if c.label in ("radius", "ulna")]})
+    import_document(widget.session, bones)
+    panel = surfaces_panel(viewer, widget)
+    panel.edge_length.value = 1.0
+    worker = panel.rebuild()
+    qtbot.waitUntil(lambda: "surface: ulna" in viewer.layers and panel.button.enabled, timeout=60000)
+    assert {layer.name for layer in viewer.layers if layer.name.startswith("surface: ")} == {"surface: radius", "surface: ulna"}
+    assert worker is not None and "True" in panel.report.value
+    reference = {k: finish(s, edge_length=1.0).mesh for k, s in reconstruct(bones).items()}
+    for label, mesh in reference.items():
+        vertices, _ = viewer.layers[f"surface: {label}"].data[:2]
+        np.testing.assert_allclose(np.asarray(vertices)[:, ::-1].mean(axis=0), mesh.vertices.mean(axis=0), atol=0.05)
+    # inside the CT's extent in world (z, y, x) mm
+    image = viewer.layers[0]
+    low, high = np.asarray(image.extent.world)
+    vertices = np.asarray(viewer.layers["surface: radius"].data[0])
+    assert (vertices >= low - 3).all() and (vertices <= high + 3).all()

@@ -44,6 +44,8 @@ def open_viewer(
     viewer.add_image(data, **kwargs)
     widget = LabellingWidget(viewer, autosave=autosave)
     viewer.window.add_dock_widget(widget, name="Labelling", area="right")
+    widget.surfaces_panel = surfaces_panel(viewer, widget)
+    viewer.window.add_dock_widget(widget.surfaces_panel.widget, name="Surfaces", area="right", tabify=True)
     widget.set_axis(axis)
     if document is not None:
         from workbench.napari.labelling import import_document
@@ -51,6 +53,33 @@ def open_viewer(
         import_document(widget.session, document, axis=axis)
         widget.show_status(f"imported {len(document.contours)} contours of {len(document.labels())} structures from {Path(contours).name}")
     return viewer, widget
+
+
+def surfaces_panel(viewer, widget):
+    """The *Surfaces* dock: rebuilds each structure's surface from the session's contours of the
+    current axis and shows them (Surface layers, mm) with their quality report."""
+    from workbench.napari.labelling import contour_document
+    from workbench.napari.surfaces import SurfacesPanel
+
+    def document():
+        if widget.labeller is None:
+            return None
+        return contour_document(widget.session, widget.labeller.volume, axis=widget.axis)
+
+    return SurfacesPanel(viewer, document, colours=lambda: {s.name: s.colour for s in widget.session.state.structures})
+
+
+def _build_surfaces_now(panel, *, timeout_s: float = 300.0) -> None:
+    """Rebuild the surfaces and keep the event loop turning until they are shown."""
+    import time
+
+    from qtpy.QtWidgets import QApplication
+
+    worker = panel.rebuild()
+    deadline = time.monotonic() + timeout_s
+    while worker is not None and not panel.button.enabled and time.monotonic() < deadline:
+        QApplication.processEvents()
+        time.sleep(0.02)
 
 
 def require_display() -> None:
@@ -93,15 +122,18 @@ def screenshot(viewer, path: str | Path, *, view: str = "slice", slice_index: in
     return Path(path)
 
 
-def run(image=None, *, sample=None, axis="axial", contours=None, screenshot_path=None, view="slice", slice_index=None) -> None:
+def run(image=None, *, sample=None, axis="axial", contours=None, screenshot_path=None, view="slice", slice_index=None, surfaces=False) -> None:
     """What ``workbench gui`` does: open the viewer; with ``screenshot_path`` render one frame
-    to it and exit, else run the Qt event loop until the window is closed."""
+    to it and exit, else run the Qt event loop until the window is closed.  ``surfaces``
+    rebuilds the structures' surfaces first (as the *Rebuild surfaces* button does)."""
     import napari
 
     if view not in VIEWS:
         raise WorkbenchError(f"unknown view {view!r}; choose one of {', '.join(VIEWS)}")
     require_display()
     viewer, widget = open_viewer(image, sample=sample, axis=axis, contours=contours, autosave=screenshot_path is None)
+    if surfaces:
+        _build_surfaces_now(widget.surfaces_panel)
     if screenshot_path is None:
         if slice_index is not None:
             widget.go_to_slice(slice_index)

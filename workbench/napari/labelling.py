@@ -344,6 +344,28 @@ def label_volume(session: Session, shape, *, axis: str | None = None) -> np.ndar
     return labels
 
 
+def contour_document(session: Session, volume: Volume, *, axis: str):
+    """The session's contours of ``axis`` as a ``workbench.contours/1`` document carrying the
+    volume's geometry (stack spacing, origin, direction), e.g. for reconstruction."""
+    from workbench.contours import ContourDocument
+    from workbench.preprocess import oriented_spacing
+
+    presets = {s.name: s.preset for s in session.state.structures}
+    contours = [
+        {"label": r.structure, "slice": r.slice, "points": np.asarray(r.points).tolist(), "preset": presets.get(r.structure)}
+        for r in session.contours(axis=axis)
+    ]
+    return ContourDocument.model_validate(
+        {
+            "axis": axis,
+            "spacing": list(oriented_spacing(volume.spacing, axis)),
+            "origin": list(volume.origin),
+            "direction": np.asarray(volume.direction).tolist(),
+            "contours": contours,
+        }
+    )
+
+
 def import_document(session: Session, document, *, axis: str | None = None) -> list[int]:
     """Add the contours of a ``workbench.contours/1`` document (``(row, col)`` points of the
     slices of its axis, or ``axis``) to the session as one undo step: each new label becomes a

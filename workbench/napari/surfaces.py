@@ -1,9 +1,9 @@
 """Reconstructed surfaces in the stack view: napari Surface layers in mm, rebuilt on demand from
 the current contours, with each surface's quality report in a dock panel.
 
-Meshes are physical ``(x, y, z)`` mm (:mod:`workbench.reconstruct`); napari's world axes are the
-image layers' ``(z, y, x)`` mm (``scale`` = spacing, ``translate`` = origin reversed), so
-vertices are expressed along the volume's own index axes, in that order, before they are shown.
+Meshes are physical ``(x, y, z)`` mm (:mod:`workbench.reconstruct`); napari's world axes are
+physical ``(z, y, x)`` mm, where the image layers are placed (``scale``/``translate`` or, for a
+rotated volume, the full affine), so vertices only change axis order.
 The faces keep their winding: napari reverses the axes again when it hands the mesh to vispy, so
 the rendered orientation is the physical one (outward normals, correct lighting).
 """
@@ -17,28 +17,27 @@ import numpy as np
 SURFACE_PREFIX = "surface: "
 
 
-def world_from_physical(points, *, origin=(0.0, 0.0, 0.0), direction=None) -> np.ndarray:
-    """Physical ``(x, y, z)`` mm -> napari world ``(z, y, x)`` mm of an image layer whose
-    ``scale`` is the spacing and ``translate`` the origin reversed (ITK ``direction`` undone)."""
-    points = np.asarray(points, dtype=float)
-    direction = np.eye(3) if direction is None else np.asarray(direction, dtype=float)
-    along_axes = (points - np.asarray(origin)) @ direction  # offsets along the index axes, ITK order
-    return along_axes[:, ::-1] + np.asarray(origin)[::-1]
+def world_from_physical(points) -> np.ndarray:
+    """Physical ``(x, y, z)`` mm -> napari world ``(z, y, x)`` mm, the frame in which
+    :func:`workbench.napari.labelling.layer_geometry` places every image layer (``scale`` and
+    ``translate``, or the full affine of a rotated volume)."""
+    return np.asarray(points, dtype=float)[:, ::-1]
 
 
-def surface_layer_tuples(surfaces: dict, *, origin=(0.0, 0.0, 0.0), direction=None, colours: dict | None = None) -> list[tuple]:
+def surface_layer_tuples(surfaces: dict, *, colours: dict | None = None) -> list[tuple]:
     """napari layer-data tuples ``((vertices, faces), kwargs, "surface")``, one per surface."""
     colours = colours or {}
     layers = []
     for label, surface in surfaces.items():
         mesh = surface.mesh
-        vertices = world_from_physical(mesh.vertices, origin=origin, direction=direction).astype(np.float32)
+        vertices = world_from_physical(mesh.vertices).astype(np.float32)
         faces = np.asarray(mesh.faces, dtype=np.int32)
         kwargs = {
             "name": f"{SURFACE_PREFIX}{label}",
             "opacity": 0.6,
             "blending": "translucent_no_depth",
             "shading": "smooth",
+            "units": ("mm",) * 3,
             "metadata": {"workbench_surface": label, "quality": getattr(surface, "quality", None)},
         }
         if label in colours:
@@ -94,14 +93,13 @@ def build_surfaces(document, *, caps: str = "rounded", edge_length: float | None
 class SurfacesPanel:
     """Dock panel: *rebuild surfaces* from the current contours (in a ``thread_worker``), caps and
     edge length options, and the quality report.  ``document_provider()`` returns the current
-    ``ContourDocument``; ``geometry_provider()`` the image's ``(origin, direction)``."""
+    ``ContourDocument`` (with the volume's origin and direction), ``colours()`` label -> colour."""
 
-    def __init__(self, viewer, document_provider: Callable, *, geometry_provider: Callable | None = None, colours: Callable | None = None):
+    def __init__(self, viewer, document_provider: Callable, *, colours: Callable | None = None):
         from magicgui.widgets import ComboBox, Container, FloatSpinBox, PushButton, TextEdit
 
         self.viewer = viewer
         self.document_provider = document_provider
-        self.geometry_provider = geometry_provider or (lambda: ((0.0, 0.0, 0.0), None))
         self.colours = colours or (lambda: {})
         self.caps = ComboBox(label="caps", choices=["rounded", "half", "flat"], value="rounded")
         self.edge_length = FloatSpinBox(label="edge mm (0 raw)", value=1.0, min=0.0, max=20.0, step=0.25)
@@ -133,8 +131,7 @@ class SurfacesPanel:
 
     def _show(self, result) -> None:
         surfaces, reports, warnings = result
-        origin, direction = self.geometry_provider()
-        for data, kwargs, _ in surface_layer_tuples(surfaces, origin=origin, direction=direction, colours=self.colours()):
+        for data, kwargs, _ in surface_layer_tuples(surfaces, colours=self.colours()):
             name = kwargs["name"]
             if name in self.viewer.layers:
                 layer = self.viewer.layers[name]
