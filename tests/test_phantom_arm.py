@@ -45,4 +45,4 @@ def test_phantom_forearm_is_annotated_end_to_end(tmp_path):
 def _vertices(folder, model, bone):
     import trimesh
 
-    return trimesh.load(folder / "model" / model.bone(bone).mesh, force="mesh").vertices
+    return trimesh.load(folder / model.bone(bone).mesh, force="mesh").vertices

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import REPO
+from conftest import REPO, run_files
 from workbench.errors import WorkbenchError
 from workbench.pipeline import content_hash, load_recipe, plan, run_recipe
 
@@ -60,10 +60,6 @@ def _recipe(tmp_path, *, seed=1, edge=1.0, name="small.toml") -> Path:
     return path
 
 
-def _files(folder: Path) -> dict[str, str]:
-    return {p.relative_to(folder).as_posix(): content_hash(p) for p in sorted(folder.rglob("*")) if p.is_file() and p.name != "provenance.json"}
-
-
 @pytest.fixture(scope="module")
 def first_run(tmp_path_factory):
     base = tmp_path_factory.mktemp("run")
@@ -98,7 +94,7 @@ def test_run_writes_outputs_metrics_and_provenance(first_run):
 def test_same_recipe_gives_byte_identical_outputs(first_run, tmp_path):
     recipe, result = first_run
     again = run_recipe(recipe, tmp_path / "again")
-    assert _files(again.out_dir) == _files(result.out_dir)
+    assert run_files(again.out_dir) == run_files(result.out_dir)
 
 
 def test_unchanged_steps_are_skipped_and_changes_rerun_their_dependents(first_run, tmp_path):
@@ -125,7 +121,7 @@ def test_distributed_run_gives_the_same_outputs(first_run, tmp_path):
     recipe, result = first_run
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         remote = run_recipe(recipe, tmp_path / "remote", scheduler=cluster.scheduler_address)
-    assert _files(remote.out_dir) == _files(result.out_dir)
+    assert run_files(remote.out_dir) == run_files(result.out_dir)
 
 
 def test_segment_and_load_steps_from_files(tmp_path):

@@ -228,6 +228,12 @@ def _metrics_lines(metrics: dict):
     for pair, table in metrics.get("assembly_mm", {}).items():
         cells = ", ".join(f"{label} {row['mean']:.2f}/{row['p95']:.2f}" for label, row in table.items())
         yield f"matched {pair} components vs reference (mean/p95 mm): {cells}"
+    annotation = metrics.get("annotation", {})
+    for joint, row in annotation.get("hinge_to_true_axis", {}).items():
+        yield f"annotated model: hinge {joint} axis {row['angle_deg']:.2f} deg, {row['midpoint_offset_mm']:.2f} mm off the true bone axis"
+    if "attachment_to_true_surface_abs_mm" in annotation:
+        row = annotation["attachment_to_true_surface_abs_mm"]
+        yield f"annotated model: attachment centroids {row['mean']:.2f} mm (max {row['max']:.2f}) from the true bone surfaces"
 
 
 def _line_progress():

@@ -8,7 +8,10 @@ Given the artefacts of a run (see :mod:`workbench.steps`), whatever can be check
 * ``matching`` -- target registration error (mm) of the estimated transform against the
   phantom's true one, at every vertex of the moving modality's surfaces, plus FRE / LOO;
 * ``assembly`` -- for labels reconstructed in both modalities, the two-way distance (mm) between
-  the matched moving-modality surface and the reference-modality surface.
+  the matched moving-modality surface and the reference-modality surface;
+* ``annotation`` -- the annotated model against the phantom's analytic anatomy: the distance of
+  every attachment centroid on a phantom bone to that bone's true surface, and the angle and
+  offset of every hinge moving a phantom bone from that bone's true centre line.
 
 Points and meshes are physical ``(x, y, z)`` mm.
 """
@@ -59,6 +62,8 @@ def run_metrics(inputs: dict[str, Path], *, modalities, samples: int = 5000) -> 
             metrics.setdefault("matching_mm", {})[f"{moving}_to_{fixed}"] = _matching(inputs, kind, moving)
         if f"surfaces/{fixed}" in inputs and f"surfaces/{moving}" in inputs:
             metrics.setdefault("assembly_mm", {})[f"{moving}_to_{fixed}"] = _assembly(inputs, kind, moving, fixed, samples)
+    if {"annotated_model", "phantom"} <= set(inputs):
+        metrics["annotation"] = _annotation(inputs)
     return metrics
 
 
@@ -122,3 +127,44 @@ def _common_z(fixed_bounds, moving_bounds, matrix):
     corners = np.array(np.meshgrid(*zip(*moving_bounds), indexing="ij")).reshape(3, -1).T
     moved = corners @ matrix[:3, :3].T + matrix[:3, 3]
     return max(fixed_bounds[0][2], moved[:, 2].min()), min(fixed_bounds[1][2], moved[:, 2].max())
+
+
+#: the bones of the phantom's analytic anatomy
+PHANTOM_BONES = ("radius", "ulna")
+
+
+def _annotation(inputs) -> dict:
+    """The annotated model (``O0`` = the phantom's CT = world mm) against the analytic anatomy the
+    phantom was drawn from: signed distance (mm, + outside) of each attachment centroid on a
+    phantom bone to its true surface, and for each hinge moving a phantom bone the angle (deg)
+    between its axis and the bone's true centre line and the distance (mm) of the centre line's
+    midpoint from the axis."""
+    from workbench.io import read_json
+    from workbench.model.entities import load_model
+    from workbench.model.kinematics import forward_kinematics
+    from workbench.phantom import anatomy_from_manifest
+
+    anatomy = anatomy_from_manifest(read_json(inputs["phantom"]))
+    model = load_model(Path(inputs["annotated_model"]) / "model.json")
+    posture = forward_kinematics(model)
+    distances = {}
+    for attachment in model.attachments:
+        if attachment.bone in PHANTOM_BONES:
+            point = (posture.bones[attachment.bone] @ np.append(attachment.centroid, 1.0))[:3]
+            distances[attachment.name] = round(-float(anatomy.bone_field(attachment.bone, point)[0]), 4)
+    hinges = {joint.name: _hinge_against_axis(posture.reference[joint.name], *anatomy.bone_axis(joint.moving_bone))
+              for joint in model.joints if joint.type == "hinge" and joint.moving_bone in PHANTOM_BONES}
+    out = {"attachment_to_true_surface_mm": distances, "hinge_to_true_axis": hinges}
+    if distances:
+        out["attachment_to_true_surface_abs_mm"] = _stats(np.abs(list(distances.values())))
+    return out
+
+
+def _hinge_against_axis(frame, start, end) -> dict:
+    """Angle (deg) between a hinge's axis (z of its 4 x 4 frame, ``O0``) and the line
+    ``start``-``end`` (mm), and the distance (mm) of the line's midpoint from the axis."""
+    axis = np.asarray(frame, float)[:3, 2]
+    direction = (end - start) / np.linalg.norm(end - start)
+    angle = np.degrees(np.arccos(min(1.0, abs(float(axis @ direction)))))
+    offset = np.linalg.norm(np.cross(0.5 * (start + end) - np.asarray(frame, float)[:3, 3], axis))
+    return {"angle_deg": round(float(angle), 4), "midpoint_offset_mm": round(float(offset), 4)}

@@ -137,6 +137,23 @@ class Anatomy:
         size = bone["size"] * (1.0 - 0.1 * u)
         return self._star(x, y, cx, cy, size, 0.85 * size, 0.3 + 0.2 * u, self.bone_modes)
 
+    def _named_bone(self, name: str) -> dict:
+        if name not in ("radius", "ulna"):
+            raise ValueError(f"the phantom has no bone {name!r} (radius, ulna)")
+        return getattr(self, name)
+
+    def bone_axis(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """The centre line of bone ``name`` (``radius`` or ``ulna``) as its ``(x, y, z)`` mm
+        points at z = 0 and z = length: the cross-sections' centre drifts linearly along z."""
+        bone, length = self._named_bone(name), self.spec.length_mm
+        return np.array([*self._bone_centre(bone, 0.0), 0.0]), np.array([*self._bone_centre(bone, length), length])
+
+    def bone_field(self, name: str, points) -> np.ndarray:
+        """The field of bone ``name`` at ``(x, y, z)`` mm points: about the signed distance (mm)
+        to its outer surface near it, positive inside."""
+        points = np.asarray(points, float).reshape(-1, 3)
+        return self.bone(self._named_bone(name), points[:, 0], points[:, 1], points[:, 2])
+
     def septum(self, x, y, z):
         """Signed distance (mm) to the line through both bone centres (+ on the dorsal side)."""
         rx, ry = self._bone_centre(self.radius, z)
@@ -456,6 +473,12 @@ def write_landmarks_csv(path: str | Path, landmarks: dict) -> Path:
 
     rows = ["label,x,y,z"] + [f"{label},{x:.4f},{y:.4f},{z:.4f}" for label, (x, y, z) in landmarks.items()]
     return write_text(path, "\n".join(rows) + "\n")
+
+
+def anatomy_from_manifest(manifest: dict) -> Anatomy:
+    """The analytic anatomy of a written phantom, from the seed and spec of its ``phantom.json``."""
+    spec = PhantomSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in manifest["spec"].items()})
+    return Anatomy(manifest["seed"], spec)
 
 
 def load_manifest(out_dir: str | Path) -> dict:

@@ -8,6 +8,8 @@ Artefact kinds (``{m}`` is a modality name such as ``ct`` or ``cryo``):
 * ``surfaces/{m}`` -- a folder of ``<label>.ply`` + ``report.json``;
 * ``transform/{moving}_to_{fixed}`` -- a ``workbench.transform/1`` document;
 * ``model`` -- the assembled folder (``assembly.json`` + meshes in the reference space);
+* ``annotated_model`` -- the topological model folder built on it (``model.json`` + meshes,
+  ``arm.osim`` + geometry, ``frames.json``; :mod:`workbench.annotate`);
 * ``phantom`` -- the phantom manifest (true misalignment, spacing);
 * ``metrics`` -- the evaluation against ground truth.
 
@@ -25,6 +27,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from workbench.annotate import ForearmParameters
 from workbench.errors import WorkbenchError
 from workbench.plugins import FunctionStep, RunContext
 
@@ -278,6 +281,17 @@ def _assemble(context: RunContext, parameters: AssembleParameters) -> dict[str, 
 
 
 # ----------------------------------------------------------------------------------------------
+# annotate
+# ----------------------------------------------------------------------------------------------
+def _annotate_forearm(context: RunContext, parameters: ForearmParameters) -> dict[str, Path]:
+    from workbench.annotate import annotate_forearm, surfaces_from_assembly
+
+    surfaces, source = surfaces_from_assembly(context.input("model"), parameters.labels())
+    model = annotate_forearm(surfaces, context.out_dir / "annotated_model", parameters, source=source, progress=context.progress)
+    return {"annotated_model": model.parent}
+
+
+# ----------------------------------------------------------------------------------------------
 # evaluate
 # ----------------------------------------------------------------------------------------------
 class EvaluateParameters(_Parameters):
@@ -311,6 +325,8 @@ STEPS = [
                  writes=("transform/{moving}_to_{fixed}",), version="1", summary="landmark-based transform between two modalities"),
     FunctionStep("assemble", _assemble, AssembleParameters, reads=("surfaces/{reference}", "*"), writes=("model",), version="1",
                  summary="gather the components of all modalities into one space (mm)"),
+    FunctionStep("annotate_forearm", _annotate_forearm, ForearmParameters, reads=("model",), writes=("annotated_model",), version="1",
+                 summary="topological forearm model on the assembly (hinge, action lines, rigid bodies, skin) through the plugin steps"),
     FunctionStep("evaluate", _evaluate, EvaluateParameters, reads=("*",), writes=("metrics",), version="1",
                  summary="accuracy against the phantom's ground truth: boundary, surface and target errors"),
 ]
