@@ -66,8 +66,10 @@ def screenshot(model_path: str | Path, png: str | Path, *, pose: dict | None = N
     try:
         show_model(viewer, model, model_path.parent, kin.forward_kinematics(model, pose))
         for layer in viewer.layers:
-            if layer.name.startswith("bone "):
-                layer.colormap, layer.opacity = "bone", 0.35
+            if layer.name.startswith("bone "):  # no depth test: remeshed triangles come in no sorted order
+                layer.colormap, layer.opacity, layer.blending = "bone", 0.35, "translucent_no_depth"
+            elif layer.name.endswith(" frames"):
+                layer.edge_width = 2.5
         viewer.layers["action lines"].edge_width = 0.6
         viewer.dims.ndisplay = 3
         QApplication.processEvents()
