@@ -165,6 +165,7 @@ def test_a_changed_pose_reruns_only_the_annotation(run, tmp_path):
     ({"pronator_pcsa_cm2": 0}, "pronator_pcsa_cm2"),
     ({"fascia": []}, "fascia"),
     ({"colour": "red"}, "colour"),
+    ({"hand_forearm": {"hand_mass_kg": -1}}, "step 'rigid_bodies.hand_forearm': hand_mass_kg"),
 ])
 def test_bad_parameters_are_one_line_errors(parameters, needle):
     from workbench.plugins import get_step, validate_parameters

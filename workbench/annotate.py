@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Callable, Mapping
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from workbench.errors import WorkbenchError
 
@@ -86,6 +86,18 @@ class ForearmParameters(_Parameters):
     pose_deg: float = 45.0
     hand_forearm: dict[str, float] = Field(default_factory=dict)
 
+    @field_validator("hand_forearm")
+    @classmethod
+    def _segments(cls, value):
+        """Checked against the plugin's own schema now, so a recipe fails before it runs."""
+        from workbench.plugins import get_step, validate_parameters
+
+        try:
+            validate_parameters(get_step("rigid_bodies.hand_forearm"), {"bones": list(BONES), **value})
+        except WorkbenchError as exc:
+            raise ValueError(str(exc)) from None
+        return value
+
     @model_validator(mode="after")
     def _pose_in_range(self):
         if not self.hinge.min_deg <= self.pose_deg <= self.hinge.max_deg:
@@ -106,9 +118,23 @@ class ForearmParameters(_Parameters):
 # surfaces
 # ----------------------------------------------------------------------------------------------
 def surfaces_from_assembly(folder: str | Path, labels) -> tuple[dict, dict]:
-    """The meshes of ``labels`` from an assembled model folder (``assembly.json``,
-    ``workbench.assembly/1``), ``(x, y, z)`` mm in the assembly's space; also a provenance
-    record (the manifest's SHA-256 and each component's file and SHA-256, no paths outside)."""
+    """The meshes of ``labels`` from an assembled model folder.
+
+    Parameters
+    ----------
+    folder : str or Path
+        An ``assemble`` output: ``assembly.json`` (``workbench.assembly/1``) and its meshes.
+    labels : iterable of str
+        Component names to read (e.g. ``ulna``, ``radius``, ``skin``, ``flexors``).
+
+    Returns
+    -------
+    meshes : dict
+        Label -> trimesh.Trimesh, ``(x, y, z)`` mm in the assembly's space (``O0``).
+    source : dict
+        Provenance for the model: the manifest's SHA-256 and every component's file (relative
+        to the folder), modality and SHA-256 -- no path outside the folder.
+    """
     from workbench.assemble import FORMAT
     from workbench.io import read_json
     from workbench.mesh import read_mesh

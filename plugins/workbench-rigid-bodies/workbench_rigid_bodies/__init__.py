@@ -131,12 +131,12 @@ class HandForearmParameters(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     bones: list[str] = Field(default_factory=lambda: ["ulna", "radius"])
-    forearm_mass_kg: float = 1.12
-    forearm_length_mm: float = 271.3
-    forearm_radius_mm: float = 25.35
-    hand_mass_kg: float = 0.46
-    hand_length_mm: float = 110.73
-    hand_radius_mm: float = 24.67
+    forearm_mass_kg: float = Field(1.12, gt=0)
+    forearm_length_mm: float = Field(271.3, gt=0)
+    forearm_radius_mm: float = Field(25.35, gt=0)
+    hand_mass_kg: float = Field(0.46, gt=0)
+    hand_length_mm: float = Field(110.73, gt=0)
+    hand_radius_mm: float = Field(24.67, gt=0)
 
 
 def _cylinder_edit(model, model_dir, p: CylinderParameters):
