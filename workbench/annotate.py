@@ -184,8 +184,10 @@ class Edit:
 
 def _hinge_frame(radius) -> np.ndarray:
     """The hinge's frame in ``O0``: z along the cylinder axis fitted to the radius."""
-    from workbench_joints import centre_on_axis  # the joints plugin's frame helper
-
+    try:
+        from workbench_joints import centre_on_axis  # the joints plugin's frame helper
+    except ImportError:
+        raise WorkbenchError("hinge frame: the joints plugin is not installed (pip install -e plugins/workbench-joints)") from None
     frame, _ = centre_on_axis(np.eye(4), radius.vertices)
     return frame
 
