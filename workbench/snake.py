@@ -38,6 +38,7 @@ from workbench.errors import WorkbenchError
 
 POLARITIES = ("bright_inside", "dark_inside", "any")
 _SEARCH_STEP = 0.5  # px between samples along a normal
+_CORNER_ROUNDING = 2.0  # points, Gaussian sigma along the user's polygon before the fit
 
 
 # ----------------------------------------------------------------------------------------------
@@ -61,6 +62,8 @@ class SnakeParameters:
     balloon: float = 0.0
     region_tolerance: float = 0.0
     region_speed: float = 0.0
+    region_inset: float = 1.5
+    tangential_smoothing: float = 0.0
     neighbour_weight: float = 0.3
     point_spacing: float = 1.0
     max_iterations: int = 200
@@ -70,10 +73,10 @@ class SnakeParameters:
     def __post_init__(self):
         if self.polarity not in POLARITIES:
             raise WorkbenchError(f"polarity must be one of {', '.join(POLARITIES)}, got {self.polarity!r}")
-        for name in ("smoothing", "elasticity", "rigidity", "transverse_weight", "neighbour_weight"):
+        for name in ("smoothing", "elasticity", "rigidity", "transverse_weight", "neighbour_weight", "tangential_smoothing"):
             if getattr(self, name) < 0:
                 raise WorkbenchError(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("speed", "edge_gain", "capture_range", "point_spacing", "tolerance"):
+        for name in ("speed", "edge_gain", "capture_range", "point_spacing", "tolerance", "region_inset"):
             if getattr(self, name) <= 0:
                 raise WorkbenchError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.max_iterations < 1:
@@ -127,7 +130,7 @@ class CyclicPentadiagonalSolver:
     """
 
     def __init__(self, n: int, alpha: float, beta: float, tau: float):
-        from scipy.linalg import cho_solve_banded, cholesky_banded
+        from scipy.linalg import cho_solve_banded, cholesky_banded, get_lapack_funcs
 
         if n < 5:
             raise WorkbenchError(f"a snake needs at least 5 points, got {n}")
@@ -139,7 +142,9 @@ class CyclicPentadiagonalSolver:
         upper[1, 1:] = d1
         upper[2, :] = d0
         self._factor = cholesky_banded(upper)
-        self._solve_banded = cho_solve_banded
+        # LAPACK's banded triangular sweeps called directly: scipy's cho_solve_banded wrapper
+        # costs more than the O(N) sweeps themselves for a few hundred points
+        self._pbtrs = get_lapack_funcs("pbtrs", (self._factor,))
         corners = [0, 1, n - 2, n - 1]
         g = np.zeros((4, 4))
         # M[0, n-1] = M[1, n-... ]: entries of the cyclic matrix missing from the band
@@ -154,7 +159,9 @@ class CyclicPentadiagonalSolver:
         self.n = n
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        y = self._solve_banded((self._factor, False), rhs, check_finite=False)
+        y, info = self._pbtrs(self._factor, rhs)
+        if info:
+            raise WorkbenchError(f"banded solve failed (LAPACK info {info})")
         return y - self._zgh @ y[self._corners]
 
 
@@ -171,11 +178,15 @@ def cyclic_matrix(n: int, alpha: float, beta: float, tau: float) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 # the edge field sampled by the snake
 # ----------------------------------------------------------------------------------------------
+_CHANNELS = 5  # d/drow, d/dcol, w * d/dz, grey, distance to the user's polygon
+
+
 @dataclass
 class EdgeField:
-    """In-plane and weighted through-plane gradient of a slice region plus its grey level,
-    ``(h, w, 4)`` float32 channels ``(d/drow, d/dcol, w * d/dz, grey)``, with the region's
-    offset in the slice."""
+    """In-plane and weighted through-plane gradient of a slice region, its (smoothed) grey level
+    and the distance to the user's polygon: ``(h, w, 5)`` float32 channels ``(d/drow, d/dcol,
+    w * d/dz, grey, distance)``, with the region's offset in the slice.  All five are sampled by
+    one ``cv2.remap`` per iteration."""
 
     channels: np.ndarray
     offset: tuple[int, int]
@@ -183,51 +194,62 @@ class EdgeField:
 
     @classmethod
     def from_gradient(cls, gradient: np.ndarray, grey: np.ndarray, box, transverse_weight: float, smoothing: float) -> "EdgeField":
-        import cv2
-
+        """From a slice of :func:`workbench.gradient.sobel3d`; ``grey`` is the ``box`` crop."""
         (r0, r1), (c0, c1) = box
         crop = gradient[:, r0:r1, c0:c1]
-        channels = np.empty(crop.shape[1:] + (4,), dtype=np.float32)
+        channels = np.empty(crop.shape[1:] + (_CHANNELS,), dtype=np.float32)
         channels[..., 0] = crop[1]
         channels[..., 1] = crop[2]
         channels[..., 2] = crop[0] * np.float32(transverse_weight)
-        region = np.ascontiguousarray(grey[r0:r1, c0:c1], dtype=np.float32)
-        if smoothing > 0:  # the grey level is compared with the structure's: denoise it like the gradient
-            region = cv2.GaussianBlur(region, (0, 0), smoothing, borderType=cv2.BORDER_REPLICATE)
-        channels[..., 3] = region
+        # the grey level is compared with the structure's: denoise it like the gradient
+        channels[..., 3] = _blur(np.ascontiguousarray(grey, dtype=np.float32), smoothing)
+        channels[..., 4] = 0.0
         return cls(channels, (r0, c0), gradient.shape[1:])
 
     @classmethod
-    def from_image(cls, grey: np.ndarray, box, smoothing: float) -> "EdgeField":
-        import cv2
-
+    def from_image(cls, grey: np.ndarray, box, margin_box, smoothing: float, shape) -> "EdgeField":
+        """From the grey ``margin_box`` crop of a slice: smoothed, 2-D Sobel, cut to ``box``."""
         from workbench.gradient import sobel3d
 
         (r0, r1), (c0, c1) = box
-        margin = int(np.ceil(3 * smoothing)) + 2
-        rows, cols = grey.shape
-        p0, p1 = max(r0 - margin, 0), min(r1 + margin, rows)
-        q0, q1 = max(c0 - margin, 0), min(c1 + margin, cols)
-        crop = np.ascontiguousarray(grey[p0:p1, q0:q1], dtype=np.float32)
-        if smoothing > 0:
-            crop = cv2.GaussianBlur(crop, (0, 0), smoothing, borderType=cv2.BORDER_REPLICATE)
-        gradient = sobel3d(crop[None])[:, 0]
+        (p0, _), (q0, _) = margin_box
+        crop = _blur(np.ascontiguousarray(grey, dtype=np.float32), smoothing)
+        gradient = sobel3d(crop[None], workers=1)[:, 0]
         (a0, a1), (b0, b1) = (r0 - p0, r1 - p0), (c0 - q0, c1 - q0)
-        channels = np.zeros((a1 - a0, b1 - b0, 4), dtype=np.float32)
+        channels = np.zeros((a1 - a0, b1 - b0, _CHANNELS), dtype=np.float32)
         channels[..., 0] = gradient[1, a0:a1, b0:b1]
         channels[..., 1] = gradient[2, a0:a1, b0:b1]
         channels[..., 3] = crop[a0:a1, b0:b1]
-        return cls(channels, (r0, c0), (rows, cols))
+        return cls(channels, (r0, c0), tuple(shape))
 
-    def sample(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """Bilinear samples ``(..., 4)`` at slice coordinates (replicated beyond the region)."""
+    def add_polygon_distance(self, polygon: np.ndarray) -> None:
+        """Fill the distance channel: Euclidean distance (px, to within a pixel) from the
+        polygon's outline, so the leash is sampled with everything else."""
         import cv2
 
-        map_rows = (rows - self.offset[0]).astype(np.float32)
-        map_cols = (cols - self.offset[1]).astype(np.float32)
+        height, width = self.channels.shape[:2]
+        outline = np.full((height, width), 255, dtype=np.uint8)
+        local = (polygon - self.offset)[:, ::-1] * 16.0  # (col, row), 4 fractional bits
+        cv2.polylines(outline, [np.rint(local).astype(np.int32)], True, 0, thickness=1, lineType=cv2.LINE_8, shift=4)
+        self.channels[..., 4] = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+
+    def sample(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Bilinear samples ``(..., 5)`` at slice coordinates (replicated beyond the region)."""
+        import cv2
+
+        map_rows = np.subtract(rows, self.offset[0], dtype=np.float32)
+        map_cols = np.subtract(cols, self.offset[1], dtype=np.float32)
         return cv2.remap(
             self.channels, map_cols, map_rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
         )
+
+
+def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
+    import cv2
+
+    if sigma <= 0:
+        return image
+    return cv2.GaussianBlur(image, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
 
 
 def _search_box(points: np.ndarray, shape, reach: float):
@@ -236,6 +258,11 @@ def _search_box(points: np.ndarray, shape, reach: float):
     low = np.maximum(low, 0)
     high = np.minimum(high, shape)
     return (int(low[0]), int(high[0])), (int(low[1]), int(high[1]))
+
+
+def _grow(box, margin: int, shape):
+    (r0, r1), (c0, c1) = box
+    return (max(r0 - margin, 0), min(r1 + margin, shape[0])), (max(c0 - margin, 0), min(c1 + margin, shape[1]))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -322,25 +349,34 @@ def fit(image, polygon, *, preset="bone", gradient=None, neighbours=(), **overri
     points = validate_polygon(polygon, shape)
     if signed_area(points) < 0:
         points = points[::-1]
-    reach = params.capture_range + 2.0
-    box = _search_box(points, shape, reach + 8.0)
+    box = _search_box(points, shape, _leash_reach(params) + 8.0)
     if gradient is not None:
         gradient = np.asarray(gradient)
         if gradient.shape != (3,) + tuple(shape):
             raise WorkbenchError(f"gradient must have shape (3, {shape[0]}, {shape[1]}), got {gradient.shape}")
-        edge_field = EdgeField.from_gradient(gradient, _grey(image, params), box, params.transverse_weight, params.smoothing)
+        edge_field = EdgeField.from_gradient(gradient, _grey(image, params, box), box, params.transverse_weight, params.smoothing)
     else:
-        edge_field = EdgeField.from_image(_grey(image, params), box, params.smoothing)
-    neighbour_trees = _neighbour_trees(neighbours)
-    return _evolve(points, edge_field, neighbour_trees, params, shape)
+        # the margin keeps the smoothing and the Sobel stencil free of crop-border effects
+        margin_box = _grow(box, int(np.ceil(3 * params.smoothing)) + 2, shape)
+        edge_field = EdgeField.from_image(_grey(image, params, margin_box), box, margin_box, params.smoothing, shape)
+    edge_field.add_polygon_distance(points)
+    return _evolve(points, edge_field, _neighbour_trees(neighbours), params, shape)
 
 
-def _grey(image: np.ndarray, params: SnakeParameters) -> np.ndarray:
-    if image.ndim == 2:
-        return image
+def _grey(image: np.ndarray, params: SnakeParameters, box) -> np.ndarray:
+    """The grey level of the ``box`` crop (colour is converted only where the snake looks)."""
+    (r0, r1), (c0, c1) = box
+    crop = image[r0:r1, c0:c1]
+    if crop.ndim == 2:
+        return crop
     from workbench.preprocess import grey_image
 
-    return grey_image(image, channel=params.channel, colour=params.colour)
+    return grey_image(crop, channel=params.channel, colour=params.colour)
+
+
+def _leash_reach(params: SnakeParameters) -> float:
+    """How far (px) a point may stray from the user's polygon."""
+    return params.capture_range + 2.0
 
 
 def _neighbour_trees(neighbours):
@@ -358,10 +394,34 @@ def _neighbour_trees(neighbours):
 def outward_normals(points: np.ndarray) -> np.ndarray:
     """Unit normals of a closed ``(row, col)`` polygon with positive :func:`signed_area`,
     pointing outwards."""
-    tangent = np.roll(points, -1, axis=0) - np.roll(points, 1, axis=0)
-    normal = np.column_stack([tangent[:, 1], -tangent[:, 0]])
-    length = np.linalg.norm(normal, axis=1, keepdims=True)
-    return normal / np.maximum(length, 1e-12)
+    following = np.roll(points, -1, axis=0)
+    following -= np.roll(points, 1, axis=0)  # central-difference tangent
+    normal = following[:, ::-1] * np.array([1.0, -1.0])
+    normal /= np.maximum(np.hypot(normal[:, :1], normal[:, 1:]), 1e-12)
+    return normal
+
+
+def _quantile(values: np.ndarray, q: float) -> float:
+    """The ``q`` quantile by selection (no interpolation): ``np.percentile`` costs ten times
+    more and is called twice per iteration."""
+    k = int(q * (len(values) - 1))
+    return float(np.partition(values, k)[k])
+
+
+def _smooth_along_contour(profiles: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian average (``sigma`` points, cyclic) of the profiles of neighbouring points: the
+    noise along the edge averages out without blurring across it."""
+    import cv2
+
+    half = min(int(np.ceil(3 * sigma)), len(profiles) // 2)
+    if sigma <= 0 or half < 1:
+        return profiles
+    weights = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma) ** 2)
+    weights = (weights / weights.sum()).astype(profiles.dtype)
+    padded = np.concatenate([profiles[-half:], profiles, profiles[:half]])
+    depth = cv2.CV_64F if profiles.dtype == np.float64 else cv2.CV_32F
+    smoothed = cv2.sepFilter2D(padded, depth, np.ones(1, weights.dtype), weights, borderType=cv2.BORDER_REPLICATE)
+    return smoothed[half:-half]
 
 
 class _Search:
@@ -371,9 +431,13 @@ class _Search:
         half = int(np.ceil(params.capture_range / _SEARCH_STEP))
         self.offsets = (np.arange(-half, half + 1) * _SEARCH_STEP).astype(np.float32)
         self.penalty = (1.0 - params.search_decay * np.abs(self.offsets) / params.capture_range).astype(np.float32)
+        self.centre = half
         self.polarity = params.polarity
+        self.transverse = params.transverse_weight > 0
+        self.reach = _leash_reach(params)
         self.region_tolerance = params.region_tolerance
-        self.inner = int(round(1.5 / _SEARCH_STEP))  # samples from an edge to "just inside" it
+        self.inset = max(1, int(round(params.region_inset / _SEARCH_STEP)))  # samples from an edge to "inside" it
+        self.tangential = params.tangential_smoothing
         self.tissue = None
 
     def learn_tissue(self, field: EdgeField, points: np.ndarray, normals: np.ndarray) -> None:
@@ -384,108 +448,185 @@ class _Search:
         spread = 1.4826 * float(np.median(np.abs(grey - centre)))
         self.tissue = (centre, max(spread, 1e-6))
 
-    def best_edges(self, field: EdgeField, points: np.ndarray, normals: np.ndarray):
-        """Signed offset (px along the normal) of the strongest edge and its strength, per point.
+    def tissue_match(self, grey: np.ndarray) -> np.ndarray:
+        """How well grey levels match the structure's, in [0, 1]."""
+        centre, spread = self.tissue
+        return np.exp(-0.5 * ((grey - centre) / (self.region_tolerance * spread)) ** 2)
 
-        With ``region_tolerance`` > 0, an edge only counts if the grey level just inside it
-        matches the structure's own (within that many robust standard deviations), so a muscle
-        contour is not captured by the skin or the air boundary beyond the fat."""
+    def best_edges(self, field: EdgeField, points: np.ndarray, normals: np.ndarray):
+        """Signed offset (px along the normal) of the strongest edge and its strength per point,
+        and the field's samples ``(N, 5)`` at the points themselves.
+
+        Candidates further than the leash from the user's polygon do not count.  With
+        ``region_tolerance`` > 0 an edge only counts where the structure's own tissue lies
+        ``region_inset`` px inside it and the grey level leaves that tissue across it (see
+        :meth:`_region_gate`)."""
         t = self.offsets
         rows = points[:, :1] + normals[:, :1] * t
         cols = points[:, 1:] + normals[:, 1:] * t
         samples = field.sample(rows, cols)
-        along = samples[..., 0] * normals[:, :1].astype(np.float32) + samples[..., 1] * normals[:, 1:].astype(np.float32)
-        if self.polarity == "bright_inside":
-            contrast = np.maximum(-along, 0.0)
-        elif self.polarity == "dark_inside":
-            contrast = np.maximum(along, 0.0)
-        else:
-            contrast = np.abs(along)
-        score = np.sqrt(contrast * contrast + samples[..., 2] * samples[..., 2])
+        direction = normals.astype(np.float32)
+        along = samples[..., 0] * direction[:, :1]
+        along += samples[..., 1] * direction[:, 1:]
+        score = _contrast(along, self.polarity)
+        if self.transverse:
+            score = np.hypot(score, samples[..., 2])
+        score = _smooth_along_contour(score, self.tangential)
         preference = score * self.penalty
+        preference[samples[..., 4] > self.reach] = 0.0
         if self.region_tolerance > 0 and self.tissue is not None:
-            grey = samples[..., 3]
-            inner = np.concatenate([np.repeat(grey[:, :1], self.inner, axis=1), grey[:, : -self.inner]], axis=1)
-            centre, spread = self.tissue
-            preference = preference * np.exp(-0.5 * ((inner - centre) / (self.region_tolerance * spread)) ** 2)
-        best = np.argmax(preference, axis=1)
-        self.tissue_here = None
-        if self.region_tolerance > 0 and self.tissue is not None:
-            centre, spread = self.tissue
-            here = samples[:, len(t) // 2, 3]
-            self.tissue_here = np.exp(-0.5 * ((here - centre) / (self.region_tolerance * spread)) ** 2)
-        best = np.clip(best, 1, len(t) - 2)
-        index = np.arange(len(points))
-        left, centre, right = score[index, best - 1], score[index, best], score[index, best + 1]
-        curvature = left - 2.0 * centre + right
-        shift = np.where(curvature < 0, 0.5 * (left - right) / np.where(curvature < 0, curvature, -1.0), 0.0)
-        shift = np.clip(shift, -0.5, 0.5)
-        offset = t[best] + shift * _SEARCH_STEP
-        strength = centre - 0.25 * (left - right) * shift
-        return offset.astype(float), np.maximum(strength, 0.0).astype(float)
+            preference *= self._region_gate(samples[..., 3], along)
+        best = np.clip(np.argmax(preference, axis=1), 1, len(t) - 2)
+        offset, strength = _refine_peak(score, best, t)
+        return offset, strength, samples[:, self.centre]
+
+    def _region_gate(self, grey: np.ndarray, along: np.ndarray) -> np.ndarray:
+        """Weight in [0, 1] of each candidate edge for a structure of known grey level.
+
+        ``region_inset`` px inside the edge the grey level must match the structure's (far
+        enough in that the blur of a strong edge such as cortical bone does not bias the test);
+        and across the edge the profile must leave that level -- the side the gradient points
+        to is brighter than the structure for an edge towards brighter tissue, darker for one
+        towards darker tissue.  The second test rejects the far flank of a thin septum between
+        two structures of the same tissue, whose inside is the septum, not the structure."""
+        centre, spread = self.tissue
+        k = self.inset
+        inner = np.empty_like(grey)
+        inner[:, k:] = grey[:, :-k]
+        inner[:, :k] = grey[:, :1]
+        inner = _smooth_along_contour(inner, self.tangential)
+        leaving = np.clip(np.sign(along) * (grey - centre) / spread, 0.0, 1.0)
+        return self.tissue_match(inner) * leaving
+
+
+def _contrast(along: np.ndarray, polarity: str) -> np.ndarray:
+    """Edge contrast from the gradient along the outward normal, with the preset's polarity."""
+    if polarity == "bright_inside":
+        return np.maximum(-along, 0.0)
+    if polarity == "dark_inside":
+        return np.maximum(along, 0.0)
+    return np.abs(along)
+
+
+def _refine_peak(score: np.ndarray, best: np.ndarray, t: np.ndarray):
+    """Sub-pixel offset and height of the chosen samples by a parabola through three samples."""
+    left, centre, right = (np.take_along_axis(score, (best + k)[:, None], axis=1)[:, 0] for k in (-1, 0, 1))
+    curvature = left - 2.0 * centre + right
+    peaked = curvature < 0
+    shift = np.where(peaked, 0.5 * (left - right) / np.where(peaked, curvature, -1.0), 0.0)
+    shift = np.clip(shift, -0.5, 0.5)
+    offset = t[best] + shift * _SEARCH_STEP
+    strength = centre - 0.25 * (left - right) * shift
+    return offset.astype(float), np.maximum(strength, 0.0).astype(float)
 
 
 def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, shape) -> SnakeFit:
     search = _Search(params)
-    x = resample_closed(points, spacing=params.point_spacing)
-    leash = _Leash(points, params.capture_range + 2.0)
+    # the drawn polygon's corners rounded off: moving inwards from a sharp convex corner, the
+    # points' normals cross and the contour folds into loops
+    x = _smooth_along_contour(resample_closed(points, spacing=params.point_spacing), _CORNER_ROUNDING)
+    leash = _Leash(points, _leash_reach(params))
     if params.region_tolerance > 0:
         search.learn_tissue(field, x, outward_normals(x))
-    tau = params.speed
-    solver = CyclicPentadiagonalSolver(len(x), params.elasticity, params.rigidity, tau)
+    # tau = speed / edge_gain: with speed 1 a point on a confident edge covers in one step the
+    # whole way to the equilibrium of edge and internal forces for the current targets; the
+    # equilibrium itself (K x = F) does not depend on tau, only the number of steps does
+    tau = params.speed / params.edge_gain
+    solvers = _SolverCache(params, tau)
     limits = np.array([shape[0] - 1, shape[1] - 1], dtype=float)
     gain = np.ones(len(x))
     last_step = np.zeros_like(x)
     settled = 0
     converged = False
     iteration = 0
-    strength = np.zeros(len(x))
-    weight = np.zeros(len(x))
+    strength = weight = np.zeros(len(x))
     for iteration in range(1, params.max_iterations + 1):
         normals = outward_normals(x)
-        offset, strength = search.best_edges(field, x, normals)
+        offset, strength, here = search.best_edges(field, x, normals)
         weight = _confidence(strength)
-        force = (params.edge_gain * weight * offset)[:, None] * normals
-        if params.balloon:
-            force += (params.balloon * (1.0 - weight))[:, None] * normals
-        if search.tissue_here is not None and params.region_speed:
-            # region competition where no edge holds the point: grow over the structure's own
-            # tissue, retreat from anything else
-            force += (params.region_speed * (1.0 - weight) * (2.0 * search.tissue_here - 1.0))[:, None] * normals
-        if neighbour_trees and params.neighbour_weight:
-            force += _neighbour_pull(x, neighbour_trees, params) * (params.neighbour_weight * (1.0 - weight))[:, None]
-        length = np.linalg.norm(force, axis=1, keepdims=True)
-        force *= np.minimum(1.0, params.capture_range / 2.0 / np.maximum(length, 1e-12)) * gain[:, None]
-        moved = leash.hold(np.clip(solver.solve(x + tau * force), 0.0, limits))
+        push = _external_step(x, normals, offset, weight, here, search, neighbour_trees, params, tau)
+        moved = solvers.get(len(x)).solve(x + push * gain[:, None])
+        np.clip(moved, 0.0, limits, out=moved)
         step = moved - x
         # oscillation guard: a point whose step reverses is damped, a steady one recovers
         reversed_ = np.einsum("ij,ij->i", step, last_step) < 0
         gain = np.where(reversed_, np.maximum(gain * 0.5, 0.05), np.minimum(gain * 1.25, 1.0))
         last_step = step
         x = moved
-        motion = float(np.percentile(np.abs(step).max(axis=1), 95))
-        settled = settled + 1 if motion < params.tolerance else 0
+        # converged when the targets stop moving: with full steps the points follow them
+        settled = settled + 1 if _quantile(np.abs(step).max(axis=1), 0.95) < params.tolerance else 0
         if settled >= 2:
             converged = True
             break
-        if iteration % 10 == 0:
-            count = len(x)
-            x = _repair(x)
-            spacing = np.linalg.norm(np.roll(x, -1, axis=0) - x, axis=1)
-            if spacing.max() > 1.5 * params.point_spacing or spacing.min() < 0.5 * params.point_spacing:
-                x = resample_closed(x, spacing=params.point_spacing)
-            if len(x) != count:
-                solver = CyclicPentadiagonalSolver(len(x), params.elasticity, params.rigidity, tau)
-                gain = np.ones(len(x))
-                last_step = np.zeros_like(x)
-    x = _repair(x)
+        tidy = _respace(_repair(leash.hold(x)) if iteration % 10 == 0 or _folded(x) else x, params.point_spacing)
+        if tidy is not x:  # held, cut or resampled: the last steps no longer belong to these points
+            x, settled = tidy, 0
+            gain = np.ones(len(x))
+            last_step = np.zeros_like(x)
+    x = _repair(leash.hold(x))
     energy = _energy(x, strength, params)
     return SnakeFit(x, iteration, converged, energy, strength, weight < 0.3)
 
 
+def _external_step(x, normals, offset, weight, here, search: _Search, neighbour_trees, params: SnakeParameters, tau: float):
+    """``tau F`` for one step, at most ``capture_range / 2`` px per point.
+
+    The edge pulls each point towards its edge in proportion to the edge's confidence; where
+    the edge is weak the balloon, region competition and neighbour springs take over (the
+    drifting forces stop at the leash)."""
+    free = 1.0 - weight
+    along = params.speed * weight * offset  # = tau * edge_gain * weight * offset
+    drift = params.balloon * free
+    if search.tissue is not None and params.region_speed:
+        # region competition: grow over the structure's own tissue, retreat from anything else
+        drift = drift + params.region_speed * free * (2.0 * search.tissue_match(here[:, 3]) - 1.0)
+    if params.balloon or params.region_speed:
+        along = along + tau * drift * (here[:, 4] <= search.reach)
+    push = along[:, None] * normals
+    if neighbour_trees and params.neighbour_weight:
+        push += _neighbour_pull(x, neighbour_trees, params) * (tau * params.neighbour_weight * free)[:, None]
+    length = np.hypot(push[:, :1], push[:, 1:])
+    push *= np.minimum(1.0, params.capture_range / 2.0 / np.maximum(length, 1e-12))
+    return push
+
+
+def _folded(x: np.ndarray) -> bool:
+    """Whether two consecutive edges turn back on each other (a loop starting): an O(N) test
+    run every step, the full crossing search only when it fires."""
+    edges = np.roll(x, -1, axis=0)
+    edges -= x
+    return bool((np.einsum("ij,ij->i", edges, np.roll(edges, -1, axis=0)) < 0).any())
+
+
+def _respace(x: np.ndarray, spacing: float) -> np.ndarray:
+    """``x`` resampled to uniform arc length if its spacing drifted (the contour shrank or
+    grew, or points bunched), else ``x`` itself: bunched points fight the edge force."""
+    gaps = np.roll(x, -1, axis=0)
+    gaps -= x
+    gaps = np.hypot(gaps[:, 0], gaps[:, 1])
+    mean = gaps.mean()
+    if gaps.max() > 1.5 * spacing or gaps.min() < 0.5 * spacing or abs(mean - spacing) > 0.1 * spacing:
+        return resample_closed(x, spacing=spacing)
+    return x
+
+
+class _SolverCache:
+    """One factored system per contour length (resampling changes it, often back and forth)."""
+
+    def __init__(self, params: SnakeParameters, tau: float):
+        self.params, self.tau, self.solvers = params, tau, {}
+
+    def get(self, n: int) -> CyclicPentadiagonalSolver:
+        if n not in self.solvers:
+            self.solvers[n] = CyclicPentadiagonalSolver(n, self.params.elasticity, self.params.rigidity, self.tau)
+        return self.solvers[n]
+
+
 class _Leash:
     """Keeps every point within ``reach`` px of the user's polygon: the polygon says where the
-    structure is, so a point drifting further has been captured by something else."""
+    structure is, so a point drifting further has been captured by something else.  Between
+    the exact checks the search ignores candidates beyond ``reach`` (the field's distance
+    channel)."""
 
     def __init__(self, polygon: np.ndarray, reach: float):
         from scipy.spatial import cKDTree
@@ -507,7 +648,7 @@ class _Leash:
 def _confidence(strength: np.ndarray) -> np.ndarray:
     """Edge confidence in [0, 1]: full where the edge is at least half the contour's typical
     strong edge (75th percentile)."""
-    reference = 0.5 * np.percentile(strength, 75)
+    reference = 0.5 * _quantile(strength, 0.75)
     if reference <= 0:
         return np.zeros_like(strength)
     return np.clip(strength / reference, 0.0, 1.0)
