@@ -38,6 +38,8 @@ from workbench.errors import WorkbenchError
 
 POLARITIES = ("bright_inside", "dark_inside", "any")
 _SEARCH_STEP = 0.5  # px between samples along a normal
+_TRACK_RANGE = 2.0  # px, half-width of the search once the contour has nearly settled
+_TRACK_FROM = 0.5  # px, the 95th percentile step below which tracking starts
 _CORNER_ROUNDING = 2.0  # points, Gaussian sigma along the user's polygon before the fit
 
 
@@ -191,6 +193,7 @@ class EdgeField:
     channels: np.ndarray
     offset: tuple[int, int]
     shape: tuple[int, int]
+    inside: np.ndarray | None = None
 
     @classmethod
     def from_gradient(cls, gradient: np.ndarray, grey: np.ndarray, box, transverse_weight: float, smoothing: float) -> "EdgeField":
@@ -222,26 +225,30 @@ class EdgeField:
         channels[..., 3] = crop[a0:a1, b0:b1]
         return cls(channels, (r0, c0), tuple(shape))
 
-    def add_polygon_distance(self, polygon: np.ndarray) -> None:
-        """Fill the distance channel: Euclidean distance (px, to within a pixel) from the
-        polygon's outline, so the leash is sampled with everything else."""
+    def add_polygon(self, polygon: np.ndarray) -> None:
+        """Fill the distance channel -- Euclidean distance (px, to within a pixel) from the
+        polygon's outline, so the leash is sampled with everything else -- and ``inside``, the
+        polygon's filled mask."""
         import cv2
 
         height, width = self.channels.shape[:2]
+        local = [np.rint((polygon - self.offset)[:, ::-1] * 16.0).astype(np.int32)]  # (col, row), 4 fractional bits
         outline = np.full((height, width), 255, dtype=np.uint8)
-        local = (polygon - self.offset)[:, ::-1] * 16.0  # (col, row), 4 fractional bits
-        cv2.polylines(outline, [np.rint(local).astype(np.int32)], True, 0, thickness=1, lineType=cv2.LINE_8, shift=4)
+        cv2.polylines(outline, local, True, 0, thickness=1, lineType=cv2.LINE_8, shift=4)
         self.channels[..., 4] = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        filled = np.zeros((height, width), dtype=np.uint8)
+        cv2.fillPoly(filled, local, 1, lineType=cv2.LINE_8, shift=4)
+        self.inside = filled.view(bool)
 
     def sample(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """Bilinear samples ``(..., 5)`` at slice coordinates (replicated beyond the region)."""
+        return self.sample_local(np.subtract(rows, self.offset[0], dtype=np.float32), np.subtract(cols, self.offset[1], dtype=np.float32))
+
+    def sample_local(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """:meth:`sample` at float32 coordinates relative to the region's offset."""
         import cv2
 
-        map_rows = np.subtract(rows, self.offset[0], dtype=np.float32)
-        map_cols = np.subtract(cols, self.offset[1], dtype=np.float32)
-        return cv2.remap(
-            self.channels, map_cols, map_rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
-        )
+        return cv2.remap(self.channels, cols, rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
@@ -359,7 +366,7 @@ def fit(image, polygon, *, preset="bone", gradient=None, neighbours=(), **overri
         # the margin keeps the smoothing and the Sobel stencil free of crop-border effects
         margin_box = _grow(box, int(np.ceil(3 * params.smoothing)) + 2, shape)
         edge_field = EdgeField.from_image(_grey(image, params, margin_box), box, margin_box, params.smoothing, shape)
-    edge_field.add_polygon_distance(points)
+    edge_field.add_polygon(points)
     return _evolve(points, edge_field, _neighbour_trees(neighbours), params, shape)
 
 
@@ -394,9 +401,11 @@ def _neighbour_trees(neighbours):
 def outward_normals(points: np.ndarray) -> np.ndarray:
     """Unit normals of a closed ``(row, col)`` polygon with positive :func:`signed_area`,
     pointing outwards."""
-    following = np.roll(points, -1, axis=0)
-    following -= np.roll(points, 1, axis=0)  # central-difference tangent
-    normal = following[:, ::-1] * np.array([1.0, -1.0])
+    tangent = np.empty_like(points)  # central differences, cyclic (np.roll costs more)
+    tangent[1:-1] = points[2:] - points[:-2]
+    tangent[0] = points[1] - points[-1]
+    tangent[-1] = points[0] - points[-2]
+    normal = tangent[:, ::-1] * np.array([1.0, -1.0])
     normal /= np.maximum(np.hypot(normal[:, :1], normal[:, 1:]), 1e-12)
     return normal
 
@@ -424,28 +433,51 @@ def _smooth_along_contour(profiles: np.ndarray, sigma: float) -> np.ndarray:
     return smoothed[half:-half]
 
 
+@dataclass(frozen=True)
+class _Window:
+    """Samples along a normal: offsets ``t`` (px), the prior preference of each as an edge
+    candidate (0 for samples taken only for the region test) and the index of ``t = 0``."""
+
+    offsets: np.ndarray
+    prior: np.ndarray
+    centre: int
+
+
+def _window(half_width: float, params: SnakeParameters, lead: int) -> _Window:
+    """Candidates within ``half_width`` px, plus ``lead`` samples further inside."""
+    half = int(np.ceil(half_width / _SEARCH_STEP))
+    offsets = (np.arange(-half - lead, half + 1) * _SEARCH_STEP).astype(np.float32)
+    prior = (1.0 - params.search_decay * np.abs(offsets) / params.capture_range).astype(np.float32)
+    prior[:lead] = 0.0
+    return _Window(offsets, prior, half + lead)
+
+
 class _Search:
-    """Sampling offsets along the normals and the profile scoring of one fit."""
+    """Sampling windows along the normals and the profile scoring of one fit: the capture
+    window spans the capture range; once the contour has nearly settled a narrow tracking
+    window follows the edges (a fraction of the samples, and no jumps to distant edges)."""
 
     def __init__(self, params: SnakeParameters):
-        half = int(np.ceil(params.capture_range / _SEARCH_STEP))
-        self.offsets = (np.arange(-half, half + 1) * _SEARCH_STEP).astype(np.float32)
-        self.penalty = (1.0 - params.search_decay * np.abs(self.offsets) / params.capture_range).astype(np.float32)
-        self.centre = half
         self.polarity = params.polarity
         self.transverse = params.transverse_weight > 0
         self.reach = _leash_reach(params)
         self.region_tolerance = params.region_tolerance
         self.inset = max(1, int(round(params.region_inset / _SEARCH_STEP)))  # samples from an edge to "inside" it
+        lead = 2 * self.inset if params.region_tolerance > 0 else 0
+        self.capture = _window(params.capture_range, params, lead)
+        self.track = _window(min(_TRACK_RANGE, params.capture_range), params, lead)
         self.tangential = params.tangential_smoothing
         self.tissue = None
 
-    def learn_tissue(self, field: EdgeField, points: np.ndarray, normals: np.ndarray) -> None:
-        """Robust grey level (median, MAD) of the structure, sampled 2 px inside the contour."""
-        inside = points - 2.0 * normals
-        grey = field.sample(inside[:, :1], inside[:, 1:])[..., 3].ravel()
-        centre = float(np.median(grey))
-        spread = 1.4826 * float(np.median(np.abs(grey - centre)))
+    def learn_tissue(self, field: EdgeField) -> None:
+        """Robust grey level (median, 1.4826 MAD) of the structure: over the user's polygon
+        deeper than ``region_inset`` from its outline, where it is the structure even if the
+        outline strays into the neighbours (sampling just inside the outline is not)."""
+        grey = field.channels[..., 3]
+        deep = field.inside & (field.channels[..., 4] >= self.inset * _SEARCH_STEP)
+        values = grey[deep] if np.count_nonzero(deep) >= 20 else grey[field.inside]
+        centre = float(np.median(values))
+        spread = 1.4826 * float(np.median(np.abs(values - centre)))
         self.tissue = (centre, max(spread, 1e-6))
 
     def tissue_match(self, grey: np.ndarray) -> np.ndarray:
@@ -453,50 +485,60 @@ class _Search:
         centre, spread = self.tissue
         return np.exp(-0.5 * ((grey - centre) / (self.region_tolerance * spread)) ** 2)
 
-    def best_edges(self, field: EdgeField, points: np.ndarray, normals: np.ndarray):
+    def best_edges(self, field: EdgeField, points: np.ndarray, normals: np.ndarray, window: _Window):
         """Signed offset (px along the normal) of the strongest edge and its strength per point,
         and the field's samples ``(N, 5)`` at the points themselves.
 
         Candidates further than the leash from the user's polygon do not count.  With
         ``region_tolerance`` > 0 an edge only counts where the structure's own tissue lies
         ``region_inset`` px inside it and the grey level leaves that tissue across it (see
-        :meth:`_region_gate`)."""
-        t = self.offsets
-        rows = points[:, :1] + normals[:, :1] * t
-        cols = points[:, 1:] + normals[:, 1:] * t
-        samples = field.sample(rows, cols)
+        :meth:`_region_gate`); a point without any candidate gets strength 0."""
+        t = window.offsets
+        start = np.subtract(points, field.offset, dtype=np.float32)
         direction = normals.astype(np.float32)
+        rows = direction[:, :1] * t
+        rows += start[:, :1]
+        cols = direction[:, 1:] * t
+        cols += start[:, 1:]
+        samples = field.sample_local(rows, cols)
         along = samples[..., 0] * direction[:, :1]
         along += samples[..., 1] * direction[:, 1:]
         score = _contrast(along, self.polarity)
         if self.transverse:
             score = np.hypot(score, samples[..., 2])
         score = _smooth_along_contour(score, self.tangential)
-        preference = score * self.penalty
-        preference[samples[..., 4] > self.reach] = 0.0
+        preference = score * window.prior
+        preference *= samples[..., 4] <= self.reach  # the leash rules out the rest
         if self.region_tolerance > 0 and self.tissue is not None:
             preference *= self._region_gate(samples[..., 3], along)
-        best = np.clip(np.argmax(preference, axis=1), 1, len(t) - 2)
+        best = np.argmax(preference, axis=1)
+        found = np.take_along_axis(preference, best[:, None], axis=1)[:, 0] > 0
+        best = np.minimum(np.maximum(best, 1), len(t) - 2)
         offset, strength = _refine_peak(score, best, t)
-        return offset, strength, samples[:, self.centre]
+        offset *= found
+        strength *= found
+        return offset, strength, samples[:, window.centre]
 
     def _region_gate(self, grey: np.ndarray, along: np.ndarray) -> np.ndarray:
         """Weight in [0, 1] of each candidate edge for a structure of known grey level.
 
-        ``region_inset`` px inside the edge the grey level must match the structure's (far
-        enough in that the blur of a strong edge such as cortical bone does not bias the test);
+        ``region_inset`` and twice that px inside the edge the grey level must match the
+        structure's (far enough in that the blur of a strong edge such as cortical bone does not
+        bias the test, and at two depths so that a thin layer of similar grey -- skin beyond
+        the fat around a muscle on CT -- does not pass for the structure);
         and across the edge the profile must leave that level -- the side the gradient points
         to is brighter than the structure for an edge towards brighter tissue, darker for one
         towards darker tissue.  The second test rejects the far flank of a thin septum between
         two structures of the same tissue, whose inside is the septum, not the structure."""
         centre, spread = self.tissue
-        k = self.inset
-        inner = np.empty_like(grey)
-        inner[:, k:] = grey[:, :-k]
-        inner[:, :k] = grey[:, :1]
-        inner = _smooth_along_contour(inner, self.tangential)
+        match = np.ones_like(grey)
+        for depth in (self.inset, 2 * self.inset):
+            inner = np.empty_like(grey)
+            inner[:, depth:] = grey[:, :-depth]
+            inner[:, :depth] = grey[:, :1]  # the window's lead: never candidates
+            match *= self.tissue_match(_smooth_along_contour(inner, self.tangential))
         leaving = np.clip(np.sign(along) * (grey - centre) / spread, 0.0, 1.0)
-        return self.tissue_match(inner) * leaving
+        return match * leaving
 
 
 def _contrast(along: np.ndarray, polarity: str) -> np.ndarray:
@@ -510,11 +552,13 @@ def _contrast(along: np.ndarray, polarity: str) -> np.ndarray:
 
 def _refine_peak(score: np.ndarray, best: np.ndarray, t: np.ndarray):
     """Sub-pixel offset and height of the chosen samples by a parabola through three samples."""
-    left, centre, right = (np.take_along_axis(score, (best + k)[:, None], axis=1)[:, 0] for k in (-1, 0, 1))
+    flat = score.ravel()
+    index = np.arange(0, flat.size, score.shape[1]) + best
+    left, centre, right = flat[index - 1], flat[index], flat[index + 1]
     curvature = left - 2.0 * centre + right
     peaked = curvature < 0
     shift = np.where(peaked, 0.5 * (left - right) / np.where(peaked, curvature, -1.0), 0.0)
-    shift = np.clip(shift, -0.5, 0.5)
+    np.minimum(np.maximum(shift, -0.5, out=shift), 0.5, out=shift)  # (np.clip's wrapper costs more)
     offset = t[best] + shift * _SEARCH_STEP
     strength = centre - 0.25 * (left - right) * shift
     return offset.astype(float), np.maximum(strength, 0.0).astype(float)
@@ -527,12 +571,13 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     x = _smooth_along_contour(resample_closed(points, spacing=params.point_spacing), _CORNER_ROUNDING)
     leash = _Leash(points, _leash_reach(params))
     if params.region_tolerance > 0:
-        search.learn_tissue(field, x, outward_normals(x))
+        search.learn_tissue(field)
     # tau = speed / edge_gain: with speed 1 a point on a confident edge covers in one step the
     # whole way to the equilibrium of edge and internal forces for the current targets; the
     # equilibrium itself (K x = F) does not depend on tau, only the number of steps does
     tau = params.speed / params.edge_gain
     solvers = _SolverCache(params, tau)
+    window = search.capture
     limits = np.array([shape[0] - 1, shape[1] - 1], dtype=float)
     gain = np.ones(len(x))
     last_step = np.zeros_like(x)
@@ -542,19 +587,24 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     strength = weight = np.zeros(len(x))
     for iteration in range(1, params.max_iterations + 1):
         normals = outward_normals(x)
-        offset, strength, here = search.best_edges(field, x, normals)
+        offset, strength, here = search.best_edges(field, x, normals, window)
         weight = _confidence(strength)
         push = _external_step(x, normals, offset, weight, here, search, neighbour_trees, params, tau)
-        moved = solvers.get(len(x)).solve(x + push * gain[:, None])
-        np.clip(moved, 0.0, limits, out=moved)
+        push *= gain[:, None]
+        push += x
+        moved = solvers.get(len(x)).solve(push)
+        np.minimum(np.maximum(moved, 0.0, out=moved), limits, out=moved)
         step = moved - x
         # oscillation guard: a point whose step reverses is damped, a steady one recovers
-        reversed_ = np.einsum("ij,ij->i", step, last_step) < 0
-        gain = np.where(reversed_, np.maximum(gain * 0.5, 0.05), np.minimum(gain * 1.25, 1.0))
+        gain = np.where(np.einsum("ij,ij->i", step, last_step) < 0, 0.5 * gain, 1.25 * gain)
+        np.minimum(np.maximum(gain, 0.05, out=gain), 1.0, out=gain)
         last_step = step
         x = moved
         # converged when the targets stop moving: with full steps the points follow them
-        settled = settled + 1 if _quantile(np.abs(step).max(axis=1), 0.95) < params.tolerance else 0
+        motion = _quantile(np.abs(step).max(axis=1), 0.95)
+        if motion < _TRACK_FROM:
+            window = search.track
+        settled = settled + 1 if motion < params.tolerance and window is search.track else 0
         if settled >= 2:
             converged = True
             break
@@ -590,19 +640,26 @@ def _external_step(x, normals, offset, weight, here, search: _Search, neighbour_
     return push
 
 
+def _edges(x: np.ndarray) -> np.ndarray:
+    """``x[i + 1] - x[i]``, cyclic."""
+    edges = np.empty_like(x)
+    np.subtract(x[1:], x[:-1], out=edges[:-1])
+    np.subtract(x[0], x[-1], out=edges[-1])
+    return edges
+
+
 def _folded(x: np.ndarray) -> bool:
     """Whether two consecutive edges turn back on each other (a loop starting): an O(N) test
     run every step, the full crossing search only when it fires."""
-    edges = np.roll(x, -1, axis=0)
-    edges -= x
-    return bool((np.einsum("ij,ij->i", edges, np.roll(edges, -1, axis=0)) < 0).any())
+    edges = _edges(x)
+    turns = np.einsum("ij,ij->i", edges[:-1], edges[1:])
+    return bool(turns.min() < 0 or edges[-1] @ edges[0] < 0)
 
 
 def _respace(x: np.ndarray, spacing: float) -> np.ndarray:
     """``x`` resampled to uniform arc length if its spacing drifted (the contour shrank or
     grew, or points bunched), else ``x`` itself: bunched points fight the edge force."""
-    gaps = np.roll(x, -1, axis=0)
-    gaps -= x
+    gaps = _edges(x)
     gaps = np.hypot(gaps[:, 0], gaps[:, 1])
     mean = gaps.mean()
     if gaps.max() > 1.5 * spacing or gaps.min() < 0.5 * spacing or abs(mean - spacing) > 0.1 * spacing:
@@ -651,7 +708,7 @@ def _confidence(strength: np.ndarray) -> np.ndarray:
     reference = 0.5 * _quantile(strength, 0.75)
     if reference <= 0:
         return np.zeros_like(strength)
-    return np.clip(strength / reference, 0.0, 1.0)
+    return np.minimum(strength / reference, 1.0)  # strength >= 0
 
 
 def _neighbour_pull(x: np.ndarray, trees, params: SnakeParameters) -> np.ndarray:
