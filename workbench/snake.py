@@ -37,7 +37,7 @@ from workbench.contours import resample_closed, self_intersections, signed_area
 from workbench.errors import WorkbenchError
 
 POLARITIES = ("bright_inside", "dark_inside", "any")
-_SEARCH_STEP = 0.5  # px between samples along a normal
+_SEARCH_STEP = 1.0  # px between samples along a normal
 _TRACK_RANGE = 2.0  # px, half-width of the search once the contour has nearly settled
 _TRACK_FROM = 0.5  # px, the 95th percentile step below which tracking starts
 _CORNER_ROUNDING = 2.0  # points, Gaussian sigma along the user's polygon before the fit
@@ -194,6 +194,7 @@ class EdgeField:
     offset: tuple[int, int]
     shape: tuple[int, int]
     inside: np.ndarray | None = None
+    _uphill: np.ndarray | None = field(default=None, repr=False)  # gradient of the distance channel
 
     @classmethod
     def from_gradient(cls, gradient: np.ndarray, grey: np.ndarray, box, transverse_weight: float, smoothing: float) -> "EdgeField":
@@ -225,20 +226,40 @@ class EdgeField:
         channels[..., 3] = crop[a0:a1, b0:b1]
         return cls(channels, (r0, c0), tuple(shape))
 
-    def add_polygon(self, polygon: np.ndarray) -> None:
-        """Fill the distance channel -- Euclidean distance (px, to within a pixel) from the
-        polygon's outline, so the leash is sampled with everything else -- and ``inside``, the
-        polygon's filled mask."""
+    def add_polygon(self, polygon: np.ndarray, *, fill: bool) -> None:
+        """Fill the distance channel -- Euclidean distance (px, to within a pixel: a leash
+        needs no more) from the polygon's outline, so the leash is sampled with everything
+        else -- and with ``fill`` ``inside``, the polygon's filled mask."""
         import cv2
 
         height, width = self.channels.shape[:2]
         local = [np.rint((polygon - self.offset)[:, ::-1] * 16.0).astype(np.int32)]  # (col, row), 4 fractional bits
         outline = np.full((height, width), 255, dtype=np.uint8)
         cv2.polylines(outline, local, True, 0, thickness=1, lineType=cv2.LINE_8, shift=4)
-        self.channels[..., 4] = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        filled = np.zeros((height, width), dtype=np.uint8)
-        cv2.fillPoly(filled, local, 1, lineType=cv2.LINE_8, shift=4)
-        self.inside = filled.view(bool)
+        self.channels[..., 4] = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_5)
+        if fill:
+            filled = np.zeros((height, width), dtype=np.uint8)
+            cv2.fillPoly(filled, local, 1, lineType=cv2.LINE_8, shift=4)
+            self.inside = filled.view(bool)
+
+    def hold(self, x: np.ndarray, reach: float) -> np.ndarray:
+        """``x`` with every point further than ``reach`` px from the user's polygon moved back
+        down the distance field to ``reach`` (the leash): the polygon says where the
+        structure is, so a point drifting further has been captured by something else."""
+        distance = self.sample(x[:, :1], x[:, 1:])[:, 0, 4]
+        over = distance > reach
+        if not over.any():
+            return x
+        if self._uphill is None:
+            self._uphill = np.stack(np.gradient(self.channels[..., 4]), axis=-1).astype(np.float32)
+        local = np.subtract(x[over], self.offset, dtype=np.float32)
+        import cv2
+
+        uphill = cv2.remap(self._uphill, local[:, 1:], local[:, :1], interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
+        uphill /= np.maximum(np.hypot(uphill[:, :1], uphill[:, 1:]), 1e-6)
+        x = x.copy()
+        x[over] -= (distance[over] - reach)[:, None] * uphill
+        return x
 
     def sample(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """Bilinear samples ``(..., 5)`` at slice coordinates (replicated beyond the region)."""
@@ -366,7 +387,7 @@ def fit(image, polygon, *, preset="bone", gradient=None, neighbours=(), **overri
         # the margin keeps the smoothing and the Sobel stencil free of crop-border effects
         margin_box = _grow(box, int(np.ceil(3 * params.smoothing)) + 2, shape)
         edge_field = EdgeField.from_image(_grey(image, params, margin_box), box, margin_box, params.smoothing, shape)
-    edge_field.add_polygon(points)
+    edge_field.add_polygon(points, fill=params.region_tolerance > 0)
     return _evolve(points, edge_field, _neighbour_trees(neighbours), params, shape)
 
 
@@ -569,14 +590,13 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     # the drawn polygon's corners rounded off: moving inwards from a sharp convex corner, the
     # points' normals cross and the contour folds into loops
     x = _smooth_along_contour(resample_closed(points, spacing=params.point_spacing), _CORNER_ROUNDING)
-    leash = _Leash(points, _leash_reach(params))
+    reach = _leash_reach(params)
     if params.region_tolerance > 0:
         search.learn_tissue(field)
     # tau = speed / edge_gain: with speed 1 a point on a confident edge covers in one step the
     # whole way to the equilibrium of edge and internal forces for the current targets; the
     # equilibrium itself (K x = F) does not depend on tau, only the number of steps does
     tau = params.speed / params.edge_gain
-    solvers = _SolverCache(params, tau)
     window = search.capture
     limits = np.array([shape[0] - 1, shape[1] - 1], dtype=float)
     gain = np.ones(len(x))
@@ -592,7 +612,7 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
         push = _external_step(x, normals, offset, weight, here, search, neighbour_trees, params, tau)
         push *= gain[:, None]
         push += x
-        moved = solvers.get(len(x)).solve(push)
+        moved = _solver(len(x), params.elasticity, params.rigidity, tau).solve(push)
         np.minimum(np.maximum(moved, 0.0, out=moved), limits, out=moved)
         step = moved - x
         # oscillation guard: a point whose step reverses is damped, a steady one recovers
@@ -608,12 +628,13 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
         if settled >= 2:
             converged = True
             break
-        tidy = _respace(_repair(leash.hold(x)) if iteration % 10 == 0 or _folded(x) else x, params.point_spacing)
-        if tidy is not x:  # held, cut or resampled: the last steps no longer belong to these points
-            x, settled = tidy, 0
-            gain = np.ones(len(x))
-            last_step = np.zeros_like(x)
-    x = _repair(leash.hold(x))
+        tidy = _respace(_repair(field.hold(x, reach)) if iteration % 10 == 0 else _unfold(x), params.point_spacing)
+        if len(tidy) != len(x):  # cut or resampled: the last steps no longer belong to these points
+            settled = 0
+            gain = np.ones(len(tidy))
+            last_step = np.zeros_like(tidy)
+        x = tidy
+    x = _repair(field.hold(x, reach))
     energy = _energy(x, strength, params)
     return SnakeFit(x, iteration, converged, energy, strength, weight < 0.3)
 
@@ -648,12 +669,21 @@ def _edges(x: np.ndarray) -> np.ndarray:
     return edges
 
 
-def _folded(x: np.ndarray) -> bool:
-    """Whether two consecutive edges turn back on each other (a loop starting): an O(N) test
-    run every step, the full crossing search only when it fires."""
+def _unfold(x: np.ndarray) -> np.ndarray:
+    """Points where the contour turns back on itself (a loop starting: consecutive edges point
+    in opposite directions) moved to the midpoint of their neighbours -- an O(N) step run every
+    iteration; the full crossing search (:func:`_repair`) runs every ten."""
     edges = _edges(x)
-    turns = np.einsum("ij,ij->i", edges[:-1], edges[1:])
-    return bool(turns.min() < 0 or edges[-1] @ edges[0] < 0)
+    following = np.empty_like(edges)
+    following[:-1] = edges[1:]
+    following[-1] = edges[0]
+    cusps = np.flatnonzero(np.einsum("ij,ij->i", edges, following) < 0) + 1  # point between the two
+    if not len(cusps):
+        return x
+    n = len(x)
+    x = x.copy()
+    x[cusps % n] = 0.5 * (x[cusps - 1] + x[(cusps + 1) % n])
+    return x
 
 
 def _respace(x: np.ndarray, spacing: float) -> np.ndarray:
@@ -667,39 +697,11 @@ def _respace(x: np.ndarray, spacing: float) -> np.ndarray:
     return x
 
 
-class _SolverCache:
-    """One factored system per contour length (resampling changes it, often back and forth)."""
-
-    def __init__(self, params: SnakeParameters, tau: float):
-        self.params, self.tau, self.solvers = params, tau, {}
-
-    def get(self, n: int) -> CyclicPentadiagonalSolver:
-        if n not in self.solvers:
-            self.solvers[n] = CyclicPentadiagonalSolver(n, self.params.elasticity, self.params.rigidity, self.tau)
-        return self.solvers[n]
-
-
-class _Leash:
-    """Keeps every point within ``reach`` px of the user's polygon: the polygon says where the
-    structure is, so a point drifting further has been captured by something else.  Between
-    the exact checks the search ignores candidates beyond ``reach`` (the field's distance
-    channel)."""
-
-    def __init__(self, polygon: np.ndarray, reach: float):
-        from scipy.spatial import cKDTree
-
-        self.anchor = resample_closed(polygon, spacing=0.5)
-        self.tree = cKDTree(self.anchor)
-        self.reach = reach
-
-    def hold(self, x: np.ndarray) -> np.ndarray:
-        distance, index = self.tree.query(x)
-        over = distance > self.reach
-        if over.any():
-            base = self.anchor[index[over]]
-            x = x.copy()
-            x[over] = base + (x[over] - base) * (self.reach / distance[over])[:, None]
-        return x
+@functools.lru_cache(maxsize=64)
+def _solver(n: int, alpha: float, beta: float, tau: float) -> CyclicPentadiagonalSolver:
+    """Factored systems shared by all fits (contours of one preset have similar lengths, and
+    resampling changes a contour's length back and forth)."""
+    return CyclicPentadiagonalSolver(n, alpha, beta, tau)
 
 
 def _confidence(strength: np.ndarray) -> np.ndarray:
