@@ -236,7 +236,7 @@ class EdgeField:
         local = [np.rint((polygon - self.offset)[:, ::-1] * 16.0).astype(np.int32)]  # (col, row), 4 fractional bits
         outline = np.full((height, width), 255, dtype=np.uint8)
         cv2.polylines(outline, local, True, 0, thickness=1, lineType=cv2.LINE_8, shift=4)
-        self.channels[..., 4] = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_5)
+        self.channels[..., 4] = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_3)
         if fill:
             filled = np.zeros((height, width), dtype=np.uint8)
             cv2.fillPoly(filled, local, 1, lineType=cv2.LINE_8, shift=4)
@@ -522,8 +522,7 @@ class _Search:
         cols = direction[:, 1:] * t
         cols += start[:, 1:]
         samples = field.sample_local(rows, cols)
-        along = samples[..., 0] * direction[:, :1]
-        along += samples[..., 1] * direction[:, 1:]
+        along = np.einsum("ntc,nc->nt", samples[..., :2], direction)
         score = _contrast(along, self.polarity)
         if self.transverse:
             score = np.hypot(score, samples[..., 2])
@@ -533,9 +532,10 @@ class _Search:
         if self.region_tolerance > 0 and self.tissue is not None:
             preference *= self._region_gate(samples[..., 3], along)
         best = np.argmax(preference, axis=1)
-        found = np.take_along_axis(preference, best[:, None], axis=1)[:, 0] > 0
+        rows = np.arange(0, preference.size, len(t))
+        found = preference.ravel()[rows + best] > 0
         best = np.minimum(np.maximum(best, 1), len(t) - 2)
-        offset, strength = _refine_peak(score, best, t)
+        offset, strength = _refine_peak(score, rows + best, t[best])
         offset *= found
         strength *= found
         return offset, strength, samples[:, window.centre]
@@ -571,16 +571,16 @@ def _contrast(along: np.ndarray, polarity: str) -> np.ndarray:
     return np.abs(along)
 
 
-def _refine_peak(score: np.ndarray, best: np.ndarray, t: np.ndarray):
-    """Sub-pixel offset and height of the chosen samples by a parabola through three samples."""
+def _refine_peak(score: np.ndarray, index: np.ndarray, t: np.ndarray):
+    """Sub-pixel offset and height of the chosen samples (flat ``index`` into ``score``, at
+    offsets ``t``) by a parabola through them and their two neighbours."""
     flat = score.ravel()
-    index = np.arange(0, flat.size, score.shape[1]) + best
     left, centre, right = flat[index - 1], flat[index], flat[index + 1]
     curvature = left - 2.0 * centre + right
     peaked = curvature < 0
     shift = np.where(peaked, 0.5 * (left - right) / np.where(peaked, curvature, -1.0), 0.0)
     np.minimum(np.maximum(shift, -0.5, out=shift), 0.5, out=shift)  # (np.clip's wrapper costs more)
-    offset = t[best] + shift * _SEARCH_STEP
+    offset = t + shift * _SEARCH_STEP
     strength = centre - 0.25 * (left - right) * shift
     return offset.astype(float), np.maximum(strength, 0.0).astype(float)
 
@@ -628,7 +628,7 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
         if settled >= 2:
             converged = True
             break
-        tidy = _respace(_repair(field.hold(x, reach)) if iteration % 10 == 0 else _unfold(x), params.point_spacing)
+        tidy = _respace(_repair(x) if iteration % 10 == 0 else _unfold(x), params.point_spacing)
         if len(tidy) != len(x):  # cut or resampled: the last steps no longer belong to these points
             settled = 0
             gain = np.ones(len(tidy))
