@@ -180,19 +180,22 @@ def cyclic_matrix(n: int, alpha: float, beta: float, tau: float) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 # the edge field sampled by the snake
 # ----------------------------------------------------------------------------------------------
-_CHANNELS = 5  # d/drow, d/dcol, w * d/dz, grey, distance to the user's polygon
+# channels of the field, all sampled by one cv2.remap per iteration (four: OpenCV's vectorised
+# path; three or five channels take a generic one several times slower)
+_GY, _GX, _GREY, _DIST = range(4)
 
 
 @dataclass
 class EdgeField:
-    """In-plane and weighted through-plane gradient of a slice region, its (smoothed) grey level
-    and the distance to the user's polygon: ``(h, w, 5)`` float32 channels ``(d/drow, d/dcol,
-    w * d/dz, grey, distance)``, with the region's offset in the slice.  All five are sampled by
-    one ``cv2.remap`` per iteration."""
+    """In-plane gradient of a slice region, its (smoothed) grey level and the distance to the
+    user's polygon: ``(h, w, 4)`` float32 channels ``(d/drow, d/dcol, grey, distance)``, the
+    weighted through-plane gradient ``w * d/dz`` ``(h, w)`` if it is used, and the region's
+    offset in the slice."""
 
     channels: np.ndarray
     offset: tuple[int, int]
     shape: tuple[int, int]
+    transverse: np.ndarray | None = None
     inside: np.ndarray | None = None
     _uphill: np.ndarray | None = field(default=None, repr=False)  # gradient of the distance channel
 
@@ -201,14 +204,10 @@ class EdgeField:
         """From a slice of :func:`workbench.gradient.sobel3d`; ``grey`` is the ``box`` crop."""
         (r0, r1), (c0, c1) = box
         crop = gradient[:, r0:r1, c0:c1]
-        channels = np.empty(crop.shape[1:] + (_CHANNELS,), dtype=np.float32)
-        channels[..., 0] = crop[1]
-        channels[..., 1] = crop[2]
-        channels[..., 2] = crop[0] * np.float32(transverse_weight)
         # the grey level is compared with the structure's: denoise it like the gradient
-        channels[..., 3] = _blur(np.ascontiguousarray(grey, dtype=np.float32), smoothing)
-        channels[..., 4] = 0.0
-        return cls(channels, (r0, c0), gradient.shape[1:])
+        smoothed = _blur(np.ascontiguousarray(grey, dtype=np.float32), smoothing)
+        transverse = np.ascontiguousarray(crop[0] * np.float32(transverse_weight)) if transverse_weight > 0 else None
+        return cls(_stack(crop[1], crop[2], smoothed), (r0, c0), gradient.shape[1:], transverse)
 
     @classmethod
     def from_image(cls, grey: np.ndarray, box, margin_box, smoothing: float, shape) -> "EdgeField":
@@ -219,12 +218,8 @@ class EdgeField:
         (p0, _), (q0, _) = margin_box
         crop = _blur(np.ascontiguousarray(grey, dtype=np.float32), smoothing)
         gradient = sobel3d(crop[None], workers=1)[:, 0]
-        (a0, a1), (b0, b1) = (r0 - p0, r1 - p0), (c0 - q0, c1 - q0)
-        channels = np.zeros((a1 - a0, b1 - b0, _CHANNELS), dtype=np.float32)
-        channels[..., 0] = gradient[1, a0:a1, b0:b1]
-        channels[..., 1] = gradient[2, a0:a1, b0:b1]
-        channels[..., 3] = crop[a0:a1, b0:b1]
-        return cls(channels, (r0, c0), tuple(shape))
+        inner = np.s_[r0 - p0 : r1 - p0, c0 - q0 : c1 - q0]
+        return cls(_stack(gradient[1][inner], gradient[2][inner], crop[inner]), (r0, c0), tuple(shape))
 
     def add_polygon(self, polygon: np.ndarray, *, fill: bool) -> None:
         """Fill the distance channel -- Euclidean distance (px, to within a pixel: a leash
@@ -236,7 +231,7 @@ class EdgeField:
         local = [np.rint((polygon - self.offset)[:, ::-1] * 16.0).astype(np.int32)]  # (col, row), 4 fractional bits
         outline = np.full((height, width), 255, dtype=np.uint8)
         cv2.polylines(outline, local, True, 0, thickness=1, lineType=cv2.LINE_8, shift=4)
-        self.channels[..., 4] = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_3)
+        self.channels[..., _DIST] = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_3)
         if fill:
             filled = np.zeros((height, width), dtype=np.uint8)
             cv2.fillPoly(filled, local, 1, lineType=cv2.LINE_8, shift=4)
@@ -246,12 +241,12 @@ class EdgeField:
         """``x`` with every point further than ``reach`` px from the user's polygon moved back
         down the distance field to ``reach`` (the leash): the polygon says where the
         structure is, so a point drifting further has been captured by something else."""
-        distance = self.sample(x[:, :1], x[:, 1:])[:, 0, 4]
+        distance = self.sample(x[:, :1], x[:, 1:])[:, 0, _DIST]
         over = distance > reach
         if not over.any():
             return x
         if self._uphill is None:
-            self._uphill = np.stack(np.gradient(self.channels[..., 4]), axis=-1).astype(np.float32)
+            self._uphill = np.stack(np.gradient(self.channels[..., _DIST]), axis=-1).astype(np.float32)
         local = np.subtract(x[over], self.offset, dtype=np.float32)
         import cv2
 
@@ -262,14 +257,27 @@ class EdgeField:
         return x
 
     def sample(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """Bilinear samples ``(..., 5)`` at slice coordinates (replicated beyond the region)."""
+        """Bilinear samples ``(..., 4)`` at slice coordinates (replicated beyond the region)."""
         return self.sample_local(np.subtract(rows, self.offset[0], dtype=np.float32), np.subtract(cols, self.offset[1], dtype=np.float32))
+
+    def sample_transverse(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Bilinear samples of ``w * d/dz`` at float32 coordinates relative to the offset."""
+        import cv2
+
+        return cv2.remap(self.transverse, cols, rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
     def sample_local(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """:meth:`sample` at float32 coordinates relative to the region's offset."""
         import cv2
 
         return cv2.remap(self.channels, cols, rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def _stack(gy: np.ndarray, gx: np.ndarray, grey: np.ndarray) -> np.ndarray:
+    """The four channels, the distance left at 0 for :meth:`EdgeField.add_polygon`."""
+    import cv2
+
+    return cv2.merge([gy, gx, grey, np.zeros_like(grey)])
 
 
 def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
@@ -480,7 +488,6 @@ class _Search:
 
     def __init__(self, params: SnakeParameters):
         self.polarity = params.polarity
-        self.transverse = params.transverse_weight > 0
         self.reach = _leash_reach(params)
         self.region_tolerance = params.region_tolerance
         self.inset = max(1, int(round(params.region_inset / _SEARCH_STEP)))  # samples from an edge to "inside" it
@@ -494,8 +501,8 @@ class _Search:
         """Robust grey level (median, 1.4826 MAD) of the structure: over the user's polygon
         deeper than ``region_inset`` from its outline, where it is the structure even if the
         outline strays into the neighbours (sampling just inside the outline is not)."""
-        grey = field.channels[..., 3]
-        deep = field.inside & (field.channels[..., 4] >= self.inset * _SEARCH_STEP)
+        grey = field.channels[..., _GREY]
+        deep = field.inside & (field.channels[..., _DIST] >= self.inset * _SEARCH_STEP)
         values = grey[deep] if np.count_nonzero(deep) >= 20 else grey[field.inside]
         centre = float(np.median(values))
         spread = 1.4826 * float(np.median(np.abs(values - centre)))
@@ -522,15 +529,16 @@ class _Search:
         cols = direction[:, 1:] * t
         cols += start[:, 1:]
         samples = field.sample_local(rows, cols)
-        along = np.einsum("ntc,nc->nt", samples[..., :2], direction)
+        along = samples[..., _GY] * direction[:, :1]
+        along += samples[..., _GX] * direction[:, 1:]
         score = _contrast(along, self.polarity)
-        if self.transverse:
-            score = np.hypot(score, samples[..., 2])
+        if field.transverse is not None:
+            score = np.hypot(score, field.sample_transverse(rows, cols))
         score = _smooth_along_contour(score, self.tangential)
         preference = score * window.prior
-        preference *= samples[..., 4] <= self.reach  # the leash rules out the rest
+        preference *= samples[..., _DIST] <= self.reach  # the leash rules out the rest
         if self.region_tolerance > 0 and self.tissue is not None:
-            preference *= self._region_gate(samples[..., 3], along)
+            preference *= self._region_gate(samples[..., _GREY], along)
         best = np.argmax(preference, axis=1)
         rows = np.arange(0, preference.size, len(t))
         found = preference.ravel()[rows + best] > 0
@@ -646,16 +654,21 @@ def _external_step(x, normals, offset, weight, here, search: _Search, neighbour_
     the edge is weak the balloon, region competition and neighbour springs take over (the
     drifting forces stop at the leash)."""
     free = 1.0 - weight
-    along = params.speed * weight * offset  # = tau * edge_gain * weight * offset
+    edge = params.speed * weight  # = tau * edge_gain * weight: fraction of the way to the edge
+    spring = tau * params.neighbour_weight * free if neighbour_trees else 0.0
+    # two springs towards two targets: fractions adding up to at most 1 move each point to a
+    # weighted mean of its targets, never past them (the equilibrium does not change)
+    excess = np.maximum(edge + spring, 1.0)
+    along = edge / excess * offset
     drift = params.balloon * free
     if search.tissue is not None and params.region_speed:
         # region competition: grow over the structure's own tissue, retreat from anything else
-        drift = drift + params.region_speed * free * (2.0 * search.tissue_match(here[:, 3]) - 1.0)
+        drift = drift + params.region_speed * free * (2.0 * search.tissue_match(here[:, _GREY]) - 1.0)
     if params.balloon or params.region_speed:
-        along = along + tau * drift * (here[:, 4] <= search.reach)
+        along = along + tau * drift * (here[:, _DIST] <= search.reach)
     push = along[:, None] * normals
     if neighbour_trees and params.neighbour_weight:
-        push += _neighbour_pull(x, neighbour_trees, params) * (tau * params.neighbour_weight * free)[:, None]
+        push += _neighbour_pull(x, neighbour_trees, params) * (spring / excess)[:, None]
     length = np.hypot(push[:, :1], push[:, 1:])
     push *= np.minimum(1.0, params.capture_range / 2.0 / np.maximum(length, 1e-12))
     return push
