@@ -1,18 +1,28 @@
 """Discrete snake vs skimage.segmentation.active_contour on the phantom, same polygons, one run.
 
-    python benchmarks/bench_snake.py [--seed 0] [--every 3]
+    python benchmarks/bench_snake.py [--seed 0] [--every 3] [--repeats 3]
 
 Accuracy: symmetric boundary distance (px) to the phantom's ground truth, median / p90 per
 tissue, for (a) the rough polygons, (b) skimage active_contour started from them (its
 documented example settings on the min-max normalised, Gaussian-smoothed slice, periodic, same
 number of points), (c) workbench.snake.fit on the same slice and polygon alone, (d)
-workbench.segment.segment_document (3-D Sobel of the volume + neighbour reinforcement).
-Speed: median time per contour of (b) and (c) over the same contours, and a 200-point contour.
+workbench.segment.segment_document (3-D Sobel of the volume) without and (e) with neighbour
+reinforcement.
+
+Speed: (b) against (c), each given only the raw slice and the rough polygon, and each timed
+for everything it does from there: skimage's side converts to grey (cryosections), normalises,
+smooths (skimage.filters.gaussian), resamples the polygon and runs active_contour (which builds
+its own Sobel field and spline); ours converts to grey and smooths the region it needs, computes
+its Sobel gradient, and fits.  The two alternate contour by contour; each contour is timed
+``--repeats`` times per side and the fastest kept (the machine is shared: slower repeats are
+other load), then the median over contours is reported as wall-clock time (perf_counter) and as
+CPU time of this process (process_time, which counts every thread a side uses).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 from collections import defaultdict
@@ -46,6 +56,7 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--every", type=int, default=3, help="use every n-th slice for the skimage comparison")
+    parser.add_argument("--repeats", type=int, default=3, help="timings per contour and side (the fastest is kept)")
     args = parser.parse_args()
     phantom = make_phantom(args.seed)
     times = defaultdict(list)
@@ -53,32 +64,35 @@ def main():
     for modality, volume in (("ct", phantom.ct), ("cryo", phantom.cryo)):
         rough = parse_document(phantom.rough[modality])
         truth = parse_document(phantom.truth[modality])
-        chosen = rough.model_copy(update={"contours": [c for c in rough.contours if c.slice % args.every == 1]})
-        full = segment_document(volume, chosen)
+        picked = [i for i, c in enumerate(rough.contours) if c.slice % args.every == 1]
+        chosen = rough.model_copy(update={"contours": [rough.contours[i] for i in picked]})
+        # segment fits every slice (the neighbours of the chosen contours included)
+        alone, full = (segment_document(volume, rough, neighbours=nb).contours for nb in (False, True))
+        alone, full = [alone[i] for i in picked], [full[i] for i in picked]
         pairs = match_contours(chosen, truth)
         results = defaultdict(lambda: defaultdict(list))
-        for contour, fitted_doc, (label, polygon, gt) in zip(chosen.contours, full.contours, pairs):
+        for contour, alone_doc, full_doc, (label, polygon, gt) in zip(chosen.contours, alone, full, pairs):
             image = volume.array[contour.slice]
             params = resolve_parameters(contour.preset)
-            start = time.perf_counter()
-            theirs = skimage_fit(image, polygon, params.channel)
-            times["skimage"].append(time.perf_counter() - start)
-            start = time.perf_counter()
-            ours = fit(image, polygon, preset=contour.preset).points
-            times["workbench"].append(time.perf_counter() - start)
+            theirs = timed(lambda: skimage_fit(image, polygon, params.channel), args.repeats, times, "skimage")
+            ours = timed(lambda: fit(image, polygon, preset=contour.preset).points, args.repeats, times, "workbench")
             results[label]["rough"].append(boundary_distances(polygon, gt))
             results[label]["skimage"].append(boundary_distances(theirs, gt))
             results[label]["fit"].append(boundary_distances(ours, gt))
-            results[label]["segment"].append(boundary_distances(fitted_doc.array(), gt))
+            results[label]["alone"].append(boundary_distances(alone_doc.array(), gt))
+            results[label]["segment"].append(boundary_distances(full_doc.array(), gt))
         for label, by_method in results.items():
-            rows.append((modality, label, len(by_method["fit"]), *(summarise(by_method[m]) for m in ("rough", "skimage", "fit", "segment"))))
+            rows.append((modality, label, len(by_method["fit"]), *(summarise(by_method[m]) for m in METHODS)))
     print(f"accuracy, boundary distance px (median / p90), phantom seed {args.seed}")
-    print(f"{'modality':<8} {'tissue':<10} {'n':>3} {'rough polygon':>14} {'skimage':>14} {'snake.fit':>14} {'segment (3-D, nb)':>18}")
+    print(f"{'modality':<8} {'tissue':<10} {'n':>3} {'rough polygon':>14} {'skimage':>14} {'snake.fit':>14} {'segment, no nb':>15} {'segment, nb':>14}")
     for row in rows:
-        print(f"{row[0]:<8} {row[1]:<10} {row[2]:>3} {row[3]:>14} {row[4]:>14} {row[5]:>14} {row[6]:>18}")
-    sk, wb = statistics.median(times["skimage"]), statistics.median(times["workbench"])
-    print(f"\nspeed per contour over {len(times['workbench'])} contours (median): skimage {sk * 1000:.1f} ms, "
-          f"workbench {wb * 1000:.1f} ms, ratio {sk / wb:.1f}x  [target >= 20x]")
+        print(f"{row[0]:<8} {row[1]:<10} {row[2]:>3} {row[3]:>14} {row[4]:>14} {row[5]:>14} {row[6]:>15} {row[7]:>14}")
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    print(f"\nspeed per contour over {len(times['workbench', 'wall'])} contours (median of the fastest of {args.repeats}), "
+          f"same run, {os.cpu_count()} CPUs, load average {load}:")
+    for clock in ("wall", "cpu"):
+        sk, wb = statistics.median(times["skimage", clock]), statistics.median(times["workbench", clock])
+        print(f"  {clock:>4}: skimage {sk * 1000:7.2f} ms, workbench {wb * 1000:6.2f} ms, ratio {sk / wb:5.1f}x  [target >= 20x]")
     image = disk_slice(radius=200 / (2 * np.pi))
     centre = np.array([100.0, 100.0])
     t = np.linspace(0, 2 * np.pi, 12, endpoint=False)
@@ -90,7 +104,23 @@ def main():
         result = fit(image, polygon, preset="bone")
         samples.append(time.perf_counter() - start)
     print(f"200-point contour ({len(result.points)} points, perimeter {perimeter(result.points):.0f} px): "
-          f"median {statistics.median(samples) * 1000:.1f} ms over 20 fits  [target <= 20 ms]")
+          f"median {statistics.median(samples) * 1000:.1f} ms wall over 20 fits  [target <= 20 ms]")
+
+
+METHODS = ("rough", "skimage", "fit", "alone", "segment")
+
+
+def timed(run, repeats, times, name):
+    """``run()``'s result; appends its fastest wall and CPU time of ``repeats`` to ``times``."""
+    wall, cpu = [], []
+    for _ in range(repeats):
+        start, start_cpu = time.perf_counter(), time.process_time()
+        result = run()
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    times[name, "wall"].append(min(wall))
+    times[name, "cpu"].append(min(cpu))
+    return result
 
 
 def disk_slice(radius, shape=(200, 200), noise=3.0):

@@ -637,7 +637,7 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
             converged = True
             break
         tidy = _respace(_repair(x) if iteration % 10 == 0 else _unfold(x), params.point_spacing)
-        if len(tidy) != len(x):  # cut or resampled: the last steps no longer belong to these points
+        if tidy is not x:  # cut or resampled: the last steps no longer belong to these points
             settled = 0
             gain = np.ones(len(tidy))
             last_step = np.zeros_like(tidy)
@@ -700,13 +700,16 @@ def _unfold(x: np.ndarray) -> np.ndarray:
 
 
 def _respace(x: np.ndarray, spacing: float) -> np.ndarray:
-    """``x`` resampled to uniform arc length if its spacing drifted (the contour shrank or
-    grew, or points bunched), else ``x`` itself: bunched points fight the edge force."""
+    """``x`` redistributed uniformly in arc length if its spacing became uneven (points bunch
+    and then fight the edge force), with as many points as before while the mean spacing stays
+    within 25 % of ``spacing`` (the factored system stays valid), else ``x`` itself."""
     gaps = _edges(x)
     gaps = np.hypot(gaps[:, 0], gaps[:, 1])
     mean = gaps.mean()
-    if gaps.max() > 1.5 * spacing or gaps.min() < 0.5 * spacing or abs(mean - spacing) > 0.1 * spacing:
+    if abs(mean - spacing) > 0.25 * spacing:
         return resample_closed(x, spacing=spacing)
+    if gaps.max() > 1.5 * mean or gaps.min() < 0.5 * mean:
+        return resample_closed(x, count=len(x))
     return x
 
 
