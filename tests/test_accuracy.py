@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from workbench.contours import parse_document
+from workbench.contours import boundary_distances, parse_document
 from workbench.metrics import accuracy_table, match_contours
 from workbench.segment import segment_document
 
@@ -12,7 +12,20 @@ TARGETS = {  # (modality, label): (median px, p90 px)
     ("ct", "flexors"): (0.5, 1.0), ("ct", "extensors"): (0.5, 1.0),
     ("cryo", "skin"): (0.6, 1.2), ("cryo", "flexors"): (0.6, 1.2), ("cryo", "extensors"): (0.6, 1.2),
 }
-NOT_YET_MET = {("ct", "flexors"), ("ct", "extensors"), ("cryo", "extensors")}
+# measured on seed 0 with neighbour reinforcement: the septum between the muscle groups is a
+# 50 HU, 0.6 mm line under 12 HU noise on CT, about half the noise per point
+NOT_YET_MET = {
+    ("ct", "flexors"): "median 0.06, p90 2.1",
+    ("ct", "extensors"): "median 0.06, p90 2.3",
+}
+MUSCLES = ("flexors", "extensors")
+
+
+def _target(key):
+    if key in NOT_YET_MET:
+        reason = f"target {TARGETS[key][0]}/{TARGETS[key][1]} px not yet met: {NOT_YET_MET[key]} (issue 2)"
+        return pytest.param(key, marks=pytest.mark.xfail(strict=True, reason=reason), id="-".join(key))
+    return pytest.param(key, id="-".join(key))
 
 
 @pytest.fixture(scope="module")
@@ -26,13 +39,11 @@ def tables(phantom):
     return result
 
 
-@pytest.mark.parametrize("key", sorted(TARGETS))
+@pytest.mark.parametrize("key", [_target(key) for key in sorted(TARGETS)])
 def test_accuracy_targets(tables, key):
     modality, label = key
     median, p90 = TARGETS[key]
     row = tables[modality][label]
-    if key in NOT_YET_MET:
-        pytest.xfail(f"target {median}/{p90} px not yet met: median {row['median']}, p90 {row['p90']} (issue 2 notes)")
     assert row["median"] <= median and row["p90"] <= p90, row
 
 
@@ -41,3 +52,21 @@ def test_fit_improves_on_the_rough_polygons_everywhere(tables, modality):
     for label, row in tables[modality].items():
         rough = tables[modality + "_rough"][label]
         assert row["median"] < 0.5 * rough["median"], (label, row, rough)
+
+
+def _muscle_distances(volume, rough, truth, *, neighbours):
+    fitted = segment_document(volume, rough, neighbours=neighbours)
+    pairs = [pair for pair in match_contours(fitted, truth) if pair[0] in MUSCLES]
+    return np.concatenate([boundary_distances(points, reference) for _, points, reference in pairs])
+
+
+def test_neighbour_reinforcement_helps_the_touching_muscles(phantom):
+    # on CT the septum between flexors and extensors is nearly invisible, so each slice's fit
+    # there depends on its own rough polygon; the fitted neighbours average those errors out
+    rough = parse_document(phantom.rough["ct"])
+    rough = rough.model_copy(update={"contours": [c for c in rough.contours if c.label in MUSCLES]})
+    truth = parse_document(phantom.truth["ct"])
+    alone = _muscle_distances(phantom.ct, rough, truth, neighbours=False)
+    helped = _muscle_distances(phantom.ct, rough, truth, neighbours=True)
+    assert np.percentile(helped, 90) < 0.9 * np.percentile(alone, 90)
+    assert np.median(helped) <= np.median(alone) + 0.01

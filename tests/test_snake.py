@@ -117,3 +117,49 @@ def test_unknown_preset_and_parameter():
 def test_presets_are_data_and_complete():
     table = presets()
     assert {"skin", "bone", "muscle", "fascia"} <= set(table)
+
+
+def two_compartments(divider, *, shape=(160, 160), centre=(80.0, 80.0), radius=45.0, noise=2.0, seed=0):
+    """A disk of tissue (grey 100) on background 0, whose part right of column 80 is
+    ``divider(columns)`` -- partial volume (8 x 8 supersampled), blurred, noisy."""
+    from scipy.ndimage import gaussian_filter
+
+    s = 8
+    r, c = np.meshgrid((np.arange(shape[0] * s) + 0.5) / s - 0.5, (np.arange(shape[1] * s) + 0.5) / s - 0.5, indexing="ij")
+    inside = (r - centre[0]) ** 2 + (c - centre[1]) ** 2 < radius**2
+    fine = np.where(inside, divider(c), 0.0)
+    image = fine.reshape(shape[0], s, shape[1], s).mean((1, 3))
+    return (gaussian_filter(image, 1.0) + np.random.default_rng(seed).normal(0, noise, shape)).astype(np.float32)
+
+
+def left_compartment(right_col, *, centre=(80.0, 80.0), radius=45.0, n=60):
+    """Polygon of the disk's part left of ``right_col``."""
+    half = np.arcsin(np.clip((right_col - centre[1]) / radius, -1, 1))
+    t = np.linspace(np.pi / 2 + half, 3 * np.pi / 2 - half, n)
+    arc = np.column_stack([centre[0] - radius * np.sin(t), centre[1] + radius * np.cos(t)])
+    return arc
+
+
+def right_side(points, col=70.0):
+    return points[(points[:, 1] > col) & (np.abs(points[:, 0] - 80.0) < 25)]
+
+
+def test_muscle_snake_reaches_a_very_bright_neighbour():
+    # muscle (100) against bone (1500): the blur of the bone's edge must not make the muscle's
+    # own grey level test reject the very edge the muscle ends at
+    image = two_compartments(lambda c: np.where(c < 80.0, 100.0, 1500.0))
+    start = left_compartment(84.0)[::6]
+    fitted = fit_contour(image, start, preset="muscle")
+    assert np.median(np.abs(right_side(fitted)[:, 1] - 80.0)) < 0.3
+
+
+def test_muscle_snake_stops_at_the_near_flank_of_a_thin_septum():
+    # two compartments of the same tissue separated by a bright 1.2 px septum at column 80;
+    # started across the septum, the left compartment's snake must come back to the septum's
+    # near (left) flank, not stay on its far one
+    septum = lambda c: np.where(np.abs(c - 80.0) < 0.6, 160.0, 100.0)  # noqa: E731
+    image = two_compartments(septum)
+    start = left_compartment(84.0)[::6]
+    side = right_side(fit_contour(image, start, preset="muscle"))[:, 1]
+    assert len(side) > 20
+    assert np.median(side) < 80.0 and np.median(np.abs(side - 79.4)) < 1.0
