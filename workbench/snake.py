@@ -2,24 +2,44 @@
 
 Written by hand because no library offers this model: ``skimage.segmentation.active_contour``
 inverts a dense N x N matrix, follows the gradient of a smoothed image (no search for the
-maximum-contrast point, no polarity, no 3-D gradient, no neighbour slices) and is slow.
+maximum-contrast point, no polarity, no 3-D gradient, no neighbour slices) and is slow.  The
+pieces that libraries do well are theirs: OpenCV smooths, differentiates (via
+:func:`workbench.gradient.sobel3d`), rasterises the polygon, computes its distance field and
+samples everything bilinearly (one ``cv2.remap`` of a four-channel field per step); LAPACK
+does the banded solves.
 
 The model (Kass et al. 1987, discrete form, as in the CHARM labelling tool):
 
-* the polygon is resampled to uniform arc length (``point_spacing`` px);
-* each step searches, along every point's outward normal within ``capture_range``, the point of
-  maximum contrast: the 3-D Sobel gradient is sampled with bilinear interpolation, projected on
-  the normal with the preset's polarity, combined with the (weighted) through-slice component,
-  and the peak is refined to sub-pixel precision by a parabola;
-* the external force pulls each point towards its peak in proportion to the local edge
-  strength; where the edge is weak, the fitted contours of neighbouring slices pull softly
-  (spring) and the optional balloon inflates;
+* the polygon is resampled to uniform arc length (``point_spacing`` px) and its corners rounded
+  (a sharp convex corner makes the inward normals cross and the contour fold);
+* each step searches, along every point's outward normal, the point of maximum contrast: the
+  3-D Sobel gradient is sampled bilinearly, projected on the normal with the preset's polarity,
+  combined with the (weighted) through-slice component, optionally averaged over neighbouring
+  points along the contour, weighed by a prior that prefers nearer candidates, and the peak is
+  refined to sub-pixel precision by a parabola.  The search spans ``capture_range`` until the
+  contour has nearly settled, then a narrower window tracks the edges (fewer samples, no late
+  jumps to distant edges).  Candidates further than the leash from the user's polygon do not
+  count (the polygon's distance field is one of the sampled channels);
+* for structures of one tissue (``region_tolerance`` > 0, muscles) an edge counts only where
+  that tissue -- its grey level learnt over the polygon's interior -- lies ``region_inset``
+  and twice that px inside it, beyond the blur of a strong neighbouring edge such as bone, and
+  where the grey level leaves that tissue across it, which rejects the far flank of a thin
+  septum between two structures of the same tissue;
+* the external force pulls each point towards its edge in proportion to the edge's confidence;
+  where the edge is weak, the fitted contours of neighbouring slices pull (spring) and the
+  optional balloon and region competition act; edge and spring fractions add up to at most
+  one, so a step moves a point to a weighted mean of its targets, never past them;
 * the semi-implicit step ``(I + tau K) x_new = x + tau F`` with the cyclic pentadiagonal
   elasticity/rigidity matrix ``K`` is solved in O(N): banded Cholesky of the non-cyclic part
-  (factored once) plus a rank-4 Woodbury correction for the wrap-around;
-* an oscillation guard halves the step when the motion stops shrinking, loops formed by
-  self-intersection are cut off, and the fit stops when no point moves more than
-  ``tolerance`` px.
+  plus a rank-4 Woodbury correction for the wrap-around, factored once per contour length and
+  cached.  ``tau = speed / edge_gain``: with ``speed`` 1 a point on a confident edge reaches in
+  one step the equilibrium of edge and internal forces for the current targets (the
+  equilibrium ``K x = F`` does not depend on ``tau``), so the fit converges when the targets
+  stop moving, in a handful of steps;
+* an oscillation guard halves the step of a point whose step reverses, cusps are smoothed out
+  every step and loops formed by self-intersection cut off every ten, the spacing is evened out
+  when it drifts, and the fit stops when 95 % of the points move less than ``tolerance`` px in
+  two consecutive steps.
 
 Coordinates are ``(row, col)`` pixels of the slice (pixel centres at integers).
 """
@@ -560,14 +580,15 @@ class _Search:
         towards darker tissue.  The second test rejects the far flank of a thin septum between
         two structures of the same tissue, whose inside is the septum, not the structure."""
         centre, spread = self.tissue
-        match = np.ones_like(grey)
-        for depth in (self.inset, 2 * self.inset):
-            inner = np.empty_like(grey)
-            inner[:, depth:] = grey[:, :-depth]
-            inner[:, :depth] = grey[:, :1]  # the window's lead: never candidates
-            match *= self.tissue_match(_smooth_along_contour(inner, self.tangential))
-        leaving = np.clip(np.sign(along) * (grey - centre) / spread, 0.0, 1.0)
-        return match * leaving
+        k = self.inset
+        match = self.tissue_match(_smooth_along_contour(grey, self.tangential))
+        gate = np.zeros_like(grey)  # the window's lead (the first 2k samples): never candidates
+        np.multiply(match[:, k:-k], match[:, : -2 * k], out=gate[:, 2 * k :])
+        leaving = np.sign(along)
+        leaving *= grey - centre
+        leaving *= 1.0 / spread
+        gate *= np.minimum(np.maximum(leaving, 0.0, out=leaving), 1.0, out=leaving)
+        return gate
 
 
 def _contrast(along: np.ndarray, polarity: str) -> np.ndarray:
