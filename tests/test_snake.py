@@ -132,12 +132,12 @@ def two_compartments(divider, *, shape=(160, 160), centre=(80.0, 80.0), radius=4
     return (gaussian_filter(image, 1.0) + np.random.default_rng(seed).normal(0, noise, shape)).astype(np.float32)
 
 
-def left_compartment(right_col, *, centre=(80.0, 80.0), radius=45.0, n=60):
-    """Polygon of the disk's part left of ``right_col``."""
+def left_compartment(right_col, *, centre=(80.0, 80.0), radius=45.0, vertices=11):
+    """Polygon of the disk's part left of ``right_col``: an arc of ``vertices`` points, closed
+    by the chord along ``right_col``."""
     half = np.arcsin(np.clip((right_col - centre[1]) / radius, -1, 1))
-    t = np.linspace(np.pi / 2 + half, 3 * np.pi / 2 - half, n)
-    arc = np.column_stack([centre[0] - radius * np.sin(t), centre[1] + radius * np.cos(t)])
-    return arc
+    t = np.linspace(np.pi / 2 + half, 3 * np.pi / 2 - half, vertices)
+    return np.column_stack([centre[0] - radius * np.sin(t), centre[1] + radius * np.cos(t)])
 
 
 def right_side(points, col=70.0):
@@ -148,7 +148,7 @@ def test_muscle_snake_reaches_a_very_bright_neighbour():
     # muscle (100) against bone (1500): the blur of the bone's edge must not make the muscle's
     # own grey level test reject the very edge the muscle ends at
     image = two_compartments(lambda c: np.where(c < 80.0, 100.0, 1500.0))
-    start = left_compartment(84.0)[::6]
+    start = left_compartment(84.0)
     fitted = fit_contour(image, start, preset="muscle")
     assert np.median(np.abs(right_side(fitted)[:, 1] - 80.0)) < 0.3
 
@@ -159,7 +159,7 @@ def test_muscle_snake_stops_at_the_near_flank_of_a_thin_septum():
     # near (left) flank, not stay on its far one
     septum = lambda c: np.where(np.abs(c - 80.0) < 0.6, 160.0, 100.0)  # noqa: E731
     image = two_compartments(septum)
-    start = left_compartment(84.0)[::6]
+    start = left_compartment(84.0)
     side = right_side(fit_contour(image, start, preset="muscle"))[:, 1]
     assert len(side) > 20
     assert np.median(side) < 80.0 and np.median(np.abs(side - 79.4)) < 1.0

@@ -16,10 +16,8 @@ The model (Kass et al. 1987, discrete form, as in the CHARM labelling tool):
   3-D Sobel gradient is sampled bilinearly, projected on the normal with the preset's polarity,
   combined with the (weighted) through-slice component, optionally averaged over neighbouring
   points along the contour, weighed by a prior that prefers nearer candidates, and the peak is
-  refined to sub-pixel precision by a parabola.  The search spans ``capture_range`` until the
-  contour has nearly settled, then a narrower window tracks the edges (fewer samples, no late
-  jumps to distant edges).  Candidates further than the leash from the user's polygon do not
-  count (the polygon's distance field is one of the sampled channels);
+  refined to sub-pixel precision by a parabola.  Candidates further than the leash from the
+  user's polygon do not count (the polygon's distance field is one of the sampled channels);
 * for structures of one tissue (``region_tolerance`` > 0, muscles) an edge counts only where
   that tissue -- its grey level learnt over the polygon's interior -- lies ``region_inset``
   and twice that px inside it, beyond the blur of a strong neighbouring edge such as bone, and
@@ -58,8 +56,6 @@ from workbench.errors import WorkbenchError
 
 POLARITIES = ("bright_inside", "dark_inside", "any")
 _SEARCH_STEP = 1.0  # px between samples along a normal
-_TRACK_RANGE = 2.0  # px, half-width of the search once the contour has nearly settled
-_TRACK_FROM = 0.5  # px, the 95th percentile step below which tracking starts
 _CORNER_ROUNDING = 2.0  # points, Gaussian sigma along the user's polygon before the fit
 
 
@@ -502,9 +498,9 @@ def _window(half_width: float, params: SnakeParameters, lead: int) -> _Window:
 
 
 class _Search:
-    """Sampling windows along the normals and the profile scoring of one fit: the capture
-    window spans the capture range; once the contour has nearly settled a narrow tracking
-    window follows the edges (a fraction of the samples, and no jumps to distant edges)."""
+    """The sampling window along the normals and the profile scoring of one fit.  (A narrower
+    window once the contour has nearly settled saves samples, but on the real CT some skin
+    points then keep an inner edge they leave later for the skin, so the window stays whole.)"""
 
     def __init__(self, params: SnakeParameters):
         self.polarity = params.polarity
@@ -512,8 +508,7 @@ class _Search:
         self.region_tolerance = params.region_tolerance
         self.inset = max(1, int(round(params.region_inset / _SEARCH_STEP)))  # samples from an edge to "inside" it
         lead = 2 * self.inset if params.region_tolerance > 0 else 0
-        self.capture = _window(params.capture_range, params, lead)
-        self.track = _window(min(_TRACK_RANGE, params.capture_range), params, lead)
+        self.window = _window(params.capture_range, params, lead)
         self.tangential = params.tangential_smoothing
         self.tissue = None
 
@@ -533,7 +528,7 @@ class _Search:
         centre, spread = self.tissue
         return np.exp(-0.5 * ((grey - centre) / (self.region_tolerance * spread)) ** 2)
 
-    def best_edges(self, field: EdgeField, points: np.ndarray, normals: np.ndarray, window: _Window):
+    def best_edges(self, field: EdgeField, points: np.ndarray, normals: np.ndarray):
         """Signed offset (px along the normal) of the strongest edge and its strength per point,
         and the field's samples ``(N, 5)`` at the points themselves.
 
@@ -541,6 +536,7 @@ class _Search:
         ``region_tolerance`` > 0 an edge only counts where the structure's own tissue lies
         ``region_inset`` px inside it and the grey level leaves that tissue across it (see
         :meth:`_region_gate`); a point without any candidate gets strength 0."""
+        window = self.window
         t = window.offsets
         start = np.subtract(points, field.offset, dtype=np.float32)
         direction = normals.astype(np.float32)
@@ -626,7 +622,6 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     # whole way to the equilibrium of edge and internal forces for the current targets; the
     # equilibrium itself (K x = F) does not depend on tau, only the number of steps does
     tau = params.speed / params.edge_gain
-    window = search.capture
     limits = np.array([shape[0] - 1, shape[1] - 1], dtype=float)
     gain = np.ones(len(x))
     last_step = np.zeros_like(x)
@@ -636,7 +631,7 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     strength = weight = np.zeros(len(x))
     for iteration in range(1, params.max_iterations + 1):
         normals = outward_normals(x)
-        offset, strength, here = search.best_edges(field, x, normals, window)
+        offset, strength, here = search.best_edges(field, x, normals)
         weight = _confidence(strength)
         push = _external_step(x, normals, offset, weight, here, search, neighbour_trees, params, tau)
         push *= gain[:, None]
@@ -650,10 +645,7 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
         last_step = step
         x = moved
         # converged when the targets stop moving: with full steps the points follow them
-        motion = _quantile(np.abs(step).max(axis=1), 0.95)
-        if motion < _TRACK_FROM:
-            window = search.track
-        settled = settled + 1 if motion < params.tolerance and window is search.track else 0
+        settled = settled + 1 if _quantile(np.abs(step).max(axis=1), 0.95) < params.tolerance else 0
         if settled >= 2:
             converged = True
             break
