@@ -649,7 +649,8 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
         if settled >= 2:
             converged = True
             break
-        tidy = _respace(_repair(x) if iteration % 10 == 0 else _unfold(x), params.point_spacing)
+        x = _unfold(x)  # a few points moved: their last steps still belong to them
+        tidy = _respace(_repair(x) if iteration % 10 == 0 else x, params.point_spacing)
         if tidy is not x:  # cut or resampled: the last steps no longer belong to these points
             settled = 0
             gain = np.ones(len(tidy))
@@ -679,9 +680,12 @@ def _external_step(x, normals, offset, weight, here, search: _Search, neighbour_
         drift = drift + params.region_speed * free * (2.0 * search.tissue_match(here[:, _GREY]) - 1.0)
     if params.balloon or params.region_speed:
         along = along + tau * drift * (here[:, _DIST] <= search.reach)
-    push = along[:, None] * normals
     if neighbour_trees and params.neighbour_weight:
-        push += _neighbour_pull(x, neighbour_trees, params) * (spring / excess)[:, None]
+        # across the contour only, like the edge: along it the nearest neighbour points would
+        # only bunch the points (and every resampling restarts the oscillation guard)
+        across = np.einsum("ij,ij->i", _neighbour_pull(x, neighbour_trees, params), normals)
+        along = along + spring / excess * across
+    push = along[:, None] * normals
     length = np.hypot(push[:, :1], push[:, 1:])
     push *= np.minimum(1.0, params.capture_range / 2.0 / np.maximum(length, 1e-12))
     return push
