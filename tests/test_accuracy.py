@@ -15,8 +15,8 @@ TARGETS = {  # (modality, label): (median px, p90 px)
 # measured on seed 0 with neighbour reinforcement: the septum between the muscle groups is a
 # 50 HU, 0.6 mm line under 12 HU noise on CT, about half the noise per point
 NOT_YET_MET = {
-    ("ct", "flexors"): "median 0.07, p90 2.18",
-    ("ct", "extensors"): "median 0.06, p90 1.73",
+    ("ct", "flexors"): "median 0.07, p90 1.94",
+    ("ct", "extensors"): "median 0.07, p90 1.62",
 }
 MUSCLES = ("flexors", "extensors")
 
