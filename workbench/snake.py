@@ -227,15 +227,19 @@ class EdgeField:
 
     @classmethod
     def from_image(cls, grey: np.ndarray, box, margin_box, smoothing: float, shape) -> "EdgeField":
-        """From the grey ``margin_box`` crop of a slice: smoothed, 2-D Sobel, cut to ``box``."""
-        from workbench.gradient import sobel3d
+        """From the grey ``margin_box`` crop of a slice: smoothed, 2-D Sobel, cut to ``box``.
+
+        The gradient is :func:`workbench.gradient.sobel3d` of the one slice (whose through-slice
+        smoothing then only multiplies by 4), computed by ``cv2.Sobel`` directly: two calls
+        instead of sobel3d's three filters and slice arithmetic."""
+        import cv2
 
         (r0, r1), (c0, c1) = box
         (p0, _), (q0, _) = margin_box
         crop = _blur(np.ascontiguousarray(grey, dtype=np.float32), smoothing)
-        gradient = sobel3d(crop[None], workers=1)[:, 0]
+        gy, gx = (cv2.Sobel(crop, cv2.CV_32F, dx, dy, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE) for dx, dy in ((0, 1), (1, 0)))
         inner = np.s_[r0 - p0 : r1 - p0, c0 - q0 : c1 - q0]
-        return cls(_stack(gradient[1][inner], gradient[2][inner], crop[inner]), (r0, c0), tuple(shape))
+        return cls(_stack(gy[inner], gx[inner], crop[inner]), (r0, c0), tuple(shape))
 
     def add_polygon(self, polygon: np.ndarray, *, fill: bool) -> None:
         """Fill the distance channel -- Euclidean distance (px, to within a pixel: a leash
