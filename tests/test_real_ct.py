@@ -81,8 +81,9 @@ def _fitted_skin_document(volume, slices):
 
 
 def test_skin_surface_from_fitted_real_contours(volume):
-    """Fitted skin contours every 3 mm join into one closed, outward surface whose volume
-    matches the trapezoid rule over the contours' own areas (an independent estimate)."""
+    """Fitted skin contours every 3 mm join into one closed, outward surface of sphere topology
+    whose volume matches the trapezoid rule over the contours' own areas (an independent
+    estimate)."""
     from workbench.contours import signed_area
     from workbench.reconstruct import reconstruct_label
 
@@ -90,20 +91,9 @@ def test_skin_surface_from_fitted_real_contours(volume):
     document = _fitted_skin_document(volume, slices)
     mesh = reconstruct_label(document, "skin", caps="flat").mesh
     assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
-    assert len(mesh.split(only_watertight=False)) == 1
+    assert len(mesh.split(only_watertight=False)) == 1 and mesh.euler_number == 2
     areas = [abs(signed_area(c.array())) for c in document.contours]
     trapezoid = float(np.trapezoid(areas, dx=3.0))
     assert abs(mesh.volume - trapezoid) / trapezoid < 0.02
     z = mesh.vertices[:, 2]
     assert z.min() == pytest.approx(slices[0], abs=0.05) and z.max() == pytest.approx(slices[-1], abs=0.05)
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="fitted real contours with near self-touching wiggles leave small handles (euler -4 on slices 28-55, 1 mm grid); issue 4 notes",
-)
-def test_real_skin_surface_has_sphere_topology(volume):
-    from workbench.reconstruct import reconstruct_label
-
-    mesh = reconstruct_label(_fitted_skin_document(volume, list(range(28, 56, 3))), "skin", caps="flat").mesh
-    assert mesh.euler_number == 2
