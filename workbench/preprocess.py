@@ -119,9 +119,14 @@ def _to_uint16(array: np.ndarray) -> np.ndarray:
     return ((array - low) * (65535.0 / max(high - low, 1e-12))).astype(np.uint16)
 
 
-def edge_preserving(volume: Volume, *, iterations: int = 5, time_step: float = 0.0625, conductance: float = 3.0) -> Volume:
-    """Anisotropic (Perona-Malik gradient) diffusion: smooths regions, keeps edges (SimpleITK)."""
+def edge_preserving(volume: Volume, *, iterations: int = 5, time_step: float | None = None, conductance: float = 3.0) -> Volume:
+    """Anisotropic (Perona-Malik gradient) diffusion: smooths regions, keeps edges (SimpleITK).
+
+    ``time_step`` defaults to the largest stable one, ``min(spacing) / 2**(3 + 1)`` mm (ITK's
+    bound for a 3-D image in physical units)."""
     _require_grey(volume, "edge_preserving")
+    if time_step is None:
+        time_step = min(volume.spacing) / 2**4
     sitk = _sitk()
     from workbench.io import to_sitk
 
