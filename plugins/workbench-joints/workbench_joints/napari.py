@@ -11,7 +11,7 @@ from __future__ import annotations
 from magicgui.widgets import ComboBox, FloatSlider, PushButton
 
 from workbench.model.display import show_model
-from workbench.model.dock import ModelDock
+from workbench.napari.model_dock import ModelDock
 from workbench_joints.editor import JointEditor
 
 

@@ -16,7 +16,7 @@ from magicgui.widgets import ComboBox, FloatSpinBox, LineEdit, PushButton
 from workbench.errors import WorkbenchError
 from workbench.model import kinematics as kin
 from workbench.model.display import show, show_model
-from workbench.model.dock import ModelDock
+from workbench.napari.model_dock import ModelDock
 from workbench_muscles.editor import MuscleEditor
 
 BRUSH_LAYER = "attachment brush"
