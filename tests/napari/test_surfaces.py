@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from support import gui_unavailable
 
 from workbench.napari.surfaces import build_surfaces, report_text, surface_layer_tuples, world_from_physical
 from workbench.volume import Volume
@@ -41,13 +42,10 @@ def test_layers_keep_the_physical_winding_in_the_reversed_world_axes():
     assert "ball" in report_text(reports, warnings)
 
 
+@pytest.mark.skipif(gui_unavailable() is not None, reason=str(gui_unavailable()))
 def test_surfaces_panel_rebuilds_closed_surfaces_from_the_session(make_napari_viewer, qtbot, phantom, tmp_path):
     """Import the phantom's true radius/ulna contours, press *Rebuild surfaces*: one Surface layer
     per structure, placed over the CT in mm, matching `workbench reconstruct` on the same contours."""
-    from support import gui_unavailable
-
-    if gui_unavailable():
-        pytest.skip(gui_unavailable())
     from workbench.contours import parse_document
     from workbench.io import write_volume
     from workbench.napari.app import surfaces_panel
@@ -77,3 +75,21 @@ def test_surfaces_panel_rebuilds_closed_surfaces_from_the_session(make_napari_vi
     low, high = np.asarray(image.extent.world)
     vertices = np.asarray(viewer.layers["surface: radius"].data[0])
     assert (vertices >= low - 3).all() and (vertices <= high + 3).all()
+
+
+def test_mesh_files_open_as_surface_layers_with_the_thickness_map(tmp_path):
+    from workbench import shapes
+    from workbench.mesh import with_thickness, write_mesh
+    from workbench.napari.plugin import get_mesh_reader
+    from workbench.reconstruct import reconstruct
+
+    outer, inner = shapes.Sphere((0.0, 0.0, 0.0), 8.0), shapes.Sphere((0.0, 0.0, 0.0), 6.0)
+    surfaces = reconstruct(shapes.contour_stack({"skin": outer, "fascia": inner}, np.arange(-7.5, 8.0, 1.0)))
+    skin = with_thickness(surfaces["skin"].mesh, surfaces["fascia"].mesh)
+    path = write_mesh(skin, tmp_path / "skin.ply")
+    assert get_mesh_reader(str(tmp_path / "nothing.txt")) is None
+    ((vertices, faces, values), kwargs, kind), = get_mesh_reader(str(path))(str(path))
+    assert kind == "surface" and kwargs["name"] == "skin.ply" and len(values) == len(vertices)
+    np.testing.assert_allclose(vertices[:, ::-1], skin.vertices, atol=1e-4)  # (z, y, x) world
+    middle = np.abs(skin.vertices[:, 2]) < 4  # away from the caps, the spheres are 2 mm apart
+    np.testing.assert_allclose(values[middle], 2.0, atol=0.1)

@@ -5,6 +5,9 @@ contributions:
     - id: anatomy-workbench.read_volume
       title: Open a volume, DICOM series or slice folder
       python_name: workbench.napari.plugin:get_volume_reader
+    - id: anatomy-workbench.read_mesh
+      title: Open a surface mesh (mm)
+      python_name: workbench.napari.plugin:get_mesh_reader
     - id: anatomy-workbench.read_contours
       title: Open a workbench contour document
       python_name: workbench.napari.plugin:get_contour_reader
@@ -27,6 +30,9 @@ contributions:
     - command: anatomy-workbench.read_volume
       filename_patterns: ["*.nii", "*.nii.gz", "*.mha", "*.mhd", "*.nrrd", "*.nhdr", "*.tif", "*.tiff"]
       accepts_directories: true
+    - command: anatomy-workbench.read_mesh
+      filename_patterns: ["*.ply", "*.stl", "*.obj", "*.off"]
+      accepts_directories: false
     - command: anatomy-workbench.read_contours
       filename_patterns: ["*.json"]
       accepts_directories: false

@@ -69,6 +69,36 @@ def read_volume_layers(path) -> list[tuple]:
 
 
 # ----------------------------------------------------------------------------------------------
+# meshes
+# ----------------------------------------------------------------------------------------------
+def get_mesh_reader(path):
+    """npe2 reader: triangle meshes (``.ply/.stl/.obj/.off``, physical ``(x, y, z)`` mm) as
+    Surface layers over the image layers (world ``(z, y, x)`` mm); a PLY ``thickness`` vertex
+    attribute (skin thickness) becomes the layer's colour values."""
+    from workbench.mesh import MESH_SUFFIXES
+
+    path = _single_path(path)
+    if path is None or path.suffix.lower() not in MESH_SUFFIXES or not path.is_file():
+        return None
+    return read_mesh_layers
+
+
+def read_mesh_layers(path) -> list[tuple]:
+    from workbench.mesh import read_mesh
+    from workbench.napari.surfaces import surface_layer_tuples
+
+    path = Path(path[0] if isinstance(path, list) else path)
+    mesh = read_mesh(path)
+    (vertices, faces), kwargs, kind = surface_layer_tuples({path.stem: mesh})[0]
+    kwargs["name"] = path.name
+    thickness = mesh.vertex_attributes.get("thickness")
+    data = (vertices, faces) if thickness is None else (vertices, faces, np.asarray(thickness, dtype=np.float32))
+    if thickness is not None:
+        kwargs["colormap"] = "viridis"
+    return [(data, kwargs, kind)]
+
+
+# ----------------------------------------------------------------------------------------------
 # contours
 # ----------------------------------------------------------------------------------------------
 def get_contour_reader(path):

@@ -25,11 +25,12 @@ def world_from_physical(points) -> np.ndarray:
 
 
 def surface_layer_tuples(surfaces: dict, *, colours: dict | None = None) -> list[tuple]:
-    """napari layer-data tuples ``((vertices, faces), kwargs, "surface")``, one per surface."""
+    """napari layer-data tuples ``((vertices, faces), kwargs, "surface")``, one per entry of
+    ``surfaces`` (label -> :class:`workbench.reconstruct.Surface` or a bare trimesh)."""
     colours = colours or {}
     layers = []
     for label, surface in surfaces.items():
-        mesh = surface.mesh
+        mesh = getattr(surface, "mesh", surface)
         vertices = world_from_physical(mesh.vertices).astype(np.float32)
         faces = np.asarray(mesh.faces, dtype=np.int32)
         kwargs = {
