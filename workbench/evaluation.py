@@ -96,8 +96,8 @@ def _matching(inputs, kind, moving) -> dict:
     from workbench.io import read_json
     from workbench.mesh import read_mesh
 
-    estimated = np.asarray(read_json(inputs[kind])["matrix"], dtype=float)
     document = read_json(inputs[kind])
+    estimated = np.asarray(document["matrix"], dtype=float)
     truth = np.asarray(read_json(inputs["phantom"])[f"{moving}_to_ct"], dtype=float)
     targets = np.concatenate([read_mesh(p).vertices for p in sorted(inputs[f"surfaces/{moving}"].glob("*.ply"))])
     homogeneous = np.column_stack([targets, np.ones(len(targets))])

@@ -47,7 +47,7 @@ from typing import Any, Callable
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from workbench.errors import WorkbenchError
-from workbench.plugins import RunContext, Step, discover, get_step, validate_parameters
+from workbench.plugins import RunContext, Step, discover, get_step, resolve_kinds, validate_parameters
 
 RECIPE_FORMAT = "workbench.recipe/1"
 #: a step that reads this sees every artefact written before it (evaluation, assembly)
@@ -160,15 +160,6 @@ class PlannedStep:
     parameters: BaseModel
     reads: list[str]
     writes: list[str]
-
-
-def resolve_kinds(kinds, parameters: BaseModel) -> list[str]:
-    """Fill ``{name}`` placeholders of artefact kinds from the step's parameters."""
-    values = parameters.model_dump()
-    try:
-        return [kind.format(**values) for kind in kinds]
-    except KeyError as exc:
-        raise WorkbenchError(f"artefact kind uses unknown parameter {exc}") from None
 
 
 def step_artefacts(step: Step, parameters: BaseModel) -> tuple[list[str], list[str]]:

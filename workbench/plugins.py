@@ -106,8 +106,16 @@ class FunctionStep:
         """Kinds read and written with these parameters (``{name}`` filled from them)."""
         if self.artefacts_function is not None:
             return self.artefacts_function(parameters)
-        values = parameters.model_dump()
-        return [k.format(**values) for k in self.reads], [k.format(**values) for k in self.writes]
+        return resolve_kinds(self.reads, parameters), resolve_kinds(self.writes, parameters)
+
+
+def resolve_kinds(kinds, parameters: BaseModel) -> list[str]:
+    """Fill ``{name}`` placeholders of artefact kinds from the step's parameters."""
+    values = parameters.model_dump()
+    try:
+        return [kind.format(**values) for kind in kinds]
+    except KeyError as exc:
+        raise WorkbenchError(f"artefact kind uses unknown parameter {exc}") from None
 
 
 @dataclass(frozen=True)

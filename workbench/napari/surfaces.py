@@ -134,12 +134,11 @@ class SurfacesPanel:
         surfaces, reports, warnings = result
         for data, kwargs, _ in surface_layer_tuples(surfaces, colours=self.colours()):
             name = kwargs["name"]
+            kwargs["metadata"] = kwargs["metadata"] | {"quality": reports[kwargs["metadata"]["workbench_surface"]]}
             if name in self.viewer.layers:
                 layer = self.viewer.layers[name]
-                layer.data = data
-                layer.metadata = kwargs["metadata"] | {"quality": reports[kwargs["metadata"]["workbench_surface"]]}
+                layer.data, layer.metadata = data, kwargs["metadata"]
             else:
-                kwargs["metadata"] = kwargs["metadata"] | {"quality": reports[kwargs["metadata"]["workbench_surface"]]}
                 self.viewer.add_surface(data, **kwargs)
         stale = [layer.name for layer in self.viewer.layers if layer.name.startswith(SURFACE_PREFIX) and layer.name[len(SURFACE_PREFIX):] not in surfaces]
         for name in stale:
