@@ -130,8 +130,10 @@ def save_document(document: ContourDocument, path: str | Path) -> Path:
 def signed_area(points: np.ndarray) -> float:
     """Shoelace area in (row, col) axes: positive when the polygon turns counter-clockwise
     as seen with rows pointing down the screen (i.e. clockwise in (x=col, y=row) maths axes)."""
+    points = np.asarray(points, dtype=float)
     rows, cols = points[:, 0], points[:, 1]
-    return 0.5 * float(np.dot(rows, np.roll(cols, -1)) - np.dot(cols, np.roll(rows, -1)))
+    wrap = rows[-1] * cols[0] - cols[-1] * rows[0]
+    return 0.5 * float(np.dot(rows[:-1], cols[1:]) - np.dot(cols[:-1], rows[1:]) + wrap)
 
 
 def perimeter(points: np.ndarray) -> float:
@@ -139,50 +141,26 @@ def perimeter(points: np.ndarray) -> float:
 
 
 def resample_closed(points: np.ndarray, *, count: int | None = None, spacing: float | None = None) -> np.ndarray:
-    """Resample a closed polygon to ``count`` points (or a point every ``spacing`` px) uniformly
-    spaced in arc length, starting at the first point."""
-    points = np.asarray(points, dtype=float)
-    closed = np.vstack([points, points[:1]])
-    lengths = np.linalg.norm(np.diff(closed, axis=0), axis=1)
-    keep = np.concatenate([[True], lengths > 1e-12])
-    closed = closed[keep] if keep.sum() >= 3 else closed
-    lengths = np.linalg.norm(np.diff(closed, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(lengths)])
-    total = arc[-1]
-    if count is None:
-        count = max(8, int(round(total / (spacing or 1.0))))
-    targets = np.linspace(0.0, total, count, endpoint=False)
-    return np.column_stack([np.interp(targets, arc, closed[:, 0]), np.interp(targets, arc, closed[:, 1])])
+    """Resample a closed ``(row, col)`` polygon to ``count`` points (or a point every
+    ``spacing`` px, at least 8) uniformly spaced in arc length, starting at the first point;
+    see :func:`workbench.snake_kernels.resample_closed`."""
+    from workbench import snake_kernels
+
+    if count is not None and count < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+    return snake_kernels.resample_closed(np.ascontiguousarray(points, dtype=float), count or 0, float(spacing or 1.0))
 
 
 def self_intersections(points: np.ndarray) -> np.ndarray:
-    """Pairs ``(i, j)``, ``i < j``, of non-adjacent edges of a closed polygon that cross.
+    """Pairs ``(i, j)``, ``i < j``, sorted, of non-adjacent edges of a closed ``(row, col)``
+    polygon that properly cross; edge ``i`` joins point ``i`` to ``i + 1`` (cyclically).
 
-    Edge ``i`` joins point ``i`` to ``i + 1`` (cyclically).  Two edges can only cross if their
-    midpoints are closer than the longest edge, so candidate pairs come from a k-d tree and
-    only those are tested exactly (near-linear for contours).
+    A sweep over the edges sorted by their lowest row tests only edges whose row ranges
+    overlap (near-linear for contours); see :func:`workbench.snake_kernels.self_intersections`.
     """
-    from scipy.spatial import cKDTree
+    from workbench import snake_kernels
 
-    p = np.asarray(points, dtype=float)
-    n = len(p)
-    a, b = p, np.roll(p, -1, axis=0)
-    reach = float(np.linalg.norm(b - a, axis=1).max())
-    pairs = cKDTree(0.5 * (a + b)).query_pairs(reach * (1 + 1e-9), output_type="ndarray")
-    if not len(pairs):
-        return np.empty((0, 2), dtype=int)
-    i, j = np.sort(pairs, axis=1).T
-    keep = (j - i > 1) & ~((i == 0) & (j == n - 1))
-    i, j = i[keep], j[keep]
-    d1 = b[i] - a[i]
-    d2 = b[j] - a[j]
-
-    def cross(u, v):
-        return u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
-
-    hits = (cross(d1, a[j] - a[i]) * cross(d1, b[j] - a[i]) < 0) & (cross(d2, a[i] - a[j]) * cross(d2, b[i] - a[j]) < 0)
-    found = np.column_stack([i[hits], j[hits]])
-    return found[np.lexsort((found[:, 1], found[:, 0]))]
+    return snake_kernels.self_intersections(np.ascontiguousarray(points, dtype=float))
 
 
 def point_to_polyline_distance(points: np.ndarray, polyline: np.ndarray, *, closed: bool = True) -> np.ndarray:

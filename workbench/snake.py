@@ -148,7 +148,7 @@ class CyclicPentadiagonalSolver:
     """
 
     def __init__(self, n: int, alpha: float, beta: float, tau: float):
-        from scipy.linalg import cho_solve_banded, cholesky_banded, get_lapack_funcs
+        from scipy.linalg import cho_solve_banded, cholesky_banded
 
         if n < 5:
             raise WorkbenchError(f"a snake needs at least 5 points, got {n}")
@@ -160,27 +160,28 @@ class CyclicPentadiagonalSolver:
         upper[1, 1:] = d1
         upper[2, :] = d0
         self._factor = cholesky_banded(upper)
-        # LAPACK's banded triangular sweeps called directly: scipy's cho_solve_banded wrapper
-        # costs more than the O(N) sweeps themselves for a few hundred points
-        self._pbtrs = get_lapack_funcs("pbtrs", (self._factor,))
         corners = [0, 1, n - 2, n - 1]
         g = np.zeros((4, 4))
-        # M[0, n-1] = M[1, n-... ]: entries of the cyclic matrix missing from the band
+        # entries of the cyclic matrix missing from the band: M[0, n-1], M[0, n-2], M[1, n-1]
         g[0, 3] = g[3, 0] = d1
         g[0, 2] = g[2, 0] = d2
         g[1, 3] = g[3, 1] = d2
         p = np.zeros((n, 4))
         p[corners, range(4)] = 1.0
-        self._corners = corners
-        self._z = cho_solve_banded((self._factor, False), p)
-        self._zgh = self._z @ g @ np.linalg.inv(np.eye(4) + self._z[corners] @ g)
+        z = cho_solve_banded((self._factor, False), p)
+        self._correction = np.ascontiguousarray(z @ g @ np.linalg.inv(np.eye(4) + z[corners] @ g))
         self.n = n
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        y, info = self._pbtrs(self._factor, rhs)
-        if info:
-            raise WorkbenchError(f"banded solve failed (LAPACK info {info})")
-        return y - self._zgh @ y[self._corners]
+        """The solution for ``rhs`` ``(n,)`` or ``(n, k)``: two banded sweeps and the
+        wrap-around correction in one compiled pass (:func:`workbench.snake_kernels.solve_cyclic`)."""
+        from workbench import snake_kernels as kernels
+
+        rhs = np.asarray(rhs, dtype=float)
+        if rhs.shape[0] != self.n:
+            raise WorkbenchError(f"right-hand side has {rhs.shape[0]} rows, the system {self.n}")
+        solution = kernels.solve_cyclic(self._factor, self._correction, np.ascontiguousarray(rhs.reshape(self.n, -1)))
+        return solution.reshape(rhs.shape)
 
 
 def cyclic_matrix(n: int, alpha: float, beta: float, tau: float) -> np.ndarray:
@@ -196,7 +197,7 @@ def cyclic_matrix(n: int, alpha: float, beta: float, tau: float) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 # the edge field sampled by the snake
 # ----------------------------------------------------------------------------------------------
-# channels of the field, all sampled by one cv2.remap per iteration (four: OpenCV's vectorised
+# channels of the field, all sampled by one cv2.remap per step (four: OpenCV's vectorised
 # path; three or five channels take a generic one several times slower)
 _GY, _GX, _GREY, _DIST = range(4)
 
@@ -213,91 +214,110 @@ class EdgeField:
     shape: tuple[int, int]
     transverse: np.ndarray | None = None
     inside: np.ndarray | None = None
-    _uphill: np.ndarray | None = field(default=None, repr=False)  # gradient of the distance channel
 
     @classmethod
-    def from_gradient(cls, gradient: np.ndarray, grey: np.ndarray, box, transverse_weight: float, smoothing: float) -> "EdgeField":
-        """From a slice of :func:`workbench.gradient.sobel3d`; ``grey`` is the ``box`` crop."""
+    def from_gradient(cls, gradient: np.ndarray, grey: np.ndarray, box, polygon: np.ndarray, *, transverse_weight: float, smoothing: float, fill: bool) -> "EdgeField":
+        """From a slice of :func:`workbench.gradient.sobel3d`; ``grey`` is the ``box`` crop
+        (see :meth:`from_image` for ``polygon`` and ``fill``)."""
         (r0, r1), (c0, c1) = box
         crop = gradient[:, r0:r1, c0:c1]
         # the grey level is compared with the structure's: denoise it like the gradient
-        smoothed = _blur(np.ascontiguousarray(grey, dtype=np.float32), smoothing)
-        transverse = np.ascontiguousarray(crop[0] * np.float32(transverse_weight)) if transverse_weight > 0 else None
-        return cls(_stack(crop[1], crop[2], smoothed), (r0, c0), gradient.shape[1:], transverse)
+        smoothed = _blur(_plane(grey), smoothing)
+        transverse = _plane(crop[0] * np.float32(transverse_weight)) if transverse_weight > 0 else None
+        return cls._assemble(crop[1], crop[2], smoothed, (r0, c0), gradient.shape[1:], polygon, fill, transverse)
 
     @classmethod
-    def from_image(cls, grey: np.ndarray, box, margin_box, smoothing: float, shape) -> "EdgeField":
-        """From the grey ``margin_box`` crop of a slice: smoothed, 2-D Sobel, cut to ``box``.
+    def from_image(cls, grey: np.ndarray, box, polygon: np.ndarray, *, smoothing: float, shape, fill: bool) -> "EdgeField":
+        """From the grey ``box`` crop of a slice: smoothed and 2-D Sobel.  The distance channel
+        is the distance to the user's ``polygon`` (slice coordinates); with ``fill``
+        ``inside`` is its filled mask.
 
         The gradient is :func:`workbench.gradient.sobel3d` of the one slice (whose through-slice
         smoothing then only multiplies by 4), computed by ``cv2.Sobel`` directly: two calls
         instead of sobel3d's three filters and slice arithmetic."""
         import cv2
 
-        (r0, r1), (c0, c1) = box
-        (p0, _), (q0, _) = margin_box
-        crop = _blur(np.ascontiguousarray(grey, dtype=np.float32), smoothing)
+        (r0, _), (c0, _) = box
+        crop = _blur(_plane(grey), smoothing)
         gy, gx = (cv2.Sobel(crop, cv2.CV_32F, dx, dy, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE) for dx, dy in ((0, 1), (1, 0)))
-        inner = np.s_[r0 - p0 : r1 - p0, c0 - q0 : c1 - q0]
-        return cls(_stack(gy[inner], gx[inner], crop[inner]), (r0, c0), tuple(shape))
+        return cls._assemble(gy, gx, crop, (r0, c0), tuple(shape), polygon, fill)
 
-    def add_polygon(self, polygon: np.ndarray, *, fill: bool) -> None:
-        """Fill the distance channel -- Euclidean distance (px, to within a pixel: a leash
-        needs no more) from the polygon's outline, so the leash is sampled with everything
-        else -- and with ``fill`` ``inside``, the polygon's filled mask."""
+    @classmethod
+    def _assemble(cls, gy, gx, grey, offset, shape, polygon, fill, transverse=None) -> "EdgeField":
+        """The four channels merged once (merging is the costly part), the distance and mask
+        from :func:`_polygon_planes`."""
         import cv2
 
-        height, width = self.channels.shape[:2]
-        local = [np.rint((polygon - self.offset)[:, ::-1] * 16.0).astype(np.int32)]  # (col, row), 4 fractional bits
-        outline = np.full((height, width), 255, dtype=np.uint8)
-        cv2.polylines(outline, local, True, 0, thickness=1, lineType=cv2.LINE_8, shift=4)
-        self.channels[..., _DIST] = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_3)
-        if fill:
-            filled = np.zeros((height, width), dtype=np.uint8)
-            cv2.fillPoly(filled, local, 1, lineType=cv2.LINE_8, shift=4)
-            self.inside = filled.view(bool)
+        distance, inside = _polygon_planes(polygon, offset, grey.shape, fill=fill)
+        channels = cv2.merge([_plane(gy), _plane(gx), _plane(grey), distance])
+        return cls(channels, offset, shape, transverse, inside)
+
+    @property
+    def grey(self) -> np.ndarray:
+        return self.channels[..., _GREY]
+
+    @property
+    def dist(self) -> np.ndarray:
+        return self.channels[..., _DIST]
+
+    def local(self, points: np.ndarray) -> np.ndarray:
+        """Slice ``(row, col)`` points as float64 coordinates relative to the region."""
+        return np.subtract(points, self.offset, dtype=float)
+
+    def profiles(self, points: np.ndarray, normals: np.ndarray, offsets: np.ndarray):
+        """The channels ``(N, T, 4)`` and the transverse gradient ``(N, T)`` (empty if unused)
+        sampled bilinearly at ``points + offsets[t] * normals`` (slice coordinates)."""
+        import cv2
+
+        from workbench import snake_kernels as kernels
+
+        rows, cols = kernels.profile_coordinates(self.local(points), normals, offsets)
+        samples = cv2.remap(self.channels, cols, rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        if self.transverse is None:
+            return samples, _NO_TRANSVERSE
+        return samples, cv2.remap(self.transverse, cols, rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
     def hold(self, x: np.ndarray, reach: float) -> np.ndarray:
         """``x`` with every point further than ``reach`` px from the user's polygon moved back
         down the distance field to ``reach`` (the leash): the polygon says where the
         structure is, so a point drifting further has been captured by something else."""
-        distance = self.sample(x[:, :1], x[:, 1:])[:, 0, _DIST]
+        from workbench import snake_kernels as kernels
+
+        local = self.local(x)
+        distance = kernels.sample_bilinear(self.dist, local)
         over = distance > reach
         if not over.any():
             return x
-        if self._uphill is None:
-            self._uphill = np.stack(np.gradient(self.channels[..., _DIST]), axis=-1).astype(np.float32)
-        local = np.subtract(x[over], self.offset, dtype=np.float32)
-        import cv2
-
-        uphill = cv2.remap(self._uphill, local[:, 1:], local[:, :1], interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
+        uphill = np.column_stack([kernels.sample_bilinear(g, local[over]) for g in np.gradient(self.dist)])
         uphill /= np.maximum(np.hypot(uphill[:, :1], uphill[:, 1:]), 1e-6)
         x = x.copy()
         x[over] -= (distance[over] - reach)[:, None] * uphill
         return x
 
-    def sample(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """Bilinear samples ``(..., 4)`` at slice coordinates (replicated beyond the region)."""
-        return self.sample_local(np.subtract(rows, self.offset[0], dtype=np.float32), np.subtract(cols, self.offset[1], dtype=np.float32))
 
-    def sample_transverse(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """Bilinear samples of ``w * d/dz`` at float32 coordinates relative to the offset."""
-        import cv2
-
-        return cv2.remap(self.transverse, cols, rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-
-    def sample_local(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """:meth:`sample` at float32 coordinates relative to the region's offset."""
-        import cv2
-
-        return cv2.remap(self.channels, cols, rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+_NO_TRANSVERSE = np.zeros((0, 0), dtype=np.float32)
 
 
-def _stack(gy: np.ndarray, gx: np.ndarray, grey: np.ndarray) -> np.ndarray:
-    """The four channels, the distance left at 0 for :meth:`EdgeField.add_polygon`."""
+def _polygon_planes(polygon: np.ndarray, offset, shape, *, fill: bool):
+    """Euclidean distance (px, to within a pixel: a leash needs no more) from the outline of
+    ``polygon`` (slice ``(row, col)``) on a region of ``shape`` at ``offset``, and with
+    ``fill`` the polygon's filled mask (else None)."""
     import cv2
 
-    return cv2.merge([gy, gx, grey, np.zeros_like(grey)])
+    local = [np.rint((polygon - offset)[:, ::-1] * 16.0).astype(np.int32)]  # (col, row), 4 fractional bits
+    outline = np.full(shape, 255, dtype=np.uint8)
+    cv2.polylines(outline, local, True, 0, thickness=1, lineType=cv2.LINE_8, shift=4)
+    distance = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_3)
+    if not fill:
+        return distance, None
+    filled = np.zeros(shape, dtype=np.uint8)
+    cv2.fillPoly(filled, local, 1, lineType=cv2.LINE_8, shift=4)
+    return distance, filled.view(bool)
+
+
+def _plane(array: np.ndarray) -> np.ndarray:
+    """A C-contiguous float32 copy (or the array itself if it is one): what the kernels take."""
+    return np.ascontiguousarray(array, dtype=np.float32)
 
 
 def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
@@ -306,7 +326,6 @@ def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
     if sigma <= 0:
         return image
     return cv2.GaussianBlur(image, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
-
 
 def _search_box(points: np.ndarray, shape, reach: float):
     low = np.floor(points.min(axis=0) - reach).astype(int)
@@ -406,16 +425,19 @@ def fit(image, polygon, *, preset="bone", gradient=None, neighbours=(), **overri
     if signed_area(points) < 0:
         points = points[::-1]
     box = _search_box(points, shape, _leash_reach(params) + 8.0)
+    fill = params.region_tolerance > 0
     if gradient is not None:
         gradient = np.asarray(gradient)
         if gradient.shape != (3,) + tuple(shape):
             raise WorkbenchError(f"gradient must have shape (3, {shape[0]}, {shape[1]}), got {gradient.shape}")
-        edge_field = EdgeField.from_gradient(gradient, _grey(image, params, box), box, params.transverse_weight, params.smoothing)
+        edge_field = EdgeField.from_gradient(
+            gradient, _grey(image, params, box), box, points, transverse_weight=params.transverse_weight, smoothing=params.smoothing, fill=fill
+        )
     else:
-        # the margin keeps the smoothing and the Sobel stencil free of crop-border effects
+        # the margin keeps the smoothing and the Sobel stencil free of crop-border effects in
+        # the box (the margin itself is never sampled)
         margin_box = _grow(box, int(np.ceil(3 * params.smoothing)) + 2, shape)
-        edge_field = EdgeField.from_image(_grey(image, params, margin_box), box, margin_box, params.smoothing, shape)
-    edge_field.add_polygon(points, fill=params.region_tolerance > 0)
+        edge_field = EdgeField.from_image(_grey(image, params, margin_box), margin_box, points, smoothing=params.smoothing, shape=shape, fill=fill)
     return _evolve(points, edge_field, _neighbour_trees(neighbours), params, shape)
 
 
@@ -449,37 +471,30 @@ def _neighbour_trees(neighbours):
 
 def outward_normals(points: np.ndarray) -> np.ndarray:
     """Unit normals of a closed ``(row, col)`` polygon with positive :func:`signed_area`,
-    pointing outwards."""
-    tangent = np.empty_like(points)  # central differences, cyclic (np.roll costs more)
-    tangent[1:-1] = points[2:] - points[:-2]
-    tangent[0] = points[1] - points[-1]
-    tangent[-1] = points[0] - points[-2]
-    normal = tangent[:, ::-1] * np.array([1.0, -1.0])
-    normal /= np.maximum(np.hypot(normal[:, :1], normal[:, 1:]), 1e-12)
-    return normal
+    pointing outwards (central differences, cyclic)."""
+    from workbench import snake_kernels as kernels
+
+    return kernels.outward_normals(np.ascontiguousarray(points, dtype=float))
 
 
-def _quantile(values: np.ndarray, q: float) -> float:
-    """The ``q`` quantile by selection (no interpolation): ``np.percentile`` costs ten times
-    more and is called twice per iteration."""
-    k = int(q * (len(values) - 1))
-    return float(np.partition(values, k)[k])
+@functools.lru_cache(maxsize=256)
+def _along_weights(sigma: float, count: int) -> np.ndarray:
+    """Normalised Gaussian weights (``sigma`` points, at most half the contour either side) for
+    averaging along a contour of ``count`` points; ``[1]`` for none."""
+    half = min(int(np.ceil(3 * sigma)), count // 2) if sigma > 0 else 0
+    weights = np.exp(-0.5 * (np.arange(-half, half + 1) / max(sigma, 1e-12)) ** 2)
+    return weights / weights.sum()
 
 
-def _smooth_along_contour(profiles: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian average (``sigma`` points, cyclic) of the profiles of neighbouring points: the
-    noise along the edge averages out without blurring across it."""
-    import cv2
+def _smooth_along_contour(values: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian average (``sigma`` points, cyclic) of per-point ``values`` ``(N, M)``: the noise
+    along the edge averages out without blurring across it."""
+    from workbench import snake_kernels as kernels
 
-    half = min(int(np.ceil(3 * sigma)), len(profiles) // 2)
-    if sigma <= 0 or half < 1:
-        return profiles
-    weights = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma) ** 2)
-    weights = (weights / weights.sum()).astype(profiles.dtype)
-    padded = np.concatenate([profiles[-half:], profiles, profiles[:half]])
-    depth = cv2.CV_64F if profiles.dtype == np.float64 else cv2.CV_32F
-    smoothed = cv2.sepFilter2D(padded, depth, np.ones(1, weights.dtype), weights, borderType=cv2.BORDER_REPLICATE)
-    return smoothed[half:-half]
+    weights = _along_weights(float(sigma), len(values))
+    if len(weights) == 1:
+        return values
+    return kernels.smooth_cyclic(np.ascontiguousarray(values, dtype=float), weights)
 
 
 @dataclass(frozen=True)
@@ -495,8 +510,8 @@ class _Window:
 def _window(half_width: float, params: SnakeParameters, lead: int) -> _Window:
     """Candidates within ``half_width`` px, plus ``lead`` samples further inside."""
     half = int(np.ceil(half_width / _SEARCH_STEP))
-    offsets = (np.arange(-half - lead, half + 1) * _SEARCH_STEP).astype(np.float32)
-    prior = (1.0 - params.search_decay * np.abs(offsets) / params.capture_range).astype(np.float32)
+    offsets = np.arange(-half - lead, half + 1) * _SEARCH_STEP
+    prior = 1.0 - params.search_decay * np.abs(offsets) / params.capture_range
     prior[:lead] = 0.0
     return _Window(offsets, prior, half + lead)
 
@@ -507,114 +522,58 @@ class _Search:
     points then keep an inner edge they leave later for the skin, so the window stays whole.)"""
 
     def __init__(self, params: SnakeParameters):
-        self.polarity = params.polarity
+        from workbench.snake_kernels import POLARITY_CODES
+
+        self.polarity = POLARITY_CODES[params.polarity]
         self.reach = _leash_reach(params)
         self.region_tolerance = params.region_tolerance
         self.inset = max(1, int(round(params.region_inset / _SEARCH_STEP)))  # samples from an edge to "inside" it
         lead = 2 * self.inset if params.region_tolerance > 0 else 0
         self.window = _window(params.capture_range, params, lead)
         self.tangential = params.tangential_smoothing
-        self.tissue = None
+        self.tissue = (0.0, 1.0)  # grey level (centre, spread) of the structure, once learnt
+
+    @property
+    def gated(self) -> float:
+        """The region gate's tolerance, 0 if there is none."""
+        return self.region_tolerance if self.region_tolerance > 0 else 0.0
 
     def learn_tissue(self, field: EdgeField) -> None:
         """Robust grey level (median, 1.4826 MAD) of the structure: over the user's polygon
         deeper than ``region_inset`` from its outline, where it is the structure even if the
         outline strays into the neighbours (sampling just inside the outline is not)."""
-        grey = field.channels[..., _GREY]
-        deep = field.inside & (field.channels[..., _DIST] >= self.inset * _SEARCH_STEP)
-        values = grey[deep] if np.count_nonzero(deep) >= 20 else grey[field.inside]
+        deep = field.inside & (field.dist >= self.inset * _SEARCH_STEP)
+        values = field.grey[deep] if np.count_nonzero(deep) >= 20 else field.grey[field.inside]
         centre = float(np.median(values))
         spread = 1.4826 * float(np.median(np.abs(values - centre)))
         self.tissue = (centre, max(spread, 1e-6))
 
-    def tissue_match(self, grey: np.ndarray) -> np.ndarray:
-        """How well grey levels match the structure's, in [0, 1]."""
-        centre, spread = self.tissue
-        return np.exp(-0.5 * ((grey - centre) / (self.region_tolerance * spread)) ** 2)
-
     def best_edges(self, field: EdgeField, points: np.ndarray, normals: np.ndarray):
         """Signed offset (px along the normal) of the strongest edge and its strength per point,
-        and the field's samples ``(N, 5)`` at the points themselves.
+        and the field's samples ``(N, 4)`` ``(gy, gx, grey, dist)`` at the points themselves.
 
         Candidates further than the leash from the user's polygon do not count.  With
         ``region_tolerance`` > 0 an edge only counts where the structure's own tissue lies
-        ``region_inset`` px inside it and the grey level leaves that tissue across it (see
-        :meth:`_region_gate`); a point without any candidate gets strength 0."""
+        ``region_inset`` and twice that px inside it (far enough in that the blur of a strong
+        edge such as cortical bone does not bias the test, and at two depths so that a thin
+        layer of similar grey -- skin beyond the fat around a muscle on CT -- does not pass
+        for the structure), and where across it the profile leaves that level in the direction
+        the gradient says (which rejects the far flank of a thin septum between two structures
+        of the same tissue, whose inside is the septum).  A point without any candidate gets
+        strength 0.  See :func:`workbench.snake_kernels.best_edges`."""
+        from workbench import snake_kernels as kernels
+
         window = self.window
-        t = window.offsets
-        start = np.subtract(points, field.offset, dtype=np.float32)
-        direction = normals.astype(np.float32)
-        rows = direction[:, :1] * t
-        rows += start[:, :1]
-        cols = direction[:, 1:] * t
-        cols += start[:, 1:]
-        samples = field.sample_local(rows, cols)
-        along = samples[..., _GY] * direction[:, :1]
-        along += samples[..., _GX] * direction[:, 1:]
-        score = _contrast(along, self.polarity)
-        if field.transverse is not None:
-            score = np.hypot(score, field.sample_transverse(rows, cols))
-        score = _smooth_along_contour(score, self.tangential)
-        preference = score * window.prior
-        preference *= samples[..., _DIST] <= self.reach  # the leash rules out the rest
-        if self.region_tolerance > 0 and self.tissue is not None:
-            preference *= self._region_gate(samples[..., _GREY], along)
-        best = np.argmax(preference, axis=1)
-        rows = np.arange(0, preference.size, len(t))
-        found = preference.ravel()[rows + best] > 0
-        best = np.minimum(np.maximum(best, 1), len(t) - 2)
-        offset, strength = _refine_peak(score, rows + best, t[best])
-        offset *= found
-        strength *= found
-        return offset, strength, samples[:, window.centre]
-
-    def _region_gate(self, grey: np.ndarray, along: np.ndarray) -> np.ndarray:
-        """Weight in [0, 1] of each candidate edge for a structure of known grey level.
-
-        ``region_inset`` and twice that px inside the edge the grey level must match the
-        structure's (far enough in that the blur of a strong edge such as cortical bone does not
-        bias the test, and at two depths so that a thin layer of similar grey -- skin beyond
-        the fat around a muscle on CT -- does not pass for the structure);
-        and across the edge the profile must leave that level -- the side the gradient points
-        to is brighter than the structure for an edge towards brighter tissue, darker for one
-        towards darker tissue.  The second test rejects the far flank of a thin septum between
-        two structures of the same tissue, whose inside is the septum, not the structure."""
-        centre, spread = self.tissue
-        k = self.inset
-        match = self.tissue_match(_smooth_along_contour(grey, self.tangential))
-        gate = np.zeros_like(grey)  # the window's lead (the first 2k samples): never candidates
-        np.multiply(match[:, k:-k], match[:, : -2 * k], out=gate[:, 2 * k :])
-        leaving = np.sign(along)
-        leaving *= grey - centre
-        leaving *= 1.0 / spread
-        gate *= np.minimum(np.maximum(leaving, 0.0, out=leaving), 1.0, out=leaving)
-        return gate
-
-
-def _contrast(along: np.ndarray, polarity: str) -> np.ndarray:
-    """Edge contrast from the gradient along the outward normal, with the preset's polarity."""
-    if polarity == "bright_inside":
-        return np.maximum(-along, 0.0)
-    if polarity == "dark_inside":
-        return np.maximum(along, 0.0)
-    return np.abs(along)
-
-
-def _refine_peak(score: np.ndarray, index: np.ndarray, t: np.ndarray):
-    """Sub-pixel offset and height of the chosen samples (flat ``index`` into ``score``, at
-    offsets ``t``) by a parabola through them and their two neighbours."""
-    flat = score.ravel()
-    left, centre, right = flat[index - 1], flat[index], flat[index + 1]
-    curvature = left - 2.0 * centre + right
-    peaked = curvature < 0
-    shift = np.where(peaked, 0.5 * (left - right) / np.where(peaked, curvature, -1.0), 0.0)
-    np.minimum(np.maximum(shift, -0.5, out=shift), 0.5, out=shift)  # (np.clip's wrapper costs more)
-    offset = t + shift * _SEARCH_STEP
-    strength = centre - 0.25 * (left - right) * shift
-    return offset.astype(float), np.maximum(strength, 0.0).astype(float)
+        samples, transverse = field.profiles(points, normals, window.offsets)
+        return kernels.best_edges(
+            samples, transverse, normals, window.offsets, window.prior, self.polarity, self.reach,
+            _along_weights(self.tangential, len(points)), *self.tissue, self.gated, self.inset,
+        )
 
 
 def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, shape) -> SnakeFit:
+    from workbench import snake_kernels as kernels
+
     search = _Search(params)
     # the drawn polygon's corners rounded off: moving inwards from a sharp convex corner, the
     # points' normals cross and the contour folds into loops
@@ -626,7 +585,7 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     # whole way to the equilibrium of edge and internal forces for the current targets; the
     # equilibrium itself (K x = F) does not depend on tau, only the number of steps does
     tau = params.speed / params.edge_gain
-    limits = np.array([shape[0] - 1, shape[1] - 1], dtype=float)
+    no_pull = np.zeros((0, 2))
     gain = np.ones(len(x))
     last_step = np.zeros_like(x)
     settled = 0
@@ -634,26 +593,24 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     iteration = 0
     strength = weight = np.zeros(len(x))
     for iteration in range(1, params.max_iterations + 1):
-        normals = outward_normals(x)
+        normals = kernels.outward_normals(x)
         offset, strength, here = search.best_edges(field, x, normals)
-        weight = _confidence(strength)
-        push = _external_step(x, normals, offset, weight, here, search, neighbour_trees, params, tau)
-        push *= gain[:, None]
-        push += x
-        moved = _solver(len(x), params.elasticity, params.rigidity, tau).solve(push)
-        np.minimum(np.maximum(moved, 0.0, out=moved), limits, out=moved)
-        step = moved - x
-        # oscillation guard: a point whose step reverses is damped, a steady one recovers
-        gain = np.where(np.einsum("ij,ij->i", step, last_step) < 0, 0.5 * gain, 1.25 * gain)
-        np.minimum(np.maximum(gain, 0.05, out=gain), 1.0, out=gain)
-        last_step = step
+        weight = kernels.confidence(strength)
+        pull = _neighbour_pull(x, neighbour_trees, params) if neighbour_trees else no_pull
+        target = kernels.step_targets(
+            x, normals, offset, weight, here, pull, gain, params.speed, tau, params.neighbour_weight,
+            params.balloon, params.region_speed, *search.tissue, search.gated, search.reach, params.capture_range,
+        )
+        moved = _solver(len(x), params.elasticity, params.rigidity, tau).solve(target)
+        # oscillation guard (in settle): a point whose step reverses is damped, a steady one recovers
+        last_step, largest = kernels.settle(moved, x, last_step, gain, shape[0] - 1.0, shape[1] - 1.0)
         x = moved
         # converged when the targets stop moving: with full steps the points follow them
-        settled = settled + 1 if _quantile(np.abs(step).max(axis=1), 0.95) < params.tolerance else 0
+        settled = settled + 1 if largest < params.tolerance else 0
         if settled >= 2:
             converged = True
             break
-        x = _unfold(x)  # a few points moved: their last steps still belong to them
+        x = kernels.unfold(x)  # a few points moved: their last steps still belong to them
         tidy = _respace(_repair(x) if iteration % 10 == 0 else x, params.point_spacing)
         if tidy is not x:  # cut or resampled: the last steps no longer belong to these points
             settled = 0
@@ -665,71 +622,16 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     return SnakeFit(x, iteration, converged, energy, strength, weight < 0.3)
 
 
-def _external_step(x, normals, offset, weight, here, search: _Search, neighbour_trees, params: SnakeParameters, tau: float):
-    """``tau F`` for one step, at most ``capture_range / 2`` px per point.
-
-    The edge pulls each point towards its edge in proportion to the edge's confidence; where
-    the edge is weak the balloon, region competition and neighbour springs take over (the
-    drifting forces stop at the leash)."""
-    free = 1.0 - weight
-    edge = params.speed * weight  # = tau * edge_gain * weight: fraction of the way to the edge
-    spring = tau * params.neighbour_weight * free if neighbour_trees else 0.0
-    # two springs towards two targets: fractions adding up to at most 1 move each point to a
-    # weighted mean of its targets, never past them (the equilibrium does not change)
-    excess = np.maximum(edge + spring, 1.0)
-    along = edge / excess * offset
-    drift = params.balloon * free
-    if search.tissue is not None and params.region_speed:
-        # region competition: grow over the structure's own tissue, retreat from anything else
-        drift = drift + params.region_speed * free * (2.0 * search.tissue_match(here[:, _GREY]) - 1.0)
-    if params.balloon or params.region_speed:
-        along = along + tau * drift * (here[:, _DIST] <= search.reach)
-    if neighbour_trees and params.neighbour_weight:
-        # across the contour only, like the edge: along it the nearest neighbour points would
-        # only bunch the points (and every resampling restarts the oscillation guard)
-        across = np.einsum("ij,ij->i", _neighbour_pull(x, neighbour_trees, params), normals)
-        along = along + spring / excess * across
-    push = along[:, None] * normals
-    length = np.hypot(push[:, :1], push[:, 1:])
-    push *= np.minimum(1.0, params.capture_range / 2.0 / np.maximum(length, 1e-12))
-    return push
-
-
-def _edges(x: np.ndarray) -> np.ndarray:
-    """``x[i + 1] - x[i]``, cyclic."""
-    edges = np.empty_like(x)
-    np.subtract(x[1:], x[:-1], out=edges[:-1])
-    np.subtract(x[0], x[-1], out=edges[-1])
-    return edges
-
-
-def _unfold(x: np.ndarray) -> np.ndarray:
-    """Points where the contour turns back on itself (a loop starting: consecutive edges point
-    in opposite directions) moved to the midpoint of their neighbours -- an O(N) step run every
-    iteration; the full crossing search (:func:`_repair`) runs every ten."""
-    edges = _edges(x)
-    following = np.empty_like(edges)
-    following[:-1] = edges[1:]
-    following[-1] = edges[0]
-    cusps = np.flatnonzero(np.einsum("ij,ij->i", edges, following) < 0) + 1  # point between the two
-    if not len(cusps):
-        return x
-    n = len(x)
-    x = x.copy()
-    x[cusps % n] = 0.5 * (x[cusps - 1] + x[(cusps + 1) % n])
-    return x
-
-
 def _respace(x: np.ndarray, spacing: float) -> np.ndarray:
     """``x`` redistributed uniformly in arc length if its spacing became uneven (points bunch
     and then fight the edge force), with as many points as before while the mean spacing stays
     within 25 % of ``spacing`` (the factored system stays valid), else ``x`` itself."""
-    gaps = _edges(x)
-    gaps = np.hypot(gaps[:, 0], gaps[:, 1])
-    mean = gaps.mean()
-    if abs(mean - spacing) > 0.25 * spacing:
+    from workbench import snake_kernels as kernels
+
+    drift = kernels.spacing_drift(x, spacing)
+    if drift == 1:
         return resample_closed(x, spacing=spacing)
-    if gaps.max() > 1.5 * mean or gaps.min() < 0.5 * mean:
+    if drift == 2:
         return resample_closed(x, count=len(x))
     return x
 
@@ -739,15 +641,6 @@ def _solver(n: int, alpha: float, beta: float, tau: float) -> CyclicPentadiagona
     """Factored systems shared by all fits (contours of one preset have similar lengths, and
     resampling changes a contour's length back and forth)."""
     return CyclicPentadiagonalSolver(n, alpha, beta, tau)
-
-
-def _confidence(strength: np.ndarray) -> np.ndarray:
-    """Edge confidence in [0, 1]: full where the edge is at least half the contour's typical
-    strong edge (75th percentile)."""
-    reference = 0.5 * _quantile(strength, 0.75)
-    if reference <= 0:
-        return np.zeros_like(strength)
-    return np.minimum(strength / reference, 1.0)  # strength >= 0
 
 
 def _neighbour_pull(x: np.ndarray, trees, params: SnakeParameters) -> np.ndarray:
@@ -775,8 +668,10 @@ def _repair(x: np.ndarray) -> np.ndarray:
 
 
 def _energy(x: np.ndarray, strength: np.ndarray, params: SnakeParameters) -> float:
-    first = np.roll(x, -1, axis=0) - x
-    second = np.roll(x, -1, axis=0) - 2 * x + np.roll(x, 1, axis=0)
-    internal = params.elasticity * (first**2).sum() + params.rigidity * (second**2).sum()
+    """Mean energy per point: membrane and thin-plate terms minus the edge strength (when
+    ``strength`` still belongs to these points)."""
+    from workbench import snake_kernels as kernels
+
+    stretch, bend = kernels.internal_energy(x)
     external = strength.sum() if len(strength) == len(x) else 0.0
-    return float((internal - external) / max(len(x), 1))
+    return float((params.elasticity * stretch + params.rigidity * bend - external) / max(len(x), 1))

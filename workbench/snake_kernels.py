@@ -1,0 +1,431 @@
+"""Compiled inner loops of the discrete snake (:mod:`workbench.snake`) and of polygon tidying.
+
+Written by hand, and compiled by numba, because the work of one snake step is small: a few
+hundred points, a few thousand samples along their normals, and one banded solve. Written as
+numpy, OpenCV and LAPACK calls, the ~40 calls per step cost more in call overhead than in
+arithmetic. That overhead was about 80 % of a fit's time, and it is what kept the snake at
+7x skimage's ``active_contour`` rather than 20x. Here each function is a single pass over
+the points. The compiled code is cached on disk (``cache=True``), so only the first use after
+installation compiles.
+
+The model, and why each step is there, is documented in :mod:`workbench.snake`.
+``tests/test_snake_kernels.py`` checks these functions against numpy, scipy and OpenCV
+references.
+
+Conventions: points are ``(row, col)`` pixels as float64 arrays of shape ``(N, 2)``; images are
+2-D float32 planes with pixel centres at integer coordinates.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+POLARITY_CODES = {"bright_inside": 0, "dark_inside": 1, "any": 2}
+
+_jit = njit(cache=True, nogil=True)
+
+
+# ----------------------------------------------------------------------------------------------
+# sampling
+# ----------------------------------------------------------------------------------------------
+@_jit
+def _cell(size, position):
+    """Lower index, upper index and fraction of ``position`` on an axis of ``size`` samples,
+    clamped to it (the border replicated, as OpenCV's ``BORDER_REPLICATE``)."""
+    if position <= 0.0:
+        return 0, 0, 0.0
+    if position >= size - 1:
+        return size - 1, size - 1, 0.0
+    low = int(position)
+    return low, low + 1, position - low
+
+
+@_jit
+def _lerp(plane, r0, r1, fr, c0, c1, fc):
+    top = plane[r0, c0] + fc * (plane[r0, c1] - plane[r0, c0])
+    bottom = plane[r1, c0] + fc * (plane[r1, c1] - plane[r1, c0])
+    return top + fr * (bottom - top)
+
+
+@_jit
+def sample_bilinear(plane, points):
+    """Bilinear samples of ``plane`` at ``(row, col)`` ``points`` ``(N, 2)``, border replicated."""
+    height, width = plane.shape
+    out = np.empty(len(points))
+    for i in range(len(points)):
+        r0, r1, fr = _cell(height, points[i, 0])
+        c0, c1, fc = _cell(width, points[i, 1])
+        out[i] = _lerp(plane, r0, r1, fr, c0, c1, fc)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# geometry of a closed polygon
+# ----------------------------------------------------------------------------------------------
+@_jit
+def outward_normals(points):
+    """Unit normals of a closed polygon (central differences, cyclic): ``(tc, -tr)`` of the
+    tangent ``(tr, tc)``, outwards for a positive ``signed_area`` in ``(row, col)``."""
+    n = len(points)
+    normals = np.empty((n, 2))
+    for i in range(n):
+        tr = points[(i + 1) % n, 0] - points[i - 1, 0]
+        tc = points[(i + 1) % n, 1] - points[i - 1, 1]
+        norm = max(math.hypot(tr, tc), 1e-12)
+        normals[i, 0] = tc / norm
+        normals[i, 1] = -tr / norm
+    return normals
+
+
+@_jit
+def smooth_cyclic(values, weights):
+    """Cyclic convolution along axis 0 of ``values`` ``(N, M)`` with odd-length ``weights``."""
+    n, m = values.shape
+    half = len(weights) // 2
+    out = np.zeros((n, m), dtype=values.dtype)
+    for i in range(n):
+        for k in range(len(weights)):
+            source = (i + k - half) % n
+            w = weights[k]
+            for j in range(m):
+                out[i, j] += w * values[source, j]
+    return out
+
+
+@_jit
+def resample_closed(points, count, spacing):
+    """A closed polygon resampled uniformly in arc length from its first point: ``count``
+    points, or if ``count`` <= 0 one every ``spacing`` px (at least 8).  Zero-length edges are
+    skipped unless fewer than three points would remain."""
+    n = len(points)
+    keep = np.ones(n + 1, dtype=np.bool_)
+    kept = 1
+    for i in range(n):
+        following = points[(i + 1) % n]
+        if math.hypot(following[0] - points[i, 0], following[1] - points[i, 1]) <= 1e-12:
+            keep[i + 1] = False
+        else:
+            kept += 1
+    closed = np.empty((n + 1, 2))
+    closed[:n] = points
+    closed[n] = points[0]
+    if kept >= 3:
+        closed = closed[keep]
+    arc = np.zeros(len(closed))
+    for i in range(1, len(closed)):
+        arc[i] = arc[i - 1] + math.hypot(closed[i, 0] - closed[i - 1, 0], closed[i, 1] - closed[i - 1, 1])
+    total = arc[-1]
+    if count <= 0:
+        count = max(8, int(round(total / spacing)))
+    out = np.empty((count, 2))
+    segment = 0
+    for k in range(count):
+        target = total * k / count
+        while segment < len(arc) - 2 and arc[segment + 1] < target:
+            segment += 1
+        length = arc[segment + 1] - arc[segment]
+        f = (target - arc[segment]) / length if length > 0 else 0.0
+        for a in range(2):
+            out[k, a] = closed[segment, a] + f * (closed[segment + 1, a] - closed[segment, a])
+    return out
+
+
+@_jit
+def _cross(ur, uc, vr, vc):
+    return ur * vc - uc * vr
+
+
+@_jit
+def self_intersections(points):
+    """Pairs ``(i, j)``, ``i < j``, of non-adjacent edges of a closed polygon that properly
+    cross, sorted; edge ``i`` joins point ``i`` to ``i + 1`` (cyclically).  A sweep over the
+    edges sorted by their lowest row: only edges whose row ranges overlap are tested."""
+    n = len(points)
+    low = np.empty(n)
+    high = np.empty(n)
+    for i in range(n):
+        low[i] = min(points[i, 0], points[(i + 1) % n, 0])
+        high[i] = max(points[i, 0], points[(i + 1) % n, 0])
+    order = np.argsort(low)
+    found = []
+    for a in range(n):
+        i = order[a]
+        ar, ac = points[i, 0], points[i, 1]
+        d1r, d1c = points[(i + 1) % n, 0] - ar, points[(i + 1) % n, 1] - ac
+        for b in range(a + 1, n):
+            j = order[b]
+            if low[j] > high[i]:
+                break
+            first, second = min(i, j), max(i, j)
+            if second - first <= 1 or (first == 0 and second == n - 1):
+                continue
+            br, bc = points[j, 0], points[j, 1]
+            d2r, d2c = points[(j + 1) % n, 0] - br, points[(j + 1) % n, 1] - bc
+            if _cross(d1r, d1c, br - ar, bc - ac) * _cross(d1r, d1c, br + d2r - ar, bc + d2c - ac) >= 0:
+                continue
+            if _cross(d2r, d2c, ar - br, ac - bc) * _cross(d2r, d2c, ar + d1r - br, ac + d1c - bc) >= 0:
+                continue
+            found.append((first, second))
+    pairs = np.empty((len(found), 2), dtype=np.int64)
+    for k in range(len(found)):
+        pairs[k, 0], pairs[k, 1] = found[k]
+    if len(found):
+        pairs = pairs[np.argsort(pairs[:, 0] * n + pairs[:, 1])]
+    return pairs
+
+
+@_jit
+def unfold(points):
+    """A copy of ``points`` with every point where the contour turns back on itself (the edges
+    before and after it point in opposite directions: a loop starting) moved to the midpoint
+    of its neighbours, all computed from the input."""
+    n = len(points)
+    out = points.copy()
+    for i in range(n):
+        before_r, before_c = points[i, 0] - points[i - 1, 0], points[i, 1] - points[i - 1, 1]
+        after_r = points[(i + 1) % n, 0] - points[i, 0]
+        after_c = points[(i + 1) % n, 1] - points[i, 1]
+        if before_r * after_r + before_c * after_c < 0:
+            for a in range(2):
+                out[i, a] = 0.5 * (points[i - 1, a] + points[(i + 1) % n, a])
+    return out
+
+
+@_jit
+def spacing_drift(points, spacing):
+    """0 if the points' spacing is even and near ``spacing``; 1 if the mean spacing is more
+    than 25 % off ``spacing`` (resample to ``spacing``); 2 if some gap is over 1.5x or under
+    0.5x the mean (resample to as many points)."""
+    n = len(points)
+    gaps = np.empty(n)
+    for i in range(n):
+        gaps[i] = math.hypot(points[(i + 1) % n, 0] - points[i, 0], points[(i + 1) % n, 1] - points[i, 1])
+    mean = gaps.mean()
+    if abs(mean - spacing) > 0.25 * spacing:
+        return 1
+    if gaps.max() > 1.5 * mean or gaps.min() < 0.5 * mean:
+        return 2
+    return 0
+
+
+@_jit
+def internal_energy(points):
+    """Sums of squared first and second differences of a closed polygon (membrane and
+    thin-plate terms)."""
+    n = len(points)
+    stretch = bend = 0.0
+    for i in range(n):
+        for a in range(2):
+            first = points[(i + 1) % n, a] - points[i, a]
+            second = points[(i + 1) % n, a] - 2.0 * points[i, a] + points[i - 1, a]
+            stretch += first * first
+            bend += second * second
+    return stretch, bend
+
+
+@_jit
+def quantile(values, q):
+    """The ``q`` quantile by selection (the ``int(q (n - 1))``-th smallest, no interpolation)."""
+    k = int(q * (len(values) - 1))
+    return np.partition(values, k)[k]
+
+
+# ----------------------------------------------------------------------------------------------
+# one snake step
+# ----------------------------------------------------------------------------------------------
+@_jit
+def _contrast(along, polarity):
+    if polarity == 0:
+        return max(-along, 0.0)
+    if polarity == 1:
+        return max(along, 0.0)
+    return abs(along)
+
+
+@_jit
+def profile_coordinates(points, normals, offsets):
+    """float32 ``(rows, cols)`` ``(N, T)`` of the samples ``points + offsets[t] * normals``
+    (the maps of ``cv2.remap``)."""
+    n, count = len(points), len(offsets)
+    rows = np.empty((n, count), dtype=np.float32)
+    cols = np.empty((n, count), dtype=np.float32)
+    for i in range(n):
+        for t in range(count):
+            rows[i, t] = points[i, 0] + offsets[t] * normals[i, 0]
+            cols[i, t] = points[i, 1] + offsets[t] * normals[i, 1]
+    return rows, cols
+
+
+@_jit
+def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, along_weights,
+               tissue_centre, tissue_spread, tissue_tolerance, inset):
+    """Signed offset (px along the normal) and strength of the strongest edge on each
+    point's profile, and the samples at the point itself (``offsets == 0``).
+
+    ``samples`` ``(N, T, 4)`` are ``(d/drow, d/dcol, grey, distance to the user's polygon)``
+    at :func:`profile_coordinates`.  A candidate's score is the gradient's contrast along the
+    normal with ``polarity`` (0 bright inside, 1 dark inside, 2 any), combined by ``hypot``
+    with ``transverse`` ``(N, T)`` if it is not empty, and averaged over neighbouring points
+    with ``along_weights`` (cyclic; a single weight means none).  Its preference is the score
+    times ``prior``, zero beyond ``reach`` of the user's polygon and, with
+    ``tissue_tolerance`` > 0, times the region gate: the smoothed grey level ``inset`` and
+    ``2 inset`` samples inside must match the tissue (``tissue_centre``, ``tissue_spread``)
+    and the grey level at the candidate must leave it in the direction the gradient says.
+    The best candidate's peak is refined by a parabola through it and its neighbours; a
+    profile without any candidate gives strength 0.
+    """
+    n, count = samples.shape[0], samples.shape[1]
+    use_transverse = transverse.size > 0
+    smoothing = len(along_weights) > 1
+    score = np.empty((n, count))
+    along = np.empty((n, count))
+    centre_index = 0
+    for t in range(count):
+        if offsets[t] == 0.0:
+            centre_index = t
+    for i in range(n):
+        for t in range(count):
+            projected = samples[i, t, 0] * normals[i, 0] + samples[i, t, 1] * normals[i, 1]
+            value = _contrast(projected, polarity)
+            if use_transverse:
+                value = math.hypot(value, transverse[i, t])
+            along[i, t] = projected
+            score[i, t] = value
+    if smoothing:
+        score = smooth_cyclic(score, along_weights)
+    gated = tissue_tolerance > 0
+    match = np.empty((0, 0))
+    if gated:
+        match = np.empty((n, count))
+        for i in range(n):
+            for t in range(count):
+                match[i, t] = samples[i, t, 2]
+        if smoothing:
+            match = smooth_cyclic(match, along_weights)
+        for i in range(n):
+            for t in range(count):
+                z = (match[i, t] - tissue_centre) / (tissue_tolerance * tissue_spread)
+                match[i, t] = math.exp(-0.5 * z * z)
+    offset = np.zeros(n)
+    strength = np.zeros(n)
+    here = np.empty((n, 4))
+    step = offsets[1] - offsets[0]
+    for i in range(n):
+        for a in range(4):
+            here[i, a] = samples[i, centre_index, a]
+        best, best_preference = 0, 0.0
+        for t in range(2 * inset if gated else 0, count):
+            if samples[i, t, 3] > reach:
+                continue
+            preference = score[i, t] * prior[t]
+            if gated:
+                direction = 1.0 if along[i, t] > 0 else (-1.0 if along[i, t] < 0 else 0.0)
+                leaving = min(max(direction * (samples[i, t, 2] - tissue_centre) / tissue_spread, 0.0), 1.0)
+                preference *= match[i, t - inset] * match[i, t - 2 * inset] * leaving
+            if preference > best_preference:
+                best, best_preference = t, preference
+        if best_preference <= 0.0:
+            continue
+        best = min(max(best, 1), count - 2)
+        left, centre, right = score[i, best - 1], score[i, best], score[i, best + 1]
+        curvature = left - 2.0 * centre + right
+        shift = min(max(0.5 * (left - right) / curvature, -0.5), 0.5) if curvature < 0 else 0.0
+        offset[i] = offsets[best] + shift * step
+        strength[i] = max(centre - 0.25 * (left - right) * shift, 0.0)
+    return offset, strength, here
+
+
+@_jit
+def confidence(strength):
+    """Edge confidence in [0, 1]: full where the edge is at least half the contour's typical
+    strong edge (75th percentile)."""
+    reference = 0.5 * quantile(strength, 0.75)
+    if reference <= 0:
+        return np.zeros_like(strength)
+    return np.minimum(strength / reference, 1.0)
+
+
+@_jit
+def step_targets(points, normals, offset, weight, here, pull, gain, speed, tau, neighbour_weight,
+                 balloon, region_speed, tissue_centre, tissue_spread, tissue_tolerance, reach, capture_range):
+    """The right-hand side ``x + gain tau F`` of the semi-implicit step (see
+    :func:`workbench.snake._evolve`): per point, the edge's fraction of the way to its edge, the
+    neighbour spring's fraction of ``pull`` across the contour (``pull`` is empty without
+    neighbours), the balloon and region-competition drift where the edge is weak (inside the
+    leash), all along the normal and at most ``capture_range / 2`` px."""
+    n = len(points)
+    springs = pull.size > 0 and neighbour_weight > 0
+    region = tissue_tolerance > 0 and region_speed != 0
+    target = np.empty((n, 2))
+    for i in range(n):
+        free = 1.0 - weight[i]
+        edge = speed * weight[i]
+        spring = tau * neighbour_weight * free if springs else 0.0
+        excess = max(edge + spring, 1.0)
+        move = edge / excess * offset[i]
+        drift = balloon * free
+        if region:
+            z = (here[i, 2] - tissue_centre) / (tissue_tolerance * tissue_spread)
+            drift += region_speed * free * (2.0 * math.exp(-0.5 * z * z) - 1.0)
+        if here[i, 3] <= reach:
+            move += tau * drift
+        if springs:
+            move += spring / excess * (pull[i, 0] * normals[i, 0] + pull[i, 1] * normals[i, 1])
+        move = min(max(move, -0.5 * capture_range), 0.5 * capture_range)
+        for a in range(2):
+            target[i, a] = points[i, a] + gain[i] * move * normals[i, a]
+    return target
+
+
+@_jit
+def solve_cyclic(factor, correction, rhs):
+    """Solve the cyclic pentadiagonal system of :class:`workbench.snake.CyclicPentadiagonalSolver`
+    for ``rhs`` ``(n, k)``: LAPACK's upper banded Cholesky ``factor`` ``(3, n)`` of the
+    non-cyclic band (``U' U``), two triangular sweeps, then the wrap-around's Woodbury
+    ``correction`` ``(n, 4)`` applied to the solution at points ``0, 1, n-2, n-1``."""
+    n, k = rhs.shape
+    y = np.empty((n, k))
+    for j in range(n):  # U' y = rhs
+        for a in range(k):
+            value = rhs[j, a]
+            if j >= 1:
+                value -= factor[1, j] * y[j - 1, a]
+            if j >= 2:
+                value -= factor[0, j] * y[j - 2, a]
+            y[j, a] = value / factor[2, j]
+    for j in range(n - 1, -1, -1):  # U x = y
+        for a in range(k):
+            value = y[j, a]
+            if j + 1 < n:
+                value -= factor[1, j + 1] * y[j + 1, a]
+            if j + 2 < n:
+                value -= factor[0, j + 2] * y[j + 2, a]
+            y[j, a] = value / factor[2, j]
+    corners = (0, 1, n - 2, n - 1)
+    for a in range(k):
+        c0, c1, c2, c3 = y[corners[0], a], y[corners[1], a], y[corners[2], a], y[corners[3], a]
+        for j in range(n):
+            y[j, a] -= correction[j, 0] * c0 + correction[j, 1] * c1 + correction[j, 2] * c2 + correction[j, 3] * c3
+    return y
+
+
+@_jit
+def settle(moved, points, last_step, gain, max_row, max_col):
+    """Clamp ``moved`` into the slice (in place), return the step and the 95th percentile of
+    its largest component; the oscillation guard halves ``gain`` where the step reversed and
+    raises it by 25 % elsewhere, within [0.05, 1] (in place)."""
+    n = len(points)
+    step = np.empty((n, 2))
+    largest = np.empty(n)
+    for i in range(n):
+        moved[i, 0] = min(max(moved[i, 0], 0.0), max_row)
+        moved[i, 1] = min(max(moved[i, 1], 0.0), max_col)
+        step[i, 0] = moved[i, 0] - points[i, 0]
+        step[i, 1] = moved[i, 1] - points[i, 1]
+        reversed_ = step[i, 0] * last_step[i, 0] + step[i, 1] * last_step[i, 1] < 0
+        gain[i] = min(max(gain[i] * (0.5 if reversed_ else 1.25), 0.05), 1.0)
+        largest[i] = max(abs(step[i, 0]), abs(step[i, 1]))
+    return step, quantile(largest, 0.95)
