@@ -44,7 +44,9 @@ Coordinates are ``(row, col)`` pixels of the slice (pixel centres at integers).
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import threading
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -177,6 +179,8 @@ class CyclicPentadiagonalSolver:
         wrap-around correction in one compiled pass (:func:`workbench.snake_kernels.solve_cyclic`)."""
         from workbench import snake_kernels as kernels
 
+        if rhs.ndim == 2 and rhs.dtype == np.float64 and rhs.flags.c_contiguous and len(rhs) == self.n:
+            return kernels.solve_cyclic(self._factor, self._correction, rhs)  # the snake's case
         rhs = np.asarray(rhs, dtype=float)
         if rhs.shape[0] != self.n:
             raise WorkbenchError(f"right-hand side has {rhs.shape[0]} rows, the system {self.n}")
@@ -219,12 +223,16 @@ class EdgeField:
     def from_gradient(cls, gradient: np.ndarray, grey: np.ndarray, box, polygon: np.ndarray, *, transverse_weight: float, smoothing: float, fill: bool) -> "EdgeField":
         """From a slice of :func:`workbench.gradient.sobel3d`; ``grey`` is the ``box`` crop
         (see :meth:`from_image` for ``polygon`` and ``fill``)."""
+        import cv2
+
         (r0, r1), (c0, c1) = box
         crop = gradient[:, r0:r1, c0:c1]
         # the grey level is compared with the structure's: denoise it like the gradient
         smoothed = _blur(_plane(grey), smoothing)
         transverse = _plane(crop[0] * np.float32(transverse_weight)) if transverse_weight > 0 else None
-        return cls._assemble(crop[1], crop[2], smoothed, (r0, c0), gradient.shape[1:], polygon, fill, transverse)
+        distance = _fine_distance(_coarse_distance(polygon, (r0, c0), smoothed.shape), smoothed.shape)
+        channels = cv2.merge([_plane(crop[1]), _plane(crop[2]), smoothed, distance])
+        return cls(channels, (r0, c0), gradient.shape[1:], transverse, _inside(polygon, (r0, c0), smoothed.shape) if fill else None)
 
     @classmethod
     def from_image(cls, grey: np.ndarray, box, polygon: np.ndarray, *, smoothing: float, shape, fill: bool) -> "EdgeField":
@@ -233,24 +241,17 @@ class EdgeField:
         ``inside`` is its filled mask.
 
         The gradient is :func:`workbench.gradient.sobel3d` of the one slice (whose through-slice
-        smoothing then only multiplies by 4), computed by ``cv2.Sobel`` directly: two calls
-        instead of sobel3d's three filters and slice arithmetic."""
+        smoothing then only multiplies by 4), computed with the channels in one pass by
+        :func:`workbench.snake_kernels.edge_channels`."""
         import cv2
+
+        from workbench import snake_kernels as kernels
 
         (r0, _), (c0, _) = box
-        crop = _blur(_plane(grey), smoothing)
-        gy, gx = (cv2.Sobel(crop, cv2.CV_32F, dx, dy, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE) for dx, dy in ((0, 1), (1, 0)))
-        return cls._assemble(gy, gx, crop, (r0, c0), tuple(shape), polygon, fill)
-
-    @classmethod
-    def _assemble(cls, gy, gx, grey, offset, shape, polygon, fill, transverse=None) -> "EdgeField":
-        """The four channels merged once (merging is the costly part), the distance and mask
-        from :func:`_polygon_planes`."""
-        import cv2
-
-        distance, inside = _polygon_planes(polygon, offset, grey.shape, fill=fill)
-        channels = cv2.merge([_plane(gy), _plane(gx), _plane(grey), distance])
-        return cls(channels, offset, shape, transverse, inside)
+        smoothed = _blur(_plane(grey), smoothing)
+        padded = cv2.copyMakeBorder(smoothed, 1, 1, 1, 1, cv2.BORDER_REPLICATE)
+        channels = kernels.edge_channels(padded, _coarse_distance(polygon, (r0, c0), smoothed.shape))
+        return cls(channels, (r0, c0), tuple(shape), None, _inside(polygon, (r0, c0), smoothed.shape) if fill else None)
 
     @property
     def grey(self) -> np.ndarray:
@@ -264,18 +265,19 @@ class EdgeField:
         """Slice ``(row, col)`` points as float64 coordinates relative to the region."""
         return np.subtract(points, self.offset, dtype=float)
 
-    def profiles(self, points: np.ndarray, normals: np.ndarray, offsets: np.ndarray):
-        """The channels ``(N, T, 4)`` and the transverse gradient ``(N, T)`` (empty if unused)
-        sampled bilinearly at ``points + offsets[t] * normals`` (slice coordinates)."""
+    def profiles(self, points: np.ndarray, offsets: np.ndarray):
+        """The outward normals of the closed polygon ``points`` (slice ``(row, col)``), and the
+        channels ``(N, T, 4)`` and the transverse gradient ``(N, T)`` (empty if unused)
+        sampled bilinearly at ``points + offsets[t] * normals``."""
         import cv2
 
         from workbench import snake_kernels as kernels
 
-        rows, cols = kernels.profile_coordinates(self.local(points), normals, offsets)
+        normals, rows, cols = kernels.profile_coordinates(self.local(points), offsets)
         samples = cv2.remap(self.channels, cols, rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         if self.transverse is None:
-            return samples, _NO_TRANSVERSE
-        return samples, cv2.remap(self.transverse, cols, rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            return normals, samples, _NO_TRANSVERSE
+        return normals, samples, cv2.remap(self.transverse, cols, rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
     def hold(self, x: np.ndarray, reach: float) -> np.ndarray:
         """``x`` with every point further than ``reach`` px from the user's polygon moved back
@@ -288,7 +290,7 @@ class EdgeField:
         over = distance > reach
         if not over.any():
             return x
-        uphill = np.column_stack([kernels.sample_bilinear(g, local[over]) for g in np.gradient(self.dist)])
+        uphill = kernels.bilinear_gradient(self.dist, local[over])
         uphill /= np.maximum(np.hypot(uphill[:, :1], uphill[:, 1:]), 1e-6)
         x = x.copy()
         x[over] -= (distance[over] - reach)[:, None] * uphill
@@ -298,21 +300,43 @@ class EdgeField:
 _NO_TRANSVERSE = np.zeros((0, 0), dtype=np.float32)
 
 
-def _polygon_planes(polygon: np.ndarray, offset, shape, *, fill: bool):
-    """Euclidean distance (px, to within a pixel: a leash needs no more) from the outline of
-    ``polygon`` (slice ``(row, col)``) on a region of ``shape`` at ``offset``, and with
-    ``fill`` the polygon's filled mask (else None)."""
+def _coarse_distance(polygon: np.ndarray, offset, shape) -> np.ndarray:
+    """Distance (px) from the outline of ``polygon`` (slice ``(row, col)``) on a grid of half
+    the resolution of a region of ``shape`` at ``offset``; coarse pixel ``k`` is region
+    coordinate ``2 k + 0.5`` (see :func:`_fine_distance`).
+
+    OpenCV's Euclidean distance transform at half resolution: within about a pixel, which is
+    all a leash needs, at a quarter of the cost (the transform was the costliest step of
+    setting up a fit)."""
     import cv2
 
-    local = [np.rint((polygon - offset)[:, ::-1] * 16.0).astype(np.int32)]  # (col, row), 4 fractional bits
-    outline = np.full(shape, 255, dtype=np.uint8)
-    cv2.polylines(outline, local, True, 0, thickness=1, lineType=cv2.LINE_8, shift=4)
-    distance = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_3)
-    if not fill:
-        return distance, None
+    height, width = shape
+    coarse = ((height + 1) // 2 + 1, (width + 1) // 2 + 1)
+    outline = np.full(coarse, 255, dtype=np.uint8)
+    cv2.polylines(outline, [_fixed_point((polygon - offset - 0.5) / 2.0)], True, 0, thickness=1, lineType=cv2.LINE_8, shift=4)
+    return cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_3)
+
+
+def _fine_distance(coarse: np.ndarray, shape) -> np.ndarray:
+    """:func:`_coarse_distance` interpolated to the region's ``shape`` (px)."""
+    import cv2
+
+    fine = cv2.resize(coarse, (2 * coarse.shape[1], 2 * coarse.shape[0]), interpolation=cv2.INTER_LINEAR)
+    return np.multiply(fine[: shape[0], : shape[1]], np.float32(2.0))
+
+
+def _inside(polygon: np.ndarray, offset, shape) -> np.ndarray:
+    """The filled mask of ``polygon`` (slice ``(row, col)``) on a region of ``shape`` at ``offset``."""
+    import cv2
+
     filled = np.zeros(shape, dtype=np.uint8)
-    cv2.fillPoly(filled, local, 1, lineType=cv2.LINE_8, shift=4)
-    return distance, filled.view(bool)
+    cv2.fillPoly(filled, [_fixed_point(polygon - offset)], 1, lineType=cv2.LINE_8, shift=4)
+    return filled.view(bool)
+
+
+def _fixed_point(points: np.ndarray) -> np.ndarray:
+    """``(row, col)`` points as OpenCV's ``(x, y)`` with 4 fractional bits (``shift=4``)."""
+    return np.rint(points[:, ::-1] * 16.0).astype(np.int32)
 
 
 def _plane(array: np.ndarray) -> np.ndarray:
@@ -417,6 +441,11 @@ def fit(image, polygon, *, preset="bone", gradient=None, neighbours=(), **overri
     """:func:`fit_contour` returning the full :class:`SnakeFit` (iterations, convergence, energy,
     per-point edge strength and weak stretches)."""
     params = resolve_parameters(preset, **overrides)
+    with _opencv_single_threaded():
+        return _fit(image, polygon, params, gradient, neighbours)
+
+
+def _fit(image, polygon, params: SnakeParameters, gradient, neighbours) -> SnakeFit:
     image = np.asarray(image)
     if image.ndim not in (2, 3):
         raise WorkbenchError(f"image must be (Y, X) or (Y, X, 3), got shape {image.shape}")
@@ -439,6 +468,49 @@ def fit(image, polygon, *, preset="bone", gradient=None, neighbours=(), **overri
         margin_box = _grow(box, int(np.ceil(3 * params.smoothing)) + 2, shape)
         edge_field = EdgeField.from_image(_grey(image, params, margin_box), margin_box, points, smoothing=params.smoothing, shape=shape, fill=fill)
     return _evolve(points, edge_field, _neighbour_trees(neighbours), params, shape)
+
+
+_opencv_threads_lock = threading.Lock()
+_opencv_threads_state = {"fits": 0, "threads": 1}
+
+
+@contextlib.contextmanager
+def _opencv_single_threaded():
+    """OpenCV single-threaded while any fit runs (and its own thread count restored after the
+    last): on the region-sized images of one fit, waking its thread pool for every blur and
+    remap costs more than it saves -- 15 % of a fit's time measured on two cores, more when
+    the other core is busy.  Concurrent fits share the setting; other OpenCV work meanwhile
+    only runs on fewer threads."""
+    import cv2
+
+    with _opencv_threads_lock:
+        if _opencv_threads_state["fits"] == 0:
+            _opencv_threads_state["threads"] = cv2.getNumThreads()
+            cv2.setNumThreads(1)
+        _opencv_threads_state["fits"] += 1
+    try:
+        yield
+    finally:
+        with _opencv_threads_lock:
+            _opencv_threads_state["fits"] -= 1
+            if _opencv_threads_state["fits"] == 0:
+                cv2.setNumThreads(_opencv_threads_state["threads"])
+
+
+def warm_up() -> None:
+    """Compile the snake's kernels (:mod:`workbench.snake_kernels`) if this is their first use
+    since installation (about 15 s), else load them from numba's cache on disk (well under a
+    second), by fitting a small synthetic disc along every code path: a 2-D and a 3-D
+    gradient, with and without the region gate, transverse gradient and neighbour springs.
+    ``scripts/setup`` runs it once; the GUI runs it in the background when it opens, so the
+    first fit an anatomist asks for is not the one that compiles."""
+    rows, cols = np.mgrid[:48, :48]
+    image = np.where(np.hypot(rows - 24.0, cols - 24.0) < 12.0, 100.0, 0.0).astype(np.float32)
+    polygon = np.array([[10.0, 10.0], [10.0, 38.0], [38.0, 38.0], [38.0, 10.0]])
+    gradient = np.stack([np.zeros_like(image), *np.gradient(image)])
+    fit(image, polygon, preset="bone")
+    fit(image, polygon, preset="muscle", neighbours=[polygon])
+    fit(image, polygon, preset="muscle", gradient=gradient, transverse_weight=0.5)
 
 
 def _grey(image: np.ndarray, params: SnakeParameters, box) -> np.ndarray:
@@ -507,11 +579,13 @@ class _Window:
     centre: int
 
 
-def _window(half_width: float, params: SnakeParameters, lead: int) -> _Window:
-    """Candidates within ``half_width`` px, plus ``lead`` samples further inside."""
+@functools.lru_cache(maxsize=64)
+def _window(half_width: float, search_decay: float, lead: int) -> _Window:
+    """Candidates within ``half_width`` px (the capture range), plus ``lead`` samples further
+    inside (shared by all fits with these parameters: not to be modified)."""
     half = int(np.ceil(half_width / _SEARCH_STEP))
     offsets = np.arange(-half - lead, half + 1) * _SEARCH_STEP
-    prior = 1.0 - params.search_decay * np.abs(offsets) / params.capture_range
+    prior = 1.0 - search_decay * np.abs(offsets) / half_width
     prior[:lead] = 0.0
     return _Window(offsets, prior, half + lead)
 
@@ -529,7 +603,7 @@ class _Search:
         self.region_tolerance = params.region_tolerance
         self.inset = max(1, int(round(params.region_inset / _SEARCH_STEP)))  # samples from an edge to "inside" it
         lead = 2 * self.inset if params.region_tolerance > 0 else 0
-        self.window = _window(params.capture_range, params, lead)
+        self.window = _window(params.capture_range, params.search_decay, lead)
         self.tangential = params.tangential_smoothing
         self.tissue = (0.0, 1.0)  # grey level (centre, spread) of the structure, once learnt
 
@@ -548,9 +622,10 @@ class _Search:
         spread = 1.4826 * float(np.median(np.abs(values - centre)))
         self.tissue = (centre, max(spread, 1e-6))
 
-    def best_edges(self, field: EdgeField, points: np.ndarray, normals: np.ndarray):
-        """Signed offset (px along the normal) of the strongest edge and its strength per point,
-        and the field's samples ``(N, 4)`` ``(gy, gx, grey, dist)`` at the points themselves.
+    def best_edges(self, field: EdgeField, points: np.ndarray):
+        """The outward normals, the signed offset (px along the normal) of the strongest edge
+        and its strength per point, and the field's samples ``(N, 4)`` ``(gy, gx, grey,
+        dist)`` at the points themselves.
 
         Candidates further than the leash from the user's polygon do not count.  With
         ``region_tolerance`` > 0 an edge only counts where the structure's own tissue lies
@@ -564,11 +639,12 @@ class _Search:
         from workbench import snake_kernels as kernels
 
         window = self.window
-        samples, transverse = field.profiles(points, normals, window.offsets)
-        return kernels.best_edges(
+        normals, samples, transverse = field.profiles(points, window.offsets)
+        offset, strength, here = kernels.best_edges(
             samples, transverse, normals, window.offsets, window.prior, self.polarity, self.reach,
             _along_weights(self.tangential, len(points)), *self.tissue, self.gated, self.inset,
         )
+        return normals, offset, strength, here
 
 
 def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, shape) -> SnakeFit:
@@ -593,12 +669,10 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     iteration = 0
     strength = weight = np.zeros(len(x))
     for iteration in range(1, params.max_iterations + 1):
-        normals = kernels.outward_normals(x)
-        offset, strength, here = search.best_edges(field, x, normals)
-        weight = kernels.confidence(strength)
+        normals, offset, strength, here = search.best_edges(field, x)
         pull = _neighbour_pull(x, neighbour_trees, params) if neighbour_trees else no_pull
-        target = kernels.step_targets(
-            x, normals, offset, weight, here, pull, gain, params.speed, tau, params.neighbour_weight,
+        target, weight = kernels.step_targets(
+            x, normals, offset, strength, here, pull, gain, params.speed, tau, params.neighbour_weight,
             params.balloon, params.region_speed, *search.tissue, search.gated, search.reach, params.capture_range,
         )
         moved = _solver(len(x), params.elasticity, params.rigidity, tau).solve(target)
@@ -610,8 +684,9 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
         if settled >= 2:
             converged = True
             break
-        x = kernels.unfold(x)  # a few points moved: their last steps still belong to them
-        tidy = _respace(_repair(x) if iteration % 10 == 0 else x, params.point_spacing)
+        # cusps smoothed: a few points moved, their last steps still belong to them
+        x, drift = kernels.unfold_and_check_spacing(x, params.point_spacing)
+        tidy = _respace(_repair(x), params.point_spacing) if iteration % 10 == 0 else _resampled(x, drift, params.point_spacing)
         if tidy is not x:  # cut or resampled: the last steps no longer belong to these points
             settled = 0
             gain = np.ones(len(tidy))
@@ -628,7 +703,11 @@ def _respace(x: np.ndarray, spacing: float) -> np.ndarray:
     within 25 % of ``spacing`` (the factored system stays valid), else ``x`` itself."""
     from workbench import snake_kernels as kernels
 
-    drift = kernels.spacing_drift(x, spacing)
+    return _resampled(x, kernels.spacing_drift(x, spacing), spacing)
+
+
+def _resampled(x: np.ndarray, drift: int, spacing: float) -> np.ndarray:
+    """``x`` resampled as :func:`workbench.snake_kernels.spacing_drift` says (``x`` if 0)."""
     if drift == 1:
         return resample_closed(x, spacing=spacing)
     if drift == 2:

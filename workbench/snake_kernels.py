@@ -62,6 +62,62 @@ def sample_bilinear(plane, points):
     return out
 
 
+@_jit
+def bilinear_gradient(plane, points):
+    """``(d/drow, d/dcol)`` ``(N, 2)`` of the bilinear interpolant of ``plane`` by central
+    differences one pixel either side of ``points``."""
+    out = np.empty((len(points), 2))
+    for a in range(2):
+        ahead = points.copy()
+        behind = points.copy()
+        ahead[:, a] += 1.0
+        behind[:, a] -= 1.0
+        out[:, a] = 0.5 * (sample_bilinear(plane, ahead) - sample_bilinear(plane, behind))
+    return out
+
+
+@_jit
+def edge_channels(padded, coarse_distance):
+    """The snake's field ``(h, w, 4)`` float32 from a smoothed slice region padded by one
+    replicated pixel on every side ``(h + 2, w + 2)``: its 3x3 Sobel derivatives d/drow and
+    d/dcol scaled by 1/8 (exactly ``cv2.Sobel(..., ksize=3, scale=0.125,
+    borderType=cv2.BORDER_REPLICATE)`` of the unpadded region), the smoothed grey level,
+    and the distance to the user's polygon interpolated from ``coarse_distance``, a
+    half-resolution distance map whose pixel ``k`` is fine coordinate ``2 k + 0.5`` (as
+    ``2 * cv2.resize(coarse, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR)``).
+
+    One pass writes the interleaved channels that ``cv2.remap`` samples together: separate
+    filters followed by a channel merge move about twice as much memory."""
+    height, width = padded.shape[0] - 2, padded.shape[1] - 2
+    coarse_height, coarse_width = coarse_distance.shape
+    column_low = np.empty(width, dtype=np.int64)
+    column_high = np.empty(width, dtype=np.int64)
+    column_fraction = np.empty(width, dtype=np.float32)
+    for c in range(width):
+        column_low[c], column_high[c], fraction = _cell(coarse_width, 0.5 * c - 0.25)
+        column_fraction[c] = fraction
+    eighth, two = np.float32(0.125), np.float32(2.0)
+    out = np.empty((height, width, 4), dtype=np.float32)
+    for r in range(height):
+        above, row, below = padded[r], padded[r + 1], padded[r + 2]
+        d0, d1, fd = _cell(coarse_height, 0.5 * r - 0.25)
+        fd = np.float32(fd)
+        upper, lower = coarse_distance[d0], coarse_distance[d1]
+        for c in range(width):
+            down = below[c] + two * below[c + 1] + below[c + 2]
+            up = above[c] + two * above[c + 1] + above[c + 2]
+            right = above[c + 2] + two * row[c + 2] + below[c + 2]
+            left = above[c] + two * row[c] + below[c]
+            e0, e1, fe = column_low[c], column_high[c], column_fraction[c]
+            top = upper[e0] + fe * (upper[e1] - upper[e0])
+            bottom = lower[e0] + fe * (lower[e1] - lower[e0])
+            out[r, c, 0] = eighth * (down - up)
+            out[r, c, 1] = eighth * (right - left)
+            out[r, c, 2] = row[c + 1]
+            out[r, c, 3] = two * (top + fd * (bottom - top))
+    return out
+
+
 # ----------------------------------------------------------------------------------------------
 # geometry of a closed polygon
 # ----------------------------------------------------------------------------------------------
@@ -212,6 +268,13 @@ def spacing_drift(points, spacing):
 
 
 @_jit
+def unfold_and_check_spacing(points, spacing):
+    """:func:`unfold` and the :func:`spacing_drift` of the result, in one call."""
+    unfolded = unfold(points)
+    return unfolded, spacing_drift(unfolded, spacing)
+
+
+@_jit
 def internal_energy(points):
     """Sums of squared first and second differences of a closed polygon (membrane and
     thin-plate terms)."""
@@ -246,9 +309,11 @@ def _contrast(along, polarity):
 
 
 @_jit
-def profile_coordinates(points, normals, offsets):
-    """float32 ``(rows, cols)`` ``(N, T)`` of the samples ``points + offsets[t] * normals``
-    (the maps of ``cv2.remap``)."""
+def profile_coordinates(points, offsets):
+    """The outward normals of a closed polygon (:func:`outward_normals`) and the float32
+    ``(rows, cols)`` ``(N, T)`` of its profiles ``points + offsets[t] * normals`` (the maps of
+    ``cv2.remap``)."""
+    normals = outward_normals(points)
     n, count = len(points), len(offsets)
     rows = np.empty((n, count), dtype=np.float32)
     cols = np.empty((n, count), dtype=np.float32)
@@ -256,7 +321,7 @@ def profile_coordinates(points, normals, offsets):
         for t in range(count):
             rows[i, t] = points[i, 0] + offsets[t] * normals[i, 0]
             cols[i, t] = points[i, 1] + offsets[t] * normals[i, 1]
-    return rows, cols
+    return normals, rows, cols
 
 
 @_jit
@@ -349,14 +414,16 @@ def confidence(strength):
 
 
 @_jit
-def step_targets(points, normals, offset, weight, here, pull, gain, speed, tau, neighbour_weight,
+def step_targets(points, normals, offset, strength, here, pull, gain, speed, tau, neighbour_weight,
                  balloon, region_speed, tissue_centre, tissue_spread, tissue_tolerance, reach, capture_range):
     """The right-hand side ``x + gain tau F`` of the semi-implicit step (see
-    :func:`workbench.snake._evolve`): per point, the edge's fraction of the way to its edge, the
-    neighbour spring's fraction of ``pull`` across the contour (``pull`` is empty without
-    neighbours), the balloon and region-competition drift where the edge is weak (inside the
-    leash), all along the normal and at most ``capture_range / 2`` px."""
+    :func:`workbench.snake._evolve`) and the edges' :func:`confidence`.  Per point: the edge's
+    fraction (speed x confidence) of the way to its edge, the neighbour spring's fraction of
+    ``pull`` across the contour (``pull`` is empty without neighbours), the balloon and
+    region-competition drift where the edge is weak (inside the leash), all along the normal
+    and at most ``capture_range / 2`` px."""
     n = len(points)
+    weight = confidence(strength)
     springs = pull.size > 0 and neighbour_weight > 0
     region = tissue_tolerance > 0 and region_speed != 0
     target = np.empty((n, 2))
@@ -377,7 +444,7 @@ def step_targets(points, normals, offset, weight, here, pull, gain, speed, tau, 
         move = min(max(move, -0.5 * capture_range), 0.5 * capture_range)
         for a in range(2):
             target[i, a] = points[i, a] + gain[i] * move * normals[i, a]
-    return target
+    return target, weight
 
 
 @_jit

@@ -14,6 +14,8 @@ chosen axis (see :mod:`workbench.napari.labelling`).
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 from magicgui.widgets import CheckBox, ComboBox, Container, Label, LineEdit, ProgressBar, PushButton, SpinBox
 
@@ -54,6 +56,7 @@ class LabellingWidget(Container):
 
     def __init__(self, napari_viewer, *, sidecar=None, autosave: bool = True):
         super().__init__(labels=False)
+        _warm_up_snake_in_background()
         self.viewer = napari_viewer
         self.session = Session()
         self.labeller: labelling.Labeller | None = None
@@ -780,3 +783,21 @@ def _slablayer_placement(image_layer, axis: str, slice_index: int) -> dict:
     translate[axis_index(axis)] += slice_index * geometry["scale"][axis_index(axis)]
     geometry["translate"] = tuple(translate)
     return geometry
+
+
+_snake_warmed = threading.Event()
+
+
+def _warm_up_snake_in_background() -> None:
+    """Load (or, first time after installation, compile) the snake's kernels on a daemon
+    thread as the widget opens, once per process: the first fit is then instant."""
+    if _snake_warmed.is_set():
+        return
+    _snake_warmed.set()
+
+    def warm_up():
+        from workbench.snake import warm_up as load_kernels
+
+        load_kernels()
+
+    threading.Thread(target=warm_up, name="snake-warm-up", daemon=True).start()

@@ -1,0 +1,188 @@
+"""The snake's compiled kernels against independent references (scipy, OpenCV, numpy, closed forms)."""
+
+import cv2
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from workbench import snake_kernels as kernels
+from workbench.contours import resample_closed, self_intersections, signed_area
+
+RNG = np.random.default_rng(7)
+
+
+def _circle(n, radius=20.0, centre=(40.0, 50.0)):
+    theta = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    # (row, col) = centre + r (cos, sin): positive signed area in (row, col)
+    return np.column_stack([centre[0] + radius * np.cos(theta), centre[1] + radius * np.sin(theta)])
+
+
+def test_bilinear_sampling_matches_scipy_with_replicated_border():
+    plane = RNG.normal(size=(23, 31)).astype(np.float32)
+    points = np.column_stack([RNG.uniform(-3, 26, 500), RNG.uniform(-3, 34, 500)])
+    expected = ndimage.map_coordinates(plane.astype(float), points.T, order=1, mode="nearest")
+    np.testing.assert_allclose(kernels.sample_bilinear(plane, points), expected, atol=1e-5)
+
+
+def test_bilinear_gradient_of_a_linear_ramp_is_its_slope():
+    rows, cols = np.mgrid[:30, :40]
+    plane = (0.5 * rows - 0.25 * cols).astype(np.float32)
+    points = np.column_stack([RNG.uniform(2, 27, 50), RNG.uniform(2, 37, 50)])
+    np.testing.assert_allclose(kernels.bilinear_gradient(plane, points), np.tile([0.5, -0.25], (50, 1)), atol=1e-5)
+
+
+def test_outward_normals_of_a_circle_are_radial():
+    points = _circle(64)
+    assert signed_area(points) > 0
+    radial = (points - [40.0, 50.0]) / 20.0
+    np.testing.assert_allclose(kernels.outward_normals(points), radial, atol=1e-12)
+
+
+@pytest.mark.parametrize("half", [1, 3, 6])
+def test_cyclic_smoothing_matches_scipy_wrap_convolution(half):
+    values = RNG.normal(size=(40, 5))
+    weights = RNG.uniform(size=2 * half + 1)
+    expected = ndimage.correlate1d(values, weights, axis=0, mode="wrap")
+    np.testing.assert_allclose(kernels.smooth_cyclic(values, weights), expected, atol=1e-12)
+
+
+def _resample_reference(points, count):
+    closed = np.vstack([points, points[:1]])
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
+    targets = np.linspace(0.0, arc[-1], count, endpoint=False)
+    return np.column_stack([np.interp(targets, arc, closed[:, 0]), np.interp(targets, arc, closed[:, 1])])
+
+
+def test_resampling_matches_numpy_interpolation_along_arc_length():
+    polygon = np.column_stack([RNG.uniform(0, 50, 9), RNG.uniform(0, 50, 9)])
+    np.testing.assert_allclose(resample_closed(polygon, count=137), _resample_reference(polygon, 137), atol=1e-9)
+    square = np.array([[0.0, 0.0], [0.0, 10.0], [10.0, 10.0], [10.0, 0.0]])
+    dense = resample_closed(square, spacing=0.5)
+    assert len(dense) == 80
+    gaps = np.linalg.norm(np.diff(np.vstack([dense, dense[:1]]), axis=0), axis=1)
+    np.testing.assert_allclose(gaps, 0.5, atol=1e-9)
+
+
+def test_resampling_skips_repeated_points():
+    polygon = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 4.0], [4.0, 4.0], [4.0, 4.0], [4.0, 0.0]])
+    np.testing.assert_allclose(resample_closed(polygon, count=8), resample_closed(polygon[[0, 2, 3, 5]], count=8))
+
+
+def _crossings_brute_force(points):
+    n = len(points)
+    a, b = points, np.roll(points, -1, axis=0)
+
+    def cross(u, v):
+        return u[0] * v[1] - u[1] * v[0]
+
+    found = []
+    for i in range(n):
+        for j in range(i + 2, n):
+            if i == 0 and j == n - 1:
+                continue
+            d1, d2 = b[i] - a[i], b[j] - a[j]
+            if cross(d1, a[j] - a[i]) * cross(d1, b[j] - a[i]) < 0 and cross(d2, a[i] - a[j]) * cross(d2, b[i] - a[j]) < 0:
+                found.append((i, j))
+    return np.array(found, dtype=int).reshape(-1, 2)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_self_intersections_match_a_brute_force_search(seed):
+    rng = np.random.default_rng(seed)
+    theta = np.sort(rng.uniform(0, 2 * np.pi, 60))
+    radius = 20 + rng.normal(0, 6, 60)  # a noisy star: a few loops
+    points = np.column_stack([radius * np.sin(theta), radius * np.cos(theta)])
+    if seed % 2:
+        points = rng.uniform(0, 30, (25, 2))  # a random polygon: many crossings
+    np.testing.assert_array_equal(self_intersections(points), _crossings_brute_force(points))
+
+
+def test_figure_eight_has_one_crossing_and_a_circle_none():
+    t = np.linspace(0, 2 * np.pi, 80, endpoint=False)
+    eight = np.column_stack([np.sin(2 * t), np.sin(t)]) * 10
+    assert len(self_intersections(eight)) == 1
+    assert len(self_intersections(_circle(80))) == 0
+
+
+def test_unfold_moves_a_cusp_to_its_neighbours_midpoint():
+    points = _circle(40)
+    points[10] += 6.0 * (points[10] - [40.0, 50.0]) / 20.0  # a spike: the contour turns back at it
+    unfolded = kernels.unfold(points)
+    np.testing.assert_allclose(unfolded[10], 0.5 * (points[9] + points[11]))
+    np.testing.assert_array_equal(np.delete(unfolded, 10, axis=0), np.delete(points, 10, axis=0))
+
+
+def test_edge_channels_are_opencv_sobel_and_upsampled_distance():
+    smoothed = RNG.normal(size=(37, 45)).astype(np.float32)
+    coarse = RNG.uniform(0, 20, ((37 + 1) // 2 + 1, (45 + 1) // 2 + 1)).astype(np.float32)
+    channels = kernels.edge_channels(cv2.copyMakeBorder(smoothed, 1, 1, 1, 1, cv2.BORDER_REPLICATE), coarse)
+    sobel = [cv2.Sobel(smoothed, cv2.CV_32F, dx, dy, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE) for dx, dy in ((0, 1), (1, 0))]
+    fine = 2 * cv2.resize(coarse, (2 * coarse.shape[1], 2 * coarse.shape[0]), interpolation=cv2.INTER_LINEAR)[:37, :45]
+    for channel, expected in enumerate([*sobel, smoothed, fine]):
+        np.testing.assert_allclose(channels[..., channel], expected, atol=1e-4)
+
+
+def _step_profiles(edge_at, normals, offsets, polarity_sign=1.0):
+    """Profiles across a blurred step edge at ``edge_at`` px along each normal: the gradient
+    along the normal is a Gaussian bump there (negative for bright inside)."""
+    bump = -polarity_sign * np.exp(-0.5 * ((offsets[None, :] - edge_at[:, None]) / 1.2) ** 2)
+    samples = np.zeros((len(normals), len(offsets), 4), dtype=np.float32)
+    samples[..., 0] = bump * normals[:, :1]
+    samples[..., 1] = bump * normals[:, 1:]
+    return samples
+
+
+def _edges(samples, normals, offsets, *, polarity=0, reach=50.0):
+    prior = np.ones_like(offsets)
+    empty = np.zeros((0, 0), np.float32)
+    return kernels.best_edges(samples, empty, normals, offsets, prior, polarity, reach, np.ones(1), 0.0, 1.0, 0.0, 1)
+
+
+def test_best_edges_finds_a_sub_pixel_edge_with_its_polarity():
+    normals = kernels.outward_normals(_circle(30))
+    offsets = np.arange(-8.0, 9.0)
+    edge_at = RNG.uniform(-5, 5, 30)
+    offset, strength, here = _edges(_step_profiles(edge_at, normals, offsets), normals, offsets)
+    # a parabola through three samples of a Gaussian peak: within a few hundredths of a pixel
+    np.testing.assert_allclose(offset, edge_at, atol=0.08)
+    assert (strength > 0.9).all()
+    # the same edge with the other polarity is no candidate for a bright-inside snake
+    offset, strength, _ = _edges(_step_profiles(edge_at, normals, offsets, -1.0), normals, offsets)
+    assert (strength == 0).all() and (offset == 0).all()
+
+
+def test_best_edges_ignores_candidates_beyond_the_leash():
+    normals = kernels.outward_normals(_circle(30))
+    offsets = np.arange(-8.0, 9.0)
+    samples = _step_profiles(np.full(30, 4.0), normals, offsets)
+    samples[..., 3] = np.abs(offsets)  # distance to the user's polygon grows along the normal
+    offset, strength, _ = _edges(samples, normals, offsets, reach=2.0)
+    assert (np.abs(offset) <= 2.5).all()
+
+
+def test_step_targets_move_a_confident_point_onto_its_edge():
+    points = _circle(20)
+    normals = kernels.outward_normals(points)
+    offset = np.full(20, 1.5)
+    strength = np.ones(20)
+    here = np.zeros((20, 4))
+    target, weight = kernels.step_targets(points, normals, offset, strength, here, np.zeros((0, 2)), np.ones(20),
+                                          1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 10.0, 8.0)
+    np.testing.assert_allclose(weight, 1.0)
+    np.testing.assert_allclose(target, points + 1.5 * normals)
+    # at most capture_range / 2 per step
+    target, _ = kernels.step_targets(points, normals, offset * 10, strength, here, np.zeros((0, 2)), np.ones(20),
+                                     1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 10.0, 8.0)
+    np.testing.assert_allclose(np.linalg.norm(target - points, axis=1), 4.0)
+
+
+def test_settle_clamps_and_damps_reversing_points():
+    points = np.array([[1.0, 1.0], [5.0, 5.0], [9.0, 9.0]])
+    moved = points + [[0.5, 0.0], [-20.0, 0.0], [0.5, 0.0]]
+    last_step = np.array([[-0.5, 0.0], [1.0, 0.0], [0.5, 0.0]])
+    gain = np.array([1.0, 0.5, 0.5])
+    step, largest = kernels.settle(moved, points, last_step, gain, 9.0, 9.0)
+    np.testing.assert_allclose(moved[1], [0.0, 5.0])  # clamped into the slice
+    np.testing.assert_allclose(gain, [0.5, 0.25, 0.625])  # reversed, reversed, steady
+    np.testing.assert_allclose(step[2], [0.0, 0.0])  # clamped at the far border too
+    assert largest == pytest.approx(0.5)
