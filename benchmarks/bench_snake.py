@@ -74,8 +74,8 @@ def main():
         for contour, alone_doc, full_doc, (label, polygon, gt) in zip(chosen.contours, alone, full, pairs):
             image = volume.array[contour.slice]
             params = resolve_parameters(contour.preset)
-            theirs = timed(lambda: skimage_fit(image, polygon, params.channel), args.repeats, times, "skimage")
-            ours = timed(lambda: fit(image, polygon, preset=contour.preset).points, args.repeats, times, "workbench")
+            theirs = timed(lambda: skimage_fit(image, polygon, params.channel), args.repeats, times, "skimage", contour.preset)
+            ours = timed(lambda: fit(image, polygon, preset=contour.preset).points, args.repeats, times, "workbench", contour.preset)
             results[label]["rough"].append(boundary_distances(polygon, gt))
             results[label]["skimage"].append(boundary_distances(theirs, gt))
             results[label]["fit"].append(boundary_distances(ours, gt))
@@ -93,6 +93,11 @@ def main():
     for clock in ("wall", "cpu"):
         sk, wb = statistics.median(times["skimage", clock]), statistics.median(times["workbench", clock])
         print(f"  {clock:>4}: skimage {sk * 1000:7.2f} ms, workbench {wb * 1000:6.2f} ms, ratio {sk / wb:5.1f}x  [target >= 20x]")
+    print("  by preset (wall, median):", ", ".join(
+        f"{preset} {statistics.median(times['skimage', 'wall', preset]) / statistics.median(times['workbench', 'wall', preset]):.1f}x "
+        f"({statistics.median(times['workbench', 'wall', preset]) * 1000:.2f} ms, n={len(times['workbench', 'wall', preset])})"
+        for preset in sorted({key[2] for key in times if len(key) == 3})
+    ))
     image = disk_slice(radius=200 / (2 * np.pi))
     centre = np.array([100.0, 100.0])
     t = np.linspace(0, 2 * np.pi, 12, endpoint=False)
@@ -110,8 +115,9 @@ def main():
 METHODS = ("rough", "skimage", "fit", "alone", "segment")
 
 
-def timed(run, repeats, times, name):
-    """``run()``'s result; appends its fastest wall and CPU time of ``repeats`` to ``times``."""
+def timed(run, repeats, times, name, preset):
+    """``run()``'s result; appends its fastest wall and CPU time of ``repeats`` to ``times``
+    (overall and for the preset)."""
     wall, cpu = [], []
     for _ in range(repeats):
         start, start_cpu = time.perf_counter(), time.process_time()
@@ -120,6 +126,7 @@ def timed(run, repeats, times, name):
         cpu.append(time.process_time() - start_cpu)
     times[name, "wall"].append(min(wall))
     times[name, "cpu"].append(min(cpu))
+    times[name, "wall", preset].append(min(wall))
     return result
 
 

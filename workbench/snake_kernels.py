@@ -362,22 +362,19 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
     if smoothing:
         score = smooth_cyclic(score, along_weights)
     gated = tissue_tolerance > 0
-    match = np.empty((0, 0))
+    level = np.empty((0, 0))
     if gated:
-        match = np.empty((n, count))
+        level = np.empty((n, count))
         for i in range(n):
             for t in range(count):
-                match[i, t] = samples[i, t, 2]
+                level[i, t] = samples[i, t, 2]
         if smoothing:
-            match = smooth_cyclic(match, along_weights)
-        for i in range(n):
-            for t in range(count):
-                z = (match[i, t] - tissue_centre) / (tissue_tolerance * tissue_spread)
-                match[i, t] = math.exp(-0.5 * z * z)
+            level = smooth_cyclic(level, along_weights)
     offset = np.zeros(n)
     strength = np.zeros(n)
     here = np.empty((n, 4))
     step = offsets[1] - offsets[0]
+    width = tissue_tolerance * tissue_spread
     for i in range(n):
         for a in range(4):
             here[i, a] = samples[i, centre_index, a]
@@ -386,10 +383,17 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
             if samples[i, t, 3] > reach:
                 continue
             preference = score[i, t] * prior[t]
+            # the gate is at most 1: a candidate that cannot win is not gated (saves the exps)
+            if preference <= best_preference:
+                continue
             if gated:
                 direction = 1.0 if along[i, t] > 0 else (-1.0 if along[i, t] < 0 else 0.0)
                 leaving = min(max(direction * (samples[i, t, 2] - tissue_centre) / tissue_spread, 0.0), 1.0)
-                preference *= match[i, t - inset] * match[i, t - 2 * inset] * leaving
+                if leaving <= 0.0:
+                    continue
+                near = (level[i, t - inset] - tissue_centre) / width
+                deep = (level[i, t - 2 * inset] - tissue_centre) / width
+                preference *= math.exp(-0.5 * (near * near + deep * deep)) * leaving
             if preference > best_preference:
                 best, best_preference = t, preference
         if best_preference <= 0.0:
