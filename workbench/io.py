@@ -29,7 +29,9 @@ SLICE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".exr")
 VOLUME_SUFFIXES = (".nii", ".nii.gz", ".mha", ".mhd", ".nrrd", ".nhdr", ".tif", ".tiff")
 
 
-def _suffix(path: Path) -> str:
+def file_suffix(path: str | Path) -> str:
+    """The lower-case suffix that names a file's format (``.nii.gz`` counts as one)."""
+    path = Path(path)
     name = path.name.lower()
     return ".nii.gz" if name.endswith(".nii.gz") else path.suffix.lower()
 
@@ -50,7 +52,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    suffix = _suffix(path) if not path.is_dir() else ""
+    suffix = file_suffix(path) if not path.is_dir() else ""
     tmp_dir = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     tmp = tmp_dir / f"out{suffix}"
     try:
@@ -123,12 +125,12 @@ def read_volume(path: str | Path, *, spacing=None) -> Volume:
         raise WorkbenchError("no such file or folder", source=path)
     if path.is_dir():
         volume = _read_dicom_series(path) if _dicom_series(path) else read_slice_directory(path)
-    elif _suffix(path) in VOLUME_SUFFIXES:
+    elif file_suffix(path) in VOLUME_SUFFIXES:
         volume = _read_sitk(path)
-    elif _suffix(path) in SLICE_SUFFIXES:
+    elif file_suffix(path) in SLICE_SUFFIXES:
         volume = _stack([path])
     else:
-        raise WorkbenchError(f"unsupported file type {_suffix(path) or '(none)'!r}", source=path)
+        raise WorkbenchError(f"unsupported file type {file_suffix(path) or '(none)'!r}", source=path)
     _check_finite(volume.array, path)
     if spacing is not None:
         volume = volume.with_array(volume.array, spacing=spacing)
@@ -141,11 +143,11 @@ def volume_has_geometry(path: str | Path) -> bool:
     path = Path(path)
     if path.is_dir():
         return bool(_dicom_series(path))
-    return _suffix(path) in VOLUME_SUFFIXES and not _is_plain_2d_tiff(path)
+    return file_suffix(path) in VOLUME_SUFFIXES and not _is_plain_2d_tiff(path)
 
 
 def _is_plain_2d_tiff(path: Path) -> bool:
-    if _suffix(path) not in (".tif", ".tiff"):
+    if file_suffix(path) not in (".tif", ".tiff"):
         return False
     import tifffile
 
@@ -160,7 +162,7 @@ def read_slice_directory(path: str | Path) -> Volume:
     """Stack the 2-D images of a folder in natural sort order into a volume (1 mm spacing)."""
     path = Path(path)
     files = sorted(
-        (p for p in path.iterdir() if p.is_file() and _suffix(p) in SLICE_SUFFIXES),
+        (p for p in path.iterdir() if p.is_file() and file_suffix(p) in SLICE_SUFFIXES),
         key=lambda p: natural_key(p.name),
     )
     if not files:
@@ -226,7 +228,7 @@ def _check_finite(array: np.ndarray, path: Path) -> None:
 def _dicom_series(path: Path) -> list[str]:
     import SimpleITK as sitk
 
-    if not any(p.is_file() and _suffix(p) not in SLICE_SUFFIXES for p in path.iterdir()):
+    if not any(p.is_file() and file_suffix(p) not in SLICE_SUFFIXES for p in path.iterdir()):
         return []
     return list(sitk.ImageSeriesReader.GetGDCMSeriesIDs(str(path)) or [])
 
@@ -304,7 +306,7 @@ def write_volume(volume: Volume, path: str | Path, *, slice_format: str = "png")
     images written by OpenImageIO (geometry is then not stored; keep it in a sidecar).
     """
     path = Path(path)
-    suffix = _suffix(path)
+    suffix = file_suffix(path)
     if suffix in VOLUME_SUFFIXES:
         with atomic_path(path) as tmp:
             if suffix == ".mhd":
@@ -324,7 +326,7 @@ def write_volume(volume: Volume, path: str | Path, *, slice_format: str = "png")
 def _write_sitk(volume: Volume, path: Path) -> None:
     import SimpleITK as sitk
 
-    sitk.WriteImage(to_sitk(volume), str(path), useCompression=_suffix(path) in (".nii.gz", ".mha", ".nrrd"))
+    sitk.WriteImage(to_sitk(volume), str(path), useCompression=file_suffix(path) in (".nii.gz", ".mha", ".nrrd"))
 
 
 def _write_mhd(volume: Volume, final: Path, tmp: Path) -> None:

@@ -18,8 +18,10 @@ from workbench.errors import WorkbenchError
 from workbench.volume import Volume, axis_index
 
 
-def _edge_volume(volume: Volume, params, slab):
-    """(grey slices, gradient) of ``slab`` = (first, stop) slices, for one preset."""
+def edge_volume(volume: Volume, params, slab):
+    """What the snake of preset ``params`` fits on, for the slices ``slab`` = ``(first, stop)``
+    of ``volume`` (indices along axis 0): their grey level ``(S, Y, X)`` and the 3-D Sobel
+    gradient ``(3, S, Y, X)`` of the smoothed grey slab (:func:`workbench.gradient.sobel3d`)."""
     from workbench.gradient import sobel3d
     from workbench.preprocess import smooth_slices, to_grey
 
@@ -65,7 +67,7 @@ def segment_document(
         params = resolve_parameters(name, **overrides)
         slices = sorted({contours[i].slice for i in indices})
         slab = (max(slices[0] - 1, 0), min(slices[-1] + 2, depth))
-        grey, gradient = _edge_volume(volume, params, slab)
+        grey, gradient = edge_volume(volume, params, slab)
         passes = [False, True] if neighbours else [False]
         for use_neighbours in passes:
             first_pass = dict(fitted)

@@ -157,7 +157,7 @@ def transform_volume(
 # ----------------------------------------------------------------------------------------------
 def input_kind(path: str | Path) -> str:
     """``"mesh"``, ``"landmarks"`` or ``"volume"`` from the file name (folders are volumes)."""
-    from workbench.io import SLICE_SUFFIXES, VOLUME_SUFFIXES, _suffix
+    from workbench.io import SLICE_SUFFIXES, VOLUME_SUFFIXES, file_suffix
 
     path = Path(path)
     name = path.name.lower()
@@ -165,9 +165,9 @@ def input_kind(path: str | Path) -> str:
         return "volume"
     if name.endswith(LANDMARK_SUFFIXES):
         return "landmarks"
-    if _suffix(path) in MESH_SUFFIXES:
+    if file_suffix(path) in MESH_SUFFIXES:
         return "mesh"
-    if _suffix(path) in VOLUME_SUFFIXES + SLICE_SUFFIXES:
+    if file_suffix(path) in VOLUME_SUFFIXES + SLICE_SUFFIXES:
         return "volume"
     raise WorkbenchError(
         f"cannot tell what to transform: expected a mesh ({', '.join(MESH_SUFFIXES)}), landmarks "

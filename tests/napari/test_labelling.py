@@ -11,6 +11,7 @@ from workbench.napari.labelling import (
     data_to_slice,
     dims_order,
     fit_range,
+    import_document,
     label_volume,
     propagate_jobs,
     refit_jobs,
@@ -150,3 +151,19 @@ def test_weak_stretches_wrap_around():
     runs = weak_stretches(points, weak, min_points=2)
     assert [r[:, 0].tolist() for r in runs] == [[7, 8, 9, 0, 1]]
     assert weak_stretches(points, None) == [] and len(weak_stretches(points, np.ones(10, bool))) == 1
+
+
+def test_importing_the_same_contours_twice_adds_them_once(phantom, tmp_path):
+    from workbench.contours import parse_document
+
+    document = parse_document(phantom.truth["ct"])
+    session = Session()
+    first = import_document(session, document)
+    assert len(session.contours()) == len(document.contours) == len(set(first))
+    # reopening the same file (e.g. on a session restored from its autosave) changes nothing
+    assert import_document(session, document) == first
+    assert len(session.contours()) == len(document.contours)
+    # a contour that differs is new
+    moved = document.contours[0].model_copy(update={"points": (document.contours[0].array() + 0.5).tolist()})
+    (extra,) = import_document(session, document.model_copy(update={"contours": [moved]}))
+    assert extra not in first and len(session.contours()) == len(document.contours) + 1

@@ -111,7 +111,7 @@ class Labeller:
     def edge_slice(self, axis: str, params, slice_index: int) -> tuple[np.ndarray, np.ndarray]:
         """(grey ``(Y, X)``, 3-D Sobel gradient ``(3, Y, X)``) of one slice for ``params``' grey
         conversion and smoothing -- what ``workbench segment`` computes for the same slice."""
-        from workbench.segment import _edge_volume
+        from workbench.segment import edge_volume
 
         slice_index = self.check_slice(axis, slice_index)
         key = (AXES[axis_index(axis)], params.channel, params.colour, params.smoothing, slice_index)
@@ -121,7 +121,7 @@ class Labeller:
                 return self._edges[key]
         volume = self.oriented(axis)
         first = max(slice_index - 1, 0)
-        grey, gradient = _edge_volume(volume, params, (first, min(slice_index + 2, volume.shape[0])))
+        grey, gradient = edge_volume(volume, params, (first, min(slice_index + 2, volume.shape[0])))
         entry = (grey[slice_index - first], np.ascontiguousarray(gradient[:, slice_index - first]))
         with self._lock:
             self._edges[key] = entry
@@ -369,7 +369,12 @@ def contour_document(session: Session, volume: Volume, *, axis: str):
 def import_document(session: Session, document, *, axis: str | None = None) -> list[int]:
     """Add the contours of a ``workbench.contours/1`` document (``(row, col)`` points of the
     slices of its axis, or ``axis``) to the session as one undo step: each new label becomes a
-    structure with the preset of its first contour; a contour's ``fit`` record is kept."""
+    structure with the preset of its first contour; a contour's ``fit`` record is kept.
+
+    Importing is idempotent: a contour the session already has (same structure, axis and
+    slice, same points to 1e-4 px, the precision of the files) is not added again -- opening
+    the same contours on a session restored from its autosave does not duplicate them.
+    Returns the ids of the document's contours in the session, in document order."""
     axis = AXES[axis_index(axis or document.axis)]
     uids = []
     with session.change(f"import {len(document.contours)} contours"):
@@ -378,6 +383,19 @@ def import_document(session: Session, document, *, axis: str | None = None) -> l
             if contour.label not in existing:
                 session.add_structure(contour.label, preset=contour.preset or "bone")
                 existing.add(contour.label)
+            points = contour.array()
+            same = _same_contour(session, contour.label, axis, contour.slice, points)
+            if same is not None:
+                uids.append(same)
+                continue
             fit = (contour.model_extra or {}).get("fit")
-            uids.append(session.add_contour(contour.label, axis=axis, slice=contour.slice, points=contour.array(), rough=contour.array(), fit=fit))
+            uids.append(session.add_contour(contour.label, axis=axis, slice=contour.slice, points=points, rough=points, fit=fit))
     return uids
+
+
+def _same_contour(session: Session, structure: str, axis: str, slice_index: int, points: np.ndarray) -> int | None:
+    """The id of a contour of the session identical to ``points`` on that slice, if any."""
+    for record in session.contours(structure=structure, axis=axis, slice=slice_index):
+        if record.points.shape == points.shape and np.allclose(record.points, points, rtol=0.0, atol=1e-4):
+            return record.uid
+    return None

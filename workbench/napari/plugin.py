@@ -41,12 +41,12 @@ def image_layer_data(volume: Volume, *, name: str, sidecar: str | Path | None = 
 
 def get_volume_reader(path):
     """npe2 reader: NIfTI/MHA/MHD/NRRD/TIFF files, DICOM series and slice folders."""
-    from workbench.io import SLICE_SUFFIXES, VOLUME_SUFFIXES, _suffix
+    from workbench.io import SLICE_SUFFIXES, VOLUME_SUFFIXES, file_suffix
 
     path = _single_path(path)
     if path is None:
         return None
-    if path.is_dir() or _suffix(path) in VOLUME_SUFFIXES + SLICE_SUFFIXES:
+    if path.is_dir() or file_suffix(path) in VOLUME_SUFFIXES + SLICE_SUFFIXES:
         return read_volume_layers
     return None
 
@@ -203,9 +203,9 @@ def _points_of(vertices, axis) -> list:
 def write_label_volume(path: str, data, meta: dict) -> list[str]:
     """npe2 writer: a Labels layer -> NIfTI/MHA/NRRD label volume with its physical geometry
     (spacing from the layer's ``scale``, origin from its ``translate``), written atomically."""
-    from workbench.io import VOLUME_SUFFIXES, _suffix, write_volume
+    from workbench.io import VOLUME_SUFFIXES, file_suffix, write_volume
 
-    if _suffix(Path(path)) not in VOLUME_SUFFIXES:
+    if file_suffix(Path(path)) not in VOLUME_SUFFIXES:
         raise WorkbenchError(f"label volumes are written as {', '.join(VOLUME_SUFFIXES)}", source=path)
     array = np.asarray(data)
     if array.ndim != 3:
