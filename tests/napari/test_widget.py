@@ -126,13 +126,22 @@ def test_keyboard_shortcuts_fit_and_undo(make_napari_viewer, qtbot, phantom, ct_
     assert [s for s, _ in drawn_contours(layer)] == [5]
 
 
-def test_fit_range_in_background_with_progress_and_cancel(make_napari_viewer, qtbot, phantom, ct_copy):
+def test_fit_range_in_background_with_progress_and_cancel(make_napari_viewer, qtbot, phantom, ct_copy, monkeypatch):
+    import time
+
+    from workbench.napari.labelling import Labeller
+
     viewer, widget = open_labelling(make_napari_viewer, ct_copy, autosave=False)
     widget.add_structure("ulna", preset="bone")
     layer = draw(widget, "ulna", 2, phantom_contour(phantom, "rough", "ulna", 2))
+    # a bone fit takes well under a millisecond: slowed down, the whole range cannot finish
+    # before the main thread handles the progress signal and cancels
+    fast = Labeller.fit
+    monkeypatch.setattr(Labeller, "fit", lambda self, *args, **kwargs: (time.sleep(0.05), fast(self, *args, **kwargs))[1])
     worker = widget.fit_range(2, 13)
     worker.yielded.connect(lambda progress: progress[0] == 3 and widget.cancel())
     wait_idle(qtbot, widget)
+    monkeypatch.undo()
     cancelled = sorted(s for s, _ in drawn_contours(layer))
     assert cancelled[0] == 2 and 3 <= len(cancelled) < 12  # stopped early, kept what was fitted
     widget.range_start.value, widget.range_stop.value = 2, 13
