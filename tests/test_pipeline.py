@@ -152,6 +152,32 @@ steps:
     assert len(result.steps) == 3
 
 
+def test_a_zarr_volume_loads_lazily_and_segments_like_the_nifti(tmp_path):
+    from workbench.io import read_volume, write_volume
+
+    sample = REPO / "sample_slices"
+    write_volume(read_volume(sample / "ct.nii.gz"), tmp_path / "ct.zarr")
+    rough = json.loads((sample / "rough_ct.json").read_text())
+    rough["contours"] = [c for c in rough["contours"] if c["slice"] in (6, 7) and c["label"] in ("radius", "flexors")]
+    (tmp_path / "rough.json").write_text(json.dumps(rough))
+    fitted = {}
+    for name, image in (("nifti", sample / "ct.nii.gz"), ("zarr", tmp_path / "ct.zarr")):
+        (tmp_path / f"{name}.yaml").write_text(
+            f"""
+name: {name}
+steps:
+  - id: load
+    parameters: {{modality: ct, image: {image}, contours: rough.json}}
+  - id: segment
+    parameters: {{modality: ct}}
+"""
+        )
+        run_recipe(tmp_path / f"{name}.yaml", tmp_path / name)
+        fitted[name] = json.loads((tmp_path / name / "segment" / "fitted_ct.json").read_text())
+    assert (tmp_path / "zarr" / "load" / "ct.zarr" / "zarr.json").is_file()  # stays a chunked store
+    assert fitted["zarr"] == fitted["nifti"]
+
+
 # -- bad input ---------------------------------------------------------------------------------
 def _cli(*args):
     return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True)

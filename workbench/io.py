@@ -27,6 +27,9 @@ from workbench.volume import Volume
 
 SLICE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".exr")
 VOLUME_SUFFIXES = (".nii", ".nii.gz", ".mha", ".mhd", ".nrrd", ".nhdr", ".tif", ".tiff")
+ZARR_SUFFIX = ".zarr"  # a chunked store, read lazily (dask), geometry in its attributes
+_ZARR_GEOMETRY = "workbench_geometry"
+_ZARR_SLICES_PER_CHUNK = 16
 
 
 def file_suffix(path: str | Path) -> str:
@@ -111,7 +114,9 @@ def read_volume(path: str | Path, *, spacing=None) -> Volume:
     Parameters
     ----------
     path : str or Path
-        A NIfTI/MHA/MHD/NRRD/TIFF file, a DICOM series folder, or a folder of slice images.
+        A NIfTI/MHA/MHD/NRRD/TIFF file, a DICOM series folder, a folder of slice images, or
+        a ``.zarr`` store (written by :func:`write_volume`; read lazily, as a dask array, so
+        volumes larger than memory work: only the slabs a computation needs are read).
     spacing : sequence of 3 floats, optional
         ``(dz, dy, dx)`` in mm, overriding what the file says.
 
@@ -123,7 +128,9 @@ def read_volume(path: str | Path, *, spacing=None) -> Volume:
     path = Path(path)
     if not path.exists():
         raise WorkbenchError("no such file or folder", source=path)
-    if path.is_dir():
+    if file_suffix(path) == ZARR_SUFFIX:
+        volume = _read_zarr(path)
+    elif path.is_dir():
         volume = _read_dicom_series(path) if _dicom_series(path) else read_slice_directory(path)
     elif file_suffix(path) in VOLUME_SUFFIXES:
         volume = _read_sitk(path)
@@ -131,7 +138,8 @@ def read_volume(path: str | Path, *, spacing=None) -> Volume:
         volume = _stack([path])
     else:
         raise WorkbenchError(f"unsupported file type {file_suffix(path) or '(none)'!r}", source=path)
-    _check_finite(volume.array, path)
+    if not volume.is_lazy:  # a lazy store is checked slab by slab where it is read
+        _check_finite(volume.array, path)
     if spacing is not None:
         volume = volume.with_array(volume.array, spacing=spacing)
     return volume
@@ -141,6 +149,8 @@ def volume_has_geometry(path: str | Path) -> bool:
     """True when ``path`` stores spacing/origin itself (3-D files, DICOM series), False for
     2-D slice images, whose spacing must come from elsewhere."""
     path = Path(path)
+    if file_suffix(path) == ZARR_SUFFIX:
+        return True
     if path.is_dir():
         return bool(_dicom_series(path))
     return file_suffix(path) in VOLUME_SUFFIXES and not _is_plain_2d_tiff(path)
@@ -301,13 +311,18 @@ def write_volume(volume: Volume, path: str | Path, *, slice_format: str = "png")
     """Write ``volume`` atomically.
 
     ``path`` ending in a 3-D suffix (``.nii``, ``.nii.gz``, ``.mha``, ``.mhd``, ``.nrrd``,
-    ``.tif``) is written by SimpleITK with its geometry; ``.dcm`` writes a DICOM series folder
+    ``.tif``) is written by SimpleITK with its geometry; ``.zarr`` writes a chunked store (whole
+    slices, 16 per chunk) with the geometry in its attributes, streaming a lazy volume block by
+    block (bounded memory); ``.dcm`` writes a DICOM series folder
     (``path`` without the suffix); any other path is a folder of 2-D ``slice_NNN.<slice_format>``
     images written by OpenImageIO (geometry is then not stored; keep it in a sidecar).
     """
     path = Path(path)
     suffix = file_suffix(path)
-    if suffix in VOLUME_SUFFIXES:
+    if suffix == ZARR_SUFFIX:
+        with atomic_path(path) as tmp:
+            _write_zarr(volume, tmp)
+    elif suffix in VOLUME_SUFFIXES:
         with atomic_path(path) as tmp:
             if suffix == ".mhd":
                 _write_mhd(volume, path, tmp)
@@ -321,6 +336,36 @@ def write_volume(volume: Volume, path: str | Path, *, slice_format: str = "png")
         with atomic_path(path) as tmp:
             write_slice_directory(volume, tmp, slice_format=slice_format)
     return path
+
+
+def _read_zarr(path: Path) -> Volume:
+    import dask.array as da
+    import zarr
+
+    try:
+        store = zarr.open_array(str(path), mode="r")
+    except Exception as error:  # zarr raises several types for a folder that is no array store
+        raise WorkbenchError(f"not a zarr array store ({type(error).__name__}: {error})", source=path) from None
+    geometry = dict(store.attrs.get(_ZARR_GEOMETRY, {}))
+    if store.ndim not in (3, 4):
+        raise WorkbenchError(f"a volume needs 3 (z, y, x) or 4 (z, y, x, c) axes, got shape {store.shape}", source=path)
+    return Volume(
+        da.from_zarr(store),
+        spacing=geometry.get("spacing", (1.0, 1.0, 1.0)),
+        origin=geometry.get("origin", (0.0, 0.0, 0.0)),
+        direction=np.asarray(geometry.get("direction", np.eye(3).tolist())),
+    )
+
+
+def _write_zarr(volume: Volume, path: Path) -> None:
+    import dask.array as da
+    import zarr
+
+    chunks = (min(_ZARR_SLICES_PER_CHUNK, volume.shape[0]),) + tuple(volume.array.shape[1:])
+    data = da.asarray(volume.array).rechunk(chunks)
+    store = zarr.create_array(str(path), shape=data.shape, chunks=chunks, dtype=data.dtype)
+    da.store(data, store, lock=False)
+    store.attrs[_ZARR_GEOMETRY] = {"spacing": list(volume.spacing), "origin": list(volume.origin), "direction": volume.direction.tolist()}
 
 
 def _write_sitk(volume: Volume, path: Path) -> None:

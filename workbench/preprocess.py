@@ -207,7 +207,8 @@ def permute_axes(volume: Volume, order) -> Volume:
     """Transpose the spatial ``(z, y, x)`` axes by ``order``, keeping physical positions."""
     order = tuple(int(o) for o in order)
     full = order + ((3,) if volume.is_colour else ())
-    array = np.ascontiguousarray(np.transpose(volume.array, full))
+    array = np.transpose(volume.array, full)  # lazy for a dask array (it is read where needed)
+    array = array if volume.is_lazy else np.ascontiguousarray(array)
     spacing = tuple(volume.spacing[o] for o in order)
     # direction columns are in ITK (x, y, z) = reversed array order
     itk_columns = [2 - o for o in order[::-1]]

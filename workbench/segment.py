@@ -21,12 +21,16 @@ from workbench.volume import Volume, axis_index
 def edge_volume(volume: Volume, params, slab):
     """What the snake of preset ``params`` fits on, for the slices ``slab`` = ``(first, stop)``
     of ``volume`` (indices along axis 0): their grey level ``(S, Y, X)`` and the 3-D Sobel
-    gradient ``(3, S, Y, X)`` of the smoothed grey slab (:func:`workbench.gradient.sobel3d`)."""
+    gradient ``(3, S, Y, X)`` of the smoothed grey slab (:func:`workbench.gradient.sobel3d`).
+    Only these slices are read from a lazy volume (they are checked for non-finite values)."""
     from workbench.gradient import sobel3d
     from workbench.preprocess import smooth_slices, to_grey
 
     first, stop = slab
-    part = volume.with_array(volume.array[first:stop])
+    array = np.asarray(volume.array[first:stop])
+    if volume.is_lazy and not np.isfinite(array).all():
+        raise WorkbenchError(f"slices {first}-{stop - 1} contain NaN or infinite values")
+    part = volume.with_array(array)
     grey = to_grey(part, channel=params.channel, colour=params.colour)
     smoothed = smooth_slices(grey, sigma_px=params.smoothing)
     return grey.array, sobel3d(smoothed)
@@ -40,12 +44,16 @@ def segment_document(
     neighbours: bool = True,
     overrides: dict | None = None,
     progress=None,
+    memory_budget: float = 2e9,
 ) -> ContourDocument:
     """Fit every contour of ``document`` on ``volume`` (already oriented along the document's
-    axis, i.e. slice ``k`` is ``volume.array[k]``).
+    axis, i.e. slice ``k`` is ``volume.array[k]``; a lazy volume is read slab by slab).
 
-    A contour's own ``preset`` wins over ``preset`` (default ``"bone"``).  Returns a new document
-    with fitted ``points`` and a ``fit`` record per contour (iterations, converged, energy, ...).
+    A contour's own ``preset`` wins over ``preset`` (default ``"bone"``).  The grey level and
+    3-D gradient of the slices the contours need are computed in blocks of at most
+    ``memory_budget`` bytes (one block, computed once, unless the volume is large).  Returns a
+    new document with fitted ``points`` and a ``fit`` record per contour (iterations,
+    converged, energy, ...).
     """
     from workbench.snake import fit, resolve_parameters, validate_polygon
 
@@ -65,17 +73,16 @@ def segment_document(
     done = 0
     for name, indices in by_preset.items():
         params = resolve_parameters(name, **overrides)
-        slices = sorted({contours[i].slice for i in indices})
-        slab = (max(slices[0] - 1, 0), min(slices[-1] + 2, depth))
-        grey, gradient = edge_volume(volume, params, slab)
+        edges = _EdgeBlocks(volume, params, [contours[i].slice for i in indices], memory_budget)
+        indices = sorted(indices, key=lambda i: contours[i].slice)  # block by block (same fits)
         passes = [False, True] if neighbours else [False]
         for use_neighbours in passes:
             first_pass = dict(fitted)
             for i in indices:
                 contour = contours[i]
-                k = contour.slice - slab[0]
+                grey, gradient = edges.slice(contour.slice)
                 nearby = _neighbours(contours, first_pass, i) if use_neighbours else ()
-                result = fit(grey[k], contour.points, preset=params, gradient=gradient[:, k], neighbours=nearby)
+                result = fit(grey, contour.points, preset=params, gradient=gradient, neighbours=nearby)
                 fitted[i] = result.points
                 records[i] = result.info() | {"neighbours": len(nearby), "preset": name}
                 done += 1
@@ -88,6 +95,37 @@ def segment_document(
         data["fit"] = records[i]
         new_contours.append(Contour.model_validate(data))
     return document.model_copy(update={"contours": new_contours})
+
+
+class _EdgeBlocks:
+    """The :func:`edge_volume` of the slices a preset's contours lie on, computed in blocks of
+    consecutive slices that fit ``memory_budget`` bytes (with the one-slice margin the 3-D
+    gradient needs, so every slice's gradient is the one of the whole volume).  The last two
+    blocks are kept: the fits run block by block, twice with neighbour reinforcement."""
+
+    _BYTES_PER_VOXEL = 24  # grey + smoothed + 3 gradient components (float32) + temporaries
+
+    def __init__(self, volume: Volume, params, slices, memory_budget: float):
+        self.volume, self.params = volume, params
+        per_slice = self._BYTES_PER_VOXEL * volume.shape[1] * volume.shape[2]
+        self.size = max(1, int(memory_budget // per_slice) - 2)
+        wanted = sorted(set(slices))
+        self.first = wanted[0]
+        self.span = (wanted[-1] - wanted[0]) + 1
+        self._cache: dict[int, tuple] = {}
+
+    def slice(self, k: int):
+        """``(grey (Y, X), gradient (3, Y, X))`` of slice ``k``."""
+        block = (k - self.first) // self.size
+        if block not in self._cache:
+            start = self.first + block * self.size
+            stop = min(start + self.size, self.first + self.span)
+            slab = (max(start - 1, 0), min(stop + 1, self.volume.shape[0]))
+            if len(self._cache) >= 2:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[block] = (slab[0], *edge_volume(self.volume, self.params, slab))
+        offset, grey, gradient = self._cache[block]
+        return grey[k - offset], gradient[:, k - offset]
 
 
 def _neighbours(contours, fitted, index):

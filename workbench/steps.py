@@ -2,7 +2,8 @@
 
 Artefact kinds (``{m}`` is a modality name such as ``ct`` or ``cryo``):
 
-* ``volume/{m}`` -- an image (``.mha``, geometry included);
+* ``volume/{m}`` -- an image (``.mha``, geometry included; a ``.zarr`` store when the recipe
+  loads one, read lazily by the steps after);
 * ``contours/rough/{m}``, ``contours/fitted/{m}``, ``contours/truth/{m}`` -- contour documents;
 * ``landmarks/{m}`` -- ``label,x,y,z`` CSV in the modality's physical mm;
 * ``surfaces/{m}`` -- a folder of ``<label>.ply`` + ``report.json``;
@@ -94,7 +95,8 @@ def _load(context: RunContext, parameters: LoadParameters) -> dict[str, Path]:
 
     volume = read_volume(context.path(parameters.image), spacing=parameters.spacing)
     m = parameters.modality
-    outputs = {f"volume/{m}": write_volume(volume, context.out_dir / f"{m}.mha")}
+    # a zarr store stays one (copied block by block): the steps after read only the slabs they need
+    outputs = {f"volume/{m}": write_volume(volume, context.out_dir / (f"{m}.zarr" if volume.is_lazy else f"{m}.mha"))}
     for kind, value, name in (("contours/rough", parameters.contours, "rough.json"), ("landmarks", parameters.landmarks, "landmarks.csv")):
         if value is not None:
             source = context.path(value)

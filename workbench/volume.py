@@ -32,14 +32,20 @@ def _as_triple(values, name: str) -> tuple[float, float, float]:
     return triple  # type: ignore[return-value]
 
 
+def is_lazy(array) -> bool:
+    """True for a dask array (checked without importing dask)."""
+    return type(array).__module__.startswith("dask.")
+
+
 @dataclass(frozen=True, eq=False)
 class Volume:
     """A 3-D image (optionally multi-channel) with its physical geometry.
 
     Parameters
     ----------
-    array : ndarray
-        Voxels indexed ``(z, y, x)`` or ``(z, y, x, c)`` for colour.
+    array : ndarray or dask array
+        Voxels indexed ``(z, y, x)`` or ``(z, y, x, c)`` for colour; a dask array (a ``.zarr``
+        store read by :func:`workbench.io.read_volume`) stays lazy.
     spacing : sequence of 3 floats
         ``(dz, dy, dx)`` in millimetres.
     origin : sequence of 3 floats
@@ -54,7 +60,7 @@ class Volume:
     direction: np.ndarray = field(default_factory=lambda: np.eye(3))
 
     def __post_init__(self):
-        array = np.asarray(self.array)
+        array = self.array if is_lazy(self.array) else np.asarray(self.array)
         if array.ndim not in (3, 4):
             raise WorkbenchError(f"a volume needs 3 (z, y, x) or 4 (z, y, x, c) axes, got shape {array.shape}")
         spacing = _as_triple(self.spacing, "spacing")
@@ -73,6 +79,12 @@ class Volume:
     def shape(self) -> tuple[int, int, int]:
         """Spatial shape ``(Z, Y, X)`` (without the channel axis)."""
         return tuple(self.array.shape[:3])  # type: ignore[return-value]
+
+    @property
+    def is_lazy(self) -> bool:
+        """True for a chunked dask array (e.g. read from a ``.zarr`` store): voxels are read
+        only when a part of it is converted with ``np.asarray``."""
+        return is_lazy(self.array)
 
     @property
     def is_colour(self) -> bool:
