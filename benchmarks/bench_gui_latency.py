@@ -116,10 +116,11 @@ def gui_times(volume, rough, label, slice_index, repeats, contours):
                 app.processEvents()
                 start = time.perf_counter()
                 widget.fit_button.native.click()
-                if widget.worker is not None:  # idle in the event loop, as a user's session does
-                    loop = QEventLoop()
-                    widget.worker.finished.connect(loop.quit)
-                    loop.exec()
+                # idle in the event loop, as a user's session does, until the widget has applied
+                # the fit (its own finished handler clears widget.worker; connecting to the
+                # worker's signal here could miss a fit that finished before the connection)
+                while widget.worker is not None:
+                    app.processEvents(QEventLoop.ProcessEventsFlag.WaitForMoreEvents)
                 canvas.repaint()
                 results[kind].append(time.perf_counter() - start)
                 results[f"{kind}, to layer"].append(updated[-1] - start)
