@@ -12,12 +12,11 @@ TARGETS = {  # (modality, label): (median px, p90 px)
     ("ct", "flexors"): (0.5, 1.0), ("ct", "extensors"): (0.5, 1.0),
     ("cryo", "skin"): (0.6, 1.2), ("cryo", "flexors"): (0.6, 1.2), ("cryo", "extensors"): (0.6, 1.2),
 }
-# measured on seed 0 with neighbour reinforcement: the septum between the muscle groups is a
-# 50 HU, 0.6 mm line under 12 HU noise on CT, about half the noise per point
-NOT_YET_MET = {
-    ("ct", "flexors"): "median 0.07, p90 1.94",
-    ("ct", "extensors"): "median 0.07, p90 1.62",
-}
+# targets not met yet: (modality, label) -> the measured numbers, e.g. "median 0.07, p90 1.94"
+# (strict expected failures, so that they turn red once met).  The CT muscles' p90 was 1.94 /
+# 1.62 px on seed 0 until the septum between them (a 50 HU, 0.6 mm line under 12 HU noise,
+# about half the noise per pixel) was drawn in by workbench.septum: now 0.67 / 0.82.
+NOT_YET_MET: dict[tuple[str, str], str] = {}
 MUSCLES = ("flexors", "extensors")
 
 
@@ -61,8 +60,10 @@ def _muscle_distances(volume, rough, truth, *, neighbours):
 
 
 def test_neighbour_reinforcement_helps_the_touching_muscles(phantom):
-    # on CT the septum between flexors and extensors is nearly invisible, so each slice's fit
-    # there depends on its own rough polygon; the fitted neighbours average those errors out
+    # on CT the septum between flexors and extensors is faint (and on some slices, where it
+    # falls between two rows of pixels, invisible), so each slice's fit there depends on its
+    # own rough polygon and what the septum filter finds; the fitted neighbours average those
+    # errors out
     rough = parse_document(phantom.rough["ct"])
     rough = rough.model_copy(update={"contours": [c for c in rough.contours if c.label in MUSCLES]})
     truth = parse_document(phantom.truth["ct"])

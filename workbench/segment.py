@@ -1,10 +1,12 @@
 """Fitting every contour of a document on a volume: the engine behind ``workbench segment``.
 
 Each preset's grey conversion, smoothing and 3-D Sobel gradient is computed once for the slab
-of slices the contours need.  With neighbour reinforcement, a first pass fits every polygon on
-its own; a second pass refits each from its rough polygon with the first-pass contours of the
-same label on the adjacent slices pulling where the image edge is weak -- symmetric in both
-directions and independent of the order of the contours in the file.
+of slices the contours need; for presets with a ``septum_gain`` (muscle) the thin septa between
+their structures are first found and drawn in (:mod:`workbench.septum`), once per slab too.
+With neighbour reinforcement, a first pass fits every polygon on its own; a second pass refits
+each from its rough polygon with the first-pass contours of the same label on the adjacent
+slices pulling where the image edge is weak -- symmetric in both directions and independent
+of the order of the contours in the file.
 """
 
 from __future__ import annotations
@@ -18,8 +20,13 @@ from workbench.errors import WorkbenchError
 from workbench.volume import Volume, axis_index
 
 
-def _edge_volume(volume: Volume, params, slab):
-    """(grey slices, gradient) of ``slab`` = (first, stop) slices, for one preset."""
+def _edge_volume(volume: Volume, params, slab, *, polygons=None):
+    """(grey slices, gradient) of ``slab`` = (first, stop) slices, for one preset.
+
+    With the preset's ``septum_gain`` > 0 and its structures' rough ``polygons`` ({slice:
+    [(N, 2) arrays]}), the thin septa between structures of that tissue are drawn into the
+    grey slices (:func:`workbench.septum.slab_septa`), after the smoothing: they are already
+    denoised along their length."""
     from workbench.gradient import sobel3d
     from workbench.preprocess import smooth_slices, to_grey
 
@@ -27,6 +34,12 @@ def _edge_volume(volume: Volume, params, slab):
     part = volume.with_array(volume.array[first:stop])
     grey = to_grey(part, channel=params.channel, colour=params.colour)
     smoothed = smooth_slices(grey, sigma_px=params.smoothing)
+    if params.septum_gain > 0 and polygons:
+        from workbench.septum import slab_septa
+
+        septa = slab_septa(volume, params, slab, polygons)
+        grey = grey.with_array(grey.array + septa)
+        smoothed = smoothed.with_array(smoothed.array + septa)
     return grey.array, sobel3d(smoothed)
 
 
@@ -65,7 +78,10 @@ def segment_document(
         params = resolve_parameters(name, **overrides)
         slices = sorted({contours[i].slice for i in indices})
         slab = (max(slices[0] - 1, 0), min(slices[-1] + 2, depth))
-        grey, gradient = _edge_volume(volume, params, slab)
+        polygons = defaultdict(list)
+        for i in indices:
+            polygons[contours[i].slice].append(contours[i].array())
+        grey, gradient = _edge_volume(volume, params, slab, polygons=polygons)
         passes = [False, True] if neighbours else [False]
         for use_neighbours in passes:
             first_pass = dict(fitted)

@@ -86,6 +86,16 @@ class SnakeParameters:
     point_spacing: float = 1.0
     max_iterations: int = 200
     tolerance: float = 0.01
+    septum_gain: float = 0.0
+    septum_polarity: str = "bright"
+    septum_length: float = 3.0
+    septum_depth: float = 2.0
+    septum_offset: float = 3.0
+    septum_orientations: int = 8
+    septum_foreign: float = 4.0
+    septum_threshold: float = 2.0
+    septum_saturation: float = 4.0
+    septum_sharpness: float = 3.0
     description: str = ""
 
     def __post_init__(self):
@@ -99,6 +109,13 @@ class SnakeParameters:
                 raise WorkbenchError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.max_iterations < 1:
             raise WorkbenchError(f"max_iterations must be >= 1, got {self.max_iterations}")
+        self.septum_filter()  # checks the septum_* parameters
+
+    def septum_filter(self):
+        """The :class:`workbench.septum.SeptumFilter` of the ``septum_*`` parameters."""
+        from workbench.septum import SeptumFilter
+
+        return SeptumFilter.from_parameters(self)
 
 
 @functools.cache

@@ -14,8 +14,11 @@ class ParameterPanel(Container):
     """Editable snake parameters of the current structure, with "reset to preset"."""
 
     def __init__(self, owner):
-        from workbench.snake import POLARITIES, SnakeParameters
         from workbench.preprocess import CHANNELS
+        from workbench.septum import SEPTUM_POLARITIES
+        from workbench.snake import POLARITIES, SnakeParameters
+
+        choices = {"polarity": POLARITIES, "channel": CHANNELS, "septum_polarity": SEPTUM_POLARITIES}
 
         super().__init__(label="parameters")
         self.owner = owner
@@ -23,8 +26,8 @@ class ParameterPanel(Container):
         for spec in fields(SnakeParameters):
             if spec.name == "description":
                 continue
-            if spec.name in ("polarity", "channel"):
-                editor = ComboBox(label=spec.name, choices=list(POLARITIES if spec.name == "polarity" else CHANNELS))
+            if spec.name in choices:
+                editor = ComboBox(label=spec.name, choices=list(choices[spec.name]))
             elif spec.name == "colour":
                 editor = LineEdit(label="colour (R, G, B)")
             elif isinstance(spec.default, int):
