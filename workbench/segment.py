@@ -1,10 +1,12 @@
 """Fitting every contour of a document on a volume: the engine behind ``workbench segment``.
 
 Each preset's grey conversion, smoothing and 3-D Sobel gradient is computed once for the slab
-of slices the contours need.  With neighbour reinforcement, a first pass fits every polygon on
-its own; a second pass refits each from its rough polygon with the first-pass contours of the
-same label on the adjacent slices pulling where the image edge is weak -- symmetric in both
-directions and independent of the order of the contours in the file.
+of slices the contours need; for presets with a ``septum_gain`` (muscle) the thin septa between
+their structures are first found and drawn in (:mod:`workbench.septum`), once per slab too.
+With neighbour reinforcement, a first pass fits every polygon on its own; a second pass refits
+each from its rough polygon with the first-pass contours of the same label on the adjacent
+slices pulling where the image edge is weak -- symmetric in both directions and independent
+of the order of the contours in the file.
 """
 
 from __future__ import annotations
@@ -18,11 +20,17 @@ from workbench.errors import WorkbenchError
 from workbench.volume import Volume, axis_index
 
 
-def edge_volume(volume: Volume, params, slab):
+def edge_volume(volume: Volume, params, slab, *, polygons=None):
     """What the snake of preset ``params`` fits on, for the slices ``slab`` = ``(first, stop)``
     of ``volume`` (indices along axis 0): their grey level ``(S, Y, X)`` and the 3-D Sobel
     gradient ``(3, S, Y, X)`` of the smoothed grey slab (:func:`workbench.gradient.sobel3d`).
-    Only these slices are read from a lazy volume (they are checked for non-finite values)."""
+    Only these slices are read from a lazy volume (they are checked for non-finite values).
+
+    With the preset's ``septum_gain`` > 0 and its structures' rough ``polygons`` ({slice:
+    [(N, 2) ``(row, col)`` arrays]}), the thin septa between structures of that tissue are
+    drawn into the grey slices (:func:`workbench.septum.slab_septa`, which learns the tissue
+    over the polygons of the slab), after the smoothing: they are already denoised along
+    their length."""
     from workbench.gradient import sobel3d
     from workbench.preprocess import smooth_slices, to_grey
 
@@ -33,6 +41,12 @@ def edge_volume(volume: Volume, params, slab):
     part = volume.with_array(array)
     grey = to_grey(part, channel=params.channel, colour=params.colour)
     smoothed = smooth_slices(grey, sigma_px=params.smoothing)
+    if params.septum_gain > 0 and polygons:
+        from workbench.septum import slab_septa
+
+        septa = slab_septa(volume, params, slab, polygons)
+        grey = grey.with_array(grey.array + septa)
+        smoothed = smoothed.with_array(smoothed.array + septa)
     return grey.array, sobel3d(smoothed)
 
 
@@ -73,7 +87,10 @@ def segment_document(
     done = 0
     for name, indices in by_preset.items():
         params = resolve_parameters(name, **overrides)
-        edges = _EdgeBlocks(volume, params, [contours[i].slice for i in indices], memory_budget)
+        polygons = defaultdict(list)
+        for i in indices:
+            polygons[contours[i].slice].append(contours[i].array())
+        edges = _EdgeBlocks(volume, params, polygons, memory_budget)
         indices = sorted(indices, key=lambda i: contours[i].slice)  # block by block (same fits)
         passes = [False, True] if neighbours else [False]
         for use_neighbours in passes:
@@ -98,15 +115,17 @@ def segment_document(
 
 
 class _EdgeBlocks:
-    """The :func:`edge_volume` of the slices a preset's contours lie on, computed in blocks of
-    consecutive slices that fit ``memory_budget`` bytes (with the one-slice margin the 3-D
-    gradient needs, so every slice's gradient is the one of the whole volume).  The last two
-    blocks are kept: the fits run block by block, twice with neighbour reinforcement."""
+    """The :func:`edge_volume` of the slices a preset's contours lie on (``polygons``: slice ->
+    its rough polygons), computed in blocks of consecutive slices that fit ``memory_budget``
+    bytes (with the one-slice margin the 3-D gradient needs, so every slice's gradient is the
+    one of the whole volume; a septum preset learns its tissue per block).  The last two blocks
+    are kept: the fits run block by block, twice with neighbour reinforcement."""
 
     _BYTES_PER_VOXEL = 24  # grey + smoothed + 3 gradient components (float32) + temporaries
 
-    def __init__(self, volume: Volume, params, slices, memory_budget: float):
-        self.volume, self.params = volume, params
+    def __init__(self, volume: Volume, params, polygons: dict, memory_budget: float):
+        self.volume, self.params, self.polygons = volume, params, polygons
+        slices = list(polygons)
         per_slice = self._BYTES_PER_VOXEL * volume.shape[1] * volume.shape[2]
         self.size = max(1, int(memory_budget // per_slice) - 2)
         wanted = sorted(set(slices))
@@ -123,7 +142,7 @@ class _EdgeBlocks:
             slab = (max(start - 1, 0), min(stop + 1, self.volume.shape[0]))
             if len(self._cache) >= 2:
                 self._cache.pop(next(iter(self._cache)))
-            self._cache[block] = (slab[0], *edge_volume(self.volume, self.params, slab))
+            self._cache[block] = (slab[0], *edge_volume(self.volume, self.params, slab, polygons=self.polygons))
         offset, grey, gradient = self._cache[block]
         return grey[k - offset], gradient[:, k - offset]
 
