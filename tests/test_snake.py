@@ -163,3 +163,14 @@ def test_muscle_snake_stops_at_the_near_flank_of_a_thin_septum():
     side = right_side(fit_contour(image, start, preset="muscle"))[:, 1]
     assert len(side) > 20
     assert np.median(side) < 80.0 and np.median(np.abs(side - 79.4)) < 1.0
+
+
+def test_muscle_snake_fits_a_noise_free_structure():
+    # no noise: the tissue's robust spread is zero, and the region gate must still accept the
+    # structure's own (exact) grey level
+    image = np.zeros((64, 64), np.float32)
+    image[16:48, 16:48] = 95.0
+    square = np.array([[15.5, 15.5], [15.5, 47.5], [47.5, 47.5], [47.5, 15.5]])
+    result = fit(image, [[12, 12], [12, 52], [52, 52], [52, 12]], preset="muscle")
+    distances = boundary_distances(result.points, square)
+    assert np.median(distances) < 0.1 and np.percentile(distances, 90) < 0.5, (np.median(distances), np.percentile(distances, 90))

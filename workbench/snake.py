@@ -637,7 +637,10 @@ class _Search:
         values = field.grey[deep] if np.count_nonzero(deep) >= 20 else field.grey[field.inside]
         centre = float(np.median(values))
         spread = 1.4826 * float(np.median(np.abs(values - centre)))
-        self.tissue = (centre, max(spread, 1e-6))
+        # a noise-free structure has no spread: then grey levels within 0.1 % of the region's
+        # contrast count as its tissue (a zero spread would match nothing but exact values)
+        contrast = float(field.grey.max() - field.grey.min())
+        self.tissue = (centre, max(spread, 1e-3 * contrast, 1e-6))
 
     def best_edges(self, field: EdgeField, points: np.ndarray):
         """The outward normals, the signed offset (px along the normal) of the strongest edge
