@@ -3,10 +3,12 @@
 Written by hand because no library offers this model: ``skimage.segmentation.active_contour``
 inverts a dense N x N matrix, follows the gradient of a smoothed image (no search for the
 maximum-contrast point, no polarity, no 3-D gradient, no neighbour slices) and is slow.  The
-pieces that libraries do well are theirs: OpenCV smooths, differentiates (via
-:func:`workbench.gradient.sobel3d`), rasterises the polygon, computes its distance field and
-samples everything bilinearly (one ``cv2.remap`` of a four-channel field per step); LAPACK
-does the banded solves.
+pieces that libraries do well are theirs: OpenCV smooths, rasterises the polygon, computes its
+distance field and samples everything bilinearly (one ``cv2.remap`` of a four-channel field per
+step), :func:`workbench.gradient.sobel3d` differentiates volumes, LAPACK factors the banded
+system.  The per-step arithmetic on the points -- scoring the profiles, the step targets, the
+banded sweeps, settling and tidying -- is compiled by numba in :mod:`workbench.snake_kernels`
+(as numpy calls, their overhead was most of a fit's time).
 
 The model (Kass et al. 1987, discrete form, as in the CHARM labelling tool):
 
