@@ -37,7 +37,7 @@ def largest(lines):
     [
         # slice 10 (shoulders, with the table): p90 2.85 px, the snake leaves the iso-contour in
         # the deep concavities between neck and shoulders -- recorded in the issue notes
-        pytest.param(10, marks=pytest.mark.xfail(reason="concave neck-shoulder notch, p90 2.85 px", strict=True)),
+        pytest.param(10, marks=pytest.mark.xfail(reason="shoulders and table contact, p90 about 3.5 px", strict=True)),
         25, 40, 55, 70,
     ],
 )

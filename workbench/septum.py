@@ -44,6 +44,7 @@ Arrays are ``(z, y, x)``.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 
@@ -91,20 +92,11 @@ class SeptumFilter:
 
     @classmethod
     def from_parameters(cls, params) -> "SeptumFilter":
-        """The filter of a :class:`workbench.snake.SnakeParameters`."""
-        return cls(
-            gain=params.septum_gain,
-            length=params.septum_length,
-            depth=params.septum_depth,
-            offset=params.septum_offset,
-            orientations=params.septum_orientations,
-            foreign=params.septum_foreign,
-            tolerance=params.region_tolerance if params.region_tolerance > 0 else 3.0,
-            threshold=params.septum_threshold,
-            saturation=params.septum_saturation,
-            sharpness=params.septum_sharpness,
-            polarity=params.septum_polarity,
-        )
+        """The filter of a :class:`workbench.snake.SnakeParameters`: each setting is its
+        ``septum_<name>`` parameter, the tolerance its ``region_tolerance`` (3 if unset)."""
+        names = [f.name for f in dataclasses.fields(cls) if f.name != "tolerance"]
+        tolerance = params.region_tolerance if params.region_tolerance > 0 else 3.0
+        return cls(tolerance=tolerance, **{name: getattr(params, f"septum_{name}") for name in names})
 
     @property
     def radius(self) -> int:

@@ -57,6 +57,7 @@ import numpy as np
 
 from workbench.contours import resample_closed, self_intersections, signed_area
 from workbench.errors import WorkbenchError
+from workbench.septum import SeptumFilter, tissue_level
 
 POLARITIES = ("bright_inside", "dark_inside", "any")
 _SEARCH_STEP = 1.0  # px between samples along a normal
@@ -90,16 +91,18 @@ class SnakeParameters:
     point_spacing: float = 1.0
     max_iterations: int = 200
     tolerance: float = 0.01
+    # the septum filter's settings (workbench.septum.SeptumFilter, whose defaults these are);
+    # off unless a preset turns it on
     septum_gain: float = 0.0
-    septum_polarity: str = "bright"
-    septum_length: float = 3.0
-    septum_depth: float = 2.0
-    septum_offset: float = 3.0
-    septum_orientations: int = 8
-    septum_foreign: float = 4.0
-    septum_threshold: float = 2.0
-    septum_saturation: float = 4.0
-    septum_sharpness: float = 3.0
+    septum_polarity: str = SeptumFilter.polarity
+    septum_length: float = SeptumFilter.length
+    septum_depth: float = SeptumFilter.depth
+    septum_offset: float = SeptumFilter.offset
+    septum_orientations: int = SeptumFilter.orientations
+    septum_foreign: float = SeptumFilter.foreign
+    septum_threshold: float = SeptumFilter.threshold
+    septum_saturation: float = SeptumFilter.saturation
+    septum_sharpness: float = SeptumFilter.sharpness
     description: str = ""
 
     def __post_init__(self):
@@ -117,8 +120,6 @@ class SnakeParameters:
 
     def septum_filter(self):
         """The :class:`workbench.septum.SeptumFilter` of the ``septum_*`` parameters."""
-        from workbench.septum import SeptumFilter
-
         return SeptumFilter.from_parameters(self)
 
 
@@ -637,12 +638,11 @@ class _Search:
         outline strays into the neighbours (sampling just inside the outline is not)."""
         deep = field.inside & (field.dist >= self.inset * _SEARCH_STEP)
         values = field.grey[deep] if np.count_nonzero(deep) >= 20 else field.grey[field.inside]
-        centre = float(np.median(values))
-        spread = 1.4826 * float(np.median(np.abs(values - centre)))
+        centre, spread = tissue_level(values)
         # a noise-free structure has no spread: then grey levels within 0.1 % of the region's
         # contrast count as its tissue (a zero spread would match nothing but exact values)
         contrast = float(field.grey.max() - field.grey.min())
-        self.tissue = (centre, max(spread, 1e-3 * contrast, 1e-6))
+        self.tissue = (centre, max(spread, 1e-3 * contrast))
 
     def best_edges(self, field: EdgeField, points: np.ndarray):
         """The outward normals, the signed offset (px along the normal) of the strongest edge
