@@ -35,8 +35,8 @@ def largest(lines):
 @pytest.mark.parametrize(
     "k",
     [
-        # slice 10 (shoulders, with the table): p90 2.85 px, the snake leaves the iso-contour in
-        # the deep concavities between neck and shoulders -- recorded in the issue notes
+        # slice 10 (shoulders, with the table): p90 about 3.5 px, the snake and the iso-contour
+        # part ways where the body touches the table and along the shoulders -- in the notes
         pytest.param(10, marks=pytest.mark.xfail(reason="shoulders and table contact, p90 about 3.5 px", strict=True)),
         25, 40, 55, 70,
     ],
