@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from conftest import REPO, run_files
 from workbench.errors import WorkbenchError
+from workbench.io import MANIFEST_NAME
 from workbench.pipeline import load_recipe, plan, run_recipe
 
 RECIPE = """
@@ -106,7 +107,7 @@ def test_exports_frames_and_relative_paths(run):
     np.testing.assert_allclose(turn, [0, 0, 45.0], atol=1e-9)  # the pose angle, about the hinge's own Z
     root = ET.parse(folder / "arm.osim").getroot()
     assert len(list(root.iter("Thelen2003Muscle"))) == 2 and len(list(root.iter("CustomJoint"))) == 1
-    assert {p.name for p in (folder / "arm_geometry").iterdir()} == {"ulna.stl", "radius.stl"}
+    assert {p.name for p in (folder / "arm_geometry").iterdir()} == {"ulna.stl", "radius.stl", MANIFEST_NAME}
     document = json.loads((folder / "model.json").read_text())
     named = [b["mesh"] for b in document["bones"]] + [document["skins"][0]["outer"], document["skins"][0]["inner"]]
     assert all(not Path(name).is_absolute() and (folder / name).is_file() for name in named)

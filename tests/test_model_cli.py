@@ -282,7 +282,7 @@ def test_missing_mesh_and_bad_template_arguments(template_dir, tmp_path, capsys)
     occupied = tmp_path / "occupied"
     occupied.mkdir()
     (occupied / "notes.txt").write_text("keep me")
-    one_line_error(capsys, main(["model", "template", "upper-limb", "--out", str(occupied)]), "not a model folder")
+    one_line_error(capsys, main(["model", "template", "upper-limb", "--out", str(occupied)]), "not replacing this folder")
     assert (occupied / "notes.txt").read_text() == "keep me"
     surfaces = tmp_path / "surfaces"
     surfaces.mkdir()
@@ -292,7 +292,7 @@ def test_missing_mesh_and_bad_template_arguments(template_dir, tmp_path, capsys)
     assert not (tmp_path / "y").exists()
     one_line_error(capsys, main(["model", "export", str(template_dir / "model.json"), "--format", "fbx", "--out", str(tmp_path / "a")]), "unknown export format 'fbx'")
     one_line_error(capsys, main(["model", "export", str(template_dir / "model.json"), "--out", str(occupied)]), "is a folder")
-    one_line_error(capsys, main(["model", "export", str(template_dir / "model.json"), "--format", "csv", "--out", str(occupied)]), "more than CSV tables")
+    one_line_error(capsys, main(["model", "export", str(template_dir / "model.json"), "--format", "csv", "--out", str(occupied)]), "not replacing this folder")
     assert (occupied / "notes.txt").read_text() == "keep me"
 
 

@@ -141,7 +141,7 @@ steps:
     parameters: {{modality: ct}}
 """
     )
-    result = run_recipe(tmp_path / "r.yaml", tmp_path / "out")
+    result = run_recipe(tmp_path / "r.yaml", tmp_path / "out", allow_outside=[sample])
     fitted = json.loads((tmp_path / "out" / "segment" / "fitted_ct.json").read_text())
     assert [(c["label"], c["slice"]) for c in fitted["contours"]] == [(c["label"], c["slice"]) for c in rough["contours"]]
     from workbench.contours import load_document
@@ -172,7 +172,7 @@ steps:
     parameters: {{modality: ct}}
 """
         )
-        run_recipe(tmp_path / f"{name}.yaml", tmp_path / name)
+        run_recipe(tmp_path / f"{name}.yaml", tmp_path / name, allow_outside=[sample])
         fitted[name] = json.loads((tmp_path / name / "segment" / "fitted_ct.json").read_text())
     assert (tmp_path / "zarr" / "load" / "ct.zarr" / "zarr.json").is_file()  # stays a chunked store
     assert fitted["zarr"] == fitted["nifti"]

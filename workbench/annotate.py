@@ -326,7 +326,7 @@ def annotate_forearm(surfaces: Mapping, out_dir: str | Path, parameters: Forearm
     """
     import tempfile
 
-    from workbench.io import atomic_path
+    from workbench.io import atomic_folder
     from workbench.mesh import write_mesh
 
     parameters = parameters or ForearmParameters()
@@ -340,7 +340,6 @@ def annotate_forearm(surfaces: Mapping, out_dir: str | Path, parameters: Forearm
         record = {**(source or {}), "annotation": "workbench.annotate.annotate_forearm", "edits": _edit_record(edits)}
         start = _skeleton(parameters.name, surfaces, record, work / "00_bones")
         final = run_edits(start, edits, work / "edits", progress=progress)
-        with atomic_path(out_dir) as folder:
-            folder.mkdir()
+        with atomic_folder(out_dir) as folder:
             _write_outputs(final, folder, parameters.pose())
     return Path(out_dir) / "model.json"

@@ -49,7 +49,15 @@ def components_from(modality: str, path: str | Path, *, transform: str | Path | 
     return [Component(file.stem, modality, file, None if transform is None else Path(transform)) for file in files]
 
 
-def assemble_model(components, out_dir: str | Path, *, space: str, allow_reflection: bool = False, relative_to: str | Path | None = None) -> dict:
+def assemble_model(
+    components,
+    out_dir: str | Path,
+    *,
+    space: str,
+    allow_reflection: bool = False,
+    relative_to: str | Path | None = None,
+    force: bool = False,
+) -> dict:
     """Map every component into the model space and write the model folder.
 
     Parameters
@@ -57,7 +65,10 @@ def assemble_model(components, out_dir: str | Path, *, space: str, allow_reflect
     components : sequence of Component
         Meshes with their modality's transform; components of modality ``space`` need none.
     out_dir : str or Path
-        The model folder (replaced atomically).
+        The model folder (written atomically as a whole; an existing folder is replaced only if
+        the workbench wrote it, unless ``force``).  Meshes go to ``<modality>/<name>.<suffix>``
+        with both parts made safe file names (:func:`workbench.filenames.safe_filename`), so no
+        name can place a file outside the folder; ``assembly.json`` records each file.
     space : str
         The modality whose physical ``(x, y, z)`` mm frame is the model's.
     allow_reflection : bool
@@ -71,22 +82,24 @@ def assemble_model(components, out_dir: str | Path, *, space: str, allow_reflect
     dict
         The ``assembly.json`` manifest.
     """
-    from workbench.io import atomic_path, write_json
+    from workbench.io import atomic_folder, check_replaceable, write_json
     from workbench.matching import read_transform
     from workbench.mesh import read_mesh, write_mesh
     from workbench.transforms import check_reflection, transform_mesh
 
     components = list(components)
     _check_components(components, space)
+    check_replaceable(out_dir, force=force)
+    files = _component_files(components)
     entries, meshes = [], []
     for component in components:
         mesh = read_mesh(component.path)
         matrix = np.eye(4) if component.transform is None else read_transform(component.transform)
         check_reflection(matrix, allow_reflection=allow_reflection, source=component.transform)
         meshes.append(transform_mesh(mesh, matrix))
-        entries.append(_entry(component, matrix, meshes[-1], relative_to=relative_to))
+        entries.append(_entry(component, matrix, meshes[-1], file=files[component], relative_to=relative_to))
     manifest = {"format": FORMAT, "space": space, "units": "mm", "frame": "physical (x, y, z) mm, ITK/LPS", "components": entries}
-    with atomic_path(out_dir) as tmp:
+    with atomic_folder(out_dir, force=force) as tmp:
         for entry, mesh in zip(entries, meshes):
             write_mesh(mesh, tmp / entry["file"])
         write_json(tmp / "assembly.json", manifest)
@@ -108,14 +121,27 @@ def _check_components(components: list[Component], space: str) -> None:
             )
 
 
-def _entry(component: Component, matrix: np.ndarray, mesh, *, relative_to=None) -> dict:
+def _component_files(components: list[Component]) -> dict[Component, str]:
+    """``<modality>/<name><suffix>`` per component, both parts safe and distinct file names."""
+    from workbench.filenames import unique_filenames
+
+    folders = unique_filenames(sorted({c.modality for c in components}))
+    files = {}
+    for modality, folder in folders.items():
+        mine = [c for c in components if c.modality == modality]
+        stems = unique_filenames([c.name for c in mine])
+        files |= {c: f"{folder}/{stems[c.name]}{c.path.suffix.lower()}" for c in mine}
+    return files
+
+
+def _entry(component: Component, matrix: np.ndarray, mesh, *, file: str, relative_to=None) -> dict:
     transform = None
     if component.transform is not None:
         transform = {"file": _shown(component.transform, relative_to), "sha256": _sha256(component.transform), "matrix": matrix.tolist()}
     return {
         "name": component.name,
         "modality": component.modality,
-        "file": f"{component.modality}/{component.name}{component.path.suffix.lower()}",
+        "file": file,
         "source": _shown(component.path, relative_to),
         "source_sha256": _sha256(component.path),
         "transform": transform,

@@ -7,12 +7,14 @@ imported inside the commands so that ``workbench --help`` and ``workbench preset
 
 from __future__ import annotations
 
+import errno
 import sys
 from pathlib import Path
 from typing import Optional, Tuple
 
 import typer
 
+from workbench.cli_common import FORCE_OPTION
 from workbench.errors import WorkbenchError
 
 app = typer.Typer(
@@ -115,13 +117,16 @@ def presets():
 
 @app.command()
 def phantom(
-    out_dir: Path = typer.Argument(..., help="Folder to write the phantom into."),
-    seed: int = typer.Option(0, "--seed", help="Random seed: the same seed gives byte-identical files."),
+    out_dir: Path = typer.Argument(..., help="Folder to write the phantom into (replaced only if the workbench wrote it)."),
+    seed: int = typer.Option(0, "--seed", min=0, max=2**32 - 1, help="Random seed: the same seed gives byte-identical files."),
+    force: bool = FORCE_OPTION,
 ):
     """Write the two-modality forearm phantom with its ground truth and rough polygons."""
+    from workbench.io import check_replaceable
     from workbench.phantom import make_phantom, write_phantom
 
-    write_phantom(make_phantom(seed), out_dir)
+    check_replaceable(out_dir, force=force)
+    write_phantom(make_phantom(seed), out_dir, force=force)
     typer.echo(f"phantom (seed {seed}) -> {out_dir}")
 
 
@@ -135,9 +140,11 @@ def reconstruct(
     smooth: int = typer.Option(0, "--smooth", help="Taubin smoothing iterations before remeshing."),
     resolution: Optional[float] = typer.Option(None, "--resolution", help="In-plane grid step in mm (default: the pixel size)."),
     skin: Optional[str] = typer.Option(None, "--skin-thickness", help="OUTER:INNER labels: store the skin thickness on OUTER's vertices."),
+    force: bool = FORCE_OPTION,
 ):
     """Join the contours of every label into a closed, outward-oriented surface in mm."""
     from workbench.contours import load_document
+    from workbench.io import check_replaceable
     from workbench.reconstruct import export_surfaces, finish
     from workbench.reconstruct import reconstruct as build
 
@@ -151,6 +158,11 @@ def reconstruct(
     count = len(wanted or document.labels())
     if out.suffix.lower() in MESH_SUFFIXES and count != 1:
         raise WorkbenchError(f"{count} labels to reconstruct; give a folder, or one --label, for a mesh file", source=out)
+    if out.suffix.lower() in MESH_SUFFIXES:
+        if out.is_dir():
+            raise WorkbenchError("is a folder; give a mesh file name", source=out)
+    else:
+        check_replaceable(out, force=force)  # before the work, not after it
     try:
         surfaces = build(document, labels=wanted, caps=caps, resolution=resolution)
         surfaces = {name: finish(s, edge_length=edge_length, smooth_iterations=smooth) for name, s in surfaces.items()}
@@ -160,7 +172,7 @@ def reconstruct(
         for warning in surface.warnings:
             sys.stderr.write(f"workbench: warning: {contours}: {warning}\n")
     parameters = {"caps": caps, "edge_length_mm": edge_length, "smooth": smooth, "resolution_mm": resolution, "source": str(contours)}
-    report = export_surfaces(surfaces, out, thickness=thickness, parameters=parameters)
+    report = export_surfaces(surfaces, out, thickness=thickness, parameters=parameters, force=force)
     for name, entry in report["labels"].items():
         quality = entry["quality"]
         typer.echo(
@@ -199,12 +211,16 @@ def run(
     out: Path = typer.Option(..., "--out", help="Run folder: one sub-folder per step, metrics.json, provenance.json."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="dask.distributed scheduler address (default: local threads)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
+    allow_outside: Optional[list[Path]] = typer.Option(
+        None, "--allow-outside", help="Folder outside the recipe's own from which the recipe may read input files (repeatable).", show_default=False
+    ),
+    force: bool = typer.Option(False, "--force", help="Write into (and replace step folders of) a folder the workbench did not write."),
 ):
     """Run a recipe; unchanged steps are skipped by hash and outputs are byte-identical."""
     from workbench.pipeline import run_recipe
 
     progress = None if quiet else _line_progress()
-    result = run_recipe(recipe, out, scheduler=scheduler, progress=progress)
+    result = run_recipe(recipe, out, scheduler=scheduler, progress=progress, force=force, allow_outside=allow_outside or ())
     if progress:
         sys.stderr.write("\n")
     ran = sum(not s.skipped for s in result.steps)
@@ -296,13 +312,22 @@ def main(argv: list[str] | None = None) -> int:
     except click_errors.ClickException as exc:
         exc.show()
         return exc.exit_code
-    except typer.Abort:
-        sys.stderr.write("workbench: aborted\n")
+    except (typer.Abort, KeyboardInterrupt):
+        if debug:
+            raise
+        # every output is renamed into place only once complete, so what finished is whole
+        sys.stderr.write("workbench: interrupted; finished steps and files are kept, nothing partial was written\n")
         return 130
     except MemoryError:
         if debug:
             raise
         sys.stderr.write("workbench: error: out of memory\n")
+        return 2
+    except OSError as exc:
+        if debug or exc.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        where = f"{exc.filename}: " if exc.filename else ""
+        sys.stderr.write(f"workbench: error: {where}no space left on the device\n")
         return 2
 
 

@@ -12,10 +12,12 @@ renamed into place only once complete, so a failure never leaves a partial outpu
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import re
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 from typing import Iterator
@@ -45,31 +47,230 @@ def natural_key(name: str) -> list:
 
 
 # ----------------------------------------------------------------------------------------------
-# atomic output
+# atomic, verified output
 # ----------------------------------------------------------------------------------------------
+#: the marker every folder output carries: the list of what the workbench wrote into it
+MANIFEST_NAME = "workbench-manifest.json"
+MANIFEST_FORMAT = "workbench.manifest/1"
+_TEMPORARY_PATTERN = ".*.tmp"  # what :func:`atomic_path` names its scratch folders
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path`` (same suffix); rename it onto ``path`` on success.
+    """Yield a temporary file path beside ``path`` (same suffix); rename it onto ``path`` on success.
 
-    Works for files and for folders (the caller creates whatever it wants at the yielded path).
+    The file is flushed to disk (fsync) before the rename, so a crash or a full disk never
+    leaves a partial file under the final name; a full disk becomes a one-line
+    :class:`WorkbenchError`.  ``path`` must not be a folder (see :func:`atomic_folder`).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    suffix = file_suffix(path) if not path.is_dir() else ""
-    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
-    tmp = tmp_dir / f"out{suffix}"
-    try:
+    if path.is_dir():
+        raise WorkbenchError("is a folder; give a file name", source=path)
+    with _scratch(path) as tmp:
+        tmp = tmp / f"out{file_suffix(path)}"
         yield tmp
-        if not tmp.exists():
-            raise RuntimeError(f"nothing was written for {path}")
-        if path.is_dir() and tmp.is_dir():
-            backup = tmp_dir / "previous"
-            path.rename(backup)
-            tmp.rename(path)
-        else:
-            os.replace(tmp, path)
+        if not tmp.is_file():
+            raise RuntimeError(f"no file was written for {path}")
+        _fsync_file(tmp)
+        os.replace(tmp, path)
+        _fsync_file(path.parent)
+
+
+@contextlib.contextmanager
+def atomic_folder(path: str | Path, *, force: bool = False) -> Iterator[Path]:
+    """Yield an empty temporary folder beside ``path``; on success it replaces ``path`` as a whole.
+
+    An existing ``path`` is replaced only if the workbench wrote it: it must carry the
+    manifest (:data:`MANIFEST_NAME`) listing every file in it.  A folder holding anything else
+    -- a user's notes, a scan, a folder of their own -- is refused *before any work is done*,
+    naming the first foreign file, unless ``force``.  The new folder gets its own manifest,
+    its files are flushed to disk, and it is swapped into place atomically (Linux
+    ``renameat2(RENAME_EXCHANGE)``), so a reader sees either the old folder or the new one.
+    """
+    path = Path(path)
+    check_replaceable(path, force=force)
+    with _scratch(path) as tmp:
+        folder = tmp / "out"
+        folder.mkdir()
+        yield folder
+        write_manifest(folder)
+        _fsync_tree(folder)
+        _swap_into_place(folder, path)
+        _fsync_file(path.parent)
+
+
+def check_replaceable(path: str | Path, *, force: bool = False) -> None:
+    """Raise unless ``path`` is absent, an empty folder, or a folder the workbench wrote
+    (``force`` accepts any folder).  A file where a folder is wanted is always refused."""
+    path = Path(path)
+    if not path.exists() and not path.is_symlink():
+        return
+    if path.is_symlink() or not path.is_dir():
+        raise WorkbenchError("exists and is not a folder; not replacing it with one", source=path)
+    if force:
+        return
+    foreign = first_foreign_entry(path)
+    if foreign is not None:
+        raise WorkbenchError(
+            f"not replacing this folder: {foreign!r} in it was not written by the workbench "
+            "(move it away, choose another folder, or pass --force)",
+            source=path,
+        )
+
+
+def first_foreign_entry(folder: str | Path) -> str | None:
+    """The first entry (sorted, relative ``a/b`` name) of ``folder`` that its manifest does not
+    list, or ``None`` if the workbench wrote everything in it."""
+    folder = Path(folder)
+    listed = set(read_manifest(folder))
+    parents = {parent.as_posix() for name in listed for parent in Path(name).parents if parent != Path(".")}
+    for entry in sorted(folder.rglob("*")):
+        name = entry.relative_to(folder).as_posix()
+        if name == MANIFEST_NAME:
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            if name not in parents:
+                return name + "/"
+        elif name not in listed:
+            return name
+    return None
+
+
+def read_manifest(folder: str | Path) -> list[str]:
+    """The files a workbench folder output lists in its manifest (empty if it has none)."""
+    try:
+        document = json.loads((Path(folder) / MANIFEST_NAME).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return []
+    if not isinstance(document, dict) or document.get("format") != MANIFEST_FORMAT:
+        return []
+    files = document.get("files", [])
+    return [name for name in files if isinstance(name, str)] if isinstance(files, list) else []
+
+
+def write_manifest(folder: str | Path) -> Path:
+    """Record every file now in ``folder`` (relative ``a/b`` names, sorted) in its manifest."""
+    folder = Path(folder)
+    files = sorted(name for p in folder.rglob("*") if p.is_file() and (name := p.relative_to(folder).as_posix()) != MANIFEST_NAME)
+    target = folder / MANIFEST_NAME
+    target.write_text(json.dumps({"format": MANIFEST_FORMAT, "files": files}, indent=2) + "\n", encoding="utf-8")
+    return target
+
+
+def sweep_temporaries(folder: str | Path) -> list[Path]:
+    """Remove the scratch folders (``.<name>.*.tmp``) that a killed process left in ``folder``.
+
+    Only call this while holding the folder's lock (a live writer's scratch looks the same)."""
+    removed = []
+    for stale in Path(folder).glob(_TEMPORARY_PATTERN):
+        if stale.is_dir() and not stale.is_symlink():
+            shutil.rmtree(stale, ignore_errors=True)
+            removed.append(stale)
+    return removed
+
+
+def ensure_free_space(path: str | Path, nbytes: int) -> None:
+    """Refuse, naming the sizes, to write ``nbytes`` next to ``path`` when the disk lacks them."""
+    path = Path(path)
+    parent = next((p for p in (path.parent, *path.parents) if p.exists()), Path("."))
+    free = shutil.disk_usage(parent).free
+    if nbytes > free:
+        raise WorkbenchError(f"not enough free disk space: writing needs about {_megabytes(nbytes)}, {_megabytes(free)} free", source=path)
+
+
+def _megabytes(nbytes: int) -> str:
+    return f"{nbytes / 1e6:.1f} MB"
+
+
+@contextlib.contextmanager
+def _scratch(path: Path) -> Iterator[Path]:
+    """A scratch folder beside ``path`` (same file system, so the final rename is atomic),
+    always removed; a full disk inside becomes a one-line error naming ``path``."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp_dir = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    except OSError as exc:
+        raise _os_error(exc, path) from None
+    try:
+        yield tmp_dir
+    except OSError as exc:
+        if exc.errno in _DISK_FULL:
+            raise _os_error(exc, path) from None
+        raise
     finally:
         shutil.rmtree(tmp_dir, ignore_errors=True)
+
+
+_DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
+
+
+def _os_error(exc: OSError, path: Path) -> WorkbenchError:
+    if exc.errno in _DISK_FULL:
+        return WorkbenchError("no space left on the device; nothing was written", source=path)
+    return WorkbenchError(f"cannot write ({exc.strerror or exc})", source=path)
+
+
+def _fsync_file(path: Path) -> None:
+    flags = os.O_RDONLY | (os.O_DIRECTORY if path.is_dir() else 0)
+    descriptor = os.open(path, flags)
+    try:
+        os.fsync(descriptor)
+    except OSError as exc:
+        if exc.errno in _DISK_FULL:
+            raise
+        # some file systems cannot fsync a directory (EINVAL); the data files were synced
+    finally:
+        os.close(descriptor)
+
+
+def _fsync_tree(folder: Path) -> None:
+    for item in folder.rglob("*"):
+        if item.is_file() and not item.is_symlink():
+            _fsync_file(item)
+    _fsync_file(folder)
+
+
+def _swap_into_place(new: Path, target: Path) -> None:
+    """Put folder ``new`` at ``target``; an existing ``target`` is exchanged atomically with it
+    (left at ``new``'s place in the scratch folder, which is then removed)."""
+    if not target.exists() and not target.is_symlink():
+        os.rename(new, target)
+        return
+    if target.is_dir() and not target.is_symlink() and _exchange(new, target):
+        return
+    # no atomic exchange on this platform or file system: two renames
+    backup = new.parent / "previous"
+    target.rename(backup)
+    new.rename(target)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """``renameat2(a, b, RENAME_EXCHANGE)``: swap two paths in one step (Linux >= 3.15)."""
+    global _RENAMEAT2
+    if _RENAMEAT2 is None:
+        _RENAMEAT2 = _load_renameat2()
+    if not _RENAMEAT2:
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    result = _RENAMEAT2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange)
+    return result == 0
+
+
+_RENAMEAT2 = None
+
+
+def _load_renameat2():
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        function = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    function.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    function.restype = ctypes.c_int
+    return function
 
 
 def write_text(path: str | Path, text: str) -> Path:
@@ -307,8 +508,8 @@ def to_sitk(volume: Volume):
 # ----------------------------------------------------------------------------------------------
 # writing
 # ----------------------------------------------------------------------------------------------
-def write_volume(volume: Volume, path: str | Path, *, slice_format: str = "png") -> Path:
-    """Write ``volume`` atomically.
+def write_volume(volume: Volume, path: str | Path, *, slice_format: str = "png", force: bool = False) -> Path:
+    """Write ``volume`` atomically, verified.
 
     ``path`` ending in a 3-D suffix (``.nii``, ``.nii.gz``, ``.mha``, ``.mhd``, ``.nrrd``,
     ``.tif``) is written by SimpleITK with its geometry; ``.zarr`` writes a chunked store (whole
@@ -316,11 +517,18 @@ def write_volume(volume: Volume, path: str | Path, *, slice_format: str = "png")
     block (bounded memory); ``.dcm`` writes a DICOM series folder
     (``path`` without the suffix); any other path is a folder of 2-D ``slice_NNN.<slice_format>``
     images written by OpenImageIO (geometry is then not stored; keep it in a sidecar).
+
+    SimpleITK and OpenImageIO do not report a short write (a full disk), so every file they
+    write is read back and compared with the data before it is renamed into place; an
+    uncompressed format is refused up front when the disk lacks its size.  Folder formats
+    replace an existing folder only if the workbench wrote it (see :func:`atomic_folder`).
     """
     path = Path(path)
     suffix = file_suffix(path)
+    if suffix in VOLUME_SUFFIXES and suffix not in _COMPRESSED_SUFFIXES:
+        ensure_free_space(path, _volume_bytes(volume))
     if suffix == ZARR_SUFFIX:
-        with atomic_path(path) as tmp:
+        with atomic_folder(path, force=force) as tmp:
             _write_zarr(volume, tmp)
     elif suffix in VOLUME_SUFFIXES:
         with atomic_path(path) as tmp:
@@ -330,12 +538,71 @@ def write_volume(volume: Volume, path: str | Path, *, slice_format: str = "png")
                 _write_sitk(volume, tmp)
     elif suffix == ".dcm":
         path = path.with_suffix("")
-        with atomic_path(path) as tmp:
+        with atomic_folder(path, force=force) as tmp:
             _write_dicom_series(volume, tmp)
     else:
-        with atomic_path(path) as tmp:
+        with atomic_folder(path, force=force) as tmp:
             write_slice_directory(volume, tmp, slice_format=slice_format)
     return path
+
+
+_COMPRESSED_SUFFIXES = (".nii.gz", ".mha", ".nrrd")
+
+
+def _volume_bytes(volume: Volume) -> int:
+    return int(np.prod(volume.array.shape)) * np.dtype(volume.array.dtype).itemsize
+
+
+@contextlib.contextmanager
+def _native_messages() -> Iterator[list[str]]:
+    """Collect what native code (ITK) prints on file descriptor 2 while the block runs.
+
+    ITK reports a short write only as a line on stderr (``** ERROR: NWAD: wrote only 0 of ...``)
+    and carries on; the line is kept for the one-line error, and re-printed when all went well."""
+    messages: list[str] = []
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as capture:
+        os.dup2(capture.fileno(), 2)
+        failed = True
+        try:
+            yield messages
+            failed = False
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            capture.seek(0)
+            text = capture.read().decode("utf-8", "replace")
+            messages.extend(line.strip() for line in text.splitlines() if line.strip())
+            if not failed and text:
+                sys.stderr.write(text)
+
+
+def _write_failure(path: Path, expected_bytes: int, messages=()) -> WorkbenchError:
+    """The one-line error for a file that did not read back as written."""
+    detail = f" ({messages[0]})" if messages else ""
+    if shutil.disk_usage(path.parent).free < expected_bytes:
+        return WorkbenchError(f"no space left on the device: the written file was cut short{detail}; nothing was kept", source=path)
+    return WorkbenchError(f"the written file differs from the data when read back{detail}; nothing was kept", source=path)
+
+
+def _verify_sitk(image, path: Path, messages=()) -> None:
+    """Read ``path`` back and compare it with ``image`` (pixels and geometry)."""
+    import SimpleITK as sitk
+
+    expected_bytes = image.GetNumberOfPixels() * image.GetSizeOfPixelComponent() * image.GetNumberOfComponentsPerPixel()
+    try:
+        with _native_messages() as reading:
+            back = sitk.ReadImage(str(path))
+    except RuntimeError:
+        raise _write_failure(path, expected_bytes, [*messages, *reading]) from None
+    written, expected = np.squeeze(sitk.GetArrayViewFromImage(back)), np.squeeze(sitk.GetArrayViewFromImage(image))
+    same_pixels = written.shape == expected.shape and np.array_equal(written, expected, equal_nan=expected.dtype.kind in "fc")
+    axes = min(back.GetDimension(), image.GetDimension())  # a DICOM slice may read back as 3-D
+    same_geometry = np.allclose(back.GetSpacing()[:axes], image.GetSpacing()[:axes]) and np.allclose(back.GetOrigin()[:axes], image.GetOrigin()[:axes])
+    same_geometry = same_geometry or file_suffix(path) in (".tif", ".tiff")  # TIFF stores no origin
+    if not (same_pixels and same_geometry):
+        raise _write_failure(path, expected_bytes, messages)
 
 
 def _read_zarr(path: Path) -> Volume:
@@ -371,7 +638,13 @@ def _write_zarr(volume: Volume, path: Path) -> None:
 def _write_sitk(volume: Volume, path: Path) -> None:
     import SimpleITK as sitk
 
-    sitk.WriteImage(to_sitk(volume), str(path), useCompression=file_suffix(path) in (".nii.gz", ".mha", ".nrrd"))
+    image = to_sitk(volume)
+    with _native_messages() as messages:
+        try:
+            sitk.WriteImage(image, str(path), useCompression=file_suffix(path) in _COMPRESSED_SUFFIXES)
+        except RuntimeError as exc:
+            raise WorkbenchError(f"cannot write volume ({_sitk_reason(exc)})", source=path) from None
+        _verify_sitk(image, path, messages)
 
 
 def _write_mhd(volume: Volume, final: Path, tmp: Path) -> None:
@@ -381,7 +654,9 @@ def _write_mhd(volume: Volume, final: Path, tmp: Path) -> None:
 
     scratch = tmp.parent / "mhd"
     scratch.mkdir()
-    sitk.WriteImage(to_sitk(volume), str(scratch / final.name))
+    image = to_sitk(volume)
+    sitk.WriteImage(image, str(scratch / final.name))
+    _verify_sitk(image, scratch / final.name)
     for raw in scratch.iterdir():
         if raw.suffix.lower() != ".mhd":
             os.replace(raw, final.parent / raw.name)
@@ -410,6 +685,28 @@ def write_slice_directory(volume: Volume, folder: str | Path, *, slice_format: s
         if not (writer.open(str(file), spec) and writer.write_image(pixels)):
             raise WorkbenchError(f"cannot write image ({_first_line(writer.geterror())})", source=file)
         writer.close()
+        _verify_image(file, pixels, exact=_stores_exactly(pixels.dtype, slice_format))
+
+
+def _stores_exactly(dtype: np.dtype, slice_format: str) -> bool:
+    """Whether ``slice_format`` keeps pixels of ``dtype`` bit for bit (else they are converted)."""
+    if slice_format.lower() in ("jpg", "jpeg"):
+        return False
+    if dtype in (np.uint8, np.uint16):
+        return True
+    return slice_format.lower() in ("tif", "tiff", "exr")
+
+
+def _verify_image(file: Path, pixels: np.ndarray, *, exact: bool) -> None:
+    """OpenImageIO does not report a short write: read the image back and compare (the
+    pixels where the format stores them exactly, else the size)."""
+    try:
+        back = read_image(file)
+    except WorkbenchError:
+        back = None
+    expected = pixels[:, :, 0] if pixels.ndim == 3 and pixels.shape[2] == 1 else pixels
+    if back is None or back.shape != expected.shape or (exact and not np.array_equal(back, expected)):
+        raise _write_failure(file, pixels.nbytes)
 
 
 def _write_dicom_series(volume: Volume, folder: Path) -> None:
@@ -418,7 +715,7 @@ def _write_dicom_series(volume: Volume, folder: Path) -> None:
 
     if volume.is_colour:
         raise WorkbenchError("DICOM export supports grey volumes only")
-    folder.mkdir(parents=True)
+    folder.mkdir(parents=True, exist_ok=True)
     image = to_sitk(volume.with_array(volume.array.astype(np.int16)))
     direction = volume.direction
     orientation = "\\".join(f"{v:.6f}" for v in (*direction[:, 0], *direction[:, 1]))
@@ -440,3 +737,4 @@ def _write_dicom_series(volume: Volume, folder: Path) -> None:
             piece.SetMetaData(tag, value)
         writer.SetFileName(str(folder / f"slice_{k:04d}.dcm"))
         writer.Execute(piece)
+        _verify_sitk(piece, folder / f"slice_{k:04d}.dcm")

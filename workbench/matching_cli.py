@@ -11,6 +11,7 @@ from typing import List, Optional
 
 import typer
 
+from workbench.cli_common import FORCE_OPTION
 from workbench.errors import WorkbenchError
 
 
@@ -96,11 +97,12 @@ def _pairs(values, separator: str, option: str) -> list[tuple[str, str]]:
 
 
 def assemble(
-    out: Path = typer.Option(..., "--out", help="Model folder to write (replaced atomically)."),
+    out: Path = typer.Option(..., "--out", help="Model folder to write (atomically; replaced only if the workbench wrote it)."),
     mesh: List[str] = typer.Option(..., "--mesh", help="MODALITY:PATH of a mesh or a folder of meshes (repeatable)."),
     transform: Optional[List[str]] = typer.Option(None, "--transform", help="MODALITY=T.json into the model space (repeatable).", show_default=False),
     space: str = typer.Option("ct", "--space", help="The modality whose physical frame is the model space."),
     allow_reflection: bool = typer.Option(False, "--allow-reflection", help="Accept transforms that mirror."),
+    force: bool = FORCE_OPTION,
 ):
     """Gather the surfaces of all modalities into one model folder in one space (mm), with provenance."""
     from workbench.assemble import assemble_model, components_from
@@ -111,5 +113,5 @@ def assemble(
         for modality, path in _pairs(mesh, ":", "--mesh")
         for component in components_from(modality, path, transform=transforms.get(modality))
     ]
-    manifest = assemble_model(components, out, space=space, allow_reflection=allow_reflection)
+    manifest = assemble_model(components, out, space=space, allow_reflection=allow_reflection, force=force)
     typer.echo(f"assembled {len(manifest['components'])} components in the {space} space -> {out}")

@@ -433,13 +433,20 @@ def _skin_point(anatomy, z, angle):
     return (cx + r * np.cos(angle), cy + r * np.sin(angle), z)
 
 
-def write_phantom(phantom: Phantom, out_dir: str | Path) -> Path:
-    """Write every part of ``phantom`` into ``out_dir`` (each file atomically) plus a manifest
-    ``phantom.json`` with geometry, tissue tables, the true cryo->CT affine and SHA-256s."""
+def write_phantom(phantom: Phantom, out_dir: str | Path, *, force: bool = False) -> Path:
+    """Write every part of ``phantom`` into the folder ``out_dir`` -- atomically as a whole,
+    replacing an existing folder only if the workbench wrote it (unless ``force``) -- with a
+    manifest ``phantom.json`` of geometry, tissue tables, the true cryo->CT affine and SHA-256s."""
+    from workbench.io import atomic_folder
+
+    with atomic_folder(out_dir, force=force) as folder:
+        _write_phantom_files(phantom, folder)
+    return Path(out_dir)
+
+
+def _write_phantom_files(phantom: Phantom, out: Path) -> None:
     from workbench.io import write_json, write_volume
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     write_volume(phantom.ct, out / "ct.nii.gz")
     write_volume(phantom.ct_labels, out / "ct_labels.nii.gz")
     write_volume(phantom.cryo, out / "cryo")
@@ -464,7 +471,6 @@ def write_phantom(phantom: Phantom, out_dir: str | Path) -> Path:
         "sha256": {str(p.relative_to(out)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files},
     }
     write_json(out / "phantom.json", manifest)
-    return out
 
 
 def write_landmarks_csv(path: str | Path, landmarks: dict) -> Path:

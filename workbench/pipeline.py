@@ -47,9 +47,14 @@ from typing import Any, Callable
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from workbench.errors import WorkbenchError
-from workbench.plugins import RunContext, Step, discover, get_step, resolve_kinds, validate_parameters
+from workbench.filenames import check_step_name
+from workbench.io import MANIFEST_FORMAT, MANIFEST_NAME, atomic_folder, read_json, read_manifest, sweep_temporaries, write_json, write_manifest
+from workbench.plugins import RunContext, Step, declared_inputs, discover, get_step, resolve_kinds, validate_parameters
 
 RECIPE_FORMAT = "workbench.recipe/1"
+#: files of the run folder itself; no step may be named like them
+RUN_FILES = ("metrics.json", "provenance.json", MANIFEST_NAME, ".workbench-run.lock")
+LOCK_NAME = RUN_FILES[-1]
 #: a step that reads this sees every artefact written before it (evaluation, assembly)
 ALL_ARTEFACTS = "*"
 PACKAGES = ("anatomy-workbench", "numpy", "scipy", "scikit-image", "SimpleITK", "opencv-contrib-python-headless", "OpenImageIO", "pymeshlab", "trimesh", "pydantic", "dask", "distributed")
@@ -62,12 +67,23 @@ class RecipeStep(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     id: str = Field(min_length=1)
-    name: str | None = None
+    name: str | None = Field(None, min_length=1)
     parameters: dict[str, Any] = Field(default_factory=dict)
 
     @property
     def label(self) -> str:
         return self.name or self.id
+
+    @model_validator(mode="after")
+    def _folder_name(self):
+        """The name is the step's folder in the run: one plain name, never a path (an id used
+        as the name is checked once it is known to be a registered step, see :func:`plan`)."""
+        if self.name is not None:
+            try:
+                check_step_name(self.name, reserved=RUN_FILES)
+            except WorkbenchError as exc:
+                raise ValueError(str(exc)) from None
+        return self
 
 
 class Recipe(BaseModel):
@@ -160,6 +176,8 @@ class PlannedStep:
     parameters: BaseModel
     reads: list[str]
     writes: list[str]
+    #: declared input paths (parameter name -> resolved paths), checked to exist and be allowed
+    files: dict[str, list[Path]] = field(default_factory=dict)
 
 
 def step_artefacts(step: Step, parameters: BaseModel) -> tuple[list[str], list[str]]:
@@ -172,22 +190,45 @@ def step_artefacts(step: Step, parameters: BaseModel) -> tuple[list[str], list[s
     return resolve_kinds(step.reads, parameters), resolve_kinds(step.writes, parameters)
 
 
-def plan(recipe: Recipe, *, available=()) -> list[PlannedStep]:
-    """Check the whole recipe before running: known steps, valid parameters, and every read
-    artefact written by an earlier step (or in ``available``)."""
+def plan(recipe: Recipe, *, available=(), base: str | Path | None = None, allow_outside=()) -> list[PlannedStep]:
+    """Check the whole recipe before running: known steps, valid parameters, every read
+    artefact written by an earlier step (or in ``available``), and every declared input path
+    (:class:`workbench.plugins.InputPath`) present and inside ``base`` (the recipe's folder) or
+    one of the ``allow_outside`` folders."""
     discovery = discover()
     produced = set(available)
     planned = []
+    roots = [Path(p).resolve() for p in ([base] if base is not None else []) + list(allow_outside)]
     for spec in recipe.steps:
         step = get_step(spec.id, discovery=discovery)
+        if spec.name is None:
+            check_step_name(spec.id, reserved=RUN_FILES)
         parameters = validate_parameters(step, spec.parameters)
         reads, writes = step_artefacts(step, parameters)
         missing = [kind for kind in reads if kind not in produced and kind != ALL_ARTEFACTS]
         if missing:
             raise WorkbenchError(f"step {spec.label!r} reads {', '.join(missing)}, which no earlier step writes")
+        files = _input_files(spec, parameters, base, roots) if base is not None else {}
         produced.update(writes)
-        planned.append(PlannedStep(spec, step, parameters, reads, writes))
+        planned.append(PlannedStep(spec, step, parameters, reads, writes, files))
     return planned
+
+
+def _input_files(spec: RecipeStep, parameters: BaseModel, base, roots: list[Path]) -> dict[str, list[Path]]:
+    files: dict[str, list[Path]] = {}
+    for name, value, marker in declared_inputs(parameters):
+        path = (Path(base) / value).resolve()
+        where = f"step {spec.label!r}: {name}"
+        if not any(path == root or path.is_relative_to(root) for root in roots):
+            raise WorkbenchError(f"{where}: {value} is outside the recipe's folder {roots[0]} (allow its folder with --allow-outside)")
+        if not path.exists():
+            raise WorkbenchError(f"{where}: {value}: no such {'folder' if marker.kind == 'folder' else 'file'}")
+        if marker.kind == "file" and not path.is_file():
+            raise WorkbenchError(f"{where}: {value} is a folder; a file is expected")
+        if marker.kind == "folder" and not path.is_dir():
+            raise WorkbenchError(f"{where}: {value} is a file; a folder is expected")
+        files.setdefault(name, []).append(path)
+    return files
 
 
 # ----------------------------------------------------------------------------------------------
@@ -219,39 +260,122 @@ def run_recipe(
     *,
     scheduler: str | None = None,
     progress: Callable[[str], None] | None = None,
+    force: bool = False,
+    allow_outside=(),
 ) -> RunResult:
-    """Run a recipe file into ``out_dir`` (see the module docstring)."""
+    """Run a recipe file into ``out_dir`` (see the module docstring).
+
+    Input paths in the recipe must lie inside its folder or inside one of ``allow_outside``.
+    ``out_dir`` must be new, empty or a run folder the workbench wrote (``force`` accepts any
+    folder); a second run into the same folder at the same time is refused (a lock), and
+    scratch folders a killed run left behind are removed.
+    """
     recipe, base = load_recipe(recipe_path)
     out_dir = Path(out_dir)
-    planned = plan(recipe)
+    planned = plan(recipe, base=base, allow_outside=allow_outside)
+    _check_run_folder(out_dir, force=force)
     if scheduler:
         _connect(scheduler).close()  # fail before any step runs
-    out_dir.mkdir(parents=True, exist_ok=True)
-    artefacts: dict[str, Path] = {}
-    result = RunResult(out_dir)
-    started = time.perf_counter()
-    for number, item in enumerate(planned, start=1):
-        say = (lambda text, n=number, name=item.spec.label: progress(f"[{n}/{len(planned)}] {name}: {text}")) if progress else None
-        record = _run_step(item, artefacts, out_dir, base=base, scheduler=scheduler, say=say)
-        result.steps.append(record)
-    metrics_source = artefacts.get("metrics")
-    if metrics_source is not None:
-        from workbench.io import read_json, write_json
-
-        result.metrics = read_json(metrics_source)
-        write_json(out_dir / "metrics.json", result.metrics)
-    _write_provenance(recipe_path, recipe, result, seconds=time.perf_counter() - started, scheduler=scheduler)
+    with _run_folder_lock(out_dir):
+        sweep_temporaries(out_dir)
+        artefacts: dict[str, Path] = {}
+        result = RunResult(out_dir)
+        started = time.perf_counter()
+        for number, item in enumerate(planned, start=1):
+            say = (lambda text, n=number, name=item.spec.label: progress(f"[{n}/{len(planned)}] {name}: {text}")) if progress else None
+            record = _run_step(item, artefacts, out_dir, base=base, scheduler=scheduler, say=say, force=force)
+            result.steps.append(record)
+        metrics_source = artefacts.get("metrics")
+        if metrics_source is not None:
+            result.metrics = read_json(metrics_source)
+            write_json(out_dir / "metrics.json", result.metrics)
+        _write_provenance(recipe_path, recipe, result, seconds=time.perf_counter() - started, scheduler=scheduler)
+        _write_run_manifest(out_dir, [item.spec.label for item in planned])
     return result
 
 
-def _run_step(item: PlannedStep, artefacts, out_dir: Path, *, base: Path, scheduler, say) -> StepRecord:
-    from workbench.io import atomic_path, read_json, write_json
+def _check_run_folder(out_dir: Path, *, force: bool) -> None:
+    """A run writes into a new or empty folder, or one it wrote before -- never a user's folder."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise WorkbenchError("exists and is not a folder; give a run folder", source=out_dir)
+    if force or not out_dir.is_dir() or not any(out_dir.iterdir()):
+        return
+    foreign = sorted(p.name for p in out_dir.iterdir() if p.name not in RUN_FILES)
+    if foreign and not (out_dir / MANIFEST_NAME).is_file() and not _legacy_run_folder(out_dir):
+        foreign = foreign[0]
+        raise WorkbenchError(
+            f"not a run folder of the workbench ({foreign!r} in it was not written by a run); choose a new folder or pass --force",
+            source=out_dir,
+        )
 
+
+def _write_run_manifest(out_dir: Path, labels=()) -> None:
+    """The run folder's marker: the files runs wrote there (its own files and the step
+    folders'; files a user added beside them are not claimed)."""
+    files = set(read_manifest(out_dir))
+    files |= {name for name in RUN_FILES if (out_dir / name).is_file() and name != MANIFEST_NAME}
+    for label in labels:
+        files |= {f"{label}/{name}" for name in [MANIFEST_NAME, *read_manifest(out_dir / label)]}
+    document = {"format": MANIFEST_FORMAT, "files": sorted(f for f in files if (out_dir / f).is_file())}
+    write_json(out_dir / MANIFEST_NAME, document)
+
+
+def _legacy_run_folder(out_dir: Path) -> bool:
+    """A run folder written before run folders carried a manifest: its ``provenance.json``."""
+    try:
+        return read_json(out_dir / "provenance.json").get("format") == "workbench.provenance/1"
+    except WorkbenchError:
+        return False
+
+
+def _adopt_legacy_step_folder(folder: Path) -> None:
+    """A step folder written before folders carried a manifest is recognised by its
+    ``step.json``, when that lists every file in it; it then gets its manifest."""
+    if (folder / MANIFEST_NAME).exists() or not (folder / "step.json").is_file():
+        return
+    try:
+        outputs = [folder / rel for rel in read_json(folder / "step.json").get("outputs", {}).values()]
+    except (WorkbenchError, AttributeError):
+        return
+    files = [p for p in folder.rglob("*") if p.is_file() and p.name != "step.json"]
+    if all(any(f == out or out in f.parents for out in outputs) for f in files):
+        write_manifest(folder)
+
+
+class _run_folder_lock:
+    """An exclusive ``flock`` on ``RUN/.workbench-run.lock`` for the length of a run; a second
+    writer is refused at once (the lock dies with its process, so a killed run never blocks)."""
+
+    def __init__(self, out_dir: Path):
+        self.out_dir = out_dir
+        self.handle = None
+
+    def __enter__(self):
+        import fcntl
+
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        if not (self.out_dir / MANIFEST_NAME).is_file():
+            _write_run_manifest(self.out_dir)  # marks the folder as a run folder from the first step on
+        self.handle = open(self.out_dir / LOCK_NAME, "a+")
+        try:
+            fcntl.flock(self.handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.handle.close()
+            raise WorkbenchError("another workbench run is writing into this folder; wait for it or choose another folder", source=self.out_dir) from None
+        return self
+
+    def __exit__(self, *exc):
+        self.handle.close()  # releases the lock; the empty lock file stays (removing it would race)
+        return False
+
+
+def _run_step(item: PlannedStep, artefacts, out_dir: Path, *, base: Path, scheduler, say, force: bool = False) -> StepRecord:
     wanted = artefacts if ALL_ARTEFACTS in item.reads else item.reads
     inputs = {kind: artefacts[kind] for kind in wanted if kind in artefacts}
     input_hashes = {kind: content_hash(path) for kind, path in sorted(inputs.items())}
     parameters = item.parameters.model_dump(mode="json")
-    key = hashlib.sha256(_canonical([item.step.id, item.step.version, parameters, input_hashes, _external_hashes(parameters, base)]).encode()).hexdigest()
+    file_hashes = {name: [content_hash(path) for path in paths] for name, paths in sorted(item.files.items())}
+    key = hashlib.sha256(_canonical([item.step.id, item.step.version, parameters, input_hashes, file_hashes]).encode()).hexdigest()
     folder = out_dir / item.spec.label
     cached = _cached_outputs(folder, key)
     started = time.perf_counter()
@@ -262,8 +386,8 @@ def _run_step(item: PlannedStep, artefacts, out_dir: Path, *, base: Path, schedu
     else:
         if say:
             say("running")
-        with atomic_path(folder) as tmp:
-            tmp.mkdir()
+        _adopt_legacy_step_folder(folder)
+        with atomic_folder(folder, force=force) as tmp:
             context = RunContext(out_dir=tmp, inputs=inputs, progress=_slice_progress(say), scheduler=scheduler, base_dir=base)
             try:
                 written = item.step.run(context, item.parameters)
@@ -286,21 +410,6 @@ def _run_step(item: PlannedStep, artefacts, out_dir: Path, *, base: Path, schedu
         seconds=round(time.perf_counter() - started, 3),
         skipped=cached is not None,
     )
-
-
-def _external_hashes(parameters: dict, base: Path) -> dict:
-    """Files named by path-like parameters (``image``, ``contours`` ... relative to the recipe)
-    are part of the cache key too."""
-    hashes = {}
-    for name, value in sorted(parameters.items()):
-        if isinstance(value, str) and name in PATH_PARAMETERS:
-            path = (base / value).resolve()
-            hashes[name] = content_hash(path) if path.exists() else "missing"
-    return hashes
-
-
-#: parameter names whose string values are paths to input files, relative to the recipe
-PATH_PARAMETERS = {"image", "contours", "landmarks", "path"}
 
 
 def _cached_outputs(folder: Path, key: str) -> dict[str, Path] | None:
@@ -334,8 +443,6 @@ def _slice_progress(say):
 
 def _write_provenance(recipe_path, recipe: Recipe, result: RunResult, *, seconds: float, scheduler) -> None:
     from importlib import metadata
-
-    from workbench.io import write_json
 
     versions = {}
     for package in PACKAGES:

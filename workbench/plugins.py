@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Callable, Protocol, runtime_checkable
+from typing import Annotated, Any, Callable, Protocol, get_args, get_origin, runtime_checkable
 
 from pydantic import BaseModel, ConfigDict
 
@@ -31,6 +31,54 @@ class NoParameters(BaseModel):
     """Schema of a step that takes no parameters."""
 
     model_config = ConfigDict(extra="forbid")
+
+
+# ----------------------------------------------------------------------------------------------
+# declared inputs: parameters that name files or folders
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class InputPath:
+    """Marks a string parameter as the path of an input ``"file"``, ``"folder"`` or ``"any"``.
+
+    The pipeline resolves it against the recipe's folder, refuses it outside that folder
+    (unless the user allows the place with ``--allow-outside``), checks that it exists before
+    anything runs, and hashes its *content* into the step's cache key -- so editing the file
+    re-runs the step.  Use the aliases :data:`InputFile`, :data:`InputFolder`, :data:`InputFileOrFolder`.
+    """
+
+    kind: str = "any"
+
+
+#: a parameter naming an input file (relative to the recipe)
+InputFile = Annotated[str, InputPath("file")]
+#: a parameter naming an input folder (relative to the recipe)
+InputFolder = Annotated[str, InputPath("folder")]
+#: a parameter naming an input file or folder (an image file, a DICOM or slice folder, a zarr store)
+InputFileOrFolder = Annotated[str, InputPath("any")]
+
+
+def declared_inputs(parameters: BaseModel) -> list[tuple[str, str, InputPath]]:
+    """Every ``(field name, path value, marker)`` of ``parameters`` whose schema declares an
+    :class:`InputPath` (directly, in an ``Optional``, or in a list), in field order."""
+    found = []
+    for name, info in type(parameters).model_fields.items():
+        marker = next((m for m in info.metadata if isinstance(m, InputPath)), None) or _marker_in(info.annotation)
+        if marker is None:
+            continue
+        value = getattr(parameters, name)
+        values = value if isinstance(value, (list, tuple)) else [value]
+        found += [(name, str(v), marker) for v in values if v is not None]
+    return found
+
+
+def _marker_in(annotation) -> InputPath | None:
+    if get_origin(annotation) is Annotated:
+        return next((m for m in get_args(annotation)[1:] if isinstance(m, InputPath)), None)
+    for argument in get_args(annotation):
+        marker = _marker_in(argument)
+        if marker is not None:
+            return marker
+    return None
 
 
 @dataclass

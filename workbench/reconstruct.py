@@ -41,6 +41,7 @@ import numpy as np
 
 from workbench.contours import ContourDocument, signed_area, resample_closed
 from workbench.errors import WorkbenchError
+from workbench.filenames import safe_filename, unique_filenames  # noqa: F401  (safe_filename: old import path)
 from workbench.volume import axis_index
 
 #: End caps beyond the first and last contour of a structure:
@@ -553,18 +554,20 @@ def export_surfaces(
     *,
     thickness: tuple[str, str] | None = None,
     parameters: dict | None = None,
+    force: bool = False,
 ) -> dict:
     """Write the surfaces and return the report.
 
     ``out`` is a mesh file (``.ply``/``.stl``/``.obj``/``.off``) for exactly one surface, else
     a folder that receives ``<label>.ply`` per label and ``report.json`` -- written atomically
-    as a whole.  ``thickness = (outer, inner)`` stores the skin thickness of the ``outer``
+    as a whole; an existing folder is replaced only if the workbench wrote it (unless
+    ``force``).  ``thickness = (outer, inner)`` stores the skin thickness of the ``outer``
     surface over the ``inner`` one as the PLY vertex attribute ``thickness`` (mm).
     """
     from pathlib import Path
 
     from workbench import mesh as meshes
-    from workbench.io import atomic_path, write_json
+    from workbench.io import atomic_folder, write_json
 
     out = Path(out)
     meshes_out = {label: s.mesh for label, s in surfaces.items()}
@@ -590,10 +593,12 @@ def export_surfaces(
             raise WorkbenchError(f"{len(surfaces)} labels reconstructed; give a folder, or one --label, for a mesh file", source=out)
         meshes.write_mesh(next(iter(meshes_out.values())), out)
         return report
-    with atomic_path(out) as folder:
-        folder.mkdir()
+    files = unique_filenames(meshes_out)
+    for label, stem in files.items():
+        report["labels"][label]["file"] = f"{stem}.ply"
+    with atomic_folder(out, force=force) as folder:
         for label, mesh in meshes_out.items():
-            meshes.write_mesh(mesh, folder / f"{safe_filename(label)}.ply")
+            meshes.write_mesh(mesh, folder / f"{files[label]}.ply")
         write_json(folder / "report.json", report)
     return report
 
@@ -606,11 +611,3 @@ def _summary(values) -> dict:
         "p95": float(np.percentile(values, 95)),
         "max": float(np.max(values)),
     }
-
-
-def safe_filename(label: str) -> str:
-    """A label as a file name: path separators and other awkward characters become ``_``."""
-    import re
-
-    name = re.sub(r"[^\w.+-]+", "_", label).strip("._")
-    return name or "label"

@@ -21,20 +21,22 @@ dask.distributed cluster with identical results.
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from workbench.annotate import ForearmParameters
 from workbench.errors import WorkbenchError
-from workbench.plugins import FunctionStep, RunContext
+from workbench.plugins import FunctionStep, InputFile, InputFileOrFolder, RunContext
 
 
 class _Parameters(BaseModel):
     model_config = ConfigDict(extra="forbid")
+
+
+PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -76,10 +78,13 @@ def _cryo_volume(folder: Path):
 
 class LoadParameters(_Parameters):
     modality: str = Field(pattern=r"^[A-Za-z0-9_]+$")
-    image: str
-    contours: str | None = None
-    landmarks: str | None = None
-    spacing: tuple[float, float, float] | None = None
+    #: an image file, DICOM or slice folder, or zarr store (relative to the recipe)
+    image: InputFileOrFolder
+    #: rough polygons (``workbench.contours/1``), parsed before they enter the run
+    contours: InputFile | None = None
+    #: landmarks (CSV or 3D Slicer ``.mrk.json``), parsed and stored as ``label,x,y,z`` CSV
+    landmarks: InputFile | None = None
+    spacing: tuple[PositiveFinite, PositiveFinite, PositiveFinite] | None = None
 
 
 def _load_artefacts(parameters: LoadParameters):
@@ -91,20 +96,22 @@ def _load_artefacts(parameters: LoadParameters):
 
 
 def _load(context: RunContext, parameters: LoadParameters) -> dict[str, Path]:
+    """Inputs enter the run only as what they claim to be: each is read and validated, and
+    the run keeps the validated document, never a blind copy of whatever the path named."""
+    from workbench.contours import load_document, save_document
     from workbench.io import read_volume, write_volume
+    from workbench.matching import read_landmarks, write_landmarks
 
     volume = read_volume(context.path(parameters.image), spacing=parameters.spacing)
     m = parameters.modality
     # a zarr store stays one (copied block by block): the steps after read only the slabs they need
     outputs = {f"volume/{m}": write_volume(volume, context.out_dir / (f"{m}.zarr" if volume.is_lazy else f"{m}.mha"))}
-    for kind, value, name in (("contours/rough", parameters.contours, "rough.json"), ("landmarks", parameters.landmarks, "landmarks.csv")):
-        if value is not None:
-            source = context.path(value)
-            if not source.is_file():
-                raise WorkbenchError("file not found", source=source)
-            target = context.out_dir / f"{m}_{name}"
-            shutil.copyfile(source, target)
-            outputs[f"{kind}/{m}"] = target
+    if parameters.contours is not None:
+        document = load_document(context.path(parameters.contours))
+        outputs[f"contours/rough/{m}"] = save_document(document, context.out_dir / f"{m}_rough.json")
+    if parameters.landmarks is not None:
+        landmarks = read_landmarks(context.path(parameters.landmarks))
+        outputs[f"landmarks/{m}"] = write_landmarks(landmarks, context.out_dir / f"{m}_landmarks.csv")
     return outputs
 
 

@@ -12,7 +12,9 @@ from typing import Optional
 
 import typer
 
+from workbench.cli_common import FORCE_OPTION
 from workbench.errors import WorkbenchError
+from workbench.io import atomic_folder, check_replaceable
 
 app = typer.Typer(no_args_is_help=True, help="Topological model: template, check, pose, export.")
 
@@ -22,16 +24,17 @@ TEMPLATES = ("upper-limb",)
 @app.command()
 def template(
     name: str = typer.Argument(..., help="Template name: upper-limb."),
-    out: Path = typer.Option(..., "--out", help="Folder for model.json and meshes/ (created; replaced if it holds a model)."),
+    out: Path = typer.Option(..., "--out", help="Folder for model.json and meshes/ (created; replaced only if the workbench wrote it)."),
     meshes: Optional[Path] = typer.Option(None, "--meshes", help="Folder of reconstructed <bone>.ply surfaces (mm, O0) to bind."),
     patch_radius: float = typer.Option(2.0, "--patch-radius", help="Attachment patch radius on bound meshes, mm."),
+    force: bool = FORCE_OPTION,
 ):
     """Write a template model (placeholder bone geometry unless --meshes binds reconstructions)."""
     from workbench.model import template as templates
 
     if name not in TEMPLATES:
         raise WorkbenchError(f"unknown template {name!r}; known: {', '.join(TEMPLATES)}")
-    _check_output_folder(out)
+    check_replaceable(out, force=force)
     model, files = templates.upper_limb()
     if meshes is not None:
         surfaces = templates.read_bone_meshes(meshes)
@@ -43,30 +46,23 @@ def template(
         if snapped:
             far = max(snapped, key=snapped.get)
             typer.echo(f"bound {len(bound)} bone surface(s); {len(snapped)} attachments snapped, farthest {far} by {snapped[far]:.2f} mm")
-    _write_model_folder(model, files, out)
+    _write_model_folder(model, files, out, force=force)
     typer.echo(f"{name}: {len(model.bones)} bones, {len(model.joints)} joints, {len(model.muscles)} muscles, "
                f"{len(model.action_lines)} action lines, {len(model.attachments)} attachments -> {out / 'model.json'}")
 
 
-def _check_output_folder(out: Path) -> None:
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "model.json").is_file())):
-        raise WorkbenchError("exists and is not a model folder; not overwriting it", source=out)
-
-
-def _check_export_target(out: Path, *, folder: bool) -> None:
-    """Refuse to replace a folder with a file, or a folder holding anything but tables."""
+def _check_export_target(out: Path, *, folder: bool, force: bool) -> None:
+    """Refuse, before any work, to replace a folder with a file, or a folder the workbench did not write."""
     if not folder and out.is_dir():
         raise WorkbenchError("is a folder; give a file name", source=out)
-    if folder and out.exists() and (not out.is_dir() or any(p.suffix != ".csv" for p in out.iterdir())):
-        raise WorkbenchError("exists and holds more than CSV tables; not overwriting it", source=out)
+    if folder:
+        check_replaceable(out, force=force)
 
 
-def _write_model_folder(model, files: dict, out: Path) -> None:
-    from workbench.io import atomic_path
+def _write_model_folder(model, files: dict, out: Path, *, force: bool) -> None:
     from workbench.model.entities import save_model
 
-    with atomic_path(out) as folder:
-        folder.mkdir()
+    with atomic_folder(out, force=force) as folder:
         save_model(model, folder / "model.json", meshes=files)
 
 
@@ -135,6 +131,7 @@ def export(
     model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Model document."),
     format: str = typer.Option("osim", "--format", help="osim | json | csv."),
     out: Path = typer.Option(..., "--out", help="Output .osim / .json file, or folder for csv."),
+    force: bool = FORCE_OPTION,
 ):
     """Export to OpenSim (.osim + STL geometry) or plain tables (JSON file / CSV folder)."""
     from workbench.model import export as exports
@@ -142,13 +139,13 @@ def export(
 
     if format not in ("osim", "json", "csv"):
         raise WorkbenchError(f"unknown export format {format!r}; use osim, json or csv")
-    _check_export_target(out, folder=format == "csv")
+    _check_export_target(out, folder=format == "csv", force=force)
     model = load_model(model_file)
     try:
         if format == "osim":
-            exports.export_osim(model, out, model_dir=model_file.parent)
+            exports.export_osim(model, out, model_dir=model_file.parent, force=force)
         else:
-            exports.export_tables(model, out, format=format)
+            exports.export_tables(model, out, format=format, force=force)
     except WorkbenchError as exc:
         raise (exc if exc.source else WorkbenchError(str(exc), source=model_file)) from None
     typer.echo(f"{format}: {len(model.bones)} bodies, {len(model.tree_joints())} joints, {len(model.action_lines)} muscle paths -> {out}")

@@ -46,6 +46,18 @@ Point3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Name = Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.+-]+$")]
 
 
+def _inside_model_folder(value: str) -> str:
+    """A file the model names stays inside the model's folder: relative, no ``..``."""
+    parts = value.replace("\\", "/").split("/")
+    if value.startswith("/") or (len(value) > 1 and value[1] == ":") or any(part in ("..", "") for part in parts):
+        raise ValueError(f"file {value!r} must be a relative path inside the model folder (no '..', not absolute)")
+    return value
+
+
+#: a file named by the model, relative to ``model.json`` and confined to its folder
+ModelFile = Annotated[str, Field(min_length=1), AfterValidator(_inside_model_folder)]
+
+
 class _Entity(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
@@ -220,7 +232,7 @@ class Bone(_Entity):
     mm), the geometric frame in ``O0`` at the assembly posture, and rigid-body properties."""
 
     name: Name
-    mesh: Optional[str] = None
+    mesh: Optional[ModelFile] = None
     frame: Frame = Field(default_factory=_identity)
     placeholder: bool = Field(False, description="mesh is stand-in geometry, not a reconstruction")
     rigid_body: Optional[RigidBody] = None
@@ -285,8 +297,8 @@ class Skin(_Entity):
     summary (mean/min/max)."""
 
     name: Name = "skin"
-    outer: str
-    inner: Optional[str] = None
+    outer: ModelFile
+    inner: Optional[ModelFile] = None
     thickness_mm: dict[str, float] = Field(default_factory=dict)
 
 
@@ -536,6 +548,11 @@ def save_model(model: Model, path: str | Path, *, meshes: dict | None = None, co
     path = Path(path)
     model = parse_model(model.to_json(), source=path)
     meshes = dict(meshes or {})
+    for name in meshes:
+        try:
+            _inside_model_folder(name)
+        except ValueError as exc:
+            raise WorkbenchError(str(exc), source=path) from None
     if copy_from is not None:
         for name in referenced_files(model):
             source, target = Path(copy_from) / name, path.parent / name

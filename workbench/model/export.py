@@ -197,18 +197,19 @@ def _muscle(parent, model: Model, line, posture) -> None:
     _sub(muscle, "default_activation", f"{max(line.activation, 0.01):.6g}")
 
 
-def export_osim(model: Model, out: str | Path, *, model_dir: str | Path) -> Path:
-    """Write ``out`` (.osim) and its STL geometry folder ``<stem>_geometry`` atomically."""
-    from workbench.io import atomic_path
+def export_osim(model: Model, out: str | Path, *, model_dir: str | Path, force: bool = False) -> Path:
+    """Write ``out`` (.osim) and its STL geometry folder ``<stem>_geometry`` atomically (that
+    folder is replaced only if the workbench wrote it, unless ``force``)."""
+    from workbench.io import atomic_folder, atomic_path, check_replaceable
     from workbench.mesh import read_mesh, write_mesh
 
     out = Path(out)
     folder_name = f"{out.stem}_geometry"
+    check_replaceable(out.parent / folder_name, force=force)
     meshes = {b.name: read_mesh(Path(model_dir) / b.mesh) for b in model.bones if b.mesh is not None}
     tree = osim_document(model, geometry_folder=folder_name if meshes else None)
     if meshes:
-        with atomic_path(out.parent / folder_name) as folder:
-            folder.mkdir()
+        with atomic_folder(out.parent / folder_name, force=force) as folder:
             for name, mesh in meshes.items():
                 write_mesh(mesh, folder / f"{name}.stl")
     with atomic_path(out) as tmp:
@@ -253,16 +254,16 @@ def _plain(rows: list[dict]) -> list[dict]:
     return [{key: float(value) if isinstance(value, np.floating) else value for key, value in row.items()} for row in rows]
 
 
-def export_tables(model: Model, out: str | Path, *, format: str) -> Path:
-    """``format="json"``: one JSON file of the tables; ``"csv"``: a folder of ``<table>.csv``."""
-    from workbench.io import atomic_path, write_json
+def export_tables(model: Model, out: str | Path, *, format: str, force: bool = False) -> Path:
+    """``format="json"``: one JSON file of the tables; ``"csv"``: a folder of ``<table>.csv``
+    (replaced only if the workbench wrote it, unless ``force``)."""
+    from workbench.io import atomic_folder, write_json
 
     out = Path(out)
     data = tables(model)
     if format == "json":
         return write_json(out, {"format": "workbench.model-tables/1", "units": model.units} | data)
-    with atomic_path(out) as folder:
-        folder.mkdir()
+    with atomic_folder(out, force=force) as folder:
         for name, rows in data.items():
             buffer = io.StringIO()
             writer = csv.DictWriter(buffer, fieldnames=list(rows[0]) if rows else ["empty"], lineterminator="\n")

@@ -1,0 +1,344 @@
+"""Nothing lost (issue 18, items 1-4): confined paths, folders the workbench did not write are
+never replaced, verified writes on a full disk, inputs parsed before they enter a run.
+
+Every refusal is checked the same way: exit 2, one line naming the entity, no traceback,
+nothing written, and every file that was there before still there with the same bytes.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import REPO
+from workbench.errors import WorkbenchError
+from workbench.io import MANIFEST_NAME, atomic_folder, first_foreign_entry, read_manifest, write_volume
+from workbench.volume import Volume
+
+SAMPLE = REPO / "sample_slices"
+
+
+def cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd)
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    """Relative name -> SHA-256 of every file under ``folder`` (``/`` for folders)."""
+    return {
+        p.relative_to(folder).as_posix(): (hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "/")
+        for p in sorted(folder.rglob("*"))
+    }
+
+
+def assert_refused(result, *needles):
+    assert result.returncode == 2, (result.returncode, result.stdout, result.stderr)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("workbench: error:"), result.stderr
+    assert "Traceback" not in result.stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
+def user_folder(path: Path) -> dict[str, str]:
+    """A folder holding a user's own work."""
+    (path / "data").mkdir(parents=True)
+    (path / "thesis.tex").write_text("\\chapter{Results}\n")
+    (path / "data" / "scan.raw").write_bytes(bytes(range(256)))
+    return snapshot(path)
+
+
+# ----------------------------------------------------------------------------------------------
+# 1. recipe step names are folder names of the run, never paths
+# ----------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["VICTIM", "../victim", ".", "..", "a/b", "metrics.json", "provenance.json", MANIFEST_NAME, ".hidden", ""])
+def test_a_step_name_that_is_a_path_is_refused_before_anything_runs(tmp_path, name):
+    victim = tmp_path / "victim"
+    before = user_folder(victim)
+    name = str(victim) if name == "VICTIM" else name
+    recipe = tmp_path / "r.toml"
+    recipe.write_text(f'[[steps]]\nid = "phantom"\nname = {json.dumps(name)}\n')
+    result = cli("run", recipe, "--out", tmp_path / "run", "--quiet")
+    assert_refused(result, "name")
+    assert snapshot(victim) == before
+    assert not (tmp_path / "run").exists()
+
+
+# ----------------------------------------------------------------------------------------------
+# 2. folder outputs never replace a folder the workbench did not write
+# ----------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def bones(tmp_path_factory):
+    """Truth contours of the radius on three slices, and a folder of two meshes."""
+    folder = tmp_path_factory.mktemp("inputs")
+    document = json.loads((SAMPLE / "truth_ct.json").read_text())
+    document["contours"] = [c for c in document["contours"] if c["label"] == "radius" and 4 <= c["slice"] <= 7]
+    (folder / "radius.json").write_text(json.dumps(document))
+    (folder / "meshes").mkdir()
+    trimesh.creation.icosphere(radius=5.0).export(folder / "meshes" / "radius.ply")
+    return folder
+
+
+def _commands(bones: Path, out: Path) -> dict[str, list]:
+    return {
+        "reconstruct": ["reconstruct", bones / "radius.json", "--out", out, "--edge-length", "0"],
+        "assemble": ["assemble", "--out", out, "--mesh", f"ct:{bones / 'meshes'}"],
+        "phantom": ["phantom", out],
+        "model template": ["model", "template", "upper-limb", "--out", out],
+    }
+
+
+@pytest.mark.parametrize("command", ["reconstruct", "assemble", "phantom", "model template"])
+def test_a_users_folder_is_never_replaced(tmp_path, bones, command):
+    out = tmp_path / "project"
+    before = user_folder(out)
+    result = cli(*_commands(bones, out)[command])
+    assert_refused(result, str(out), "'data/'", "--force")  # the first foreign entry, sorted
+    assert snapshot(out) == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")], "scratch left behind"
+
+
+@pytest.mark.parametrize("command", ["reconstruct", "assemble", "model template"])
+def test_a_folder_the_workbench_wrote_is_replaced_but_not_once_a_user_adds_to_it(tmp_path, bones, command):
+    out = tmp_path / "out"
+    arguments = _commands(bones, out)[command]
+    first = cli(*arguments)
+    assert first.returncode == 0, first.stderr
+    assert first_foreign_entry(out) is None and read_manifest(out)
+    again = cli(*arguments)
+    assert again.returncode == 0, again.stderr  # its own output: replaced
+    (out / "notes.txt").write_text("my notes")
+    before = snapshot(out)
+    assert_refused(cli(*arguments), "'notes.txt'")
+    assert snapshot(out) == before
+    forced = cli(*arguments, "--force")
+    assert forced.returncode == 0, forced.stderr
+    assert not (out / "notes.txt").exists() and first_foreign_entry(out) is None
+
+
+def test_phantom_into_a_study_folder_keeps_the_users_scan(tmp_path):
+    study = tmp_path / "study"
+    (study / "cryo").mkdir(parents=True)
+    (study / "cryo" / "scan_001.png").write_bytes(b"\x89PNG user scan")
+    before = snapshot(study)
+    assert_refused(cli("phantom", study), "'cryo/'")
+    assert snapshot(study) == before
+
+
+def test_outputs_onto_the_wrong_kind_of_path_are_refused_before_the_work(tmp_path, bones):
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("keep")
+    assert_refused(cli("reconstruct", bones / "radius.json", "--out", a_file, "--edge-length", "0"), "not a folder")
+    (tmp_path / "folder.ply").mkdir()
+    assert_refused(cli("reconstruct", bones / "radius.json", "--out", tmp_path / "folder.ply", "--edge-length", "0"), "is a folder")
+    assert_refused(cli("run", REPO / "pipeline" / "phantom_arm.toml", "--out", a_file, "--quiet"), "not a folder")
+    assert a_file.read_text() == "keep" and not any((tmp_path / "folder.ply").iterdir())
+
+
+def test_a_run_never_writes_into_a_users_folder_and_names_what_it_found(tmp_path):
+    out = tmp_path / "mywork"
+    before = user_folder(out)
+    recipe = tmp_path / "r.toml"
+    recipe.write_text('[[steps]]\nid = "phantom"\n')
+    assert_refused(cli("run", recipe, "--out", out, "--quiet"), "'data'", "--force")
+    assert snapshot(out) == before
+
+
+def test_a_second_run_into_a_locked_run_folder_is_refused(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    recipe = tmp_path / "r.toml"
+    recipe.write_text('[[steps]]\nid = "phantom"\n')
+    with open(out / ".workbench-run.lock", "a+") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)  # another run holds the folder
+        assert_refused(cli("run", recipe, "--out", out, "--quiet"), "another workbench run")
+    assert not (out / "phantom").exists()
+
+
+def test_scratch_folders_of_a_killed_run_are_swept_on_the_next_run(tmp_path):
+    out = tmp_path / "run"
+    recipe = tmp_path / "r.toml"
+    recipe.write_text('[[steps]]\nid = "phantom"\n')
+    assert cli("run", recipe, "--out", out, "--quiet").returncode == 0
+    stale = out / ".phantom.abc123.tmp"
+    (stale / "out").mkdir(parents=True)
+    (stale / "out" / "half.nii.gz").write_bytes(b"\x1f\x8b")
+    again = cli("run", recipe, "--out", out, "--quiet")
+    assert again.returncode == 0, again.stderr
+    assert not stale.exists()
+
+
+def test_atomic_folder_swaps_whole_folders_and_leaves_no_scratch(tmp_path):
+    target = tmp_path / "out"
+    with atomic_folder(target) as folder:
+        (folder / "a.txt").write_text("one")
+        (folder / "sub").mkdir()
+        (folder / "sub" / "b.txt").write_text("two")
+    assert read_manifest(target) == ["a.txt", "sub/b.txt"]
+    with atomic_folder(target) as folder:
+        (folder / "c.txt").write_text("three")
+    assert sorted(p.name for p in target.iterdir()) == ["c.txt", MANIFEST_NAME]
+    with pytest.raises(RuntimeError):
+        with atomic_folder(target) as folder:
+            (folder / "d.txt").write_text("half")
+            raise RuntimeError("the work failed")
+    assert sorted(p.name for p in target.iterdir()) == ["c.txt", MANIFEST_NAME]  # untouched
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+# ----------------------------------------------------------------------------------------------
+# 3. verified writes: a short write is never committed
+# ----------------------------------------------------------------------------------------------
+def test_a_short_write_by_simpleitk_is_caught_and_nothing_is_kept(tmp_path, monkeypatch):
+    import SimpleITK as sitk
+
+    real_write = sitk.WriteImage
+
+    def truncating_write(image, name, *args, **kwargs):  # what ITK does on a full disk: no error
+        real_write(image, name, *args, **kwargs)
+        size = os.path.getsize(name)
+        with open(name, "r+b") as handle:
+            handle.truncate(size // 3)
+
+    monkeypatch.setattr(sitk, "WriteImage", truncating_write)
+    volume = Volume(np.arange(20 * 30 * 40, dtype=np.int16).reshape(20, 30, 40), spacing=(2.0, 0.5, 0.5))
+    target = tmp_path / "v.nii.gz"
+    target.write_bytes(b"previous version")
+    with pytest.raises(WorkbenchError, match="v.nii.gz"):
+        write_volume(volume, target)
+    assert target.read_bytes() == b"previous version"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["v.nii.gz"]
+
+
+def test_a_short_write_by_openimageio_is_caught(tmp_path, monkeypatch):
+    import workbench.io as io
+
+    real_read = io.read_image
+    monkeypatch.setattr(io, "read_image", lambda path: real_read(path)[: 3])  # the slice came back cut
+    volume = Volume(np.full((2, 8, 9), 7, np.uint8))
+    with pytest.raises(WorkbenchError, match="read back"):
+        write_volume(volume, tmp_path / "slices")
+    assert not (tmp_path / "slices").exists()
+
+
+@pytest.fixture()
+def full_disk(tmp_path):
+    """A 256 kB file system (tmpfs): writes beyond it fail with ENOSPC, as on a full disk."""
+    mount = tmp_path / "small"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(mount)], capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here ({done.stderr.decode().strip()})")
+    yield mount
+    subprocess.run(["umount", "-l", str(mount)], capture_output=True)
+
+
+def test_on_a_full_disk_phantom_and_apply_fail_in_one_line_and_leave_nothing(tmp_path, full_disk):
+    assert_refused(cli("phantom", full_disk / "ph"), "no space left")
+    assert list(full_disk.iterdir()) == []
+    transform = tmp_path / "t.json"
+    transform.write_text(json.dumps({"format": "workbench.transform/1", "matrix": np.eye(4).tolist()}))
+    (full_disk / "keep.txt").write_text("x" * 1000)
+    assert_refused(cli("apply", transform, SAMPLE / "ct.nii.gz", "--out", full_disk / "moved.nii.gz"), "moved.nii.gz")
+    assert [p.name for p in full_disk.iterdir()] == ["keep.txt"]
+
+
+def test_an_uncompressed_volume_too_large_for_the_disk_is_refused_up_front(full_disk):
+    volume = Volume(np.zeros((8, 128, 128), np.float32))  # 512 kB raw, the disk has 256 kB
+    with pytest.raises(WorkbenchError, match="not enough free disk space"):
+        write_volume(volume, full_disk / "big.nii")
+    assert list(full_disk.iterdir()) == []
+
+
+# ----------------------------------------------------------------------------------------------
+# 4. nothing enters a run, a model folder or an assembly from outside it
+# ----------------------------------------------------------------------------------------------
+def _load_recipe(folder: Path, **paths) -> Path:
+    lines = ['[[steps]]', 'id = "load"', '[steps.parameters]', 'modality = "ct"']
+    lines += [f"{key} = {json.dumps(str(value))}" for key, value in paths.items()]
+    recipe = folder / "r.toml"
+    recipe.write_text("\n".join(lines) + "\n")
+    return recipe
+
+
+def test_a_recipe_cannot_read_files_outside_its_folder(tmp_path):
+    secret = tmp_path / "secret"
+    secret.mkdir()
+    (secret / "shadow").write_text("root:x:0:0")
+    project = tmp_path / "project"
+    project.mkdir()
+    (project / "ct.nii.gz").write_bytes((SAMPLE / "ct.nii.gz").read_bytes())
+    for value in (secret / "shadow", "../secret/shadow"):
+        recipe = _load_recipe(project, image="ct.nii.gz", contours=value)
+        assert_refused(cli("run", recipe, "--out", project / "run", "--quiet"), "step 'load': contours", "outside the recipe's folder", "--allow-outside")
+        assert not (project / "run").exists()
+
+
+def test_allowed_outside_input_is_still_parsed_before_it_is_copied(tmp_path):
+    secret = tmp_path / "secret"
+    secret.mkdir()
+    (secret / "shadow").write_text("root:x:0:0\n")
+    project = tmp_path / "project"
+    project.mkdir()
+    recipe = _load_recipe(project, image=SAMPLE / "ct.nii.gz", contours=secret / "shadow")
+    result = cli("run", recipe, "--out", project / "run", "--quiet", "--allow-outside", SAMPLE, "--allow-outside", secret)
+    assert_refused(result, "shadow")
+    leaked = [p for p in (project / "run").rglob("*") if p.is_file() and b"root:x" in p.read_bytes()] if (project / "run").exists() else []
+    assert leaked == []
+
+
+def test_loaded_landmarks_are_parsed_and_stored_as_csv(tmp_path):
+    (tmp_path / "points.mrk.json").write_text(json.dumps({
+        "markups": [{"type": "Fiducial", "coordinateSystem": "RAS", "controlPoints": [
+            {"label": "a", "position": [1.0, 2.0, 3.0]}, {"label": "b", "position": [-4.0, 5.0, 6.5]}]}]
+    }))
+    recipe = _load_recipe(tmp_path, image=SAMPLE / "ct.nii.gz", landmarks="points.mrk.json")
+    result = cli("run", recipe, "--out", tmp_path / "run", "--quiet", "--allow-outside", SAMPLE)
+    assert result.returncode == 0, result.stderr
+    rows = (tmp_path / "run" / "load" / "ct_landmarks.csv").read_text().splitlines()
+    assert rows[0] == "label,x,y,z"
+    assert [float(v) for v in rows[1].split(",")[1:]] == [-1.0, -2.0, 3.0]  # RAS -> LPS
+
+
+def test_assembly_files_stay_inside_the_model_folder_whatever_the_names(tmp_path, bones):
+    out = tmp_path / "model"
+    result = cli("assemble", "--out", out, "--mesh", f"../../escape:{bones / 'meshes' / 'radius.ply'}", "--space", "../../escape")
+    assert result.returncode == 0, result.stderr
+    manifest = json.loads((out / "assembly.json").read_text())
+    (entry,) = manifest["components"]
+    assert (out / entry["file"]).resolve().is_relative_to(out.resolve()) and (out / entry["file"]).is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model"]
+
+
+def test_model_mesh_paths_outside_the_model_folder_are_refused(tmp_path):
+    template = tmp_path / "arm"
+    assert cli("model", "template", "upper-limb", "--out", template).returncode == 0
+    document = json.loads((template / "model.json").read_text())
+    for bad in ("../outside.ply", "/etc/passwd", "meshes/../../x.ply"):
+        document["bones"][0]["mesh"] = bad
+        (template / "model.json").write_text(json.dumps(document))
+        assert_refused(cli("model", "check", template / "model.json"), "inside the model folder")
+
+
+def test_labels_with_spaces_and_accents_round_trip_through_a_surfaces_folder(tmp_path):
+    document = json.loads((SAMPLE / "truth_ct.json").read_text())
+    kept = [c for c in document["contours"] if c["label"] in ("radius", "ulna") and 4 <= c["slice"] <= 6]
+    for contour in kept:
+        contour["label"] = {"radius": "left radius", "ulna": "Elle ä/../x"}[contour["label"]]
+    document["contours"] = kept
+    (tmp_path / "c.json").write_text(json.dumps(document))
+    result = cli("reconstruct", tmp_path / "c.json", "--out", tmp_path / "surfaces", "--edge-length", "0")
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "surfaces" / "report.json").read_text())
+    assert set(report["labels"]) == {"left radius", "Elle ä/../x"}
+    for entry in report["labels"].values():
+        assert (tmp_path / "surfaces" / entry["file"]).is_file() and "/" not in entry["file"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.json", "surfaces"]
