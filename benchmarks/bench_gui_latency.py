@@ -29,7 +29,7 @@ import numpy as np
 def upsampled_phantom(size: int):
     import cv2
 
-    from workbench.phantom import make_phantom
+    from workbench.synthetic.phantom import make_phantom
     from workbench.volume import Volume
 
     phantom = make_phantom(0)
@@ -48,7 +48,7 @@ def upsampled_phantom(size: int):
 
 
 def core_times(volume, polygon, slice_index, repeats):
-    from workbench.snake import fit_contour
+    from workbench.segmentation.snake import fit_contour
 
     times = []
     for _ in range(repeats):
@@ -62,7 +62,7 @@ def labeller_times(volume, polygon, slice_index, repeats):
     """The widget's own fit without Qt: ``workbench segment``'s edge field (3-D Sobel of the
     smoothed slab, cached per slice) and the snake."""
     from workbench.napari.labelling import Labeller
-    from workbench.snake import resolve_parameters
+    from workbench.segmentation.snake import resolve_parameters
 
     labeller = Labeller(volume)
     params = resolve_parameters("bone")

@@ -24,7 +24,7 @@ from collections import defaultdict
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from workbench.matching import Landmarks, apply_matrix, fit_transform, match_landmarks
+from workbench.registration.matching import Landmarks, apply_matrix, fit_transform, match_landmarks
 
 BOX = np.array([90.0, 70.0, 200.0])
 
@@ -53,7 +53,7 @@ def trial(rng, *, count, noise, outlier_fraction):
 def sitk_initializer(moving, fixed):
     import SimpleITK as sitk
 
-    from workbench.registration import matrix_from_sitk
+    from workbench.registration.refine import matrix_from_sitk
 
     # ITK transforms map fixed -> moving points; matrix_from_sitk inverts to moving -> fixed
     transform = sitk.LandmarkBasedTransformInitializer(sitk.AffineTransform(3), fixed.ravel().tolist(), moving.ravel().tolist())

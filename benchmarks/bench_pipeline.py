@@ -40,7 +40,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--recipe", type=Path, default=REPO / "pipeline" / "phantom_arm.toml")
     args = parser.parse_args()
-    from workbench.pipeline import run_recipe
+    from workbench.pipeline.run import run_recipe
 
     with tempfile.TemporaryDirectory(dir=REPO) as scratch:
         run_dir = Path(scratch) / "run"

@@ -1,6 +1,6 @@
 """Contour-to-surface reconstruction against marching cubes on the stacked rasterised masks.
 
-Scenes (workbench.shapes.benchmark_scenes): a sphere, a torus with its axis across the slices
+Scenes (workbench.synthetic.shapes.benchmark_scenes): a sphere, a torus with its axis across the slices
 (holes), a torus with its axis along the slices (1 -> 2 -> 1 branching), a Y-shaped branch and
 two labels in one file; uneven slice spacing 1-2.5 mm, 0.5 mm pixels.  For each scene and
 method: surface distance to the analytic surface between the first and last contour planes
@@ -19,12 +19,12 @@ import time
 
 import numpy as np
 
-from workbench.shapes import rasterised_marching_cubes
+from workbench.synthetic.shapes import rasterised_marching_cubes
 
 
 def measure(mesh, shape, z_range, contour_points):
-    from workbench.mesh import point_distance, radius_ratio
-    from workbench.shapes import surface_distances
+    from workbench.surfaces.mesh import point_distance, radius_ratio
+    from workbench.synthetic.shapes import surface_distances
 
     distances = surface_distances(mesh, shape, z_range=z_range, count=30000)
     return {
@@ -44,9 +44,9 @@ def timed(function, *args, **kwargs):
 
 
 def scene_rows(edge_length):
-    from workbench.mesh import remesh
-    from workbench.reconstruct import reconstruct
-    from workbench.shapes import benchmark_scenes, contour_stack
+    from workbench.surfaces.mesh import remesh
+    from workbench.surfaces.reconstruct import reconstruct
+    from workbench.synthetic.shapes import benchmark_scenes, contour_stack
 
     rows = []
     for scene, (shapes, positions) in benchmark_scenes().items():
@@ -68,7 +68,7 @@ def scene_rows(edge_length):
 
 def speed_stack():
     """A 40-slice, 3-label stack: limb-like capsules of different radii along z."""
-    from workbench.shapes import Capsules, Sphere, contour_stack
+    from workbench.synthetic.shapes import Capsules, Sphere, contour_stack
 
     positions = np.arange(40) * 2.0
     shapes = {
@@ -83,7 +83,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--edge-length", type=float, default=1.0)
     args = parser.parse_args()
-    from workbench.reconstruct import reconstruct
+    from workbench.surfaces.reconstruct import reconstruct
 
     reconstruct(speed_stack(), labels=["muscle"])  # warm-up: imports, first-touch pages
     rows = scene_rows(args.edge_length)

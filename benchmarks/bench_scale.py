@@ -48,8 +48,8 @@ def process(source: str, target: str) -> None:
     import dask
     import dask.array as da
 
-    from workbench.gradient import sobel3d
-    from workbench.preprocess import map_slices
+    from workbench.segmentation.gradient import sobel3d
+    from workbench.segmentation.preprocess import map_slices
 
     dask.config.set(scheduler="threads", num_workers=2)
     start = time.perf_counter()
@@ -72,7 +72,7 @@ def main():
     import dask
     import dask.array as da
 
-    from workbench.gradient import sobel3d
+    from workbench.segmentation.gradient import sobel3d
 
     folder = Path(args.folder or tempfile.mkdtemp(prefix="bench_scale_", dir="."))
     folder.mkdir(parents=True, exist_ok=True)

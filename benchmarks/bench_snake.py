@@ -5,8 +5,8 @@
 Accuracy: symmetric boundary distance (px) to the phantom's ground truth, median / p90 per
 tissue, for (a) the rough polygons, (b) skimage active_contour started from them (its
 documented example settings on the min-max normalised, Gaussian-smoothed slice, periodic, same
-number of points), (c) workbench.snake.fit on the same slice and polygon alone, (d)
-workbench.segment.segment_document (3-D Sobel of the volume) without and (e) with neighbour
+number of points), (c) workbench.segmentation.snake.fit on the same slice and polygon alone, (d)
+workbench.segmentation.segment.segment_document (3-D Sobel of the volume) without and (e) with neighbour
 reinforcement.
 
 Speed: (b) against (c), each given only the raw slice and the rough polygon, and each timed
@@ -30,11 +30,11 @@ from collections import defaultdict
 import numpy as np
 
 from workbench.contours import boundary_distances, parse_document, resample_closed, perimeter
-from workbench.metrics import match_contours
-from workbench.phantom import make_phantom
-from workbench.preprocess import grey_image
-from workbench.segment import segment_document
-from workbench.snake import fit, resolve_parameters
+from workbench.segmentation.metrics import match_contours
+from workbench.synthetic.phantom import make_phantom
+from workbench.segmentation.preprocess import grey_image
+from workbench.segmentation.segment import segment_document
+from workbench.segmentation.snake import fit, resolve_parameters
 
 
 def skimage_fit(image, polygon, channel):

@@ -1,4 +1,4 @@
-"""3-D Sobel: workbench.gradient.sobel3d against three scipy.ndimage.sobel calls + magnitude.
+"""3-D Sobel: workbench.segmentation.gradient.sobel3d against three scipy.ndimage.sobel calls + magnitude.
 
     python benchmarks/bench_sobel.py [--shape 234 512 512] [--repeats 3]
 
@@ -18,7 +18,7 @@ import tracemalloc
 import numpy as np
 from scipy import ndimage
 
-from workbench.gradient import sobel3d
+from workbench.segmentation.gradient import sobel3d
 
 
 def scipy_magnitude(volume, spacing):

@@ -5,7 +5,7 @@
 
 1. Reconstruct radius, ulna, skin and the two muscle compartments from the phantom's truth
    contours (seed 0), in mm in the phantom's CT frame (= ``O0`` here).
-2. Annotate them with :func:`workbench.annotate.annotate_forearm` -- the same function as the
+2. Annotate them with :func:`workbench_forearm.annotate_forearm` -- the same function as the
    main job's ``annotate_forearm`` pipeline step (which reads the assembled model instead): an
    ulno-radial hinge on the fitted radius axis, pronator- and supinator-like action lines over
    attachments brushed on the bone surfaces, the hand-forearm cylinder shared by ulna and radius,
@@ -28,13 +28,13 @@ LABELS = ["radius", "ulna", "skin", "flexors", "extensors"]
 
 def build(out_dir: str | Path) -> Path:
     """Write the annotated phantom forearm into ``out_dir``; return its ``model.json``."""
-    from workbench.annotate import annotate_forearm
+    from workbench_forearm import annotate_forearm
     from workbench.contours import parse_document
-    from workbench.phantom import make_phantom
-    from workbench.reconstruct import reconstruct
+    from workbench.synthetic.phantom import make_phantom
+    from workbench.surfaces.reconstruct import reconstruct
 
     surfaces = reconstruct(parse_document(make_phantom(0).truth["ct"]), labels=LABELS)
-    source = {"surfaces": "phantom seed 0, truth contours (ct), workbench.reconstruct"}
+    source = {"surfaces": "phantom seed 0, truth contours (ct), workbench.surfaces.reconstruct"}
     return annotate_forearm({name: s.mesh for name, s in surfaces.items()}, out_dir, source=source)
 
 

@@ -10,14 +10,14 @@ REAL_CT = REPO.parent / "shared" / "real_ct" / "vhp_male_ct_neck"
 def run_files(folder: Path) -> dict[str, str]:
     """Relative path -> SHA-256 of every file of a run folder but its ``provenance.json``
     (timings, versions): what two runs of one recipe must have the same."""
-    from workbench.pipeline import content_hash
+    from workbench.pipeline.run import content_hash
 
     return {p.relative_to(folder).as_posix(): content_hash(p) for p in sorted(folder.rglob("*")) if p.is_file() and p.name != "provenance.json"}
 
 
 @pytest.fixture(scope="session")
 def phantom():
-    from workbench.phantom import make_phantom
+    from workbench.synthetic.phantom import make_phantom
 
     return make_phantom(0)
 

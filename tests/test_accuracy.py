@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from workbench.contours import boundary_distances, parse_document
-from workbench.metrics import accuracy_table, match_contours
-from workbench.segment import segment_document
+from workbench.segmentation.metrics import accuracy_table, match_contours
+from workbench.segmentation.segment import segment_document
 
 TARGETS = {  # (modality, label): (median px, p90 px)
     ("ct", "skin"): (0.4, 0.8), ("ct", "radius"): (0.4, 0.8), ("ct", "ulna"): (0.4, 0.8),
@@ -15,7 +15,7 @@ TARGETS = {  # (modality, label): (median px, p90 px)
 # targets not met yet: (modality, label) -> the measured numbers, e.g. "median 0.07, p90 1.94"
 # (strict expected failures, so that they turn red once met).  The CT muscles' p90 was 1.94 /
 # 1.62 px on seed 0 until the septum between them (a 50 HU, 0.6 mm line under 12 HU noise,
-# about half the noise per pixel) was drawn in by workbench.septum: now 0.67 / 0.82.
+# about half the noise per pixel) was drawn in by workbench.segmentation.septum: now 0.67 / 0.82.
 NOT_YET_MET: dict[tuple[str, str], str] = {}
 MUSCLES = ("flexors", "extensors")
 

@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 from conftest import REPO, run_files
 from workbench.errors import WorkbenchError
 from workbench.io import MANIFEST_NAME
-from workbench.pipeline import load_recipe, plan, run_recipe
+from workbench.pipeline.run import load_recipe, plan, run_recipe
 
 RECIPE = """
 format = "workbench.recipe/1"
@@ -88,7 +88,7 @@ def test_step_writes_the_annotated_forearm(run):
 
 
 def test_attachment_centroids_lie_on_the_assembled_bone_surfaces(run):
-    from workbench.mesh import point_distance, read_mesh
+    from workbench.surfaces.mesh import point_distance, read_mesh
 
     model = _load(run)
     for attachment in model.attachments:
@@ -117,7 +117,7 @@ def test_exports_frames_and_relative_paths(run):
 
 
 def test_evaluation_checks_the_annotation_against_the_phantom_anatomy(run):
-    from workbench.evaluation import run_metrics
+    from workbench.pipeline.evaluation import run_metrics
 
     inputs = {"annotated_model": _model_dir(run), "phantom": run.out_dir / "phantom" / "phantom" / "phantom.json"}
     metrics = run_metrics(inputs, modalities=[])["annotation"]
@@ -132,7 +132,7 @@ def test_evaluation_checks_the_annotation_against_the_phantom_anatomy(run):
 
 
 def test_hinge_check_measures_a_known_tilt_and_offset():
-    from workbench.evaluation import _hinge_against_axis
+    from workbench.pipeline.evaluation import _hinge_against_axis
 
     frame = np.eye(4)
     frame[:3, :3] = Rotation.from_euler("x", 10, degrees=True).as_matrix()
@@ -180,7 +180,7 @@ def test_a_missing_component_names_it_and_writes_nothing(run, tmp_path):
     from workbench.plugins import RunContext, get_step, validate_parameters
 
     step = get_step("annotate_forearm")
-    context = RunContext(out_dir=tmp_path, inputs={"model": run.out_dir / "assemble" / "model"})
+    context = RunContext(out_dir=tmp_path, inputs={"assembly": run.out_dir / "assemble" / "model"})
     with pytest.raises(WorkbenchError, match="component 'dermis': not in the assembled model") as error:
         step.run(context, validate_parameters(step, {"skin": "dermis"}))
     assert "\n" not in str(error.value) and not any(tmp_path.iterdir())
@@ -191,13 +191,13 @@ def test_shipped_recipe_annotates_before_evaluating():
     planned = {p.spec.label: p for p in plan(recipe)}
     labels = list(planned)
     assert labels[-2:] == ["annotate_forearm", "evaluate"]
-    assert planned["annotate_forearm"].reads == ["model"] and planned["annotate_forearm"].writes == ["annotated_model"]
+    assert planned["annotate_forearm"].reads == ["assembly"] and planned["annotate_forearm"].writes == ["annotated_model", "topological_model"]
 
 
 def test_the_step_and_its_plugins_import_no_gui():
     code = (
         "import sys\n"
-        "import workbench.annotate, workbench.steps, workbench.evaluation, workbench.model.cli, workbench.model.export\n"
+        "import workbench_forearm, workbench.pipeline.steps, workbench.pipeline.evaluation, workbench.cli.model, workbench.model.export\n"
         "from workbench.plugins import get_step\n"
         "import workbench_joints\n"
         "for step in ('annotate_forearm', 'joints.create', 'muscles.attachment', 'muscles.action_line', 'rigid_bodies.hand_forearm', 'skin.attach'):\n"

@@ -10,8 +10,8 @@ from scipy.spatial.transform import Rotation
 
 from test_matching import assert_one_line_error, run_cli, write_csv
 from workbench.io import read_volume, write_volume
-from workbench.matching import Landmarks, apply_matrix, read_landmarks, write_landmarks
-from workbench.transforms import output_grid, transform_volume
+from workbench.registration.matching import Landmarks, apply_matrix, read_landmarks, write_landmarks
+from workbench.registration.transforms import output_grid, transform_volume
 from workbench.volume import Volume
 
 ROTATION = Rotation.from_euler("xyz", [12, -7, 25], degrees=True).as_matrix()

@@ -9,7 +9,7 @@ import trimesh
 
 from test_apply import affine_matrix, write_transform
 from test_matching import assert_one_line_error, run_cli
-from workbench.matching import apply_matrix
+from workbench.registration.matching import apply_matrix
 
 
 @pytest.fixture()

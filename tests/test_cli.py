@@ -110,7 +110,7 @@ def test_presets_and_headless_imports():
     listing = run("presets")
     assert listing.returncode == 0 and all(name in listing.stdout for name in ("skin", "bone", "muscle", "fascia"))
     probe = subprocess.run(
-        [sys.executable, "-c", "import sys, workbench.cli, workbench.segment, workbench.phantom, workbench.io;"
+        [sys.executable, "-c", "import sys, workbench.cli.main, workbench.segmentation.segment, workbench.synthetic.phantom, workbench.io;"
          "bad=[m for m in sys.modules if m.split('.')[0] in ('napari','PyQt5','PyQt6','PySide2','PySide6','qtpy')]; print(bad)"],
         capture_output=True, text=True,
     )
@@ -119,7 +119,7 @@ def test_presets_and_headless_imports():
 
 # -- reconstruct ------------------------------------------------------------------------------
 def test_reconstruct_folder_has_a_closed_mesh_per_label_and_a_report(tmp_path):
-    from workbench.mesh import read_mesh
+    from workbench.surfaces.mesh import read_mesh
 
     out = tmp_path / "surfaces"
     result = run("reconstruct", SAMPLE / "truth_ct.json", "--out", out)
@@ -137,9 +137,9 @@ def test_reconstruct_folder_has_a_closed_mesh_per_label_and_a_report(tmp_path):
 
 
 def test_reconstruct_one_label_to_a_mesh_file_and_skin_thickness(tmp_path):
-    from workbench import shapes
+    from workbench.synthetic import shapes
     from workbench.contours import save_document
-    from workbench.mesh import read_mesh
+    from workbench.surfaces.mesh import read_mesh
 
     outer = shapes.Ellipsoid((0.0, 0.0, 0.0), (12.0, 10.0, 14.0))
     inner = shapes.Ellipsoid((0.0, 0.0, 0.0), (10.0, 8.0, 12.0))

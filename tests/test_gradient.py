@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from workbench.gradient import sobel3d
+from workbench.segmentation.gradient import sobel3d
 from workbench.volume import Volume
 
 

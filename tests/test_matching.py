@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from workbench.cli import main
-from workbench.matching import (
+from workbench.cli.main import main
+from workbench.registration.matching import (
     Landmarks,
     apply_matrix,
     decompose,
@@ -114,7 +114,7 @@ def test_decomposition_recovers_rotation_scales_and_shear():
 
 @pytest.mark.parametrize("model, size", [("rigid", 3), ("similarity", 5), ("affine", 4)])
 def test_batched_minimal_fits_equal_single_fits(model, size):
-    from workbench.matching import minimal_fits
+    from workbench.registration.matching import minimal_fits
 
     _, moving, fixed, _ = noisy_pairs(model, count=12, noise=2.0, seed=6)
     samples = np.array([[0, 1, 2, 3, 4], [5, 6, 7, 8, 9], [2, 4, 6, 8, 10]])[:, :size]
@@ -307,7 +307,7 @@ def skin_point(anatomy, z, degrees):
 def phantom_points(phantom):
     """Exact anatomical landmarks (bone centres, skin points) in world = CT physical mm and,
     through the inverse of ``cryo_to_ct``, in the cryosection's physical mm."""
-    from workbench.phantom import Anatomy
+    from workbench.synthetic.phantom import Anatomy
 
     anatomy = Anatomy(phantom.seed, phantom.spec)
     world = {f"{bone}_centre_z{z:g}": [*anatomy._bone_centre(getattr(anatomy, bone), z), z] for bone in ("radius", "ulna") for z in (8.0, 16.0, 24.0, 32.0)}
@@ -317,7 +317,7 @@ def phantom_points(phantom):
 
 
 def test_phantom_landmarks_lie_on_their_structures_in_both_label_volumes(phantom, phantom_points):
-    from workbench.phantom import LABELS
+    from workbench.synthetic.phantom import LABELS
 
     for modality, labels in (("ct", phantom.ct_labels), ("cryo", phantom.cryo_labels)):
         landmarks = phantom_points[modality]
@@ -340,7 +340,7 @@ def test_phantom_landmarks_lie_on_their_structures_in_both_label_volumes(phantom
 
 
 def test_phantom_match_recovers_cryo_to_ct_and_apply_aligns_the_labels(phantom, phantom_points):
-    from workbench.transforms import transform_volume
+    from workbench.registration.transforms import transform_volume
 
     rng = np.random.default_rng(0)
     ct, cryo = phantom_points["ct"], phantom_points["cryo"]
@@ -353,7 +353,7 @@ def test_phantom_match_recovers_cryo_to_ct_and_apply_aligns_the_labels(phantom, 
     assert result.outliers == () and tre.mean() < 0.4
     moved = transform_volume(phantom.cryo_labels, result.matrix, labels=True, reference=phantom.ct_labels)
     for name in ("radius", "ulna"):
-        from workbench.phantom import LABELS
+        from workbench.synthetic.phantom import LABELS
 
         a, b = moved.array == LABELS[name], phantom.ct_labels.array == LABELS[name]
         # away from the volume ends, which the rotated cryosection grid does not cover
@@ -363,7 +363,7 @@ def test_phantom_match_recovers_cryo_to_ct_and_apply_aligns_the_labels(phantom, 
 
 @pytest.mark.slow
 def test_refinement_on_the_phantom_improves_the_in_plane_alignment(phantom):
-    from workbench.registration import refine_mutual_information
+    from workbench.registration.refine import refine_mutual_information
 
     perturbation = np.eye(4)
     perturbation[:3, :3] = Rotation.from_euler("xyz", [1, -1, 2], degrees=True).as_matrix()
@@ -387,7 +387,7 @@ def blob_pair():
     intensities and resampled by a known transform (moving -> fixed)."""
     from scipy.ndimage import gaussian_filter
 
-    from workbench.transforms import transform_volume
+    from workbench.registration.transforms import transform_volume
     from workbench.volume import Volume
 
     rng = np.random.default_rng(3)
@@ -408,7 +408,7 @@ def blob_pair():
 
 
 def test_refinement_recovers_a_perturbed_similarity_and_is_accepted(blob_pair):
-    from workbench.registration import refine_mutual_information
+    from workbench.registration.refine import refine_mutual_information
 
     fixed, moving, truth, region = blob_pair
     perturbation = np.eye(4)
@@ -428,7 +428,7 @@ def test_refinement_recovers_a_perturbed_similarity_and_is_accepted(blob_pair):
 
 
 def test_refinement_is_rejected_when_held_out_landmarks_disagree(blob_pair):
-    from workbench.registration import refine_mutual_information
+    from workbench.registration.refine import refine_mutual_information
 
     fixed, moving, truth, _ = blob_pair
     start = truth.copy()
@@ -464,7 +464,7 @@ def test_cli_match_with_intensity_refinement(tmp_path, capsys, blob_pair):
 
 
 def test_match_and_refine_reports_the_refinement(blob_pair):
-    from workbench.registration import match_and_refine
+    from workbench.registration.refine import match_and_refine
 
     fixed, moving, truth, _ = blob_pair
     rng = np.random.default_rng(8)

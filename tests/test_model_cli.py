@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from workbench.cli import main
+from workbench.cli.main import main
 from workbench.model import kinematics as kin
 from workbench.model.entities import load_model
 

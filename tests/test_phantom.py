@@ -6,7 +6,7 @@ import pytest
 
 from conftest import REPO
 from workbench.contours import signed_area
-from workbench.phantom import LABELS, make_phantom, write_phantom, PhantomSpec
+from workbench.synthetic.phantom import LABELS, make_phantom, write_phantom, PhantomSpec
 
 
 def test_sample_slices_regenerate_byte_identical(tmp_path):

@@ -11,7 +11,7 @@ import pytest
 
 from conftest import REPO, run_files
 from workbench.errors import WorkbenchError
-from workbench.pipeline import content_hash, load_recipe, plan, run_recipe
+from workbench.pipeline.run import content_hash, load_recipe, plan, run_recipe
 
 SMALL = """
 format = "workbench.recipe/1"
@@ -145,7 +145,7 @@ steps:
     fitted = json.loads((tmp_path / "out" / "segment" / "fitted_ct.json").read_text())
     assert [(c["label"], c["slice"]) for c in fitted["contours"]] == [(c["label"], c["slice"]) for c in rough["contours"]]
     from workbench.contours import load_document
-    from workbench.metrics import accuracy_table, match_contours
+    from workbench.segmentation.metrics import accuracy_table, match_contours
 
     table = accuracy_table(match_contours(load_document(tmp_path / "out" / "segment" / "fitted_ct.json"), load_document(sample / "truth_ct.json")))
     assert table["radius"]["median"] < 0.4 and table["skin"]["median"] < 0.4
@@ -191,7 +191,7 @@ def _cli(*args):
         ('[[steps]]\nid = "phantom"\n[steps.parameters]\nseeed = 3\n', "step 'phantom': seeed: Extra inputs are not permitted"),
         ('[[steps]]\nid = "phantom"\n[[steps]]\nid = "phantom"\n', "two steps are named 'phantom'"),
         ("[[steps]\n", "not valid TOML"),
-        ('[[steps]]\nid = "workbench.steps:_phantom"\n', "unknown step 'workbench.steps:_phantom'"),
+        ('[[steps]]\nid = "workbench.pipeline.steps:_phantom"\n', "unknown step 'workbench.pipeline.steps:_phantom'"),
     ],
 )
 def test_bad_recipes_fail_before_anything_is_written(tmp_path, text, needle):
@@ -218,7 +218,7 @@ def test_shipped_recipe_plans():
     assert [p.spec.label for p in planned][-1] == "evaluate"
     with pytest.raises(WorkbenchError, match="not a recipe"):
         bad = REPO / "pipeline" / "phantom_arm.toml"
-        from workbench.pipeline import _parse_recipe_text  # noqa: F401
+        from workbench.pipeline.run import _parse_recipe_text  # noqa: F401
 
         path = Path(bad)
         text = path.read_text().replace('format = "workbench.recipe/1"', 'format = "other/2"')

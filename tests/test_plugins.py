@@ -60,7 +60,7 @@ def scale(model, _dir, parameters):
 
 
 STEP = FunctionStep("acme.scale_pcsa", lambda c, p: run_model_edit(c, p, scale), Parameters,
-                    reads=("model",), writes=("model",), version="2.1", summary="scale PCSA")
+                    reads=("topological_model",), writes=("topological_model",), version="2.1", summary="scale PCSA")
 '''
 
 
@@ -86,20 +86,20 @@ def test_third_party_plugin_is_discovered_and_run(third_party, template_dir, tmp
     assert "acme.scale_pcsa" in found.steps and BUILT_IN <= set(found.steps)
     assert "ModuleNotFoundError" in found.errors["acme_broken"]  # reported, not fatal
     step = get_step("acme.scale_pcsa", discovery=found)
-    assert step.version == "2.1" and step.reads == ("model",)
+    assert step.version == "2.1" and step.reads == ("topological_model",)
     with pytest.raises(WorkbenchError, match="step 'acme.scale_pcsa': factor"):
         validate_parameters(step, {"factor": -1})
     out = tmp_path / "run"
     out.mkdir()
-    written = step.run(RunContext(out_dir=out, inputs={"model": template_dir / "model.json"}), validate_parameters(step, {"factor": 2}))
-    scaled, original = load_model(written["model"]), load_model(template_dir / "model.json")
+    written = step.run(RunContext(out_dir=out, inputs={"topological_model": template_dir / "model.json"}), validate_parameters(step, {"factor": 2}))
+    scaled, original = load_model(written["topological_model"]), load_model(template_dir / "model.json")
     for a, b in zip(scaled.action_lines, original.action_lines):
         assert a.pcsa_cm2 == pytest.approx(2 * b.pcsa_cm2)
     assert (out / "meshes" / "humerus.ply").is_file()  # the meshes follow the model
 
 
 def test_plugins_command_lists_third_party_and_failures(third_party, capsys):
-    from workbench.cli import main
+    from workbench.cli.main import main
 
     assert main(["plugins"]) == 0
     captured = capsys.readouterr()
@@ -196,15 +196,15 @@ def test_joint_limits_step_and_bad_limits(template_dir, tmp_path):
     step = get_step("joints.limits")
     out = tmp_path / "limits"
     out.mkdir()
-    context = RunContext(out_dir=out, inputs={"model": template_dir / "model.json"})
+    context = RunContext(out_dir=out, inputs={"topological_model": template_dir / "model.json"})
     written = step.run(context, validate_parameters(step, {"joint": "GH", "parameter": "theta_h", "min": -30, "max": 90}))
-    gh = load_model(written["model"]).joint("GH")
+    gh = load_model(written["topological_model"]).joint("GH")
     assert (gh.rotation[0].min, gh.rotation[0].max, gh.rotation[0].rest) == (-30, 90, -13)
     with pytest.raises(WorkbenchError, match="joint 'GH'.*rest -13 outside"):
         step.run(context, validate_parameters(step, {"joint": "GH", "parameter": "theta_h", "min": 0, "max": 90}))
     # moving a rest value re-poses the assembly, which stays consistent
     written = step.run(context, validate_parameters(step, {"joint": "UH", "parameter": "theta_u", "min": -140, "max": 0, "rest": -90}))
-    moved = load_model(written["model"])
+    moved = load_model(written["topological_model"])
     assert moved.joint("UH").rotation[0].rest == -90 and not kin.assembly_problems(moved)
 
 
@@ -214,8 +214,8 @@ def phantom_radius(tmp_path_factory):
     """The phantom's radius reconstructed from its truth contours (mm, scan frame) as a one-bone
     model, plus the truth document."""
     from workbench.contours import parse_document
-    from workbench.phantom import make_phantom
-    from workbench.reconstruct import reconstruct
+    from workbench.synthetic.phantom import make_phantom
+    from workbench.surfaces.reconstruct import reconstruct
 
     truth = make_phantom(0).truth["ct"]
     mesh = reconstruct(parse_document(truth), labels=["radius"])["radius"].mesh
@@ -279,7 +279,7 @@ def test_attachment_step_brushes_a_patch_and_lines_and_muscles_follow(phantom_ra
         step = get_step(step_id)
         out = runs / str(index)
         out.mkdir(parents=True)
-        model_path = step.run(RunContext(out_dir=out, inputs={"model": model_path}), validate_parameters(step, parameters))["model"]
+        model_path = step.run(RunContext(out_dir=out, inputs={"topological_model": model_path}), validate_parameters(step, parameters))["topological_model"]
     model = load_model(model_path)
     guide = model.attachment("g")
     assert guide.triangles and np.linalg.norm(np.asarray(guide.centroid) - point) < 2.0
@@ -312,8 +312,8 @@ def test_cylinder_fit_and_inertia_closed_form():
 
 def test_hand_forearm_cylinder_step_splits_between_ulna_and_radius(template_dir, tmp_path):
     step = get_step("rigid_bodies.hand_forearm")
-    written = step.run(RunContext(out_dir=tmp_path, inputs={"model": template_dir / "model.json"}), validate_parameters(step, {}))
-    model = load_model(written["model"])
+    written = step.run(RunContext(out_dir=tmp_path, inputs={"topological_model": template_dir / "model.json"}), validate_parameters(step, {}))
+    model = load_model(written["topological_model"])
     ulna, radius = model.bone("ulna").rigid_body, model.bone("radius").rigid_body
     assert ulna.mass_kg == radius.mass_kg == pytest.approx(0.79)  # Table 1: ulnar = radial = 0.79 kg
     assert ulna.cylinder.height_mm == pytest.approx(382.53, abs=0.01)
@@ -322,7 +322,7 @@ def test_hand_forearm_cylinder_step_splits_between_ulna_and_radius(template_dir,
 
 # -- skin -----------------------------------------------------------------------------------------------
 def test_skin_attach_stores_the_thickness_map(template_dir, tmp_path):
-    from workbench.mesh import read_mesh, write_mesh
+    from workbench.surfaces.mesh import read_mesh, write_mesh
 
     surfaces = tmp_path / "surfaces"
     surfaces.mkdir()
@@ -331,16 +331,16 @@ def test_skin_attach_stores_the_thickness_map(template_dir, tmp_path):
     step = get_step("skin.attach")
     out = tmp_path / "out"
     out.mkdir()
-    written = step.run(RunContext(out_dir=out, inputs={"model": template_dir / "model.json", "surfaces": surfaces}),
+    written = step.run(RunContext(out_dir=out, inputs={"topological_model": template_dir / "model.json", "surfaces/ct": surfaces}),
                        validate_parameters(step, {"inner": "fascia"}))
-    model = load_model(written["model"])
+    model = load_model(written["topological_model"])
     skin = model.skins[0]
     # a vertex of the 60 mm sphere is 2 mm from the inner sphere, minus its faceting (< 0.05 mm here)
     assert skin.thickness_mm["mean"] == pytest.approx(2.0, abs=0.05)
     thickness = read_mesh(out / skin.outer).vertex_attributes["thickness"]
     assert len(thickness) == len(trimesh.creation.icosphere(subdivisions=4).vertices)
     with pytest.raises(WorkbenchError, match="no surface 'dermis'"):
-        step.run(RunContext(out_dir=out, inputs={"model": template_dir / "model.json", "surfaces": surfaces}),
+        step.run(RunContext(out_dir=out, inputs={"topological_model": template_dir / "model.json", "surfaces/ct": surfaces}),
                  validate_parameters(step, {"inner": "dermis"}))
 
 
@@ -351,7 +351,7 @@ def test_headless_discovery_and_model_commands_import_no_gui(tmp_path):
     code = (
         "import sys\n"
         "from workbench.plugins import discover\n"
-        "from workbench.cli import main\n"
+        "from workbench.cli.main import main\n"
         "assert len(discover().steps) >= 8\n"
         f"assert main(['model', 'template', 'upper-limb', '--out', {str(tmp_path / 'arm')!r}]) == 0\n"
         "loaded = sorted(m for m in sys.modules if m.split('.')[0] in ('napari', 'PyQt6', 'PyQt5', 'qtpy', 'magicgui', 'vispy'))\n"

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from workbench import preprocess
+from workbench.segmentation import preprocess
 from workbench.volume import Volume
 
 DIRECTION = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -80,7 +80,7 @@ def test_map_slices_runs_per_slice_on_dask_and_numpy_alike():
     def blur(image):
         return cv2.GaussianBlur(image, (0, 0), 1.5, borderType=cv2.BORDER_REPLICATE)
 
-    from workbench.preprocess import map_slices
+    from workbench.segmentation.preprocess import map_slices
 
     expected = np.stack([blur(image) for image in volume])
     np.testing.assert_array_equal(map_slices(blur, volume), expected)

@@ -6,8 +6,8 @@ from skimage import measure
 
 from workbench.contours import boundary_distances, self_intersections
 from workbench.io import read_volume
-from workbench.phantom import rough_polygon
-from workbench.snake import fit
+from workbench.synthetic.phantom import rough_polygon
+from workbench.segmentation.snake import fit
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +85,7 @@ def test_skin_surface_from_fitted_real_contours(volume):
     whose volume matches the trapezoid rule over the contours' own areas (an independent
     estimate)."""
     from workbench.contours import signed_area
-    from workbench.reconstruct import reconstruct_label
+    from workbench.surfaces.reconstruct import reconstruct_label
 
     slices = list(range(28, 56, 3))
     document = _fitted_skin_document(volume, slices)

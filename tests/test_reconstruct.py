@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from workbench import shapes
+from workbench.synthetic import shapes
 from workbench.contours import ContourDocument, parse_document
 from workbench.errors import WorkbenchError
-from workbench.mesh import quality_report, radius_ratio, remesh
-from workbench.reconstruct import StackGeometry, reconstruct, reconstruct_label
+from workbench.surfaces.mesh import quality_report, radius_ratio, remesh
+from workbench.surfaces.reconstruct import StackGeometry, reconstruct, reconstruct_label
 from workbench.volume import Volume
 
 SCENES = shapes.benchmark_scenes()
@@ -61,7 +61,7 @@ def test_other_axes_map_through_the_volume_geometry(axis):
     the original (un-reoriented) volume, including a rotated direction matrix."""
     from scipy.spatial.transform import Rotation
 
-    from workbench.preprocess import reorient
+    from workbench.segmentation.preprocess import reorient
 
     direction = Rotation.from_euler("zyx", [30, -20, 10], degrees=True).as_matrix()
     original = Volume(np.zeros((40, 50, 60)), spacing=(1.5, 0.8, 0.6), origin=(3.0, -4.0, 12.0), direction=direction)
@@ -217,7 +217,7 @@ def test_unknown_label_is_an_error():
 
 # -- skin thickness ---------------------------------------------------------------------------
 def test_skin_thickness_on_nested_ellipsoids():
-    from workbench.mesh import with_thickness
+    from workbench.surfaces.mesh import with_thickness
 
     outer = shapes.Ellipsoid((0.0, 0.0, 0.0), (14.0, 11.0, 18.0))
     inner = shapes.Ellipsoid((0.0, 0.0, 1.0), (11.0, 9.5, 15.0))  # thickness varies 1.5 - 4 mm
@@ -245,7 +245,7 @@ def test_ellipsoid_distance_matches_dense_sampling():
 
 
 def test_smoothing_and_decimation_keep_the_surface_closed_and_faithful(scene_surfaces):
-    from workbench.mesh import decimate, smooth
+    from workbench.surfaces.mesh import decimate, smooth
 
     _, labelled, positions, surfaces = scene_surfaces["y_branch"]
     surface = surfaces["vessel"]

@@ -6,7 +6,7 @@ import pytest
 from workbench.contours import parse_document
 from workbench.errors import WorkbenchError
 from workbench.io import read_volume, write_volume
-from workbench.segment import segment_document
+from workbench.segmentation.segment import segment_document
 
 
 def _points(document):

@@ -1,4 +1,4 @@
-"""The septum line filter (workbench.septum) against analytic shapes."""
+"""The septum line filter (workbench.segmentation.septum) against analytic shapes."""
 
 import numpy as np
 import pytest
@@ -6,9 +6,9 @@ from scipy.ndimage import gaussian_filter, map_coordinates
 
 from workbench.contours import ContourDocument
 from workbench.errors import WorkbenchError
-from workbench.segment import segment_document
-from workbench.septum import SeptumFilter, line_strength, render_septa
-from workbench.snake import resolve_parameters
+from workbench.segmentation.segment import segment_document
+from workbench.segmentation.septum import SeptumFilter, line_strength, render_septa
+from workbench.segmentation.snake import resolve_parameters
 from workbench.volume import Volume
 
 SHAPE = (120, 120)

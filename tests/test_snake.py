@@ -4,7 +4,7 @@ import pytest
 from conftest import circle, disk_image
 from workbench.contours import boundary_distances, self_intersections, signed_area
 from workbench.errors import WorkbenchError
-from workbench.snake import CyclicPentadiagonalSolver, cyclic_matrix, fit, fit_contour, outward_normals, presets
+from workbench.segmentation.snake import CyclicPentadiagonalSolver, cyclic_matrix, fit, fit_contour, outward_normals, presets
 
 
 @pytest.mark.parametrize("n,alpha,beta,tau", [(5, 0.1, 0.0, 1.0), (17, 0.05, 0.02, 1.0), (300, 0.3, 0.2, 0.5)])
@@ -68,7 +68,7 @@ def test_neighbours_pull_where_the_edge_is_missing():
 
 
 def test_gradient_argument_matches_internal_gradient():
-    from workbench.gradient import sobel3d
+    from workbench.segmentation.gradient import sobel3d
     import cv2
 
     image = disk_image()

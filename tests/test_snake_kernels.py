@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from workbench import snake_kernels as kernels
+from workbench.segmentation import _snake_kernels as kernels
 from workbench.contours import resample_closed, self_intersections, signed_area
 
 RNG = np.random.default_rng(7)

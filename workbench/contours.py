@@ -143,12 +143,12 @@ def perimeter(points: np.ndarray) -> float:
 def resample_closed(points: np.ndarray, *, count: int | None = None, spacing: float | None = None) -> np.ndarray:
     """Resample a closed ``(row, col)`` polygon to ``count`` points (or a point every
     ``spacing`` px, at least 8) uniformly spaced in arc length, starting at the first point;
-    see :func:`workbench.snake_kernels.resample_closed`."""
-    from workbench import snake_kernels
+    see :func:`workbench.segmentation._polygon_kernels.resample_closed`."""
+    from workbench import polygon_kernels
 
     if count is not None and count < 1:
         raise ValueError(f"count must be >= 1, got {count}")
-    return snake_kernels.resample_closed(np.ascontiguousarray(points, dtype=float), count or 0, float(spacing or 1.0))
+    return polygon_kernels.resample_closed(np.ascontiguousarray(points, dtype=float), count or 0, float(spacing or 1.0))
 
 
 def self_intersections(points: np.ndarray) -> np.ndarray:
@@ -156,11 +156,11 @@ def self_intersections(points: np.ndarray) -> np.ndarray:
     polygon that properly cross; edge ``i`` joins point ``i`` to ``i + 1`` (cyclically).
 
     A sweep over the edges sorted by their lowest row tests only edges whose row ranges
-    overlap (near-linear for contours); see :func:`workbench.snake_kernels.self_intersections`.
+    overlap (near-linear for contours); see :func:`workbench.segmentation._polygon_kernels.self_intersections`.
     """
-    from workbench import snake_kernels
+    from workbench import polygon_kernels
 
-    return snake_kernels.self_intersections(np.ascontiguousarray(points, dtype=float))
+    return polygon_kernels.self_intersections(np.ascontiguousarray(points, dtype=float))
 
 
 def point_to_polyline_distance(points: np.ndarray, polyline: np.ndarray, *, closed: bool = True) -> np.ndarray:
@@ -187,3 +187,18 @@ def boundary_distances(fitted: np.ndarray, truth: np.ndarray, *, step: float = 0
     return np.concatenate(
         [point_to_polyline_distance(fitted_dense, truth), point_to_polyline_distance(truth_dense, fitted)]
     )
+
+
+def box_around(points, shape, reach: float) -> tuple[tuple[int, int], tuple[int, int]]:
+    """``((row0, row1), (col0, col1))``: the pixel box of ``(row, col)`` points grown by
+    ``reach`` px on every side, clipped to an image of ``shape`` (end indices exclusive).
+
+    Examples
+    --------
+    >>> box_around(np.array([[10.0, 20.0], [12.5, 30.0]]), (100, 100), 2.0)
+    ((8, 16), (18, 33))
+    """
+    points = np.asarray(points, dtype=float)
+    low = np.maximum(np.floor(points.min(axis=0) - reach).astype(int), 0)
+    high = np.minimum(np.ceil(points.max(axis=0) + reach).astype(int) + 1, shape)
+    return (int(low[0]), int(high[0])), (int(low[1]), int(high[1]))

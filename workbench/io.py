@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import hashlib
 import json
 import os
 import re
@@ -271,6 +272,21 @@ def _load_renameat2():
     function.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
     function.restype = ctypes.c_int
     return function
+
+
+def content_hash(path: str | Path) -> str:
+    """SHA-256 of a file, or of a folder's sorted (relative name, file hash) list."""
+    path = Path(path)
+    if path.is_file():
+        digest = hashlib.sha256()
+        with path.open("rb") as handle:
+            for block in iter(lambda: handle.read(1 << 20), b""):
+                digest.update(block)
+        return digest.hexdigest()
+    if path.is_dir():
+        entries = [f"{p.relative_to(path).as_posix()}:{content_hash(p)}" for p in sorted(path.rglob("*")) if p.is_file()]
+        return hashlib.sha256("\n".join(entries).encode()).hexdigest()
+    raise WorkbenchError("missing", source=path)
 
 
 def write_text(path: str | Path, text: str) -> Path:

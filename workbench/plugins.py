@@ -211,7 +211,10 @@ def get_step(step_id: str, *, discovery: Discovery | None = None) -> Step:
         return discovery.steps[step_id]
     except KeyError:
         hint = f" (failed to load: {discovery.errors[step_id]})" if step_id in discovery.errors else ""
-        raise WorkbenchError(f"unknown step {step_id!r}{hint}; known steps: {', '.join(sorted(discovery.steps))}") from None
+        raise WorkbenchError(
+            f"unknown step {step_id!r}{hint} (is the plugin package that provides it installed? `workbench plugins` lists what is); "
+            f"known steps: {', '.join(sorted(discovery.steps))}"
+        ) from None
 
 
 def validate_parameters(step: Step, values: dict) -> BaseModel:

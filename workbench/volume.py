@@ -21,6 +21,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from workbench.errors import WorkbenchError
+from workbench.geometry import apply_matrix
 
 AXES = ("axial", "coronal", "sagittal")
 
@@ -112,13 +113,13 @@ class Volume:
     def index_to_physical(self, indices) -> np.ndarray:
         """Map ``(..., 3)`` continuous ``(z, y, x)`` indices to physical ``(x, y, z)`` mm."""
         indices = np.asarray(indices, dtype=float)
-        return indices @ self.affine[:3, :3].T + self.affine[:3, 3]
+        return apply_matrix(self.affine, indices)
 
     def physical_to_index(self, points) -> np.ndarray:
         """Map ``(..., 3)`` physical ``(x, y, z)`` mm to continuous ``(z, y, x)`` indices."""
         points = np.asarray(points, dtype=float)
         inverse = np.linalg.inv(self.affine)
-        return points @ inverse[:3, :3].T + inverse[:3, 3]
+        return apply_matrix(inverse, points)
 
 
 def axis_index(axis: str | int) -> int:

@@ -20,7 +20,7 @@ from workbench.napari.labelling import (
     weak_stretches,
 )
 from workbench.napari.session import Session
-from workbench.preprocess import reorient
+from workbench.segmentation.preprocess import reorient
 
 
 @pytest.fixture(scope="module")

@@ -26,7 +26,7 @@ def test_world_frame_is_where_image_layers_put_their_voxels():
 
 
 def test_layers_keep_the_physical_winding_in_the_reversed_world_axes():
-    from workbench import shapes
+    from workbench.synthetic import shapes
     from workbench.contours import ContourDocument
 
     document = shapes.contour_stack({"ball": shapes.Sphere((0.0, 0.0, 0.0), 6.0)}, np.arange(-5.0, 5.5, 1.0))
@@ -51,7 +51,7 @@ def test_surfaces_panel_rebuilds_closed_surfaces_from_the_session(make_napari_vi
     from workbench.napari.app import surfaces_panel
     from workbench.napari.labelling import import_document
     from workbench.napari.widget import LabellingWidget
-    from workbench.reconstruct import finish, reconstruct
+    from workbench.surfaces.reconstruct import finish, reconstruct
 
     path = write_volume(phantom.ct, tmp_path / "forearm.nii.gz")
     viewer = make_napari_viewer()
@@ -78,10 +78,10 @@ def test_surfaces_panel_rebuilds_closed_surfaces_from_the_session(make_napari_vi
 
 
 def test_mesh_files_open_as_surface_layers_with_the_thickness_map(tmp_path):
-    from workbench import shapes
-    from workbench.mesh import with_thickness, write_mesh
+    from workbench.synthetic import shapes
+    from workbench.surfaces.mesh import with_thickness, write_mesh
     from workbench.napari.plugin import get_mesh_reader
-    from workbench.reconstruct import reconstruct
+    from workbench.surfaces.reconstruct import reconstruct
 
     outer, inner = shapes.Sphere((0.0, 0.0, 0.0), 8.0), shapes.Sphere((0.0, 0.0, 0.0), 6.0)
     surfaces = reconstruct(shapes.contour_stack({"skin": outer, "fascia": inner}, np.arange(-7.5, 8.0, 1.0)))

@@ -28,7 +28,7 @@ def to_napari(points) -> np.ndarray:
 
 def bone_surfaces(model: Model, model_dir, posture: kin.Posture) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Bone name -> ``(vertices (z, y, x) mm, faces)`` at ``posture``."""
-    from workbench.mesh import read_mesh
+    from workbench.surfaces.mesh import read_mesh
 
     out = {}
     for bone in model.bones:

@@ -1,7 +1,7 @@
 """Support for steps that edit a model: read it, change it, write it into the step's folder.
 
 Every annotation plugin (joints, muscles, rigid bodies, skin) is a :class:`workbench.plugins.Step`
-reading the artefact ``"model"`` (a ``model.json``) and writing a new one; this is the shared
+reading the artefact ``"topological_model"`` (a ``model.json``) and writing a new one; this is the shared
 load -> edit -> save, so a plugin only writes the edit itself.
 """
 
@@ -12,7 +12,8 @@ from typing import Callable
 
 from workbench.model.entities import Model, load_model, save_model
 
-MODEL_ARTEFACT = "model"
+#: the artefact kind of a model.json that the annotation plugins read and write
+MODEL_ARTEFACT = "topological_model"
 
 #: ``edit(model, model_dir, parameters) -> (new_model, new_mesh_files)``
 ModelEdit = Callable[[Model, Path, object], tuple[Model, dict]]

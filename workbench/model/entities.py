@@ -31,6 +31,7 @@ import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from workbench.errors import WorkbenchError
+from workbench.model.frames import assembly_problems
 
 FORMAT = "workbench.model/1"
 #: Largest |R^T R - I| entry accepted for the rotation part of a frame (matrices typed with
@@ -377,8 +378,6 @@ def check_integrity(model: Model) -> None:
     _check_action_lines(model)
     _check_muscles(model)
     _tree_order(model)
-    from workbench.model.kinematics import assembly_problems  # kinematics builds on these entities
-
     problems = assembly_problems(model)
     if problems:
         raise WorkbenchError(problems[0])
@@ -497,7 +496,7 @@ CENTROID_TOLERANCE_MM = 1e-3
 def _check_mesh_files(model: Model, folder: Path, *, source) -> None:
     """Mesh files exist; attachment triangles exist on their bone's mesh and their area-weighted
     centroid is the stored one."""
-    from workbench.mesh import read_mesh
+    from workbench.surfaces.mesh import read_mesh
     from workbench.model.geometry import attachment_centroid
 
     meshes = {}
@@ -543,7 +542,7 @@ def save_model(model: Model, path: str | Path, *, meshes: dict | None = None, co
     import shutil
 
     from workbench.io import atomic_path, write_json
-    from workbench.mesh import write_mesh
+    from workbench.surfaces.mesh import write_mesh
 
     path = Path(path)
     model = parse_model(model.to_json(), source=path)

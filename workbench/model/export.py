@@ -201,7 +201,7 @@ def export_osim(model: Model, out: str | Path, *, model_dir: str | Path, force: 
     """Write ``out`` (.osim) and its STL geometry folder ``<stem>_geometry`` atomically (that
     folder is replaced only if the workbench wrote it, unless ``force``)."""
     from workbench.io import atomic_folder, atomic_path, check_replaceable
-    from workbench.mesh import read_mesh, write_mesh
+    from workbench.surfaces.mesh import read_mesh, write_mesh
 
     out = Path(out)
     folder_name = f"{out.stem}_geometry"

@@ -103,3 +103,17 @@ def fit_cylinder_axis(points) -> tuple[np.ndarray, np.ndarray, float, float]:
             direction = d0 + fit.x[0] * e1 + fit.x[1] * e2
             best = (centre + fit.x[2] * e1 + fit.x[3] * e2, direction / np.linalg.norm(direction), abs(float(fit.x[4])), rms)
     return best
+
+
+def centre_on_axis(frame, points) -> tuple[np.ndarray, float]:
+    """Lay ``frame``'s z axis along the axis of the cylinder fitted to ``points`` (mm, e.g. the
+    trochlea), keeping z's sense, the origin moved onto that axis nearest the old origin; x as
+    close to the old x as orthogonality allows.  Returns the frame and the cylinder radius."""
+    points = np.asarray(points, float).reshape(-1, 3)
+    if len(points) < 6:
+        raise WorkbenchError(f"an axis fit needs at least 6 points, got {len(points)}")
+    centre, axis, radius, _ = fit_cylinder_axis(points)
+    frame = np.asarray(frame, float)
+    axis = axis * (1.0 if axis @ frame[:3, 2] >= 0 else -1.0)
+    origin = centre + ((frame[:3, 3] - centre) @ axis) * axis
+    return frame_from_axis(origin, axis, frame[:3, 0]), radius

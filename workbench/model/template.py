@@ -287,13 +287,9 @@ def bind_meshes(model: Model, meshes: dict[str, object], *, patch_radius_mm: flo
 
 
 def read_bone_meshes(folder: str | Path) -> dict[str, object]:
-    """``<bone>.ply|stl|obj|off`` files of a folder (e.g. ``workbench reconstruct`` output)."""
-    from workbench.mesh import MESH_SUFFIXES, read_mesh
+    """The bone meshes of a surfaces folder (``workbench reconstruct`` output, labels from its
+    ``report.json``) or of a plain folder of ``<bone>.ply|stl|obj|off`` files."""
+    from workbench.surfaces.mesh import read_mesh
+    from workbench.surfaces.reconstruct import read_surfaces
 
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise WorkbenchError("not a folder of bone meshes", source=folder)
-    found = {p.stem: read_mesh(p) for p in sorted(folder.iterdir()) if p.suffix.lower() in MESH_SUFFIXES}
-    if not found:
-        raise WorkbenchError(f"no mesh files ({', '.join(MESH_SUFFIXES)}) in this folder", source=folder)
-    return found
+    return {label: read_mesh(path) for label, path in read_surfaces(folder).items()}

@@ -21,8 +21,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from workbench.errors import WorkbenchError
+from workbench.model.geometry import centre_on_axis  # noqa: F401  (moved into the model geometry; still importable here)
 from workbench.model import kinematics as kin
-from workbench.model.editing import run_model_edit, with_entity
+from workbench.model.editing import MODEL_ARTEFACT, run_model_edit, with_entity
 from workbench.model.entities import Joint, Model
 from workbench.plugins import FunctionStep
 
@@ -74,22 +75,6 @@ def centre_on_sphere(frame, points) -> tuple[np.ndarray, float]:
         raise WorkbenchError(f"a sphere fit needs at least 4 points, got {len(points)}")
     centre, radius, _ = trimesh.nsphere.fit_nsphere(points)
     return kin.homogeneous(np.asarray(frame, float)[:3, :3], centre), float(radius)
-
-
-def centre_on_axis(frame, points) -> tuple[np.ndarray, float]:
-    """Lay ``frame``'s z axis along the axis of the cylinder fitted to ``points`` (mm, e.g. the
-    trochlea), keeping z's sense, the origin moved onto that axis nearest the old origin; x as
-    close to the old x as orthogonality allows.  Returns the frame and the cylinder radius."""
-    from workbench.model.geometry import fit_cylinder_axis, frame_from_axis
-
-    points = np.asarray(points, float).reshape(-1, 3)
-    if len(points) < 6:
-        raise WorkbenchError(f"an axis fit needs at least 6 points, got {len(points)}")
-    centre, axis, radius, _ = fit_cylinder_axis(points)
-    frame = np.asarray(frame, float)
-    axis = axis * (1.0 if axis @ frame[:3, 2] >= 0 else -1.0)
-    origin = centre + ((frame[:3, 3] - centre) @ axis) * axis
-    return frame_from_axis(origin, axis, frame[:3, 0]), radius
 
 
 # ----------------------------------------------------------------------------------------------
@@ -249,8 +234,8 @@ def _limits(context, parameters: LimitParameters):
 
 
 STEPS = [
-    FunctionStep("joints.create", _create, CreateParameters, reads=("model",), writes=("model",), version=__version__,
+    FunctionStep("joints.create", _create, CreateParameters, reads=(MODEL_ARTEFACT,), writes=(MODEL_ARTEFACT,), version=__version__,
                  summary="add a ball-and-socket, hinge or ellipsoid joint from frames placed in O0; rest from the assembly"),
-    FunctionStep("joints.limits", _limits, LimitParameters, reads=("model",), writes=("model",), version=__version__,
+    FunctionStep("joints.limits", _limits, LimitParameters, reads=(MODEL_ARTEFACT,), writes=(MODEL_ARTEFACT,), version=__version__,
                  summary="set a joint parameter's min/max/rest (degrees or mm)"),
 ]

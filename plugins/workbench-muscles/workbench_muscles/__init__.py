@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from workbench.errors import WorkbenchError
 from workbench.model import kinematics as kin
-from workbench.model.editing import run_model_edit, with_entity
+from workbench.model.editing import MODEL_ARTEFACT, run_model_edit, with_entity
 from workbench.model.entities import ActionLine, Attachment, Model, Muscle, parse_model
 from workbench.model.export import max_isometric_force
 from workbench.model.geometry import attachment_centroid, surface_patch
@@ -40,7 +40,7 @@ def select_triangles(mesh, *, centre_mm, radius_mm: float) -> np.ndarray:
 
 def bone_mesh(model: Model, model_dir, bone: str):
     """The bone's mesh (vertices mm in its geometric frame), read from beside the model."""
-    from workbench.mesh import read_mesh
+    from workbench.surfaces.mesh import read_mesh
 
     entry = model.bone(bone)
     if entry.mesh is None:
@@ -146,12 +146,12 @@ def _attachment_edit(model, model_dir, p: AttachmentParameters):
 
 STEPS = [
     FunctionStep("muscles.attachment", lambda c, p: run_model_edit(c, p, _attachment_edit), AttachmentParameters,
-                 reads=("model",), writes=("model",), version=__version__,
+                 reads=(MODEL_ARTEFACT,), writes=(MODEL_ARTEFACT,), version=__version__,
                  summary="attachment (origin/insertion/guide) from triangles of a bone surface; centroid = area-weighted"),
     FunctionStep("muscles.action_line", lambda c, p: run_model_edit(c, p, lambda m, _d, q: (add_action_line(m, **q.model_dump()), {})),
-                 ActionLineParameters, reads=("model",), writes=("model",), version=__version__,
+                 ActionLineParameters, reads=(MODEL_ARTEFACT,), writes=(MODEL_ARTEFACT,), version=__version__,
                  summary="action line through ordered attachments, with PCSA/mass/activation"),
     FunctionStep("muscles.muscle", lambda c, p: run_model_edit(c, p, lambda m, _d, q: (add_muscle(m, **q.model_dump()), {})),
-                 MuscleParameters, reads=("model",), writes=("model",), version=__version__,
+                 MuscleParameters, reads=(MODEL_ARTEFACT,), writes=(MODEL_ARTEFACT,), version=__version__,
                  summary="group action lines into a muscle with its material strength"),
 ]

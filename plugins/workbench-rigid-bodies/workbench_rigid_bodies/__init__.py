@@ -26,9 +26,10 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from workbench.errors import WorkbenchError
-from workbench.model.editing import run_model_edit
+from workbench.model.editing import MODEL_ARTEFACT, run_model_edit
 from workbench.model.entities import Model, RigidBody, parse_model
 from workbench.model.geometry import cylinder_inertia
+from workbench.model.editing import MODEL_ARTEFACT
 from workbench.plugins import FunctionStep
 
 __version__ = "0.1.0"
@@ -71,7 +72,7 @@ def hand_forearm_cylinder(*, forearm_mass_kg: float, forearm_length_mm: float, f
 
 
 def _bone_mesh(model: Model, model_dir, bone: str):
-    from workbench.mesh import read_mesh
+    from workbench.surfaces.mesh import read_mesh
 
     entry = model.bone(bone)
     if entry.mesh is None:
@@ -152,9 +153,9 @@ def _hand_forearm_edit(model, model_dir, p: HandForearmParameters):
 
 STEPS = [
     FunctionStep("rigid_bodies.cylinder", lambda c, p: run_model_edit(c, p, _cylinder_edit), CylinderParameters,
-                 reads=("model",), writes=("model",), version=__version__,
+                 reads=(MODEL_ARTEFACT,), writes=(MODEL_ARTEFACT,), version=__version__,
                  summary="fit a homogeneous cylinder to a bone mesh: mass, inertia, inertial frame"),
     FunctionStep("rigid_bodies.hand_forearm", lambda c, p: run_model_edit(c, p, _hand_forearm_edit), HandForearmParameters,
-                 reads=("model",), writes=("model",), version=__version__,
+                 reads=(MODEL_ARTEFACT,), writes=(MODEL_ARTEFACT,), version=__version__,
                  summary="hand-forearm equivalent cylinder (eq. 2.7-2.9) split equally between ulna and radius"),
 ]

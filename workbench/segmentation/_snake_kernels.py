@@ -1,4 +1,4 @@
-"""Compiled inner loops of the discrete snake (:mod:`workbench.snake`) and of polygon tidying.
+"""Compiled inner loops of the discrete snake (:mod:`workbench.segmentation.snake`) and of polygon tidying.
 
 Written by hand, and compiled by numba, because the work of one snake step is small: a few
 hundred points, a few thousand samples along their normals, and one banded solve. Written as
@@ -8,7 +8,7 @@ arithmetic. That overhead was about 80 % of a fit's time, and it is what kept th
 the points. The compiled code is cached on disk (``cache=True``), so only the first use after
 installation compiles.
 
-The model, and why each step is there, is documented in :mod:`workbench.snake`.
+The model, and why each step is there, is documented in :mod:`workbench.segmentation.snake`.
 ``tests/test_snake_kernels.py`` checks these functions against numpy, scipy and OpenCV
 references.
 
@@ -22,6 +22,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from workbench.polygon_kernels import resample_closed, self_intersections  # noqa: F401  (used by the snake's tidying)
 
 POLARITY_CODES = {"bright_inside": 0, "dark_inside": 1, "any": 2}
 
@@ -149,88 +151,6 @@ def smooth_cyclic(values, weights):
             for j in range(m):
                 out[i, j] += w * values[source, j]
     return out
-
-
-@_jit
-def resample_closed(points, count, spacing):
-    """A closed polygon resampled uniformly in arc length from its first point: ``count``
-    points, or if ``count`` <= 0 one every ``spacing`` px (at least 8).  Zero-length edges are
-    skipped unless fewer than three points would remain."""
-    n = len(points)
-    keep = np.ones(n + 1, dtype=np.bool_)
-    kept = 1
-    for i in range(n):
-        following = points[(i + 1) % n]
-        if math.hypot(following[0] - points[i, 0], following[1] - points[i, 1]) <= 1e-12:
-            keep[i + 1] = False
-        else:
-            kept += 1
-    closed = np.empty((n + 1, 2))
-    closed[:n] = points
-    closed[n] = points[0]
-    if kept >= 3:
-        closed = closed[keep]
-    arc = np.zeros(len(closed))
-    for i in range(1, len(closed)):
-        arc[i] = arc[i - 1] + math.hypot(closed[i, 0] - closed[i - 1, 0], closed[i, 1] - closed[i - 1, 1])
-    total = arc[-1]
-    if count <= 0:
-        count = max(8, int(round(total / spacing)))
-    out = np.empty((count, 2))
-    segment = 0
-    for k in range(count):
-        target = total * k / count
-        while segment < len(arc) - 2 and arc[segment + 1] < target:
-            segment += 1
-        length = arc[segment + 1] - arc[segment]
-        f = (target - arc[segment]) / length if length > 0 else 0.0
-        for a in range(2):
-            out[k, a] = closed[segment, a] + f * (closed[segment + 1, a] - closed[segment, a])
-    return out
-
-
-@_jit
-def _cross(ur, uc, vr, vc):
-    return ur * vc - uc * vr
-
-
-@_jit
-def self_intersections(points):
-    """Pairs ``(i, j)``, ``i < j``, of non-adjacent edges of a closed polygon that properly
-    cross, sorted; edge ``i`` joins point ``i`` to ``i + 1`` (cyclically).  A sweep over the
-    edges sorted by their lowest row: only edges whose row ranges overlap are tested."""
-    n = len(points)
-    low = np.empty(n)
-    high = np.empty(n)
-    for i in range(n):
-        low[i] = min(points[i, 0], points[(i + 1) % n, 0])
-        high[i] = max(points[i, 0], points[(i + 1) % n, 0])
-    order = np.argsort(low)
-    found = []
-    for a in range(n):
-        i = order[a]
-        ar, ac = points[i, 0], points[i, 1]
-        d1r, d1c = points[(i + 1) % n, 0] - ar, points[(i + 1) % n, 1] - ac
-        for b in range(a + 1, n):
-            j = order[b]
-            if low[j] > high[i]:
-                break
-            first, second = min(i, j), max(i, j)
-            if second - first <= 1 or (first == 0 and second == n - 1):
-                continue
-            br, bc = points[j, 0], points[j, 1]
-            d2r, d2c = points[(j + 1) % n, 0] - br, points[(j + 1) % n, 1] - bc
-            if _cross(d1r, d1c, br - ar, bc - ac) * _cross(d1r, d1c, br + d2r - ar, bc + d2c - ac) >= 0:
-                continue
-            if _cross(d2r, d2c, ar - br, ac - bc) * _cross(d2r, d2c, ar + d1r - br, ac + d1c - bc) >= 0:
-                continue
-            found.append((first, second))
-    pairs = np.empty((len(found), 2), dtype=np.int64)
-    for k in range(len(found)):
-        pairs[k, 0], pairs[k, 1] = found[k]
-    if len(found):
-        pairs = pairs[np.argsort(pairs[:, 0] * n + pairs[:, 1])]
-    return pairs
 
 
 @_jit
@@ -421,7 +341,7 @@ def confidence(strength):
 def step_targets(points, normals, offset, strength, here, pull, gain, speed, tau, neighbour_weight,
                  balloon, region_speed, tissue_centre, tissue_spread, tissue_tolerance, reach, capture_range):
     """The right-hand side ``x + gain tau F`` of the semi-implicit step (see
-    :func:`workbench.snake._evolve`) and the edges' :func:`confidence`.  Per point: the edge's
+    :func:`workbench.segmentation.snake._evolve`) and the edges' :func:`confidence`.  Per point: the edge's
     fraction (speed x confidence) of the way to its edge, the neighbour spring's fraction of
     ``pull`` across the contour (``pull`` is empty without neighbours), the balloon and
     region-competition drift where the edge is weak (inside the leash), all along the normal
@@ -453,7 +373,7 @@ def step_targets(points, normals, offset, strength, here, pull, gain, speed, tau
 
 @_jit
 def solve_cyclic(factor, correction, rhs):
-    """Solve the cyclic pentadiagonal system of :class:`workbench.snake.CyclicPentadiagonalSolver`
+    """Solve the cyclic pentadiagonal system of :class:`workbench.segmentation.snake.CyclicPentadiagonalSolver`
     for ``rhs`` ``(n, k)``: LAPACK's upper banded Cholesky ``factor`` ``(3, n)`` of the
     non-cyclic band (``U' U``), two triangular sweeps, then the wrap-around's Woodbury
     ``correction`` ``(n, 4)`` applied to the solution at points ``0, 1, n-2, n-1``."""

@@ -219,7 +219,7 @@ def surface_distances(mesh, shape: Shape, *, z_range=None, count: int = 20000, s
     """
     import trimesh
 
-    from workbench.mesh import point_distance
+    from workbench.surfaces.mesh import point_distance
 
     on_mesh, _ = trimesh.sample.sample_surface(mesh, count, seed=seed)
     on_shape = surface_samples(shape, count, seed=seed)
@@ -258,7 +258,7 @@ def rasterised_marching_cubes(document, label):
     from skimage.draw import polygon2mask
     from skimage.measure import marching_cubes
 
-    from workbench.reconstruct import stack_geometry
+    from workbench.surfaces.reconstruct import stack_geometry
 
     geometry, _ = stack_geometry(document)
     contours = [c for c in document.contours if c.label == label]

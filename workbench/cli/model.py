@@ -12,7 +12,7 @@ from typing import Optional
 
 import typer
 
-from workbench.cli_common import FORCE_OPTION
+from workbench.cli.common import FORCE_OPTION
 from workbench.errors import WorkbenchError
 from workbench.io import atomic_folder, check_replaceable
 
@@ -87,6 +87,7 @@ def pose(
     and the scapulo-thoracic contact point."""
     from workbench.io import read_json, write_json
     from workbench.model.entities import load_model
+    from workbench.model.kinematics import posture_document
 
     model = load_model(model_file, check_meshes=False)
     values = None
@@ -99,31 +100,6 @@ def pose(
         raise (exc if exc.source else WorkbenchError(str(exc), source=pose_file or model_file)) from None
     write_json(out, result)
     typer.echo(f"{len(result['joints'])} joints posed -> {out}")
-
-
-def posture_document(model, pose: dict | None) -> dict:
-    """The ``workbench model pose`` output for ``pose`` (see :func:`pose`)."""
-    from workbench.model.kinematics import forward_kinematics
-
-    posture = forward_kinematics(model, pose)
-    joints = {}
-    for joint in model.joints:
-        entry = {"reference": posture.reference[joint.name].tolist(), "relative": posture.relative[joint.name].tolist()}
-        if joint.name in posture.values:
-            entry["values"] = posture.values[joint.name]
-        if joint.name in posture.contacts:
-            contact = posture.contacts[joint.name]
-            entry |= {"contact": contact.point.tolist(), "ellipsoidal_angles_deg": list(contact.angles_deg),
-                      "gap_mm": contact.gap_mm, "within_limits": contact.within_limits}
-        joints[joint.name] = entry
-    contact = posture.contacts.get("ST") or next(iter(posture.contacts.values()), None)
-    return {
-        "frame": "O0",
-        "units": {"length": "mm", "angle": "deg"},
-        "joints": joints,
-        "bones": {name: frame.tolist() for name, frame in posture.bones.items()},
-        "scapulothoracic_contact": contact.point.tolist() if contact is not None else None,
-    }
 
 
 @app.command()

@@ -14,7 +14,7 @@ from typing import Optional, Tuple
 
 import typer
 
-from workbench.cli_common import FORCE_OPTION
+from workbench.cli.common import FORCE_OPTION
 from workbench.errors import WorkbenchError
 
 app = typer.Typer(
@@ -47,7 +47,7 @@ def segment(
     """Fit every contour of CONTOURS to the boundaries in IMAGE (discrete snakes)."""
     from workbench.contours import load_document, save_document
     from workbench.io import read_volume, volume_has_geometry
-    from workbench.segment import orient_for, segment_document
+    from workbench.segmentation.segment import orient_for, segment_document
 
     spacing_override = _spacing_option(spacing)
     document = load_document(contours)
@@ -62,7 +62,7 @@ def segment(
     elif not has_geometry and document.spacing is not None:
         volume = volume.with_array(volume.array, spacing=document.spacing)
     if preset is not None:
-        from workbench.snake import resolve_parameters
+        from workbench.segmentation.snake import resolve_parameters
 
         resolve_parameters(preset)
     progress = None if quiet or not sys.stderr.isatty() else _progress("fitting")
@@ -94,7 +94,7 @@ def evaluate(
     """Boundary distance (px) of fitted contours to ground truth, per label: median and p90."""
     from workbench.contours import load_document
     from workbench.io import write_json
-    from workbench.metrics import accuracy_table, match_contours
+    from workbench.segmentation.metrics import accuracy_table, match_contours
 
     summary = accuracy_table(match_contours(load_document(fitted), load_document(truth), source=fitted))
     typer.echo(f"{'label':<12} {'contours':>8} {'median px':>10} {'p90 px':>8} {'max px':>8}")
@@ -107,7 +107,7 @@ def evaluate(
 @app.command()
 def presets():
     """List the snake presets and their parameters."""
-    from workbench.snake import presets as table
+    from workbench.segmentation.snake import presets as table
 
     for name, params in table().items():
         values = {k: v for k, v in params.__dict__.items() if k != "description"}
@@ -123,7 +123,7 @@ def phantom(
 ):
     """Write the two-modality forearm phantom with its ground truth and rough polygons."""
     from workbench.io import check_replaceable
-    from workbench.phantom import make_phantom, write_phantom
+    from workbench.synthetic.phantom import make_phantom, write_phantom
 
     check_replaceable(out_dir, force=force)
     write_phantom(make_phantom(seed), out_dir, force=force)
@@ -145,10 +145,10 @@ def reconstruct(
     """Join the contours of every label into a closed, outward-oriented surface in mm."""
     from workbench.contours import load_document
     from workbench.io import check_replaceable
-    from workbench.reconstruct import export_surfaces, finish
-    from workbench.reconstruct import reconstruct as build
+    from workbench.surfaces.reconstruct import export_surfaces, finish
+    from workbench.surfaces.reconstruct import reconstruct as build
 
-    from workbench.mesh import MESH_SUFFIXES
+    from workbench.surfaces.mesh import MESH_SUFFIXES
 
     document = load_document(contours)
     thickness = _label_pair(skin)
@@ -217,7 +217,7 @@ def run(
     force: bool = typer.Option(False, "--force", help="Write into (and replace step folders of) a folder the workbench did not write."),
 ):
     """Run a recipe; unchanged steps are skipped by hash and outputs are byte-identical."""
-    from workbench.pipeline import run_recipe
+    from workbench.pipeline.run import run_recipe
 
     progress = None if quiet else _line_progress()
     result = run_recipe(recipe, out, scheduler=scheduler, progress=progress, force=force, allow_outside=allow_outside or ())
@@ -262,13 +262,13 @@ def _line_progress():
     return report
 
 
-from workbench.matching_cli import apply, assemble, match  # noqa: E402  (matching and assembly, issue 5)
+from workbench.cli.matching import apply, assemble, match  # noqa: E402  (matching and assembly, issue 5)
 
 app.command()(match)
 app.command()(apply)
 app.command()(assemble)
 
-from workbench.model.cli import app as _model_app  # noqa: E402  (the `workbench model ...` commands)
+from workbench.cli.model import app as _model_app  # noqa: E402  (the `workbench model ...` commands)
 
 app.add_typer(_model_app, name="model")
 

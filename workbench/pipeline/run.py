@@ -48,7 +48,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from workbench.errors import WorkbenchError
 from workbench.filenames import check_step_name
-from workbench.io import MANIFEST_FORMAT, MANIFEST_NAME, atomic_folder, read_json, read_manifest, sweep_temporaries, write_json, write_manifest
+from workbench.io import MANIFEST_FORMAT, MANIFEST_NAME, atomic_folder, content_hash, read_json, read_manifest, sweep_temporaries, write_json, write_manifest
+from workbench.pipeline.artefacts import artefact_kind, artefact_kinds, check_layout
 from workbench.plugins import RunContext, Step, declared_inputs, discover, get_step, resolve_kinds, validate_parameters
 
 RECIPE_FORMAT = "workbench.recipe/1"
@@ -92,6 +93,8 @@ class Recipe(BaseModel):
     format: str = RECIPE_FORMAT
     name: str = "recipe"
     description: str = ""
+    #: plugin packages (distribution names) the recipe's steps come from, checked before planning
+    requires: list[str] = Field(default_factory=list)
     steps: list[RecipeStep] = Field(min_length=1)
 
     @model_validator(mode="after")
@@ -147,21 +150,6 @@ def _parse_recipe_text(text: str, path: Path) -> dict:
 # ----------------------------------------------------------------------------------------------
 # hashing
 # ----------------------------------------------------------------------------------------------
-def content_hash(path: Path) -> str:
-    """SHA-256 of a file, or of a folder's sorted (relative name, file hash) list."""
-    path = Path(path)
-    if path.is_file():
-        digest = hashlib.sha256()
-        with path.open("rb") as handle:
-            for block in iter(lambda: handle.read(1 << 20), b""):
-                digest.update(block)
-        return digest.hexdigest()
-    if path.is_dir():
-        entries = [f"{p.relative_to(path).as_posix()}:{content_hash(p)}" for p in sorted(path.rglob("*")) if p.is_file()]
-        return hashlib.sha256("\n".join(entries).encode()).hexdigest()
-    raise WorkbenchError("missing", source=path)
-
-
 def _canonical(value) -> str:
     return json.dumps(value, sort_keys=True, separators=(",", ":"), default=str)
 
@@ -195,7 +183,9 @@ def plan(recipe: Recipe, *, available=(), base: str | Path | None = None, allow_
     artefact written by an earlier step (or in ``available``), and every declared input path
     (:class:`workbench.plugins.InputPath`) present and inside ``base`` (the recipe's folder) or
     one of the ``allow_outside`` folders."""
+    _check_requirements(recipe.requires)
     discovery = discover()
+    kinds = artefact_kinds()
     produced = set(available)
     planned = []
     roots = [Path(p).resolve() for p in ([base] if base is not None else []) + list(allow_outside)]
@@ -205,6 +195,12 @@ def plan(recipe: Recipe, *, available=(), base: str | Path | None = None, allow_
             check_step_name(spec.id, reserved=RUN_FILES)
         parameters = validate_parameters(step, spec.parameters)
         reads, writes = step_artefacts(step, parameters)
+        for kind in [*reads, *writes]:
+            if kind != ALL_ARTEFACTS:
+                try:
+                    artefact_kind(kind, kinds=kinds)
+                except WorkbenchError as exc:
+                    raise WorkbenchError(f"step {spec.label!r}: {exc}") from None
         missing = [kind for kind in reads if kind not in produced and kind != ALL_ARTEFACTS]
         if missing:
             raise WorkbenchError(f"step {spec.label!r} reads {', '.join(missing)}, which no earlier step writes")
@@ -212,6 +208,20 @@ def plan(recipe: Recipe, *, available=(), base: str | Path | None = None, allow_
         produced.update(writes)
         planned.append(PlannedStep(spec, step, parameters, reads, writes, files))
     return planned
+
+
+def _check_requirements(packages) -> None:
+    """Every plugin package a recipe requires is installed, or a one-line error saying which."""
+    from importlib import metadata
+
+    for package in packages:
+        try:
+            metadata.distribution(package)
+        except metadata.PackageNotFoundError:
+            raise WorkbenchError(
+                f"the recipe needs the plugin package {package!r}, which is not installed "
+                f"(pip install {package}; from a clone of the workbench: pip install -e plugins/{package}, or run scripts/setup)"
+            ) from None
 
 
 def _input_files(spec: RecipeStep, parameters: BaseModel, base, roots: list[Path]) -> dict[str, list[Path]]:
@@ -393,7 +403,7 @@ def _run_step(item: PlannedStep, artefacts, out_dir: Path, *, base: Path, schedu
                 written = item.step.run(context, item.parameters)
             except WorkbenchError as exc:
                 raise WorkbenchError(f"step {item.spec.label!r}: {exc}") from None
-            relative = {kind: Path(path).resolve().relative_to(tmp.resolve()).as_posix() for kind, path in written.items()}
+            relative = _written_outputs(item, written, tmp)
             hashes = {kind: content_hash(tmp / rel) for kind, rel in sorted(relative.items())}
             write_json(tmp / "step.json", {"id": item.step.id, "version": item.step.version, "key": key, "outputs": relative, "sha256": hashes})
         outputs = {kind: folder / rel for kind, rel in relative.items()}
@@ -410,6 +420,25 @@ def _run_step(item: PlannedStep, artefacts, out_dir: Path, *, base: Path, schedu
         seconds=round(time.perf_counter() - started, 3),
         skipped=cached is not None,
     )
+
+
+def _written_outputs(item: PlannedStep, written: dict, tmp: Path) -> dict[str, str]:
+    """What the step returned, checked: exactly its declared kinds, inside its folder, each in
+    its kind's layout; as paths relative to the folder."""
+    undeclared = sorted(set(written) - set(item.writes))
+    if undeclared:
+        raise WorkbenchError(f"step {item.spec.label!r} wrote {', '.join(undeclared)}, which it does not declare")
+    relative = {}
+    for kind, path in written.items():
+        path = Path(path).resolve()
+        if not path.is_relative_to(tmp.resolve()):
+            raise WorkbenchError(f"step {item.spec.label!r}: {kind} was written outside the step's folder ({path})")
+        try:
+            check_layout(kind, path)
+        except WorkbenchError as exc:
+            raise WorkbenchError(f"step {item.spec.label!r}: {exc}") from None
+        relative[kind] = path.relative_to(tmp.resolve()).as_posix()
+    return relative
 
 
 def _cached_outputs(folder: Path, key: str) -> dict[str, Path] | None:
@@ -470,7 +499,7 @@ def _write_provenance(recipe_path, recipe: Recipe, result: RunResult, *, seconds
 
 
 def _git_commit() -> str | None:
-    source = Path(__file__).resolve().parent.parent
+    source = Path(__file__).resolve().parents[2]
     try:
         done = subprocess.run(["git", "-C", str(source), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
     except (OSError, subprocess.TimeoutExpired):

@@ -25,7 +25,7 @@ OpenCV (polygon rasterisation), scikit-image (point-in-polygon, marching cubes),
 
 Coordinates: contour points are ``(row, col)`` in the slice's own array coordinates.  A stack
 point ``(slice, row, col)`` maps to the original volume index by undoing the reorientation of
-the document's ``axis`` (see :func:`workbench.preprocess.reorient`), then to physical
+the document's ``axis`` (see :func:`workbench.segmentation.preprocess.reorient`), then to physical
 ``(x, y, z)`` mm as in SimpleITK: ``origin + direction @ (spacing * index)`` in ITK axis order.
 Along the stack axis ``slice_positions`` (mm, measured like the origin's own coordinate on that
 axis) replace ``slice * spacing`` when given.  Meshes are ``(x, y, z)`` in millimetres.
@@ -532,7 +532,7 @@ def finish(surface: Surface, *, edge_length: float | None = None, smooth_iterati
     """FE-ready triangles: optional Taubin smoothing, then isotropic remeshing to
     ``edge_length`` mm (``None`` = twice the surface's grid step; 0 = keep the raw marching
     cubes mesh).  Repair runs only if the result is not a closed 2-manifold, with a warning."""
-    from workbench import mesh as meshes
+    from workbench.surfaces import mesh as meshes
 
     mesh = surface.mesh
     if smooth_iterations:
@@ -566,7 +566,7 @@ def export_surfaces(
     """
     from pathlib import Path
 
-    from workbench import mesh as meshes
+    from workbench.surfaces import mesh as meshes
     from workbench.io import atomic_folder, write_json
 
     out = Path(out)
@@ -611,3 +611,39 @@ def _summary(values) -> dict:
         "p95": float(np.percentile(values, 95)),
         "max": float(np.max(values)),
     }
+
+
+def read_surfaces(folder) -> dict:
+    """``label -> mesh file`` of a surfaces folder: the one reader of that format.
+
+    A folder written by :func:`export_surfaces` names each label's file in ``report.json``
+    (labels may hold spaces, accents or slashes; their files are safe names); a plain folder of
+    meshes (``.ply/.stl/.obj/.off``, e.g. exported by another tool) is read by file stem.
+    Meshes are ``(x, y, z)`` mm.  Every file stays inside ``folder``.
+    """
+    from pathlib import Path
+
+    from workbench.io import read_json
+    from workbench.surfaces.mesh import MESH_SUFFIXES
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise WorkbenchError("not a surfaces folder (no such folder)", source=folder)
+    report = folder / "report.json"
+    if not report.is_file():
+        files = {p.stem: p for p in sorted(folder.iterdir()) if p.is_file() and p.suffix.lower() in MESH_SUFFIXES}
+        if not files:
+            raise WorkbenchError(f"no report.json and no meshes ({', '.join(MESH_SUFFIXES)}) in this folder", source=folder)
+        return files
+    labels = read_json(report).get("labels", {})
+    if not isinstance(labels, dict):
+        raise WorkbenchError("report.json: 'labels' must be an object", source=folder)
+    files = {}
+    for label, entry in labels.items():
+        name = entry.get("file") if isinstance(entry, dict) else None
+        name = name or f"{safe_filename(label)}.ply"  # folders written before report.json named files
+        path = (folder / name).resolve()
+        if not path.is_relative_to(folder.resolve()) or not path.is_file():
+            raise WorkbenchError(f"label {label!r}: its mesh {name!r} is missing from the folder", source=folder)
+        files[label] = folder / name
+    return files

@@ -40,7 +40,7 @@ def _sha256(path: Path) -> str:
 def components_from(modality: str, path: str | Path, *, transform: str | Path | None = None) -> list[Component]:
     """Components of one modality: a mesh file, or every mesh in a folder (e.g. the output of
     ``workbench reconstruct``), named by file stem."""
-    from workbench.mesh import MESH_SUFFIXES
+    from workbench.surfaces.mesh import MESH_SUFFIXES
 
     path = Path(path)
     files = sorted(p for p in path.iterdir() if p.suffix.lower() in MESH_SUFFIXES) if path.is_dir() else [path]
@@ -83,9 +83,9 @@ def assemble_model(
         The ``assembly.json`` manifest.
     """
     from workbench.io import atomic_folder, check_replaceable, write_json
-    from workbench.matching import read_transform
-    from workbench.mesh import read_mesh, write_mesh
-    from workbench.transforms import check_reflection, transform_mesh
+    from workbench.registration.matching import read_transform
+    from workbench.surfaces.mesh import read_mesh, write_mesh
+    from workbench.registration.transforms import check_reflection, transform_mesh
 
     components = list(components)
     _check_components(components, space)
@@ -159,3 +159,23 @@ def _shown(path: Path, relative_to) -> str:
     import os
 
     return Path(os.path.relpath(Path(path).resolve(), Path(relative_to).resolve())).as_posix()
+
+
+def read_assembly(folder: str | Path) -> tuple[dict, dict[str, Path]]:
+    """The ``assembly.json`` manifest of a model folder and ``component name -> mesh file``:
+    the one reader of that format (meshes ``(x, y, z)`` mm in the manifest's ``space``).
+    Components of several modalities may share a name; the last one listed wins the name."""
+    from workbench.io import read_json
+
+    folder = Path(folder)
+    path = folder / "assembly.json"
+    manifest = read_json(path)
+    if manifest.get("format") != FORMAT:
+        raise WorkbenchError(f"not a {FORMAT} document (format is {manifest.get('format')!r})", source=path)
+    files = {}
+    for entry in manifest.get("components", []):
+        mesh = (folder / str(entry.get("file", ""))).resolve()
+        if not mesh.is_relative_to(folder.resolve()) or not mesh.is_file():
+            raise WorkbenchError(f"component {entry.get('name')!r}: mesh {entry.get('file')!r} is missing from the folder", source=path)
+        files[entry["name"]] = folder / entry["file"]
+    return manifest, files

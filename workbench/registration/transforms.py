@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from workbench.errors import WorkbenchError
-from workbench.matching import Landmarks, apply_matrix, markups_coordinate_system, read_landmarks, write_landmarks
+from workbench.registration.matching import Landmarks, apply_matrix, markups_coordinate_system, read_landmarks, write_landmarks
 from workbench.volume import Volume
 
-from workbench.mesh import MESH_SUFFIXES, read_mesh, write_mesh  # noqa: E402,F401  (one mesh IO for the workbench)
+from workbench.surfaces.mesh import MESH_SUFFIXES, read_mesh, write_mesh  # noqa: E402,F401  (one mesh IO for the workbench)
 LANDMARK_SUFFIXES = (".csv", ".mrk.json")
 #: names that mark an integer volume as a label map (nearest-neighbour resampling)
 LABEL_NAME_HINTS = ("label", "seg", "mask", "annotation")
@@ -81,7 +81,7 @@ class Grid:
 def output_grid(volume: Volume, matrix) -> Grid:
     """The grid a transformed ``volume`` is resampled onto: the input's spacing, its direction
     turned by the rotation of ``matrix`` (polar factor), covering all transformed voxel centres."""
-    from workbench.matching import decompose
+    from workbench.registration.matching import decompose
 
     matrix = np.asarray(matrix, dtype=float)
     direction = np.asarray(decompose(matrix)["rotation"]) @ volume.direction

@@ -1,4 +1,4 @@
-"""The ``workbench match``, ``apply`` and ``assemble`` commands (registered in :mod:`workbench.cli`).
+"""The ``workbench match``, ``apply`` and ``assemble`` commands (registered in :mod:`workbench.cli.main`).
 
 Heavy libraries are imported inside the commands so that ``workbench --help`` stays fast.
 """
@@ -11,7 +11,7 @@ from typing import List, Optional
 
 import typer
 
-from workbench.cli_common import FORCE_OPTION
+from workbench.cli.common import FORCE_OPTION
 from workbench.errors import WorkbenchError
 
 
@@ -35,7 +35,7 @@ def match(
 ):
     """Fit the transform taking MOVING landmarks onto FIXED ones and write it with its error report."""
     from workbench.io import write_json
-    from workbench.matching import read_landmarks
+    from workbench.registration.matching import read_landmarks
 
     if (fixed_image is None) != (moving_image is None):
         raise WorkbenchError("intensity refinement needs both --fixed-image and --moving-image")
@@ -44,12 +44,12 @@ def match(
     options = dict(model=model, ransac=not no_ransac, ransac_threshold=ransac_threshold, targets=target_landmarks, seed=seed)
     extra = {"fixed": str(fixed), "moving": str(moving)}
     if fixed_image is None:
-        from workbench.matching import match_landmarks
+        from workbench.registration.matching import match_landmarks
 
         result = match_landmarks(fixed_landmarks, moving_landmarks, **options)
     else:
-        from workbench.registration import match_and_refine
-        from workbench.transforms import read_physical_volume
+        from workbench.registration.refine import match_and_refine
+        from workbench.registration.transforms import read_physical_volume
 
         images = read_physical_volume(fixed_image), read_physical_volume(moving_image)
         result, refinement = match_and_refine(fixed_landmarks, moving_landmarks, *images, holdout=holdout, **options)
@@ -75,8 +75,8 @@ def apply(
     """Map INPUTS from the moving space of TRANSFORM into its fixed space (physical mm)."""
     import numpy as np
 
-    from workbench.matching import read_transform
-    from workbench.transforms import apply_to_files, read_physical_volume
+    from workbench.registration.matching import read_transform
+    from workbench.registration.transforms import apply_to_files, read_physical_volume
 
     matrix = read_transform(transform)
     if inverse:
@@ -105,7 +105,7 @@ def assemble(
     force: bool = FORCE_OPTION,
 ):
     """Gather the surfaces of all modalities into one model folder in one space (mm), with provenance."""
-    from workbench.assemble import assemble_model, components_from
+    from workbench.registration.assemble import assemble_model, components_from
 
     transforms = dict(_pairs(transform, "=", "--transform"))
     components = [

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench.errors import WorkbenchError
+from workbench.geometry import apply_matrix  # noqa: F401  (public here too)
 
 #: landmarks needed to determine each model, and its number of parameters
 MODELS = {"rigid": (3, 6), "similarity": (3, 7), "affine": (4, 12)}
@@ -228,12 +229,6 @@ def pair_landmarks(fixed: Landmarks, moving: Landmarks) -> Pairs:
 # ----------------------------------------------------------------------------------------------
 # closed-form fits
 # ----------------------------------------------------------------------------------------------
-def apply_matrix(matrix, points) -> np.ndarray:
-    """Map ``(..., 3)`` physical ``(x, y, z)`` mm through a 4 x 4 homogeneous ``matrix``."""
-    matrix = np.asarray(matrix, dtype=float)
-    return np.asarray(points, dtype=float) @ matrix[:3, :3].T + matrix[:3, 3]
-
-
 def configuration_rank(points, *, tolerance: float = _DEGENERATE) -> int:
     """Number of independent directions spanned by ``(N, 3)`` points: 0 (one point), 1
     (collinear), 2 (coplanar) or 3; spreads below ``tolerance`` times the largest count as 0."""

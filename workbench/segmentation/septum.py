@@ -7,7 +7,7 @@ of HU above the muscles and about half the noise per pixel: the snake's search a
 normal cannot find it, and where it does, the edge is so much weaker than the contour's bone
 and fat edges that its confidence stays near zero.  Averaged along its length and through the
 slices (a septum is a sheet) the line stands out.  :func:`slab_septa`, run once per slab by
-:func:`workbench.segment.segment_document`, draws every septum it detects into the smoothed
+:func:`workbench.segmentation.segment.segment_document`, draws every septum it detects into the smoothed
 slices with a contrast of ``septum_gain`` robust SDs of the tissue, before the Sobel gradient.
 The snake is unchanged: it meets a clear bright line, whose near flank its region gate accepts
 (the structure's tissue inside, a brighter grey level across) and whose far flank it rejects.
@@ -50,6 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from workbench.contours import box_around
 from workbench.errors import WorkbenchError
 
 SEPTUM_POLARITIES = ("bright", "dark")
@@ -92,7 +93,7 @@ class SeptumFilter:
 
     @classmethod
     def from_parameters(cls, params) -> "SeptumFilter":
-        """The filter of a :class:`workbench.snake.SnakeParameters`: each setting is its
+        """The filter of a :class:`workbench.segmentation.snake.SnakeParameters`: each setting is its
         ``septum_<name>`` parameter, the tolerance its ``region_tolerance`` (3 if unset)."""
         names = [f.name for f in dataclasses.fields(cls) if f.name != "tolerance"]
         tolerance = params.region_tolerance if params.region_tolerance > 0 else 3.0
@@ -234,15 +235,14 @@ def render_septa(volume, tissue, septum: SeptumFilter, *, noise_mask=None, slice
 def slab_septa(volume, params, slab, polygons) -> np.ndarray:
     """:func:`render_septa` for the ``(first, stop)`` slices of ``volume`` (a
     :class:`workbench.volume.Volume`, slices along axis 0) and one preset's ``params``: what
-    :func:`workbench.segment.segment_document` adds to the smoothed grey slices before the
+    :func:`workbench.segmentation.segment.segment_document` adds to the smoothed grey slices before the
     snake's gradient (zero where no septum is detected, and everywhere for ``septum_gain`` 0).
 
     ``polygons`` maps slice index -> the preset's rough ``(row, col)`` polygons on it: the
     tissue (grey level, spread, the filter's noise) is learnt over their interiors deeper than
     ``region_inset``, and only the snakes' search boxes around them are filtered.  The
     through-slice smoothing reads ``septum.depth_radius`` slices beyond the slab."""
-    from workbench.preprocess import to_grey
-    from workbench.snake import _leash_reach, _search_box
+    from workbench.segmentation.preprocess import to_grey
 
     septum = params.septum_filter()
     first, stop = slab
@@ -253,7 +253,7 @@ def slab_septa(volume, params, slab, polygons) -> np.ndarray:
     if not drawn or params.septum_gain <= 0:
         return out
     (r0, r1), (c0, c1) = _union_box(
-        [_search_box(p, (height, width), _leash_reach(params) + 8.0) for v in drawn.values() for p in v], septum.radius, (height, width)
+        [box_around(p, (height, width), params.leash_reach + 8.0) for v in drawn.values() for p in v], septum.radius, (height, width)
     )
     low, high = max(first - septum.depth_radius, 0), min(stop + septum.depth_radius, depth)
     part = volume.with_array(volume.array[low:high, r0:r1, c0:c1])

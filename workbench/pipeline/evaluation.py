@@ -1,6 +1,6 @@
 """Accuracy of a pipeline run against the phantom's ground truth.
 
-Given the artefacts of a run (see :mod:`workbench.steps`), whatever can be checked is:
+Given the artefacts of a run (see :mod:`workbench.pipeline.steps`), whatever can be checked is:
 
 * ``segmentation`` -- boundary distance (px) of fitted to true contours, per modality and label;
 * ``surfaces`` -- two-way distance (mm) between each surface reconstructed from fitted
@@ -21,6 +21,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from workbench.geometry import apply_matrix
 
 
 def _stats(values) -> dict:
@@ -38,7 +39,7 @@ def mesh_distances(a, b, *, samples: int = 5000, seed: int = 0, z_range=None) ->
     only points with ``z_range[0] <= z <= z_range[1]`` count when a range is given."""
     import trimesh
 
-    from workbench.mesh import point_distance
+    from workbench.surfaces.mesh import point_distance
 
     on_a, _ = trimesh.sample.sample_surface(a, samples, seed=seed)
     on_b, _ = trimesh.sample.sample_surface(b, samples, seed=seed + 1)
@@ -49,7 +50,7 @@ def mesh_distances(a, b, *, samples: int = 5000, seed: int = 0, z_range=None) ->
 
 def run_metrics(inputs: dict[str, Path], *, modalities, samples: int = 5000) -> dict:
     """Every metric the artefacts in ``inputs`` (kind -> path) allow."""
-    metrics: dict = {"format": "workbench.metrics/1"}
+    metrics: dict = {"format": "workbench.segmentation.metrics/1"}
     segmentation = {m: _segmentation(inputs, m) for m in modalities if {f"contours/fitted/{m}", f"contours/truth/{m}"} <= set(inputs)}
     if segmentation:
         metrics["segmentation_px"] = segmentation
@@ -69,7 +70,7 @@ def run_metrics(inputs: dict[str, Path], *, modalities, samples: int = 5000) -> 
 
 def _segmentation(inputs, modality) -> dict:
     from workbench.contours import load_document
-    from workbench.metrics import accuracy_table, match_contours
+    from workbench.segmentation.metrics import accuracy_table, match_contours
 
     fitted = load_document(inputs[f"contours/fitted/{modality}"])
     truth = load_document(inputs[f"contours/truth/{modality}"])
@@ -79,27 +80,29 @@ def _segmentation(inputs, modality) -> dict:
 
 def _surfaces(inputs, modality, samples) -> dict:
     from workbench.contours import load_document
-    from workbench.mesh import read_mesh
-    from workbench.reconstruct import reconstruct, safe_filename
+    from workbench.surfaces.mesh import read_mesh
+    from workbench.surfaces.reconstruct import read_surfaces, reconstruct
 
-    folder = inputs[f"surfaces/{modality}"]
+    files = read_surfaces(inputs[f"surfaces/{modality}"])
     truth = load_document(inputs[f"contours/truth/{modality}"])
     out = {}
     for label, surface in reconstruct(truth).items():
-        path = folder / f"{safe_filename(label)}.ply"
-        if path.is_file():
-            out[label] = mesh_distances(read_mesh(path), surface.mesh, samples=samples)
+        if label in files:
+            out[label] = mesh_distances(read_mesh(files[label]), surface.mesh, samples=samples)
     return out
 
 
 def _matching(inputs, kind, moving) -> dict:
     from workbench.io import read_json
-    from workbench.mesh import read_mesh
+    from workbench.surfaces.mesh import read_mesh
 
     document = read_json(inputs[kind])
     estimated = np.asarray(document["matrix"], dtype=float)
     truth = np.asarray(read_json(inputs["phantom"])[f"{moving}_to_ct"], dtype=float)
-    targets = np.concatenate([read_mesh(p).vertices for p in sorted(inputs[f"surfaces/{moving}"].glob("*.ply"))])
+    from workbench.surfaces.reconstruct import read_surfaces
+
+    files = read_surfaces(inputs[f"surfaces/{moving}"])
+    targets = np.concatenate([read_mesh(files[label]).vertices for label in sorted(files)])
     homogeneous = np.column_stack([targets, np.ones(len(targets))])
     error = np.linalg.norm(homogeneous @ (estimated - truth)[:3].T, axis=1)
     return {"tre_at_surface_vertices": _stats(error), "fre": document.get("fre_mm"), "loo_tre_rms": (document.get("loo_tre_mm") or {}).get("rms"), "model": document.get("model"), "outliers": document.get("outliers")}
@@ -107,7 +110,7 @@ def _matching(inputs, kind, moving) -> dict:
 
 def _assembly(inputs, kind, moving, fixed, samples) -> dict:
     from workbench.io import read_json
-    from workbench.mesh import read_mesh
+    from workbench.surfaces.mesh import read_mesh
 
     matrix = np.asarray(read_json(inputs[kind])["matrix"], dtype=float)
     out = {}
@@ -125,7 +128,7 @@ def _common_z(fixed_bounds, moving_bounds, matrix):
     """z interval (mm, fixed space) covered by the contours of both modalities: the caps
     beyond the last contour are guesses and differ between stacks of different extent."""
     corners = np.array(np.meshgrid(*zip(*moving_bounds), indexing="ij")).reshape(3, -1).T
-    moved = corners @ matrix[:3, :3].T + matrix[:3, 3]
+    moved = apply_matrix(matrix, corners)
     return max(fixed_bounds[0][2], moved[:, 2].min()), min(fixed_bounds[1][2], moved[:, 2].max())
 
 
@@ -142,7 +145,7 @@ def _annotation(inputs) -> dict:
     from workbench.io import read_json
     from workbench.model.entities import load_model
     from workbench.model.kinematics import forward_kinematics
-    from workbench.phantom import anatomy_from_manifest
+    from workbench.synthetic.phantom import anatomy_from_manifest
 
     anatomy = anatomy_from_manifest(read_json(inputs["phantom"]))
     model = load_model(Path(inputs["annotated_model"]) / "model.json")

@@ -1,4 +1,7 @@
-"""Annotate the forearm into a topological model through the registered plugin steps.
+"""Forearm plugin: annotate an assembled forearm into a topological model through the
+registered annotation plugins' steps (a plugin package like any third party's; entry point
+``workbench_forearm:STEPS``, step ``annotate_forearm`` reading ``assembly``, writing
+``annotated_model`` and ``topological_model``).
 
 The last modelling stage of the main job (issue 6): from the surfaces of a forearm -- bones
 ``ulna`` and ``radius``, the ``skin`` and the muscle compartments (whose union is the deep
@@ -6,7 +9,7 @@ fascia) -- build a :mod:`workbench.model` document as the topological modeler wo
 
 1. bones ulna and radius (meshes as reconstructed, geometric frames = ``O0``);
 2. an ulno-radial hinge (``UR``) along the axis of the cylinder fitted to the radius
-   (``workbench_joints.centre_on_axis``), rest read off the assembly, range from the parameters;
+   (:func:`workbench.model.geometry.centre_on_axis`), rest read off the assembly, range from the parameters;
 3. attachments brushed on the bone surfaces: a pronator-like line from the distal ulna to the
    radius, a supinator-like line from the proximal ulna round a guide on the radius, each in its
    muscle with its PCSA (cm^2);
@@ -35,6 +38,11 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from workbench.errors import WorkbenchError
+from workbench.model.editing import MODEL_ARTEFACT
+from workbench.model.geometry import centre_on_axis
+from workbench.plugins import FunctionStep, RunContext
+
+__version__ = "0.1.0"
 
 #: the bones the forearm annotation is made of (reference bone of the hinge first)
 BONES = ("ulna", "radius")
@@ -135,16 +143,13 @@ def surfaces_from_assembly(folder: str | Path, labels) -> tuple[dict, dict]:
         Provenance for the model: the manifest's SHA-256 and every component's file (relative
         to the folder), modality and SHA-256 -- no path outside the folder.
     """
-    from workbench.assemble import FORMAT
-    from workbench.io import read_json
-    from workbench.mesh import read_mesh
-    from workbench.pipeline import content_hash
+    from workbench.io import content_hash
+    from workbench.registration.assemble import FORMAT, read_assembly
+    from workbench.surfaces.mesh import read_mesh
 
     folder = Path(folder)
     manifest_path = folder / "assembly.json"
-    manifest = read_json(manifest_path)
-    if manifest.get("format") != FORMAT:
-        raise WorkbenchError(f"not a {FORMAT} document (format is {manifest.get('format')!r})", source=manifest_path)
+    manifest, _ = read_assembly(folder)
     entries = {entry["name"]: entry for entry in manifest.get("components", [])}
     meshes, record = {}, {}
     for label in labels:
@@ -184,10 +189,6 @@ class Edit:
 
 def _hinge_frame(radius) -> np.ndarray:
     """The hinge's frame in ``O0``: z along the cylinder axis fitted to the radius."""
-    try:
-        from workbench_joints import centre_on_axis  # the joints plugin's frame helper
-    except ImportError:
-        raise WorkbenchError("hinge frame: the joints plugin is not installed (pip install -e plugins/workbench-joints)") from None
     frame, _ = centre_on_axis(np.eye(4), radius.vertices)
     return frame
 
@@ -235,7 +236,7 @@ def forearm_edits(surfaces: Mapping, parameters: ForearmParameters, surfaces_dir
         Edit("muscles.action_line", {"name": "supinator", "attachments": ["supinator.origin", "supinator.guide", "supinator.insertion"],
                                      "muscle": "supinator", "pcsa_cm2": parameters.supinator_pcsa_cm2}),
         Edit("rigid_bodies.hand_forearm", {"bones": list(BONES), **parameters.hand_forearm}),
-        Edit("skin.attach", {"outer": "skin", "inner": FASCIA}, {"surfaces": surfaces_dir}),
+        Edit("skin.attach", {"outer": "skin", "inner": FASCIA, "modality": "annotation"}, {"surfaces/annotation": surfaces_dir}),
     ]
     return edits
 
@@ -261,8 +262,8 @@ def run_edits(model_path: Path, edits: list[Edit], work_dir: Path, *, progress: 
     for number, (step, parameters, edit) in enumerate(steps, start=1):
         folder = Path(work_dir) / f"{number:02d}_{step.id}"
         folder.mkdir(parents=True)
-        context = RunContext(out_dir=folder, inputs={"model": model_path, **edit.inputs})
-        model_path = Path(step.run(context, parameters)["model"])
+        context = RunContext(out_dir=folder, inputs={MODEL_ARTEFACT: model_path, **edit.inputs})
+        model_path = Path(step.run(context, parameters)[MODEL_ARTEFACT])
         if progress:
             progress(number, len(steps), "edits")
     return model_path
@@ -289,9 +290,9 @@ def _skeleton(name: str, surfaces: Mapping, source: dict, folder: Path) -> Path:
 def _write_outputs(model_path: Path, folder: Path, pose: dict) -> Path:
     """``model.json`` (+ files), ``arm.osim`` (+ geometry) and ``frames.json`` at ``pose``."""
     from workbench.io import write_json
-    from workbench.model.cli import posture_document
     from workbench.model.entities import load_model, save_model
     from workbench.model.export import export_osim
+    from workbench.model.kinematics import posture_document
 
     final = save_model(load_model(model_path), folder / "model.json", copy_from=model_path.parent)
     model = load_model(final)
@@ -327,7 +328,7 @@ def annotate_forearm(surfaces: Mapping, out_dir: str | Path, parameters: Forearm
     import tempfile
 
     from workbench.io import atomic_folder
-    from workbench.mesh import write_mesh
+    from workbench.surfaces.mesh import write_mesh
 
     parameters = parameters or ForearmParameters()
     _require(surfaces, parameters.labels())
@@ -337,9 +338,25 @@ def annotate_forearm(surfaces: Mapping, out_dir: str | Path, parameters: Forearm
         write_mesh(surfaces[parameters.skin], work / "surfaces" / "skin.ply")
         write_mesh(_fascia(surfaces, parameters.fascia), work / "surfaces" / f"{FASCIA}.ply")
         edits = forearm_edits(surfaces, parameters, work / "surfaces")
-        record = {**(source or {}), "annotation": "workbench.annotate.annotate_forearm", "edits": _edit_record(edits)}
+        record = {**(source or {}), "annotation": "workbench_forearm.annotate_forearm", "edits": _edit_record(edits)}
         start = _skeleton(parameters.name, surfaces, record, work / "00_bones")
         final = run_edits(start, edits, work / "edits", progress=progress)
         with atomic_folder(out_dir) as folder:
             _write_outputs(final, folder, parameters.pose())
     return Path(out_dir) / "model.json"
+
+
+# ----------------------------------------------------------------------------------------------
+# the step
+# ----------------------------------------------------------------------------------------------
+def _annotate_forearm_step(context: RunContext, parameters: ForearmParameters) -> dict[str, Path]:
+    surfaces, source = surfaces_from_assembly(context.input("assembly"), parameters.labels())
+    model = annotate_forearm(surfaces, context.out_dir / "annotated_model", parameters, source=source, progress=context.progress)
+    return {"annotated_model": model.parent, MODEL_ARTEFACT: model}
+
+
+STEPS = [
+    FunctionStep("annotate_forearm", _annotate_forearm_step, ForearmParameters, reads=("assembly",), writes=("annotated_model", MODEL_ARTEFACT),
+                 version="1",
+                 summary="topological forearm model on the assembly (hinge, action lines, rigid bodies, skin) through the plugin steps"),
+]

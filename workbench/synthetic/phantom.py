@@ -29,6 +29,7 @@ import numpy as np
 
 from workbench.contours import FORMAT, resample_closed, self_intersections, signed_area
 from workbench.volume import Volume
+from workbench.geometry import apply_matrix, invert
 
 LABELS = {"skin": 1, "fat": 2, "flexors": 3, "extensors": 4, "fascia": 5, "radius": 6, "radius_marrow": 7, "ulna": 8, "ulna_marrow": 9}
 #: structures with ground-truth boundaries and rough polygons, and the preset that fits them
@@ -219,7 +220,7 @@ def _grid_points(volume_shape, spacing, origin, direction, *, z_offset=0.0):
 
 def _sample(anatomy, points, to_world=None):
     if to_world is not None:
-        points = points @ to_world[:3, :3].T + to_world[:3, 3]
+        points = apply_matrix(to_world, points)
     return anatomy.fields(points[..., 0], points[..., 1], points[..., 2])
 
 
@@ -282,7 +283,7 @@ def _cryo(anatomy, spec, rng, to_world):
     origin = _centred_origin(spec.cryo_shape, spec.cryo_spacing, spec.length_mm)
     coverage = _rendered_coverage(anatomy, spec.cryo_shape, spec.cryo_spacing, origin, np.eye(3), to_world)
     points = _grid_points(spec.cryo_shape, spec.cryo_spacing, origin, np.eye(3))
-    world = points @ to_world[:3, :3].T + to_world[:3, 3]
+    world = apply_matrix(to_world, points)
     values = {k: np.asarray(v, dtype=float) for k, v in COLOURS.items()}
     rgb = _composite(coverage, values, values["medium"])
     rgb *= _textures(anatomy, coverage, world, rng)[..., None]
@@ -409,7 +410,7 @@ def _landmarks(anatomy, cryo_to_ct, rng) -> dict:
         for side, angle in (("left", 0.0), ("front", 90.0), ("right", 180.0), ("back", 270.0)):
             world[f"skin_{side}_{name}"] = _skin_point(anatomy, z, np.deg2rad(angle))
     points = np.array(list(world.values()))
-    cryo = points @ np.linalg.inv(cryo_to_ct)[:3, :3].T + np.linalg.inv(cryo_to_ct)[:3, 3]
+    cryo = apply_matrix(invert(cryo_to_ct), points)
     sigma = PICKING_ERROR_MM / np.sqrt(3)
     picked = {
         "ct": points + rng.normal(0, sigma, points.shape),
@@ -457,7 +458,7 @@ def _write_phantom_files(phantom: Phantom, out: Path) -> None:
         write_landmarks_csv(out / f"landmarks_{modality}.csv", phantom.landmarks[modality])
     files = sorted(p for p in out.rglob("*") if p.is_file() and p.name != "phantom.json")
     manifest = {
-        "format": "workbench.phantom/1",
+        "format": "workbench.synthetic.phantom/1",
         "seed": phantom.seed,
         "spec": asdict(phantom.spec),
         "ct": {"file": "ct.nii.gz", "stored": "HU + 1024, uint16", "spacing": list(phantom.ct.spacing), "origin": list(phantom.ct.origin)},

@@ -5,9 +5,9 @@ inverts a dense N x N matrix, follows the gradient of a smoothed image (no searc
 maximum-contrast point, no polarity, no 3-D gradient, no neighbour slices) and is slow.  The
 pieces that libraries do well are theirs: OpenCV smooths, rasterises the polygon, computes its
 distance field and samples everything bilinearly (one ``cv2.remap`` of a four-channel field per
-step), :func:`workbench.gradient.sobel3d` differentiates volumes, LAPACK factors the banded
+step), :func:`workbench.segmentation.gradient.sobel3d` differentiates volumes, LAPACK factors the banded
 system.  The per-step arithmetic on the points -- scoring the profiles, the step targets, the
-banded sweeps, settling and tidying -- is compiled by numba in :mod:`workbench.snake_kernels`
+banded sweeps, settling and tidying -- is compiled by numba in :mod:`workbench.segmentation._snake_kernels`
 (as numpy calls, their overhead was most of a fit's time).
 
 The model (Kass et al. 1987, discrete form, as in the CHARM labelling tool):
@@ -55,9 +55,9 @@ from importlib import resources
 
 import numpy as np
 
-from workbench.contours import resample_closed, self_intersections, signed_area
+from workbench.contours import box_around, resample_closed, self_intersections, signed_area
 from workbench.errors import WorkbenchError
-from workbench.septum import SeptumFilter, tissue_level
+from workbench.segmentation.septum import SeptumFilter, tissue_level
 
 POLARITIES = ("bright_inside", "dark_inside", "any")
 _SEARCH_STEP = 1.0  # px between samples along a normal
@@ -91,7 +91,7 @@ class SnakeParameters:
     point_spacing: float = 1.0
     max_iterations: int = 200
     tolerance: float = 0.01
-    # the septum filter's settings (workbench.septum.SeptumFilter, whose defaults these are);
+    # the septum filter's settings (workbench.segmentation.septum.SeptumFilter, whose defaults these are);
     # off unless a preset turns it on
     septum_gain: float = 0.0
     septum_polarity: str = SeptumFilter.polarity
@@ -118,8 +118,13 @@ class SnakeParameters:
             raise WorkbenchError(f"max_iterations must be >= 1, got {self.max_iterations}")
         self.septum_filter()  # checks the septum_* parameters
 
+    @property
+    def leash_reach(self) -> float:
+        """How far (px) a point may stray from the user's polygon."""
+        return self.capture_range + 2.0
+
     def septum_filter(self):
-        """The :class:`workbench.septum.SeptumFilter` of the ``septum_*`` parameters."""
+        """The :class:`workbench.segmentation.septum.SeptumFilter` of the ``septum_*`` parameters."""
         return SeptumFilter.from_parameters(self)
 
 
@@ -196,8 +201,8 @@ class CyclicPentadiagonalSolver:
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """The solution for ``rhs`` ``(n,)`` or ``(n, k)``: two banded sweeps and the
-        wrap-around correction in one compiled pass (:func:`workbench.snake_kernels.solve_cyclic`)."""
-        from workbench import snake_kernels as kernels
+        wrap-around correction in one compiled pass (:func:`workbench.segmentation._snake_kernels.solve_cyclic`)."""
+        from workbench.segmentation import _snake_kernels as kernels
 
         if rhs.ndim == 2 and rhs.dtype == np.float64 and rhs.flags.c_contiguous and len(rhs) == self.n:
             return kernels.solve_cyclic(self._factor, self._correction, rhs)  # the snake's case
@@ -241,7 +246,7 @@ class EdgeField:
 
     @classmethod
     def from_gradient(cls, gradient: np.ndarray, grey: np.ndarray, box, polygon: np.ndarray, *, transverse_weight: float, smoothing: float, fill: bool) -> "EdgeField":
-        """From a slice of :func:`workbench.gradient.sobel3d`; ``grey`` is the ``box`` crop
+        """From a slice of :func:`workbench.segmentation.gradient.sobel3d`; ``grey`` is the ``box`` crop
         (see :meth:`from_image` for ``polygon`` and ``fill``)."""
         import cv2
 
@@ -260,12 +265,12 @@ class EdgeField:
         is the distance to the user's ``polygon`` (slice coordinates); with ``fill``
         ``inside`` is its filled mask.
 
-        The gradient is :func:`workbench.gradient.sobel3d` of the one slice (whose through-slice
+        The gradient is :func:`workbench.segmentation.gradient.sobel3d` of the one slice (whose through-slice
         smoothing then only multiplies by 4), computed with the channels in one pass by
-        :func:`workbench.snake_kernels.edge_channels`."""
+        :func:`workbench.segmentation._snake_kernels.edge_channels`."""
         import cv2
 
-        from workbench import snake_kernels as kernels
+        from workbench.segmentation import _snake_kernels as kernels
 
         (r0, _), (c0, _) = box
         smoothed = _blur(_plane(grey), smoothing)
@@ -291,7 +296,7 @@ class EdgeField:
         sampled bilinearly at ``points + offsets[t] * normals``."""
         import cv2
 
-        from workbench import snake_kernels as kernels
+        from workbench.segmentation import _snake_kernels as kernels
 
         normals, rows, cols = kernels.profile_coordinates(self.local(points), offsets)
         samples = cv2.remap(self.channels, cols, rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
@@ -303,7 +308,7 @@ class EdgeField:
         """``x`` with every point further than ``reach`` px from the user's polygon moved back
         down the distance field to ``reach`` (the leash): the polygon says where the
         structure is, so a point drifting further has been captured by something else."""
-        from workbench import snake_kernels as kernels
+        from workbench.segmentation import _snake_kernels as kernels
 
         local = self.local(x)
         distance = kernels.sample_bilinear(self.dist, local)
@@ -371,12 +376,7 @@ def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
         return image
     return cv2.GaussianBlur(image, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
 
-def _search_box(points: np.ndarray, shape, reach: float):
-    low = np.floor(points.min(axis=0) - reach).astype(int)
-    high = np.ceil(points.max(axis=0) + reach).astype(int) + 1
-    low = np.maximum(low, 0)
-    high = np.minimum(high, shape)
-    return (int(low[0]), int(high[0])), (int(low[1]), int(high[1]))
+_search_box = box_around
 
 
 def _grow(box, margin: int, shape):
@@ -446,7 +446,7 @@ def fit_contour(image, polygon, *, preset="bone", gradient=None, neighbours=(), 
     preset : str or SnakeParameters
         Tissue preset (``workbench presets`` lists them).
     gradient : (3, Y, X) ndarray, optional
-        This slice of :func:`workbench.gradient.sobel3d` of the (smoothed, grey) volume,
+        This slice of :func:`workbench.segmentation.gradient.sobel3d` of the (smoothed, grey) volume,
         ``(d/dz, d/dy, d/dx)``; when given the snake uses it instead of computing a 2-D one,
         and the preset's ``transverse_weight`` weighs ``d/dz``.
     neighbours : sequence of (K, 2) arrays
@@ -518,7 +518,7 @@ def _opencv_single_threaded():
 
 
 def warm_up() -> None:
-    """Compile the snake's kernels (:mod:`workbench.snake_kernels`) if this is their first use
+    """Compile the snake's kernels (:mod:`workbench.segmentation._snake_kernels`) if this is their first use
     since installation (about 15 s), else load them from numba's cache on disk (well under a
     second), by fitting a small synthetic disc along every code path: a 2-D and a 3-D
     gradient, with and without the region gate, transverse gradient and neighbour springs.
@@ -539,14 +539,13 @@ def _grey(image: np.ndarray, params: SnakeParameters, box) -> np.ndarray:
     crop = image[r0:r1, c0:c1]
     if crop.ndim == 2:
         return crop
-    from workbench.preprocess import grey_image
+    from workbench.segmentation.preprocess import grey_image
 
     return grey_image(crop, channel=params.channel, colour=params.colour)
 
 
 def _leash_reach(params: SnakeParameters) -> float:
-    """How far (px) a point may stray from the user's polygon."""
-    return params.capture_range + 2.0
+    return params.leash_reach
 
 
 def _neighbour_trees(neighbours):
@@ -564,7 +563,7 @@ def _neighbour_trees(neighbours):
 def outward_normals(points: np.ndarray) -> np.ndarray:
     """Unit normals of a closed ``(row, col)`` polygon with positive :func:`signed_area`,
     pointing outwards (central differences, cyclic)."""
-    from workbench import snake_kernels as kernels
+    from workbench.segmentation import _snake_kernels as kernels
 
     return kernels.outward_normals(np.ascontiguousarray(points, dtype=float))
 
@@ -581,7 +580,7 @@ def _along_weights(sigma: float, count: int) -> np.ndarray:
 def _smooth_along_contour(values: np.ndarray, sigma: float) -> np.ndarray:
     """Gaussian average (``sigma`` points, cyclic) of per-point ``values`` ``(N, M)``: the noise
     along the edge averages out without blurring across it."""
-    from workbench import snake_kernels as kernels
+    from workbench.segmentation import _snake_kernels as kernels
 
     weights = _along_weights(float(sigma), len(values))
     if len(weights) == 1:
@@ -616,7 +615,7 @@ class _Search:
     points then keep an inner edge they leave later for the skin, so the window stays whole.)"""
 
     def __init__(self, params: SnakeParameters):
-        from workbench.snake_kernels import POLARITY_CODES
+        from workbench.segmentation._snake_kernels import POLARITY_CODES
 
         self.polarity = POLARITY_CODES[params.polarity]
         self.reach = _leash_reach(params)
@@ -657,8 +656,8 @@ class _Search:
         for the structure), and where across it the profile leaves that level in the direction
         the gradient says (which rejects the far flank of a thin septum between two structures
         of the same tissue, whose inside is the septum).  A point without any candidate gets
-        strength 0.  See :func:`workbench.snake_kernels.best_edges`."""
-        from workbench import snake_kernels as kernels
+        strength 0.  See :func:`workbench.segmentation._snake_kernels.best_edges`."""
+        from workbench.segmentation import _snake_kernels as kernels
 
         window = self.window
         normals, samples, transverse = field.profiles(points, window.offsets)
@@ -670,7 +669,7 @@ class _Search:
 
 
 def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, shape) -> SnakeFit:
-    from workbench import snake_kernels as kernels
+    from workbench.segmentation import _snake_kernels as kernels
 
     search = _Search(params)
     # the drawn polygon's corners rounded off: moving inwards from a sharp convex corner, the
@@ -723,13 +722,13 @@ def _respace(x: np.ndarray, spacing: float) -> np.ndarray:
     """``x`` redistributed uniformly in arc length if its spacing became uneven (points bunch
     and then fight the edge force), with as many points as before while the mean spacing stays
     within 25 % of ``spacing`` (the factored system stays valid), else ``x`` itself."""
-    from workbench import snake_kernels as kernels
+    from workbench.segmentation import _snake_kernels as kernels
 
     return _resampled(x, kernels.spacing_drift(x, spacing), spacing)
 
 
 def _resampled(x: np.ndarray, drift: int, spacing: float) -> np.ndarray:
-    """``x`` resampled as :func:`workbench.snake_kernels.spacing_drift` says (``x`` if 0)."""
+    """``x`` resampled as :func:`workbench.segmentation._snake_kernels.spacing_drift` says (``x`` if 0)."""
     if drift == 1:
         return resample_closed(x, spacing=spacing)
     if drift == 2:
@@ -771,7 +770,7 @@ def _repair(x: np.ndarray) -> np.ndarray:
 def _energy(x: np.ndarray, strength: np.ndarray, params: SnakeParameters) -> float:
     """Mean energy per point: membrane and thin-plate terms minus the edge strength (when
     ``strength`` still belongs to these points)."""
-    from workbench import snake_kernels as kernels
+    from workbench.segmentation import _snake_kernels as kernels
 
     stretch, bend = kernels.internal_energy(x)
     external = strength.sum() if len(strength) == len(x) else 0.0

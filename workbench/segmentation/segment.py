@@ -2,7 +2,7 @@
 
 Each preset's grey conversion, smoothing and 3-D Sobel gradient is computed once for the slab
 of slices the contours need; for presets with a ``septum_gain`` (muscle) the thin septa between
-their structures are first found and drawn in (:mod:`workbench.septum`), once per slab too.
+their structures are first found and drawn in (:mod:`workbench.segmentation.septum`), once per slab too.
 With neighbour reinforcement, a first pass fits every polygon on its own; a second pass refits
 each from its rough polygon with the first-pass contours of the same label on the adjacent
 slices pulling where the image edge is weak -- symmetric in both directions and independent
@@ -23,16 +23,16 @@ from workbench.volume import Volume, axis_index
 def edge_volume(volume: Volume, params, slab, *, polygons=None):
     """What the snake of preset ``params`` fits on, for the slices ``slab`` = ``(first, stop)``
     of ``volume`` (indices along axis 0): their grey level ``(S, Y, X)`` and the 3-D Sobel
-    gradient ``(3, S, Y, X)`` of the smoothed grey slab (:func:`workbench.gradient.sobel3d`).
+    gradient ``(3, S, Y, X)`` of the smoothed grey slab (:func:`workbench.segmentation.gradient.sobel3d`).
     Only these slices are read from a lazy volume (they are checked for non-finite values).
 
     With the preset's ``septum_gain`` > 0 and its structures' rough ``polygons`` ({slice:
     [(N, 2) ``(row, col)`` arrays]}), the thin septa between structures of that tissue are
-    drawn into the grey slices (:func:`workbench.septum.slab_septa`, which learns the tissue
+    drawn into the grey slices (:func:`workbench.segmentation.septum.slab_septa`, which learns the tissue
     over the polygons of the slab), after the smoothing: they are already denoised along
     their length."""
-    from workbench.gradient import sobel3d
-    from workbench.preprocess import smooth_slices, to_grey
+    from workbench.segmentation.gradient import sobel3d
+    from workbench.segmentation.preprocess import smooth_slices, to_grey
 
     first, stop = slab
     array = np.asarray(volume.array[first:stop])
@@ -42,7 +42,7 @@ def edge_volume(volume: Volume, params, slab, *, polygons=None):
     grey = to_grey(part, channel=params.channel, colour=params.colour)
     smoothed = smooth_slices(grey, sigma_px=params.smoothing)
     if params.septum_gain > 0 and polygons:
-        from workbench.septum import slab_septa
+        from workbench.segmentation.septum import slab_septa
 
         septa = slab_septa(volume, params, slab, polygons)
         grey = grey.with_array(grey.array + septa)
@@ -69,7 +69,7 @@ def segment_document(
     new document with fitted ``points`` and a ``fit`` record per contour (iterations,
     converged, energy, ...).
     """
-    from workbench.snake import fit, resolve_parameters, validate_polygon
+    from workbench.segmentation.snake import fit, resolve_parameters, validate_polygon
 
     overrides = overrides or {}
     depth = volume.shape[0]
@@ -158,6 +158,6 @@ def _neighbours(contours, fitted, index):
 
 def orient_for(volume: Volume, document: ContourDocument, axis: str | None = None) -> Volume:
     """Reorient ``volume`` so that its slices are the document's (or ``axis``) slices."""
-    from workbench.preprocess import reorient
+    from workbench.segmentation.preprocess import reorient
 
     return reorient(volume, axis_index(axis or document.axis))

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench.errors import WorkbenchError
-from workbench.matching import MODELS, Landmarks, apply_matrix, fit_transform, match_landmarks, pair_landmarks, with_matrix
-from workbench.transforms import corner_points
+from workbench.registration.matching import MODELS, Landmarks, apply_matrix, fit_transform, match_landmarks, pair_landmarks, with_matrix
+from workbench.registration.transforms import corner_points
 from workbench.volume import Volume
 
 
@@ -53,7 +53,7 @@ class Refinement:
 
 def _grey_float(volume: Volume):
     from workbench.io import to_sitk
-    from workbench.preprocess import to_grey
+    from workbench.segmentation.preprocess import to_grey
 
     return to_sitk(to_grey(volume))
 
@@ -97,7 +97,7 @@ def describe_change(before, after, *, region) -> dict:
     """What moved between two moving -> fixed transforms, over ``region`` ((N, 3) physical
     (x, y, z) mm points, e.g. the fixed volume's corners): displacement of the moving points
     that ``before`` sends there, rotation angle and scale change."""
-    from workbench.matching import decompose
+    from workbench.registration.matching import decompose
 
     region = np.asarray(region, dtype=float)
     sources = apply_matrix(np.linalg.inv(before), region)
@@ -241,7 +241,7 @@ def match_and_refine(
 ):
     """Landmark match, then mutual-information refinement checked on held-out landmarks.
 
-    The inliers of :func:`workbench.matching.match_landmarks` are split: the fit set
+    The inliers of :func:`workbench.registration.matching.match_landmarks` are split: the fit set
     initialises the refinement, the held-out set judges it (tolerance: the landmark fit's
     leave-one-out RMS unless given).  If accepted the result's matrix is the refined one;
     otherwise the landmark fit on all inliers stands.  Points are physical ``(x, y, z)`` mm.

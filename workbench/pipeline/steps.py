@@ -8,14 +8,14 @@ Artefact kinds (``{m}`` is a modality name such as ``ct`` or ``cryo``):
 * ``landmarks/{m}`` -- ``label,x,y,z`` CSV in the modality's physical mm;
 * ``surfaces/{m}`` -- a folder of ``<label>.ply`` + ``report.json``;
 * ``transform/{moving}_to_{fixed}`` -- a ``workbench.transform/1`` document;
-* ``model`` -- the assembled folder (``assembly.json`` + meshes in the reference space);
-* ``annotated_model`` -- the topological model folder built on it (``model.json`` + meshes,
-  ``arm.osim`` + geometry, ``frames.json``; :mod:`workbench.annotate`);
+* ``assembly`` -- the assembled folder (``assembly.json`` + meshes in the reference space);
+* ``topological_model`` -- a ``model.json`` (``model.from_assembly``, then the annotation plugins'
+  edits; the forearm plugin's ``annotate_forearm`` writes one too, in ``annotated_model``);
 * ``phantom`` -- the phantom manifest (true misalignment, spacing);
 * ``metrics`` -- the evaluation against ground truth.
 
 Each step is a small function of its inputs and validated parameters; fan-out over labels goes
-through :func:`workbench.pipeline.map_tasks`, so the same step runs on local threads or on a
+through :func:`workbench.pipeline.run.map_tasks`, so the same step runs on local threads or on a
 dask.distributed cluster with identical results.
 """
 
@@ -27,7 +27,6 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from workbench.annotate import ForearmParameters
 from workbench.errors import WorkbenchError
 from workbench.plugins import FunctionStep, InputFile, InputFileOrFolder, RunContext
 
@@ -48,7 +47,7 @@ class PhantomParameters(_Parameters):
 
 def _phantom(context: RunContext, parameters: PhantomParameters) -> dict[str, Path]:
     from workbench.io import write_volume
-    from workbench.phantom import make_phantom, write_phantom
+    from workbench.synthetic.phantom import make_phantom, write_phantom
 
     folder = write_phantom(make_phantom(parameters.seed), context.out_dir / "phantom")
     # the cryosection slices carry no geometry on disk; keep one self-describing volume
@@ -68,7 +67,7 @@ def _phantom(context: RunContext, parameters: PhantomParameters) -> dict[str, Pa
 def _cryo_volume(folder: Path):
     """The cryosection slices with the geometry the manifest records for them."""
     from workbench.io import read_volume
-    from workbench.phantom import load_manifest
+    from workbench.synthetic.phantom import load_manifest
     from workbench.volume import Volume
 
     manifest = load_manifest(folder)["cryo"]
@@ -100,7 +99,7 @@ def _load(context: RunContext, parameters: LoadParameters) -> dict[str, Path]:
     the run keeps the validated document, never a blind copy of whatever the path named."""
     from workbench.contours import load_document, save_document
     from workbench.io import read_volume, write_volume
-    from workbench.matching import read_landmarks, write_landmarks
+    from workbench.registration.matching import read_landmarks, write_landmarks
 
     volume = read_volume(context.path(parameters.image), spacing=parameters.spacing)
     m = parameters.modality
@@ -131,7 +130,7 @@ class PreprocessParameters(_Parameters):
 
 
 def _preprocess(context: RunContext, parameters: PreprocessParameters) -> dict[str, Path]:
-    from workbench import preprocess
+    from workbench.segmentation import preprocess
     from workbench.io import read_volume, write_volume
 
     volume = read_volume(context.input(f"volume/{parameters.modality}"))
@@ -165,7 +164,7 @@ def segment_label_task(task: tuple) -> list[dict]:
     """Fit one label's contours (a picklable task: image path, document JSON, label, options)."""
     from workbench.contours import parse_document
     from workbench.io import read_volume
-    from workbench.segment import orient_for, segment_document
+    from workbench.segmentation.segment import orient_for, segment_document
 
     image, document_json, label, preset, neighbours = task
     document = parse_document(document_json)
@@ -178,8 +177,8 @@ def segment_label_task(task: tuple) -> list[dict]:
 def _segment(context: RunContext, parameters: SegmentParameters) -> dict[str, Path]:
     from workbench.contours import load_document, parse_document, save_document
     from workbench.io import read_volume
-    from workbench.pipeline import map_tasks
-    from workbench.preprocess import oriented_spacing
+    from workbench.pipeline.run import map_tasks
+    from workbench.segmentation.preprocess import oriented_spacing
 
     m = parameters.modality
     image = context.input(f"volume/{m}")
@@ -206,7 +205,7 @@ class ReconstructParameters(_Parameters):
 def reconstruct_label_task(task: tuple):
     """Reconstruct and finish one label (picklable task)."""
     from workbench.contours import parse_document
-    from workbench.reconstruct import finish, reconstruct_label
+    from workbench.surfaces.reconstruct import finish, reconstruct_label
 
     document_json, label, caps, edge_length = task
     surface = reconstruct_label(parse_document(document_json), label, caps=caps)
@@ -215,8 +214,8 @@ def reconstruct_label_task(task: tuple):
 
 def _reconstruct(context: RunContext, parameters: ReconstructParameters) -> dict[str, Path]:
     from workbench.contours import load_document
-    from workbench.pipeline import map_tasks
-    from workbench.reconstruct import export_surfaces
+    from workbench.pipeline.run import map_tasks
+    from workbench.surfaces.reconstruct import export_surfaces
 
     m = parameters.modality
     document = load_document(context.input(f"contours/{parameters.source}/{m}"))
@@ -248,7 +247,7 @@ class MatchParameters(_Parameters):
 
 def _match(context: RunContext, parameters: MatchParameters) -> dict[str, Path]:
     from workbench.io import write_json
-    from workbench.matching import match_landmarks, read_landmarks
+    from workbench.registration.matching import match_landmarks, read_landmarks
 
     fixed = read_landmarks(context.input(f"landmarks/{parameters.fixed}"))
     moving = read_landmarks(context.input(f"landmarks/{parameters.moving}"))
@@ -267,31 +266,38 @@ class AssembleParameters(_Parameters):
 
 
 def _assemble(context: RunContext, parameters: AssembleParameters) -> dict[str, Path]:
-    from workbench.assemble import Component, assemble_model
+    from workbench.registration.assemble import Component, assemble_model
+    from workbench.surfaces.reconstruct import read_surfaces
 
     reference = context.input(f"surfaces/{parameters.reference}")
-    chosen = {p.stem: parameters.reference for p in sorted(reference.glob("*.ply"))} | parameters.components
+    chosen = {label: parameters.reference for label in read_surfaces(reference)} | parameters.components
     components = []
     for label, modality in sorted(chosen.items()):
-        source = context.input(f"surfaces/{modality}") / f"{label}.ply"
-        if not source.is_file():
-            raise WorkbenchError(f"component {label!r}: no surface from modality {modality!r}", source=source)
+        files = read_surfaces(context.input(f"surfaces/{modality}"))
+        if label not in files:
+            raise WorkbenchError(f"component {label!r}: no surface from modality {modality!r}", source=context.input(f"surfaces/{modality}"))
+        source = files[label]
         transform = None if modality == parameters.reference else context.input(f"transform/{modality}_to_{parameters.reference}")
         components.append(Component(label, modality, source, transform))
     folder = context.out_dir / "model"
     assemble_model(components, folder, space=parameters.reference, relative_to=context.out_dir.parent)
-    return {"model": folder}
+    return {"assembly": folder}
 
 
 # ----------------------------------------------------------------------------------------------
-# annotate
+# the topological model
 # ----------------------------------------------------------------------------------------------
-def _annotate_forearm(context: RunContext, parameters: ForearmParameters) -> dict[str, Path]:
-    from workbench.annotate import annotate_forearm, surfaces_from_assembly
+class FromAssemblyParameters(_Parameters):
+    #: the assembly's components that are bones (the rest -- skin, muscles -- stay surfaces)
+    bones: list[str] = Field(min_length=1)
+    name: str = Field("model", min_length=1)
 
-    surfaces, source = surfaces_from_assembly(context.input("model"), parameters.labels())
-    model = annotate_forearm(surfaces, context.out_dir / "annotated_model", parameters, source=source, progress=context.progress)
-    return {"annotated_model": model.parent}
+
+def _model_from_assembly(context: RunContext, parameters: FromAssemblyParameters) -> dict[str, Path]:
+    from workbench.model.skeleton import model_from_assembly
+
+    out = model_from_assembly(context.input("assembly"), parameters.bones, context.out_dir / "model.json", name=parameters.name)
+    return {"topological_model": out}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -303,7 +309,7 @@ class EvaluateParameters(_Parameters):
 
 
 def _evaluate(context: RunContext, parameters: EvaluateParameters) -> dict[str, Path]:
-    from workbench import evaluation
+    from workbench.pipeline import evaluation
     from workbench.io import write_json
 
     metrics = evaluation.run_metrics(context.inputs, modalities=parameters.modalities, samples=parameters.samples)
@@ -326,10 +332,10 @@ STEPS = [
                  writes=("surfaces/{modality}",), version="1", summary="join each label's contours into a closed surface"),
     FunctionStep("match", _match, MatchParameters, reads=("landmarks/{fixed}", "landmarks/{moving}"),
                  writes=("transform/{moving}_to_{fixed}",), version="1", summary="landmark-based transform between two modalities"),
-    FunctionStep("assemble", _assemble, AssembleParameters, reads=("surfaces/{reference}", "*"), writes=("model",), version="1",
+    FunctionStep("assemble", _assemble, AssembleParameters, reads=("surfaces/{reference}", "*"), writes=("assembly",), version="1",
                  summary="gather the components of all modalities into one space (mm)"),
-    FunctionStep("annotate_forearm", _annotate_forearm, ForearmParameters, reads=("model",), writes=("annotated_model",), version="1",
-                 summary="topological forearm model on the assembly (hinge, action lines, rigid bodies, skin) through the plugin steps"),
+    FunctionStep("model.from_assembly", _model_from_assembly, FromAssemblyParameters, reads=("assembly",), writes=("topological_model",),
+                 version="1", summary="start a topological model (model.json) from an assembly: its bones with their meshes, frames = O0"),
     FunctionStep("evaluate", _evaluate, EvaluateParameters, reads=("*",), writes=("metrics",), version="1",
                  summary="accuracy against the phantom's ground truth: boundary, surface and target errors"),
 ]
