@@ -301,3 +301,29 @@ def test_a_declared_input_outside_the_recipes_folder_is_refused(tmp_path, reader
     with pytest.raises(WorkbenchError, match="mesh_file: ../outside.obj is outside the recipe's folder"):
         plan(load_recipe(recipe)[0], base=recipe.parent)
     assert plan(load_recipe(recipe)[0], base=recipe.parent, allow_outside=[tmp_path])[0].files["mesh_file"] == [(tmp_path / "outside.obj").resolve()]
+
+
+# ----------------------------------------------------------------------------------------------
+# docstring examples are tests
+# ----------------------------------------------------------------------------------------------
+def _modules_with_examples():
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if "napari" in path.parts or path.name == "__main__.py":
+            continue
+        if ">>>" in path.read_text(encoding="utf-8"):
+            yield _module_name(path)
+
+
+@pytest.mark.parametrize("module", list(_modules_with_examples()))
+def test_docstring_examples_run(module):
+    import doctest
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0, f"{result.failed} of {result.attempted} examples failed in {module}"
+
+
+def test_the_linter_passes():
+    ruff = Path(sys.executable).with_name("ruff")
+    done = subprocess.run([str(ruff), "check", "workbench", "plugins"], capture_output=True, text=True, cwd=REPO)
+    assert done.returncode == 0, done.stdout[-3000:]

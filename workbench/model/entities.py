@@ -312,7 +312,9 @@ class Model(_Entity):
     format: Literal["workbench.model/1"] = FORMAT
     name: str = "model"
     frame: Literal["O0"] = "O0"
-    units: dict[str, str] = Field(default_factory=lambda: {"length": "mm", "angle": "deg", "mass": "kg", "inertia": "kg mm^2", "pcsa": "cm^2", "strength": "MPa"})
+    units: dict[str, str] = Field(
+        default_factory=lambda: {"length": "mm", "angle": "deg", "mass": "kg", "inertia": "kg mm^2", "pcsa": "cm^2", "strength": "MPa"}
+    )
     source: dict = Field(default_factory=dict, description="provenance (free form)")
     bones: list[Bone] = Field(default_factory=list)
     joints: list[Joint] = Field(default_factory=list)
@@ -432,7 +434,8 @@ def _tree_order(model: Model) -> list[Joint]:
         chain, bone = [], joint.moving_bone
         while bone in mover and mover[bone].name not in placed:
             if mover[bone] in chain:
-                raise WorkbenchError(f"joint {joint.name!r}: the joints form a closed loop ({' -> '.join(j.name for j in chain)}); open it with an ellipsoid joint")
+                loop = " -> ".join(j.name for j in chain)
+                raise WorkbenchError(f"joint {joint.name!r}: the joints form a closed loop ({loop}); open it with an ellipsoid joint")
             chain.append(mover[bone])
             bone = mover[bone].reference_bone
         for link in reversed(chain):

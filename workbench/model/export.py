@@ -96,7 +96,8 @@ def osim_document(model: Model, *, geometry_folder: str | None = None) -> ET.Ele
         _custom_joint(joints, joint)
     for joint in model.joints:
         if joint.closes_loop:
-            joints.append(ET.Comment(f" joint {joint.name} (ellipsoid gliding contact of {joint.moving_bone} on {joint.reference_bone}) closes a loop: not exported "))
+            contact = f"ellipsoid gliding contact of {joint.moving_bone} on {joint.reference_bone}"
+            joints.append(ET.Comment(f" joint {joint.name} ({contact}) closes a loop: not exported "))
     forces = _sub(_sub(xml_model, "ForceSet", name="forceset"), "objects")
     posture = kin.forward_kinematics(model)
     for line in model.action_lines:

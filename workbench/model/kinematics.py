@@ -29,7 +29,8 @@ from pydantic import ValidationError
 from workbench.errors import WorkbenchError
 from workbench.model.entities import Joint, Model
 from workbench.model.frames import (  # noqa: F401  (the frame algebra is part of this module's API)
-    ASSEMBLY_TOLERANCE_MM, ASSEMBLY_TOLERANCE_DEG, homogeneous, inverse, nearest_rigid, frame_difference, euler_to_matrix, matrix_to_euler, joint_values, joint_transform, transform_to_values, assembly_problems,
+    ASSEMBLY_TOLERANCE_DEG, ASSEMBLY_TOLERANCE_MM, assembly_problems, euler_to_matrix, frame_difference, homogeneous, inverse,
+    joint_transform, joint_values, matrix_to_euler, nearest_rigid, transform_to_values,
 )
 
 # ----------------------------------------------------------------------------------------------

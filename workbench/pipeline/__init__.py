@@ -13,6 +13,7 @@ is core: :mod:`workbench.plugins`.
 from workbench.lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
-    "run": ["Recipe", "RecipeStep", "PlannedStep", "RunResult", "StepRecord", "load_recipe", "plan", "run_recipe", "content_hash", "map_tasks", "RECIPE_FORMAT"],
+    "run": ["Recipe", "RecipeStep", "PlannedStep", "RunResult", "StepRecord", "load_recipe", "plan", "run_recipe", "content_hash",
+            "map_tasks", "RECIPE_FORMAT"],
     "artefacts": ["ArtefactKind", "artefact_kind", "artefact_kinds", "read_artefact"],
 })

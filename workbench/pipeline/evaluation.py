@@ -105,7 +105,9 @@ def _matching(inputs, kind, moving) -> dict:
     targets = np.concatenate([read_mesh(files[label]).vertices for label in sorted(files)])
     homogeneous = np.column_stack([targets, np.ones(len(targets))])
     error = np.linalg.norm(homogeneous @ (estimated - truth)[:3].T, axis=1)
-    return {"tre_at_surface_vertices": _stats(error), "fre": document.get("fre_mm"), "loo_tre_rms": (document.get("loo_tre_mm") or {}).get("rms"), "model": document.get("model"), "outliers": document.get("outliers")}
+    loo = (document.get("loo_tre_mm") or {}).get("rms")
+    return {"tre_at_surface_vertices": _stats(error), "fre": document.get("fre_mm"), "loo_tre_rms": loo, "model": document.get("model"),
+            "outliers": document.get("outliers")}
 
 
 def _assembly(inputs, kind, moving, fixed, samples) -> dict:

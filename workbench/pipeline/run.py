@@ -58,7 +58,8 @@ RUN_FILES = ("metrics.json", "provenance.json", MANIFEST_NAME, ".workbench-run.l
 LOCK_NAME = RUN_FILES[-1]
 #: a step that reads this sees every artefact written before it (evaluation, assembly)
 ALL_ARTEFACTS = "*"
-PACKAGES = ("anatomy-workbench", "numpy", "scipy", "scikit-image", "SimpleITK", "opencv-contrib-python-headless", "OpenImageIO", "pymeshlab", "trimesh", "pydantic", "dask", "distributed")
+PACKAGES = ("anatomy-workbench", "numpy", "scipy", "scikit-image", "SimpleITK", "opencv-contrib-python-headless", "OpenImageIO", "pymeshlab",
+            "trimesh", "pydantic", "dask", "distributed")
 
 
 # ----------------------------------------------------------------------------------------------

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from workbench.contours import ContourDocument, signed_area, resample_closed
+from workbench.contours import ContourDocument, signed_area
 from workbench.errors import WorkbenchError
 from workbench.filenames import safe_filename, unique_filenames  # noqa: F401  (safe_filename: old import path)
 from workbench.volume import axis_index

@@ -68,7 +68,10 @@ def add_action_line(model: Model, *, name: str, attachments: list[str], muscle: 
     line = ActionLine(name=name, attachments=list(attachments), pcsa_cm2=pcsa_cm2, mass_kg=mass_kg, activation=activation)
     muscle_name = muscle or name
     existing = next((m for m in model.muscles if m.name == muscle_name), None)
-    owner = existing.model_copy(update={"action_lines": [*dict.fromkeys([*existing.action_lines, name])]}) if existing else Muscle(name=muscle_name, action_lines=[name])
+    if existing:
+        owner = existing.model_copy(update={"action_lines": [*dict.fromkeys([*existing.action_lines, name])]})
+    else:
+        owner = Muscle(name=muscle_name, action_lines=[name])
     data = model.to_json()
     data["action_lines"] = [l for l in data["action_lines"] if l["name"] != name] + [line.model_dump(mode="json")]
     data["muscles"] = [m for m in data["muscles"] if m["name"] != muscle_name] + [owner.model_dump(mode="json")]

@@ -29,7 +29,6 @@ from workbench.errors import WorkbenchError
 from workbench.model.editing import MODEL_ARTEFACT, run_model_edit
 from workbench.model.entities import Model, RigidBody, parse_model
 from workbench.model.geometry import cylinder_inertia
-from workbench.model.editing import MODEL_ARTEFACT
 from workbench.plugins import FunctionStep
 
 __version__ = "0.1.0"

@@ -20,7 +20,6 @@ from pydantic import BaseModel, ConfigDict, Field
 from workbench.errors import WorkbenchError
 from workbench.model.editing import MODEL_ARTEFACT, run_model_edit, with_entity
 from workbench.model.entities import Model, Skin
-from workbench.model.editing import MODEL_ARTEFACT
 from workbench.plugins import FunctionStep
 
 __version__ = "0.1.0"
