@@ -214,13 +214,24 @@ def test_reflection_is_refused_unless_allowed(tmp_path, capsys):
 # ----------------------------------------------------------------------------------------------
 # bad input
 # ----------------------------------------------------------------------------------------------
+TAG = {"format": "workbench.transform/1"}
+IDENTITY = np.eye(4).tolist()
+
+
 @pytest.mark.parametrize(
     "document, needles",
     [
-        ({"model": "rigid"}, ["no 'matrix'"]),
-        ({"matrix": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}, ["4 x 4"]),
-        ({"matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1]]}, ["not an invertible"]),
-        ({"matrix": [[1, 0, 0, "x"], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}, ["not a 4 x 4 array of numbers"]),
+        (TAG | {"model": "rigid"}, ["no 'matrix'"]),
+        (TAG | {"matrix": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}, ["4 x 4"]),
+        (TAG | {"matrix": [[1, 0, 0, "x"], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}, ["not a 4 x 4 array of numbers"]),
+        # singular is not a last-row problem: say what is wrong
+        (TAG | {"matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1]]}, ["singular", "determinant 0"]),
+        (TAG | {"matrix": [[1, 0, 0, 0], [2, 4, 0, 0], [1, 2, 0, 0], [0, 0, 0, 1]]}, ["singular"]),
+        (TAG | {"matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1]]}, ["last row is 0 0 1 1", "must be 0 0 0 1"]),
+        ({"matrix": IDENTITY}, ["no 'format' tag", "workbench.transform/1"]),
+        ({"format": "workbench.contours/1", "matrix": IDENTITY}, ["'format' is \"workbench.contours/1\"", "expected 'workbench.transform/1'"]),
+        ({"format": None, "matrix": IDENTITY}, ["'format' is null"]),
+        ([1, 2, 3], ["expected a JSON object"]),
     ],
 )
 def test_bad_transform_documents(tmp_path, capsys, document, needles):
@@ -228,6 +239,7 @@ def test_bad_transform_documents(tmp_path, capsys, document, needles):
     write_csv(tmp_path / "points.csv", ["a"], [[1.0, 2.0, 3.0]])
     code, _, err = run_cli(capsys, "apply", tmp_path / "T.json", tmp_path / "points.csv", "--out", tmp_path / "out.csv")
     assert_one_line_error(code, err, "T.json", *needles)
+    assert "np.float64" not in err and "not an invertible" not in err
     assert not (tmp_path / "out.csv").exists()
 
 

@@ -41,6 +41,14 @@ FRAME = "moving -> fixed, physical (x, y, z) mm, ITK/LPS"
 _INLIER_QUANTILE = 0.999
 #: relative size of the smallest landmark spread below which a configuration is degenerate
 _DEGENERATE = 1e-3
+#: spreads (RMS distance from the centroid along a principal axis) below this are nil
+_COINCIDENT_MM = 1e-6
+#: a landmark is never dropped if the rest would span less than this fraction of their widest
+#: extent in a direction the model needs (the 3rd for affine, the 2nd for rigid/similarity):
+#: the fit would then hang on the noise of that thin direction
+_ILL_CONDITIONED = 0.05
+#: least residual degrees of freedom of a leave-one-out fit for its outlier test to be run
+_MIN_TEST_DOF = 3
 #: a model whose leave-one-out error is within this factor of the best counts as equally good
 _SIMPLER_WINS = 1.02
 
@@ -235,20 +243,53 @@ def apply_matrix(matrix, points) -> np.ndarray:
 
 
 def configuration_rank(points, *, tolerance: float = _DEGENERATE) -> int:
-    """Number of independent directions spanned by ``(N, 3)`` points: 0 (one point), 1
-    (collinear), 2 (coplanar) or 3; spreads below ``tolerance`` times the largest count as 0."""
+    """Number of independent directions spanned by ``(N, 3)`` physical ``(x, y, z)`` mm points:
+    0 (one point, or all coincident), 1 (collinear), 2 (coplanar) or 3; spreads below
+    ``tolerance`` times the largest count as 0, and so does any spread below ``_COINCIDENT_MM``."""
     points = np.asarray(points, dtype=float)
     if len(points) < 2:
         return 0
-    spread = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
-    if spread[0] == 0:
+    spread = np.linalg.svd(points - points.mean(axis=0), compute_uv=False) / math.sqrt(len(points))
+    # an absolute floor too: points equal up to rounding have a "largest spread" of 1e-15 mm
+    # whose ratios to the others are meaningless
+    if spread[0] <= _COINCIDENT_MM:
         return 0
     return int(np.count_nonzero(spread > tolerance * spread[0]))
+
+
+def configuration_name(points) -> str:
+    """``"coincident"``, ``"collinear"``, ``"coplanar"`` or ``"spread in 3-D"`` for ``(N, 3)``
+    physical ``(x, y, z)`` mm points (see :func:`configuration_rank`)."""
+    return ("coincident", "collinear", "coplanar", "spread in 3-D")[configuration_rank(points)]
+
+
+def _article(word: str) -> str:
+    return f"{'an' if word[:1].lower() in 'aeiou' else 'a'} {word}"
 
 
 def _is_degenerate(moving: np.ndarray, model: str) -> bool:
     needed = 3 if model == "affine" else 2
     return len(moving) < MODELS[model][0] or configuration_rank(moving) < needed
+
+
+def _degenerate_reason(points: np.ndarray, model: str) -> str:
+    """Why ``points`` do not determine ``model``: too few, or their actual shape."""
+    if len(points) < MODELS[model][0]:
+        return f"{len(points)} landmark(s) are too few for {_article(model)} fit (it needs {MODELS[model][0]})"
+    return f"the {len(points)} landmarks are {configuration_name(points)}; {_article(model)} transform is undetermined"
+
+
+def conditioning(points, model: str) -> float:
+    """How well ``(N, 3)`` physical ``(x, y, z)`` mm points determine ``model``: the spread of
+    the thinnest direction the model needs (the 3rd for affine, the 2nd for rigid and
+    similarity) over that of the widest, 0 for a degenerate set, 1 for a perfectly even one."""
+    points = np.asarray(points, dtype=float)
+    if len(points) < MODELS[model][0]:
+        return 0.0
+    spread = np.linalg.svd(points - points.mean(axis=0), compute_uv=False) / math.sqrt(len(points))
+    if spread[0] <= _COINCIDENT_MM or len(spread) < 3:
+        return 0.0
+    return float(spread[2 if model == "affine" else 1] / spread[0])
 
 
 def fit_transform(moving, fixed, *, model: str = "affine") -> np.ndarray:
@@ -277,8 +318,7 @@ def fit_transform(moving, fixed, *, model: str = "affine") -> np.ndarray:
     fixed = np.asarray(fixed, dtype=float)
     _check_model(model)
     if _is_degenerate(moving, model):
-        shape = "coplanar or collinear" if model == "affine" else "collinear"
-        raise WorkbenchError(f"{len(moving)} landmark(s) are too few or {shape} for a {model} fit")
+        raise WorkbenchError(_degenerate_reason(moving, model))
     if model == "affine":
         return _fit_affine(moving, fixed)
     return _fit_similarity(moving, fixed, scaling=model == "similarity")
@@ -381,15 +421,18 @@ def _all_residuals(matrices: np.ndarray, moving: np.ndarray, fixed: np.ndarray) 
 
 
 def robust_inliers(
-    moving, fixed, *, model: str, threshold: float | None = None, max_trials: int = 2000, seed: int = 0
+    moving, fixed, *, model: str, threshold: float | None = None, max_trials: int = 2000, seed: int = 0, alpha: float = 0.01
 ) -> tuple[np.ndarray, float]:
-    """Split paired points into inliers and outliers (RANSAC-style, on minimal samples).
+    """Split paired points into inliers and outliers.
 
-    Without ``threshold`` the best hypothesis has the least median squared residual over the
-    points outside its sample (LMedS), and the threshold is estimated from the data: the
-    robust per-axis residual scale ``sigma`` times the 99.9 % quantile of a 3-D Gaussian
-    residual norm (about ``4.0 sigma``), re-estimated from the inliers until the split is
-    stable.  With ``threshold`` (mm) the hypothesis with most inliers wins.
+    Without ``threshold``: the least median of squares (LMedS) over minimal samples gives a
+    first, robust split (when there are at least three landmarks more than the minimal
+    sample; otherwise every landmark starts as an inlier), then :func:`leverage_inliers`
+    settles each landmark by its leverage-aware prediction test at family-wise false-alarm
+    level ``alpha``.  LMedS alone would wrongly reject a good landmark far from the others
+    (its minimal-sample fits extrapolate to it); the test alone can be fooled by several
+    gross outliers pulling the fit together.  With ``threshold`` (mm) the hypothesis with
+    most inliers wins and fits are iterated with that fixed residual limit (RANSAC).
 
     Parameters
     ----------
@@ -402,20 +445,54 @@ def robust_inliers(
         Minimal samples drawn (all combinations when there are fewer).
     seed : int
         Seed for the sample draws: the same input gives the same split.
+    alpha : float
+        Family-wise false-alarm level of the leverage-aware test (without ``threshold``).
 
     Returns
     -------
     inliers : (N,) bool ndarray
     threshold : float
-        The threshold in mm that was used (estimated or given).
+        The threshold in mm that was used; when estimated, the prediction error that would
+        fail the test for a landmark of no leverage.
     """
+    inliers, limit, _, _ = _robust_split(moving, fixed, model=model, threshold=threshold, max_trials=max_trials, seed=seed, alpha=alpha)
+    return inliers, limit
+
+
+def _robust_split(moving, fixed, *, model, threshold, max_trials, seed, alpha):
+    """:func:`robust_inliers` plus the final :class:`PredictionTest` (``None`` with a given
+    threshold) and the indices of failing landmarks kept for conditioning."""
+    from scipy.stats import f as f_distribution
+
     moving = np.asarray(moving, dtype=float)
     fixed = np.asarray(fixed, dtype=float)
     size, parameters = MODELS[model]
+    floor = 1e-9 * float(np.sqrt(np.mean(np.sum((fixed - fixed.mean(axis=0)) ** 2, axis=1))))
+    if threshold is None and len(moving) < size + 3:
+        start = np.ones(len(moving), dtype=bool)
+    else:
+        start, limit = _minimal_sample_split(moving, fixed, model=model, threshold=threshold, max_trials=max_trials, seed=seed, floor=floor)
+    if threshold is not None:
+        return (*_refit_with_limit(moving, fixed, start, limit, model), None, [])
+    if start.sum() < size + 1 or _is_degenerate(moving[start], model) or _is_degenerate(fixed[start], model):
+        start = np.ones(len(moving), dtype=bool)
+    inliers, test, kept = leverage_inliers(moving, fixed, model=model, alpha=alpha, start=start)
+    dof = 3 * int(inliers.sum()) - parameters
+    limit = float("nan")
+    if dof >= 1 and not _is_degenerate(moving[inliers], model):
+        error = residuals(fit_transform(moving[inliers], fixed[inliers], model=model), moving[inliers], fixed[inliers])
+        sigma = max(math.sqrt(float(np.sum(error**2)) / dof), floor)
+        limit = sigma * math.sqrt(3 * float(f_distribution.isf(alpha / len(moving), 3, dof)))
+    return inliers, limit, test, kept
+
+
+def _minimal_sample_split(moving, fixed, *, model, threshold, max_trials, seed, floor):
+    """The inliers of the best minimal-sample hypothesis and the residual limit (mm) used."""
+    size, _ = MODELS[model]
     samples = _minimal_samples(len(moving), size, max_trials=max_trials, rng=np.random.default_rng(seed))
     matrices, valid = minimal_fits(moving, fixed, samples, model=model)
     if not valid.any():
-        raise WorkbenchError(f"every minimal sample of the landmarks is degenerate for a {model} fit")
+        raise WorkbenchError(f"every minimal sample of the landmarks is degenerate for {_article(model)} fit")
     samples, errors = samples[valid], _all_residuals(matrices[valid], moving, fixed)
     if threshold is None:
         outside_sample = errors.copy()
@@ -425,23 +502,21 @@ def robust_inliers(
         inside = errors <= threshold
         scores = -inside.sum(axis=1) + np.sum(np.where(inside, errors, 0.0), axis=1) / (threshold * (errors.shape[1] + 1))
     best = int(np.argmin(scores))  # the first of equals: deterministic
-    best_score, inliers = float(scores[best]), errors[best]
-    # exact (synthetic) landmarks leave rounding-level residuals: never a threshold below them
-    floor = 1e-9 * float(np.sqrt(np.mean(np.sum((fixed - fixed.mean(axis=0)) ** 2, axis=1))))
     limit = threshold
     if threshold is None:
         # Rousseeuw & Leroy's small-sample correction of the LMedS scale
-        sigma = math.sqrt(best_score / _chi3(0.5) ** 2) * (1 + 5 / max(len(moving) - size, 1))
+        sigma = math.sqrt(float(scores[best]) / _chi3(0.5) ** 2) * (1 + 5 / max(len(moving) - size, 1))
         limit = max(_chi3(_INLIER_QUANTILE) * sigma, floor)
-    mask = inliers <= limit
+    return errors[best] <= limit, float(limit)
+
+
+def _refit_with_limit(moving, fixed, mask, limit, model):
+    """Refit to the landmarks within ``limit`` mm until the split is stable (RANSAC's last step)."""
+    size, _ = MODELS[model]
     for _ in range(20):
         if mask.sum() < size or _is_degenerate(moving[mask], model):
             break
-        error = residuals(fit_transform(moving[mask], fixed[mask], model=model), moving, fixed)
-        if threshold is None:
-            dof = max(3 * int(mask.sum()) - parameters, 1)
-            limit = max(_chi3(_INLIER_QUANTILE) * math.sqrt(np.sum(error[mask] ** 2) / dof), floor)
-        updated = error <= limit
+        updated = residuals(fit_transform(moving[mask], fixed[mask], model=model), moving, fixed) <= limit
         if np.array_equal(updated, mask):
             break
         mask = updated
@@ -462,6 +537,171 @@ def leave_one_out(moving, fixed, *, model: str) -> np.ndarray:
             matrix = fit_transform(moving[rest], fixed[rest], model=model)
             errors[i] = residuals(matrix, moving[i : i + 1], fixed[i : i + 1])[0]
     return errors
+
+
+def _jacobians(matrix: np.ndarray, moving: np.ndarray, centre: np.ndarray, model: str) -> np.ndarray:
+    """``(N, 3, p)`` derivatives of the mapped points ``matrix @ [moving, 1]`` with respect to
+    the model's ``p`` parameters at ``matrix``: a small rotation ``w`` (``exp([w]x) L``) and,
+    for similarity, the log of the scale; the 9 entries of the linear part for affine; then the
+    translation.  Moving points are taken from ``centre`` (only the column space matters, and
+    centring keeps ``J^T J`` well scaled)."""
+    offsets = moving - centre
+    count = len(moving)
+    eye = np.broadcast_to(np.eye(3), (count, 3, 3))
+    if model == "affine":
+        linear = np.einsum("ik,nl->nikl", np.eye(3), offsets).reshape(count, 3, 9)
+        return np.concatenate([linear, eye], axis=2)
+    mapped = offsets @ np.asarray(matrix, dtype=float)[:3, :3].T
+    x, y, z = mapped.T
+    zero = np.zeros(count)
+    # d(exp([w]x) q)/dw at w = 0 is -[q]x
+    cross = -np.stack([np.stack([zero, -z, y], 1), np.stack([z, zero, -x], 1), np.stack([-y, x, zero], 1)], 1)
+    parts = [cross, mapped[:, :, None]] if model == "similarity" else [cross]
+    return np.concatenate(parts + [eye], axis=2)
+
+
+@dataclass(frozen=True)
+class PredictionTest:
+    """Outcome of :func:`prediction_tests` for every landmark (arrays of length N).
+
+    ``error`` is the 3-D prediction error (mm) of each landmark by the fit to the others of the
+    tested set; ``statistic`` its leverage-adjusted F statistic with ``(3, dof)`` degrees of
+    freedom; ``p_value`` the chance of an error at least this large for a good landmark;
+    ``sigma`` the per-axis residual scale (mm) of the fit it was compared with.  Landmarks that
+    cannot be tested (too few others, a degenerate rest) have ``nan`` statistic and p-value 1.
+    """
+
+    error: np.ndarray
+    statistic: np.ndarray
+    dof: np.ndarray
+    p_value: np.ndarray
+    sigma: np.ndarray
+
+
+def prediction_tests(moving, fixed, subset, *, model: str) -> PredictionTest:
+    """Leverage-aware outlier statistic of every landmark against the landmarks in ``subset``.
+
+    Each landmark ``i`` is predicted by the least-squares fit to ``subset`` without ``i``
+    (for a landmark outside ``subset``, by the fit to all of ``subset``).  With isotropic
+    Gaussian localisation error of per-axis scale ``sigma`` the prediction error ``d`` is
+    Gaussian with covariance ``sigma^2 (I + P)``, ``P = J_i (J^T J)^-1 J_i^T`` the leverage of
+    the landmark on that fit (``h / (1 - h) I`` for affine, with ``h`` the hat-matrix diagonal).
+    A landmark far from the others has a large ``P``, so its large prediction error is
+    expected, not suspicious.  Estimating ``sigma^2`` by ``s^2 = SSE / dof`` of that same fit,
+    ``dof = 3 k - p`` for ``k`` landmarks and ``p`` parameters, and independent of ``d``,
+
+        F = d^T (I + P)^-1 d / (3 s^2)  ~  F(3, dof)
+
+    which is the squared externally studentised residual generalised to 3-D (a Hotelling-type
+    statistic with known covariance shape).  It is exact for affine fits with error in the fixed
+    points only, and first-order for rigid and similarity fits and for error on both sides.
+
+    Parameters
+    ----------
+    moving, fixed : (N, 3) array_like
+        Paired physical ``(x, y, z)`` mm points.
+    subset : (N,) bool array_like
+        The landmarks currently trusted.
+    model : {"rigid", "similarity", "affine"}
+
+    Returns
+    -------
+    PredictionTest
+    """
+    from scipy.stats import f as f_distribution
+
+    moving = np.asarray(moving, dtype=float)
+    fixed = np.asarray(fixed, dtype=float)
+    subset = np.asarray(subset, dtype=bool)
+    count, parameters = len(moving), MODELS[model][1]
+    error = np.full((count, 3), np.nan)
+    statistic, dof, sigma = np.full(count, np.nan), np.zeros(count, dtype=int), np.full(count, np.nan)
+    # exact (synthetic) landmarks leave rounding-level residuals: never a scale below them
+    floor = 1e-9 * float(np.sqrt(np.mean(np.sum((fixed - fixed.mean(axis=0)) ** 2, axis=1))))
+    for i in range(count):
+        rest = subset.copy()
+        rest[i] = False
+        dof[i] = 3 * int(rest.sum()) - parameters
+        if dof[i] < _MIN_TEST_DOF or _is_degenerate(moving[rest], model):
+            continue
+        matrix = fit_transform(moving[rest], fixed[rest], model=model)
+        centre = moving[rest].mean(axis=0)
+        jacobian = _jacobians(matrix, moving[rest], centre, model)
+        normal = np.einsum("nip,niq->pq", jacobian, jacobian)
+        own = _jacobians(matrix, moving[i : i + 1], centre, model)[0]
+        try:
+            leverage = own @ np.linalg.solve(normal, own.T)
+        except np.linalg.LinAlgError:
+            continue
+        sse = float(np.sum((apply_matrix(matrix, moving[rest]) - fixed[rest]) ** 2))
+        sigma[i] = max(math.sqrt(sse / dof[i]), floor)
+        error[i] = fixed[i] - apply_matrix(matrix, moving[i])
+        statistic[i] = float(error[i] @ np.linalg.solve(np.eye(3) + leverage, error[i])) / (3 * sigma[i] ** 2)
+    tested = np.isfinite(statistic)
+    p_value = np.ones(count)
+    p_value[tested] = f_distribution.sf(statistic[tested], 3, dof[tested])
+    return PredictionTest(error, statistic, dof, p_value, sigma)
+
+
+def leverage_inliers(moving, fixed, *, model: str, alpha: float = 0.01, start=None) -> tuple[np.ndarray, PredictionTest, list[str]]:
+    """Split paired points into inliers and outliers by :func:`prediction_tests` at a
+    family-wise false-alarm level ``alpha`` (Bonferroni: each landmark at ``alpha / N``).
+
+    From ``start`` (e.g. the LMedS inliers; default all) one landmark changes side per step:
+    first the most consistent outside landmark that passes the test is readmitted, else the
+    least consistent inside landmark that fails it is dropped -- but never one without which
+    the rest would be ill-conditioned for ``model`` (:func:`conditioning` below
+    ``_ILL_CONDITIONED`` on either side); that one is kept and named in the notes.  One change
+    at a time keeps a gross outlier's pull on the fit from condemning good landmarks.
+
+    Parameters
+    ----------
+    moving, fixed : (N, 3) array_like
+        Paired physical ``(x, y, z)`` mm points.
+    model : {"rigid", "similarity", "affine"}
+    alpha : float
+        Chance of flagging at least one good landmark of a set with no outlier.
+    start : (N,) bool array_like, optional
+        Initial inliers.
+
+    Returns
+    -------
+    inliers : (N,) bool ndarray
+    test : PredictionTest
+        The final statistics against the inliers.
+    notes : list of str
+        Indices (as strings) of failing landmarks kept to keep the fit well conditioned.
+    """
+    moving = np.asarray(moving, dtype=float)
+    fixed = np.asarray(fixed, dtype=float)
+    count = len(moving)
+    level = alpha / count
+    inliers = np.ones(count, dtype=bool) if start is None else np.asarray(start, dtype=bool).copy()
+    seen = set()
+    test = prediction_tests(moving, fixed, inliers, model=model)
+    for _ in range(4 * count):
+        key = inliers.tobytes()
+        if key in seen:  # a cycle: stop at the set reached twice
+            break
+        seen.add(key)
+        outside = np.flatnonzero(~inliers & (test.p_value >= level))
+        if len(outside):
+            inliers[outside[np.argmax(test.p_value[outside])]] = True
+        else:
+            failing = [i for i in np.argsort(test.p_value) if inliers[i] and test.p_value[i] < level]
+            droppable = [i for i in failing if _well_conditioned(moving, fixed, inliers, i, model)]
+            if not droppable:
+                break
+            inliers[droppable[0]] = False
+        test = prediction_tests(moving, fixed, inliers, model=model)
+    kept = [int(i) for i in np.flatnonzero(inliers & (test.p_value < level))]
+    return inliers, test, kept
+
+
+def _well_conditioned(moving: np.ndarray, fixed: np.ndarray, inliers: np.ndarray, drop: int, model: str) -> bool:
+    rest = inliers.copy()
+    rest[drop] = False
+    return min(conditioning(moving[rest], model), conditioning(fixed[rest], model)) >= _ILL_CONDITIONED
 
 
 def _rms(values) -> float:
@@ -668,6 +908,7 @@ def match_landmarks(
     plausible_scale: tuple[float, float] = (0.8, 1.25),
     max_shear: float = 0.1,
     seed: int = 0,
+    outlier_alpha: float = 0.01,
 ) -> MatchResult:
     """Fit the transform taking ``moving`` landmarks onto ``fixed`` ones, with a full report.
 
@@ -679,10 +920,14 @@ def match_landmarks(
         ``auto`` keeps the model with the least leave-one-out error (a simpler one wins
         within 2 %), computed on the inliers of the most general model the landmarks allow.
     ransac : bool
-        Reject outliers (reported, never dropped silently).  Needs three landmarks more than
-        the model's minimum; with fewer a warning says it was skipped.
+        Reject outliers (reported, never dropped silently): LMedS, then a leverage-aware test
+        of each landmark's prediction error (see :func:`robust_inliers`).  The test needs
+        enough landmarks that the fit without one keeps three residual degrees of freedom
+        (affine 6, similarity 5, rigid 4); with fewer a warning says it was skipped.  A
+        landmark is never dropped if the rest would be ill-conditioned for the model.
     ransac_threshold : float, optional
-        Inlier residual limit in mm; estimated from the data when omitted.
+        Inlier residual limit in mm (plain RANSAC, needs three landmarks more than the
+        model's minimum); by default the leverage-aware test decides.
     targets : Landmarks, optional
         Points of interest in the *moving* frame, ``(x, y, z)`` mm: their mapped positions and
         predicted target errors are reported, with a warning for those outside the landmark hull.
@@ -690,6 +935,9 @@ def match_landmarks(
         Principal scales and shear beyond these raise a warning.
     seed : int
         Seed of the robust sampling (results are deterministic).
+    outlier_alpha : float
+        Chance, in (0, 0.5], that the outlier test flags at least one landmark of a set
+        without outliers (the family-wise false-alarm level).
 
     Returns
     -------
@@ -703,13 +951,14 @@ def match_landmarks(
     """
     if model != "auto":
         _check_model(model)
+    check_outlier_alpha(outlier_alpha)
     pairs = pair_landmarks(fixed, moving)
     sources = (fixed.source or "fixed", moving.source or "moving")
     where = f"{sources[1]} -> {sources[0]}"
     warnings = list(pairs.warnings)
     candidates = _candidate_models(pairs, model, sources, warnings)
     robust_model = candidates[-1]  # the most general feasible model finds the outliers
-    inliers, ransac_report = _split_outliers(pairs, robust_model, ransac, ransac_threshold, seed, warnings)
+    inliers, ransac_report = _split_outliers(pairs, robust_model, ransac, ransac_threshold, seed, warnings, outlier_alpha)
     if inliers.sum() < MODELS[candidates[0]][0]:
         raise WorkbenchError(f"only {int(inliers.sum())} landmarks agree with each other; too few for a fit", source=where)
     moving_in, fixed_in = pairs.moving[inliers], pairs.fixed[inliers]
@@ -746,6 +995,22 @@ def match_landmarks(
     if targets is not None and len(targets):
         result.targets = _target_report(result, moving_in, targets, warnings)
     return result
+
+
+#: the range of the outlier test's false-alarm level
+OUTLIER_ALPHA_RANGE = (0.0, 0.5)
+
+
+def check_outlier_alpha(alpha) -> float:
+    """``alpha`` as a float if it is a false-alarm level in (0, 0.5], else a :class:`WorkbenchError`."""
+    low, high = OUTLIER_ALPHA_RANGE
+    try:
+        value = float(alpha)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not (low < value <= high):
+        raise WorkbenchError(f"--outlier-alpha must be a probability in ({low:g}, {high:g}], got {alpha}")
+    return value
 
 
 def with_matrix(result: MatchResult, matrix, fixed: Landmarks, moving: Landmarks) -> MatchResult:
@@ -788,9 +1053,12 @@ def _candidate_models(pairs: Pairs, model: str, sources: tuple[str, str], warnin
         )
     feasible = [name for name in enough if not (_is_degenerate(pairs.moving, name) or _is_degenerate(pairs.fixed, name))]
     if not feasible:
-        flat = sources[0] if _is_degenerate(pairs.fixed, enough[0]) else sources[1]
-        shape = "coplanar or collinear" if enough == ["affine"] else "collinear"
-        raise WorkbenchError(f"the {count} common landmarks are {shape}; a {'/'.join(enough)} transform is undetermined", source=flat)
+        flat_points, flat = (pairs.fixed, sources[0]) if _is_degenerate(pairs.fixed, enough[0]) else (pairs.moving, sources[1])
+        models = " or ".join(enough)
+        raise WorkbenchError(
+            f"the {count} common landmarks are {configuration_name(flat_points)}; {_article(models)} transform is undetermined",
+            source=flat,
+        )
     if model == "auto" and "affine" not in feasible:
         warnings.append("affine not considered: fewer than 4 common landmarks or they are coplanar")
     # rank leave-one-out only where the rest still determines the model
@@ -799,21 +1067,47 @@ def _candidate_models(pairs: Pairs, model: str, sources: tuple[str, str], warnin
     return feasible
 
 
-def _split_outliers(pairs: Pairs, model: str, ransac: bool, threshold, seed: int, warnings: list):
+def _split_outliers(pairs: Pairs, model: str, ransac: bool, threshold, seed: int, warnings: list, alpha: float = 0.01):
     count = len(pairs.labels)
     everyone = np.ones(count, dtype=bool)
     if not ransac:
         return everyone, {"enabled": False}
-    if count < MODELS[model][0] + 3:
-        warnings.append(f"outlier rejection skipped: {count} landmarks, a {model} fit needs {MODELS[model][0] + 3} for it")
+    size, parameters = MODELS[model]
+    # the test needs the fit without any one landmark to keep _MIN_TEST_DOF residual dof
+    testable = next(n for n in itertools.count(size) if 3 * (n - 1) - parameters >= _MIN_TEST_DOF)
+    needed = size + 3 if threshold is not None else testable
+    if count < needed:
+        warnings.append(f"outlier rejection skipped: {count} landmarks, {_article(model)} fit needs {needed} for it")
         return everyone, {"enabled": False, "reason": "too few landmarks"}
     if threshold is not None and not (np.isfinite(threshold) and threshold > 0):
-        raise WorkbenchError(f"--ransac-threshold must be a positive number of mm, got {threshold}")
-    inliers, limit = robust_inliers(pairs.moving, pairs.fixed, model=model, threshold=threshold, seed=seed)
-    outliers = [label for label, keep in zip(pairs.labels, inliers) if not keep]
-    if outliers:
-        warnings.append(f"{len(outliers)} outlier landmark(s) left out of the fit (residual > {limit:.2f} mm): {', '.join(outliers)}")
+        raise WorkbenchError(f"--ransac-threshold must be a positive number of mm, got {threshold:g}")
+    inliers, limit, test, kept = _robust_split(pairs.moving, pairs.fixed, model=model, threshold=threshold, max_trials=2000, seed=seed, alpha=alpha)
+    labels = pairs.labels
+    outliers = [label for label, keep in zip(labels, inliers) if not keep]
     report = {"enabled": True, "model": model, "threshold_mm": limit, "threshold": "given" if threshold is not None else "estimated"}
+    if test is None:
+        if outliers:
+            warnings.append(f"{len(outliers)} outlier landmark(s) left out of the fit (residual > {limit:.2f} mm): {', '.join(outliers)}")
+        return inliers, report
+    level = f"{alpha:.3g}"
+    if outliers:
+        listed = ", ".join(f"{labels[i]} (p = {test.p_value[i]:.2g})" for i in np.flatnonzero(~inliers))
+        warnings.append(
+            f"{len(outliers)} outlier landmark(s) left out of the fit (leverage-adjusted prediction error, "
+            f"false-alarm level {level} for the whole set): {listed}"
+        )
+    if kept:
+        listed = ", ".join(f"{labels[i]} (p = {test.p_value[i]:.2g})" for i in kept)
+        warnings.append(
+            f"landmark(s) inconsistent with the others kept in the fit because without them the rest would be "
+            f"ill-conditioned for {_article(model)} fit (nearly {'coplanar' if model == 'affine' else 'collinear'}): {listed}"
+        )
+    report |= {
+        "test": "leverage-adjusted prediction error, F(3, dof), Bonferroni over the landmarks",
+        "alpha": float(alpha),
+        "p_values": {label: float(p) for label, p in zip(labels, test.p_value)},
+        "kept_ill_conditioned": [labels[i] for i in kept],
+    }
     return inliers, report
 
 
@@ -846,10 +1140,17 @@ def _target_report(result: MatchResult, moving_in: np.ndarray, targets: Landmark
 # transform documents
 # ----------------------------------------------------------------------------------------------
 def read_transform(path: str | Path) -> np.ndarray:
-    """The 4 x 4 ``matrix`` (moving -> fixed, ``(x, y, z)`` mm) of a transform JSON document."""
+    """The 4 x 4 ``matrix`` (moving -> fixed, ``(x, y, z)`` mm) of a ``workbench.transform/1``
+    document; any other ``format`` tag, or none, is refused (the matrix could mean anything)."""
     from workbench.io import read_json
 
     document = read_json(path)
+    if not isinstance(document, dict):
+        raise WorkbenchError(f"not a transform document (expected a JSON object with \"format\": \"{FORMAT}\")", source=path)
+    if "format" not in document:
+        raise WorkbenchError(f"no 'format' tag; a transform document has \"format\": \"{FORMAT}\"", source=path)
+    if document["format"] != FORMAT:
+        raise WorkbenchError(f"'format' is {_quoted(document['format'])}, expected {FORMAT!r}", source=path)
     try:
         matrix = np.asarray(document["matrix"], dtype=float)
     except KeyError:
@@ -858,6 +1159,22 @@ def read_transform(path: str | Path) -> np.ndarray:
         raise WorkbenchError("'matrix' is not a 4 x 4 array of numbers", source=path) from None
     if matrix.shape != (4, 4) or not np.isfinite(matrix).all():
         raise WorkbenchError("'matrix' must be a finite 4 x 4 array", source=path)
-    if not np.allclose(matrix[3], [0, 0, 0, 1]) or abs(np.linalg.det(matrix[:3, :3])) < 1e-12:
-        raise WorkbenchError("'matrix' is not an invertible affine transform (last row must be 0 0 0 1)", source=path)
+    if not np.allclose(matrix[3], [0, 0, 0, 1]):
+        found = " ".join(f"{v:g}" for v in matrix[3].tolist())
+        raise WorkbenchError(f"'matrix' is not an affine transform: its last row is {found}, it must be 0 0 0 1", source=path)
+    singular = np.linalg.svd(matrix[:3, :3], compute_uv=False)
+    if singular[-1] <= 1e-12 * max(singular[0], 1e-300):
+        raise WorkbenchError(
+            f"'matrix' is singular (determinant {float(np.linalg.det(matrix[:3, :3])):.3g}): it collapses space onto a "
+            "plane, line or point and cannot be applied or inverted",
+            source=path,
+        )
     return matrix
+
+
+def _quoted(value) -> str:
+    """A JSON value as a user would write it (no Python reprs in messages)."""
+    import json
+
+    text = json.dumps(value)
+    return text if len(text) <= 60 else text[:57] + "..."

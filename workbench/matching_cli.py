@@ -29,18 +29,26 @@ def match(
     targets: Optional[Path] = typer.Option(None, "--targets", help="Target points (moving space) to predict the error at.", show_default=False),
     fixed_image: Optional[Path] = typer.Option(None, "--fixed-image", help="Refine with Mattes mutual information between this volume ...", show_default=False),
     moving_image: Optional[Path] = typer.Option(None, "--moving-image", help="... and this one (both needed).", show_default=False),
-    holdout: float = typer.Option(0.25, "--holdout", help="With refinement: fraction of inlier landmarks held out to check it."),
+    holdout: float = typer.Option(0.25, "--holdout", help="With refinement: fraction of inlier landmarks held out to check it, in [0, 1)."),
+    outlier_alpha: float = typer.Option(
+        0.01, "--outlier-alpha",
+        help="False-alarm level of the outlier test for the whole landmark set, in (0, 0.5]: the chance of flagging a good landmark when there is no outlier.",
+    ),
     seed: int = typer.Option(0, "--seed", help="Seed of the outlier search and image sampling."),
 ):
     """Fit the transform taking MOVING landmarks onto FIXED ones and write it with its error report."""
     from workbench.io import write_json
-    from workbench.matching import read_landmarks
+    from workbench.matching import check_outlier_alpha, read_landmarks
+    from workbench.registration import check_holdout
 
+    # every option is checked before any file is read, so a typo costs nothing
+    check_outlier_alpha(outlier_alpha)
+    check_holdout(holdout)
     if (fixed_image is None) != (moving_image is None):
         raise WorkbenchError("intensity refinement needs both --fixed-image and --moving-image")
     fixed_landmarks, moving_landmarks = read_landmarks(fixed), read_landmarks(moving)
     target_landmarks = read_landmarks(targets) if targets is not None else None
-    options = dict(model=model, ransac=not no_ransac, ransac_threshold=ransac_threshold, targets=target_landmarks, seed=seed)
+    options = dict(model=model, ransac=not no_ransac, ransac_threshold=ransac_threshold, targets=target_landmarks, seed=seed, outlier_alpha=outlier_alpha)
     extra = {"fixed": str(fixed), "moving": str(moving)}
     if fixed_image is None:
         from workbench.matching import match_landmarks

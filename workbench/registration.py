@@ -217,9 +217,21 @@ def _verdict(before: float, after: float, tolerance: float, metric_before: float
     return True, f"held-out landmark error {before:.3f} -> {after:.3f} mm (tolerance {tolerance:.3f} mm)"
 
 
+def check_holdout(fraction) -> float:
+    """``fraction`` as a float if it is a held-out fraction in [0, 1), else a :class:`WorkbenchError`."""
+    try:
+        value = float(fraction)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not 0.0 <= value < 1.0:
+        raise WorkbenchError(f"--holdout must be a fraction of the inlier landmarks in [0, 1), got {fraction}")
+    return value
+
+
 def split_holdout(labels, *, fraction: float, keep: int, seed: int = 0) -> tuple[list[str], list[str]]:
     """Split ``labels`` into (fit, held out): a seeded random ``fraction`` held out, at least
     one, while keeping at least ``keep`` for the fit (none held out if that is impossible)."""
+    fraction = check_holdout(fraction)
     labels = list(labels)
     count = min(max(1, int(round(fraction * len(labels)))), len(labels) - keep)
     if count <= 0 or fraction <= 0:
@@ -250,6 +262,7 @@ def match_and_refine(
     -------
     (MatchResult, Refinement)
     """
+    check_holdout(holdout)
     result = match_landmarks(fixed, moving, **options)
     pairs = pair_landmarks(fixed, moving)
     index = {label: i for i, label in enumerate(pairs.labels)}
