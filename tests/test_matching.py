@@ -9,6 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from workbench.cli import main
+from workbench.errors import WorkbenchError
 from workbench.matching import (
     Landmarks,
     apply_matrix,
@@ -193,6 +194,195 @@ def test_fit_with_outliers_stays_close_to_ideal_target_error():
     robust = match_landmarks(labelled(fixed), labelled(moving), model="affine").matrix
     error = lambda m: np.linalg.norm(apply_matrix(m, grid) - apply_matrix(truth, grid), axis=1).mean()  # noqa: E731
     assert error(robust) <= 1.15 * error(ideal)
+
+
+# ----------------------------------------------------------------------------------------------
+# the leverage-aware outlier test with few landmarks
+# ----------------------------------------------------------------------------------------------
+FOREARM = np.array([90.0, 70.0, 200.0])  # the box of benchmarks/study_few_landmarks.py
+
+
+def few_landmarks(rng, *, count, noise, outliers=0, model="affine"):
+    """Landmarks uniform in a forearm-sized box (some far from the rest, as in practice), a
+    known transform, per-axis picking noise on both sides, ``outliers`` fixed points moved
+    10-20 mm; also 300 targets in the box."""
+    from scipy.linalg import polar
+
+    truth = known_transform("affine", rng)
+    if model != "affine":
+        truth[:3, :3] = polar(truth[:3, :3])[0]
+    moving_true = (rng.uniform(size=(count, 3)) - 0.5) * FOREARM
+    fixed = apply_matrix(truth, moving_true) + rng.normal(0, noise, (count, 3))
+    moving = moving_true + rng.normal(0, noise, (count, 3))
+    bad = rng.choice(count, outliers, replace=False)
+    directions = rng.normal(size=(outliers, 3))
+    fixed[bad] += directions / np.linalg.norm(directions, axis=1, keepdims=True) * rng.uniform(10, 20, (outliers, 1))
+    targets = (rng.uniform(size=(300, 3)) - 0.5) * FOREARM
+    return truth, moving, fixed, {f"p{i}" for i in bad}, targets
+
+
+def small_affine(rng):
+    """Rotation up to 10 deg, scales 0.95-1.05, shear up to 0.03, shift up to 10 mm (as in the
+    benchmarks; the seeds of the far-landmark case below depend on this exact draw order)."""
+    rotation = Rotation.from_rotvec(rng.normal(size=3) / np.sqrt(3) * np.radians(rng.uniform(0, 10))).as_matrix()
+    stretch = np.diag(rng.uniform(0.95, 1.05, 3)) + np.triu(rng.uniform(-0.03, 0.03, (3, 3)), 1)
+    matrix = np.eye(4)
+    matrix[:3, :3] = rotation @ stretch
+    matrix[:3, 3] = rng.uniform(-10, 10, 3)
+    return matrix
+
+
+def target_error(matrix, truth, targets):
+    return np.linalg.norm(apply_matrix(matrix, targets) - apply_matrix(truth, targets), axis=1).mean()
+
+
+def test_affine_prediction_test_equals_the_closed_form_externally_studentised_residual():
+    from scipy.stats import f
+
+    from workbench.matching import prediction_tests
+
+    _, moving, fixed, _ = noisy_pairs("affine", count=9, noise=1.0, seed=2)
+    design = np.column_stack([moving, np.ones(9)])
+    hat = design @ np.linalg.solve(design.T @ design, design.T)
+    error = fixed - hat @ fixed
+    h = np.diag(hat)
+    dof = 3 * 8 - 12
+    s2 = (np.sum(error**2) - np.sum(error**2, axis=1) / (1 - h)) / dof  # Cook & Weisberg's deletion formula
+    statistic = np.sum(error**2, axis=1) / (1 - h) / (3 * s2)
+    test = prediction_tests(moving, fixed, np.ones(9, dtype=bool), model="affine")
+    np.testing.assert_allclose(test.statistic, statistic, rtol=1e-8)
+    np.testing.assert_allclose(test.p_value, f.sf(statistic, 3, dof), rtol=1e-8)
+    np.testing.assert_array_equal(test.dof, dof)
+    # a landmark outside the trusted set is predicted by the fit to all of that set
+    subset = np.arange(9) != 4
+    beta = np.linalg.lstsq(design[subset], fixed[subset], rcond=None)[0]
+    d = fixed[4] - design[4] @ beta
+    s2_rest = np.sum((fixed[subset] - design[subset] @ beta) ** 2) / (3 * 8 - 12)
+    leverage = design[4] @ np.linalg.solve(design[subset].T @ design[subset], design[4])
+    outside = prediction_tests(moving, fixed, subset, model="affine", indices=[4])
+    assert outside.statistic[4] == pytest.approx(d @ d / (1 + leverage) / (3 * s2_rest), rel=1e-8)
+    assert np.isnan(outside.statistic[0]) and outside.p_value[0] == 1.0
+
+
+@pytest.mark.parametrize("model", ["rigid", "similarity", "affine"])
+def test_prediction_statistic_of_a_far_landmark_follows_its_f_distribution(model):
+    """Monte Carlo under the test's own assumptions (Gaussian error on the fixed side): the
+    statistic of the landmark farthest from the others is F(3, dof) -- so its large raw error
+    is not held against it."""
+    from scipy.stats import f, kstest
+
+    from workbench.matching import prediction_tests
+
+    rng = np.random.default_rng(5)
+    truth = known_transform(model, rng)
+    moving = np.vstack([rng.uniform(-30, 30, (7, 3)), [[20.0, -10.0, 160.0]]])
+    clean = apply_matrix(truth, moving)
+    statistics, raw = [], []
+    for _ in range(1500):
+        fixed = clean + rng.normal(0, 1.0, clean.shape)
+        test = prediction_tests(moving, fixed, np.ones(8, dtype=bool), model=model, indices=[7])
+        statistics.append(test.statistic[7])
+        raw.append(np.linalg.norm(test.error[7]))
+    dof = 3 * 7 - {"rigid": 6, "similarity": 7, "affine": 12}[model]
+    assert kstest(statistics, f(3, dof).cdf).pvalue > 1e-3
+    # the raw leave-one-out error of that landmark is far above the noise: a fixed mm limit
+    # (or the chi quantile of the noise alone) would condemn it
+    assert np.median(raw) > 1.5 * np.sqrt(3)
+
+
+@pytest.mark.parametrize("seed", [50, 65, 118])
+def test_a_good_far_landmark_is_kept(seed):
+    """The case of issue 18: seven landmarks in a cluster and one far away, 1 mm noise on both
+    sides, affine.  LMedS with a plain residual limit dropped the far one in these trials
+    (target error 16.2, 6.9 and 19.3 mm against 2.3, 1.4 and 2.6 mm for least squares on all);
+    it is a good landmark and must stay."""
+    rng = np.random.default_rng(seed)
+    truth = small_affine(rng)
+    moving_true = np.vstack([rng.uniform(-1, 1, (7, 3)) * [40, 30, 40], [[10.0, 0.0, 180.0]]])
+    fixed = apply_matrix(truth, moving_true) + rng.normal(0, 1.0, (8, 3))
+    moving = moving_true + rng.normal(0, 1.0, (8, 3))
+    result = match_landmarks(labelled(fixed), labelled(moving), model="affine")
+    assert result.outliers == ()
+    np.testing.assert_allclose(result.matrix, fit_transform(moving, fixed, model="affine"), atol=1e-9)
+    assert result.ransac["enabled"] and result.ransac["p_values"]["p7"] > 0.01 / 8
+
+
+@pytest.mark.parametrize("count", [6, 8, 10])
+def test_no_good_landmark_dropped_beyond_the_false_alarm_level(count):
+    """No outlier, 0.5-1.5 mm noise: the share of landmark sets in which any landmark is
+    flagged is consistent with the 1 % level (binomial test), and the fit is least squares."""
+    from scipy.stats import binomtest
+
+    rng = np.random.default_rng(count)
+    trials, alarms, ratios = 0, 0, []
+    for noise in (0.5, 1.0, 1.5):
+        for _ in range(80):
+            truth, moving, fixed, _, targets = few_landmarks(rng, count=count, noise=noise)
+            result = match_landmarks(labelled(fixed), labelled(moving), model="affine")
+            trials += 1
+            alarms += bool(result.outliers)
+            ratios.append(target_error(result.matrix, truth, targets) / target_error(fit_transform(moving, fixed, model="affine"), truth, targets))
+    assert binomtest(alarms, trials, 0.01, alternative="greater").pvalue > 0.01, f"{alarms} false alarms in {trials}"
+    assert np.mean(ratios) <= 1.15
+
+
+@pytest.mark.parametrize("model, count, noise", [("affine", 8, 0.5), ("affine", 10, 0.5), ("affine", 10, 1.0), ("rigid", 6, 0.5), ("rigid", 8, 1.0)])
+def test_gross_outliers_still_caught_with_few_landmarks(model, count, noise):
+    """One landmark of a few moved 10-20 mm: flagged in nearly every trial, and the target
+    error within 1.15 x that of least squares on the true inliers (where the noise leaves
+    the test the power to find it; benchmarks/study_few_landmarks.py tables the rest)."""
+    rng = np.random.default_rng(count + int(10 * noise))
+    caught, ours, ideal = 0, [], []
+    trials = 60
+    for _ in range(trials):
+        truth, moving, fixed, bad, targets = few_landmarks(rng, count=count, noise=noise, outliers=1, model=model)
+        result = match_landmarks(labelled(fixed), labelled(moving), model=model)
+        caught += bad <= set(result.outliers)
+        keep = [i for i in range(count) if f"p{i}" not in bad]
+        ours.append(target_error(result.matrix, truth, targets))
+        ideal.append(target_error(fit_transform(moving[keep], fixed[keep], model=model), truth, targets))
+    assert caught >= 0.9 * trials
+    assert np.mean(ours) <= 1.15 * np.mean(ideal)
+
+
+def test_a_landmark_is_never_dropped_if_the_rest_would_be_ill_conditioned():
+    """Seven landmarks within +-1 mm of a plane and one 60 mm off it that is 25 mm wrong: with
+    0.05 mm noise the test condemns it, but without it an affine fit would hang on the 1 mm
+    thickness -- so it stays, with a warning that names it.  (With more noise its huge
+    prediction variance already acquits it: the guard is the last line.)"""
+    from workbench.matching import conditioning
+
+    rng = np.random.default_rng(5)
+    truth = known_transform("affine", rng)
+    moving = np.vstack([np.column_stack([rng.uniform(-50, 50, (7, 2)), rng.uniform(-1, 1, 7)]), [[0.0, 0.0, 60.0]]])
+    fixed = apply_matrix(truth, moving) + rng.normal(0, 0.05, (8, 3))
+    fixed[7] += [25.0, 0.0, 0.0]
+    assert conditioning(moving[:7], "affine") < 0.05 < conditioning(moving, "affine")
+    result = match_landmarks(labelled(fixed), labelled(moving), model="affine")
+    assert result.outliers == ()
+    assert result.ransac["p_values"]["p7"] < 0.01 / 8 and result.ransac["kept_ill_conditioned"] == ["p7"]
+    assert any("ill-conditioned" in w and "p7" in w and "an affine fit" in w for w in result.warnings)
+    # a rigid fit is well determined by the flat seven: there it is dropped
+    assert match_landmarks(labelled(fixed), labelled(moving), model="rigid").outliers == ("p7",)
+
+
+def test_outlier_alpha_sets_the_level_and_is_reported():
+    _, moving, fixed, bad = noisy_pairs("affine", count=12, noise=0.5, outliers=1, seed=4)
+    strict = match_landmarks(labelled(fixed), labelled(moving), model="affine", outlier_alpha=1e-6)
+    loose = match_landmarks(labelled(fixed), labelled(moving), model="affine", outlier_alpha=0.2)
+    assert strict.ransac["alpha"] == 1e-6 and loose.ransac["alpha"] == 0.2
+    assert strict.ransac["threshold_mm"] > loose.ransac["threshold_mm"]
+    assert set(loose.outliers) >= bad
+    for value in (0, -0.1, 0.6, float("nan")):
+        with pytest.raises(WorkbenchError, match=r"--outlier-alpha must be a probability in \(0, 0.5\]"):
+            match_landmarks(labelled(fixed), labelled(moving), outlier_alpha=value)
+
+
+def test_too_few_landmarks_for_the_test_are_warned_in_good_grammar():
+    _, moving, fixed, _ = noisy_pairs("affine", count=5, noise=0.5)
+    result = match_landmarks(labelled(fixed), labelled(moving), model="affine")
+    assert result.ransac == {"enabled": False, "reason": "too few landmarks"}
+    assert any("outlier rejection skipped: 5 landmarks, an affine fit needs 6" in w for w in result.warnings)
 
 
 # ----------------------------------------------------------------------------------------------

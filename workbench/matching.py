@@ -474,8 +474,12 @@ def _robust_split(moving, fixed, *, model, threshold, max_trials, seed, alpha):
         start, limit = _minimal_sample_split(moving, fixed, model=model, threshold=threshold, max_trials=max_trials, seed=seed, floor=floor)
     if threshold is not None:
         return (*_refit_with_limit(moving, fixed, start, limit, model), None, [])
-    if start.sum() < size + 1 or _is_degenerate(moving[start], model) or _is_degenerate(fixed[start], model):
-        start = np.ones(len(moving), dtype=bool)
+    everyone = np.ones(len(moving), dtype=bool)
+    # LMedS may leave out a landmark the model cannot do without; the test then starts from all
+    # and the conditioning guard decides
+    limit_conditioning = min(_ILL_CONDITIONED, 0.5 * _set_conditioning(moving, fixed, everyone, model))
+    if start.sum() < size + 1 or _set_conditioning(moving, fixed, start, model) < limit_conditioning:
+        start = everyone
     inliers, test, kept = leverage_inliers(moving, fixed, model=model, alpha=alpha, start=start)
     dof = 3 * int(inliers.sum()) - parameters
     limit = float("nan")
@@ -578,7 +582,7 @@ class PredictionTest:
     sigma: np.ndarray
 
 
-def prediction_tests(moving, fixed, subset, *, model: str) -> PredictionTest:
+def prediction_tests(moving, fixed, subset, *, model: str, indices=None) -> PredictionTest:
     """Leverage-aware outlier statistic of every landmark against the landmarks in ``subset``.
 
     Each landmark ``i`` is predicted by the least-squares fit to ``subset`` without ``i``
@@ -603,6 +607,8 @@ def prediction_tests(moving, fixed, subset, *, model: str) -> PredictionTest:
     subset : (N,) bool array_like
         The landmarks currently trusted.
     model : {"rigid", "similarity", "affine"}
+    indices : sequence of int, optional
+        Test only these landmarks (the others are reported untested).
 
     Returns
     -------
@@ -618,7 +624,7 @@ def prediction_tests(moving, fixed, subset, *, model: str) -> PredictionTest:
     statistic, dof, sigma = np.full(count, np.nan), np.zeros(count, dtype=int), np.full(count, np.nan)
     # exact (synthetic) landmarks leave rounding-level residuals: never a scale below them
     floor = 1e-9 * float(np.sqrt(np.mean(np.sum((fixed - fixed.mean(axis=0)) ** 2, axis=1))))
-    for i in range(count):
+    for i in range(count) if indices is None else indices:
         rest = subset.copy()
         rest[i] = False
         dof[i] = 3 * int(rest.sum()) - parameters
@@ -698,10 +704,17 @@ def leverage_inliers(moving, fixed, *, model: str, alpha: float = 0.01, start=No
     return inliers, test, kept
 
 
+def _set_conditioning(moving: np.ndarray, fixed: np.ndarray, subset: np.ndarray, model: str) -> float:
+    return min(conditioning(moving[subset], model), conditioning(fixed[subset], model))
+
+
 def _well_conditioned(moving: np.ndarray, fixed: np.ndarray, inliers: np.ndarray, drop: int, model: str) -> bool:
+    """Whether ``inliers`` without ``drop`` still determine ``model`` well: conditioning of at
+    least ``_ILL_CONDITIONED``, or -- for a set that is thin already -- at least half of what it
+    is with ``drop``, so that an in-plane outlier of a flat set can still go."""
     rest = inliers.copy()
     rest[drop] = False
-    return min(conditioning(moving[rest], model), conditioning(fixed[rest], model)) >= _ILL_CONDITIONED
+    return _set_conditioning(moving, fixed, rest, model) >= min(_ILL_CONDITIONED, 0.5 * _set_conditioning(moving, fixed, inliers, model))
 
 
 def _rms(values) -> float:
@@ -976,6 +989,14 @@ def match_landmarks(
     decomposition = decompose(matrix)
     warnings += _plausibility_warnings(decomposition, plausible_scale=plausible_scale, max_shear=max_shear)
     warnings += _mirrored_warning(moving_in, fixed_in, chosen)
+    thin = _set_conditioning(moving_in, fixed_in, np.ones(len(moving_in), dtype=bool), chosen)
+    if thin < _ILL_CONDITIONED:
+        shape = "coplanar" if chosen == "affine" else "collinear"
+        warnings.append(
+            f"the landmarks are nearly {shape} (thinnest spread {thin:.3f} of the widest): {_article(chosen)} fit is "
+            "ill-conditioned and far less accurate away from that "
+            f"{'plane' if chosen == 'affine' else 'line'}"
+        )
     labels = np.asarray(pairs.labels, dtype=object)
     result = MatchResult(
         matrix=matrix,
