@@ -747,6 +747,9 @@ BAD_INPUTS = {
     "too few for affine": (["a", "b", "c"], _points(3), ["a", "b", "c"], _points(3), "affine", ["needs at least 4"]),
     "coplanar for affine": (list("abcdef"), _points(6) * [1, 1, 0], list("abcdef"), _points(6), "affine", ["fixed.csv: ", "coplanar"]),
     "collinear for rigid": (list("abcde"), np.outer(np.arange(5), [1, 2, 3]), list("abcde"), _points(5), "rigid", ["collinear"]),
+    "coincident for rigid": (list("abcde"), np.tile([[4.0, 5.0, 6.0]], (5, 1)), list("abcde"), _points(5), "rigid", ["fixed.csv: ", "are coincident", "a rigid"]),
+    "coincident for auto": (list("abcde"), _points(5), list("abcde"), np.tile([[1.0, 2.0, 3.0]], (5, 1)) + 1e-12, "auto", ["moving.csv: ", "coincident"]),
+    "coplanar is 'an affine'": (list("abcdef"), _points(6), list("abcdef"), _points(6) * [1, 0, 1], "affine", ["coplanar", "an affine transform"]),
     "too few common": (list("abcd"), _points(4), ["a", "b", "x", "y"], _points(4), "auto", ["only 2 common", "a, b"]),
     "duplicate labels": (["a", "b", "a", "c"], _points(4), list("abcd"), _points(4), "auto", ["duplicate", "fixed.csv", " a"]),
     "non-finite": (list("abcd"), np.vstack([_points(3), [[np.nan, 0, 0]]]), list("abcd"), _points(4), "auto", ["non-finite", "d", "fixed.csv"]),
@@ -760,7 +763,59 @@ def test_cli_match_bad_landmarks(tmp_path, capsys, case):
     moving = write_csv(tmp_path / "moving.csv", moving_labels, moving_points)
     code, _, err = run_cli(capsys, "match", "--fixed", fixed, "--moving", moving, "--out", tmp_path / "T.json", "--model", model)
     assert_one_line_error(code, err, *needles)
+    assert "a affine" not in err and "np.float64" not in err
+    if "coincident" in case:
+        assert "collinear" not in err
     assert not (tmp_path / "T.json").exists() and sorted(p.name for p in tmp_path.iterdir()) == ["fixed.csv", "moving.csv"]
+
+
+def test_fit_names_the_shape_of_degenerate_points():
+    same = np.tile([[1.0, 2.0, 3.0]], (4, 1))
+    with pytest.raises(WorkbenchError, match="the 4 landmarks are coincident; a rigid transform"):
+        fit_transform(same, same, model="rigid")
+    line = np.outer(np.arange(5.0), [1, 2, 3])
+    with pytest.raises(WorkbenchError, match="are collinear; an affine transform"):
+        fit_transform(line, line, model="affine")
+    with pytest.raises(WorkbenchError, match="too few for an affine fit"):
+        fit_transform(line[:3], line[:3], model="affine")
+
+
+@pytest.mark.parametrize(
+    "option, value, needles",
+    [
+        ("--holdout", "5", ["--holdout must be a fraction", "[0, 1)", "got 5"]),
+        ("--holdout", "-0.1", ["--holdout", "got -0.1"]),
+        ("--holdout", "nan", ["--holdout"]),
+        ("--outlier-alpha", "0", ["--outlier-alpha must be a probability in (0, 0.5]", "got 0"]),
+        ("--outlier-alpha", "0.7", ["--outlier-alpha", "got 0.7"]),
+        ("--outlier-alpha", "nan", ["--outlier-alpha"]),
+    ],
+)
+def test_cli_match_refuses_out_of_range_options(tmp_path, capsys, pair_files, option, value, needles):
+    _, fixed, moving, _ = pair_files
+    code, _, err = run_cli(capsys, "match", "--fixed", fixed, "--moving", moving, "--out", tmp_path / "T.json", option, value)
+    assert_one_line_error(code, err, *needles)
+    assert not (tmp_path / "T.json").exists()
+
+
+def test_cli_match_help_states_the_ranges(capsys):
+    code, out, _ = run_cli(capsys, "match", "--help")
+    text = " ".join(out.replace("│", " ").split())
+    assert code == 0 and "--outlier-alpha" in text and "in (0, 0.5]" in text and "in [0, 1)" in text
+
+
+def test_cli_match_outlier_alpha_is_used_and_reported(tmp_path, capsys, pair_files):
+    _, fixed, moving, bad = pair_files
+    code, _, err = run_cli(capsys, "match", "--fixed", fixed, "--moving", moving, "--out", tmp_path / "T.json", "--model", "affine", "--outlier-alpha", "0.05")
+    assert code == 0, err
+    document = json.loads((tmp_path / "T.json").read_text())
+    # the fields of workbench.transform/1 stay; the test adds its own
+    assert {"format", "frame", "matrix", "model", "landmarks", "inliers", "outliers", "residuals_mm", "fre_mm", "loo_tre_mm",
+            "models_loo_rms_mm", "ransac", "decomposition", "targets", "warnings"} <= set(document)
+    ransac = document["ransac"]
+    assert ransac["enabled"] and ransac["threshold"] == "estimated" and ransac["threshold_mm"] > 0 and ransac["alpha"] == 0.05
+    assert set(ransac["p_values"]) == {f"p{i}" for i in range(20)} and all(ransac["p_values"][b] < 0.05 / 20 for b in bad)
+    assert set(document["outliers"]) == bad
 
 
 @pytest.mark.parametrize(
