@@ -12,8 +12,13 @@ What comes from libraries and what is written here, and why:
 * affine fits are ``scipy.linalg.lstsq``; the decomposition uses ``scipy.linalg.polar`` and
   ``scipy.linalg.qr``; the landmark hull is ``scipy.spatial.Delaunay``;
 * written here: the robust loop (LMedS hypothesis selection with a residual scale estimated
-  from the data, then iterated refits) -- ``skimage.measure.ransac`` needs a fixed threshold and
-  a 3-D model class, and no library estimates the threshold from the landmarks themselves;
+  from the data, then a leverage-aware test of each landmark's prediction error -- the 3-D
+  externally studentised residual, F(3, dof) with Bonferroni's correction -- one landmark in or
+  out at a time) -- ``skimage.measure.ransac`` needs a fixed threshold and a 3-D model class,
+  no library estimates the threshold from the landmarks themselves, and a fixed residual
+  limit condemns a good landmark far from the others, whose fits by the rest extrapolate;
+  ``statsmodels``' ``OLSInfluence`` has the studentised residuals for one response only, not
+  for a 3-D residual or the rigid/similarity models;
   leave-one-out model choice; and the predicted target error (Fitzpatrick, West & Maurer 1998,
   IEEE TMI 17:694 for rigid, plus a first-order scale term for similarity; the least-squares
   leverage formula for affine), which no Python library provides;
@@ -649,7 +654,7 @@ def prediction_tests(moving, fixed, subset, *, model: str, indices=None) -> Pred
     return PredictionTest(error, statistic, dof, p_value, sigma)
 
 
-def leverage_inliers(moving, fixed, *, model: str, alpha: float = 0.01, start=None) -> tuple[np.ndarray, PredictionTest, list[str]]:
+def leverage_inliers(moving, fixed, *, model: str, alpha: float = 0.01, start=None) -> tuple[np.ndarray, PredictionTest, list[int]]:
     """Split paired points into inliers and outliers by :func:`prediction_tests` at a
     family-wise false-alarm level ``alpha`` (Bonferroni: each landmark at ``alpha / N``).
 
@@ -657,8 +662,9 @@ def leverage_inliers(moving, fixed, *, model: str, alpha: float = 0.01, start=No
     first the most consistent outside landmark that passes the test is readmitted, else the
     least consistent inside landmark that fails it is dropped -- but never one without which
     the rest would be ill-conditioned for ``model`` (:func:`conditioning` below
-    ``_ILL_CONDITIONED`` on either side); that one is kept and named in the notes.  One change
-    at a time keeps a gross outlier's pull on the fit from condemning good landmarks.
+    ``_ILL_CONDITIONED`` on either side, or halved for a set that is thin already); that one is
+    kept and returned in ``kept``.  One change at a time keeps a gross outlier's pull on the
+    fit from condemning good landmarks.
 
     Parameters
     ----------
@@ -675,8 +681,9 @@ def leverage_inliers(moving, fixed, *, model: str, alpha: float = 0.01, start=No
     inliers : (N,) bool ndarray
     test : PredictionTest
         The final statistics against the inliers.
-    notes : list of str
-        Indices (as strings) of failing landmarks kept to keep the fit well conditioned.
+    kept : list of int
+        Indices of inliers that fail the test but were kept because the fit needs them (or,
+        rarely, because the search stopped at a cycle).
     """
     moving = np.asarray(moving, dtype=float)
     fixed = np.asarray(fixed, dtype=float)
