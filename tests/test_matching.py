@@ -264,6 +264,19 @@ def test_affine_prediction_test_equals_the_closed_form_externally_studentised_re
     assert np.isnan(outside.statistic[0]) and outside.p_value[0] == 1.0
 
 
+@pytest.mark.parametrize("count, left_out", [(6, None), (9, 4), (30, 7)])
+def test_affine_closed_form_equals_the_jacobian_leave_one_out_path(count, left_out):
+    """The vectorised affine test and the general one (a fit per landmark, leverage from the
+    model's Jacobian, as used for rigid and similarity) agree."""
+    from workbench.matching import _affine_prediction_tests, _generic_prediction_tests
+
+    _, moving, fixed, _ = noisy_pairs("affine", count=count, noise=1.0, seed=count)
+    subset = np.arange(count) != (-1 if left_out is None else left_out)
+    wanted = np.ones(count, dtype=bool)
+    for fast, general in zip(_affine_prediction_tests(moving, fixed, subset, wanted), _generic_prediction_tests(moving, fixed, subset, wanted, "affine")):
+        np.testing.assert_allclose(fast, general, rtol=1e-7, equal_nan=True)
+
+
 @pytest.mark.parametrize("model", ["rigid", "similarity", "affine"])
 def test_prediction_statistic_of_a_far_landmark_follows_its_f_distribution(model):
     """Monte Carlo under the test's own assumptions (Gaussian error on the fixed side): the

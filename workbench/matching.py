@@ -619,17 +619,68 @@ def prediction_tests(moving, fixed, subset, *, model: str, indices=None) -> Pred
     -------
     PredictionTest
     """
-    from scipy.stats import f as f_distribution
-
     moving = np.asarray(moving, dtype=float)
     fixed = np.asarray(fixed, dtype=float)
     subset = np.asarray(subset, dtype=bool)
+    wanted = np.zeros(len(moving), dtype=bool)
+    wanted[np.arange(len(moving)) if indices is None else np.asarray(indices, dtype=int)] = True
+    if model == "affine":
+        return _with_p_values(*_affine_prediction_tests(moving, fixed, subset, wanted))
+    return _with_p_values(*_generic_prediction_tests(moving, fixed, subset, wanted, model))
+
+
+def _with_p_values(error, statistic, dof, sigma) -> PredictionTest:
+    from scipy.special import fdtrc
+
+    tested = np.isfinite(statistic)
+    p_value = np.ones(len(statistic))
+    p_value[tested] = fdtrc(3, dof[tested], statistic[tested])
+    return PredictionTest(error, statistic, dof, p_value, sigma)
+
+
+def _scale_floor(fixed: np.ndarray) -> float:
+    # exact (synthetic) landmarks leave rounding-level residuals: never a scale below them
+    return 1e-9 * float(np.sqrt(np.mean(np.sum((fixed - fixed.mean(axis=0)) ** 2, axis=1))))
+
+
+def _affine_prediction_tests(moving, fixed, subset, wanted):
+    """The affine case in closed form, all landmarks at once: the fit to ``subset`` and the
+    hat-matrix diagonal give every leave-one-out fit (``d = e / (1 - h)``,
+    ``SSE_(i) = SSE - |e|^2 / (1 - h)``, ``P = h / (1 - h)``), and landmarks outside
+    ``subset`` are predicted by that one fit (``P = x G^-1 x^T``)."""
+    count = len(moving)
+    error = np.full((count, 3), np.nan)
+    statistic, sigma = np.full(count, np.nan), np.full(count, np.nan)
+    k = int(subset.sum())
+    dof = np.where(subset, 3 * (k - 1) - 12, 3 * k - 12)
+    if k < 4 or _is_degenerate(moving[subset], "affine"):
+        return error, statistic, dof, sigma
+    design = np.column_stack([moving - moving[subset].mean(axis=0), np.ones(count)])
+    normal = design[subset].T @ design[subset]
+    solution = np.linalg.solve(normal, design[subset].T @ fixed[subset])
+    residual = fixed - design @ solution
+    leverage = np.einsum("ij,ij->i", design, np.linalg.solve(normal, design.T).T)
+    sse = float(np.sum(residual[subset] ** 2))
+    squared = np.sum(residual**2, axis=1)
+    # a landmark with h ~ 1 alone determines a direction: without it the rest is degenerate
+    inside = subset & (leverage < 1 - 1e-9)
+    prediction = np.where(inside[:, None], residual / np.where(inside, 1 - leverage, 1)[:, None], residual)
+    rest_sse = np.where(inside, sse - squared / np.where(inside, 1 - leverage, 1), sse)
+    factor = np.where(inside, 1 / np.where(inside, 1 - leverage, 1), 1 + leverage)  # I + P = factor I
+    usable = wanted & (dof >= _MIN_TEST_DOF) & (inside | ~subset)
+    sigma[usable] = np.maximum(np.sqrt(np.maximum(rest_sse[usable], 0) / dof[usable]), _scale_floor(fixed))
+    error[usable] = prediction[usable]
+    statistic[usable] = np.sum(prediction[usable] ** 2, axis=1) / factor[usable] / (3 * sigma[usable] ** 2)
+    return error, statistic, dof, sigma
+
+
+def _generic_prediction_tests(moving, fixed, subset, wanted, model):
+    """One leave-one-out fit per landmark and the leverage from the model's Jacobian."""
     count, parameters = len(moving), MODELS[model][1]
     error = np.full((count, 3), np.nan)
     statistic, dof, sigma = np.full(count, np.nan), np.zeros(count, dtype=int), np.full(count, np.nan)
-    # exact (synthetic) landmarks leave rounding-level residuals: never a scale below them
-    floor = 1e-9 * float(np.sqrt(np.mean(np.sum((fixed - fixed.mean(axis=0)) ** 2, axis=1))))
-    for i in range(count) if indices is None else indices:
+    floor = _scale_floor(fixed)
+    for i in np.flatnonzero(wanted):
         rest = subset.copy()
         rest[i] = False
         dof[i] = 3 * int(rest.sum()) - parameters
@@ -648,10 +699,7 @@ def prediction_tests(moving, fixed, subset, *, model: str, indices=None) -> Pred
         sigma[i] = max(math.sqrt(sse / dof[i]), floor)
         error[i] = fixed[i] - apply_matrix(matrix, moving[i])
         statistic[i] = float(error[i] @ np.linalg.solve(np.eye(3) + leverage, error[i])) / (3 * sigma[i] ** 2)
-    tested = np.isfinite(statistic)
-    p_value = np.ones(count)
-    p_value[tested] = f_distribution.sf(statistic[tested], 3, dof[tested])
-    return PredictionTest(error, statistic, dof, p_value, sigma)
+    return error, statistic, dof, sigma
 
 
 def leverage_inliers(moving, fixed, *, model: str, alpha: float = 0.01, start=None) -> tuple[np.ndarray, PredictionTest, list[int]]:
