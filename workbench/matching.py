@@ -749,7 +749,9 @@ def leverage_inliers(moving, fixed, *, model: str, alpha: float = 0.01, start=No
         if len(outside):
             inliers[outside[np.argmax(test.p_value[outside])]] = True
         else:
-            failing = [i for i in np.argsort(test.p_value) if inliers[i] and test.p_value[i] < level]
+            # p-values of gross outliers underflow to 0 together: the statistic breaks the tie
+            order = np.lexsort((-np.nan_to_num(test.statistic, nan=-np.inf), test.p_value))
+            failing = [i for i in order if inliers[i] and test.p_value[i] < level]
             droppable = [i for i in failing if _well_conditioned(moving, fixed, inliers, i, model)]
             if not droppable:
                 break
