@@ -25,23 +25,33 @@ def match(
     moving: Path = typer.Option(..., "--moving", help="Landmarks in the moving space, paired with the fixed ones by label."),
     out: Path = typer.Option(..., "--out", help="Transform JSON to write (matrix maps moving -> fixed)."),
     model: str = typer.Option("auto", "--model", help="rigid | similarity | affine | auto (least leave-one-out error)."),
-    ransac_threshold: Optional[float] = typer.Option(None, "--ransac-threshold", help="Inlier residual limit in mm (default: estimated from the data).", show_default=False),
+    ransac_threshold: Optional[float] = typer.Option(
+        None, "--ransac-threshold", help="Inlier residual limit in mm (default: estimated from the data).", show_default=False
+    ),
     no_ransac: bool = typer.Option(False, "--no-ransac", help="Use every common landmark (no outlier rejection)."),
     targets: Optional[Path] = typer.Option(None, "--targets", help="Target points (moving space) to predict the error at.", show_default=False),
     fixed_image: Optional[Path] = typer.Option(None, "--fixed-image", help="Refine with Mattes mutual information between this volume ...", show_default=False),
     moving_image: Optional[Path] = typer.Option(None, "--moving-image", help="... and this one (both needed).", show_default=False),
-    holdout: float = typer.Option(0.25, "--holdout", help="With refinement: fraction of inlier landmarks held out to check it."),
+    holdout: float = typer.Option(0.25, "--holdout", help="With refinement: fraction of inlier landmarks held out to check it, in [0, 1)."),
+    outlier_alpha: float = typer.Option(
+        0.01, "--outlier-alpha",
+        help="False-alarm level of the outlier test for the whole landmark set, in (0, 0.5]: the chance of flagging a good landmark when there is no outlier.",
+    ),
     seed: int = typer.Option(0, "--seed", help="Seed of the outlier search and image sampling."),
 ):
     """Fit the transform taking MOVING landmarks onto FIXED ones and write it with its error report."""
     from workbench.io import write_json
-    from workbench.registration.matching import read_landmarks
+    from workbench.registration.matching import check_outlier_alpha, read_landmarks
+    from workbench.registration.refine import check_holdout
 
+    # every option is checked before any file is read, so a typo costs nothing
+    check_outlier_alpha(outlier_alpha)
+    check_holdout(holdout)
     if (fixed_image is None) != (moving_image is None):
         raise WorkbenchError("intensity refinement needs both --fixed-image and --moving-image")
     fixed_landmarks, moving_landmarks = read_landmarks(fixed), read_landmarks(moving)
     target_landmarks = read_landmarks(targets) if targets is not None else None
-    options = dict(model=model, ransac=not no_ransac, ransac_threshold=ransac_threshold, targets=target_landmarks, seed=seed)
+    options = dict(model=model, ransac=not no_ransac, ransac_threshold=ransac_threshold, targets=target_landmarks, seed=seed, outlier_alpha=outlier_alpha)
     extra = {"fixed": str(fixed), "moving": str(moving)}
     if fixed_image is None:
         from workbench.registration.matching import match_landmarks
@@ -67,7 +77,9 @@ def apply(
     transform: Path = typer.Argument(..., help="Transform JSON (as written by `workbench match`)."),
     inputs: List[Path] = typer.Argument(..., help="Meshes (.ply/.stl/.obj/.off/.glb), landmark files (.csv/.mrk.json) or volumes."),
     out: Path = typer.Option(..., "--out", help="Output folder, or the output file of a single input (a name with a suffix)."),
-    labels: Optional[bool] = typer.Option(None, "--labels/--image", help="Resample volumes nearest (labels) or linear (images); default: by dtype and name.", show_default=False),
+    labels: Optional[bool] = typer.Option(
+        None, "--labels/--image", help="Resample volumes nearest (labels) or linear (images); default: by dtype and name.", show_default=False
+    ),
     reference: Optional[Path] = typer.Option(None, "--reference", help="Resample volumes onto this volume's grid.", show_default=False),
     inverse: bool = typer.Option(False, "--inverse", help="Apply the inverse (fixed -> moving)."),
     allow_reflection: bool = typer.Option(False, "--allow-reflection", help="Apply a transform that mirrors."),
