@@ -241,6 +241,8 @@ class MatchParameters(_Parameters):
     model: Literal["rigid", "similarity", "affine", "auto"] = "auto"
     ransac: bool = True
     ransac_threshold: float | None = None
+    #: false-alarm level of the leverage-aware outlier test, for the whole landmark set
+    outlier_alpha: float = Field(0.01, gt=0, le=0.5)
     seed: int = 0
 
 
@@ -251,7 +253,8 @@ def _match(context: RunContext, parameters: MatchParameters) -> dict[str, Path]:
     fixed = read_landmarks(context.input(f"landmarks/{parameters.fixed}"))
     moving = read_landmarks(context.input(f"landmarks/{parameters.moving}"))
     result = match_landmarks(
-        fixed, moving, model=parameters.model, ransac=parameters.ransac, ransac_threshold=parameters.ransac_threshold, seed=parameters.seed
+        fixed, moving, model=parameters.model, ransac=parameters.ransac, ransac_threshold=parameters.ransac_threshold, seed=parameters.seed,
+        outlier_alpha=parameters.outlier_alpha,
     )
     kind = f"transform/{parameters.moving}_to_{parameters.fixed}"
     path = write_json(context.out_dir / f"{parameters.moving}_to_{parameters.fixed}.json", result.to_json(fixed=parameters.fixed, moving=parameters.moving))
