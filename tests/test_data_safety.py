@@ -21,7 +21,7 @@ import trimesh
 
 from conftest import REPO
 from workbench.errors import WorkbenchError
-from workbench.io import MANIFEST_NAME, atomic_folder, first_foreign_entry, read_manifest, write_volume
+from workbench.io import MANIFEST_NAME, atomic_folder, first_foreign_entry, read_manifest, read_volume, write_volume
 from workbench.volume import Volume
 
 SAMPLE = REPO / "sample_slices"
@@ -342,3 +342,40 @@ def test_labels_with_spaces_and_accents_round_trip_through_a_surfaces_folder(tmp
     for entry in report["labels"].values():
         assert (tmp_path / "surfaces" / entry["file"]).is_file() and "/" not in entry["file"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.json", "surfaces"]
+
+
+# ----------------------------------------------------------------------------------------------
+# 5 (part). verified reads: what ITK's NIfTI reader passes over silently
+# ----------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("keep", [200, 0.5])
+def test_a_truncated_nifti_is_refused_not_zero_filled(tmp_path, keep):
+    data = (SAMPLE / "ct.nii.gz").read_bytes()
+    cut = tmp_path / "cut.nii.gz"
+    cut.write_bytes(data[: keep if isinstance(keep, int) else int(len(data) * keep)])
+    result = cli("segment", cut, "--contours", SAMPLE / "rough_ct.json", "--out", tmp_path / "fitted.json")
+    assert_refused(result, "cut.nii.gz", "truncated")
+    assert not (tmp_path / "fitted.json").exists()
+
+
+def test_an_uncompressed_nifti_shorter_than_its_header_says_is_refused(tmp_path):
+    import SimpleITK as sitk
+
+    sitk.WriteImage(sitk.GetImageFromArray(np.ones((4, 5, 6), np.int16)), str(tmp_path / "v.nii"))
+    data = (tmp_path / "v.nii").read_bytes()
+    (tmp_path / "v.nii").write_bytes(data[:-7])
+    with pytest.raises(WorkbenchError, match="truncated volume: .* promises"):
+        read_volume(tmp_path / "v.nii")
+
+
+def test_non_finite_voxels_in_a_nifti_are_found_although_itk_reads_them_as_zero(tmp_path):
+    import SimpleITK as sitk
+
+    array = np.ones((4, 5, 6), np.float32)
+    array[1, 2, 3], array[2, 0, 0] = np.nan, np.inf
+    sitk.WriteImage(sitk.GetImageFromArray(array), str(tmp_path / "v.nii.gz"))
+    assert np.isfinite(sitk.GetArrayFromImage(sitk.ReadImage(str(tmp_path / "v.nii.gz")))).all()  # what ITK alone gives
+    with pytest.raises(WorkbenchError, match="2 non-finite voxel"):
+        read_volume(tmp_path / "v.nii.gz")
+    with pytest.raises(WorkbenchError, match="do not survive NIfTI"):
+        write_volume(Volume(array), tmp_path / "again.nii.gz")
+    assert not (tmp_path / "again.nii.gz").exists()

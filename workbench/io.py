@@ -478,6 +478,8 @@ def _read_dicom_series(path: Path) -> Volume:
 def _read_sitk(path: Path) -> Volume:
     import SimpleITK as sitk
 
+    if file_suffix(path) in (".nii", ".nii.gz"):
+        check_nifti(path)
     try:
         image = sitk.ReadImage(str(path))
     except RuntimeError as exc:
@@ -485,6 +487,65 @@ def _read_sitk(path: Path) -> Volume:
     if image.GetDimension() == 2:
         image = sitk.JoinSeries(image)
     return from_sitk(image)
+
+
+#: NIfTI datatype codes of floating-point voxels -> numpy type (``>``/``<`` added by the header's byte order)
+_NIFTI_FLOATS = {16: "f4", 64: "f8", 1536: "f16", 32: "c8", 1792: "c16"}
+
+
+def check_nifti(path: str | Path) -> None:
+    """Refuse a NIfTI file (``.nii`` or ``.nii.gz``) that is truncated, corrupt, or holds
+    non-finite voxels -- all three of which ITK's reader passes over silently (missing voxels
+    read as 0, NaN and infinity read as 0).
+
+    The whole file is decompressed once and its size checked against what the header promises
+    (``vox_offset`` + voxels x bits per voxel); floating-point voxels are then checked for NaN
+    and infinity.  Files that are not NIfTI-1/2 are left to ITK to judge.
+    """
+    import gzip
+    import struct
+    import zlib
+
+    path = Path(path)
+    try:
+        with (gzip.open(path, "rb") if file_suffix(path) == ".nii.gz" else open(path, "rb")) as handle:
+            data = handle.read()
+    except (EOFError, gzip.BadGzipFile, zlib.error) as exc:
+        raise WorkbenchError(f"truncated or corrupt compressed volume ({exc.__class__.__name__}: {exc})", source=path) from None
+    except OSError as exc:
+        raise WorkbenchError(f"cannot read volume ({exc.strerror or exc})", source=path) from None
+    header = _nifti_header(data, struct)
+    if header is None:
+        return
+    endian, dims, datatype, bitpix, offset = header
+    voxels = int(np.prod(dims, dtype=np.int64))
+    expected = offset + voxels * bitpix // 8
+    if len(data) < expected:
+        raise WorkbenchError(f"truncated volume: {len(data)} bytes where the header promises {expected} ({'x'.join(map(str, dims))} voxels)",
+                             source=path)
+    if datatype in _NIFTI_FLOATS:
+        values = np.frombuffer(data, dtype=endian + _NIFTI_FLOATS[datatype], count=voxels, offset=offset)
+        bad = int(np.count_nonzero(~np.isfinite(values)))
+        if bad:
+            raise WorkbenchError(f"{bad} non-finite voxel value(s) (NaN or infinity)", source=path)
+
+
+def _nifti_header(data: bytes, struct):
+    """``(byte order, dims, datatype, bitpix, vox_offset)`` of a NIfTI-1 or NIfTI-2 header, or None."""
+    for endian in ("<", ">"):
+        if len(data) >= 348 and struct.unpack(endian + "i", data[:4])[0] == 348:
+            rank = struct.unpack(endian + "h", data[40:42])[0]
+            dims = struct.unpack(endian + "7h", data[42:56])[: max(min(rank, 7), 0)]
+            datatype, bitpix = struct.unpack(endian + "2h", data[70:74])
+            offset = int(struct.unpack(endian + "f", data[108:112])[0])
+            return endian, dims, datatype, bitpix, max(offset, 348)
+        if len(data) >= 540 and struct.unpack(endian + "i", data[:4])[0] == 540:
+            datatype, bitpix = struct.unpack(endian + "2h", data[12:16])
+            rank = struct.unpack(endian + "q", data[16:24])[0]
+            dims = struct.unpack(endian + "7q", data[24:80])[: max(min(rank, 7), 0)]
+            offset = struct.unpack(endian + "q", data[168:176])[0]
+            return endian, dims, datatype, bitpix, max(offset, 540)
+    return None
 
 
 def _sitk_reason(exc: Exception) -> str:
@@ -541,6 +602,8 @@ def write_volume(volume: Volume, path: str | Path, *, slice_format: str = "png",
     """
     path = Path(path)
     suffix = file_suffix(path)
+    if suffix in (".nii", ".nii.gz") and not volume.is_lazy and volume.array.dtype.kind == "f" and not np.isfinite(volume.array).all():
+        raise WorkbenchError("NaN or infinite voxels do not survive NIfTI through ITK (they read back as 0); write .mha or .nrrd", source=path)
     if suffix in VOLUME_SUFFIXES and suffix not in _COMPRESSED_SUFFIXES:
         ensure_free_space(path, _volume_bytes(volume))
     if suffix == ZARR_SUFFIX:
