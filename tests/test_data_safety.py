@@ -379,3 +379,16 @@ def test_non_finite_voxels_in_a_nifti_are_found_although_itk_reads_them_as_zero(
     with pytest.raises(WorkbenchError, match="do not survive NIfTI"):
         write_volume(Volume(array), tmp_path / "again.nii.gz")
     assert not (tmp_path / "again.nii.gz").exists()
+
+
+# ----------------------------------------------------------------------------------------------
+# 6 (part). a contour drawn twice is refused everywhere documents are read
+# ----------------------------------------------------------------------------------------------
+def test_a_duplicated_contour_is_refused_with_its_label_and_slice(tmp_path):
+    document = json.loads((SAMPLE / "truth_ct.json").read_text())
+    radius = [c for c in document["contours"] if c["label"] == "radius" and c["slice"] in (4, 5, 6)]
+    document["contours"] = radius + [dict(radius[1])]
+    (tmp_path / "twice.json").write_text(json.dumps(document))
+    result = cli("reconstruct", tmp_path / "twice.json", "--out", tmp_path / "surfaces", "--edge-length", "0")
+    assert_refused(result, "twice.json", "label 'radius', slice 5", "repeats contours[1]")
+    assert not (tmp_path / "surfaces").exists()

@@ -72,6 +72,19 @@ class ContourDocument(BaseModel):
         return spacing
 
     @model_validator(mode="after")
+    def _no_duplicates(self):
+        """A contour drawn twice (same label, slice and points) would cancel itself under the
+        even-odd rule that makes holes work, erasing the structure on that slice."""
+        seen: dict[tuple, int] = {}
+        for index, contour in enumerate(self.contours):
+            key = (contour.label, contour.slice, tuple(map(tuple, np.round(contour.array(), 6))))
+            if key in seen:
+                raise ValueError(f"contours[{index}] (label {contour.label!r}, slice {contour.slice}) repeats contours[{seen[key]}] point "
+                                 "for point; remove one (drawn twice, it would erase the structure on that slice)")
+            seen[key] = index
+        return self
+
+    @model_validator(mode="after")
     def _positions_cover_slices(self):
         if self.slice_positions is not None and self.contours:
             highest = max(c.slice for c in self.contours)
