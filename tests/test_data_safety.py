@@ -392,3 +392,20 @@ def test_a_duplicated_contour_is_refused_with_its_label_and_slice(tmp_path):
     result = cli("reconstruct", tmp_path / "twice.json", "--out", tmp_path / "surfaces", "--edge-length", "0")
     assert_refused(result, "twice.json", "label 'radius', slice 5", "repeats contours[1]")
     assert not (tmp_path / "surfaces").exists()
+
+
+# ----------------------------------------------------------------------------------------------
+# 7 / 11 (part). nonsense and oversized reconstruction options refused up front, with the estimate
+# ----------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("option, value, needle", [
+    ("--edge-length", "1e9", "more than half the structure's smallest extent"),
+    ("--edge-length", "nan", "--edge-length"),
+    ("--edge-length", "0.0001", "triangles"),
+    ("--resolution", "0", "--resolution"),
+    ("--resolution", "0.001", "GB"),
+    ("--smooth", "-5", "--smooth"),
+])
+def test_nonsense_reconstruction_options_are_refused(tmp_path, bones, option, value, needle):
+    result = cli("reconstruct", bones / "radius.json", "--out", tmp_path / "surfaces", option, value)
+    assert_refused(result, needle)
+    assert not (tmp_path / "surfaces").exists()

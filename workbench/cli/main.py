@@ -8,6 +8,7 @@ imported inside the commands so that ``workbench --help`` and ``workbench preset
 from __future__ import annotations
 
 import errno
+import math
 import sys
 from pathlib import Path
 from typing import Optional, Tuple
@@ -135,10 +136,14 @@ def reconstruct(
     contours: Path = typer.Argument(..., help="Contour document (workbench.contours/1 JSON), e.g. from `workbench segment`."),
     out: Path = typer.Option(..., "--out", help="Mesh file (.ply/.stl/.obj) for one label, else a folder for <label>.ply + report.json."),
     label: Optional[list[str]] = typer.Option(None, "--label", help="Label to reconstruct (repeatable; default: all)."),
-    edge_length: Optional[float] = typer.Option(None, "--edge-length", help="Remesh to this edge length in mm (default: twice the pixel size; 0: raw)."),
+    edge_length: Optional[float] = typer.Option(
+        None, "--edge-length", min=0.0, help="Remesh to this edge length in mm, finite, >= 0 (default: twice the pixel size; 0: raw)."
+    ),
     caps: str = typer.Option("rounded", "--caps", help="End caps: flat | half | rounded."),
-    smooth: int = typer.Option(0, "--smooth", help="Taubin smoothing iterations before remeshing."),
-    resolution: Optional[float] = typer.Option(None, "--resolution", help="In-plane grid step in mm (default: the pixel size)."),
+    smooth: int = typer.Option(0, "--smooth", min=0, max=1000, help="Taubin smoothing iterations before remeshing (0-1000)."),
+    resolution: Optional[float] = typer.Option(
+        None, "--resolution", help="In-plane grid step in mm, finite, > 0 (default: the pixel size)."
+    ),
     skin: Optional[str] = typer.Option(None, "--skin-thickness", help="OUTER:INNER labels: store the skin thickness on OUTER's vertices."),
     force: bool = FORCE_OPTION,
 ):
@@ -150,6 +155,11 @@ def reconstruct(
 
     from workbench.surfaces.mesh import MESH_SUFFIXES
 
+    for name, value in (("--edge-length", edge_length), ("--resolution", resolution)):
+        if value is not None and not math.isfinite(value):
+            raise WorkbenchError(f"{name} must be a finite number of mm, got {value}")
+    if resolution is not None and resolution <= 0:
+        raise WorkbenchError(f"--resolution must be a positive number of mm, got {resolution:g}")
     document = load_document(contours)
     thickness = _label_pair(skin)
     wanted = list(label) if label else None
@@ -308,6 +318,10 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"workbench: error: {exc}\n")
         return 2
     except typer.Exit as exc:
+        return exc.exit_code
+    except click_errors.UsageError as exc:  # a bad option value: one line, with where to look
+        command = exc.ctx.command_path if exc.ctx is not None else "workbench"
+        sys.stderr.write(f"workbench: error: {exc.format_message()} (see {command} --help)\n")
         return exc.exit_code
     except click_errors.ClickException as exc:
         exc.show()

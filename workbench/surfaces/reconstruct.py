@@ -247,6 +247,7 @@ def reconstruct_label(
     if np.any(np.diff(offsets) <= 0):
         raise WorkbenchError(f"label {label!r}: two contour slices lie at the same position")
     grid = _Grid.around(ordered, step=h, margin=_cap_reach(offsets, caps) + 3 * h)
+    _check_grid_size(label, grid, offsets, hz, resolution=h)
     fields = np.stack([grid.signed_distance(polylines) for polylines in ordered])
     for k, field in enumerate(fields):
         closed = _close_subgrid_features(field, tiny=1e-3 * h)
@@ -264,6 +265,23 @@ def reconstruct_label(
         warnings.append(f"label {label!r}: dropped {specks} speck(s) smaller than the grid can resolve (features thinner than {h:g} mm)")
     points = np.concatenate([np.column_stack([np.full(len(p), offsets[k]), p]) for k, polylines in enumerate(ordered) for p in polylines])
     return Surface(label, mesh, geometry.to_physical(points), slices, h, warnings)
+
+
+#: the most memory one label's interpolation grid may take (bytes); beyond it the request is
+#: refused with the estimate instead of swapping the machine to a halt
+GRID_MEMORY_LIMIT = 4 * 1024**3
+
+
+def _check_grid_size(label: str, grid, offsets, z_step: float, *, resolution: float) -> None:
+    """Estimate the float32 volume (the slice fields, the interpolated levels and marching
+    cubes' working copies, about 4 copies) before allocating it."""
+    levels = len(offsets) + int(np.ceil((offsets[-1] - offsets[0]) / z_step)) + 8
+    estimate = 4 * 4 * grid.shape[0] * grid.shape[1] * levels
+    if estimate > GRID_MEMORY_LIMIT:
+        raise WorkbenchError(
+            f"label {label!r}: a {resolution:g} mm grid would be {grid.shape[0]} x {grid.shape[1]} x {levels} nodes, about "
+            f"{estimate / 1024**3:.1f} GB (limit {GRID_MEMORY_LIMIT / 1024**3:.0f} GB); choose a coarser --resolution"
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -528,6 +546,25 @@ def _drop_specks(mesh, *, cell_volume: float):
 # ----------------------------------------------------------------------------------------------
 # finishing and export
 # ----------------------------------------------------------------------------------------------
+#: the most triangles a remeshed surface may have before the request is refused with the estimate
+MAX_TRIANGLES = 20_000_000
+
+
+def _check_edge_length(label: str, mesh, edge_length: float) -> None:
+    """Refuse an edge length that cannot describe the structure (longer than half its smallest
+    extent) or that would make more triangles than :data:`MAX_TRIANGLES`."""
+    if not np.isfinite(edge_length) or edge_length < 0:
+        raise WorkbenchError(f"label {label!r}: edge length must be a finite number of mm >= 0, got {edge_length}")
+    smallest = float(np.min(mesh.extents))
+    if edge_length > smallest / 2:
+        raise WorkbenchError(f"label {label!r}: edge length {edge_length:g} mm is more than half the structure's smallest extent "
+                             f"({smallest:.3g} mm); the surface would collapse")
+    triangles = 4.0 * float(mesh.area) / (math.sqrt(3.0) * edge_length**2)
+    if triangles > MAX_TRIANGLES:
+        raise WorkbenchError(f"label {label!r}: edge length {edge_length:g} mm would make about {triangles:.3g} triangles "
+                             f"(limit {MAX_TRIANGLES:.0e}); choose a longer --edge-length")
+
+
 def finish(surface: Surface, *, edge_length: float | None = None, smooth_iterations: int = 0) -> Surface:
     """FE-ready triangles: optional Taubin smoothing, then isotropic remeshing to
     ``edge_length`` mm (``None`` = twice the surface's grid step; 0 = keep the raw marching
@@ -540,6 +577,7 @@ def finish(surface: Surface, *, edge_length: float | None = None, smooth_iterati
     if edge_length is None:
         edge_length = 2.0 * surface.resolution
     if edge_length:
+        _check_edge_length(surface.label, mesh, edge_length)
         mesh = meshes.remesh(mesh, edge_length=edge_length)
     warnings = list(surface.warnings)
     if not (mesh.is_watertight and mesh.is_winding_consistent):
