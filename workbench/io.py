@@ -317,6 +317,8 @@ def read_json(path: str | Path) -> dict:
         raise WorkbenchError(f"cannot read ({exc})", source=path) from None
     except json.JSONDecodeError as exc:
         raise WorkbenchError(f"not valid JSON ({exc.msg} at line {exc.lineno})", source=path) from None
+    except RecursionError:
+        raise WorkbenchError("JSON nested too deeply to read", source=path) from None
     if not isinstance(document, dict):
         raise WorkbenchError("expected a JSON object at the top level", source=path)
     return document
