@@ -11,22 +11,27 @@ the current slice in the references.
 from __future__ import annotations
 
 import numpy as np
+from napari.components import ViewerModel
+from napari.qt import QtViewer
 from qtpy.QtCore import QTimer
 from qtpy.QtWidgets import QSplitter
 
 from workbench.napari import labelling
+from workbench.napari.dock.bindings import Bindings
+from workbench.napari.placement import layer_placement
 from workbench.volume import AXES, axis_index
 
 LABELS_DELAY_MS = 250  # rebuild the label volume once edits pause, not on every change
 
 
 class ReferenceViews(QSplitter):
-    """Two reference canvases for the labelling widget ``owner`` (see module docstring)."""
+    """Two reference canvases for the labelling widget ``owner`` (see module docstring).
+
+    ``owner`` is the :class:`~workbench.napari.widget.LabellingWidget`; the views read its
+    ``viewer``, ``axis``, ``image_layer``, ``session``, ``labeller`` and ``label_colours()``.
+    """
 
     def __init__(self, owner):
-        from napari.components import ViewerModel
-        from napari.qt import QtViewer
-
         super().__init__()
         self.owner = owner
         self.axes = [axis for axis in AXES if axis != owner.axis]
@@ -35,16 +40,17 @@ class ReferenceViews(QSplitter):
         image = owner.image_layer
         for axis, model, qt_viewer in zip(self.axes, self.models, self.qt_viewers):
             model.add_image(image.data, name=image.name, rgb=image.rgb, contrast_limits=image.contrast_limits,
-                            colormap=image.colormap, **_same_place(image))
+                            colormap=image.colormap, **layer_placement(image))
             model.dims.order = labelling.dims_order(axis)
             model.text_overlay.visible = True
             model.text_overlay.text = axis
             self.addWidget(qt_viewer)
         self._labels_timer = QTimer(singleShot=True, interval=LABELS_DELAY_MS)
         self._labels_timer.timeout.connect(self.update_labels)
-        owner.viewer.cursor.events.position.connect(self._follow_cursor)
-        owner.viewer.dims.events.point.connect(self._follow_cursor)
-        owner.session.subscribe(self._on_session_changed)
+        self._bindings = Bindings()  # hooks into the main viewer and the session, released by close_views
+        self._bindings.connect(owner.viewer.cursor.events.position, self._follow_cursor)
+        self._bindings.connect(owner.viewer.dims.events.point, self._follow_cursor)
+        self._bindings.subscribe(owner.session, self._on_session_changed)
         self.update_labels()
         self._follow_cursor()
         self.setMinimumHeight(260)
@@ -92,7 +98,7 @@ class ReferenceViews(QSplitter):
             if "labels" in model.layers:
                 model.layers["labels"].data = labels
             else:
-                layer = model.add_labels(labels, name="labels", opacity=0.35, **_same_place(model.layers[0]))
+                layer = model.add_labels(labels, name="labels", opacity=0.35, **layer_placement(model.layers[0]))
                 layer.colormap = colours
                 model.add_shapes(ndim=3, name="current slice", shape_type="line", edge_color="yellow", edge_width=0.5,
                                  units=tuple(model.layers[0].units))
@@ -100,18 +106,10 @@ class ReferenceViews(QSplitter):
 
     def close_views(self) -> None:
         """Disconnect from the main viewer and release the canvases."""
-        viewer = self.owner.viewer
-        viewer.cursor.events.position.disconnect(self._follow_cursor)
-        viewer.dims.events.point.disconnect(self._follow_cursor)
-        self.owner.session.unsubscribe(self._on_session_changed)
+        self._bindings.release()
         self._labels_timer.stop()
         for qt_viewer in self.qt_viewers:
             qt_viewer.close()
         self.qt_viewers.clear()
         self.models.clear()
 
-
-def _same_place(layer) -> dict:
-    from workbench.napari.widget import layer_placement
-
-    return layer_placement(layer)

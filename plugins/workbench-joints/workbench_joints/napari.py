@@ -2,7 +2,7 @@
 through its range with a slider, set min / max / rest from the slider, save.
 
 Bones, reference (blue) and relative (pink) joint frames and action lines are drawn in 3-D
-(:mod:`workbench.model.display`, napari ``(z, y, x)`` mm); all logic is in
+(:mod:`workbench.napari.model_view`, napari ``(z, y, x)`` mm); all logic is in
 :class:`workbench_joints.editor.JointEditor`.  Registered through ``napari.yaml`` (npe2).
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from magicgui.widgets import ComboBox, FloatSlider, PushButton
 
-from workbench.model.display import show_model
+from workbench.napari.model_view import show_model
 from workbench.napari.model_dock import ModelDock
 from workbench_joints.editor import JointEditor
 

@@ -4,7 +4,7 @@ lines from ordered attachments, group them into muscles, save.
 Click points into the ``attachment brush`` Points layer on a bone surface (napari ``(z, y, x)``
 mm), then *add attachment*: the triangles within the brush radius of the surface point nearest
 the last point become the attachment.  Bones, joint frames and the action lines (polylines
-through the attachment centroids) are drawn with :mod:`workbench.model.display`; the logic is
+through the attachment centroids) are drawn with :mod:`workbench.napari.model_view`; the logic is
 :class:`workbench_muscles.editor.MuscleEditor`.  Registered through ``napari.yaml`` (npe2).
 """
 
@@ -15,7 +15,7 @@ from magicgui.widgets import ComboBox, FloatSpinBox, LineEdit, PushButton
 
 from workbench.errors import WorkbenchError
 from workbench.model import kinematics as kin
-from workbench.model.display import show, show_model
+from workbench.napari.model_view import show, show_model
 from workbench.napari.model_dock import ModelDock
 from workbench_muscles.editor import MuscleEditor
 

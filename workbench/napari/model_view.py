@@ -1,4 +1,6 @@
-"""What the 3-D view of the topological modeler shows, as plain arrays (no napari import).
+"""What the 3-D view of the topological modeler shows, and the calls that show it on a viewer
+(the plugins' model docks draw through here).  Moved from ``workbench.model.display``: the
+headless model package never touches a viewer.
 
 napari orders world axes like the volume layers of the workbench GUI, ``(z, y, x)`` in mm, so
 every point here is the model's ``(x, y, z)`` mm in ``O0`` reversed.  Bones are posed surfaces,
@@ -14,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench.mesh import read_mesh
 from workbench.model import kinematics as kin
 from workbench.model.entities import Model
 
@@ -28,8 +31,6 @@ def to_napari(points) -> np.ndarray:
 
 def bone_surfaces(model: Model, model_dir, posture: kin.Posture) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Bone name -> ``(vertices (z, y, x) mm, faces)`` at ``posture``."""
-    from workbench.mesh import read_mesh
-
     out = {}
     for bone in model.bones:
         if bone.mesh is None:

@@ -1,5 +1,5 @@
-"""The snake-parameter panel of the labelling widget (magicgui): one editor per parameter of
-the current structure's preset, overrides stored in the session, "reset to preset"."""
+"""The *parameters* part of the labelling dock (magicgui): one editor per snake parameter of the
+current structure's preset, overrides stored in the session, "reset to preset"."""
 
 from __future__ import annotations
 
@@ -8,16 +8,19 @@ from dataclasses import fields
 from magicgui.widgets import ComboBox, Container, FloatSpinBox, LineEdit, PushButton, SpinBox
 
 from workbench.errors import WorkbenchError
+from workbench.preprocess import CHANNELS
+from workbench.septum import SEPTUM_POLARITIES
+from workbench.snake import POLARITIES, SnakeParameters
 
 
 class ParameterPanel(Container):
-    """Editable snake parameters of the current structure, with "reset to preset"."""
+    """Editable snake parameters of the current structure, with "reset to preset".
+
+    ``owner`` is the :class:`~workbench.napari.widget.LabellingWidget`; the panel reads its
+    ``session``, ``current_structure`` and ``show_status()``.
+    """
 
     def __init__(self, owner):
-        from workbench.preprocess import CHANNELS
-        from workbench.septum import SEPTUM_POLARITIES
-        from workbench.snake import POLARITIES, SnakeParameters
-
         choices = {"polarity": POLARITIES, "channel": CHANNELS, "septum_polarity": SEPTUM_POLARITIES}
 
         super().__init__(label="parameters")
@@ -62,9 +65,9 @@ class ParameterPanel(Container):
         self.reset_button.enabled = bool(overridden)
 
     def _edited(self, name: str, value) -> None:
-        if self._loading or self.owner.structure_choice.value is None:
+        if self._loading or self.owner.current_structure is None:
             return
-        structure = self.owner.structure
+        structure = self.owner.current_structure
         try:
             self.owner.session.set_parameter(structure, name, _parse_colour(value) if name == "colour" else value)
         except WorkbenchError as exc:
@@ -72,8 +75,8 @@ class ParameterPanel(Container):
             self.show(self.owner.session.state.structure(structure))
 
     def _reset(self) -> None:
-        if self.owner.structure_choice.value is not None:
-            self.owner.session.reset_parameters(self.owner.structure)
+        if self.owner.current_structure is not None:
+            self.owner.session.reset_parameters(self.owner.current_structure)
 
 
 def _parse_colour(text: str):
