@@ -43,11 +43,11 @@ from workbench.napari.dock.parameters import ParameterPanel
 from workbench.napari.dock.propagation import PropagationPanel
 from workbench.napari.dock.structures import StructurePanel
 from workbench.napari.dock.views import LABELS_LAYER, PREVIEW_LAYER, ViewOptions
-from workbench.napari.placement import layer_placement, layer_volume
+from workbench.napari.placement import layer_volume
 from workbench.napari.session import BackgroundSaver, Session
 from workbench.volume import AXES, axis_index
 
-__all__ = ["LabellingWidget", "SHORTCUTS", "layer_placement", "WEAK_LAYER", "PREVIEW_LAYER", "SNAP_LAYER", "LABELS_LAYER"]
+__all__ = ["LabellingWidget", "SHORTCUTS", "WEAK_LAYER", "PREVIEW_LAYER", "SNAP_LAYER", "LABELS_LAYER"]
 
 #: key -> (action, description); bound on the viewer while the dock is open, shown on the buttons
 SHORTCUTS = {
