@@ -40,7 +40,7 @@ MOVED_MODULES = {
     "workbench.matching_cli": "workbench.cli.matching",
     "workbench.cli_common": "workbench.cli.common",
     "workbench.model.cli": "workbench.cli.model",
-    "workbench.model.display": "workbench.napari.model_display",
+    "workbench.model.display": "workbench.napari.model_view",
 }
 
 

@@ -2,7 +2,7 @@
 pure Python (no Qt), so the same code runs in a ``thread_worker`` and in the unit tests.
 
 Conventions: volumes are ``(z, y, x)``; the slices of ``axis`` are those of
-:func:`workbench.preprocess.reorient` (axial: z, coronal: y, sagittal: x) and contour points are
+:func:`workbench.segmentation.preprocess.reorient` (axial: z, coronal: y, sagittal: x) and contour points are
 ``(row, col)`` of such a slice.  In napari the volume is shown unreoriented, with
 ``viewer.dims.order = dims_order(axis)``; :func:`slice_to_data` / :func:`data_to_slice` convert
 between ``(slice, row, col)`` and the layer's ``(z, y, x)`` data coordinates.
@@ -31,7 +31,7 @@ from workbench.volume import AXES, Volume, axis_index
 # ----------------------------------------------------------------------------------------------
 def dims_order(axis: str) -> tuple[int, int, int]:
     """``viewer.dims.order`` showing the slices of ``axis``: the slice axis first, then the
-    ``(row, col)`` axes in the order :func:`workbench.preprocess.reorient` gives them."""
+    ``(row, col)`` axes in the order :func:`workbench.segmentation.preprocess.reorient` gives them."""
     index = axis_index(axis)
     return (index, *(a for a in range(3) if a != index))
 
@@ -90,7 +90,7 @@ class Labeller:
 
     def oriented(self, axis: str) -> Volume:
         """The volume re-sliced along ``axis`` (computed once per axis)."""
-        from workbench.preprocess import reorient
+        from workbench.segmentation.preprocess import reorient
 
         axis = AXES[axis_index(axis)]
         with self._lock:
@@ -111,7 +111,7 @@ class Labeller:
     def edge_slice(self, axis: str, params, slice_index: int) -> tuple[np.ndarray, np.ndarray]:
         """(grey ``(Y, X)``, 3-D Sobel gradient ``(3, Y, X)``) of one slice for ``params``' grey
         conversion and smoothing -- what ``workbench segment`` computes for the same slice."""
-        from workbench.segment import edge_volume
+        from workbench.segmentation.segment import edge_volume
 
         slice_index = self.check_slice(axis, slice_index)
         key = (AXES[axis_index(axis)], params.channel, params.colour, params.smoothing, slice_index)
@@ -139,8 +139,8 @@ class Labeller:
         return cv2.GaussianBlur(np.ascontiguousarray(grey, dtype=np.float32), (0, 0), params.smoothing, borderType=cv2.BORDER_REPLICATE)
 
     def fit(self, axis: str, params, slice_index: int, polygon, *, neighbours=()):
-        """:func:`workbench.snake.fit` of a ``(row, col)`` polygon on one slice."""
-        from workbench.snake import fit
+        """:func:`workbench.segmentation.snake.fit` of a ``(row, col)`` polygon on one slice."""
+        from workbench.segmentation.snake import fit
 
         grey, gradient = self.edge_slice(axis, params, slice_index)
         return fit(grey, polygon, preset=params, gradient=gradient, neighbours=neighbours)
@@ -168,7 +168,7 @@ class FitJob:
 @dataclass(frozen=True, eq=False)
 class FitOutcome:
     job: FitJob
-    result: object  # workbench.snake.SnakeFit
+    result: object  # workbench.segmentation.snake.SnakeFit
     error: str | None = None
 
 
@@ -348,7 +348,7 @@ def contour_document(session: Session, volume: Volume, *, axis: str):
     """The session's contours of ``axis`` as a ``workbench.contours/1`` document carrying the
     volume's geometry (stack spacing, origin, direction), e.g. for reconstruction."""
     from workbench.contours import ContourDocument
-    from workbench.preprocess import oriented_spacing
+    from workbench.segmentation.preprocess import oriented_spacing
 
     presets = {s.name: s.preset for s in session.state.structures}
     contours = [

@@ -75,7 +75,7 @@ def get_mesh_reader(path):
     """npe2 reader: triangle meshes (``.ply/.stl/.obj/.off``, physical ``(x, y, z)`` mm) as
     Surface layers over the image layers (world ``(z, y, x)`` mm); a PLY ``thickness`` vertex
     attribute (skin thickness) becomes the layer's colour values."""
-    from workbench.mesh import MESH_SUFFIXES
+    from workbench.surfaces.mesh import MESH_SUFFIXES
 
     path = _single_path(path)
     if path is None or path.suffix.lower() not in MESH_SUFFIXES or not path.is_file():
@@ -84,7 +84,7 @@ def get_mesh_reader(path):
 
 
 def read_mesh_layers(path) -> list[tuple]:
-    from workbench.mesh import read_mesh
+    from workbench.surfaces.mesh import read_mesh
     from workbench.napari.surfaces import surface_layer_tuples
 
     path = Path(path[0] if isinstance(path, list) else path)
@@ -225,7 +225,7 @@ SAMPLES = {"forearm": "ct", "forearm_cryo": "cryo"}
 
 @functools.cache
 def _phantom():
-    from workbench.phantom import make_phantom
+    from workbench.synthetic.phantom import make_phantom
 
     return make_phantom(0)
 

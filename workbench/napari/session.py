@@ -2,7 +2,7 @@
 the autosaved sidecar file.  Pure Python (no Qt, no napari), so it is tested on its own.
 
 Conventions: contour points are ``(row, col)`` pixel coordinates of slice ``slice`` of the
-volume re-sliced along ``axis`` (:func:`workbench.preprocess.reorient`), exactly as in
+volume re-sliced along ``axis`` (:func:`workbench.segmentation.preprocess.reorient`), exactly as in
 ``workbench.contours/1`` documents.
 
 Every change builds a new immutable :class:`SessionState`; the previous one goes on the undo
@@ -42,8 +42,8 @@ class Structure:
     overrides: tuple[tuple[str, object], ...] = ()
 
     def parameters(self):
-        """The :class:`workbench.snake.SnakeParameters` this structure is fitted with."""
-        from workbench.snake import resolve_parameters
+        """The :class:`workbench.segmentation.snake.SnakeParameters` this structure is fitted with."""
+        from workbench.segmentation.snake import resolve_parameters
 
         return resolve_parameters(self.preset, **dict(self.overrides))
 
@@ -54,7 +54,7 @@ class ContourRecord:
 
     ``points`` are ``(row, col)`` of slice ``slice`` along ``axis``; ``rough`` is the polygon the
     contour was fitted from (refits start there, not from the previous fit); ``fit`` is
-    :meth:`workbench.snake.SnakeFit.info` (``None`` for a contour not fitted since its last
+    :meth:`workbench.segmentation.snake.SnakeFit.info` (``None`` for a contour not fitted since its last
     edit) and ``weak`` flags each point where the image edge was weak.
     """
 
@@ -213,7 +213,7 @@ class Session:
     # -- structures ----------------------------------------------------------------------------
     def add_structure(self, name: str, *, preset: str = "bone", colour: str | None = None) -> Structure:
         """Add a structure (names are unique; the preset must exist)."""
-        from workbench.snake import resolve_parameters
+        from workbench.segmentation.snake import resolve_parameters
 
         name = _clean_name(name)
         state = self._current
@@ -248,7 +248,7 @@ class Session:
 
     def update_structure(self, name: str, *, colour: str | None = None, preset: str | None = None) -> None:
         """Change a structure's colour and/or preset (a new preset drops the overrides)."""
-        from workbench.snake import resolve_parameters
+        from workbench.segmentation.snake import resolve_parameters
 
         state = self._current
         structure = state.structure(name)

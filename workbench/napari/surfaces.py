@@ -1,7 +1,7 @@
 """Reconstructed surfaces in the stack view: napari Surface layers in mm, rebuilt on demand from
 the current contours, with each surface's quality report in a dock panel.
 
-Meshes are physical ``(x, y, z)`` mm (:mod:`workbench.reconstruct`); napari's world axes are
+Meshes are physical ``(x, y, z)`` mm (:mod:`workbench.surfaces.reconstruct`); napari's world axes are
 physical ``(z, y, x)`` mm, where the image layers are placed (``scale``/``translate`` or, for a
 rotated volume, the full affine), so vertices only change axis order.
 The faces keep their winding: napari reverses the axes again when it hands the mesh to vispy, so
@@ -26,7 +26,7 @@ def world_from_physical(points) -> np.ndarray:
 
 def surface_layer_tuples(surfaces: dict, *, colours: dict | None = None) -> list[tuple]:
     """napari layer-data tuples ``((vertices, faces), kwargs, "surface")``, one per entry of
-    ``surfaces`` (label -> :class:`workbench.reconstruct.Surface` or a bare trimesh)."""
+    ``surfaces`` (label -> :class:`workbench.surfaces.reconstruct.Surface` or a bare trimesh)."""
     colours = colours or {}
     layers = []
     for label, surface in surfaces.items():
@@ -78,8 +78,8 @@ def report_text(reports: dict, warnings: dict | None = None) -> str:
 def build_surfaces(document, *, caps: str = "rounded", edge_length: float | None = None) -> tuple[dict, dict, dict]:
     """Reconstruct and finish every label of ``document``: (surfaces, quality reports, warnings).
     Pure (no Qt): runs in a napari ``thread_worker``."""
-    from workbench.mesh import quality_report
-    from workbench.reconstruct import finish, reconstruct
+    from workbench.surfaces.mesh import quality_report
+    from workbench.surfaces.reconstruct import finish, reconstruct
 
     built, reports, warnings = {}, {}, {}
     labels = [label for label in document.labels() if len({c.slice for c in document.contours if c.label == label}) >= 2]

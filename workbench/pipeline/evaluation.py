@@ -50,7 +50,7 @@ def mesh_distances(a, b, *, samples: int = 5000, seed: int = 0, z_range=None) ->
 
 def run_metrics(inputs: dict[str, Path], *, modalities, samples: int = 5000) -> dict:
     """Every metric the artefacts in ``inputs`` (kind -> path) allow."""
-    metrics: dict = {"format": "workbench.segmentation.metrics/1"}
+    metrics: dict = {"format": "workbench.metrics/1"}
     segmentation = {m: _segmentation(inputs, m) for m in modalities if {f"contours/fitted/{m}", f"contours/truth/{m}"} <= set(inputs)}
     if segmentation:
         metrics["segmentation_px"] = segmentation

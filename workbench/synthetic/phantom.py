@@ -458,7 +458,7 @@ def _write_phantom_files(phantom: Phantom, out: Path) -> None:
         write_landmarks_csv(out / f"landmarks_{modality}.csv", phantom.landmarks[modality])
     files = sorted(p for p in out.rglob("*") if p.is_file() and p.name != "phantom.json")
     manifest = {
-        "format": "workbench.synthetic.phantom/1",
+        "format": "workbench.phantom/1",
         "seed": phantom.seed,
         "spec": asdict(phantom.spec),
         "ct": {"file": "ct.nii.gz", "stored": "HU + 1024, uint16", "spacing": list(phantom.ct.spacing), "origin": list(phantom.ct.origin)},
