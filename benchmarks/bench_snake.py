@@ -1,6 +1,10 @@
 """Discrete snake vs skimage.segmentation.active_contour on the phantom, same polygons, one run.
 
-    python benchmarks/bench_snake.py [--seed 0] [--every 3] [--repeats 3]
+    python benchmarks/bench_snake.py [--seed 0] [--every 3] [--repeats 3] [--make standard|variant|both]
+
+Both phantoms by default: the project's (``standard``) and the one of another make
+(``variant``: other grey levels and colours, a 2-5 px cortex, rotated anatomy, loosely drawn
+polygons); the speed ratios are printed per preset over both.
 
 Accuracy: symmetric boundary distance (px) to the phantom's ground truth, median / p90 per
 tissue, for (a) the rough polygons, (b) skimage active_contour started from them (its
@@ -41,6 +45,7 @@ def skimage_fit(image, polygon, channel):
     from skimage.filters import gaussian
     from skimage.segmentation import active_contour
 
+    channel = "luminance" if channel == "auto" else channel  # skimage has no learnt channel
     grey = grey_image(image, channel=channel) if image.ndim == 3 else image.astype(np.float32)
     grey = (grey - grey.min()) / max(float(np.ptp(grey)), 1e-9)
     init = resample_closed(np.asarray(polygon, float), spacing=1.0)
@@ -57,11 +62,15 @@ def main():
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--every", type=int, default=3, help="use every n-th slice for the skimage comparison")
     parser.add_argument("--repeats", type=int, default=3, help="timings per contour and side (the fastest is kept)")
+    parser.add_argument("--make", choices=("standard", "variant", "both"), default="both", help="which phantom(s)")
     args = parser.parse_args()
-    phantom = make_phantom(args.seed)
+    makes = ("standard", "variant") if args.make == "both" else (args.make,)
     times = defaultdict(list)
     rows = []
-    for modality, volume in (("ct", phantom.ct), ("cryo", phantom.cryo)):
+    phantoms = {make: make_phantom(args.seed, make=make) for make in makes}
+    cases = [(make, modality, getattr(phantoms[make], modality)) for make in makes for modality in ("ct", "cryo")]
+    for make, modality, volume in cases:
+        phantom = phantoms[make]
         rough = parse_document(phantom.rough[modality])
         truth = parse_document(phantom.truth[modality])
         picked = [i for i, c in enumerate(rough.contours) if c.slice % args.every == 1]
@@ -73,7 +82,7 @@ def main():
         results = defaultdict(lambda: defaultdict(list))
         for contour, alone_doc, full_doc, (label, polygon, gt) in zip(chosen.contours, alone, full, pairs):
             image = volume.array[contour.slice]
-            params = resolve_parameters(contour.preset)
+            params = resolve_parameters(contour.preset, "cryosection" if image.ndim == 3 else "ct")
             theirs = timed(lambda: skimage_fit(image, polygon, params.channel), args.repeats, times, "skimage", contour.preset)
             ours = timed(lambda: fit(image, polygon, preset=contour.preset).points, args.repeats, times, "workbench", contour.preset)
             results[label]["rough"].append(boundary_distances(polygon, gt))
@@ -82,11 +91,11 @@ def main():
             results[label]["alone"].append(boundary_distances(alone_doc.array(), gt))
             results[label]["segment"].append(boundary_distances(full_doc.array(), gt))
         for label, by_method in results.items():
-            rows.append((modality, label, len(by_method["fit"]), *(summarise(by_method[m]) for m in METHODS)))
+            rows.append((make, modality, label, len(by_method["fit"]), *(summarise(by_method[m]) for m in METHODS)))
     print(f"accuracy, boundary distance px (median / p90), phantom seed {args.seed}")
-    print(f"{'modality':<8} {'tissue':<10} {'n':>3} {'rough polygon':>14} {'skimage':>14} {'snake.fit':>14} {'segment, no nb':>15} {'segment, nb':>14}")
+    print(f"{'phantom':<9} {'modality':<8} {'tissue':<10} {'n':>3} {'rough polygon':>14} {'skimage':>14} {'snake.fit':>14} {'segment, no nb':>15} {'segment, nb':>14}")
     for row in rows:
-        print(f"{row[0]:<8} {row[1]:<10} {row[2]:>3} {row[3]:>14} {row[4]:>14} {row[5]:>14} {row[6]:>15} {row[7]:>14}")
+        print(f"{row[0]:<9} {row[1]:<8} {row[2]:<10} {row[3]:>3} {row[4]:>14} {row[5]:>14} {row[6]:>14} {row[7]:>15} {row[8]:>14}")
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     print(f"\nspeed per contour over {len(times['workbench', 'wall'])} contours (median of the fastest of {args.repeats}), "
           f"same run, {os.cpu_count()} CPUs, load average {load}:")

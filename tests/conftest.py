@@ -46,3 +46,12 @@ def disk_image(shape=(160, 160), centre=(80.3, 77.6), radius=35.2, inside=100.0,
 def circle(centre, radius, n=2000):
     t = np.linspace(0, 2 * np.pi, n, endpoint=False)
     return np.column_stack([centre[0] + radius * np.sin(t), centre[1] + radius * np.cos(t)])
+
+
+@pytest.fixture(scope="session")
+def variant_phantom():
+    """The phantom of another make (workbench.phantom: other grey levels and colours, a
+    2-5 px cortex, rotated anatomy, loosely drawn polygons)."""
+    from workbench.phantom import make_phantom
+
+    return make_phantom(0, make="variant")

@@ -71,7 +71,11 @@ def segment(
     fitted = fitted.model_copy(update=geometry | {"spacing": tuple(volume.spacing)})
     save_document(fitted, out)
     converged = sum(bool(c.model_extra.get("fit", {}).get("converged")) for c in fitted.contours)
-    typer.echo(f"fitted {len(fitted.contours)} contours ({converged} converged) -> {out}", err=quiet)
+    from workbench.snake import VERDICTS
+
+    verdicts = [c.model_extra.get("fit", {}).get("verdict", VERDICTS[0]) for c in fitted.contours]
+    counts = ", ".join(f"{verdicts.count(v)} {v}" for v in VERDICTS)
+    typer.echo(f"fitted {len(fitted.contours)} contours ({converged} converged; {counts}) -> {out}", err=quiet)
 
 
 def _progress(what: str):
@@ -104,13 +108,20 @@ def evaluate(
 
 @app.command()
 def presets():
-    """List the snake presets and their parameters."""
-    from workbench.snake import presets as table
+    """List the snake presets and their parameters per modality (CT; cryosection: colour volumes)."""
+    from workbench.snake import MODALITIES, modality_presets, presets as table
 
-    for name, params in table().items():
-        values = {k: v for k, v in params.__dict__.items() if k != "description"}
-        typer.echo(f"{name}: {params.description}")
-        typer.echo("    " + ", ".join(f"{k}={v}" for k, v in values.items()))
+    variants = modality_presets()
+    for name in table():
+        base = variants[name, MODALITIES[0]]
+        typer.echo(f"{name}: {base.description}")
+        values = {k: v for k, v in base.__dict__.items() if k != "description"}
+        typer.echo(f"    {MODALITIES[0]}: " + ", ".join(f"{k}={v}" for k, v in values.items()))
+        for modality in MODALITIES[1:]:
+            params = variants[name, modality]
+            changed = {k: v for k, v in params.__dict__.items() if k != "description" and v != getattr(base, k)}
+            note = ", ".join(f"{k}={v}" for k, v in changed.items()) or "as on CT"
+            typer.echo(f"    {modality}: {note}" + (f"  ({params.description})" if params.description != base.description else ""))
 
 
 @app.command()

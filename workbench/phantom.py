@@ -15,6 +15,16 @@ noise) on its own grid, misaligned by a known affine.  Ground truth: label volum
 polylines per slice (zero level sets, sub-pixel) and the rough polygons an anatomist would draw.
 Everything is deterministic from the seed; other seeds give other shapes.
 
+Two *makes* share the code (``PhantomSpec.make``; :data:`MAKES`):
+
+* ``standard`` -- the project's phantom (its tables :data:`HU`, :data:`COLOURS`);
+* ``variant`` -- a phantom of another make, for checking that nothing was tuned to the first:
+  finer and different grids, other grey levels and colours (white cortex against yellow fat of
+  the same luminance, as in real cryosections, and yellow marrow), a cortex 2-5 px thick that
+  differs per bone, the ulna subcutaneous (its cortex borders the fat), the whole anatomy
+  rotated in the slice plane, and rough polygons drawn loosely: vertices from inside the
+  cortex (or, for soft tissue, a few px inside) to 6 px outside.
+
 Hand-written because no library generates anatomical phantoms with exact boundaries.
 """
 
@@ -44,6 +54,18 @@ COLOURS = {  # sRGB 0-255 of frozen tissue in a cryosection photograph
     "marrow": (196, 122, 70),
 }
 
+#: the variant make's tissue tables (see the module docstring)
+HU_VARIANT = {"air": -1000.0, "skin": 40.0, "fat": -80.0, "muscle": 55.0, "fascia": 80.0, "cortex": 1100.0, "marrow": 10.0}
+COLOURS_VARIANT = {  # cortex and fat: equal luminance (214), blue differs by 55 levels
+    "medium": (52, 88, 120),
+    "skin": (226, 182, 160),
+    "fat": (236, 214, 150),
+    "muscle": (160, 58, 50),
+    "fascia": (220, 210, 196),
+    "cortex": (222, 212, 205),
+    "marrow": (216, 170, 92),
+}
+
 
 @dataclass(frozen=True)
 class PhantomSpec:
@@ -61,6 +83,29 @@ class PhantomSpec:
     fat_mm: float = 4.0
     septum_mm: float = 0.6
     cortex_mm: float = 2.0
+    #: ``standard`` or ``variant`` (:data:`MAKES`): tissue tables, anatomy and polygon style
+    make: str = "standard"
+
+
+def variant_spec(**changes) -> PhantomSpec:
+    """The grids and imaging of the ``variant`` make (``changes`` override fields)."""
+    values = dict(
+        length_mm=36.0, ct_shape=(14, 160, 172), ct_spacing=(2.0, 0.55, 0.55), cryo_shape=(14, 176, 184),
+        cryo_spacing=(2.1, 0.52, 0.52), ct_blur_mm=(0.7, 0.3, 0.3), ct_noise_hu=15.0, cryo_noise=5.0,
+        skin_mm=1.4, fat_mm=3.6, septum_mm=0.7, cortex_mm=1.8, make="variant",
+    )
+    return PhantomSpec(**(values | changes))
+
+
+#: make -> (Hounsfield table, cryosection colour table)
+MAKES = {"standard": (HU, COLOURS), "variant": (HU_VARIANT, COLOURS_VARIANT)}
+
+
+def tissue_tables(spec: PhantomSpec) -> tuple[dict, dict]:
+    """The Hounsfield and sRGB colour tables of the phantom's make."""
+    if spec.make not in MAKES:
+        raise ValueError(f"unknown phantom make {spec.make!r} ({', '.join(MAKES)})")
+    return MAKES[spec.make]
 
 
 @dataclass
@@ -96,6 +141,20 @@ class Anatomy:
         self.radius = dict(centre=(-10.0 * jitter(0.1), -3.0 + rng.uniform(-1, 1)), size=6.5 * jitter(0.08), drift=(2.0, 0.5))
         self.ulna = dict(centre=(10.0 * jitter(0.1), -5.0 + rng.uniform(-1, 1)), size=5.8 * jitter(0.08), drift=(-1.0, 1.0))
         self.bone_modes = [(2, 0.06 * rng.uniform(0.3, 1), rng.uniform(0, 2 * np.pi)), (3, 0.03 * rng.uniform(0.3, 1), rng.uniform(0, 2 * np.pi))]
+        self.rotation = 0.0  # radians: the anatomy's frame turned in the slice plane
+        self.radius["cortex"] = self.ulna["cortex"] = spec.cortex_mm
+        if spec.make == "variant":
+            # drawn after the standard make's numbers, which therefore stay as they were
+            self.rotation = rng.uniform(0.35, 0.9) * rng.choice([-1.0, 1.0])
+            self.body_axes = (31.0 * jitter(0.06), 25.0 * jitter(0.06))
+            self.taper = 0.04 * jitter(0.3)
+            # an ulna under the skin: its cortex reaches through the compartment into the fat
+            self.ulna.update(size=5.2 * jitter(0.06), drift=(-0.8, 0.6))
+            depth = spec.skin_mm + 0.5 * spec.fat_mm + 0.6 + self.ulna["size"] * 0.85 * (1 - 0.1)
+            self.ulna["centre"] = (9.0 * jitter(0.1), -self.body_axes[1] + depth)
+            self.radius.update(size=6.8 * jitter(0.06), centre=(-11.0 * jitter(0.08), 1.0 + rng.uniform(-1, 1)))
+            low, high = 2.2 * spec.ct_spacing[1], 4.6 * spec.ct_spacing[1]
+            self.radius["cortex"], self.ulna["cortex"] = (float(c) for c in rng.uniform(low, high, 2))
 
     def _u(self, z):
         return np.clip(z / self.spec.length_mm, 0.0, 1.0)
@@ -146,13 +205,14 @@ class Anatomy:
         """The centre line of bone ``name`` (``radius`` or ``ulna``) as its ``(x, y, z)`` mm
         points at z = 0 and z = length: the cross-sections' centre drifts linearly along z."""
         bone, length = self._named_bone(name), self.spec.length_mm
-        return np.array([*self._bone_centre(bone, 0.0), 0.0]), np.array([*self._bone_centre(bone, length), length])
+        return (np.array([*self._to_world(*self._bone_centre(bone, 0.0)), 0.0]),
+                np.array([*self._to_world(*self._bone_centre(bone, length)), length]))
 
     def bone_field(self, name: str, points) -> np.ndarray:
         """The field of bone ``name`` at ``(x, y, z)`` mm points: about the signed distance (mm)
         to its outer surface near it, positive inside."""
         points = np.asarray(points, float).reshape(-1, 3)
-        return self.bone(self._named_bone(name), points[:, 0], points[:, 1], points[:, 2])
+        return self.bone(self._named_bone(name), *self._to_anatomy(points[:, 0], points[:, 1]), points[:, 2])
 
     def septum(self, x, y, z):
         """Signed distance (mm) to the line through both bone centres (+ on the dorsal side)."""
@@ -162,9 +222,23 @@ class Anatomy:
         norm = np.hypot(tx, ty)
         return ((x - rx) * ty - (y - ry) * tx) / norm
 
+    def _to_anatomy(self, x, y):
+        """World ``(x, y)`` mm -> the anatomy's own frame (turned by ``rotation``)."""
+        if self.rotation == 0.0:
+            return x, y
+        c, s = np.cos(self.rotation), np.sin(self.rotation)
+        return c * x + s * y, -s * x + c * y
+
+    def _to_world(self, x, y):
+        if self.rotation == 0.0:
+            return x, y
+        c, s = np.cos(self.rotation), np.sin(self.rotation)
+        return c * x - s * y, s * x + c * y
+
     def fields(self, x, y, z) -> dict[str, np.ndarray]:
-        """Every region's field at the points (same shape as x)."""
+        """Every region's field at the world points (same shape as x)."""
         s = self.spec
+        x, y = self._to_anatomy(x, y)
         body = self.body(x, y, z)
         compartment = body - s.skin_mm - s.fat_mm
         septum = self.septum(x, y, z)
@@ -178,9 +252,9 @@ class Anatomy:
             "extensors": np.minimum(compartment, septum - half),
             "fascia": np.minimum(compartment, half - np.abs(septum)),
             "radius": radius,
-            "radius_marrow": radius - s.cortex_mm,
+            "radius_marrow": radius - self.radius["cortex"],
             "ulna": ulna,
-            "ulna_marrow": ulna - s.cortex_mm,
+            "ulna_marrow": ulna - self.ulna["cortex"],
         }
 
     def structure_field(self, name, fields):
@@ -248,7 +322,8 @@ def _ct(anatomy, spec, rng):
 
     origin = _centred_origin(spec.ct_shape, spec.ct_spacing, spec.length_mm)
     coverage = _rendered_coverage(anatomy, spec.ct_shape, spec.ct_spacing, origin, np.eye(3))
-    hu = _composite(coverage, HU, HU["air"])
+    table = tissue_tables(spec)[0]
+    hu = _composite(coverage, table, table["air"])
     hu = gaussian_filter(hu, np.asarray(spec.ct_blur_mm) / np.asarray(spec.ct_spacing), mode="nearest")
     hu += rng.normal(0.0, spec.ct_noise_hu, hu.shape)
     stored = np.clip(np.rint(hu + 1024.0), 0, 65535).astype(np.uint16)
@@ -283,7 +358,7 @@ def _cryo(anatomy, spec, rng, to_world):
     coverage = _rendered_coverage(anatomy, spec.cryo_shape, spec.cryo_spacing, origin, np.eye(3), to_world)
     points = _grid_points(spec.cryo_shape, spec.cryo_spacing, origin, np.eye(3))
     world = points @ to_world[:3, :3].T + to_world[:3, 3]
-    values = {k: np.asarray(v, dtype=float) for k, v in COLOURS.items()}
+    values = {k: np.asarray(v, dtype=float) for k, v in tissue_tables(spec)[1].items()}
     rgb = _composite(coverage, values, values["medium"])
     rgb *= _textures(anatomy, coverage, world, rng)[..., None]
     nz, ny, nx = spec.cryo_shape
@@ -342,11 +417,15 @@ def _truth_document(anatomy, shape, spacing, origin, to_world, *, upsample=2) ->
     return {"format": FORMAT, "axis": "axial", "spacing": list(spacing), "origin": list(origin), "truth": True, "contours": contours}
 
 
-def rough_polygon(truth: np.ndarray, rng, *, max_offset=6.0, vertices=(8, 16)) -> np.ndarray:
+def rough_polygon(truth: np.ndarray, rng, *, max_offset=6.0, vertices=(8, 16), inset=None) -> np.ndarray:
     """What an anatomist draws: 8-16 vertices near the boundary, each off by up to ``max_offset``
-    px -- less around small structures (at most a third of their equivalent radius)."""
+    px -- less around small structures (at most a third of their equivalent radius).  With
+    ``inset`` (px) the offsets are drawn from ``[-inset, max_offset]`` instead of
+    ``[-max_offset, max_offset]`` (inside up to ``inset``, outside up to ``max_offset``, for
+    any size of structure): a loosely drawn polygon, e.g. vertices inside a bone's cortex."""
     dense = resample_closed(truth, count=720)
-    max_offset = min(max_offset, np.sqrt(abs(signed_area(dense)) / np.pi) / 3.0)
+    if inset is None:
+        max_offset = min(max_offset, np.sqrt(abs(signed_area(dense)) / np.pi) / 3.0)
     normals = np.roll(dense, -1, axis=0) - np.roll(dense, 1, axis=0)
     normals = np.column_stack([normals[:, 1], -normals[:, 0]]) / np.linalg.norm(normals, axis=1, keepdims=True)
     if signed_area(dense) < 0:
@@ -357,17 +436,21 @@ def rough_polygon(truth: np.ndarray, rng, *, max_offset=6.0, vertices=(8, 16)) -
         picks = (start + np.arange(count) * 720 / count + rng.uniform(-0.2, 0.2, count) * 720 / count).astype(int) % 720
         picks = np.sort(picks)
         scale = max_offset if attempt < 25 else max_offset / 2
-        offsets = rng.uniform(-scale, scale, count)
+        low = -scale if inset is None else -inset * scale / max_offset
+        offsets = rng.uniform(low, scale, count)
         polygon = dense[picks] + offsets[:, None] * normals[picks]
         if not len(self_intersections(polygon)) and abs(signed_area(polygon)) > 0.3 * abs(signed_area(dense)):
             return np.round(polygon, 2)
     return np.round(dense[:: 720 // vertices[0]], 2)
 
 
-def _rough_document(truth_doc: dict, rng) -> dict:
+def _rough_document(truth_doc: dict, rng, insets=None) -> dict:
+    """Rough polygons for every truth contour; ``insets`` (label -> px) draws them loosely
+    (:func:`rough_polygon`'s ``inset``)."""
     contours = []
     for contour in truth_doc["contours"]:
-        polygon = rough_polygon(np.asarray(contour["points"]), rng)
+        inset = None if insets is None else insets[contour["label"]]
+        polygon = rough_polygon(np.asarray(contour["points"]), rng, inset=inset)
         contours.append({"label": contour["label"], "slice": contour["slice"], "points": polygon.tolist(), "preset": contour["preset"]})
     return {key: value for key, value in truth_doc.items() if key not in ("contours", "truth")} | {"contours": contours}
 
@@ -375,9 +458,16 @@ def _rough_document(truth_doc: dict, rng) -> dict:
 # ----------------------------------------------------------------------------------------------
 # public API
 # ----------------------------------------------------------------------------------------------
-def make_phantom(seed: int = 0, spec: PhantomSpec | None = None) -> Phantom:
-    """Generate the two-modality forearm phantom deterministically from ``seed``."""
-    spec = spec or PhantomSpec()
+def make_phantom(seed: int = 0, spec: PhantomSpec | None = None, *, make: str | None = None) -> Phantom:
+    """Generate the two-modality forearm phantom deterministically from ``seed``.
+
+    ``make="variant"`` (or a ``spec`` with that make, e.g. :func:`variant_spec`) gives the
+    phantom of another make described in the module docstring."""
+    if spec is None:
+        spec = variant_spec() if make == "variant" else PhantomSpec()
+    elif make is not None and make != spec.make:
+        spec = PhantomSpec(**(asdict(spec) | {"make": make}))
+    tissue_tables(spec)
     anatomy = Anatomy(seed, spec)
     rng = np.random.default_rng([seed, 1])
     cryo_to_ct = _misalignment(rng)
@@ -387,7 +477,14 @@ def make_phantom(seed: int = 0, spec: PhantomSpec | None = None) -> Phantom:
         "ct": _truth_document(anatomy, spec.ct_shape, spec.ct_spacing, ct.origin, None),
         "cryo": _truth_document(anatomy, spec.cryo_shape, spec.cryo_spacing, cryo.origin, cryo_to_ct),
     }
-    rough = {modality: _rough_document(doc, np.random.default_rng([seed, 2, i])) for i, (modality, doc) in enumerate(truth.items())}
+    rough = {}
+    for i, (modality, doc) in enumerate(truth.items()):
+        insets = None
+        if spec.make == "variant":
+            pixel = (spec.ct_spacing if modality == "ct" else spec.cryo_spacing)[1]
+            # bones: vertices anywhere in the cortex, down to the marrow; soft tissue: 3 px in
+            insets = {name: 3.0 for name in STRUCTURES} | {bone: getattr(anatomy, bone)["cortex"] / pixel for bone in ("radius", "ulna")}
+        rough[modality] = _rough_document(doc, np.random.default_rng([seed, 2, i]), insets)
     landmarks = _landmarks(anatomy, cryo_to_ct, np.random.default_rng([seed, 3]))
     return Phantom(spec, seed, ct, ct_labels, cryo, cryo_labels, cryo_to_ct, truth, rough, landmarks)
 
@@ -405,7 +502,7 @@ def _landmarks(anatomy, cryo_to_ct, rng) -> dict:
     for name, u in (("proximal", 0.15), ("middle", 0.5), ("distal", 0.85)):
         z = u * anatomy.spec.length_mm
         for bone in ("radius", "ulna"):
-            world[f"{bone}_{name}"] = (*anatomy._bone_centre(getattr(anatomy, bone), z), z)
+            world[f"{bone}_{name}"] = (*anatomy._to_world(*anatomy._bone_centre(getattr(anatomy, bone), z)), z)
         for side, angle in (("left", 0.0), ("front", 90.0), ("right", 180.0), ("back", 270.0)):
             world[f"skin_{side}_{name}"] = _skin_point(anatomy, z, np.deg2rad(angle))
     points = np.array(list(world.values()))
@@ -425,12 +522,12 @@ def _skin_point(anatomy, z, angle):
     for _ in range(60):
         middle = 0.5 * (inside + outside)
         x, y = cx + middle * np.cos(angle), cy + middle * np.sin(angle)
-        if anatomy.body(np.array([x]), np.array([y]), np.array([z]))[0] > 0:
+        if anatomy.body(np.array([x]), np.array([y]), np.array([z]))[0] > 0:  # the anatomy's frame
             inside = middle
         else:
             outside = middle
     r = 0.5 * (inside + outside)
-    return (cx + r * np.cos(angle), cy + r * np.sin(angle), z)
+    return (*anatomy._to_world(cx + r * np.cos(angle), cy + r * np.sin(angle)), z)
 
 
 def write_phantom(phantom: Phantom, out_dir: str | Path) -> Path:
@@ -452,13 +549,14 @@ def write_phantom(phantom: Phantom, out_dir: str | Path) -> Path:
     manifest = {
         "format": "workbench.phantom/1",
         "seed": phantom.seed,
-        "spec": asdict(phantom.spec),
+        # the standard make's manifest reads as it did before there were makes
+        "spec": {k: v for k, v in asdict(phantom.spec).items() if k != "make" or v != "standard"},
         "ct": {"file": "ct.nii.gz", "stored": "HU + 1024, uint16", "spacing": list(phantom.ct.spacing), "origin": list(phantom.ct.origin)},
         "cryo": {"folder": "cryo", "spacing": list(phantom.cryo.spacing), "origin": list(phantom.cryo.origin)},
         "labels": LABELS,
         "structures": STRUCTURES,
-        "hounsfield": HU,
-        "colours": {k: list(v) for k, v in COLOURS.items()},
+        "hounsfield": tissue_tables(phantom.spec)[0],
+        "colours": {k: list(v) for k, v in tissue_tables(phantom.spec)[1].items()},
         "cryo_to_ct": np.round(phantom.cryo_to_ct, 12).tolist(),
         "landmarks": {"files": ["landmarks_ct.csv", "landmarks_cryo.csv"], "picking_error_rms_mm": PICKING_ERROR_MM},
         "sha256": {str(p.relative_to(out)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files},

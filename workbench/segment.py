@@ -20,7 +20,7 @@ from workbench.errors import WorkbenchError
 from workbench.volume import Volume, axis_index
 
 
-def edge_volume(volume: Volume, params, slab, *, polygons=None):
+def edge_volume(volume: Volume, params, slab, *, polygons=None, projection=None):
     """What the snake of preset ``params`` fits on, for the slices ``slab`` = ``(first, stop)``
     of ``volume`` (indices along axis 0): their grey level ``(S, Y, X)`` and the 3-D Sobel
     gradient ``(3, S, Y, X)`` of the smoothed grey slab (:func:`workbench.gradient.sobel3d`).
@@ -30,7 +30,11 @@ def edge_volume(volume: Volume, params, slab, *, polygons=None):
     [(N, 2) ``(row, col)`` arrays]}), the thin septa between structures of that tissue are
     drawn into the grey slices (:func:`workbench.septum.slab_septa`, which learns the tissue
     over the polygons of the slab), after the smoothing: they are already denoised along
-    their length."""
+    their length.
+
+    A colour volume becomes grey by the preset's ``channel``, or for ``channel = auto`` by
+    ``projection`` (:class:`workbench.snake.ColourProjection`, learnt from the structure's
+    rough polygons)."""
     from workbench.gradient import sobel3d
     from workbench.preprocess import smooth_slices, to_grey
 
@@ -39,7 +43,10 @@ def edge_volume(volume: Volume, params, slab, *, polygons=None):
     if volume.is_lazy and not np.isfinite(array).all():
         raise WorkbenchError(f"slices {first}-{stop - 1} contain NaN or infinite values")
     part = volume.with_array(array)
-    grey = to_grey(part, channel=params.channel, colour=params.colour)
+    if projection is not None and part.is_colour:
+        grey = part.with_array(projection.apply(array))
+    else:
+        grey = to_grey(part, channel="luminance" if params.channel == "auto" else params.channel, colour=params.colour)
     smoothed = smooth_slices(grey, sigma_px=params.smoothing)
     if params.septum_gain > 0 and polygons:
         from workbench.septum import slab_septa
@@ -63,13 +70,18 @@ def segment_document(
     """Fit every contour of ``document`` on ``volume`` (already oriented along the document's
     axis, i.e. slice ``k`` is ``volume.array[k]``; a lazy volume is read slab by slab).
 
-    A contour's own ``preset`` wins over ``preset`` (default ``"bone"``).  The grey level and
-    3-D gradient of the slices the contours need are computed in blocks of at most
-    ``memory_budget`` bytes (one block, computed once, unless the volume is large).  Returns a
-    new document with fitted ``points`` and a ``fit`` record per contour (iterations,
-    converged, energy, ...).
+    A contour's own ``preset`` wins over ``preset`` (default ``"bone"``); its variant for the
+    volume's modality is used (colour volumes are cryosections).  The grey level and 3-D
+    gradient of the slices the contours need are computed in blocks of at most
+    ``memory_budget`` bytes (one block, computed once, unless the volume is large); with
+    ``channel = auto`` on a colour volume, per structure (label), from the projection of its
+    colours learnt over all its rough polygons.  Bounds in mm are converted with the volume's
+    in-plane spacing.  Returns a new document with fitted ``points``, per contour a ``fit``
+    record (iterations, converged, energy, weak fraction, ``verdict``: ``fitted`` / ``partly
+    weak`` / ``failed: kept the rough polygon``, ...) and ``confidence``, one value in [0, 1]
+    per point (low along weak stretches).
     """
-    from workbench.snake import fit, resolve_parameters, validate_polygon
+    from workbench.snake import VERDICTS, colour_discriminant, fit, resolve_parameters, validate_polygon
 
     overrides = overrides or {}
     depth = volume.shape[0]
@@ -78,30 +90,44 @@ def segment_document(
         if contour.slice >= depth:
             raise WorkbenchError(f"contours[{index}] ({contour.label}): slice {contour.slice} is outside the volume's {depth} slices")
         validate_polygon(contour.points, volume.shape[1:], name=f"contours[{index}] ({contour.label}, slice {contour.slice})")
+    colour = bool(volume.is_colour)
+    modality = "cryosection" if colour else "ct"
     by_preset = defaultdict(list)
     for index, contour in enumerate(contours):
-        by_preset[contour.preset or preset or "bone"].append(index)
+        name = contour.preset or preset or "bone"
+        params = resolve_parameters(name, modality, **overrides)
+        # a learnt colour projection belongs to one structure
+        by_preset[name, contour.label if colour and params.channel == "auto" else None].append(index)
     fitted: dict[int, np.ndarray] = {}
     records: dict[int, dict] = {}
+    confidences: dict[int, np.ndarray] = {}
     total = len(contours) * (2 if neighbours else 1)
     done = 0
-    for name, indices in by_preset.items():
-        params = resolve_parameters(name, **overrides)
+    spacing = tuple(volume.spacing[1:])
+    for (name, label), indices in by_preset.items():
+        params = resolve_parameters(name, modality, **overrides)
         polygons = defaultdict(list)
         for i in indices:
             polygons[contours[i].slice].append(contours[i].array())
-        edges = _EdgeBlocks(volume, params, polygons, memory_budget)
+        projection = None
+        if label is not None:
+            projection = colour_discriminant(volume.array, [contours[i].array() for i in indices], params, slices=[contours[i].slice for i in indices])
+        edges = _EdgeBlocks(volume, params, polygons, memory_budget, projection)
         indices = sorted(indices, key=lambda i: contours[i].slice)  # block by block (same fits)
         passes = [False, True] if neighbours else [False]
         for use_neighbours in passes:
             first_pass = dict(fitted)
+            failed = {i for i, record in records.items() if record["verdict"] == VERDICTS[2]}
             for i in indices:
                 contour = contours[i]
                 grey, gradient = edges.slice(contour.slice)
-                nearby = _neighbours(contours, first_pass, i) if use_neighbours else ()
-                result = fit(grey, contour.points, preset=params, gradient=gradient, neighbours=nearby)
+                nearby = _neighbours(contours, first_pass, i, failed) if use_neighbours else ()
+                result = fit(grey, contour.points, preset=params, gradient=gradient, neighbours=nearby, spacing=spacing)
                 fitted[i] = result.points
-                records[i] = result.info() | {"neighbours": len(nearby), "preset": name}
+                confidences[i] = result.confidence
+                records[i] = result.info() | {"neighbours": len(nearby), "preset": name, "modality": modality}
+                if projection is not None:
+                    records[i]["colour_weights_lab"] = [round(w, 6) for w in projection.weights]
                 done += 1
                 if progress is not None:
                     progress(done, total)
@@ -110,6 +136,7 @@ def segment_document(
         data = contour.model_dump(mode="json", exclude_none=True)
         data["points"] = np.round(fitted[i], 4).tolist()
         data["fit"] = records[i]
+        data["confidence"] = np.round(confidences[i], 3).tolist()
         new_contours.append(Contour.model_validate(data))
     return document.model_copy(update={"contours": new_contours})
 
@@ -123,8 +150,8 @@ class _EdgeBlocks:
 
     _BYTES_PER_VOXEL = 24  # grey + smoothed + 3 gradient components (float32) + temporaries
 
-    def __init__(self, volume: Volume, params, polygons: dict, memory_budget: float):
-        self.volume, self.params, self.polygons = volume, params, polygons
+    def __init__(self, volume: Volume, params, polygons: dict, memory_budget: float, projection=None):
+        self.volume, self.params, self.polygons, self.projection = volume, params, polygons, projection
         slices = list(polygons)
         per_slice = self._BYTES_PER_VOXEL * volume.shape[1] * volume.shape[2]
         self.size = max(1, int(memory_budget // per_slice) - 2)
@@ -142,17 +169,19 @@ class _EdgeBlocks:
             slab = (max(start - 1, 0), min(stop + 1, self.volume.shape[0]))
             if len(self._cache) >= 2:
                 self._cache.pop(next(iter(self._cache)))
-            self._cache[block] = (slab[0], *edge_volume(self.volume, self.params, slab, polygons=self.polygons))
+            self._cache[block] = (slab[0], *edge_volume(self.volume, self.params, slab, polygons=self.polygons, projection=self.projection))
         offset, grey, gradient = self._cache[block]
         return grey[k - offset], gradient[:, k - offset]
 
 
-def _neighbours(contours, fitted, index):
+def _neighbours(contours, fitted, index, failed=()):
+    """The first-pass fits of the same label on the adjacent slices, but those that kept their
+    rough polygon (``failed`` indices): a rough polygon pulling would undo the fit's evidence."""
     here = contours[index]
     return [
         fitted[j]
         for j, other in enumerate(contours)
-        if j != index and j in fitted and other.label == here.label and abs(other.slice - here.slice) == 1
+        if j != index and j in fitted and j not in failed and other.label == here.label and abs(other.slice - here.slice) == 1
     ]
 
 

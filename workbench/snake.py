@@ -60,8 +60,16 @@ from workbench.errors import WorkbenchError
 from workbench.septum import SeptumFilter, tissue_level
 
 POLARITIES = ("bright_inside", "dark_inside", "any")
+#: which candidate along a normal is the boundary (:func:`workbench.snake_kernels.best_edges`)
+EDGE_RULES = ("strongest", "outermost", "cortex")
+_RULE_CODES = {"strongest": 0, "outermost": 1, "cortex": 2}
+#: imaging modalities a preset can be specialised for; colour volumes are cryosections
+MODALITIES = ("ct", "cryosection")
+#: per-contour verdicts of :class:`SnakeFit`
+VERDICTS = ("fitted", "partly weak", "failed: kept the rough polygon")
 _SEARCH_STEP = 1.0  # px between samples along a normal
 _CORNER_ROUNDING = 2.0  # points, Gaussian sigma along the user's polygon before the fit
+_FREE_STEPS = 10  # steps in which loops may form (and are cut off at once) before none may
 
 
 # ----------------------------------------------------------------------------------------------
@@ -91,6 +99,20 @@ class SnakeParameters:
     point_spacing: float = 1.0
     max_iterations: int = 200
     tolerance: float = 0.01
+    # anatomical edge choice (workbench.snake_kernels.best_edges): which candidate is the
+    # boundary, how far either side of it the grey levels are compared, and how significant
+    # (in SDs of the noise of that comparison) the contrast must be
+    edge_rule: str = "strongest"
+    side_offset: float = 0.0
+    edge_significance: float = 0.0
+    outer_share: float = 0.3
+    # never worse than the polygon: how far (px and mm; 0 = no bound beyond the leash) a point
+    # may end from the rough polygon, and the weak fractions that make a fit "partly weak" or
+    # "failed" (then the rough polygon is kept)
+    max_excursion: float = 0.0
+    max_excursion_mm: float = 0.0
+    partly_weak_fraction: float = 0.15
+    failed_fraction: float = 0.6
     # the septum filter's settings (workbench.septum.SeptumFilter, whose defaults these are);
     # off unless a preset turns it on
     septum_gain: float = 0.0
@@ -108,6 +130,17 @@ class SnakeParameters:
     def __post_init__(self):
         if self.polarity not in POLARITIES:
             raise WorkbenchError(f"polarity must be one of {', '.join(POLARITIES)}, got {self.polarity!r}")
+        if self.edge_rule not in EDGE_RULES:
+            raise WorkbenchError(f"edge_rule must be one of {', '.join(EDGE_RULES)}, got {self.edge_rule!r}")
+        if self.edge_rule != "strongest" and (self.polarity == "any" or self.side_offset <= 0):
+            raise WorkbenchError(f"edge_rule {self.edge_rule!r} needs a polarity and a side_offset > 0")
+        for name in ("side_offset", "edge_significance", "max_excursion", "max_excursion_mm"):
+            if getattr(self, name) < 0:
+                raise WorkbenchError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 < self.partly_weak_fraction <= self.failed_fraction <= 1:
+            raise WorkbenchError("need 0 < partly_weak_fraction <= failed_fraction <= 1")
+        if not 0 < self.outer_share <= 1:
+            raise WorkbenchError(f"outer_share must be in (0, 1], got {self.outer_share}")
         for name in ("smoothing", "elasticity", "rigidity", "transverse_weight", "neighbour_weight", "tangential_smoothing"):
             if getattr(self, name) < 0:
                 raise WorkbenchError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -124,10 +157,35 @@ class SnakeParameters:
 
 
 @functools.cache
-def presets() -> dict[str, SnakeParameters]:
-    """The built-in presets, read from ``workbench/data/presets.toml``."""
+def _preset_tables() -> dict[str, dict]:
     text = resources.files("workbench").joinpath("data/presets.toml").read_text(encoding="utf-8")
-    return {name: _parameters(values, name) for name, values in tomllib.loads(text).items()}
+    return tomllib.loads(text)
+
+
+@functools.cache
+def presets() -> dict[str, SnakeParameters]:
+    """The built-in presets, read from ``workbench/data/presets.toml``: tissue name -> its
+    parameters on CT (grey images).  :func:`modality_presets` has every modality's."""
+    return {name: _parameters({k: v for k, v in values.items() if k not in MODALITIES}, name) for name, values in _preset_tables().items()}
+
+
+@functools.cache
+def modality_presets() -> dict[tuple[str, str], SnakeParameters]:
+    """Every built-in preset per modality: ``(tissue, modality) -> parameters``.  A tissue's
+    ``[<tissue>.cryosection]`` table overrides its CT values; without one a modality uses
+    them unchanged."""
+    table = {}
+    for name, values in _preset_tables().items():
+        base = {k: v for k, v in values.items() if k not in MODALITIES}
+        for modality in MODALITIES:
+            table[name, modality] = _parameters(base | values.get(modality, {}), f"{name} ({modality})")
+    return table
+
+
+def modality_of(image) -> str:
+    """``cryosection`` for colour images or volumes (trailing axis of 3 or 4), else ``ct``."""
+    shape = np.shape(image)
+    return "cryosection" if len(shape) >= 3 and shape[-1] in (3, 4) else "ct"
 
 
 def _parameters(values: dict, name: str) -> SnakeParameters:
@@ -141,15 +199,18 @@ def _parameters(values: dict, name: str) -> SnakeParameters:
     return SnakeParameters(**values)
 
 
-def resolve_parameters(preset: str | SnakeParameters = "bone", **overrides) -> SnakeParameters:
-    """The parameters of ``preset`` with ``overrides`` applied (unknown names are an error)."""
+def resolve_parameters(preset: str | SnakeParameters = "bone", modality: str | None = None, **overrides) -> SnakeParameters:
+    """The parameters of ``preset`` (for ``modality``, one of :data:`MODALITIES`; default CT)
+    with ``overrides`` applied (unknown names are an error)."""
     if isinstance(preset, SnakeParameters):
         base = preset
     else:
         table = presets()
         if preset not in table:
             raise WorkbenchError(f"unknown preset {preset!r}; available: {', '.join(table)}")
-        base = table[preset]
+        if modality is not None and modality not in MODALITIES:
+            raise WorkbenchError(f"unknown modality {modality!r}; available: {', '.join(MODALITIES)}")
+        base = modality_presets()[preset, modality or "ct"]
     if not overrides:
         return base
     return _parameters({**base.__dict__, **overrides}, preset if isinstance(preset, str) else "custom")
@@ -397,6 +458,11 @@ class SnakeFit:
     energy: float
     edge_strength: np.ndarray = field(repr=False)
     weak: np.ndarray = field(repr=False)
+    #: per point of ``points``, in [0, 1]: how well an accepted image edge supports it
+    confidence: np.ndarray | None = field(default=None, repr=False)
+    #: one of :data:`VERDICTS`; ``failed: kept the rough polygon`` means ``points`` are the
+    #: user's polygon (resampled), the fit having found too little evidence
+    verdict: str = "fitted"
 
     def info(self) -> dict:
         """JSON-friendly summary (stored with fitted contours)."""
@@ -405,7 +471,8 @@ class SnakeFit:
             "converged": bool(self.converged),
             "final_energy": round(float(self.energy), 6),
             "weak_fraction": round(float(self.weak.mean()) if len(self.weak) else 0.0, 4),
-            "mean_edge_strength": round(float(self.edge_strength.mean()), 6),
+            "mean_edge_strength": round(float(self.edge_strength.mean()), 6) if len(self.edge_strength) else 0.0,
+            "verdict": self.verdict,
         }
 
 
@@ -434,7 +501,7 @@ def validate_polygon(polygon, shape, *, name: str = "polygon") -> np.ndarray:
     return points
 
 
-def fit_contour(image, polygon, *, preset="bone", gradient=None, neighbours=(), **overrides) -> np.ndarray:
+def fit_contour(image, polygon, *, preset="bone", gradient=None, neighbours=(), spacing=None, **overrides) -> np.ndarray:
     """Fit a rough closed polygon to the boundary in ``image``; returns ``(N, 2)`` ``(row, col)``.
 
     Parameters
@@ -444,28 +511,43 @@ def fit_contour(image, polygon, *, preset="bone", gradient=None, neighbours=(), 
     polygon : (M, 2) array_like
         Rough closed polygon, ``(row, col)`` pixel coordinates, M >= 3.
     preset : str or SnakeParameters
-        Tissue preset (``workbench presets`` lists them).
+        Tissue preset (``workbench presets`` lists them); a name takes its variant for the
+        image's modality (:func:`modality_of`: colour images are cryosections).
     gradient : (3, Y, X) ndarray, optional
         This slice of :func:`workbench.gradient.sobel3d` of the (smoothed, grey) volume,
         ``(d/dz, d/dy, d/dx)``; when given the snake uses it instead of computing a 2-D one,
         and the preset's ``transverse_weight`` weighs ``d/dz``.
     neighbours : sequence of (K, 2) arrays
         Fitted contours of the same structure on adjacent slices, ``(row, col)``.
+    spacing : float or (dy, dx), optional
+        Pixel size in mm: bounds given in mm (``max_excursion_mm``) are converted with it;
+        without it they do not apply.
     **overrides
         Any preset parameter, e.g. ``elasticity=0.2``.
     """
-    return fit(image, polygon, preset=preset, gradient=gradient, neighbours=neighbours, **overrides).points
+    return fit(image, polygon, preset=preset, gradient=gradient, neighbours=neighbours, spacing=spacing, **overrides).points
 
 
-def fit(image, polygon, *, preset="bone", gradient=None, neighbours=(), **overrides) -> SnakeFit:
+def fit(image, polygon, *, preset="bone", gradient=None, neighbours=(), spacing=None, **overrides) -> SnakeFit:
     """:func:`fit_contour` returning the full :class:`SnakeFit` (iterations, convergence, energy,
-    per-point edge strength and weak stretches)."""
-    params = resolve_parameters(preset, **overrides)
+    per-point edge strength and confidence, weak stretches, verdict)."""
+    params = resolve_parameters(preset, modality_of(image) if isinstance(preset, str) else None, **overrides)
     with _opencv_single_threaded():
-        return _fit(image, polygon, params, gradient, neighbours)
+        return _fit(image, polygon, params, gradient, neighbours, _pixel_mm(spacing))
 
 
-def _fit(image, polygon, params: SnakeParameters, gradient, neighbours) -> SnakeFit:
+def _pixel_mm(spacing) -> float | None:
+    """The in-plane pixel size (mm) of ``spacing`` (a number or ``(dy, dx)``; the larger
+    counts), ``None`` if unknown."""
+    if spacing is None:
+        return None
+    values = np.atleast_1d(np.asarray(spacing, dtype=float))
+    if not np.isfinite(values).all() or (values <= 0).any():
+        raise WorkbenchError(f"spacing must be positive mm, got {spacing}")
+    return float(values.max())
+
+
+def _fit(image, polygon, params: SnakeParameters, gradient, neighbours, pixel_mm=None) -> SnakeFit:
     image = np.asarray(image)
     if image.ndim not in (2, 3):
         raise WorkbenchError(f"image must be (Y, X) or (Y, X, 3), got shape {image.shape}")
@@ -474,20 +556,20 @@ def _fit(image, polygon, params: SnakeParameters, gradient, neighbours) -> Snake
     if signed_area(points) < 0:
         points = points[::-1]
     box = _search_box(points, shape, _leash_reach(params) + 8.0)
-    fill = params.region_tolerance > 0
+    fill = params.region_tolerance > 0 or params.side_offset > 0
     if gradient is not None:
         gradient = np.asarray(gradient)
         if gradient.shape != (3,) + tuple(shape):
             raise WorkbenchError(f"gradient must have shape (3, {shape[0]}, {shape[1]}), got {gradient.shape}")
         edge_field = EdgeField.from_gradient(
-            gradient, _grey(image, params, box), box, points, transverse_weight=params.transverse_weight, smoothing=params.smoothing, fill=fill
+            gradient, _grey(image, params, box, points), box, points, transverse_weight=params.transverse_weight, smoothing=params.smoothing, fill=fill
         )
     else:
         # the margin keeps the smoothing and the Sobel stencil free of crop-border effects in
         # the box (the margin itself is never sampled)
         margin_box = _grow(box, int(np.ceil(3 * params.smoothing)) + 2, shape)
-        edge_field = EdgeField.from_image(_grey(image, params, margin_box), margin_box, points, smoothing=params.smoothing, shape=shape, fill=fill)
-    return _evolve(points, edge_field, _neighbour_trees(neighbours), params, shape)
+        edge_field = EdgeField.from_image(_grey(image, params, margin_box, points), margin_box, points, smoothing=params.smoothing, shape=shape, fill=fill)
+    return _evolve(points, edge_field, _neighbour_trees(neighbours), params, shape, pixel_mm)
 
 
 _opencv_threads_lock = threading.Lock()
@@ -533,20 +615,139 @@ def warm_up() -> None:
     fit(image, polygon, preset="muscle", gradient=gradient, transverse_weight=0.5)
 
 
-def _grey(image: np.ndarray, params: SnakeParameters, box) -> np.ndarray:
-    """The grey level of the ``box`` crop (colour is converted only where the snake looks)."""
+def _grey(image: np.ndarray, params: SnakeParameters, box, polygon=None) -> np.ndarray:
+    """The grey level of the ``box`` crop (colour is converted only where the snake looks;
+    ``channel = auto`` learns its projection from the user's ``polygon``, slice coordinates)."""
     (r0, r1), (c0, c1) = box
     crop = image[r0:r1, c0:c1]
     if crop.ndim == 2:
         return crop
+    if params.channel == "auto":
+        shifted = np.asarray(polygon, dtype=float) - (r0, c0)
+        return colour_discriminant(crop, [shifted], params).apply(crop)
     from workbench.preprocess import grey_image
 
     return grey_image(crop, channel=params.channel, colour=params.colour)
 
 
-def _leash_reach(params: SnakeParameters) -> float:
-    """How far (px) a point may stray from the user's polygon."""
-    return params.capture_range + 2.0
+def _leash_reach(params: SnakeParameters, pixel_mm: float | None = None) -> float:
+    """How far (px) a point may stray from the user's polygon: the capture range and 2 px,
+    or less if ``max_excursion`` (px) or ``max_excursion_mm`` (with a known ``pixel_mm``) say so."""
+    reach = params.capture_range + 2.0
+    if params.max_excursion > 0:
+        reach = min(reach, params.max_excursion)
+    if params.max_excursion_mm > 0 and pixel_mm:
+        reach = min(reach, params.max_excursion_mm / pixel_mm)
+    return reach
+
+
+# ----------------------------------------------------------------------------------------------
+# colour: a Fisher discriminant of the structure's colours against its surroundings'
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ColourProjection:
+    """A linear map of CIE L*a*b* colour to grey, ``grey = lab @ weights``: the Fisher
+    discriminant of the colours just inside a structure's rough polygons against those just
+    outside, oriented with the preset's polarity (``bright_inside``: the structure's side is the
+    brighter; ``any``: as luminance) and scaled so that the two sides' means differ by 100."""
+
+    weights: tuple[float, float, float]
+    separation: float  # Fisher's criterion of the two sides (difference of means / pooled SD)
+
+    def apply(self, rgb: np.ndarray) -> np.ndarray:
+        """The grey image ``(...)`` float32 of an sRGB array ``(..., 3)`` (uint8, uint16 or 0-255 floats)."""
+        return (_lab(rgb) @ np.asarray(self.weights, dtype=np.float32)).astype(np.float32)
+
+
+def _lab(rgb: np.ndarray) -> np.ndarray:
+    import cv2
+
+    rgb = np.asarray(rgb)[..., :3]
+    scale = 1.0 / 65535.0 if rgb.dtype == np.uint16 else 1.0 / 255.0
+    flat = rgb.reshape(-1, 1, 3).astype(np.float32) * np.float32(scale)
+    return cv2.cvtColor(np.clip(flat, 0.0, 1.0), cv2.COLOR_RGB2Lab).reshape(rgb.shape)
+
+
+_BAND_SAMPLES = 20000
+
+
+def _band_tissue(inner: np.ndarray, outer: np.ndarray, depth: np.ndarray, *, clusters: int = 4) -> np.ndarray:
+    """The colours of the band tissue (cortex) among the ``inner`` band's (Lab, ``depth`` px
+    inside the outline): of the inner band's colour clusters (k-means), those more frequent
+    inside than in ``outer`` are the structure's tissues (the surroundings' are more frequent
+    outside, however loosely the polygon was drawn), and of these the band is the one nearest
+    the outline -- the cortex encloses the marrow, whose colour may be the fat's.  Without
+    such a cluster, the whole inner band."""
+    import cv2
+
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
+    cv2.setRNGSeed(0)
+    _, assigned, centres = cv2.kmeans(np.ascontiguousarray(inner, dtype=np.float32), clusters, None, criteria, 2, cv2.KMEANS_PP_CENTERS)
+    assigned = assigned.ravel()
+    nearest = np.argmin(((outer[:, None, :] - centres[None]) ** 2).sum(axis=-1), axis=1)
+    best, best_depth = None, np.inf
+    for c in range(clusters):
+        share_inside = np.mean(assigned == c)
+        if share_inside < 0.05:
+            continue
+        if np.mean(nearest == c) < share_inside:
+            mean_depth = float(depth[assigned == c].mean())
+            if mean_depth < best_depth:
+                best, best_depth = c, mean_depth
+    return inner if best is None else inner[assigned == best]
+
+
+def colour_discriminant(rgb: np.ndarray, polygons, params: SnakeParameters, *, slices=None) -> ColourProjection:
+    """The :class:`ColourProjection` of a structure, learnt from its rough ``polygons``
+    (``(row, col)`` arrays) on ``rgb`` (a ``(Y, X, 3)`` slice, or with ``slices`` a ``(Z, Y,
+    X, 3)`` stack and each polygon's slice index).  The two sides are the bands within the
+    leash (:func:`_leash_reach`) inside and outside each outline: where the boundary can be,
+    whichever way the polygon missed it.  For the ``cortex`` rule the inside is the band
+    tissue's colours only (:func:`_band_tissue`): the marrow's colour may be the fat's.  Where
+    luminance separates the two sides the discriminant is close to luminance; where it does
+    not (white cortex against yellow fat) it finds the colour difference."""
+    import cv2
+
+    band = _leash_reach(params)
+    inner, outer, depth = [], [], []
+    for k, polygon in enumerate(polygons):
+        image = rgb if slices is None else rgb[slices[k]]
+        polygon = np.asarray(polygon, dtype=float)
+        box = _search_box(polygon, image.shape[:2], band + 1.0)
+        (r0, r1), (c0, c1) = box
+        local = polygon - (r0, c0)
+        shape = (r1 - r0, c1 - c0)
+        outline = np.full(shape, 255, dtype=np.uint8)
+        cv2.polylines(outline, [_fixed_point(local)], True, 0, thickness=1, lineType=cv2.LINE_8, shift=4)
+        distance = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_3)
+        near = distance <= band
+        inside = _inside(local, (0, 0), shape)
+        lab = _lab(image[r0:r1, c0:c1])
+        inner.append(lab[near & inside])
+        outer.append(lab[near & ~inside])
+        depth.append(distance[near & inside])
+    inner, outer, depth = np.concatenate(inner), np.concatenate(outer), np.concatenate(depth)
+    if len(inner) < 10 or len(outer) < 10:
+        return ColourProjection((1.0, 0.0, 0.0), 0.0)  # too little to learn from: lightness
+    rng = np.random.default_rng(0)
+    if len(inner) > _BAND_SAMPLES:
+        pick = rng.choice(len(inner), _BAND_SAMPLES)
+        inner, depth = inner[pick], depth[pick]
+    outer = outer[rng.choice(len(outer), _BAND_SAMPLES)] if len(outer) > _BAND_SAMPLES else outer
+    if params.edge_rule == "cortex":
+        inner = _band_tissue(inner, outer, depth)
+    difference = inner.mean(axis=0, dtype=np.float64) - outer.mean(axis=0, dtype=np.float64)
+    pooled = np.cov(inner.T.astype(np.float64)) + np.cov(outer.T.astype(np.float64))
+    pooled += np.eye(3) * (1e-3 * np.trace(pooled) / 3 + 1e-6)
+    weights = np.linalg.solve(pooled, difference)
+    contrast = float(weights @ difference)
+    if contrast <= 0:
+        return ColourProjection((1.0, 0.0, 0.0), 0.0)
+    separation = contrast / np.sqrt(float(weights @ pooled @ weights) / 2.0)
+    weights *= 100.0 / contrast
+    if params.polarity == "dark_inside" or (params.polarity == "any" and weights[0] < 0):
+        weights = -weights
+    return ColourProjection(tuple(float(w) for w in weights), float(separation))
 
 
 def _neighbour_trees(neighbours):
@@ -600,13 +801,16 @@ class _Window:
 
 
 @functools.lru_cache(maxsize=64)
-def _window(half_width: float, search_decay: float, lead: int) -> _Window:
+def _window(half_width: float, search_decay: float, lead: int, tail: int = 0) -> _Window:
     """Candidates within ``half_width`` px (the capture range), plus ``lead`` samples further
-    inside (shared by all fits with these parameters: not to be modified)."""
+    inside and ``tail`` further outside that are read but never candidates (shared by all fits
+    with these parameters: not to be modified)."""
     half = int(np.ceil(half_width / _SEARCH_STEP))
-    offsets = np.arange(-half - lead, half + 1) * _SEARCH_STEP
+    offsets = np.arange(-half - lead, half + tail + 1) * _SEARCH_STEP
     prior = 1.0 - search_decay * np.abs(offsets) / half_width
     prior[:lead] = 0.0
+    if tail:
+        prior[-tail:] = 0.0
     return _Window(offsets, prior, half + lead)
 
 
@@ -615,17 +819,67 @@ class _Search:
     window once the contour has nearly settled saves samples, but on the real CT some skin
     points then keep an inner edge they leave later for the skin, so the window stays whole.)"""
 
-    def __init__(self, params: SnakeParameters):
+    def __init__(self, params: SnakeParameters, pixel_mm: float | None = None):
         from workbench.snake_kernels import POLARITY_CODES
 
+        self.params = params
         self.polarity = POLARITY_CODES[params.polarity]
-        self.reach = _leash_reach(params)
+        self.reach = _leash_reach(params, pixel_mm)
         self.region_tolerance = params.region_tolerance
         self.inset = max(1, int(round(params.region_inset / _SEARCH_STEP)))  # samples from an edge to "inside" it
-        lead = 2 * self.inset if params.region_tolerance > 0 else 0
-        self.window = _window(params.capture_range, params.search_decay, lead)
+        self.side = int(round(params.side_offset / _SEARCH_STEP))
+        lead = max(2 * self.inset if params.region_tolerance > 0 else 0, 2 * self.side)
+        self.window = _window(params.capture_range, params.search_decay, lead, 2 * self.side)
         self.tangential = params.tangential_smoothing
         self.tissue = (0.0, 1.0)  # grey level (centre, spread) of the structure, once learnt
+        # the anatomical classification: rule code, least contrast, levels (learn_levels)
+        self.rule = _RULE_CODES[params.edge_rule]
+        self.classify = (0, 0, 0.0, 0.0, 0.0, params.outer_share)
+
+    def learn_levels(self, field: EdgeField) -> None:
+        """The statistics of the structure and its surroundings that classify candidate edges
+        (see :func:`workbench.snake_kernels.best_edges`), from the bands within the leash inside
+        and outside the user's polygon:
+
+        * the least contrast: ``edge_significance`` robust SDs of the grey difference between
+          two samples ``2 side_offset`` px apart over the region (noise and texture, which an
+          image with no edge at all consists of);
+        * ``outermost``: the background is the dark (bright, for dark inside) tail of the
+          outer band, the body the inner band's median; an edge borders the background if its
+          outside lies within a quarter of the way from it to the body (at least 3 SDs of the
+          pixel noise), and its inside is the body's if it lies beyond their midpoint;
+        * ``cortex``: the band is the bright (dark) tail of the inner band, the surroundings
+          the outer band's median, and their midpoint separates the two.
+
+        Without enough pixels in either band the rule falls back to ``strongest``."""
+        if self.side <= 0 or field.inside is None:
+            return
+        grey, inside, near = field.grey, field.inside, field.dist <= self.reach
+        # every few pixels: robust statistics of thousands of pixels need no more, and a fit
+        # is a few milliseconds
+        inner, outer = grey[inside & near][::3], grey[~inside & near][::3]
+        lag = 2 * self.side
+        rows = grey[::3]
+        differences = np.concatenate([(rows[:, lag:] - rows[:, :-lag]).ravel(), (grey[lag::3] - grey[: -lag : 3]).ravel()])
+        _, contrast_noise = tissue_level(differences[:: max(1, len(differences) // 6000)])
+        _, pixel_noise = tissue_level((rows[:, 1:] - rows[:, :-1]).ravel()[:: max(1, rows.size // 6000)])
+        min_contrast = self.params.edge_significance * contrast_noise
+        rule, low, high = self.rule, 0.0, 0.0
+        if min(len(inner), len(outer)) < 20:
+            rule = 0
+        elif rule == 1:
+            dark = self.polarity == 1
+            background = float(np.quantile(outer, 0.9 if dark else 0.1))
+            body = float(np.median(inner))
+            tolerance = max(3.0 * pixel_noise, 0.25 * abs(body - background))
+            middle = 0.5 * (body + background)
+            low, high = (background - tolerance, middle) if dark else (middle, background + tolerance)
+        elif rule == 2:
+            dark = self.polarity == 1
+            band = float(np.quantile(inner, 0.05 if dark else 0.95))
+            surround = float(np.median(outer))
+            low = high = 0.5 * (band + surround)
+        self.classify = (rule, self.side, float(min_contrast), low, high, self.params.outer_share)
 
     @property
     def gated(self) -> float:
@@ -664,21 +918,27 @@ class _Search:
         normals, samples, transverse = field.profiles(points, window.offsets)
         offset, strength, here = kernels.best_edges(
             samples, transverse, normals, window.offsets, window.prior, self.polarity, self.reach,
-            _along_weights(self.tangential, len(points)), *self.tissue, self.gated, self.inset,
+            _along_weights(self.tangential, len(points)), *self.tissue, self.gated, self.inset, *self.classify,
         )
         return normals, offset, strength, here
 
 
-def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, shape) -> SnakeFit:
+def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, shape, pixel_mm=None) -> SnakeFit:
     from workbench import snake_kernels as kernels
 
-    search = _Search(params)
+    search = _Search(params, pixel_mm)
     # the drawn polygon's corners rounded off: moving inwards from a sharp convex corner, the
     # points' normals cross and the contour folds into loops
-    x = _smooth_along_contour(resample_closed(points, spacing=params.point_spacing), _CORNER_ROUNDING)
-    reach = _leash_reach(params)
+    rough = resample_closed(points, spacing=params.point_spacing)
+    x = _repair(_smooth_along_contour(rough, _CORNER_ROUNDING))
+    reach = search.reach
     if params.region_tolerance > 0:
         search.learn_tissue(field)
+    search.learn_levels(field)
+    # after the first steps (in which the spikes of a loosely drawn polygon collapse, folding
+    # into loops that are cut off) a step may not make the contour cross itself: cut off
+    # every ten steps, loops re-formed where the image pulls neighbouring points across each
+    # other, and the fit never converged
     # tau = speed / edge_gain: with speed 1 a point on a confident edge covers in one step the
     # whole way to the equilibrium of edge and internal forces for the current targets; the
     # equilibrium itself (K x = F) does not depend on tau, only the number of steps does
@@ -698,6 +958,8 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
             params.balloon, params.region_speed, *search.tissue, search.gated, search.reach, params.capture_range,
         )
         moved = _solver(len(x), params.elasticity, params.rigidity, tau).solve(target)
+        if iteration > _FREE_STEPS:
+            moved = _untangled(moved, x)
         # oscillation guard (in settle): a point whose step reverses is damped, a steady one recovers
         last_step, largest = kernels.settle(moved, x, last_step, gain, shape[0] - 1.0, shape[1] - 1.0)
         x = moved
@@ -708,15 +970,53 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
             break
         # cusps smoothed: a few points moved, their last steps still belong to them
         x, drift = kernels.unfold_and_check_spacing(x, params.point_spacing)
-        tidy = _respace(_repair(x), params.point_spacing) if iteration % 10 == 0 else _resampled(x, drift, params.point_spacing)
-        if tidy is not x:  # cut or resampled: the last steps no longer belong to these points
+        tidy = _respace(_repair(x), params.point_spacing) if iteration <= _FREE_STEPS or iteration % 10 == 0 else _resampled(x, drift, params.point_spacing)
+        if tidy is not x:
             settled = 0
-            gain = np.ones(len(tidy))
-            last_step = np.zeros_like(tidy)
+            # cut or resampled: the last steps no longer belong to these points -- except late
+            # in a fit that is still moving, when a contour merely respaced keeps its damping:
+            # points jumping between two edges make the spacing uneven, and would never be
+            # damped (real-CT skin that never converged)
+            if len(tidy) != len(x) or 4 * iteration < params.max_iterations:
+                gain = np.ones(len(tidy))
+                last_step = np.zeros_like(tidy)
         x = tidy
     x = _repair(field.hold(x, reach))
+    # the evidence where the contour ended: an accepted edge at the point itself
+    _, offset, strength, _ = search.best_edges(field, x)
+    confidence = kernels.confidence(strength) * np.clip(1.5 - 0.5 * np.abs(offset), 0.0, 1.0)
+    weak = confidence < 0.3
     energy = _energy(x, strength, params)
-    return SnakeFit(x, iteration, converged, energy, strength, weight < 0.3)
+    verdict = VERDICTS[0]
+    if weak.mean() > params.failed_fraction:
+        # too little evidence to move the user's polygon: keep it, and say so
+        x, strength, confidence, weak = rough, np.zeros(len(rough)), np.zeros(len(rough)), np.ones(len(rough), dtype=bool)
+        verdict = VERDICTS[2]
+    elif weak.mean() > params.partly_weak_fraction:
+        verdict = VERDICTS[1]
+    return SnakeFit(x, iteration, converged, energy, strength, weak, confidence, verdict)
+
+
+def _untangled(moved: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``moved`` with the points around every self-crossing it has put back where they were in
+    ``x``, until no crossing is left; at worst ``x`` itself.  A step therefore never creates a
+    loop (the points held back try again on the next step).  ``x`` must cross nowhere (else
+    ``moved`` is returned as it is, for the loop cutting to deal with)."""
+    crossings = self_intersections(moved)
+    if not len(crossings) or len(self_intersections(x)):
+        return moved
+    n = len(x)
+    moved = moved.copy()
+    for _ in range(4):
+        held = np.zeros(n, dtype=bool)
+        for i, j in crossings:
+            for k in (i, j):
+                held[np.arange(k - 2, k + 4) % n] = True
+        moved[held] = x[held]
+        crossings = self_intersections(moved)
+        if not len(crossings):
+            return moved
+    return x.copy()
 
 
 def _respace(x: np.ndarray, spacing: float) -> np.ndarray:

@@ -325,8 +325,44 @@ def profile_coordinates(points, offsets):
 
 
 @_jit
+def _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high):
+    """Whether candidate ``t`` of profile ``i`` passes :func:`best_edges`' anatomical
+    classification (``side`` > 0).  The inside is read as the extreme (brightest for bright
+    inside) of the ``2 side`` samples inside the candidate -- the peak of a thin band blurred
+    below its true level -- and the contrast up to the opposite extreme of the ``2 side``
+    samples outside; the single sample ``side`` outside says whether the outside is the
+    background (``outermost``) or not the band (``cortex``)."""
+    if score[i, t] <= 0.0 or score[i, t] < score[i, t - 1] or score[i, t] < score[i, t + 1]:
+        return False
+    sign = -1.0 if polarity == 1 else 1.0
+    inner_peak = -1e300
+    outer_low = 1e300
+    for d in range(1, 2 * side + 1):
+        inner_peak = max(inner_peak, sign * samples[i, t - d, 2])
+        outer_low = min(outer_low, sign * samples[i, t + d, 2])
+    if polarity == 2:
+        difference = abs(samples[i, t - side, 2] - samples[i, t + side, 2])
+    else:
+        difference = inner_peak - outer_low
+    if difference < min_contrast:
+        return False
+    if rule == 1:
+        # the outside borders the background, the inside reaches the body
+        if polarity == 1:
+            return samples[i, t + side, 2] >= level_low and -inner_peak <= level_high
+        return samples[i, t + side, 2] <= level_high and inner_peak >= level_low
+    if rule == 2:
+        # the inside is the band, the outside (side samples out) is not
+        if polarity == 1:
+            return -inner_peak <= level_low < samples[i, t + side, 2]
+        return inner_peak >= level_high > samples[i, t + side, 2]
+    return True
+
+
+@_jit
 def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, along_weights,
-               tissue_centre, tissue_spread, tissue_tolerance, inset):
+               tissue_centre, tissue_spread, tissue_tolerance, inset,
+               rule=0, side=0, min_contrast=0.0, level_low=0.0, level_high=0.0, outer_share=0.3):
     """Signed offset (px along the normal) and strength of the strongest edge on each
     point's profile, and the samples at the point itself (``offsets == 0``).
 
@@ -341,6 +377,24 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
     and the grey level at the candidate must leave it in the direction the gradient says.
     The best candidate's peak is refined by a parabola through it and its neighbours; a
     profile without any candidate gives strength 0.
+
+    Anatomical classification (``side`` > 0): a candidate counts only if it is a peak of its
+    profile's score and the smoothed grey levels ``side`` samples inside (``gi``) and outside
+    (``go``) it have the declared polarity with a contrast of at least ``min_contrast``
+    (``polarity`` 2: either sign).  ``rule`` then says which edge the structure's boundary is:
+
+    * 0 -- the strongest (times ``prior``), as without classification;
+    * 1 (``outermost``, skin) -- the outermost candidate whose outside borders the background
+      (``go`` at most ``level_high``) and whose inside is the body (``gi`` at least
+      ``level_low``, the midpoint between body and background), and whose preference is at
+      least ``outer_share`` of the best such candidate's (for dark inside ``go >= level_low``,
+      ``gi <= level_high``); where no candidate borders the background, the strongest of
+      the polarity and contrast;
+    * 2 (``cortex``, bone) -- the strongest whose inside is the bright band and whose outside
+      is not: ``gi >= level_high > go`` (``gi <= level_low < go`` for dark inside), i.e.
+      ``level_high`` is the midpoint between the band's and the surroundings' grey level.  From
+      a point in the band or in the marrow beyond it the band's inner edge has the wrong sides
+      and only the outer surface remains.
     """
     n, count = samples.shape[0], samples.shape[1]
     use_transverse = transverse.size > 0
@@ -379,7 +433,33 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
         for a in range(4):
             here[i, a] = samples[i, centre_index, a]
         best, best_preference = 0, 0.0
-        for t in range(2 * inset if gated else 0, count):
+        first = 2 * inset if gated else 0
+        last = count
+        if side > 0:
+            first = max(first, 2 * side)
+            last = count - 2 * side
+        if rule == 1:
+            # the outermost acceptable candidate: first the best preference, then the
+            # outermost within outer_share of it
+            top = 0.0
+            for t in range(first, last):
+                if samples[i, t, 3] > reach or prior[t] <= 0.0:
+                    continue
+                if _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high):
+                    top = max(top, score[i, t] * prior[t])
+            if top > 0.0:
+                for t in range(last - 1, first - 1, -1):
+                    if samples[i, t, 3] > reach or prior[t] <= 0.0:
+                        continue
+                    preference = score[i, t] * prior[t]
+                    if preference >= outer_share * top and _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high):
+                        best, best_preference = t, preference
+                        break
+                last = first  # the loop below has nothing left to do
+            # else no edge borders the background here (a fold of the skin, a bulge the
+            # polygon cut off beyond the leash): the strongest edge of the polarity, below
+        point_rule = 0 if rule == 1 else rule
+        for t in range(first, last):
             if samples[i, t, 3] > reach:
                 continue
             preference = score[i, t] * prior[t]
@@ -394,6 +474,10 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
                 near = (level[i, t - inset] - tissue_centre) / width
                 deep = (level[i, t - 2 * inset] - tissue_centre) / width
                 preference *= math.exp(-0.5 * (near * near + deep * deep)) * leaving
+                if preference <= best_preference:
+                    continue
+            if side > 0 and not _classified(samples, score, i, t, polarity, side, min_contrast, point_rule, level_low, level_high):
+                continue
             if preference > best_preference:
                 best, best_preference = t, preference
         if best_preference <= 0.0:
