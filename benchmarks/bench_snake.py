@@ -63,7 +63,11 @@ def main():
     parser.add_argument("--every", type=int, default=3, help="use every n-th slice for the skimage comparison")
     parser.add_argument("--repeats", type=int, default=3, help="timings per contour and side (the fastest is kept)")
     parser.add_argument("--make", choices=("standard", "variant", "both"), default="both", help="which phantom(s)")
+    parser.add_argument("--real-ct", default=None, help="folder of the real CT slices (../shared/real_ct/vhp_male_ct_neck): "
+                        "only the real-CT table (skin and mandible, polygons as tests/test_real_ct.py draws them)")
     args = parser.parse_args()
+    if args.real_ct:
+        return real_ct(args.real_ct)
     makes = ("standard", "variant") if args.make == "both" else (args.make,)
     times = defaultdict(list)
     rows = []
@@ -122,6 +126,46 @@ def main():
 
 
 METHODS = ("rough", "skimage", "fit", "alone", "segment")
+
+
+def real_ct(folder):
+    """Skin on slices 10, 25, 40, 55, 70 (two polygons each: tests/test_real_ct.py's, seed k,
+    5 px, and a looser one, seed k + 1000, 6 px) and the mandible on slice 40 (seeds 1-3, 3 px,
+    capture range 5 as in the test), against the iso-contour reference of tests/test_real_ct.py;
+    snake.fit vs skimage from the same polygons."""
+    import sys
+    from pathlib import Path
+
+    from workbench.io import read_volume
+    from workbench.phantom import rough_polygon
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_real_ct import iso_contour, largest
+
+    volume = read_volume(folder)
+    print(f"{'case':<28} {'rough polygon':>14} {'skimage':>14} {'snake.fit':>14} {'steps':>6} converged verdict")
+
+    def row(name, image, start, reference, **overrides):
+        result = fit(image, start, **overrides)
+        theirs = skimage_fit(image, start, "luminance")
+        print(f"{name:<28} {summarise([boundary_distances(start, reference)]):>14} {summarise([boundary_distances(theirs, reference)]):>14} "
+              f"{summarise([boundary_distances(result.points, reference)]):>14} {result.iterations:>6} {str(result.converged):>9} {result.verdict}")
+        return result
+
+    for k in (10, 25, 40, 55, 70):
+        image = volume.array[k]
+        reference = iso_contour(image, 30.0, largest)[:-1]
+        for seed, offset in ((k, 5.0), (k + 1000, 6.0)):
+            row(f"skin {k} (seed {seed}, {offset:g} px)", image, rough_polygon(reference, np.random.default_rng(seed), max_offset=offset), reference, preset="skin")
+
+    def front_bone(lines):
+        return largest([c for c in lines if c[:, 0].mean() < 256 and len(c) > 100])
+
+    image = volume.array[40]
+    reference = iso_contour(image, 115.0, front_bone)[:-1]
+    for seed in (1, 2, 3):
+        start = rough_polygon(reference, np.random.default_rng(seed), max_offset=3.0, vertices=(14, 16))
+        row(f"mandible 40 (seed {seed})", image, start, reference, preset="bone", capture_range=5.0)
 
 
 def timed(run, repeats, times, name, preset):

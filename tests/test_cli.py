@@ -184,3 +184,16 @@ def test_reconstruct_refuses_a_mesh_file_for_several_labels(tmp_path):
     unknown = run("reconstruct", SAMPLE / "truth_ct.json", "--out", tmp_path / "x", "--label", "humerus")
     assert_one_line_error(unknown, "truth_ct.json", "label 'humerus': no contours")
     assert not list(tmp_path.iterdir())
+
+
+def test_segment_prints_the_verdict_counts_and_presets_show_the_modalities(tmp_path, small_init):
+    out = tmp_path / "fitted.json"
+    result = run("segment", SAMPLE / "ct.nii.gz", "--contours", small_init, "--out", out)
+    assert result.returncode == 0, result.stderr
+    fitted = json.loads(out.read_text())["contours"]
+    verdicts = [c["fit"]["verdict"] for c in fitted]
+    for verdict in ("fitted", "partly weak", "failed: kept the rough polygon"):
+        assert f"{verdicts.count(verdict)} {verdict}" in result.stdout, result.stdout
+    assert all(len(c["confidence"]) == len(c["points"]) for c in fitted)
+    listing = run("presets").stdout
+    assert "    ct: " in listing and "    cryosection: " in listing and "channel=auto" in listing

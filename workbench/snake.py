@@ -25,6 +25,20 @@ The model (Kass et al. 1987, discrete form, as in the CHARM labelling tool):
   and twice that px inside it, beyond the blur of a strong neighbouring edge such as bone, and
   where the grey level leaves that tissue across it, which rejects the far flank of a thin
   septum between two structures of the same tissue;
+* candidates are classified by anatomy, not only scored (``edge_rule``, ``side_offset``,
+  ``edge_significance``): the grey levels on both sides of a candidate must have the declared
+  polarity with a contrast of ``edge_significance`` robust SDs of the region's noise, and the
+  preset's order rule picks the boundary among those left -- ``outermost`` (skin: the
+  outermost edge whose outside is the background and whose inside the body), ``cortex``
+  (bone: the outer surface of the bright band, whichever side of it the rough vertex fell
+  on).  The statistics (background, body, band and surroundings levels, noise) are learnt
+  from the bands inside and outside the rough polygon.  A point with no acceptable
+  candidate gets no edge force and follows its neighbours;
+* colour slices are reduced to grey per preset and modality: ``channel = auto`` (the
+  cryosection presets) is the Fisher discriminant of CIE L*a*b* colours just inside vs just
+  outside the rough polygon (:func:`colour_discriminant`; for bone, the cortex's colours
+  against the surroundings), which separates white cortex from yellow fat of equal
+  luminance;
 * the external force pulls each point towards its edge in proportion to the edge's confidence;
   where the edge is weak, the fitted contours of neighbouring slices pull (spring) and the
   optional balloon and region competition act; edge and spring fractions add up to at most
@@ -36,10 +50,18 @@ The model (Kass et al. 1987, discrete form, as in the CHARM labelling tool):
   one step the equilibrium of edge and internal forces for the current targets (the
   equilibrium ``K x = F`` does not depend on ``tau``), so the fit converges when the targets
   stop moving, in a handful of steps;
-* an oscillation guard halves the step of a point whose step reverses, cusps are smoothed out
-  every step and loops formed by self-intersection cut off every ten, the spacing is evened out
-  when it drifts, and the fit stops when 95 % of the points move less than ``tolerance`` px in
-  two consecutive steps.
+* an oscillation guard halves the step of a point whose step reverses (kept through
+  respacing late in a fit), cusps are smoothed out every step; in the first ten steps loops
+  formed by self-intersection (a loosely drawn polygon's spikes collapsing) are cut off at
+  once, after that a step may not create one (the points around a crossing stay where they
+  were); the spacing is evened out when it drifts, and the fit stops when 95 % of the points
+  move less than ``tolerance`` px in two consecutive steps;
+* never worse than the polygon: no point ends further from the rough polygon than the leash
+  (``capture_range + 2`` px, ``max_excursion`` px, ``max_excursion_mm`` with a known pixel
+  size); each point's confidence is the evidence of a significant, accepted edge at the
+  point itself, and a fit with more than ``failed_fraction`` weak points returns the rough
+  polygon with the verdict ``failed: kept the rough polygon`` (``partly weak`` above
+  ``partly_weak_fraction``, else ``fitted``).
 
 Coordinates are ``(row, col)`` pixels of the slice (pixel centres at integers).
 """
@@ -47,6 +69,7 @@ Coordinates are ``(row, col)`` pixels of the slice (pixel centres at integers).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import threading
 import tomllib
@@ -69,6 +92,11 @@ MODALITIES = ("ct", "cryosection")
 VERDICTS = ("fitted", "partly weak", "failed: kept the rough polygon")
 _SEARCH_STEP = 1.0  # px between samples along a normal
 _CORNER_ROUNDING = 2.0  # points, Gaussian sigma along the user's polygon before the fit
+_EVIDENCE_SIGNIFICANCE = 4.0  # robust noise SDs of contrast for an edge to count as evidence
+# convergence judged on the points an edge holds only (kernels.settle): several times fewer
+# steps for muscles, but their CT p90 on the phantom rose from 0.90 to 1.00 px -- off
+_WEIGHTED_CONVERGENCE = False
+_NO_WEIGHT = np.empty(0)
 _FREE_STEPS = 10  # steps in which loops may form (and are cut off at once) before none may
 
 
@@ -854,15 +882,13 @@ class _Search:
         Without enough pixels in either band the rule falls back to ``strongest``."""
         if self.side <= 0 or field.inside is None:
             return
-        grey, inside, near = field.grey, field.inside, field.dist <= self.reach
-        # every few pixels: robust statistics of thousands of pixels need no more, and a fit
-        # is a few milliseconds
-        inner, outer = grey[inside & near][::3], grey[~inside & near][::3]
-        lag = 2 * self.side
-        rows = grey[::3]
-        differences = np.concatenate([(rows[:, lag:] - rows[:, :-lag]).ravel(), (grey[lag::3] - grey[: -lag : 3]).ravel()])
-        _, contrast_noise = tissue_level(differences[:: max(1, len(differences) // 6000)])
-        _, pixel_noise = tissue_level((rows[:, 1:] - rows[:, :-1]).ravel()[:: max(1, rows.size // 6000)])
+        from workbench import snake_kernels as kernels
+
+        # every other pixel: robust statistics of thousands of pixels need no more
+        stride = 2 if field.inside.size > 4000 else 1
+        inner, outer, differences, adjacent = kernels.region_samples(field.channels, float(self.reach), field.inside, 2 * self.side, stride)
+        _, contrast_noise = tissue_level(differences)
+        _, pixel_noise = tissue_level(adjacent)
         min_contrast = self.params.edge_significance * contrast_noise
         rule, low, high = self.rule, 0.0, 0.0
         if min(len(inner), len(outer)) < 20:
@@ -961,7 +987,7 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
         if iteration > _FREE_STEPS:
             moved = _untangled(moved, x)
         # oscillation guard (in settle): a point whose step reverses is damped, a steady one recovers
-        last_step, largest = kernels.settle(moved, x, last_step, gain, shape[0] - 1.0, shape[1] - 1.0)
+        last_step, largest = kernels.settle(moved, x, last_step, gain, shape[0] - 1.0, shape[1] - 1.0, weight if _WEIGHTED_CONVERGENCE else _NO_WEIGHT)
         x = moved
         # converged when the targets stop moving: with full steps the points follow them
         settled = settled + 1 if largest < params.tolerance else 0
@@ -982,8 +1008,16 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
                 last_step = np.zeros_like(tidy)
         x = tidy
     x = _repair(field.hold(x, reach))
-    # the evidence where the contour ended: an accepted edge at the point itself
-    _, offset, strength, _ = search.best_edges(field, x)
+    # the evidence where the contour ended: an accepted edge at the point itself, and one of
+    # significant contrast even for presets whose fit does without that test (a region-gated
+    # muscle takes faint edges, but on a slice without any edge it must not claim success)
+    judge = search
+    if search.side <= 0 or params.edge_significance < _EVIDENCE_SIGNIFICANCE:
+        judge = _Search(dataclasses.replace(params, side_offset=max(params.side_offset, 1.0),
+                                            edge_significance=max(params.edge_significance, _EVIDENCE_SIGNIFICANCE)), pixel_mm)
+        judge.tissue = search.tissue
+        judge.learn_levels(field)
+    _, offset, strength, _ = judge.best_edges(field, x)
     confidence = kernels.confidence(strength) * np.clip(1.5 - 0.5 * np.abs(offset), 0.0, 1.0)
     weak = confidence < 0.3
     energy = _energy(x, strength, params)

@@ -445,8 +445,9 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
             for t in range(first, last):
                 if samples[i, t, 3] > reach or prior[t] <= 0.0:
                     continue
-                if _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high):
-                    top = max(top, score[i, t] * prior[t])
+                preference = score[i, t] * prior[t]
+                if preference > top and _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high):
+                    top = preference
             if top > 0.0:
                 for t in range(last - 1, first - 1, -1):
                     if samples[i, t, 3] > reach or prior[t] <= 0.0:
@@ -568,10 +569,13 @@ def solve_cyclic(factor, correction, rhs):
 
 
 @_jit
-def settle(moved, points, last_step, gain, max_row, max_col):
+def settle(moved, points, last_step, gain, max_row, max_col, weight=np.empty(0)):
     """Clamp ``moved`` into the slice (in place), return the step and the 95th percentile of
-    its largest component; the oscillation guard halves ``gain`` where the step reversed and
-    raises it by 25 % elsewhere, within [0.05, 1] (in place)."""
+    its largest component -- over the points held by an edge (``weight`` >= 0.3) if there are
+    ``weight`` values and at least a fifth of the points are held: the rest merely follow
+    their neighbours, creeping for many steps by amounts that change nothing; the oscillation
+    guard halves ``gain`` where the step reversed and raises it by 25 % elsewhere, within
+    [0.05, 1] (in place)."""
     n = len(points)
     step = np.empty((n, 2))
     largest = np.empty(n)
@@ -583,4 +587,53 @@ def settle(moved, points, last_step, gain, max_row, max_col):
         reversed_ = step[i, 0] * last_step[i, 0] + step[i, 1] * last_step[i, 1] < 0
         gain[i] = min(max(gain[i] * (0.5 if reversed_ else 1.25), 0.05), 1.0)
         largest[i] = max(abs(step[i, 0]), abs(step[i, 1]))
+    if len(weight) == n:
+        held = 0
+        for i in range(n):
+            if weight[i] >= 0.3:
+                held += 1
+        if 5 * held >= n:
+            chosen = np.empty(held)
+            k = 0
+            for i in range(n):
+                if weight[i] >= 0.3:
+                    chosen[k] = largest[i]
+                    k += 1
+            return step, quantile(chosen, 0.95)
     return step, quantile(largest, 0.95)
+
+
+@_jit
+def region_samples(field, reach, inside, lag, stride):
+    """Samples of a snake's field ``(h, w, 4)`` (grey level in channel 2, distance to the
+    user's polygon in channel 3) on every ``stride``-th row and column, for the statistics
+    that classify candidate edges: the grey levels within ``reach`` px inside and outside the
+    polygon (``inside`` its filled mask), the differences of grey levels ``lag`` px apart
+    along rows and columns, and of neighbouring pixels along rows."""
+    height, width = field.shape[0], field.shape[1]
+    size = (height // stride + 1) * (width // stride + 1)
+    inner = np.empty(size, dtype=np.float32)
+    outer = np.empty(size, dtype=np.float32)
+    apart = np.empty(2 * size, dtype=np.float32)
+    adjacent = np.empty(size, dtype=np.float32)
+    ni = no = na = nd = 0
+    for r in range(0, height, stride):
+        for c in range(0, width, stride):
+            grey = field[r, c, 2]
+            if field[r, c, 3] <= reach:
+                if inside[r, c]:
+                    inner[ni] = grey
+                    ni += 1
+                else:
+                    outer[no] = grey
+                    no += 1
+            if c + lag < width:
+                apart[nd] = field[r, c + lag, 2] - grey
+                nd += 1
+            if r + lag < height:
+                apart[nd] = field[r + lag, c, 2] - grey
+                nd += 1
+            if c + 1 < width:
+                adjacent[na] = field[r, c + 1, 2] - grey
+                na += 1
+    return inner[:ni], outer[:no], apart[:nd], adjacent[:na]
