@@ -78,7 +78,7 @@ from importlib import resources
 
 import numpy as np
 
-from workbench.contours import resample_closed, self_intersections, signed_area
+from workbench.contours import perimeter, resample_closed, self_intersections, signed_area
 from workbench.errors import WorkbenchError
 from workbench.septum import SeptumFilter, tissue_level
 
@@ -956,6 +956,8 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     # the drawn polygon's corners rounded off: moving inwards from a sharp convex corner, the
     # points' normals cross and the contour folds into loops
     rough = resample_closed(points, spacing=params.point_spacing)
+    # within the leash a contour grows by at most 2 pi (leash) px beyond the polygon's length
+    limit = 2 * len(rough) + 64
     x = _repair(_smooth_along_contour(rough, _CORNER_ROUNDING))
     reach = search.reach
     if params.region_tolerance > 0:
@@ -996,7 +998,10 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
             break
         # cusps smoothed: a few points moved, their last steps still belong to them
         x, drift = kernels.unfold_and_check_spacing(x, params.point_spacing)
-        tidy = _respace(_repair(x), params.point_spacing) if iteration <= _FREE_STEPS or iteration % 10 == 0 else _resampled(x, drift, params.point_spacing)
+        if iteration <= _FREE_STEPS or iteration % 10 == 0:
+            tidy = _respace(_repair(x), params.point_spacing, limit)
+        else:
+            tidy = _resampled(x, drift, params.point_spacing, limit)
         if tidy is not x:
             settled = 0
             # cut or resampled: the last steps no longer belong to these points -- except late
@@ -1053,18 +1058,22 @@ def _untangled(moved: np.ndarray, x: np.ndarray) -> np.ndarray:
     return x.copy()
 
 
-def _respace(x: np.ndarray, spacing: float) -> np.ndarray:
+def _respace(x: np.ndarray, spacing: float, limit: int | None = None) -> np.ndarray:
     """``x`` redistributed uniformly in arc length if its spacing became uneven (points bunch
     and then fight the edge force), with as many points as before while the mean spacing stays
     within 25 % of ``spacing`` (the factored system stays valid), else ``x`` itself."""
     from workbench import snake_kernels as kernels
 
-    return _resampled(x, kernels.spacing_drift(x, spacing), spacing)
+    return _resampled(x, kernels.spacing_drift(x, spacing), spacing, limit)
 
 
-def _resampled(x: np.ndarray, drift: int, spacing: float) -> np.ndarray:
-    """``x`` resampled as :func:`workbench.snake_kernels.spacing_drift` says (``x`` if 0)."""
+def _resampled(x: np.ndarray, drift: int, spacing: float, limit: int | None = None) -> np.ndarray:
+    """``x`` resampled as :func:`workbench.snake_kernels.spacing_drift` says (``x`` if 0), with
+    at most ``limit`` points: a contour whose points jump between edges turns jagged, its
+    length grows, and resampling it at a fixed spacing would feed that without end."""
     if drift == 1:
+        if limit is not None and perimeter(x) > limit * spacing:
+            return resample_closed(x, count=limit)
         return resample_closed(x, spacing=spacing)
     if drift == 2:
         return resample_closed(x, count=len(x))

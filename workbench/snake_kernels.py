@@ -637,3 +637,4 @@ def region_samples(field, reach, inside, lag, stride):
                 adjacent[na] = field[r, c + 1, 2] - grey
                 na += 1
     return inner[:ni], outer[:no], apart[:nd], adjacent[:na]
+
