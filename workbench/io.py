@@ -457,7 +457,7 @@ def _check_finite(array: np.ndarray, path: Path) -> None:
 def _dicom_series(path: Path) -> list[str]:
     import SimpleITK as sitk
 
-    if not any(p.is_file() and file_suffix(p) not in SLICE_SUFFIXES for p in path.iterdir()):
+    if not any(p.is_file() and file_suffix(p) not in SLICE_SUFFIXES and p.name != MANIFEST_NAME for p in path.iterdir()):
         return []
     return list(sitk.ImageSeriesReader.GetGDCMSeriesIDs(str(path)) or [])
 
