@@ -217,4 +217,5 @@ def test_every_preset_has_a_variant_per_modality():
         assert params == resolve_parameters(name, modality)
     assert {m for _, m in table} == {"ct", "cryosection"}
     assert resolve_parameters("skin", "cryosection").channel == "auto"
-    assert resolve_parameters("bone").edge_rule == "cortex" and resolve_parameters("skin").edge_rule == "outermost"
+    assert resolve_parameters("bone").edge_rule_name == "cortex" and resolve_parameters("skin").edge_rule_name == "outermost"
+    assert resolve_parameters("bone", edge_rule="strongest").edge_rule == 1

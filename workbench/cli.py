@@ -115,11 +115,13 @@ def presets():
     for name in table():
         base = variants[name, MODALITIES[0]]
         typer.echo(f"{name}: {base.description}")
-        values = {k: v for k, v in base.__dict__.items() if k != "description"}
+        values = {k: v for k, v in base.__dict__.items() if k != "description"} | {"edge_rule": base.edge_rule_name}
         typer.echo(f"    {MODALITIES[0]}: " + ", ".join(f"{k}={v}" for k, v in values.items()))
         for modality in MODALITIES[1:]:
             params = variants[name, modality]
             changed = {k: v for k, v in params.__dict__.items() if k != "description" and v != getattr(base, k)}
+            if "edge_rule" in changed:
+                changed["edge_rule"] = params.edge_rule_name
             note = ", ".join(f"{k}={v}" for k, v in changed.items()) or "as on CT"
             typer.echo(f"    {modality}: {note}" + (f"  ({params.description})" if params.description != base.description else ""))
 

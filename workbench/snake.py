@@ -130,7 +130,9 @@ class SnakeParameters:
     # anatomical edge choice (workbench.snake_kernels.best_edges): which candidate is the
     # boundary, how far either side of it the grey levels are compared, and how significant
     # (in SDs of the noise of that comparison) the contrast must be
-    edge_rule: str = "strongest"
+    # a name of EDGE_RULES or its number (1, 2, 3), stored as the number: editors that build
+    # a widget per field (the GUI's parameter panel) know numbers, not this choice
+    edge_rule: int = 1
     side_offset: float = 0.0
     edge_significance: float = 0.0
     outer_share: float = 0.3
@@ -158,10 +160,15 @@ class SnakeParameters:
     def __post_init__(self):
         if self.polarity not in POLARITIES:
             raise WorkbenchError(f"polarity must be one of {', '.join(POLARITIES)}, got {self.polarity!r}")
-        if self.edge_rule not in EDGE_RULES:
-            raise WorkbenchError(f"edge_rule must be one of {', '.join(EDGE_RULES)}, got {self.edge_rule!r}")
-        if self.edge_rule != "strongest" and (self.polarity == "any" or self.side_offset <= 0):
-            raise WorkbenchError(f"edge_rule {self.edge_rule!r} needs a polarity and a side_offset > 0")
+        rule = self.edge_rule
+        if isinstance(rule, str) and rule in EDGE_RULES:
+            object.__setattr__(self, "edge_rule", EDGE_RULES.index(rule) + 1)
+        elif isinstance(rule, bool) or not isinstance(rule, (int, np.integer)) or not 1 <= rule <= len(EDGE_RULES):
+            raise WorkbenchError(f"edge_rule must be one of {', '.join(EDGE_RULES)} (or 1-{len(EDGE_RULES)}), got {rule!r}")
+        else:
+            object.__setattr__(self, "edge_rule", int(rule))
+        if self.edge_rule_name != "strongest" and (self.polarity == "any" or self.side_offset <= 0):
+            raise WorkbenchError(f"edge_rule {self.edge_rule_name!r} needs a polarity and a side_offset > 0")
         for name in ("side_offset", "edge_significance", "max_excursion", "max_excursion_mm"):
             if getattr(self, name) < 0:
                 raise WorkbenchError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -178,6 +185,11 @@ class SnakeParameters:
         if self.max_iterations < 1:
             raise WorkbenchError(f"max_iterations must be >= 1, got {self.max_iterations}")
         self.septum_filter()  # checks the septum_* parameters
+
+    @property
+    def edge_rule_name(self) -> str:
+        """The name (:data:`EDGE_RULES`) of ``edge_rule``."""
+        return EDGE_RULES[self.edge_rule - 1]
 
     def septum_filter(self):
         """The :class:`workbench.septum.SeptumFilter` of the ``septum_*`` parameters."""
@@ -762,7 +774,7 @@ def colour_discriminant(rgb: np.ndarray, polygons, params: SnakeParameters, *, s
         pick = rng.choice(len(inner), _BAND_SAMPLES)
         inner, depth = inner[pick], depth[pick]
     outer = outer[rng.choice(len(outer), _BAND_SAMPLES)] if len(outer) > _BAND_SAMPLES else outer
-    if params.edge_rule == "cortex":
+    if params.edge_rule_name == "cortex":
         inner = _band_tissue(inner, outer, depth)
     difference = inner.mean(axis=0, dtype=np.float64) - outer.mean(axis=0, dtype=np.float64)
     pooled = np.cov(inner.T.astype(np.float64)) + np.cov(outer.T.astype(np.float64))
@@ -861,7 +873,7 @@ class _Search:
         self.tangential = params.tangential_smoothing
         self.tissue = (0.0, 1.0)  # grey level (centre, spread) of the structure, once learnt
         # the anatomical classification: rule code, least contrast, levels (learn_levels)
-        self.rule = _RULE_CODES[params.edge_rule]
+        self.rule = _RULE_CODES[params.edge_rule_name]
         self.classify = (0, 0, 0.0, 0.0, 0.0, params.outer_share)
 
     def learn_levels(self, field: EdgeField) -> None:
