@@ -30,6 +30,7 @@ from scipy.spatial.transform import Rotation
 from workbench.errors import WorkbenchError
 from workbench.model import kinematics as kin
 from workbench.model.entities import Model
+from workbench.model.paths import line_path
 
 OSIM_VERSION = "40000"
 FIBRE_SHARE = 0.6
@@ -181,8 +182,7 @@ def _muscle(parent, model: Model, line, posture) -> None:
     if force is None:
         raise WorkbenchError(f"action line {line.name!r}: has no PCSA, so no maximal isometric force for OpenSim")
     points = [model.attachment(name) for name in line.attachments]
-    global_points = [(posture.bones[a.bone] @ np.append(a.centroid, 1.0))[:3] for a in points]
-    length = float(sum(np.linalg.norm(b - a) for a, b in zip(global_points, global_points[1:]))) * MM
+    length = line_path(model, posture, line.name).length_mm * MM
     parent.append(ET.Comment(f" {line.name} of {model.muscle_of(line.name).name}: F = k PCSA = {force:.1f} N; fibre/tendon = "
                              f"{FIBRE_SHARE:.0%}/{1 - FIBRE_SHARE:.0%} of the rest path length {length * 1000:.1f} mm (assumed) "))
     muscle = _sub(parent, "Thelen2003Muscle", name=line.name)
