@@ -226,6 +226,8 @@ def plugins():
         typer.echo(f"    reads {', '.join(step.reads) or '-'}; writes {', '.join(step.writes) or '-'}; parameters {parameters}")
     for name, problem in sorted(found.errors.items()):
         typer.echo(f"{name}: failed to load ({problem})", err=True)
+    for name, problem in sorted(COMMAND_ERRORS.items()):
+        typer.echo(f"{name}: commands left out ({problem})", err=True)
 
 
 @app.command()
@@ -294,6 +296,10 @@ app.command()(assemble)
 from workbench.cli.model import app as _model_app  # noqa: E402  (the `workbench model ...` commands)
 
 app.add_typer(_model_app, name="model")
+
+from workbench.cli.extensions import COMMAND_ERRORS, add_plugin_commands  # noqa: E402  (commands of plugins)
+
+add_plugin_commands({"": app, "model": _model_app})
 
 
 @app.command()

@@ -239,3 +239,18 @@ def posture_document(model, pose: dict | None) -> dict:
         "bones": {name: frame.tolist() for name, frame in posture.bones.items()},
         "scapulothoracic_contact": contact.point.tolist() if contact is not None else None,
     }
+
+
+def load_pose(path) -> dict:
+    """The ``{joint: {parameter: value}}`` pose (deg / mm) of a POSE.json file (``{"joints":
+    {...}}`` or the mapping itself, as ``workbench model pose`` reads it); one-line errors naming
+    the file when it is not such a mapping.  Values are checked against the model later, by
+    :func:`resolve_pose`."""
+    from workbench.io import read_json
+
+    document = read_json(path)
+    joints = document.get("joints", document) if isinstance(document, dict) else document
+    if not isinstance(joints, dict) or not all(isinstance(v, dict) for v in joints.values()):
+        raise WorkbenchError('a pose must map joint names to {parameter: value} objects, e.g. {"joints": {"UH": {"theta_u": -90}}}',
+                             source=path)
+    return joints

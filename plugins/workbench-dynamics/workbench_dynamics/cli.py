@@ -1,0 +1,188 @@
+"""``workbench model moment-arms | inverse-dynamics | simulate``: the dynamics on the command line.
+
+Registered through the ``workbench.commands`` entry point (``COMMANDS``), so this module imports
+only typer; the commands import Pinocchio and numpy when they run.  Errors are one-line
+:class:`~workbench.errors.WorkbenchError` messages naming the file or entity (exit 2); every
+output is written to a temporary file or folder and renamed once complete, after all input has
+been validated.
+
+Units: coordinates ``JOINT.parameter`` in degrees (rotations) or mm (translations); moment arms
+mm; generalised forces N mm (rotations) or N (translations); time s; loads kg at (x, y, z) mm of
+``O0`` at the rest posture; density kg/m^3.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+app = typer.Typer()
+
+DENSITY_OPTION = typer.Option(None, "--density", help="kg/m^3 filling the mesh of a moving bone without a rigid body (e.g. 1100).")
+LOAD_OPTION = typer.Option(None, "--load", help="Point mass KG@BONE:x,y,z (kg; mm of O0 at rest), repeatable.", show_default=False)
+CLAMP_OPTION = typer.Option(False, "--clamp", help="Clamp motion values outside the joint limits (with a warning) instead of refusing.")
+SMOOTHING_OPTION = typer.Option(0.0, "--smoothing", help="0: interpolating quintic spline; > 0: smoothing-spline penalty (noisy data).")
+
+
+def _body(model_file: Path, density: float | None, loads: list[str] | None, *, kinematic_only: bool = False):
+    """The validated model and its multibody system; errors name the model file."""
+    from workbench.errors import WorkbenchError
+    from workbench.model.entities import load_model
+    from workbench.surfaces.mesh import read_mesh
+
+    from workbench_dynamics.multibody import build_multibody, parse_load
+
+    if density is not None and not (density > 0 and density < 1e5):
+        raise WorkbenchError(f"--density must be a positive number of kg/m^3 below 1e5, got {density:g}")
+    parsed = [parse_load(text) for text in loads or []]
+    model = load_model(model_file, check_meshes=density is not None)
+    meshes = {}
+    if density is not None:
+        meshes = {b.name: read_mesh(model_file.parent / b.mesh) for b in model.bones if b.rigid_body is None and b.mesh is not None}
+    try:
+        return build_multibody(model, density_kg_m3=density, loads=parsed, meshes=meshes, kinematic_only=kinematic_only)
+    except WorkbenchError as exc:
+        raise (exc if exc.source else WorkbenchError(str(exc), source=model_file)) from None
+
+
+def _warn(message: str) -> None:
+    typer.echo(f"workbench: warning: {message}", err=True)
+
+
+def _refuse_folder(out: Path) -> None:
+    from workbench.errors import WorkbenchError
+
+    if out.is_dir():
+        raise WorkbenchError("is a folder; give a file name", source=out)
+
+
+@app.command("moment-arms")
+def moment_arms_command(
+    model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Model document."),
+    pose_file: Optional[Path] = typer.Option(None, "--pose", help='POSE.json {"joints": {"UH": {"theta_u": -90}}} (deg / mm; default rest).'),
+    out: Path = typer.Option(..., "--out", help="A.csv: one row per action line, one column per coordinate (mm)."),
+):
+    """Moment arms -dl/dq of every action line about every coordinate (mm), at a pose."""
+    import numpy as np
+
+    from workbench.errors import WorkbenchError
+    from workbench.model.kinematics import load_pose, resolve_pose
+
+    from workbench_dynamics.moment_arms import moment_arms
+    from workbench_dynamics.motion import write_rows_csv
+
+    _refuse_folder(out)
+    body = _body(model_file, None, None, kinematic_only=True)
+    pose = load_pose(pose_file) if pose_file is not None else {}
+    try:
+        resolve_pose(body.source, pose)
+    except WorkbenchError as exc:
+        raise WorkbenchError(str(exc), source=pose_file) from None
+    values = {f"{joint}.{name}": value for joint, entries in pose.items() for name, value in entries.items() if f"{joint}.{name}" in body.names}
+    arms = moment_arms(body, body.q_from_values(values))
+    lines = [line.name for line in body.source.action_lines]
+    write_rows_csv(out, ["action_line", *body.names], lines, arms)
+    crossing = int((np.abs(arms) > 1e-9).any(axis=1).sum())
+    typer.echo(f"{len(lines)} action lines x {len(body.names)} coordinates ({crossing} lines cross a free joint) -> {out}")
+
+
+@app.command("inverse-dynamics")
+def inverse_dynamics_command(
+    model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Model document."),
+    motion_file: Path = typer.Option(..., "--motion", help="MOTION.csv: time (s), then JOINT.parameter columns (deg / mm)."),
+    out: Path = typer.Option(..., "--out", help="TAU.csv: time, generalised forces per coordinate (N mm), ST contact force (N) and gap (mm)."),
+    loads: Optional[list[str]] = LOAD_OPTION,
+    density: Optional[float] = DENSITY_OPTION,
+    st: str = typer.Option("least-squares", "--st", help="ST contact force: least-squares (compressive, smallest torques) | none."),
+    smoothing: float = SMOOTHING_OPTION,
+    clamp: bool = CLAMP_OPTION,
+):
+    """Inverse dynamics (Pinocchio RNEA): the generalised forces that produce a motion."""
+    from workbench_dynamics.inverse import inverse_dynamics
+    from workbench_dynamics.motion import read_motion, write_table_csv
+
+    _refuse_folder(out)
+    body = _body(model_file, density, loads)
+    motion = read_motion(motion_file, body, clamp=clamp, warn=_warn)
+    result = inverse_dynamics(body, motion, smoothing=smoothing, contact=st)
+    header, rows = result.columns()
+    write_table_csv(out, header, rows)
+    peak = max(range(len(body.names)), key=lambda i: abs(result.tau[:, i]).max())
+    typer.echo(f"{len(motion.time)} frames; largest |tau| {abs(result.tau[:, peak]).max():.4g} {body.coordinates[peak].force_unit} "
+               f"on {body.names[peak]} -> {out}")
+
+
+@app.command("simulate")
+def simulate_command(
+    model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Model document."),
+    motion_file: Path = typer.Option(..., "--motion", help="Target MOTION.csv (its first frame is the initial state)."),
+    out: Path = typer.Option(..., "--out", help="RUN_DIR: trajectory.csv, torques.csv, state.csv, report.json, tracking.png."),
+    controller: str = typer.Option("pd", "--controller", help="pd | pid | computed-torque | open-loop | none."),
+    st: str = typer.Option("penalty", "--st", help="Scapulo-thoracic contact: penalty | constraint | none."),
+    torques: Optional[Path] = typer.Option(None, "--torques", help="TAU.csv to replay (controller open-loop)."),
+    dt: float = typer.Option(1e-3, "--dt", help="Integration step, s (RK4)."),
+    duration: Optional[float] = typer.Option(None, "--duration", help="Simulated time, s (default: the motion's)."),
+    frequency: float = typer.Option(10.0, "--frequency", help="Controller natural frequency, Hz."),
+    damping_ratio: float = typer.Option(1.0, "--damping-ratio", help="Controller damping ratio."),
+    stiffness: float = typer.Option(100.0, "--st-stiffness", help="Penalty stiffness, N/mm."),
+    contact_damping: float = typer.Option(0.3, "--st-damping", help="Penalty damping, N s/mm."),
+    loads: Optional[list[str]] = LOAD_OPTION,
+    density: Optional[float] = DENSITY_OPTION,
+    smoothing: float = SMOOTHING_OPTION,
+    clamp: bool = CLAMP_OPTION,
+    force: bool = typer.Option(False, "--force", help="Replace an existing RUN_DIR the workbench did not write."),
+):
+    """Forward dynamics under a controller (RK4), with the scapulo-thoracic loop closed."""
+    from workbench.errors import WorkbenchError
+    from workbench.io import atomic_folder, check_replaceable
+
+    from workbench_dynamics.motion import read_motion
+    from workbench_dynamics.report import write_simulation
+    from workbench_dynamics.simulate import SimulationOptions, simulate
+
+    check_replaceable(out, force=force)
+    if duration is not None and not duration > 0:
+        raise WorkbenchError(f"--duration must be positive, got {duration:g}")
+    options = SimulationOptions(controller=controller, contact=st, dt_s=dt, frequency_hz=frequency, damping_ratio=damping_ratio,
+                                stiffness_n_per_mm=stiffness, contact_damping_n_s_per_mm=contact_damping, smoothing=smoothing,
+                                duration_s=duration)
+    if (torques is None) == (controller == "open-loop"):
+        raise WorkbenchError("--torques TAU.csv goes with --controller open-loop, and only with it")
+    body = _body(model_file, density, loads)
+    target = read_motion(motion_file, body, clamp=clamp, warn=_warn)
+    table = _read_torques(torques, body) if torques is not None else None
+    result = simulate(body, target, options, torques=table)
+    with atomic_folder(out, force=force) as folder:
+        write_simulation(result, folder, options=options, shown=_target_columns(motion_file))
+    summary = result.summary
+    worst = max(summary["tracking_rms"], key=summary["tracking_rms"].get)
+    gaps = ", ".join(f"{name} gap <= {gap:.3g} mm" for name, gap in summary["contact_gap_max_mm"].items()) or "no contact"
+    typer.echo(f"{summary['steps']} steps in {summary['wall_s']:.2f} s; worst RMS tracking {summary['tracking_rms'][worst]:.3g} on {worst}; "
+               f"{gaps} -> {out}")
+
+
+def _target_columns(path: Path) -> list[str]:
+    from workbench_dynamics.motion import read_table_csv
+
+    return read_table_csv(path)[0][1:]
+
+
+def _read_torques(path: Path, body):
+    """``(time, tau)`` from a TAU.csv (N mm / N per coordinate; other columns ignored)."""
+    import numpy as np
+
+    from workbench.errors import WorkbenchError
+
+    from workbench_dynamics.motion import read_table_csv
+
+    header, table = read_table_csv(path)
+    missing = [name for name in body.names if name not in header]
+    if not header or header[0] != "time" or missing:
+        raise WorkbenchError(f"needs columns time and every coordinate (missing {', '.join(missing[:3]) or 'time'})", source=path)
+    return table[:, 0], np.column_stack([table[:, header.index(name)] for name in body.names])
+
+
+#: the entry point's value: these commands join ``workbench model``
+COMMANDS = {"model": app}
