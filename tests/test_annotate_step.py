@@ -186,11 +186,11 @@ def test_a_missing_component_names_it_and_writes_nothing(run, tmp_path):
     assert "\n" not in str(error.value) and not any(tmp_path.iterdir())
 
 
-def test_shipped_recipe_annotates_before_evaluating():
+def test_shipped_recipe_annotates_and_moves_the_forearm_before_evaluating():
     recipe, _ = load_recipe(REPO / "pipeline" / "phantom_arm.toml")
     planned = {p.spec.label: p for p in plan(recipe)}
     labels = list(planned)
-    assert labels[-2:] == ["annotate_forearm", "evaluate"]
+    assert labels[-6:] == ["annotate_forearm", "dynamics.motion", "dynamics.moment_arms", "dynamics.inverse", "dynamics.simulate", "evaluate"]
     assert planned["annotate_forearm"].reads == ["assembly"] and planned["annotate_forearm"].writes == ["annotated_model", "topological_model"]
 
 

@@ -27,6 +27,8 @@ def template(
     out: Path = typer.Option(..., "--out", help="Folder for model.json and meshes/ (created; replaced only if the workbench wrote it)."),
     meshes: Optional[Path] = typer.Option(None, "--meshes", help="Folder of reconstructed <bone>.ply surfaces (mm, O0) to bind."),
     patch_radius: float = typer.Option(2.0, "--patch-radius", help="Attachment patch radius on bound meshes, mm."),
+    density: Optional[float] = typer.Option(
+        None, "--density", help="kg/m^3: give every moving bone without a rigid body (clavicle, scapula) its mesh's mass and inertia."),
     force: bool = FORCE_OPTION,
 ):
     """Write a template model (placeholder bone geometry unless --meshes binds reconstructions)."""
@@ -46,9 +48,23 @@ def template(
         if snapped:
             far = max(snapped, key=snapped.get)
             typer.echo(f"bound {len(bound)} bone surface(s); {len(snapped)} attachments snapped, farthest {far} by {snapped[far]:.2f} mm")
+    if density is not None:
+        model = _fill_rigid_bodies(model, files, density)
     _write_model_folder(model, files, out, force=force)
     typer.echo(f"{name}: {len(model.bones)} bones, {len(model.joints)} joints, {len(model.muscles)} muscles, "
                f"{len(model.action_lines)} action lines, {len(model.attachments)} attachments -> {out / 'model.json'}")
+
+
+def _fill_rigid_bodies(model, files: dict, density: float):
+    from workbench.model.editing import fill_rigid_bodies
+
+    if not (0 < density < 1e5):
+        raise WorkbenchError(f"--density must be a positive number of kg/m^3 below 1e5, got {density:g}")
+    meshes = {bone.name: files[bone.mesh] for bone in model.bones if bone.mesh in files}
+    model, masses = fill_rigid_bodies(model, meshes, density)
+    if masses:
+        typer.echo("rigid bodies from the meshes at {:g} kg/m^3: {}".format(density, ", ".join(f"{b} {m:.3g} kg" for b, m in masses.items())))
+    return model
 
 
 def _check_export_target(out: Path, *, folder: bool, force: bool) -> None:

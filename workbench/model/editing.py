@@ -44,3 +44,34 @@ def with_entity(model: Model, field: str, entity) -> Model:
     data = model.to_json()
     data[field] = [item.model_dump(mode="json") for item in replace_entity(getattr(model, field), entity)]
     return parse_model(data)
+
+
+def fill_rigid_bodies(model: Model, meshes: dict, density_kg_m3: float) -> tuple[Model, dict[str, float]]:
+    """Give every moving bone without a rigid body the mass and inertia of its mesh filled at
+    ``density_kg_m3`` (kg/m^3); ``meshes`` maps bone names to meshes in the bone's geometric
+    frame (mm).  The inertial frame is the centre of mass with the bone's axes.  Returns the new
+    model and each filled bone's mass (kg)."""
+    import numpy as np
+
+    from workbench.errors import WorkbenchError
+    from workbench.model.entities import RigidBody
+    from workbench.model.geometry import filled_mesh_body
+
+    moving = {joint.moving_bone for joint in model.tree_joints()}
+    bones, masses = [], {}
+    for bone in model.bones:
+        if bone.name not in moving or bone.rigid_body is not None:
+            bones.append(bone)
+            continue
+        if bone.name not in meshes:
+            raise WorkbenchError(f"bone {bone.name!r}: has no rigid body and no mesh to fill with the density")
+        try:
+            mass, centre, inertia = filled_mesh_body(meshes[bone.name], density_kg_m3)
+        except WorkbenchError as exc:
+            raise WorkbenchError(f"bone {bone.name!r}: {exc}") from None
+        frame = np.eye(4)
+        frame[:3, 3] = centre
+        body = RigidBody(mass_kg=mass, inertia_kg_mm2=(0.5 * (inertia + inertia.T)).tolist(), inertial_frame=frame.tolist())
+        bones.append(bone.model_copy(update={"rigid_body": body}))
+        masses[bone.name] = mass
+    return model.model_copy(update={"bones": bones}), masses

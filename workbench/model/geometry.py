@@ -61,6 +61,16 @@ def cylinder_inertia(mass_kg: float, radius_mm: float, height_mm: float) -> np.n
     return np.diag([transverse, transverse, mass_kg * radius_mm**2 / 2])
 
 
+def filled_mesh_body(mesh, density_kg_m3: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """Mass (kg), centre of mass (mm) and inertia about it (kg mm^2, the mesh's axes) of the
+    closed ``mesh`` (mm) filled homogeneously at ``density_kg_m3`` (trimesh's mass properties)."""
+    if not mesh.is_volume:
+        raise WorkbenchError("the mesh is not a closed volume, so it cannot be filled")
+    filled = mesh.copy()
+    filled.density = density_kg_m3 * 1e-9  # kg/mm^3: the mesh is in mm
+    return float(filled.mass), np.asarray(filled.center_mass, float), np.asarray(filled.moment_inertia, float)
+
+
 def closest_point_of_lines(point_a, direction_a, point_b, direction_b) -> np.ndarray:
     """Midpoint of the shortest segment between two lines (mm): where two hinge axes meet."""
     da, db = np.asarray(direction_a, float), np.asarray(direction_b, float)

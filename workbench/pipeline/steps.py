@@ -302,6 +302,20 @@ def _model_from_assembly(context: RunContext, parameters: FromAssemblyParameters
     return {"topological_model": out}
 
 
+class TemplateParameters(_Parameters):
+    """Which template (``workbench model template`` writes the same model)."""
+
+    template: Literal["upper-limb"] = "upper-limb"
+
+
+def _model_template(context: RunContext, parameters: TemplateParameters) -> dict[str, Path]:
+    from workbench.model.entities import save_model
+    from workbench.model.template import upper_limb
+
+    model, files = upper_limb()
+    return {"topological_model": save_model(model, context.out_dir / "model.json", meshes=files)}
+
+
 # ----------------------------------------------------------------------------------------------
 # evaluate
 # ----------------------------------------------------------------------------------------------
@@ -338,6 +352,8 @@ STEPS = [
                  summary="gather the components of all modalities into one space (mm)"),
     FunctionStep("model.from_assembly", _model_from_assembly, FromAssemblyParameters, reads=("assembly",), writes=("topological_model",),
                  version="1", summary="start a topological model (model.json) from an assembly: its bones with their meshes, frames = O0"),
+    FunctionStep("model.template", _model_template, TemplateParameters, reads=(), writes=("topological_model",), version="1",
+                 summary="a template topological model (the seed's upper limb, placeholder bone geometry)"),
     FunctionStep("evaluate", _evaluate, EvaluateParameters, reads=("*",), writes=("metrics",), version="1",
                  summary="accuracy against the phantom's ground truth: boundary, surface and target errors"),
 ]

@@ -23,10 +23,11 @@ app = typer.Typer()
 DENSITY_OPTION = typer.Option(None, "--density", help="kg/m^3 filling the mesh of a moving bone without a rigid body (e.g. 1100).")
 LOAD_OPTION = typer.Option(None, "--load", help="Point mass KG@BONE:x,y,z (kg; mm of O0 at rest), repeatable.", show_default=False)
 CLAMP_OPTION = typer.Option(False, "--clamp", help="Clamp motion values outside the joint limits (with a warning) instead of refusing.")
+LOCK_OPTION = typer.Option(None, "--lock", help="Hold a coordinate (JOINT.parameter) or a whole joint at rest, repeatable.", show_default=False)
 SMOOTHING_OPTION = typer.Option(0.0, "--smoothing", help="0: interpolating quintic spline; > 0: smoothing-spline penalty (noisy data).")
 
 
-def _body(model_file: Path, density: float | None, loads: list[str] | None, *, kinematic_only: bool = False):
+def _body(model_file: Path, density: float | None, loads: list[str] | None, *, kinematic_only: bool = False, locked=None):
     """The validated model and its multibody system; errors name the model file."""
     from workbench.errors import WorkbenchError
     from workbench.model.entities import load_model
@@ -42,7 +43,8 @@ def _body(model_file: Path, density: float | None, loads: list[str] | None, *, k
     if density is not None:
         meshes = {b.name: read_mesh(model_file.parent / b.mesh) for b in model.bones if b.rigid_body is None and b.mesh is not None}
     try:
-        return build_multibody(model, density_kg_m3=density, loads=parsed, meshes=meshes, kinematic_only=kinematic_only)
+        return build_multibody(model, density_kg_m3=density, loads=parsed, meshes=meshes, kinematic_only=kinematic_only,
+                               locked=locked or ())
     except WorkbenchError as exc:
         raise (exc if exc.source else WorkbenchError(str(exc), source=model_file)) from None
 
@@ -95,6 +97,7 @@ def inverse_dynamics_command(
     out: Path = typer.Option(..., "--out", help="TAU.csv: time, generalised forces per coordinate (N mm), ST contact force (N) and gap (mm)."),
     loads: Optional[list[str]] = LOAD_OPTION,
     density: Optional[float] = DENSITY_OPTION,
+    lock: Optional[list[str]] = LOCK_OPTION,
     st: str = typer.Option("least-squares", "--st", help="ST contact force: least-squares (compressive, smallest torques) | none."),
     smoothing: float = SMOOTHING_OPTION,
     clamp: bool = CLAMP_OPTION,
@@ -104,7 +107,7 @@ def inverse_dynamics_command(
     from workbench_dynamics.motion import read_motion, write_table_csv
 
     _refuse_folder(out)
-    body = _body(model_file, density, loads)
+    body = _body(model_file, density, loads, locked=lock)
     motion = read_motion(motion_file, body, clamp=clamp, warn=_warn)
     result = inverse_dynamics(body, motion, smoothing=smoothing, contact=st)
     header, rows = result.columns()
@@ -130,6 +133,7 @@ def simulate_command(
     contact_damping: float = typer.Option(0.3, "--st-damping", help="Penalty damping, N s/mm."),
     loads: Optional[list[str]] = LOAD_OPTION,
     density: Optional[float] = DENSITY_OPTION,
+    lock: Optional[list[str]] = LOCK_OPTION,
     smoothing: float = SMOOTHING_OPTION,
     clamp: bool = CLAMP_OPTION,
     force: bool = typer.Option(False, "--force", help="Replace an existing RUN_DIR the workbench did not write."),
@@ -150,7 +154,7 @@ def simulate_command(
                                 duration_s=duration)
     if (torques is None) == (controller == "open-loop"):
         raise WorkbenchError("--torques TAU.csv goes with --controller open-loop, and only with it")
-    body = _body(model_file, density, loads)
+    body = _body(model_file, density, loads, locked=lock)
     target = read_motion(motion_file, body, clamp=clamp, warn=_warn)
     table = _read_torques(torques, body) if torques is not None else None
     result = simulate(body, target, options, torques=table)
@@ -159,7 +163,7 @@ def simulate_command(
     summary = result.summary
     worst = max(summary["tracking_rms"], key=summary["tracking_rms"].get)
     gaps = ", ".join(f"{name} gap <= {gap:.3g} mm" for name, gap in summary["contact_gap_max_mm"].items()) or "no contact"
-    typer.echo(f"{summary['steps']} steps in {summary['wall_s']:.2f} s; worst RMS tracking {summary['tracking_rms'][worst]:.3g} on {worst}; "
+    typer.echo(f"{summary['steps']} steps in {result.wall_s:.2f} s; worst RMS tracking {summary['tracking_rms'][worst]:.3g} on {worst}; "
                f"{gaps} -> {out}")
 
 

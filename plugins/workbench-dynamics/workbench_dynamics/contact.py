@@ -18,6 +18,8 @@ reported gaps are mm.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from workbench.errors import WorkbenchError
@@ -44,6 +46,7 @@ class ThoraxContact:
             raise WorkbenchError(f"joint {joint.name!r}: bone {joint.moving_bone!r} does not move, so it cannot glide on the ellipsoid")
         self.ellipsoid = reference_placement @ _metres(joint.reference_frame)
         self.axes = np.asarray(joint.ellipsoid.semi_axes_mm, float) * MM
+        self._rotation, self._centre, self._axes = self.ellipsoid[:3, :3].tolist(), self.ellipsoid[:3, 3].tolist(), self.axes.tolist()
         local = moving_placement @ _metres(joint.relative_frame)
         frame = pin.Frame(f"{joint.name}.contact", moving_id, pin.SE3(np.eye(3), local[:3, 3]), pin.FrameType.OP_FRAME)
         self.frame_id = body.pin_model.addFrame(frame)
@@ -54,12 +57,19 @@ class ThoraxContact:
 
     def distance(self, point) -> tuple[float, np.ndarray]:
         """Signed distance (m) of ``point`` (m, ``O0``) and its gradient (``O0`` axes)."""
-        rotation, centre = self.ellipsoid[:3, :3], self.ellipsoid[:3, 3]
-        local = rotation.T @ (np.asarray(point, float) - centre)
-        radius = float(np.linalg.norm(local))
-        scaled = float(np.linalg.norm(local / self.axes))
-        gradient = local / radius * (1.0 - 1.0 / scaled) + radius * (local / self.axes**2) / scaled**3
-        return radius * (1.0 - 1.0 / scaled), rotation @ gradient
+        # plain floats: on 3-vectors numpy's call overhead is most of the cost, and this runs
+        # at every integration stage
+        rotation = self._rotation
+        dx, dy, dz = point[0] - self._centre[0], point[1] - self._centre[1], point[2] - self._centre[2]
+        x = rotation[0][0] * dx + rotation[1][0] * dy + rotation[2][0] * dz
+        y = rotation[0][1] * dx + rotation[1][1] * dy + rotation[2][1] * dz
+        z = rotation[0][2] * dx + rotation[1][2] * dy + rotation[2][2] * dz
+        a, b, c = self._axes
+        radius = math.sqrt(x * x + y * y + z * z)
+        scaled = math.sqrt((x / a) ** 2 + (y / b) ** 2 + (z / c) ** 2)
+        first, second = (1.0 - 1.0 / scaled) / radius, radius / scaled**3
+        gradient = (x * first + x / (a * a) * second, y * first + y / (b * b) * second, z * first + z / (c * c) * second)
+        return radius * (1.0 - 1.0 / scaled), self.ellipsoid[:3, :3] @ gradient
 
     def point(self) -> np.ndarray:
         """The contact point (m, ``O0``) after :meth:`Multibody.update_jacobians`."""
@@ -74,7 +84,8 @@ class ThoraxContact:
 
         body = self.body
         gap, gradient = self.distance(self.point())
-        jacobian = pin.getFrameJacobian(body.pin_model, body.data, self.frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+        jacobian = pin.getFrameJacobian(body.pin_model, body.data, self.frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        jacobian = jacobian.reshape(6, body.pin_model.nv)[:3]
         return gap, gradient @ jacobian
 
     def drift(self, q, v) -> float:
@@ -102,8 +113,10 @@ def _metres(frame) -> np.ndarray:
 
 def thorax_contacts(body: Multibody) -> list[ThoraxContact]:
     """The model's loop-closing (ellipsoid) joints as contacts bound to ``body`` (adds their
-    frames to its Pinocchio model once)."""
+    frames to its Pinocchio model once); a contact whose bone does not move (its joints
+    locked) holds by itself and is left out."""
     if getattr(body, "_contacts", None) is None:
-        body._contacts = [ThoraxContact(body, j) for j in body.source.joints if j.closes_loop]
+        moving = [j for j in body.source.joints if j.closes_loop and body.bone_placements[j.moving_bone][0] != 0]
+        body._contacts = [ThoraxContact(body, j) for j in moving]
         body.data = body.pin_model.createData()
     return body._contacts

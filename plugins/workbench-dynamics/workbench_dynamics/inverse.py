@@ -73,16 +73,16 @@ def inverse_dynamics(body: Multibody, motion: Motion, *, smoothing: float = 0.0,
     q_all, v_all, a_all = values * scales, rates * scales, accelerations * scales
     contacts = thorax_contacts(body) if contact != "none" else []
     tau = np.empty_like(q_all)
+    rnea, model, data = pin.rnea, body.pin_model, body.data
+    for frame in range(len(q_all)):
+        tau[frame] = rnea(model, data, q_all[frame], v_all[frame], a_all[frame])
     forces = {c.name: np.zeros(len(q_all)) for c in contacts}
     gaps = {c.name: np.zeros(len(q_all)) for c in contacts}
-    for frame, (q, v, a) in enumerate(zip(q_all, v_all, a_all)):
-        tree = pin.rnea(body.pin_model, body.data, q, v, a).copy()
-        if contacts:
-            body.update_jacobians(q)
-            for item in contacts:
-                gap, jacobian = item.jacobian()
-                force = max(0.0, float(jacobian @ tree) / float(jacobian @ jacobian)) if jacobian.any() else 0.0
-                tree -= jacobian * force
-                forces[item.name][frame], gaps[item.name][frame] = force, gap * 1e3
-        tau[frame] = tree
+    for frame in range(len(q_all)) if contacts else ():
+        body.update_jacobians(q_all[frame])
+        for item in contacts:
+            gap, jacobian = item.jacobian()
+            force = max(0.0, float(jacobian @ tau[frame]) / float(jacobian @ jacobian)) if jacobian.any() else 0.0
+            tau[frame] -= jacobian * force
+            forces[item.name][frame], gaps[item.name][frame] = force, gap * 1e3
     return InverseResult(motion.time, list(body.names), tau * body.force_scales, forces, gaps)

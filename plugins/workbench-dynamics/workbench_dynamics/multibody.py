@@ -32,6 +32,7 @@ import numpy as np
 from workbench.errors import WorkbenchError
 from workbench.model import kinematics as kin
 from workbench.model.entities import Joint, Model
+from workbench.model.geometry import filled_mesh_body
 
 MM = 1e-3
 DEG = np.pi / 180.0
@@ -158,6 +159,7 @@ class Multibody:
         if joint_id == 0:
             return np.zeros((3, self.pin_model.nv))
         jacobian = pin.getJointJacobian(self.pin_model, self.data, joint_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        jacobian = jacobian.reshape(6, self.pin_model.nv)  # a 6 x 1 Jacobian comes back as a vector
         arm = np.asarray(point_mm, float) * MM - self.data.oMi[joint_id].translation
         return jacobian[:3] - _skew(arm) @ jacobian[3:]
 
@@ -188,7 +190,7 @@ def _skew(v) -> np.ndarray:
 # building
 # ----------------------------------------------------------------------------------------------
 def build_multibody(model: Model, *, density_kg_m3: float | None = None, loads=(), gravity=(0.0, 0.0, -STANDARD_GRAVITY),
-                    meshes: dict | None = None, kinematic_only: bool = False) -> Multibody:
+                    meshes: dict | None = None, kinematic_only: bool = False, locked=()) -> Multibody:
     """The Pinocchio multibody system of ``model`` (see the module docstring).
 
     Parameters
@@ -207,6 +209,9 @@ def build_multibody(model: Model, *, density_kg_m3: float | None = None, loads=(
     kinematic_only : bool
         Leave bones without mass properties massless instead of refusing them (enough for
         kinematics and moment arms, not for dynamics).
+    locked : sequence of str
+        Coordinates (``JOINT.parameter``) or whole joints (``JOINT``) held at their rest value,
+        as OpenSim's locked coordinates: they are no degrees of freedom of the system.
 
     Examples
     --------
@@ -224,8 +229,9 @@ def build_multibody(model: Model, *, density_kg_m3: float | None = None, loads=(
     moved = {j.moving_bone for j in model.tree_joints()}
     placements: dict[str, tuple[int, np.ndarray]] = {b.name: (0, _si(b.frame)) for b in model.bones if b.name not in moved}
     coordinates: list[Coordinate] = []
+    locked = _locked_coordinates(model, locked)
     for joint in model.tree_joints():
-        placements[joint.moving_bone] = _add_joint(pin_model, joint, placements[joint.reference_bone], coordinates)
+        placements[joint.moving_bone] = _add_joint(pin_model, joint, placements[joint.reference_bone], coordinates, locked)
     body = Multibody(model, pin_model, coordinates, placements)
     for bone in model.bones:
         joint_id, placement = placements[bone.name]
@@ -248,7 +254,21 @@ def _si(frame) -> np.ndarray:
     return frame
 
 
-def _add_joint(pin_model, joint: Joint, parent: tuple[int, np.ndarray], coordinates: list[Coordinate]) -> tuple[int, np.ndarray]:
+def _locked_coordinates(model: Model, names) -> set[str]:
+    """``JOINT.parameter`` names of the free parameters ``names`` lock (a joint name locks all)."""
+    free = {j.name: [f"{j.name}.{p.name}" for p in j.parameters() if p.free] for j in model.tree_joints()}
+    locked: set[str] = set()
+    for name in names:
+        if name in free:
+            locked.update(free[name])
+        elif any(name in coordinates for coordinates in free.values()):
+            locked.add(name)
+        else:
+            raise WorkbenchError(f"--lock {name!r}: no joint or free coordinate of that name (joints: {', '.join(free)})")
+    return locked
+
+
+def _add_joint(pin_model, joint: Joint, parent: tuple[int, np.ndarray], coordinates: list[Coordinate], locked: set[str]) -> tuple[int, np.ndarray]:
     """Add the free parameters of ``joint`` as 1-DOF Pinocchio joints; returns the moving bone's
     ``(joint id, placement)``."""
     import pinocchio as pin
@@ -259,10 +279,10 @@ def _add_joint(pin_model, joint: Joint, parent: tuple[int, np.ndarray], coordina
     sequence = [(p, False, np.eye(3)[i], 1.0) for i, p in enumerate(joint.translation)]
     sequence += [(p, True, axis, s) for p, axis, s in zip(joint.rotation, np.eye(3)[[2, 0, 1]], (sign, 1.0, sign))]
     for parameter, rotational, axis, axis_sign in sequence:
-        if not parameter.free:
+        name = f"{joint.name}.{parameter.name}"
+        if not parameter.free or name in locked:
             pending = pending @ _elementary(rotational, axis * axis_sign, parameter.rest * (DEG if rotational else MM))
             continue
-        name = f"{joint.name}.{parameter.name}"
         parent_id = pin_model.addJoint(parent_id, _joint_model(rotational, axis * axis_sign), pin.SE3(pending[:3, :3], pending[:3, 3]), name)
         coordinates.append(Coordinate(name, joint.name, parameter.name, rotational, parameter.min, parameter.max, parameter.rest))
         pending = np.eye(4)
@@ -304,12 +324,11 @@ def _mass_properties(bone, density_kg_m3, mesh) -> tuple[float, np.ndarray, np.n
                              "or give --density KG_PER_M3 to fill its mesh")
     if mesh is None:
         raise WorkbenchError(f"bone {bone.name!r}: has no rigid body and no mesh to fill with --density")
-    if not mesh.is_volume:
-        raise WorkbenchError(f"bone {bone.name!r}: its mesh is not a closed volume, so --density cannot give it a mass")
-    filled = mesh.copy()
-    filled.density = density_kg_m3 * 1e-9  # kg/mm^3: the mesh is in mm
-    return float(filled.mass), np.asarray(filled.center_mass) * MM, np.asarray(filled.moment_inertia) * MM**2, \
-        f"mesh volume {filled.volume / 1e3:.1f} cm^3 x {density_kg_m3:g} kg/m^3"
+    try:
+        mass, centre, inertia = filled_mesh_body(mesh, density_kg_m3)
+    except WorkbenchError as exc:
+        raise WorkbenchError(f"bone {bone.name!r}: {exc} (--density)") from None
+    return mass, centre * MM, inertia * MM**2, f"mesh volume {mesh.volume / 1e3:.1f} cm^3 x {density_kg_m3:g} kg/m^3"
 
 
 def _add_load(body: Multibody, load: PointLoad) -> None:
@@ -325,6 +344,33 @@ def _add_load(body: Multibody, load: PointLoad) -> None:
     local = np.linalg.inv(carrier) @ np.append(np.asarray(load.point, float) * MM, 1.0)
     body.pin_model.appendBodyToJoint(joint_id, pin.Inertia(load.mass_kg, local[:3], np.zeros((3, 3))), pin.SE3.Identity())
     body.loads.append(load)
+
+
+def merge_point_mass(model: Model, bone: str, point, mass_kg: float) -> Model:
+    """``model`` with a point mass (kg at ``point``, (x, y, z) mm of ``O0`` at the rest posture)
+    merged into ``bone``'s rigid body: total mass, combined centre of mass, inertia about it by
+    the parallel-axis theorem (kg mm^2, the body's inertial axes).  For exports to tools that
+    have no point loads (OpenSim's model file); :class:`PointLoad` is the same load here."""
+    target = model.bone(bone)
+    rigid = target.rigid_body
+    if rigid is None:
+        raise WorkbenchError(f"bone {bone!r}: has no rigid body to add the point mass to")
+    frame = np.asarray(rigid.inertial_frame, float)
+    rest = kin.forward_kinematics(model).bones[bone]
+    local = (kin.inverse(rest @ frame) @ np.append(np.asarray(point, float), 1.0))[:3]  # in the inertial frame
+    total = rigid.mass_kg + mass_kg
+    centre = local * mass_kg / total
+    inertia = np.asarray(rigid.inertia_kg_mm2, float) + _parallel_axis(rigid.mass_kg, -centre) + _parallel_axis(mass_kg, local - centre)
+    moved = frame.copy()
+    moved[:3, 3] = frame[:3, :3] @ centre + frame[:3, 3]
+    body = rigid.model_copy(update={"mass_kg": total, "inertia_kg_mm2": inertia.tolist(), "inertial_frame": moved.tolist(), "cylinder": None})
+    bones = [b.model_copy(update={"rigid_body": body}) if b.name == bone else b for b in model.bones]
+    return model.model_copy(update={"bones": bones})
+
+
+def _parallel_axis(mass: float, offset) -> np.ndarray:
+    offset = np.asarray(offset, float)
+    return mass * (offset @ offset * np.eye(3) - np.outer(offset, offset))
 
 
 def parse_load(text: str) -> PointLoad:

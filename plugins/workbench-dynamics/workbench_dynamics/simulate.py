@@ -146,15 +146,14 @@ def _controller(body: Multibody, options: SimulationOptions, reference: _Referen
 
         return computed_torque
     integral_gain = omega / 10.0 if options.controller == "pid" else 0.0
+    rnea, still = pin.rnea, np.zeros(model.nv)
 
     def pd(t, q, v, integral):
         q_ref, v_ref, _ = reference(t)
-        inertia = pin.crba(model, data, q)
-        inertia = np.triu(inertia) + np.triu(inertia, 1).T
         feedback = omega**2 * (q_ref - q) + 2 * zeta * omega * (v_ref - v)
         if integral_gain:
             feedback = feedback + omega**2 * integral_gain * integral
-        return pin.computeGeneralizedGravity(model, data, q) + inertia @ feedback
+        return rnea(model, data, q, still, feedback)  # = g(q) + M(q) feedback
 
     return pd
 
@@ -217,8 +216,7 @@ class _Dynamics:
     def _constrain(self, q, v, acceleration, terms):
         import pinocchio as pin
 
-        inverse_mass = pin.computeMinverse(self.body.pin_model, self.body.data, q)
-        inverse_mass = np.triu(inverse_mass) + np.triu(inverse_mass, 1).T
+        inverse_mass = pin.computeMinverse(self.body.pin_model, self.body.data, q)  # the full matrix since Pinocchio 4
         forces = []
         for index, (gap, jacobian) in enumerate(terms):
             rate = float(jacobian @ v)
@@ -332,7 +330,8 @@ class _Recorder:
 
 def summarise(result: SimulationResult) -> dict:
     """Tracking error per coordinate (RMS and max, deg / mm), largest contact gap (mm), energy
-    drift (largest |E(t) - E(0)| over the largest kinetic energy) and timing."""
+    drift (largest |E(t) - E(0)| over the range of the kinetic energy) and the step count -- no
+    wall time, so that a run's report is byte-identical when repeated."""
     error = result.values - result.reference
     kinetic_range = float(result.kinetic_j.max() - result.kinetic_j.min())
     drift = float(np.abs(result.energy_j - result.energy_j[0]).max())
@@ -343,5 +342,4 @@ def summarise(result: SimulationResult) -> dict:
         "energy_drift_j": drift,
         "energy_drift_relative": drift / kinetic_range if kinetic_range > 0 else None,
         "steps": len(result.time) - 1,
-        "wall_s": result.wall_s,
     }

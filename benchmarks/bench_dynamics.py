@@ -1,0 +1,134 @@
+"""Dynamics of the upper-limb template against OpenSim, in one run.
+
+    python benchmarks/bench_dynamics.py [--opensim-python PATH]
+
+1. Inverse dynamics of two motions -- a minimum-jerk elbow flexion (UH.theta_u -10 -> -100 deg in
+   1 s) and a shoulder elevation with 2 kg at the wrist (GH.theta_h -13 -> 60 deg, UH.theta_u at
+   -30 deg, 1 s), 101 frames -- by the workbench (Pinocchio RNEA) and by OpenSim's
+   ``InverseDynamicsSolver`` on the exported ``.osim`` (same masses, inertias, gravity; the 2 kg
+   merged into the radius's body for both).  Agreement is compared for the coordinates distal
+   to the scapula (the export has no scapulo-thoracic joint), as % of the peak torque; time per
+   frame and the ratio are printed.
+2. Forward dynamics: 1 s at 1 kHz (RK4) of the elbow flexion under PD and computed torque, with
+   the ST contact as penalty and as constraint; wall time against the simulated second.
+
+OpenSim runs in its own interpreter (``--opensim-python`` or ``$WORKBENCH_OPENSIM_PYTHON``; e.g.
+a venv with ``pip install opensim``); without one, the OpenSim columns are skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from workbench.model.editing import fill_rigid_bodies
+from workbench.model.export import osim_document
+from workbench.model.template import upper_limb
+from workbench_dynamics.inverse import inverse_dynamics
+from workbench_dynamics.motion import Motion, derivatives, minimum_jerk
+from workbench_dynamics.multibody import build_multibody, merge_point_mass
+from workbench_dynamics.simulate import SimulationOptions, simulate
+
+HERE = Path(__file__).resolve().parent
+DENSITY = 1100.0
+WRIST = (490.0, 117.0, -752.0)
+
+
+def template_model():
+    model, files = upper_limb()
+    model, _ = fill_rigid_bodies(model, {b.name: files[b.mesh] for b in model.bones}, DENSITY)
+    return model, files
+
+
+def motions(body):
+    rest = np.array([c.rest for c in body.coordinates])
+
+    def motion(changes):
+        names = list(changes)
+        time, values = minimum_jerk([changes[n][0] for n in names], [changes[n][1] for n in names], 1.0, rate_hz=100)
+        table = np.tile(rest, (len(time), 1))
+        for i, name in enumerate(names):
+            table[:, body.names.index(name)] = values[:, i]
+        return Motion(time, list(body.names), table)
+
+    return {"elbow flexion": (motion({"UH.theta_u": (-10.0, -100.0)}), 0.0),
+            "shoulder elevation + 2 kg": (motion({"GH.theta_h": (-13.0, 60.0), "UH.theta_u": (-30.0, -30.0)}), 2.0)}
+
+
+def opensim_inverse(python, osim_file, body, motion, folder):
+    q, qd, qdd = (d * body.scales for d in derivatives(motion))
+    names = [c.parameter for c in body.coordinates]
+    np.savez(folder / "motion.npz", names=np.array(names), q=q, qd=qd, qdd=qdd)
+    subprocess.run([python, str(HERE / "_opensim_inverse.py"), str(osim_file), str(folder / "motion.npz"), str(folder / "out.json")], check=True)
+    result = json.loads((folder / "out.json").read_text())
+    return np.array(result["tau"]) * body.force_scales, result["seconds_per_frame"], result["seconds_per_frame_with_state"]
+
+
+def time_inverse(body, motion, repeats=5):
+    import pinocchio as pin
+
+    q, v, a = (d * body.scales for d in derivatives(motion))
+    best = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for frame in range(len(q)):
+            pin.rnea(body.pin_model, body.data, q[frame], v[frame], a[frame])
+        best = min(best, (time.perf_counter() - start) / len(q))
+    whole = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        inverse_dynamics(body, motion, contact="none")
+        whole = min(whole, (time.perf_counter() - start) / len(q))
+    return best, whole
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--opensim-python", default=os.environ.get("WORKBENCH_OPENSIM_PYTHON"))
+    args = parser.parse_args()
+    model, files = template_model()
+    print(f"machine: {os.cpu_count()} cores; model: upper-limb template, moving bones' masses from rigid bodies "
+          f"(clavicle, scapula: mesh x {DENSITY:g} kg/m^3)")
+    print("\n1. inverse dynamics, 101 frames (distal coordinates GH, UH, UR)")
+    print("   solver alone: Pinocchio RNEA vs InverseDynamicsSolver.solve; whole loop: our inverse_dynamics (splines,")
+    print("   unit conversion) vs OpenSim's per-frame set state + realizeVelocity + solve; times in us per frame")
+    print(f"{'motion':28} {'|diff| %':>10} {'RNEA':>9} {'solve':>9} {'ratio':>7} {'ours loop':>10} {'OS loop':>10} {'ratio':>7}")
+    with tempfile.TemporaryDirectory() as work:
+        work = Path(work)
+        for label, (motion, load_kg) in motions(build_multibody(model)).items():
+            loaded = merge_point_mass(model, "radius", WRIST, load_kg) if load_kg else model
+            body = build_multibody(loaded)
+            ours = inverse_dynamics(body, motion, contact="none").tau
+            per_frame, full = time_inverse(body, motion)
+            distal = [i for i, c in enumerate(body.coordinates) if c.joint in ("GH", "UH", "UR")]
+            if args.opensim_python:
+                osim_file = work / f"{label.split()[0]}.osim"
+                osim_document(loaded).write(osim_file)
+                theirs, solve_only, with_state = opensim_inverse(args.opensim_python, osim_file, body, motion, work)
+                difference = np.abs(ours[:, distal] - theirs[:, distal]).max() / np.abs(theirs[:, distal]).max() * 100
+                print(f"{label:28} {difference:10.2e} {per_frame * 1e6:9.1f} {solve_only * 1e6:9.1f} {solve_only / per_frame:6.0f}x "
+                      f"{full * 1e6:10.1f} {with_state * 1e6:10.1f} {with_state / full:6.0f}x")
+            else:
+                print(f"{label:28} {'-':>10} {per_frame * 1e6:9.1f} {'-':>9} {'-':>7} {full * 1e6:10.1f}")
+    print("\n2. forward dynamics of the elbow flexion, 1 s at 1 kHz (RK4)")
+    body = build_multibody(model)
+    flexion = motions(body)["elbow flexion"][0]
+    print(f"{'controller':17} {'ST contact':11} {'wall s':>7} {'x real time':>11} {'RMS elbow deg':>14} {'max ST gap mm':>14}")
+    for controller in ("pd", "computed-torque"):
+        for contact in ("penalty", "constraint"):
+            result = simulate(body, flexion, SimulationOptions(controller=controller, contact=contact))
+            summary = result.summary
+            print(f"{controller:17} {contact:11} {result.wall_s:7.2f} {1.0 / result.wall_s:11.2f} "
+                  f"{summary['tracking_rms']['UH.theta_u']:14.3f} {summary['contact_gap_max_mm']['ST']:14.2e}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
