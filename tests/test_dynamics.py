@@ -264,11 +264,12 @@ def test_passive_motion_conserves_energy():
 @pytest.mark.parametrize("contact", ["constraint", "penalty"])
 def test_passive_motion_on_the_thorax_conserves_energy(contact):
     """The girdle free but for the clavicle's axial rotation (its inertia is ~1e-6 kg m^2, a
-    near-null mode of the mass matrix), the scapula held on the thorax: 2 s of passive motion,
-    at a 0.25 ms step because the unheld girdle moves fast (kinetic energy ~13 J)."""
+    near-null mode of the mass matrix), the scapula held on the thorax: 0.5 s of passive motion
+    at a 0.25 ms step, because the unheld girdle moves fast (kinetic energy up to 13 J; over 2 s
+    the drift measured 1.0e-4 for both contact models, at 16 s / 63 s of wall time)."""
     model, files = upper_limb()
     arm = build_multibody(model, density_kg_m3=DENSITY, meshes={b.name: files[b.mesh] for b in model.bones}, locked=["SC.psi_c"])
     still = motion_of(arm, np.linspace(0, 2, 5), {"UH.theta_u": np.full(5, -10.0), "GH.theta_h": np.full(5, 40.0)})
-    options = SimulationOptions(controller="none", contact=contact, contact_damping_n_s_per_mm=0.0, dt_s=2.5e-4)
+    options = SimulationOptions(controller="none", contact=contact, contact_damping_n_s_per_mm=0.0, dt_s=2.5e-4, duration_s=0.5)
     result = simulate(arm, still, options)
     assert result.summary["energy_drift_relative"] <= 1e-3
