@@ -93,6 +93,7 @@ def time_inverse(body, motion, repeats=5):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--opensim-python", default=os.environ.get("WORKBENCH_OPENSIM_PYTHON"))
+    parser.add_argument("--plot", type=Path, help="write the elbow-flexion torques (with and without 2 kg at the wrist) to this PNG")
     args = parser.parse_args()
     model, files = template_model()
     print(f"machine: {os.cpu_count()} cores; model: upper-limb template, moving bones' masses from rigid bodies "
@@ -128,6 +129,34 @@ def main():
             summary = result.summary
             print(f"{controller:17} {contact:11} {result.wall_s:7.2f} {1.0 / result.wall_s:11.2f} "
                   f"{summary['tracking_rms']['UH.theta_u']:14.3f} {summary['contact_gap_max_mm']['ST']:14.2e}")
+
+
+    if args.plot:
+        plot_flexion_torques(model, args.plot)
+        print(f"\nplot -> {args.plot}")
+
+
+def plot_flexion_torques(model, path: Path) -> None:
+    """Generalised forces of the distal coordinates along the elbow flexion, empty and with 2 kg."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True, constrained_layout=True)
+    for axis, (title, load_kg) in zip(axes, (("forearm alone", 0.0), ("2 kg at the wrist", 2.0))):
+        body = build_multibody(merge_point_mass(model, "radius", WRIST, load_kg) if load_kg else model)
+        motion = motions(body)["elbow flexion"][0]
+        tau = inverse_dynamics(body, motion, contact="none").tau
+        for name in ("GH.theta_h", "GH.phi_h", "GH.psi_h", "UH.theta_u", "UR.theta_r"):
+            axis.plot(motion.time, tau[:, body.names.index(name)] / 1000, label=name)
+        axis.set_title(f"elbow flexion -10 -> -100 deg in 1 s, {title}")
+        axis.set_xlabel("time (s)")
+        axis.grid(alpha=0.3)
+    axes[0].set_ylabel("generalised force (N m)")
+    axes[0].legend(fontsize="small")
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
 
 
 if __name__ == "__main__":
