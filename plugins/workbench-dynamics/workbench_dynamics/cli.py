@@ -27,7 +27,7 @@ LOCK_OPTION = typer.Option(None, "--lock", help="Hold a coordinate (JOINT.parame
 SMOOTHING_OPTION = typer.Option(0.0, "--smoothing", help="0: interpolating quintic spline; > 0: smoothing-spline penalty (noisy data).")
 
 
-def _body(model_file: Path, density: float | None, loads: list[str] | None, *, kinematic_only: bool = False, locked=None):
+def load_body(model_file: Path, density: float | None, loads: list[str] | None, *, kinematic_only: bool = False, locked=None):
     """The validated model and its multibody system; errors name the model file."""
     from workbench.errors import WorkbenchError
     from workbench.model.entities import load_model
@@ -76,7 +76,7 @@ def moment_arms_command(
     from workbench_dynamics.motion import write_rows_csv
 
     _refuse_folder(out)
-    body = _body(model_file, None, None, kinematic_only=True)
+    body = load_body(model_file, None, None, kinematic_only=True)
     pose = load_pose(pose_file) if pose_file is not None else {}
     try:
         resolve_pose(body.source, pose)
@@ -107,7 +107,7 @@ def inverse_dynamics_command(
     from workbench_dynamics.motion import read_motion, write_table_csv
 
     _refuse_folder(out)
-    body = _body(model_file, density, loads, locked=lock)
+    body = load_body(model_file, density, loads, locked=lock)
     motion = read_motion(motion_file, body, clamp=clamp, warn=_warn)
     result = inverse_dynamics(body, motion, smoothing=smoothing, contact=st)
     header, rows = result.columns()
@@ -154,7 +154,7 @@ def simulate_command(
                                 duration_s=duration)
     if (torques is None) == (controller == "open-loop"):
         raise WorkbenchError("--torques TAU.csv goes with --controller open-loop, and only with it")
-    body = _body(model_file, density, loads, locked=lock)
+    body = load_body(model_file, density, loads, locked=lock)
     target = read_motion(motion_file, body, clamp=clamp, warn=_warn)
     table = _read_torques(torques, body) if torques is not None else None
     result = simulate(body, target, options, torques=table)

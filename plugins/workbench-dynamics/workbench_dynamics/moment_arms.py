@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from workbench.model.kinematics import forward_kinematics
+from workbench.model.kinematics import Posture, forward_kinematics
 from workbench.model.paths import line_path
 
 from workbench_dynamics.multibody import MM, Multibody
@@ -41,7 +41,7 @@ def moment_arms(body: Multibody, q, *, lines: list[str] | None = None) -> np.nda
     """
     model = body.source
     names = lines if lines is not None else [line.name for line in model.action_lines]
-    posture = forward_kinematics(model, body.pose_of(q), check=False)
+    posture = Posture(body.bone_frames(q), {}, {})  # the bones are all a path needs
     body.update_jacobians(q)
     arms = np.zeros((len(names), len(body.coordinates)))
     for row, name in enumerate(names):

@@ -103,6 +103,7 @@ class Multibody:
 
     def __post_init__(self):
         self.data = self.pin_model.createData()
+        self._jacobians: dict[int, np.ndarray] = {}
 
     # conversions -----------------------------------------------------------------------------
     @property
@@ -158,8 +159,10 @@ class Multibody:
         joint_id, _ = self.bone_placements[bone]
         if joint_id == 0:
             return np.zeros((3, self.pin_model.nv))
-        jacobian = pin.getJointJacobian(self.pin_model, self.data, joint_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-        jacobian = jacobian.reshape(6, self.pin_model.nv)  # a 6 x 1 Jacobian comes back as a vector
+        jacobian = self._jacobians.get(joint_id)
+        if jacobian is None:
+            jacobian = pin.getJointJacobian(self.pin_model, self.data, joint_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            jacobian = self._jacobians[joint_id] = jacobian.reshape(6, self.pin_model.nv)  # 6 x 1 comes back as a vector
         arm = np.asarray(point_mm, float) * MM - self.data.oMi[joint_id].translation
         return jacobian[:3] - _skew(arm) @ jacobian[3:]
 
@@ -168,6 +171,7 @@ class Multibody:
         import pinocchio as pin
 
         pin.computeJointJacobians(self.pin_model, self.data, np.asarray(q, float))
+        self._jacobians = {}
 
     def check_limits(self, values: np.ndarray, *, where: str = "") -> None:
         """One-line error for the first coordinate outside its limits (``values`` in deg / mm,

@@ -72,7 +72,7 @@ class SimulateParameters(BodyParameters):
     damping_ratio: float = Field(1.0, ge=0)
 
 
-def _body(context: RunContext, parameters: BaseModel, *, kinematic_only: bool = False):
+def body_for_step(context: RunContext, parameters: BaseModel, *, kinematic_only: bool = False):
     from workbench.model.entities import load_model
     from workbench.surfaces.mesh import read_mesh
 
@@ -114,7 +114,7 @@ def _moment_arm_step(context: RunContext, parameters: MomentArmParameters) -> di
     from workbench_dynamics.moment_arms import moment_arms
     from workbench_dynamics.motion import write_rows_csv
 
-    body = _body(context, parameters, kinematic_only=True)
+    body = body_for_step(context, parameters, kinematic_only=True)
     values = {f"{joint}.{name}": value for joint, entries in parameters.pose.items() for name, value in entries.items()}
     arms = moment_arms(body, body.q_from_values(values))
     path = write_rows_csv(context.out_dir / "moment_arms.csv", ["action_line", *body.names], [l.name for l in body.source.action_lines], arms)
@@ -125,7 +125,7 @@ def _inverse_step(context: RunContext, parameters: InverseParameters) -> dict[st
     from workbench_dynamics.inverse import inverse_dynamics
     from workbench_dynamics.motion import read_motion, write_table_csv
 
-    body = _body(context, parameters)
+    body = body_for_step(context, parameters)
     motion = read_motion(context.input("motion"), body)
     header, rows = inverse_dynamics(body, motion, smoothing=parameters.smoothing, contact=parameters.st).columns()
     return {"generalised_forces": write_table_csv(context.out_dir / "tau.csv", header, rows)}
@@ -136,7 +136,7 @@ def _simulate_step(context: RunContext, parameters: SimulateParameters) -> dict[
     from workbench_dynamics.report import write_simulation
     from workbench_dynamics.simulate import SimulationOptions, simulate
 
-    body = _body(context, parameters)
+    body = body_for_step(context, parameters)
     motion_file = context.input("motion")
     options = SimulationOptions(controller=parameters.controller, contact=parameters.st, dt_s=parameters.dt_s,
                                 frequency_hz=parameters.frequency_hz, damping_ratio=parameters.damping_ratio)

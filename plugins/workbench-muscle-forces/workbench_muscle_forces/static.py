@@ -1,0 +1,279 @@
+"""Static optimisation: muscle forces that balance the joint torques at each frame.
+
+Per frame (seed eq. 3.7 / 5.11-5.12), in two stages:
+
+1. **residuals** -- the smallest generalised forces the muscles cannot supply:
+   ``r* = tau - A^T F*`` with ``F*`` minimising ``|tau - A^T F|`` over ``0 <= F <= F_max``
+   (bounded-variable least squares, scipy's ``lsq_linear``); ``r* = 0`` whenever the muscles can
+   balance the torques;
+2. **the criterion** -- ``min sum_i (F_i / PCSA_i)^p`` subject to ``A^T F = tau - r*`` and
+   ``0 <= F_i <= k_i PCSA_i``.
+
+``A`` the moment arms (mm, :func:`workbench_dynamics.moment_arms.moment_arms`), ``tau`` the
+inverse-dynamics generalised forces (N mm), ``k_i`` the line's material strength (MPa; 0.7 by
+default, ``strength`` overrides).  The residual actuators of OpenSim's static optimisation are a
+weighted penalty; here they are lexicographic -- exactly as small as possible, then the muscles
+share what they can carry -- so no weight has to be tuned and the second stage is always
+feasible and well conditioned.  Coordinates left out of ``coordinates`` are not balanced: their
+whole torque is reported as residual.  ``p = 2`` (Karlsson) is a convex QP in ``x = F / F_max``
+solved by Clarabel (interior point) or OSQP (warm-started from the previous frame) through
+qpsolvers, then polished on its active set; ``p = 3`` (Crowninshield-Brand) is convex on
+``F >= 0`` and solved by scipy's SLSQP from the ``p = 2`` solution.
+
+:func:`kkt_violation` checks a frame's solution against the Karush-Kuhn-Tucker conditions
+itself (multipliers recovered by least squares on the free variables), independently of the
+solver that produced it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from workbench.errors import WorkbenchError
+from workbench.model.export import max_isometric_force
+
+from workbench_dynamics.inverse import inverse_dynamics
+from workbench_dynamics.moment_arms import moment_arms
+from workbench_dynamics.motion import Motion, derivatives
+from workbench_dynamics.multibody import Multibody
+
+CRITERIA = {"stress2": 2, "stress3": 3}
+SOLVERS = ("clarabel", "osqp")
+#: largest KKT violation (normalised units) accepted for a frame
+KKT_TOLERANCE = 1e-6
+#: tight tolerances: forces must hold the KKT conditions to 1e-6 in normalised units
+SOLVER_OPTIONS = {
+    "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "tol_ktratio": 1e-8, "max_iter": 200},
+    "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 200000, "polish": True},
+}
+
+
+@dataclass
+class StaticResult:
+    """Forces (N, frames x lines), residuals (N mm, frames x coordinates), the lines' maximal
+    forces (N) and each frame's KKT violation (normalised units)."""
+
+    time: np.ndarray
+    lines: list[str]
+    coordinates: list[str]
+    forces: np.ndarray
+    residuals: np.ndarray
+    max_forces: np.ndarray
+    criterion: str
+    kkt: np.ndarray
+    balanced: list[str]
+
+    @property
+    def normalised(self) -> np.ndarray:
+        return self.forces / self.max_forces
+
+    def largest_residual(self) -> tuple[str, float, float]:
+        """``(coordinate, largest |residual| N mm, time s)`` over the balanced coordinates (the
+        others' torques are residual by request)."""
+        columns = [self.coordinates.index(n) for n in self.balanced]
+        block = np.abs(self.residuals[:, columns])
+        frame, column = np.unravel_index(np.argmax(block), block.shape)
+        return self.balanced[column], float(block[frame, column]), float(self.time[frame])
+
+
+@dataclass(frozen=True)
+class _Frame:
+    """One frame's criterion stage in normalised variables ``x = F / F_max`` in [0, 1]:
+    ``moments @ x = target`` (N m), stress ``strength * x`` (MPa)."""
+
+    strength: np.ndarray
+    moments: np.ndarray
+    target: np.ndarray
+    power: int
+
+    def gradient(self, x) -> np.ndarray:
+        return self.power * self.strength**self.power * np.abs(x) ** (self.power - 1)
+
+    def objective(self, x) -> float:
+        return float(np.sum((self.strength * np.abs(x)) ** self.power))
+
+    def hessian_diagonal(self, x) -> np.ndarray:
+        return self.power * (self.power - 1) * self.strength**self.power * np.abs(x) ** (self.power - 2)
+
+
+def static_optimization(body: Multibody, motion: Motion, *, criterion: str = "stress2", strength_mpa: float | None = None,
+                        lines: list[str] | None = None, coordinates: list[str] | None = None, solver: str = "clarabel",
+                        smoothing: float = 0.0, contact: str = "least-squares") -> StaticResult:
+    """Muscle forces along ``motion`` (see the module docstring).
+
+    Parameters
+    ----------
+    body : Multibody
+        The model's multibody system (loads included).
+    motion : Motion
+        The motion (deg / mm per coordinate, time s).
+    criterion : {"stress2", "stress3"}
+        ``p`` = 2 or 3 in ``sum (F / PCSA)^p``.
+    strength_mpa : float, optional
+        Material strength ``k`` of every line (MPa), instead of each muscle's own.
+    lines, coordinates : list of str, optional
+        Restrict the problem to these action lines and balanced coordinates (default: all).
+    solver : {"clarabel", "osqp"}
+        The QP solver (the p = 2 problem, and the warm start of p = 3).
+
+    Examples
+    --------
+    >>> from workbench.model.template import upper_limb
+    >>> from workbench_dynamics.multibody import build_multibody
+    >>> from workbench_dynamics.motion import minimum_jerk
+    >>> model, files = upper_limb()
+    >>> body = build_multibody(model, density_kg_m3=1100, meshes={b.name: files[b.mesh] for b in model.bones})
+    >>> time, angles = minimum_jerk([-10], [-100], 1.0, rate_hz=10)
+    >>> rest = np.tile([c.rest for c in body.coordinates], (len(time), 1))
+    >>> rest[:, body.names.index("UH.theta_u")] = angles[:, 0]
+    >>> result = static_optimization(body, Motion(time, body.names, rest), coordinates=["UH.theta_u"],
+    ...                              lines=["biceps_long_head", "brachialis", "brachioradialis", "triceps_long_head"])
+    >>> bool((result.forces >= 0).all() and (result.kkt < 1e-6).all())
+    True
+    """
+    if criterion not in CRITERIA:
+        raise WorkbenchError(f"--criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
+    if solver not in SOLVERS:
+        raise WorkbenchError(f"--solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    if strength_mpa is not None and not (math.isfinite(strength_mpa) and strength_mpa > 0):
+        raise WorkbenchError(f"--strength must be a positive number of MPa, got {strength_mpa:g}")
+    model = body.source
+    line_names = _chosen(lines, [line.name for line in model.action_lines], "action line", "--lines")
+    balanced = _chosen(coordinates, body.names, "coordinate", "--coordinates")
+    max_forces, strengths = _capacities(model, line_names, strength_mpa)
+    torques = inverse_dynamics(body, motion, smoothing=smoothing, contact=contact).tau
+    values = derivatives(motion, smoothing=smoothing)[0]
+    columns = [body.names.index(n) for n in balanced]
+    forces = np.zeros((len(motion.time), len(line_names)))
+    residuals = np.zeros((len(motion.time), len(body.names)))
+    kkt = np.zeros(len(motion.time))
+    previous = None
+    for frame in range(len(motion.time)):
+        arms = moment_arms(body, values[frame] * body.scales, lines=line_names)
+        problem = _problem(arms[:, columns], torques[frame, columns], max_forces, strengths, CRITERIA[criterion])
+        solution = _solve(problem, solver, previous)
+        previous = solution
+        kkt[frame] = kkt_violation(problem, solution)
+        forces[frame] = solution * max_forces
+        residuals[frame] = torques[frame] - forces[frame] @ arms
+    return StaticResult(motion.time, line_names, list(body.names), forces, residuals, max_forces, criterion, kkt, balanced)
+
+
+def _chosen(names, available: list[str], what: str, option: str) -> list[str]:
+    if names is None:
+        return list(available)
+    unknown = [n for n in names if n not in available]
+    if unknown:
+        raise WorkbenchError(f"{option}: no {what} {unknown[0]!r} in the model")
+    if not names:
+        raise WorkbenchError(f"{option}: name at least one {what}")
+    return list(dict.fromkeys(names))
+
+
+def _capacities(model, lines: list[str], strength_mpa: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """``F_max = k PCSA`` (N) and ``k`` (MPa) per line; a line without PCSA is an error."""
+    forces, strengths = [], []
+    for name in lines:
+        line = model.action_line(name)
+        if line.pcsa_cm2 is None:
+            raise WorkbenchError(f"action line {name!r}: has no PCSA, so no maximal force (set pcsa_cm2)")
+        strength = strength_mpa if strength_mpa is not None else model.muscle_of(name).strength_mpa
+        forces.append(max_isometric_force(model, name) * strength / model.muscle_of(name).strength_mpa)
+        strengths.append(strength)
+    return np.array(forces), np.array(strengths)
+
+
+def _problem(arms: np.ndarray, torques: np.ndarray, max_forces: np.ndarray, strengths: np.ndarray, power: int) -> _Frame:
+    """Stage 1 (the smallest residuals) and the criterion stage's problem, in N m."""
+    from scipy.optimize import lsq_linear
+
+    moments = arms.T * max_forces / 1000.0
+    target = torques / 1000.0
+    if not moments.any():
+        return _Frame(strengths, moments, np.zeros_like(target), power)
+    best = lsq_linear(moments, target, bounds=(0.0, 1.0), method="bvls", tol=1e-13)
+    return _Frame(strengths, moments, moments @ np.clip(best.x, 0.0, 1.0), power)
+
+
+def _solve(problem: _Frame, solver: str, previous) -> np.ndarray:
+    """The criterion stage: the QP for p = 2, then SLSQP for p > 2."""
+    solution = _solve_qp(problem.strength**2, problem, solver, previous)
+    return solution if problem.power == 2 else _solve_power(problem, solution)
+
+
+def _solve_power(problem: _Frame, start: np.ndarray) -> np.ndarray:
+    """The p > 2 criterion by SLSQP from the p = 2 solution, the equality rows no line can act
+    on dropped; judged by the KKT check, not by SLSQP's own line-search verdict (which gives up
+    near an optimum it has already reached)."""
+    from scipy.optimize import minimize
+
+    count = len(problem.strength)
+    rows = np.abs(problem.moments).max(axis=1) > 0
+    moments, target = problem.moments[rows], problem.target[rows]
+    result = minimize(problem.objective, start, jac=problem.gradient, method="SLSQP", bounds=[(0.0, 1.0)] * count,
+                      constraints=[{"type": "eq", "fun": lambda x: moments @ x - target, "jac": lambda x: moments}],
+                      options={"ftol": 1e-14, "maxiter": 1000})
+    solution = np.clip(result.x, 0.0, 1.0)
+    if kkt_violation(problem, solution) > KKT_TOLERANCE:
+        raise WorkbenchError(f"the p = {problem.power} criterion did not converge ({result.message})")
+    return solution
+
+
+def _solve_qp(weights: np.ndarray, problem: _Frame, solver: str, start) -> np.ndarray:
+    """``min sum weights x^2`` subject to ``moments x = target``, ``0 <= x <= 1``, polished."""
+    import qpsolvers
+    from scipy import sparse
+
+    count = len(weights)
+    lower, upper = np.zeros(count), np.ones(count)
+    solution = qpsolvers.solve_qp(sparse.diags(2 * weights).tocsc(), np.zeros(count), A=sparse.csc_matrix(problem.moments),
+                                  b=problem.target, lb=lower, ub=upper, solver=solver,
+                                  initvals=start if solver == "osqp" else None, **SOLVER_OPTIONS[solver])
+    if solution is None:
+        raise WorkbenchError(f"the {solver} solver found no solution (a badly scaled frame)")
+    return _polish(weights, problem, np.clip(solution, lower, upper))
+
+
+def _polish(weights: np.ndarray, problem: _Frame, x: np.ndarray, *, active: float = 1e-6) -> np.ndarray:
+    """Solve the equality-constrained QP exactly on the solver's active set (the bounds it
+    reached held fixed), as OSQP's polishing does; keep the solver's answer if that leaves the box."""
+    fixed = (x <= active) | (x >= 1.0 - active)
+    held = np.where(x >= 1.0 - active, 1.0, 0.0) * fixed
+    free = ~fixed
+    if not free.any():
+        return held
+    matrix = problem.moments[:, free]
+    remainder = problem.target - problem.moments[:, fixed] @ held[fixed]
+    inverse = 1.0 / (2 * weights[free])
+    polished = held.copy()
+    polished[free] = inverse * (matrix.T @ (np.linalg.pinv((matrix * inverse) @ matrix.T) @ remainder))
+    inside = (polished[free] >= -1e-12).all() and (polished[free] <= 1 + 1e-12).all()
+    before = np.abs(problem.moments @ x - problem.target).max(initial=0.0)
+    if inside and np.abs(problem.moments @ np.clip(polished, 0, 1) - problem.target).max(initial=0.0) <= max(before, 1e-12):
+        return np.clip(polished, 0.0, 1.0)
+    return x
+
+
+def kkt_violation(problem: _Frame, x: np.ndarray, *, active: float = 1e-6) -> float:
+    """Largest violation of the KKT conditions of the criterion stage at ``x`` (normalised
+    units): primal feasibility (equality, bounds) and stationarity ``g + M^T nu - mu_low +
+    mu_high = 0`` with ``mu >= 0`` only on the active bounds -- the multipliers found by a
+    sign-constrained least squares (scipy's ``lsq_linear``), not taken from the solver."""
+    from scipy.optimize import lsq_linear
+
+    gradient = problem.gradient(x)
+    at_lower, at_upper = np.flatnonzero(x <= active), np.flatnonzero(x >= 1.0 - active)
+    count, rows = len(x), len(problem.target)
+    system = np.hstack([problem.moments.T, -np.eye(count)[:, at_lower], np.eye(count)[:, at_upper]])
+    lower = np.concatenate([np.full(rows, -np.inf), np.zeros(len(at_lower) + len(at_upper))])
+    fit = lsq_linear(system, -gradient, bounds=(lower, np.inf), method="bvls", tol=1e-14)
+    scale = max(1.0, float(np.abs(gradient).max()))
+    violations = [
+        float(np.abs(problem.moments @ x - problem.target).max(initial=0.0)),
+        float(np.clip(-x, 0, None).max()), float(np.clip(x - 1.0, 0, None).max()),
+        float(np.abs(system @ fit.x + gradient).max()) / scale,
+    ]
+    return max(violations)

@@ -1,0 +1,56 @@
+"""Recipe step ``muscles.static_optimization`` (reads ``topological_model`` and ``motion``,
+writes ``muscle_forces``: FORCES.csv as ``workbench model static-optimization`` writes it) and
+the artefact kind it adds.  Imports only pydantic and the plugin API at load time."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from workbench.model.editing import MODEL_ARTEFACT
+from workbench.pipeline.artefacts import ArtefactKind
+from workbench.plugins import FunctionStep, RunContext
+
+
+class StaticParameters(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    criterion: str = Field("stress2", pattern="^(stress2|stress3)$")
+    strength_mpa: Optional[float] = Field(None, gt=0, le=100)
+    coordinates: Optional[list[str]] = None
+    lines: Optional[list[str]] = None
+    density_kg_m3: Optional[float] = Field(None, gt=0, lt=1e5)
+    loads: list[str] = Field(default_factory=list, description="point masses KG@BONE:x,y,z (kg; mm of O0 at rest)")
+
+
+def _static_step(context: RunContext, parameters: StaticParameters) -> dict[str, Path]:
+    import numpy as np
+
+    from workbench_dynamics.motion import read_motion, write_table_csv
+    from workbench_dynamics.steps import body_for_step
+    from workbench_muscle_forces.static import static_optimization
+
+    body = body_for_step(context, parameters)
+    motion = read_motion(context.input("motion"), body)
+    result = static_optimization(body, motion, criterion=parameters.criterion, strength_mpa=parameters.strength_mpa,
+                                 lines=parameters.lines, coordinates=parameters.coordinates)
+    header = ["time", *result.lines, *(f"residual.{n}" for n in result.coordinates)]
+    path = write_table_csv(context.out_dir / "forces.csv", header, np.column_stack([result.time, result.forces, result.residuals]))
+    write_table_csv(context.out_dir / "forces_normalised.csv", ["time", *result.lines], np.column_stack([result.time, result.normalised]))
+    return {"muscle_forces": path}
+
+
+def _csv(path):
+    from workbench_dynamics.motion import read_table_csv
+
+    return read_table_csv(path)
+
+
+KINDS = [ArtefactKind("muscle_forces", "file", "FORCES.csv: time (s), force per action line (N), residual.JOINT.param (N mm)", _csv)]
+
+STEPS = [
+    FunctionStep("muscles.static_optimization", _static_step, StaticParameters, reads=(MODEL_ARTEFACT, "motion"), writes=("muscle_forces",),
+                 version="1", summary="muscle forces by static optimisation (sum of stress^p, residual actuators) along a motion"),
+]

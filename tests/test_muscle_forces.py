@@ -1,0 +1,117 @@
+"""Static optimisation (issue 14) against its own KKT conditions, a second solver, the closed
+form of the one-coordinate problem and the seed's reported ranking."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pinocchio")
+pytest.importorskip("qpsolvers")
+
+from workbench.errors import WorkbenchError  # noqa: E402
+from workbench.model.template import upper_limb  # noqa: E402
+from workbench_dynamics.inverse import inverse_dynamics  # noqa: E402
+from workbench_dynamics.moment_arms import moment_arms  # noqa: E402
+from workbench_dynamics.motion import Motion, minimum_jerk  # noqa: E402
+from workbench_dynamics.multibody import PointLoad, build_multibody  # noqa: E402
+from workbench_muscle_forces.static import static_optimization  # noqa: E402
+
+ELBOW = ["biceps_long_head", "biceps_short_head", "brachialis", "brachioradialis", "pronator_teres",
+         "triceps_long_head", "triceps_lateral_head", "triceps_short_head", "anconeus"]
+
+
+@pytest.fixture(scope="module")
+def loaded_arm():
+    model, files = upper_limb()
+    return build_multibody(model, density_kg_m3=1100, meshes={b.name: files[b.mesh] for b in model.bones},
+                           loads=[PointLoad(2.0, "radius", (490.0, 117.0, -752.0))])
+
+
+@pytest.fixture(scope="module")
+def flexion(loaded_arm):
+    time, values = minimum_jerk([-10.0], [-100.0], 1.0, rate_hz=10)
+    table = np.tile([c.rest for c in loaded_arm.coordinates], (len(time), 1))
+    table[:, loaded_arm.names.index("UH.theta_u")] = values[:, 0]
+    return Motion(time, list(loaded_arm.names), table)
+
+
+@pytest.mark.parametrize("criterion, coordinates", [("stress2", None), ("stress2", ["UH.theta_u"]), ("stress3", ["UH.theta_u"])])
+def test_every_frame_satisfies_the_kkt_conditions(loaded_arm, flexion, criterion, coordinates):
+    result = static_optimization(loaded_arm, flexion, criterion=criterion, coordinates=coordinates)
+    assert (result.kkt <= 1e-6).all()
+    assert (result.forces >= -1e-9).all() and (result.forces <= result.max_forces + 1e-9).all()
+
+
+def test_two_solvers_agree(loaded_arm, flexion):
+    clarabel = static_optimization(loaded_arm, flexion, solver="clarabel")
+    osqp = static_optimization(loaded_arm, flexion, solver="osqp")
+    assert np.abs(clarabel.normalised - osqp.normalised).max() <= 1e-3
+
+
+def test_one_coordinate_has_the_closed_form(loaded_arm, flexion):
+    """min sum (k x)^2 s.t. sum m_i x_i = t, x >= 0: x_i = t m_i / sum_S m_j^2 on the lines S
+    pulling the torque's way (none saturated here)."""
+    result = static_optimization(loaded_arm, flexion, coordinates=["UH.theta_u"], lines=ELBOW)
+    torques = inverse_dynamics(loaded_arm, flexion).tau[:, loaded_arm.names.index("UH.theta_u")]
+    column = loaded_arm.names.index("UH.theta_u")
+    for frame in range(len(flexion.time)):
+        arms = moment_arms(loaded_arm, flexion.values[frame] * loaded_arm.scales, lines=ELBOW)[:, column]
+        m = arms * result.max_forces
+        pulling = m * torques[frame] > 0
+        expected = np.where(pulling, torques[frame] * m / np.sum(m[pulling] ** 2), 0.0)
+        assert expected.max() < 1
+        assert np.allclose(result.normalised[frame], expected, atol=1e-8)
+
+
+def test_elbow_flexion_ranks_brachialis_then_brachioradialis_and_biceps(loaded_arm, flexion):
+    """The seed (§5.4.1, Fig. 5.17): forearm flexion with a load -- brachialis largest, then
+    brachioradialis and biceps."""
+    result = static_optimization(loaded_arm, flexion, coordinates=["UH.theta_u"])
+    mean = dict(zip(result.lines, result.forces.mean(axis=0)))
+    ranking = sorted(mean, key=mean.get, reverse=True)
+    assert ranking[0] == "brachialis" and ranking[1] == "brachioradialis"
+    assert set(ranking[2:4]) == {"biceps_long_head", "biceps_short_head"}
+
+
+def test_what_the_lines_cannot_carry_goes_to_the_residuals(loaded_arm, flexion):
+    result = static_optimization(loaded_arm, flexion, coordinates=["UH.theta_u"], lines=ELBOW, strength_mpa=0.001)
+    name, largest, _ = result.largest_residual()
+    assert name == "UH.theta_u" and largest > 100
+    pulling = result.normalised.max(axis=0) > 0.5
+    assert np.allclose(result.normalised[:, pulling].max(axis=0), 1.0)  # saturated first
+    assert (result.kkt <= 1e-6).all()
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"lines": ["nope"]}, "--lines: no action line 'nope'"),
+    ({"coordinates": ["UH.theta_x"]}, "--coordinates: no coordinate 'UH.theta_x'"),
+    ({"criterion": "stress9"}, "--criterion must be one of"),
+    ({"strength_mpa": -1.0}, "--strength must be a positive number"),
+    ({"solver": "magic"}, "--solver must be one of"),
+])
+def test_bad_options_are_refused(loaded_arm, flexion, options, message):
+    with pytest.raises(WorkbenchError, match=message):
+        static_optimization(loaded_arm, flexion, **options)
+
+
+def test_command_writes_forces_and_normalised_forces(tmp_path):
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True)
+
+    assert cli("model", "template", "upper-limb", "--out", tmp_path / "arm", "--density", 1100).returncode == 0
+    motion = tmp_path / "m.csv"
+    time, values = minimum_jerk([-10.0], [-100.0], 1.0, rate_hz=20)
+    motion.write_text("time,UH.theta_u\n" + "".join(f"{t},{v}\n" for t, v in zip(time, values[:, 0])))
+    result = cli("model", "static-optimization", tmp_path / "arm" / "model.json", "--motion", motion, "--coordinates", "UH.theta_u",
+                 "--load", "2@radius:490,117,-752", "--out", tmp_path / "forces.csv")
+    assert result.returncode == 0, result.stderr
+    assert "warning" not in result.stderr  # the unbalanced coordinates' residuals are asked for
+    header = (tmp_path / "forces.csv").read_text().splitlines()[0].split(",")
+    assert header[0] == "time" and "brachialis" in header and "residual.UH.theta_u" in header and header[-1] == "criterion"
+    assert (tmp_path / "forces_normalised.csv").is_file()
+    bad = cli("model", "static-optimization", tmp_path / "arm" / "model.json", "--motion", motion, "--lines", "nope", "--out", tmp_path / "x.csv")
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and not (tmp_path / "x.csv").exists()
