@@ -4,7 +4,7 @@ eq. 3.7/3.29, §5.4.1, eq. 5.11-5.14).
 * :mod:`.static` -- ``min sum (F_i / PCSA_i)^p`` subject to ``A(q)^T F + r = tau`` and ``0 <= F_i
   <= k PCSA_i``, per frame, with residual actuators ``r`` that only carry what the muscles
   cannot; p = 2 (Karlsson) as a convex QP through qpsolvers (Clarabel, or OSQP warm-started
-  frame to frame), p = 3 (Crowninshield-Brand) by SLSQP warm-started from p = 2; an independent
+  frame to frame) and polished on its active set, p = 3 (Crowninshield-Brand) by SLSQP from p = 2; an independent
   KKT check of every frame.
 * :mod:`.cli` -- ``workbench model static-optimization``; :mod:`.steps` -- the recipe step
   ``muscles.static_optimization``.

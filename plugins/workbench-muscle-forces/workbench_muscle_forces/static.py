@@ -261,19 +261,19 @@ def kkt_violation(problem: _Frame, x: np.ndarray, *, active: float = 1e-6) -> fl
     """Largest violation of the KKT conditions of the criterion stage at ``x`` (normalised
     units): primal feasibility (equality, bounds) and stationarity ``g + M^T nu - mu_low +
     mu_high = 0`` with ``mu >= 0`` only on the active bounds -- the multipliers found by a
-    sign-constrained least squares (scipy's ``lsq_linear``), not taken from the solver."""
-    from scipy.optimize import lsq_linear
+    non-negative least squares (scipy's ``nnls``), not taken from the solver."""
+    from scipy.optimize import nnls
 
     gradient = problem.gradient(x)
     at_lower, at_upper = np.flatnonzero(x <= active), np.flatnonzero(x >= 1.0 - active)
-    count, rows = len(x), len(problem.target)
-    system = np.hstack([problem.moments.T, -np.eye(count)[:, at_lower], np.eye(count)[:, at_upper]])
-    lower = np.concatenate([np.full(rows, -np.inf), np.zeros(len(at_lower) + len(at_upper))])
-    fit = lsq_linear(system, -gradient, bounds=(lower, np.inf), method="bvls", tol=1e-14)
+    count = len(x)
+    # nu = nu_plus - nu_minus, both >= 0, so that the whole fit is a non-negative least squares
+    system = np.hstack([problem.moments.T, -problem.moments.T, -np.eye(count)[:, at_lower], np.eye(count)[:, at_upper]])
+    multipliers, _ = nnls(system, -gradient, maxiter=50 * system.shape[1])
     scale = max(1.0, float(np.abs(gradient).max()))
     violations = [
         float(np.abs(problem.moments @ x - problem.target).max(initial=0.0)),
         float(np.clip(-x, 0, None).max()), float(np.clip(x - 1.0, 0, None).max()),
-        float(np.abs(system @ fit.x + gradient).max()) / scale,
+        float(np.abs(system @ multipliers + gradient).max()) / scale,
     ]
     return max(violations)
