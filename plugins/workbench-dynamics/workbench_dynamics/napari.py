@@ -114,6 +114,7 @@ class DynamicsWidget(ModelDock):
             gap.plot(self.motion.time, values, label=f"{name} gap")
         torques.set_ylabel("N m")
         gap.set_ylabel("gap (mm)")
+        gap.ticklabel_format(axis="y", useOffset=False)  # a constant gap is a flat line, not 1e-14 noise
         gap.set_xlabel("time (s)")
         torques.legend(fontsize="x-small")
         for axis in (torques, gap):
