@@ -112,6 +112,6 @@ def test_command_writes_forces_and_normalised_forces(tmp_path):
     assert "warning" not in result.stderr  # the unbalanced coordinates' residuals are asked for
     header = (tmp_path / "forces.csv").read_text().splitlines()[0].split(",")
     assert header[0] == "time" and "brachialis" in header and "residual.UH.theta_u" in header and header[-1] == "criterion"
-    assert (tmp_path / "forces_normalised.csv").is_file()
+    assert (tmp_path / "forces_normalised.csv").is_file() and (tmp_path / "forces.png").read_bytes()[:4] == b"\x89PNG"
     bad = cli("model", "static-optimization", tmp_path / "arm" / "model.json", "--motion", motion, "--lines", "nope", "--out", tmp_path / "x.csv")
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and not (tmp_path / "x.csv").exists()

@@ -3,7 +3,8 @@
 Registered through the ``workbench.commands`` entry point (``COMMANDS``); imports only typer at
 start-up.  FORCES.csv: ``time`` (s), one column per action line (N), one ``residual.JOINT.param``
 column per coordinate (N mm: what the muscles could not balance), ``criterion`` (the objective
-``sum (F / PCSA)^p``, MPa^p); ``FORCES_normalised.csv`` beside it: ``F / F_max`` per line.
+``sum (F / PCSA)^p``, MPa^p); ``FORCES_normalised.csv`` beside it: ``F / F_max`` per line; ``FORCES.png``: ``F / F_max`` of
+the six leading lines over time.
 Residuals above 1 N mm are warned about, naming the coordinate and the time.
 """
 
@@ -29,7 +30,7 @@ def _names(text: str | None) -> list[str] | None:
 def static_optimization_command(
     model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Model document."),
     motion_file: Path = typer.Option(..., "--motion", help="MOTION.csv: time (s), then JOINT.parameter columns (deg / mm)."),
-    out: Path = typer.Option(..., "--out", help="FORCES.csv (and FORCES_normalised.csv beside it)."),
+    out: Path = typer.Option(..., "--out", help="FORCES.csv (FORCES_normalised.csv and FORCES.png beside it)."),
     criterion: str = typer.Option("stress2", "--criterion", help="stress2 (sum (F/PCSA)^2, Karlsson) | stress3 (Crowninshield-Brand)."),
     strength: Optional[float] = typer.Option(None, "--strength", help="Material strength k of every line, MPa (default: each muscle's, 0.7)."),
     coordinates: Optional[str] = typer.Option(None, "--coordinates", help="Balance only these coordinates (comma-separated); the rest go to residuals."),
@@ -62,10 +63,37 @@ def static_optimization_command(
     normalised = out.with_name(f"{out.stem}_normalised{out.suffix or '.csv'}")
     write_table_csv(normalised, ["time", *result.lines], np.column_stack([result.time, result.normalised]))
     write_table_csv(out, header, np.column_stack([result.time, result.forces, result.residuals, objective]))
+    plot_forces(result, out.with_suffix(".png"))
     _warn_residuals(result, motion)
     mean = result.forces.mean(axis=0)
     leading = ", ".join(f"{result.lines[i]} {mean[i]:.0f} N" for i in np.argsort(-mean)[:3])
     typer.echo(f"{len(result.time)} frames, {len(result.lines)} lines; largest mean forces: {leading}; KKT <= {result.kkt.max():.1e} -> {out}")
+
+
+def plot_forces(result, path: Path, *, leading: int = 6) -> Path:
+    """``F / F_max`` over time of the ``leading`` lines with the largest mean force (as the
+    seed's Fig. 5.17-5.19), written atomically as PNG (matplotlib, Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from workbench.io import atomic_path
+
+    order = np.argsort(-result.forces.mean(axis=0))[:leading]
+    figure, axis = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    for index in order:
+        axis.plot(result.time, result.normalised[:, index], label=result.lines[index])
+    axis.set_xlabel("time (s)")
+    axis.set_ylabel("F / F_max")
+    axis.set_title(f"static optimisation ({result.criterion}): the {len(order)} leading action lines")
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize="small")
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, format="png", dpi=100)
+    plt.close(figure)
+    return path
 
 
 def _warn_residuals(result, motion) -> None:
