@@ -1,0 +1,70 @@
+"""OpenSim's static optimisation of a motion, run by ``bench_muscle_forces.py`` in an interpreter
+that has OpenSim (not in the workbench's process: OpenSim and CasADi cannot share one).
+
+    python _opensim_static.py MODEL.osim MOTION.mot FREE_COORDINATE OUT_DIR
+
+Every coordinate but FREE_COORDINATE is locked, so OpenSim balances that one alone; muscles are
+ideal force generators (``use_muscle_physiology`` off: F = a F_max), the criterion ``sum a^2``;
+one reserve actuator on the free coordinate, of optimal force 1 N m, so it carries only what
+the muscles cannot.  Writes OUT_DIR/forces.json: times, muscle names, forces (N), the seconds
+per frame of the analysis.
+"""
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import opensim as osim
+
+
+def main(model_path, motion_path, free, out_dir):
+    out_dir = Path(out_dir)
+    model = osim.Model(model_path)
+    coordinates = model.getCoordinateSet()
+    for index in range(coordinates.getSize()):
+        coordinate = coordinates.get(index)
+        coordinate.set_locked(coordinate.getName() != free)
+        coordinate.set_clamped(False)
+    reserve = osim.CoordinateActuator(free)
+    reserve.setName(f"reserve_{free}")
+    reserve.setOptimalForce(1.0)
+    reserve.setMinControl(-1e6)
+    reserve.setMaxControl(1e6)
+    model.addForce(reserve)
+    motion = osim.Storage(motion_path)
+    start, end = motion.getFirstTime(), motion.getLastTime()
+    analysis = osim.StaticOptimization()
+    analysis.setStartTime(start)
+    analysis.setEndTime(end)
+    analysis.setUseMusclePhysiology(False)
+    analysis.setActivationExponent(2)
+    analysis.setConvergenceCriterion(1e-10)
+    analysis.setMaxIterations(1000)
+    model.addAnalysis(analysis)
+    model.initSystem()
+    tool = osim.AnalyzeTool(model)
+    tool.setName("so")
+    tool.setModel(model)
+    tool.setCoordinatesFileName(str(motion_path))
+    tool.setLowpassCutoffFrequency(-1)
+    tool.setInitialTime(start)
+    tool.setFinalTime(end)
+    tool.setResultsDir(str(out_dir))
+    began = time.perf_counter()
+    tool.run()
+    elapsed = time.perf_counter() - began
+    forces = osim.Storage(str(out_dir / "so_StaticOptimization_force.sto"))
+    labels = [forces.getColumnLabels().get(i) for i in range(forces.getColumnLabels().getSize())]
+    rows, times = [], []
+    for row in range(forces.getSize()):
+        vector = forces.getStateVector(row)
+        times.append(vector.getTime())
+        data = vector.getData()
+        rows.append([data.get(i) for i in range(data.getSize())])
+    json.dump({"time": times, "names": labels[1:], "forces": rows, "seconds_per_frame": elapsed / max(1, len(times))},
+              open(out_dir / "forces.json", "w"))
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:5])
