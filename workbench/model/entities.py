@@ -39,6 +39,9 @@ FORMAT = "workbench.model/1"
 ROTATION_TOLERANCE = 1e-4
 JOINT_TYPES = ("ball_and_socket", "hinge", "ellipsoid")
 ATTACHMENT_KINDS = ("origin", "insertion", "guide")
+#: OpenSim's ``quadrant`` of a wrap object: the side of its frame a path must wrap over
+#: (``all``: either side, wrapping only where the straight path would cut the surface).
+WRAP_QUADRANTS = ("all", "+x", "-x", "+y", "-y")
 #: Material strength k of F = k * PCSA when a muscle sets none (seed: 0.7 MN/m^2).
 DEFAULT_STRENGTH_MPA = 0.7
 
@@ -262,12 +265,33 @@ class Attachment(_Entity):
         return value
 
 
+class WrapSurface(_Entity):
+    """A wrapping surface fixed to a bone, as OpenSim's ``WrapCylinder``: a cylinder of
+    ``radius_mm`` and ``length_mm`` whose axis is the z axis of ``frame`` (4 x 4, mm, in the
+    geometric frame of ``bone``), centred at its origin.  ``quadrant`` (OpenSim's wrap quadrant)
+    restricts wrapping to the side of the frame's x or y axis it names; see
+    :func:`workbench.model.paths.cylinder_wrap` for when a path wraps.  Action lines name the
+    surfaces they wrap over (:attr:`ActionLine.wrap_surfaces`).
+    """
+
+    name: Name
+    bone: Name
+    type: Literal["cylinder"] = "cylinder"
+    frame: Frame = Field(default_factory=_identity)
+    radius_mm: float = Field(gt=0)
+    length_mm: float = Field(gt=0)
+    quadrant: Literal[WRAP_QUADRANTS] = "all"
+    description: str = ""
+
+
 class ActionLine(_Entity):
     """A line of action (seed §5.2.3): ordered attachments from origin through guides to
-    insertion, mass (kg), activation (0..1) and physiological cross-section area (cm^2)."""
+    insertion, mass (kg), activation (0..1) and physiological cross-section area (cm^2);
+    ``wrap_surfaces`` names the wrapping surfaces its path wraps over, applied in that order."""
 
     name: Name
     attachments: list[Name] = Field(min_length=2)
+    wrap_surfaces: list[Name] = Field(default_factory=list)
     pcsa_cm2: Optional[float] = Field(None, gt=0)
     mass_kg: Optional[float] = Field(None, gt=0)
     activation: float = Field(0.0, ge=0, le=1)
@@ -322,6 +346,7 @@ class Model(_Entity):
     action_lines: list[ActionLine] = Field(default_factory=list)
     muscles: list[Muscle] = Field(default_factory=list)
     skins: list[Skin] = Field(default_factory=list)
+    wrap_surfaces: list[WrapSurface] = Field(default_factory=list)
 
     # lookups -------------------------------------------------------------------------------
     def bone(self, name: str) -> Bone:
@@ -339,6 +364,13 @@ class Model(_Entity):
     def muscle(self, name: str) -> Muscle:
         return _find(self.muscles, name, "muscle")
 
+    def wrap_surface(self, name: str) -> WrapSurface:
+        return _find(self.wrap_surfaces, name, "wrap surface")
+
+    def lines_over(self, surface: str) -> list[str]:
+        """The action lines that wrap over wrapping surface ``surface``."""
+        return [line.name for line in self.action_lines if surface in line.wrap_surfaces]
+
     def muscle_of(self, action_line: str) -> Muscle:
         return next(m for m in self.muscles if action_line in m.action_lines)
 
@@ -347,7 +379,13 @@ class Model(_Entity):
         return _tree_order(self)
 
     def to_json(self) -> dict:
-        return self.model_dump(mode="json")
+        """The document; empty ``wrap_surfaces`` lists are left out, so a model without wrapping
+        reads as it did before wrapping surfaces existed."""
+        data = self.model_dump(mode="json")
+        for entry in (data, *data["action_lines"]):
+            if not entry["wrap_surfaces"]:
+                del entry["wrap_surfaces"]
+        return data
 
 
 def _find(items, name, what):
@@ -363,7 +401,8 @@ def _find(items, name, what):
 def check_integrity(model: Model) -> None:
     """Raise a one-line :class:`WorkbenchError` for the first broken relation between entities."""
     for items, what in ((model.bones, "bone"), (model.joints, "joint"), (model.attachments, "attachment"),
-                        (model.action_lines, "action line"), (model.muscles, "muscle"), (model.skins, "skin")):
+                        (model.action_lines, "action line"), (model.muscles, "muscle"), (model.skins, "skin"),
+                        (model.wrap_surfaces, "wrap surface")):
         seen = set()
         for item in items:
             if item.name in seen:
@@ -377,6 +416,9 @@ def check_integrity(model: Model) -> None:
     for attachment in model.attachments:
         if attachment.bone not in bones:
             raise WorkbenchError(f"attachment {attachment.name!r}: bone {attachment.bone!r} is not a bone of the model")
+    for surface in model.wrap_surfaces:
+        if surface.bone not in bones:
+            raise WorkbenchError(f"wrap surface {surface.name!r}: bone {surface.bone!r} is not a bone of the model")
     _check_action_lines(model)
     _check_muscles(model)
     _tree_order(model)
@@ -393,6 +435,12 @@ def _check_action_lines(model: Model) -> None:
                 raise WorkbenchError(f"action line {line.name!r}: attachment {name!r} does not exist")
         if len(set(line.attachments)) != len(line.attachments):
             raise WorkbenchError(f"action line {line.name!r}: an attachment appears twice")
+        surfaces = {s.name for s in model.wrap_surfaces}
+        for name in line.wrap_surfaces:
+            if name not in surfaces:
+                raise WorkbenchError(f"action line {line.name!r}: wrap surface {name!r} does not exist")
+        if len(set(line.wrap_surfaces)) != len(line.wrap_surfaces):
+            raise WorkbenchError(f"action line {line.name!r}: a wrap surface appears twice")
         kinds = [attachments[name].kind for name in line.attachments]
         if kinds[0] != "origin" or kinds[-1] != "insertion" or any(k != "guide" for k in kinds[1:-1]):
             raise WorkbenchError(f"action line {line.name!r}: needs origin, guides..., insertion in order, got {', '.join(kinds)}")
@@ -465,7 +513,8 @@ def parse_model(data: dict, *, source: str | Path | None = None) -> Model:
     return model
 
 
-_SINGULAR = {"bones": "bone", "joints": "joint", "attachments": "attachment", "action_lines": "action line", "muscles": "muscle", "skins": "skin"}
+_SINGULAR = {"bones": "bone", "joints": "joint", "attachments": "attachment", "action_lines": "action line", "muscles": "muscle", "skins": "skin",
+             "wrap_surfaces": "wrap surface"}
 
 
 def _entity_location(data: dict, loc: tuple) -> str:

@@ -14,8 +14,27 @@ points as fixed to the surface's bone is exact.  So a consumer -- the dynamics p
 Pinocchio's point Jacobians -- needs only the points' bones, their local positions and which
 segments are straight.
 
+Wrapping (:func:`cylinder_wrap`): an action line names the wrapping surfaces it wraps over
+(``ActionLine.wrap_surfaces``, each a cylinder fixed to a bone, as OpenSim's ``WrapCylinder``).
+For each, in that order, the segments of the current path are tried as OpenSim's
+``GeometryPath::applyWrapObjects`` does: the first segment the surface *must* wrap (the straight
+segment cuts the cylinder) wins, else the one whose wrap lengthens the path least; that segment
+becomes straight segment -- helix -- straight segment, with the two tangent points as material
+points of the surface's bone.  When a segment wraps is OpenSim's ``WrapCylinder::wrapLine``
+(quadrant rules, both ends outside the cylinder, tangent points within its length), the side it
+wraps on too; the wrapped path itself is the exact geodesic (a helix, straight once the cylinder is
+unrolled), where OpenSim slides its tangent points towards it iteratively -- the lengths agree to
+second order in that residual, which the OpenSim cross-check measures
+(``tests/test_wrapping.py``).  Several surfaces on one line are applied once each, in order
+(OpenSim iterates up to 8 passes when a path has more than one).
+
+What is hand-written and why: no Python library computes muscle wrapping over cylinders with
+OpenSim's semantics (OpenSim's own is C++ behind a whole-model API), so the geometry below --
+2-D tangents, the side rules and the unrolled-cylinder geodesic -- is written here.
+
 Conventions: points are ``(x, y, z)`` millimetres; ``local`` in the geometric frame of ``bone``,
-``position`` in ``O0`` at the posture; lengths mm.
+``position`` in ``O0`` at the posture; lengths mm.  A surface's own coordinates are those of its
+``frame`` (cylinder axis z, centred at the origin).
 """
 
 from __future__ import annotations
@@ -24,8 +43,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from workbench.model.entities import Model
-from workbench.model.kinematics import Posture
+from workbench.model.entities import Model, WrapSurface
+from workbench.model.kinematics import Posture, inverse
 
 
 @dataclass(frozen=True)
@@ -37,6 +56,8 @@ class PathPoint:
     position: np.ndarray
     #: the attachment's name, or ``None`` for a tangent point on a wrapping surface
     attachment: str | None = None
+    #: the wrapping surface's name for a tangent point, else ``None``
+    surface: str | None = None
 
 
 @dataclass(frozen=True)
@@ -68,18 +89,184 @@ class Path:
                 yield a, b, span / length
 
 
-def _material_point(posture: Posture, bone: str, local, attachment: str | None = None) -> PathPoint:
+# ----------------------------------------------------------------------------------------------
+# wrapping over one cylinder (the cylinder's frame: axis z, centre at the origin, mm)
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CylinderWrap:
+    """How a straight segment wraps over a cylinder, in the cylinder's frame (mm): the tangent
+    points where the path meets and leaves the surface, the helix's length between them, and
+    whether the straight segment cut the cylinder (OpenSim's ``mandatoryWrap``)."""
+
+    tangents: tuple[np.ndarray, np.ndarray]
+    arc_mm: float
+    mandatory: bool
+
+    def length_mm(self, start, end) -> float:
+        """The wrapped segment's length from ``start`` to ``end`` (mm, cylinder frame)."""
+        first, last = self.tangents
+        return float(np.linalg.norm(first - np.asarray(start)) + self.arc_mm + np.linalg.norm(np.asarray(end) - last))
+
+
+_QUADRANT_AXES = {"+x": (0, 1), "-x": (0, -1), "+y": (1, 1), "-y": (1, -1)}
+
+
+def _side(value: float) -> int:
+    """OpenSim's ``DSIGN``: +1 for zero and above, else -1."""
+    return 1 if value >= 0 else -1
+
+
+def _closest_to_axis(start, end) -> tuple[float, np.ndarray]:
+    """Parameter ``t`` (0 at ``start``, 1 at ``end``) and point of the segment's line nearest the
+    z axis; ``t = nan`` when the line is parallel to the axis."""
+    span = end - start
+    across = float(span[:2] @ span[:2])
+    if across <= 1e-12 * max(1.0, float(span @ span)):
+        return float("nan"), start
+    t = -float(start[:2] @ span[:2]) / across
+    return t, start + t * span
+
+
+def _tangent_angles(point, radius: float) -> tuple[float, float]:
+    """Polar angle of ``point`` about the axis and the half-angle ``acos(r / rho)`` (radians)
+    between it and its two tangent points on the circle of ``radius``."""
+    return float(np.arctan2(point[1], point[0])), float(np.arccos(radius / np.hypot(point[0], point[1])))
+
+
+def _wrap_angle(sense: int, angles1, angles2) -> float:
+    """Angle (radians, [0, 2 pi)) the path turns on the surface when it wraps with ``sense``
+    (+1 anticlockwise about z) from the tangent point of the first end to that of the second."""
+    (phi1, alpha1), (phi2, alpha2) = angles1, angles2
+    return float(np.mod(sense * (phi2 - phi1) - alpha1 - alpha2, 2 * np.pi))
+
+
+def _constrained_sense(axis: int, sign: int, angles1, angles2) -> int:
+    """The wrapping sense OpenSim picks on a cylinder with an active quadrant: the first end's
+    tangent point on the active side decides, else the second's (``WrapCylinder::wrapLine``)."""
+    def active(angle):
+        return _side((np.cos(angle), np.sin(angle))[axis]) == sign
+
+    (phi1, alpha1), (phi2, alpha2) = angles1, angles2
+    first_plus, first_minus = active(phi1 + alpha1), active(phi1 - alpha1)
+    if first_plus != first_minus:
+        return 1 if first_plus else -1
+    if active(phi2 + alpha2):
+        return -1
+    if first_plus or active(phi2 - alpha2):
+        return 1
+    plus = np.cos((phi1 + alpha1) - (phi2 - alpha2))  # neither end has a tangent point on the active side
+    minus = np.cos((phi1 - alpha1) - (phi2 + alpha2))
+    return 1 if plus < minus else -1
+
+
+def _wraps(start, end, radius: float, quadrant: str) -> bool | None:
+    """OpenSim's decision for a segment with both ends outside the cylinder: ``True`` when the
+    segment must wrap (it cuts the cylinder), ``False`` when it wraps without cutting (an active
+    quadrant it would pass on the wrong side of), ``None`` when it does not wrap."""
+    t, near = _closest_to_axis(start, end)
+    cuts = bool(0 < t < 1 and near[:2] @ near[:2] < radius**2)
+    if quadrant == "all":
+        return True if cuts else None
+    axis, sign = _QUADRANT_AXES[quadrant]
+    ends = _side(start[axis]), _side(end[axis])
+    if sign not in ends:
+        return False  # both ends on the inactive side: the path goes round the active side
+    if cuts:
+        return True
+    return False if ends[0] != ends[1] and _side(near[axis]) != sign else None
+
+
+def cylinder_wrap(start, end, radius_mm: float, length_mm: float, quadrant: str = "all") -> CylinderWrap | None:
+    """The wrap of the straight segment ``start`` -> ``end`` (``(x, y, z)`` mm in the cylinder's
+    frame) over a cylinder of ``radius_mm`` about the z axis, ``length_mm`` long and centred at
+    the origin, or ``None`` where it does not wrap.
+
+    When it wraps follows OpenSim's ``WrapCylinder``: never when an end lies inside the
+    cylinder; with ``quadrant="all"`` when the segment cuts it; with an active quadrant (``"+x"``
+    ... the side of the frame's x or y axis the path must stay on) also when the segment would
+    pass the cylinder on the inactive side with its ends on both sides, and always when both ends
+    lie on the inactive side; never when both tangent points lie beyond the cylinder's ends.
+    The wrapped path is the geodesic: tangent points at the 2-D tangents of the circle, their
+    heights where the straight line of the unrolled path crosses them, a helix between.
+    """
+    start, end = np.asarray(start, float), np.asarray(end, float)
+    if min(np.hypot(*start[:2]), np.hypot(*end[:2])) < radius_mm:
+        return None
+    mandatory = _wraps(start, end, radius_mm, quadrant)
+    if mandatory is None:
+        return None
+    angles1, angles2 = _tangent_angles(start, radius_mm), _tangent_angles(end, radius_mm)
+    if quadrant == "all":
+        sense = min((1, -1), key=lambda s: _wrap_angle(s, angles1, angles2))
+    else:
+        sense = _constrained_sense(*_QUADRANT_AXES[quadrant], angles1, angles2)
+    return _geodesic(start, end, radius_mm, length_mm, sense, angles1, angles2, mandatory)
+
+
+def _geodesic(start, end, radius: float, length: float, sense: int, angles1, angles2, mandatory: bool) -> CylinderWrap | None:
+    """Tangent points and helix of the wrap with ``sense``: unrolled, the path is one straight
+    line over the horizontal run ``d1 + r theta + d2`` and the rise ``z2 - z1``."""
+    (phi1, alpha1), (phi2, alpha2) = angles1, angles2
+    theta = _wrap_angle(sense, angles1, angles2)
+    runs = [np.sqrt(max(float(p[:2] @ p[:2]) - radius**2, 0.0)) for p in (start, end)]
+    arc_run = radius * theta
+    run = runs[0] + arc_run + runs[1]
+    rise = end[2] - start[2]
+    heights = (start[2] + rise * runs[0] / run, start[2] + rise * (runs[0] + arc_run) / run) if run > 0 else (start[2], end[2])
+    if all(abs(h) > length / 2 for h in heights):
+        return None
+    angles = (phi1 + sense * alpha1, phi2 - sense * alpha2)
+    tangents = tuple(np.array([radius * np.cos(a), radius * np.sin(a), h]) for a, h in zip(angles, heights))
+    return CylinderWrap(tangents, float(np.hypot(arc_run, heights[1] - heights[0])), mandatory)
+
+
+# ----------------------------------------------------------------------------------------------
+# paths
+# ----------------------------------------------------------------------------------------------
+def _material_point(posture: Posture, bone: str, local, attachment: str | None = None, surface: str | None = None) -> PathPoint:
     local = np.asarray(local, dtype=float)
-    return PathPoint(bone, local, (posture.bones[bone] @ np.append(local, 1.0))[:3], attachment)
+    return PathPoint(bone, local, (posture.bones[bone] @ np.append(local, 1.0))[:3], attachment, surface)
+
+
+def _apply(frame, point) -> np.ndarray:
+    return (frame @ np.append(point, 1.0))[:3]
+
+
+def _wrap_over(surface: WrapSurface, posture: Posture, points: list[PathPoint], arcs: list) -> tuple[list, list]:
+    """``points`` and ``arcs`` with the segment ``surface`` wraps (OpenSim's choice: the first
+    it must wrap, else the least lengthening) replaced by tangent point, helix, tangent point."""
+    to_surface = inverse(posture.bones[surface.bone] @ np.asarray(surface.frame, float))
+    best, best_change = None, np.inf
+    for index, (a, b, arc) in enumerate(zip(points, points[1:], arcs)):
+        if arc is not None:
+            continue
+        start, end = _apply(to_surface, a.position), _apply(to_surface, b.position)
+        wrap = cylinder_wrap(start, end, surface.radius_mm, surface.length_mm, surface.quadrant)
+        if wrap is None:
+            continue
+        change = wrap.length_mm(start, end) - float(np.linalg.norm(end - start))
+        if wrap.mandatory or change < best_change:
+            best, best_change = (index, wrap), change
+        if wrap.mandatory:
+            break
+    if best is None:
+        return points, arcs
+    index, wrap = best
+    frame = np.asarray(surface.frame, float)
+    tangents = [_material_point(posture, surface.bone, _apply(frame, t), surface=surface.name) for t in wrap.tangents]
+    return points[:index + 1] + tangents + points[index + 1:], arcs[:index] + [None, wrap.arc_mm, None] + arcs[index + 1:]
 
 
 def line_path(model: Model, posture: Posture, line_name: str) -> Path:
     """The path of action line ``line_name`` at ``posture`` (from
     :func:`workbench.model.kinematics.forward_kinematics`): straight segments through the
-    attachment centroids (seed eq. 5.4)."""
+    attachment centroids (seed eq. 5.4), wrapped over the line's wrapping surfaces in order."""
     line = model.action_line(line_name)
     points = [_material_point(posture, a.bone, a.centroid, a.name) for a in map(model.attachment, line.attachments)]
-    return Path(line.name, points, [None] * (len(points) - 1))
+    arcs: list[float | None] = [None] * (len(points) - 1)
+    for name in line.wrap_surfaces:
+        points, arcs = _wrap_over(model.wrap_surface(name), posture, points, arcs)
+    return Path(line.name, points, arcs)
 
 
 def line_lengths(model: Model, posture: Posture) -> dict[str, float]:

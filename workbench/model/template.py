@@ -13,6 +13,11 @@ Without reconstructed bones every bone gets placeholder geometry: the convex hul
 spheres around its joint centres and attachment points (the thorax: its ellipsoid), flagged
 ``placeholder``.  :func:`bind_meshes` swaps in reconstructed surfaces and snaps every attachment
 to the nearest surface patch.
+
+Wrapping surfaces (:func:`wrap_surfaces`): the seed's action lines are straight, so several elbow
+muscles' moment arms change sign inside the elbow's range; cylinders about the elbow's hinge axis
+and over the humeral head keep them on the anatomical side of the joints (placement documented
+there).
 """
 
 from __future__ import annotations
@@ -180,6 +185,54 @@ def _rigid_bodies(model: Model, frames) -> dict[str, dict]:
 
 
 # ----------------------------------------------------------------------------------------------
+# wrapping surfaces
+# ----------------------------------------------------------------------------------------------
+#: The elbow's wrapping cylinders: (name, quadrant, description, action lines).  Both lie about
+#: the UH hinge axis, on the humerus; the flexors pass in front of the distal humerus (x of the UH
+#: frame is Z_H, the normal to the humeral front plane, forwards), the extensors behind it.
+ELBOW_WRAPS = (
+    ("elbow_anterior", "+x", "elbow flexors over the front of the trochlea and capitulum (UH hinge axis)",
+     ("brachialis", "brachioradialis", "pronator_teres", "biceps_long_head", "biceps_short_head")),
+    ("elbow_posterior", "-x", "elbow extensors over the back of the trochlea and capitulum (UH hinge axis)",
+     ("triceps_long_head", "triceps_lateral_head", "triceps_short_head", "anconeus")),
+)
+
+
+def _elbow_cylinders(model: Model) -> list[dict]:
+    """The two elbow cylinders, in the humerus's geometric frame.
+
+    Axis: the UH hinge axis (z of the joint's reference frame).  Radius: half the distance from
+    the ulno-humeral centre O_UH (trochlea) to the humero-radial centre O_HR (capitulum, where
+    the UH and UR axes meet) -- trochlea and capitulum sit side by side on the axis, each about as
+    wide as round (9.7 mm here; the adult capitulum's radius of curvature is about 10 mm).  Span
+    along the axis: the distal humerus from the medial epicondyle (the pronator teres origin) to
+    the lateral rim of the capitulum (O_HR + radius); centred on that span.
+    """
+    posture = kin.forward_kinematics(model)
+    uh, ur = posture.reference["UH"], posture.reference["UR"]
+    to_uh = kin.inverse(uh)
+    hr = (to_uh @ np.append(closest_point_of_lines(uh[:3, 3], uh[:3, 2], ur[:3, 3], ur[:3, 2]), 1.0))[2]
+    radius = abs(hr) / 2
+    medial = model.attachment("pronator_teres.origin")
+    medial_z = (to_uh @ posture.bones[medial.bone] @ np.append(medial.centroid, 1.0))[2]
+    ends = sorted((medial_z, hr + np.sign(hr - medial_z) * radius))
+    frame = np.asarray(model.joint("UH").reference_frame) @ kin.homogeneous(np.eye(3), [0.0, 0.0, (ends[0] + ends[1]) / 2])
+    return [{"name": name, "bone": "humerus", "type": "cylinder", "frame": frame.tolist(), "radius_mm": radius,
+             "length_mm": ends[1] - ends[0], "quadrant": quadrant, "description": description}
+            for name, quadrant, description, _ in ELBOW_WRAPS]
+
+
+def wrap_surfaces(model: Model) -> tuple[list[dict], dict[str, list[str]]]:
+    """The template's wrapping surfaces and, per action line, the surfaces it wraps over."""
+    surfaces = _elbow_cylinders(model)
+    lines: dict[str, list[str]] = {}
+    for name, _, _, over in ELBOW_WRAPS:
+        for line in over:
+            lines.setdefault(line, []).append(name)
+    return surfaces, lines
+
+
+# ----------------------------------------------------------------------------------------------
 # placeholder geometry
 # ----------------------------------------------------------------------------------------------
 def placeholder_meshes(model: Model) -> dict[str, object]:
@@ -245,6 +298,10 @@ def upper_limb() -> tuple[Model, dict]:
     }
     for bone in document["bones"]:
         bone.update(mesh=mesh_file(bone["name"]), placeholder=True, rigid_body=bodies.get(bone["name"]))
+    surfaces, wrapped = wrap_surfaces(Model.model_validate(document))
+    document["wrap_surfaces"] = surfaces
+    for line in document["action_lines"]:
+        line["wrap_surfaces"] = wrapped.get(line["name"], [])
     model = Model.model_validate(document)
     check_integrity(model)
     meshes = placeholder_meshes(model)
