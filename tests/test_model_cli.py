@@ -116,7 +116,8 @@ def test_osim_export_parses_with_bodies_joints_and_muscles(template_dir, tmp_pat
 
 def test_osim_loads_in_opensim_when_installed(template_dir, tmp_path):
     """Where the optional opensim wheel is installed: the model loads, and OpenSim's own
-    kinematics put every body where ours does, at rest and at a pose, with the same path lengths."""
+    kinematics put every body where ours does, at rest and at a pose, with the same path lengths
+    for the straight lines (wrapped lines: tests/test_wrapping.py)."""
     opensim = pytest.importorskip("opensim", reason="the opensim wheel is an optional extra")
     from workbench_muscles import action_line_polylines
 
@@ -142,6 +143,8 @@ def test_osim_loads_in_opensim_when_installed(template_dir, tmp_path):
             np.testing.assert_allclose(rotation, posture.bones[bone][:3, :3], atol=1e-9)
         loaded.realizeVelocity(state)
         for line, points in action_line_polylines(model, values).items():
+            if model.action_line(line).wrap_surfaces:
+                continue
             length = np.linalg.norm(np.diff(points, axis=0), axis=1).sum()
             assert loaded.getMuscles().get(line).getLength(state) * 1000 == pytest.approx(length, abs=1e-6)
 

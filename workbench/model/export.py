@@ -9,7 +9,10 @@ coordinates with their ranges (radians / metres) and rest as default; every acti
 ``Thelen2003Muscle`` whose path points are its attachment centroids and whose maximal isometric
 force is ``F = k * PCSA`` (k = the muscle's material strength, 0.7 MN/m^2 unless set).  The seed
 gives no fibre/tendon architecture, so optimal fibre length and tendon slack length split the
-rest path length 60 / 40 (stated in each muscle's comment).  Meshes are written as STL beside the
+rest path length 60 / 40 (stated in each muscle's comment).  Every wrapping surface is a
+``WrapCylinder`` in its bone's ``WrapObjectSet`` (its frame as ``translation`` and body-fixed XYZ
+``xyz_body_rotation``, radius, length, ``quadrant``), and every line that wraps over it names it
+in a ``PathWrap`` of its ``GeometryPath``, in the line's order.  Meshes are written as STL beside the
 ``.osim`` (OpenSim reads STL, not PLY), scaled mm -> m.  The scapulo-thoracic gliding contact
 (an ellipsoid joint) closes a loop and has no OpenSim joint equivalent; it is left out, with a
 comment.  Units: OpenSim metres, kg, kg m^2, radians; the model mm, kg mm^2, degrees.
@@ -88,7 +91,7 @@ def osim_document(model: Model, *, geometry_folder: str | None = None) -> ET.Ele
     moved = {j.moving_bone for j in model.tree_joints()}
     bodies = _sub(_sub(xml_model, "BodySet", name="bodyset"), "objects")
     for bone in model.bones:
-        _body(bodies, bone, geometry_folder)
+        _body(bodies, bone, geometry_folder, [w for w in model.wrap_surfaces if w.bone == bone.name])
     joints = _sub(_sub(xml_model, "JointSet", name="jointset"), "objects")
     for bone in model.bones:
         if bone.name not in moved:
@@ -107,7 +110,7 @@ def osim_document(model: Model, *, geometry_folder: str | None = None) -> ET.Ele
     return ET.ElementTree(root)
 
 
-def _body(parent, bone, geometry_folder) -> None:
+def _body(parent, bone, geometry_folder, surfaces=()) -> None:
     body = _sub(parent, "Body", name=bone.name)
     rigid = bone.rigid_body
     if rigid is None:
@@ -125,6 +128,19 @@ def _body(parent, bone, geometry_folder) -> None:
         _sub(mesh, "socket_frame", f"/bodyset/{bone.name}")
         _sub(mesh, "scale_factors", "0.001 0.001 0.001")
         _sub(mesh, "mesh_file", f"{geometry_folder}/{bone.name}.stl")
+    if surfaces:
+        wraps = _sub(_sub(body, "WrapObjectSet", name="wrapobjectset"), "objects")
+        for surface in surfaces:
+            _wrap_cylinder(wraps, surface)
+
+
+def _wrap_cylinder(parent, surface) -> None:
+    cylinder = _sub(parent, "WrapCylinder", name=surface.name)
+    _sub(cylinder, "xyz_body_rotation", _orientation(surface.frame))
+    _sub(cylinder, "translation", _vec(np.asarray(surface.frame)[:3, 3], MM))
+    _sub(cylinder, "quadrant", surface.quadrant)
+    _sub(cylinder, "radius", f"{surface.radius_mm * MM:.10g}")
+    _sub(cylinder, "length", f"{surface.length_mm * MM:.10g}")
 
 
 def _offset_frame(frames, name: str, parent: str, frame) -> None:
@@ -186,11 +202,19 @@ def _muscle(parent, model: Model, line, posture) -> None:
     parent.append(ET.Comment(f" {line.name} of {model.muscle_of(line.name).name}: F = k PCSA = {force:.1f} N; fibre/tendon = "
                              f"{FIBRE_SHARE:.0%}/{1 - FIBRE_SHARE:.0%} of the rest path length {length * 1000:.1f} mm (assumed) "))
     muscle = _sub(parent, "Thelen2003Muscle", name=line.name)
-    path_points = _sub(_sub(_sub(muscle, "GeometryPath", name="path"), "PathPointSet"), "objects")
+    path = _sub(muscle, "GeometryPath", name="path")
+    path_points = _sub(_sub(path, "PathPointSet"), "objects")
     for index, attachment in enumerate(points):
         point = _sub(path_points, "PathPoint", name=f"{line.name}-P{index + 1}")
         _sub(point, "socket_parent_frame", f"/bodyset/{attachment.bone}")
         _sub(point, "location", _vec(attachment.centroid, MM))
+    if line.wrap_surfaces:
+        wraps = _sub(_sub(path, "PathWrapSet"), "objects")
+        for surface in line.wrap_surfaces:
+            wrap = _sub(wraps, "PathWrap", name=f"{line.name}-{surface}")
+            _sub(wrap, "wrap_object", surface)
+            _sub(wrap, "method", "hybrid")
+            _sub(wrap, "range", "-1 -1")
     _sub(muscle, "max_isometric_force", f"{force:.6g}")
     _sub(muscle, "optimal_fiber_length", f"{FIBRE_SHARE * length:.6g}")
     _sub(muscle, "tendon_slack_length", f"{(1 - FIBRE_SHARE) * length:.6g}")

@@ -188,14 +188,17 @@ def _rigid_bodies(model: Model, frames) -> dict[str, dict]:
 # wrapping surfaces
 # ----------------------------------------------------------------------------------------------
 #: The elbow's wrapping cylinders: (name, quadrant, description, action lines).  Both lie about
-#: the UH hinge axis, on the humerus; the flexors pass in front of the distal humerus (x of the UH
-#: frame is Z_H, the normal to the humeral front plane, forwards), the extensors behind it.
+#: the UH hinge axis, on the humerus: the flexors pass in front of the distal humerus, the
+#: extensors behind it (x of the UH frame is Z_H, the normal to the humeral front plane, forwards).
 ELBOW_WRAPS = (
     ("elbow_anterior", "+x", "elbow flexors over the front of the trochlea and capitulum (UH hinge axis)",
      ("brachialis", "brachioradialis", "pronator_teres", "biceps_long_head", "biceps_short_head")),
     ("elbow_posterior", "-x", "elbow extensors over the back of the trochlea and capitulum (UH hinge axis)",
-     ("triceps_long_head", "triceps_lateral_head", "triceps_short_head", "anconeus")),
+     ("triceps_long_head", "triceps_lateral_head", "triceps_short_head")),
 )
+#: Turn (degrees) of each elbow cylinder's active side from straight in front of (behind) the
+#: hinge towards the shoulder; see :func:`_elbow_cylinders`.
+ELBOW_SIDE_TURN_DEG = 45.0
 
 
 def _elbow_cylinders(model: Model) -> list[dict]:
@@ -207,6 +210,14 @@ def _elbow_cylinders(model: Model) -> list[dict]:
     wide as round (9.7 mm here; the adult capitulum's radius of curvature is about 10 mm).  Span
     along the axis: the distal humerus from the medial epicondyle (the pronator teres origin) to
     the lateral rim of the capitulum (O_HR + radius); centred on that span.
+
+    Active side (OpenSim's quadrant, a half-space bounded by a plane through the axis): a flexor
+    runs in front of the hinge when the elbow is straight and above it (on the humerus's side)
+    when the elbow is fully bent, and its humeral origin lies up the shaft; an extensor likewise
+    behind the hinge and up the shaft.  So each cylinder's active half faces the front (back) of
+    the joint turned by :data:`ELBOW_SIDE_TURN_DEG` towards the shoulder (-y of the UH frame):
+    the humeral origins and guides (along the shaft) lie inside it, and a line wraps exactly when
+    it would cross to the other side of the hinge.
     """
     posture = kin.forward_kinematics(model)
     uh, ur = posture.reference["UH"], posture.reference["UR"]
@@ -216,10 +227,14 @@ def _elbow_cylinders(model: Model) -> list[dict]:
     medial = model.attachment("pronator_teres.origin")
     medial_z = (to_uh @ posture.bones[medial.bone] @ np.append(medial.centroid, 1.0))[2]
     ends = sorted((medial_z, hr + np.sign(hr - medial_z) * radius))
-    frame = np.asarray(model.joint("UH").reference_frame) @ kin.homogeneous(np.eye(3), [0.0, 0.0, (ends[0] + ends[1]) / 2])
-    return [{"name": name, "bone": "humerus", "type": "cylinder", "frame": frame.tolist(), "radius_mm": radius,
-             "length_mm": ends[1] - ends[0], "quadrant": quadrant, "description": description}
-            for name, quadrant, description, _ in ELBOW_WRAPS]
+    surfaces = []
+    for name, quadrant, description, _ in ELBOW_WRAPS:
+        turn = -ELBOW_SIDE_TURN_DEG if quadrant == "+x" else ELBOW_SIDE_TURN_DEG  # towards -y either way
+        frame = np.asarray(model.joint("UH").reference_frame) @ kin.homogeneous(
+            kin.euler_to_matrix(turn, 0.0, 0.0, side="left"), [0.0, 0.0, (ends[0] + ends[1]) / 2])
+        surfaces.append({"name": name, "bone": "humerus", "type": "cylinder", "frame": frame.tolist(), "radius_mm": radius,
+                         "length_mm": ends[1] - ends[0], "quadrant": quadrant, "description": description})
+    return surfaces
 
 
 def wrap_surfaces(model: Model) -> tuple[list[dict], dict[str, list[str]]]:

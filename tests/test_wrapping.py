@@ -1,0 +1,358 @@
+"""Wrapping surfaces: the cylinder geodesic against closed forms and a numerical minimum,
+OpenSim's side rules, the template's elbow moment-arm signs over the whole range, continuity,
+no penetration, the model document, the .osim export and (with an OpenSim interpreter) OpenSim's
+own lengths and moment arms."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+from scipy.spatial.transform import Rotation
+
+from workbench.errors import WorkbenchError
+from workbench.model import kinematics as kin
+from workbench.model.entities import load_model, parse_model, save_model
+from workbench.model.export import osim_document
+from workbench.model.paths import cylinder_wrap, line_path
+from workbench.model.template import upper_limb
+
+HERE = Path(__file__).parent
+ELBOW = ("UH", "theta_u")
+#: elbow lines with a known anatomical role; moment arm = -dl/dq, so a flexor's is negative
+#: (flexion is theta_u decreasing towards -140 deg) and an extensor's positive
+FLEXORS = ("biceps_long_head", "biceps_short_head", "brachialis", "brachioradialis", "pronator_teres")
+EXTENSORS = ("triceps_long_head", "triceps_lateral_head", "triceps_short_head")
+SAMPLES = 50
+STEP_DEG = 0.01
+
+
+@pytest.fixture(scope="module")
+def model():
+    return upper_limb()[0]
+
+
+def length(model, pose, line):
+    return line_path(model, kin.forward_kinematics(model, pose), line).length_mm
+
+
+def moment_arms(model, joint, parameter, lines, values):
+    """-dl/dq (mm/rad) of ``lines`` at each value of one coordinate (central differences)."""
+    out = {line: [] for line in lines}
+    for value in values:
+        postures = [kin.forward_kinematics(model, {joint: {parameter: value + s * STEP_DEG}}, check=False) for s in (1, -1)]
+        for line in lines:
+            above, below = (line_path(model, p, line).length_mm for p in postures)
+            out[line].append(-(above - below) / np.radians(2 * STEP_DEG))
+    return {line: np.array(v) for line, v in out.items()}
+
+
+def coordinate(model, joint, parameter):
+    return next(p for p in model.joint(joint).parameters() if p.name == parameter)
+
+
+def inner(p):
+    """Values strictly inside a parameter's range (the central differences stay inside)."""
+    return np.linspace(p.min + 2 * STEP_DEG, p.max - 2 * STEP_DEG, SAMPLES)
+
+
+# ----------------------------------------------------------------------------------------------
+# the geometry of one cylinder
+# ----------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("rise", [0.0, 30.0, -80.0])
+def test_symmetric_wrap_is_the_textbook_helix(rise):
+    """A path from (0, -D, 0) to (0, D, h) over a cylinder of radius r: unrolled, two tangents
+    of length sqrt(D^2 - r^2) and the arc r (pi - 2 acos(r/D)) make one straight line of rise h."""
+    r, d = 10.0, 50.0
+    start, end = np.array([0.0, -d, 0.0]), np.array([0.0, d, rise])
+    wrap = cylinder_wrap(start, end, r, 400.0, "+x")
+    run = 2 * np.sqrt(d * d - r * r) + r * (np.pi - 2 * np.arccos(r / d))
+    assert wrap.length_mm(start, end) == pytest.approx(np.hypot(run, rise), rel=1e-12)
+    assert wrap.arc_mm == pytest.approx(np.hypot(r * (np.pi - 2 * np.arccos(r / d)), rise * r * (np.pi - 2 * np.arccos(r / d)) / run), rel=1e-12)
+    for tangent, end_point in zip(wrap.tangents, (start, end)):
+        assert np.hypot(*tangent[:2]) == pytest.approx(r) and tangent[0] > 0  # on the surface, on the +x side
+        assert (tangent - end_point)[:2] @ tangent[:2] == pytest.approx(0, abs=1e-9)  # the straight part is tangent
+
+
+def _wrapped_length(variables, start, end, radius, sense):
+    """Length of a path over the cylinder whose straight parts end at points of the circle the
+    end points see (``s1, s2`` move them back from the tangent points, so the straight parts stay
+    outside), with heights ``z1, z2`` and a helix between, turning with ``sense``."""
+    s1, z1, s2, z2 = variables
+    (phi1, alpha1), (phi2, alpha2) = ((np.arctan2(p[1], p[0]), np.arccos(radius / np.hypot(p[0], p[1]))) for p in (start, end))
+    a1, a2 = phi1 + sense * (alpha1 - min(s1 * s1, 2 * alpha1)), phi2 - sense * (alpha2 - min(s2 * s2, 2 * alpha2))
+    t1 = np.array([radius * np.cos(a1), radius * np.sin(a1), z1])
+    t2 = np.array([radius * np.cos(a2), radius * np.sin(a2), z2])
+    turn = np.mod(sense * (a2 - a1), 2 * np.pi)
+    return np.linalg.norm(t1 - start) + np.hypot(radius * turn, z2 - z1) + np.linalg.norm(end - t2)
+
+
+def test_wrap_is_the_shortest_path_over_the_cylinder():
+    """Against a numerical minimum over both contact points (where on the visible part of the
+    circle, and at which height): the wrapped length is the shortest path round the cylinder on
+    its side."""
+    rng = np.random.default_rng(5)
+    checked = 0
+    while checked < 12:
+        r = rng.uniform(5, 20)
+        start = np.append(rng.uniform(r + 2, 80) * np.array([1.0, 0.0]) @ _turn(rng.uniform(0, 2 * np.pi)), rng.uniform(-40, 40))
+        end = np.append(rng.uniform(r + 2, 200) * np.array([1.0, 0.0]) @ _turn(rng.uniform(0, 2 * np.pi)), rng.uniform(-40, 40))
+        wrap = cylinder_wrap(start, end, r, 1000.0, "all")
+        if wrap is None:
+            continue
+        (x, y), (dx, dy) = wrap.tangents[0][:2], wrap.tangents[0][:2] - start[:2]
+        sense = 1 if x * dy - y * dx > 0 else -1  # the way the path turns at the first tangent point
+        guess = [0.3, start[2], 0.3, end[2]]
+        best = minimize(_wrapped_length, guess, args=(start, end, r, sense), method="Nelder-Mead",
+                        options={"xatol": 1e-10, "fatol": 1e-13, "maxiter": 40000})
+        assert wrap.length_mm(start, end) == pytest.approx(best.fun, abs=1e-6)
+        assert wrap.length_mm(start, end) > np.linalg.norm(end - start)  # a wrap lengthens the straight segment
+        checked += 1
+
+
+def _turn(angle):
+    return np.array([[np.cos(angle), np.sin(angle)], [-np.sin(angle), np.cos(angle)]])
+
+
+def test_openSim_side_rules():
+    r = 10.0
+    behind = ([-15.0, -60.0, 0.0], [-15.0, 60.0, 0.0])  # both ends behind (x < 0), line clear of the cylinder
+    assert cylinder_wrap(*behind, r, 100.0, "all") is None  # unconstrained: only a cutting segment wraps
+    assert cylinder_wrap(*behind, r, 100.0, "-x") is None  # on its active side
+    wrap = cylinder_wrap(*behind, r, 100.0, "+x")  # both ends on the inactive side: round the active side
+    assert wrap is not None and not wrap.mandatory and all(t[0] > 0 for t in wrap.tangents)
+    crossing = ([5.0, -60.0, 0.0], [-30.0, 60.0, 0.0])  # ends on both sides, passing behind without cutting
+    assert cylinder_wrap(*crossing, r, 100.0, "+x") is not None
+    assert cylinder_wrap(*crossing, r, 100.0, "all") is None
+    cutting = ([2.0, -60.0, 0.0], [-2.0, 60.0, 0.0])
+    assert cylinder_wrap(*cutting, r, 100.0, "all").mandatory
+    assert cylinder_wrap([5.0, -5.0, 0.0], [0.0, 60.0, 0.0], r, 100.0, "all") is None  # an end inside
+    assert cylinder_wrap([2.0, -60.0, 80.0], [-2.0, 60.0, 90.0], r, 100.0, "all") is None  # beyond the cylinder's end
+    assert cylinder_wrap([2.0, -60.0, 0.0], [-2.0, 60.0, 0.0], r, 100.0, "+y").mandatory  # +y: -y end inactive, cuts
+
+
+# ----------------------------------------------------------------------------------------------
+# the template
+# ----------------------------------------------------------------------------------------------
+def test_elbow_moment_arms_keep_their_anatomical_sign_over_the_whole_range(model):
+    """Every elbow flexor's moment arm is negative and every extensor's positive at 50 angles
+    over the elbow's range (straight lines: brachialis, brachioradialis, pronator teres and the
+    triceps heads change sign inside it)."""
+    values = inner(coordinate(model, *ELBOW))
+    arms = moment_arms(model, *ELBOW, FLEXORS + EXTENSORS, values)
+    wrong = {line: values[arms[line] >= 0].round(1).tolist() for line in FLEXORS if (arms[line] >= 0).any()}
+    wrong |= {line: values[arms[line] <= 0].round(1).tolist() for line in EXTENSORS if (arms[line] <= 0).any()}
+    assert not wrong, f"moment arms of the wrong sign at theta_u (deg): {wrong}"
+    straight = model.model_copy(update={"action_lines": [l.model_copy(update={"wrap_surfaces": []}) for l in model.action_lines]})
+    before = moment_arms(straight, *ELBOW, ("brachialis", "triceps_long_head"), values)
+    assert (before["brachialis"] > 0).any() and (before["triceps_long_head"] < 0).any()  # the test can fail
+
+
+@pytest.mark.xfail(strict=True, reason="the seed's anconeus runs radially from the lateral epicondyle to the olecranon tip at "
+                   "full extension (origin and insertion 4 deg apart about the hinge), so no surface about the hinge reaches "
+                   "it; its moment arm is -2.7 mm (flexing) over the last 6 deg of extension")
+def test_anconeus_extends_over_the_whole_range(model):
+    values = inner(coordinate(model, *ELBOW))
+    assert (moment_arms(model, *ELBOW, ("anconeus",), values)["anconeus"] > 0).all()
+
+
+def test_wrapping_adds_no_sign_change_at_any_coordinate(model):
+    """Every wrapped line over every free coordinate: the moment arm changes sign no more often
+    than with straight lines (wrapping only ever removes sign changes)."""
+    straight = model.model_copy(update={"action_lines": [l.model_copy(update={"wrap_surfaces": []}) for l in model.action_lines]})
+    lines = tuple(l.name for l in model.action_lines if l.wrap_surfaces)
+    for joint in model.tree_joints():
+        for p in joint.parameters():
+            if not p.free:
+                continue
+            values = np.linspace(p.min + 2 * STEP_DEG, p.max - 2 * STEP_DEG, 20)
+            wrapped, plain = (moment_arms(m, joint.name, p.name, lines, values) for m in (model, straight))
+            for line in lines:
+                crossings = [int(np.sum(np.diff(np.sign(np.where(abs(a) < 1e-6, 0, a))) != 0)) for a in (wrapped[line], plain[line])]
+                assert crossings[0] <= crossings[1], f"{line} over {joint.name}.{p.name}: {crossings[0]} sign changes, {crossings[1]} straight"
+
+
+def test_lengths_are_continuous_as_wrapping_engages(model):
+    """Fine sweeps of the elbow and shoulder: no jump where a line starts or stops wrapping."""
+    lines = [l.name for l in model.action_lines if l.wrap_surfaces]
+    engaged = set()
+    for joint, parameter in (ELBOW, ("GH", "theta_h"), ("GH", "phi_h"), ("UR", "theta_r")):
+        p = coordinate(model, joint, parameter)
+        values = np.linspace(p.min, p.max, 600)
+        step = np.radians(values[1] - values[0])
+        wrapped, lengths = {}, {line: [] for line in lines}
+        for value in values:
+            posture = kin.forward_kinematics(model, {joint: {parameter: value}})
+            for line in lines:
+                path = line_path(model, posture, line)
+                lengths[line].append(path.length_mm)
+                wrapped.setdefault(line, set()).add(len(path.points) > len(model.action_line(line).attachments))
+        for line in lines:
+            jumps = np.abs(np.diff(lengths[line]))
+            assert jumps.max() < 100.0 * step, f"{line} over {joint}.{parameter}: length jumps {jumps.max():.3f} mm"
+            if wrapped[line] == {True, False}:
+                engaged.add(line)
+    assert {"brachialis", "brachioradialis", "pronator_teres", "triceps_long_head"} <= engaged  # wrapping did engage
+
+
+def test_paths_never_enter_their_cylinders(model):
+    rng = np.random.default_rng(3)
+    p_elbow = coordinate(model, *ELBOW)
+    for value in np.linspace(p_elbow.min, p_elbow.max, 40):
+        pose = {"UH": {"theta_u": value}, "UR": {"theta_r": rng.uniform(0, 180)}, "GH": {"theta_h": rng.uniform(-40, 100)}}
+        posture = kin.forward_kinematics(model, pose)
+        for line in (l for l in model.action_lines if l.wrap_surfaces):
+            path = line_path(model, posture, line.name)
+            for name in line.wrap_surfaces:
+                surface = model.wrap_surface(name)
+                to_surface = kin.inverse(posture.bones[surface.bone] @ np.asarray(surface.frame))
+                for a, b, _ in path.straight_segments():
+                    t = np.linspace(0, 1, 200)[:, None]
+                    points = (to_surface @ np.c_[a.position + t * (b.position - a.position), np.ones(len(t))].T).T
+                    inside = np.abs(points[:, 2]) <= surface.length_mm / 2
+                    distance = np.hypot(points[inside, 0], points[inside, 1])
+                    assert distance.size == 0 or distance.min() >= surface.radius_mm - 1e-6, f"{line.name} enters {name}"
+
+
+@pytest.mark.parametrize("line, angle", [("brachialis", -15.0), ("pronator_teres", -5.0), ("triceps_lateral_head", -130.0)])
+def test_tangent_points_are_material_points_and_give_the_moment_arm(model, line, angle):
+    """The Path contract: tangent points lie on the surface's bone (position = bone frame @
+    local), arcs join two of them, and -sum over straight segments of u . (v_end - v_start)
+    (point velocities with the points held fixed to their bones) equals -dl/dq."""
+    posture = kin.forward_kinematics(model, {"UH": {"theta_u": angle}})
+    path = line_path(model, posture, line)
+    arc = next(i for i, a in enumerate(path.arcs) if a is not None)
+    first, last = path.points[arc], path.points[arc + 1]
+    assert first.surface == last.surface and first.bone == last.bone == model.wrap_surface(first.surface).bone
+    for point in path.points:
+        np.testing.assert_allclose(posture.bones[point.bone] @ np.append(point.local, 1), np.append(point.position, 1), atol=1e-9)
+    h = 1e-4
+    moved = {s: kin.forward_kinematics(model, {"UH": {"theta_u": angle + s * np.degrees(h)}}) for s in (1, -1)}
+
+    def velocity(point):
+        return (moved[1].bones[point.bone] @ np.append(point.local, 1) - moved[-1].bones[point.bone] @ np.append(point.local, 1))[:3] / (2 * h)
+
+    virtual_work = -sum(u @ (velocity(b) - velocity(a)) for a, b, u in path.straight_segments())
+    slope = -(line_path(model, moved[1], line).length_mm - line_path(model, moved[-1], line).length_mm) / (2 * h)
+    assert virtual_work == pytest.approx(slope, abs=1e-6)
+
+
+# ----------------------------------------------------------------------------------------------
+# the document and the export
+# ----------------------------------------------------------------------------------------------
+def test_wrap_surfaces_round_trip_and_are_checked(model, tmp_path):
+    out = save_model(model, tmp_path / "model.json", meshes=upper_limb()[1])
+    again = load_model(out)
+    assert again.wrap_surfaces == model.wrap_surfaces and again.action_line("brachialis").wrap_surfaces == ["elbow_anterior"]
+    assert set(again.lines_over("elbow_posterior")) == set(EXTENSORS)
+    data = model.to_json()
+    cases = [
+        (lambda d: d["wrap_surfaces"][0].update(bone="femur"), "wrap surface 'elbow_anterior': bone 'femur' is not a bone of the model"),
+        (lambda d: d["action_lines"][0].update(wrap_surfaces=["nowhere"]),
+         f"action line {data['action_lines'][0]['name']!r}: wrap surface 'nowhere' does not exist"),
+        (lambda d: d["wrap_surfaces"][0].update(quadrant="+z"), "wrap surface 'elbow_anterior': quadrant"),
+        (lambda d: d["wrap_surfaces"][0].update(radius_mm=0), "wrap surface 'elbow_anterior': radius_mm"),
+        (lambda d: d["wrap_surfaces"].append(dict(d["wrap_surfaces"][0])), "wrap surface 'elbow_anterior': defined twice"),
+    ]
+    for edit, message in cases:
+        broken = json.loads(json.dumps(data))
+        edit(broken)
+        with pytest.raises(WorkbenchError, match="^" + message.replace("(", r"\(").replace("+", r"\+")) as error:
+            parse_model(broken)
+        assert "\n" not in str(error.value)
+    plain = parse_model({k: v for k, v in data.items() if k != "wrap_surfaces"} | {"action_lines": [
+        {k: v for k, v in line.items() if k != "wrap_surfaces"} for line in data["action_lines"]]})
+    assert "wrap_surfaces" not in plain.to_json()  # a model without wrapping reads and writes as before
+
+
+def test_osim_export_has_the_wrap_cylinders_and_path_wraps(model):
+    xml_model = osim_document(model).getroot().find("Model")
+    humerus = next(b for b in xml_model.iter("Body") if b.get("name") == "humerus")
+    cylinders = {c.get("name"): c for c in humerus.findall("WrapObjectSet/objects/WrapCylinder")}
+    assert set(cylinders) == {"elbow_anterior", "elbow_posterior"}
+    for name, element in cylinders.items():
+        surface = model.wrap_surface(name)
+        assert float(element.findtext("radius")) == pytest.approx(surface.radius_mm / 1000)
+        assert float(element.findtext("length")) == pytest.approx(surface.length_mm / 1000)
+        assert element.findtext("quadrant") == surface.quadrant
+        rotation = Rotation.from_euler("XYZ", list(map(float, element.findtext("xyz_body_rotation").split()))).as_matrix()
+        np.testing.assert_allclose(rotation, np.asarray(surface.frame)[:3, :3], atol=1e-9)
+        np.testing.assert_allclose(list(map(float, element.findtext("translation").split())), np.asarray(surface.frame)[:3, 3] / 1000, atol=1e-12)
+    muscles = {m.get("name"): m for m in xml_model.iter("Thelen2003Muscle")}
+    wraps = muscles["brachialis"].findall("GeometryPath/PathWrapSet/objects/PathWrap")
+    assert [w.findtext("wrap_object") for w in wraps] == ["elbow_anterior"]
+    assert muscles["coracobrachialis"].find("GeometryPath/PathWrapSet") is None  # a line that wraps over nothing
+
+
+# ----------------------------------------------------------------------------------------------
+# OpenSim
+# ----------------------------------------------------------------------------------------------
+OPENSIM_PYTHON = os.environ.get("WORKBENCH_OPENSIM_PYTHON")
+#: (length, moment arm) tolerances in mm.  OpenSim's WrapCylinder on a path with one wrap object
+#: keeps the tangent heights of its plane construction (``WrapCylinder::_make_spiral_path``
+#: iterates towards tangency only when a path has several wrap objects), so its path is a little
+#: longer than the geodesic where the helix is steep -- the pronator teres, from the medial
+#: epicondyle to the lateral radius: up to 0.073 mm longer, its -dL/dq up to 0.15 mm and its
+#: computeMomentArm up to 0.12 mm from ours at the 21 poses (every other line: 0.023 mm).
+OPENSIM_TOLERANCE_MM = {"pronator_teres": (0.1, 0.2)}
+TOLERANCE_MM = (0.05, 0.05)
+
+
+def random_poses(model, count, seed=13):
+    rng = np.random.default_rng(seed)
+    free = [(j.name, p) for j in model.tree_joints() for p in j.parameters() if p.free]
+    poses = []
+    for index in range(count + 1):  # the rest pose first
+        pose: dict = {}
+        for joint, p in free:
+            pose.setdefault(joint, {})[p.name] = float(rng.uniform(p.min + 1.0, p.max - 1.0)) if index else p.rest
+        poses.append(pose)
+    return poses, free
+
+
+@pytest.mark.skipif(not OPENSIM_PYTHON, reason="set WORKBENCH_OPENSIM_PYTHON to a python with the opensim wheel (4.6)")
+def test_opensim_lengths_and_moment_arms_equal_ours(model, tmp_path):
+    """Every wrapped line at rest and at 20 random poses within the limits: OpenSim's path
+    length equals ours to 0.05 mm (OpenSim never shorter: ours is the geodesic) and OpenSim's
+    moment arm (its -dL/dq, and computeMomentArm) our -dl/dq to 0.05 mm; see
+    :data:`OPENSIM_TOLERANCE_MM` for where OpenSim's single-wrap approximation is coarser."""
+    from workbench.model.export import export_osim
+
+    folder = tmp_path / "arm"
+    save_model(model, folder / "model.json", meshes=upper_limb()[1])
+    osim = export_osim(model, tmp_path / "arm.osim", model_dir=folder)
+    poses, free = random_poses(model, 20)
+    lines = [l.name for l in model.action_lines if l.wrap_surfaces]
+    request = {"lines": lines, "coordinates": [p.name for _, p in free],
+               "poses": [{p.name: np.radians(pose[j][p.name]) for j, p in free} for pose in poses]}
+    (tmp_path / "request.json").write_text(json.dumps(request))
+    subprocess.run([OPENSIM_PYTHON, str(HERE / "opensim_paths.py"), str(osim), str(tmp_path / "request.json"), str(tmp_path / "out.json")],
+                   check=True, capture_output=True, timeout=600)
+    results = json.loads((tmp_path / "out.json").read_text())
+    worst = {line: [0.0, 0.0, 0.0] for line in lines}  # length excess, |arm - OpenSim -dL/dq|, |arm - computeMomentArm|
+    for pose, result in zip(poses, results):
+        for line in lines:
+            ours = length(model, pose, line)
+            theirs = result["length_m"][line] * 1000
+            length_tolerance, arm_tolerance = OPENSIM_TOLERANCE_MM.get(line, TOLERANCE_MM)
+            assert theirs >= ours - 1e-4, f"{line} at {pose}: OpenSim {theirs:.4f} mm shorter than the geodesic {ours:.4f} mm"
+            assert theirs - ours <= length_tolerance, f"{line} at {pose}: OpenSim {theirs:.4f} mm, ours {ours:.4f} mm"
+            worst[line][0] = max(worst[line][0], theirs - ours)
+            for joint, p in free:
+                above = {j: dict(v) for j, v in pose.items()}
+                below = {j: dict(v) for j, v in pose.items()}
+                above[joint][p.name] += STEP_DEG
+                below[joint][p.name] -= STEP_DEG
+                arm = -(length(model, above, line) - length(model, below, line)) / np.radians(2 * STEP_DEG)
+                slope, computed = result["length_slope_m"][line][p.name] * 1000, result["moment_arm_m"][line][p.name] * 1000
+                assert arm == pytest.approx(slope, abs=arm_tolerance), f"{line} {joint}.{p.name} at {pose}: -dL/dq"
+                assert arm == pytest.approx(computed, abs=arm_tolerance), f"{line} {joint}.{p.name} at {pose}: computeMomentArm"
+                worst[line][1:] = max(worst[line][1], abs(arm - slope)), max(worst[line][2], abs(arm - computed))
+    print(f"\nOpenSim - ours, worst over {len(poses)} poses (mm): length, -dL/dq, computeMomentArm")
+    for line, values in worst.items():
+        print(f"  {line:22s} {values[0]:.4f} {values[1]:.4f} {values[2]:.4f}")
