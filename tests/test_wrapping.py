@@ -19,7 +19,7 @@ from workbench.errors import WorkbenchError
 from workbench.model import kinematics as kin
 from workbench.model.entities import load_model, parse_model, save_model
 from workbench.model.export import osim_document
-from workbench.model.paths import cylinder_wrap, line_path
+from workbench.model.paths import cylinder_wrap, line_path, sphere_wrap
 from workbench.model.template import upper_limb
 
 HERE = Path(__file__).parent
@@ -119,6 +119,30 @@ def _turn(angle):
     return np.array([[np.cos(angle), np.sin(angle)], [-np.sin(angle), np.cos(angle)]])
 
 
+def test_sphere_wrap_is_the_great_circle():
+    """Over a sphere: the tangents from each end plus the great-circle arc between the tangent
+    points, L = sqrt(d1^2 - r^2) + sqrt(d2^2 - r^2) + r (gamma - acos(r/d1) - acos(r/d2)), gamma
+    the angle between the ends seen from the centre; no wrap where the segment misses it."""
+    rng = np.random.default_rng(11)
+    checked = 0
+    while checked < 20:
+        r = rng.uniform(5, 30)
+        start, end = rng.normal(size=3) * 60, rng.normal(size=3) * 60
+        if min(np.linalg.norm(start), np.linalg.norm(end)) <= r:
+            continue
+        wrap = sphere_wrap(start, end, r)
+        t = np.clip(-start @ (end - start) / ((end - start) @ (end - start)), 0, 1)
+        if np.linalg.norm(start + t * (end - start)) >= r:
+            assert wrap is None
+            continue
+        d1, d2 = np.linalg.norm(start), np.linalg.norm(end)
+        gamma = np.arccos(start @ end / (d1 * d2))
+        expected = np.sqrt(d1**2 - r**2) + np.sqrt(d2**2 - r**2) + r * (gamma - np.arccos(r / d1) - np.arccos(r / d2))
+        assert wrap.length_mm(start, end) == pytest.approx(expected, rel=1e-10)
+        assert all(np.linalg.norm(tangent) == pytest.approx(r) for tangent in wrap.tangents)
+        checked += 1
+
+
 def test_openSim_side_rules():
     r = 10.0
     behind = ([-15.0, -60.0, 0.0], [-15.0, 60.0, 0.0])  # both ends behind (x < 0), line clear of the cylinder
@@ -200,11 +224,14 @@ def test_lengths_are_continuous_as_wrapping_engages(model):
     assert {"brachialis", "brachioradialis", "pronator_teres", "triceps_long_head"} <= engaged  # wrapping did engage
 
 
-def test_paths_never_enter_their_cylinders(model):
+def test_paths_never_enter_their_surfaces(model):
+    """Sampled points of every straight segment stay outside every surface its line names (a
+    cylinder within its length, a sphere), over the elbow's range with random shoulder poses."""
     rng = np.random.default_rng(3)
     p_elbow = coordinate(model, *ELBOW)
     for value in np.linspace(p_elbow.min, p_elbow.max, 40):
-        pose = {"UH": {"theta_u": value}, "UR": {"theta_r": rng.uniform(0, 180)}, "GH": {"theta_h": rng.uniform(-40, 100)}}
+        shoulder = {p.name: rng.uniform(p.min, p.max) for p in model.joint("GH").rotation}
+        pose = {"UH": {"theta_u": value}, "UR": {"theta_r": rng.uniform(0, 180)}, "GH": shoulder}
         posture = kin.forward_kinematics(model, pose)
         for line in (l for l in model.action_lines if l.wrap_surfaces):
             path = line_path(model, posture, line.name)
@@ -214,8 +241,11 @@ def test_paths_never_enter_their_cylinders(model):
                 for a, b, _ in path.straight_segments():
                     t = np.linspace(0, 1, 200)[:, None]
                     points = (to_surface @ np.c_[a.position + t * (b.position - a.position), np.ones(len(t))].T).T
-                    inside = np.abs(points[:, 2]) <= surface.length_mm / 2
-                    distance = np.hypot(points[inside, 0], points[inside, 1])
+                    if surface.type == "sphere":
+                        distance = np.linalg.norm(points[:, :3], axis=1)
+                    else:
+                        inside = np.abs(points[:, 2]) <= surface.length_mm / 2
+                        distance = np.hypot(points[inside, 0], points[inside, 1])
                     assert distance.size == 0 or distance.min() >= surface.radius_mm - 1e-6, f"{line.name} enters {name}"
 
 
@@ -273,12 +303,13 @@ def test_wrap_surfaces_round_trip_and_are_checked(model, tmp_path):
 def test_osim_export_has_the_wrap_cylinders_and_path_wraps(model):
     xml_model = osim_document(model).getroot().find("Model")
     humerus = next(b for b in xml_model.iter("Body") if b.get("name") == "humerus")
-    cylinders = {c.get("name"): c for c in humerus.findall("WrapObjectSet/objects/WrapCylinder")}
-    assert set(cylinders) == {"elbow_anterior", "elbow_posterior"}
-    for name, element in cylinders.items():
+    objects = {c.get("name"): c for c in humerus.find("WrapObjectSet/objects")}
+    assert {name: element.tag for name, element in objects.items()} == {
+        "elbow_anterior": "WrapCylinder", "elbow_posterior": "WrapCylinder", "humeral_head": "WrapSphere"}
+    for name, element in objects.items():
         surface = model.wrap_surface(name)
         assert float(element.findtext("radius")) == pytest.approx(surface.radius_mm / 1000)
-        assert float(element.findtext("length")) == pytest.approx(surface.length_mm / 1000)
+        assert element.findtext("length") is None if surface.length_mm is None else float(element.findtext("length")) == pytest.approx(surface.length_mm / 1000)
         assert element.findtext("quadrant") == surface.quadrant
         rotation = Rotation.from_euler("XYZ", list(map(float, element.findtext("xyz_body_rotation").split()))).as_matrix()
         np.testing.assert_allclose(rotation, np.asarray(surface.frame)[:3, :3], atol=1e-9)
@@ -293,12 +324,15 @@ def test_osim_export_has_the_wrap_cylinders_and_path_wraps(model):
 # OpenSim
 # ----------------------------------------------------------------------------------------------
 OPENSIM_PYTHON = os.environ.get("WORKBENCH_OPENSIM_PYTHON")
-#: (length, moment arm) tolerances in mm.  OpenSim's WrapCylinder on a path with one wrap object
-#: keeps the tangent heights of its plane construction (``WrapCylinder::_make_spiral_path``
-#: iterates towards tangency only when a path has several wrap objects), so its path is a little
-#: longer than the geodesic where the helix is steep -- the pronator teres, from the medial
-#: epicondyle to the lateral radius: up to 0.073 mm longer, its -dL/dq up to 0.15 mm and its
-#: computeMomentArm up to 0.12 mm from ours at the 21 poses (every other line: 0.023 mm).
+#: OpenSim's WrapCylinder on a path with one wrap object keeps the tangent heights of its plane
+#: construction (``WrapCylinder::_make_spiral_path`` iterates towards tangency only when a path
+#: has several wrap objects), so where the helix is steep its path is longer than the geodesic
+#: (second order in the tangency error) and its computeMomentArm, virtual work through its
+#: not-quite-tangent points, differs from its own -dL/dq (first order).  So lengths and -dL/dq
+#: are compared to 0.05 mm, and computeMomentArm to 0.05 mm plus OpenSim's own disagreement
+#: with its -dL/dq.  One line wraps a steep helix and gets wider (length, moment arm) bounds: the
+#: pronator teres, from the medial epicondyle to the lateral radius (OpenSim up to 0.073 mm
+#: longer, its -dL/dq 0.15 mm off).  OpenSim's WrapSphere is exact (a great circle).
 OPENSIM_TOLERANCE_MM = {"pronator_teres": (0.1, 0.2)}
 TOLERANCE_MM = (0.05, 0.05)
 
@@ -317,10 +351,9 @@ def random_poses(model, count, seed=13):
 
 @pytest.mark.skipif(not OPENSIM_PYTHON, reason="set WORKBENCH_OPENSIM_PYTHON to a python with the opensim wheel (4.6)")
 def test_opensim_lengths_and_moment_arms_equal_ours(model, tmp_path):
-    """Every wrapped line at rest and at 20 random poses within the limits: OpenSim's path
-    length equals ours to 0.05 mm (OpenSim never shorter: ours is the geodesic) and OpenSim's
-    moment arm (its -dL/dq, and computeMomentArm) our -dl/dq to 0.05 mm; see
-    :data:`OPENSIM_TOLERANCE_MM` for where OpenSim's single-wrap approximation is coarser."""
+    """Every wrapped line at rest and at 20 random poses within the limits: OpenSim's length
+    equals ours (never shorter: ours is the geodesic) and its moment arm our -dl/dq to 0.05 mm,
+    bounds explained at :data:`OPENSIM_TOLERANCE_MM`."""
     from workbench.model.export import export_osim
 
     folder = tmp_path / "arm"
@@ -334,25 +367,28 @@ def test_opensim_lengths_and_moment_arms_equal_ours(model, tmp_path):
     subprocess.run([OPENSIM_PYTHON, str(HERE / "opensim_paths.py"), str(osim), str(tmp_path / "request.json"), str(tmp_path / "out.json")],
                    check=True, capture_output=True, timeout=600)
     results = json.loads((tmp_path / "out.json").read_text())
-    worst = {line: [0.0, 0.0, 0.0] for line in lines}  # length excess, |arm - OpenSim -dL/dq|, |arm - computeMomentArm|
+    worst = {line: [0, 0.0, 0.0, 0.0] for line in lines}  # wrapped samples, length excess, |arm - -dL/dq|, |arm - computeMomentArm|
     for pose, result in zip(poses, results):
+        posture = kin.forward_kinematics(model, pose)
         for line in lines:
-            ours = length(model, pose, line)
-            theirs = result["length_m"][line] * 1000
             length_tolerance, arm_tolerance = OPENSIM_TOLERANCE_MM.get(line, TOLERANCE_MM)
-            assert theirs >= ours - 1e-4, f"{line} at {pose}: OpenSim {theirs:.4f} mm shorter than the geodesic {ours:.4f} mm"
-            assert theirs - ours <= length_tolerance, f"{line} at {pose}: OpenSim {theirs:.4f} mm, ours {ours:.4f} mm"
-            worst[line][0] = max(worst[line][0], theirs - ours)
+            path = line_path(model, posture, line)
+            ours, theirs = path.length_mm, result["length_m"][line] * 1000
+            assert ours - 1e-4 <= theirs <= ours + length_tolerance, f"{line} at {pose}: OpenSim {theirs:.4f} mm, ours {ours:.4f} mm"
+            record = worst[line]
+            record[0] += any(a is not None for a in path.arcs)
+            record[1] = max(record[1], theirs - ours)
             for joint, p in free:
-                above = {j: dict(v) for j, v in pose.items()}
-                below = {j: dict(v) for j, v in pose.items()}
+                above, below = ({j: dict(v) for j, v in pose.items()} for _ in range(2))
                 above[joint][p.name] += STEP_DEG
                 below[joint][p.name] -= STEP_DEG
                 arm = -(length(model, above, line) - length(model, below, line)) / np.radians(2 * STEP_DEG)
                 slope, computed = result["length_slope_m"][line][p.name] * 1000, result["moment_arm_m"][line][p.name] * 1000
                 assert arm == pytest.approx(slope, abs=arm_tolerance), f"{line} {joint}.{p.name} at {pose}: -dL/dq"
-                assert arm == pytest.approx(computed, abs=arm_tolerance), f"{line} {joint}.{p.name} at {pose}: computeMomentArm"
-                worst[line][1:] = max(worst[line][1], abs(arm - slope)), max(worst[line][2], abs(arm - computed))
-    print(f"\nOpenSim - ours, worst over {len(poses)} poses (mm): length, -dL/dq, computeMomentArm")
-    for line, values in worst.items():
-        print(f"  {line:22s} {values[0]:.4f} {values[1]:.4f} {values[2]:.4f}")
+                assert arm == pytest.approx(computed, abs=arm_tolerance + abs(computed - slope)), f"{line} {joint}.{p.name} at {pose}"
+                record[2], record[3] = max(record[2], abs(arm - slope)), max(record[3], abs(arm - computed))
+    print(f"\nOpenSim vs ours over {len(poses)} poses (mm): wrapped samples, length excess, |arm - OpenSim -dL/dq|, "
+          "|arm - computeMomentArm|")
+    for line, (wrapped, excess, slope, computed) in worst.items():
+        print(f"  {line:22s} {wrapped:2d} {excess:.4f} {slope:.4f} {computed:.4f}")
+    assert all(record[0] for record in worst.values())  # every wrapped line wrapped somewhere

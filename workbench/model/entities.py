@@ -266,22 +266,32 @@ class Attachment(_Entity):
 
 
 class WrapSurface(_Entity):
-    """A wrapping surface fixed to a bone, as OpenSim's ``WrapCylinder``: a cylinder of
-    ``radius_mm`` and ``length_mm`` whose axis is the z axis of ``frame`` (4 x 4, mm, in the
-    geometric frame of ``bone``), centred at its origin.  ``quadrant`` (OpenSim's wrap quadrant)
-    restricts wrapping to the side of the frame's x or y axis it names; see
-    :func:`workbench.model.paths.cylinder_wrap` for when a path wraps.  Action lines name the
-    surfaces they wrap over (:attr:`ActionLine.wrap_surfaces`).
+    """A wrapping surface fixed to a bone, as OpenSim's ``WrapCylinder`` or ``WrapSphere``.
+
+    ``frame`` (4 x 4, mm) is the surface's frame in the geometric frame of ``bone``: a cylinder of
+    ``radius_mm`` and ``length_mm`` lies along its z axis, a sphere of ``radius_mm`` is centred at
+    its origin.  ``quadrant`` (OpenSim's wrap quadrant, cylinders only) restricts wrapping to the
+    side of the frame's x or y axis it names; see :func:`workbench.model.paths.cylinder_wrap` for
+    when a path wraps.  Action lines name the surfaces they wrap over
+    (:attr:`ActionLine.wrap_surfaces`).
     """
 
     name: Name
     bone: Name
-    type: Literal["cylinder"] = "cylinder"
+    type: Literal["cylinder", "sphere"] = "cylinder"
     frame: Frame = Field(default_factory=_identity)
     radius_mm: float = Field(gt=0)
-    length_mm: float = Field(gt=0)
+    length_mm: Optional[float] = Field(None, gt=0)
     quadrant: Literal[WRAP_QUADRANTS] = "all"
     description: str = ""
+
+    @model_validator(mode="after")
+    def _shape(self):
+        if self.type == "cylinder" and self.length_mm is None:
+            raise ValueError("a cylinder needs length_mm")
+        if self.type == "sphere" and (self.length_mm is not None or self.quadrant != "all"):
+            raise ValueError("a sphere has a radius only and wraps on every side (no length_mm, quadrant 'all')")
+        return self
 
 
 class ActionLine(_Entity):

@@ -14,8 +14,9 @@ points as fixed to the surface's bone is exact.  So a consumer -- the dynamics p
 Pinocchio's point Jacobians -- needs only the points' bones, their local positions and which
 segments are straight.
 
-Wrapping (:func:`cylinder_wrap`): an action line names the wrapping surfaces it wraps over
-(``ActionLine.wrap_surfaces``, each a cylinder fixed to a bone, as OpenSim's ``WrapCylinder``).
+Wrapping (:func:`cylinder_wrap`, :func:`sphere_wrap`): an action line names the wrapping surfaces
+it wraps over (``ActionLine.wrap_surfaces``, each a cylinder or a sphere fixed to a bone, as
+OpenSim's ``WrapCylinder`` and ``WrapSphere``).
 For each, in that order, the segments of the current path are tried as OpenSim's
 ``GeometryPath::applyWrapObjects`` does: the first segment the surface *must* wrap (the straight
 segment cuts the cylinder) wins, else the one whose wrap lengthens the path least; that segment
@@ -23,9 +24,11 @@ becomes straight segment -- helix -- straight segment, with the two tangent poin
 points of the surface's bone.  When a segment wraps is OpenSim's ``WrapCylinder::wrapLine``
 (quadrant rules, both ends outside the cylinder, tangent points within its length), the side it
 wraps on too; the wrapped path itself is the exact geodesic (a helix, straight once the cylinder is
-unrolled), where OpenSim slides its tangent points towards it iteratively -- the lengths agree to
-second order in that residual, which the OpenSim cross-check measures
-(``tests/test_wrapping.py``).  Several surfaces on one line are applied once each, in order
+unrolled), where OpenSim places its tangent heights by a plane construction (and refines them
+only on paths with several wrap objects) -- the lengths agree to second order in that residual,
+which the OpenSim cross-check measures (``tests/test_wrapping.py``).  A sphere wraps a segment
+that cuts it along the great circle in the plane through its centre and the segment's ends, as
+OpenSim's ``WrapSphere`` does: that plane's cross-section is a cylinder's with no rise.  Several surfaces on one line are applied once each, in order
 (OpenSim iterates up to 8 passes when a path has more than one).
 
 What is hand-written and why: no Python library computes muscle wrapping over cylinders with
@@ -220,6 +223,31 @@ def _geodesic(start, end, radius: float, length: float, sense: int, angles1, ang
     return CylinderWrap(tangents, float(np.hypot(arc_run, heights[1] - heights[0])), mandatory)
 
 
+def sphere_wrap(start, end, radius_mm: float) -> CylinderWrap | None:
+    """The wrap of ``start`` -> ``end`` (mm, the sphere's frame, centred at the origin) over a
+    sphere of ``radius_mm``, or ``None`` where the segment does not cut it (OpenSim's
+    ``WrapSphere`` with every side active): the great circle in the plane of the centre and the
+    two ends, i.e. :func:`cylinder_wrap` in that plane's coordinates."""
+    start, end = np.asarray(start, float), np.asarray(end, float)
+    normal = np.cross(start, end)
+    if np.linalg.norm(normal) < 1e-12 * max(1.0, float(start @ start)):  # the line runs through the centre: any great circle
+        normal = np.cross(start, [1.0, 0.0, 0.0] if abs(start[0]) < 0.9 * np.linalg.norm(start) else [0.0, 1.0, 0.0])
+    x = start / np.linalg.norm(start)
+    z = normal / np.linalg.norm(normal)
+    basis = np.column_stack([x, np.cross(z, x), z])  # in-plane x, y; the plane's normal as the cylinder's axis
+    wrap = cylinder_wrap(basis.T @ start, basis.T @ end, radius_mm, 4 * radius_mm, "all")
+    if wrap is None:
+        return None
+    return CylinderWrap(tuple(basis @ t for t in wrap.tangents), wrap.arc_mm, wrap.mandatory)
+
+
+def surface_wrap(surface: WrapSurface, start, end) -> CylinderWrap | None:
+    """The wrap of a segment (mm, in ``surface``'s frame) over ``surface``, or ``None``."""
+    if surface.type == "sphere":
+        return sphere_wrap(start, end, surface.radius_mm)
+    return cylinder_wrap(start, end, surface.radius_mm, surface.length_mm, surface.quadrant)
+
+
 # ----------------------------------------------------------------------------------------------
 # paths
 # ----------------------------------------------------------------------------------------------
@@ -241,7 +269,7 @@ def _wrap_over(surface: WrapSurface, posture: Posture, points: list[PathPoint], 
         if arc is not None:
             continue
         start, end = _apply(to_surface, a.position), _apply(to_surface, b.position)
-        wrap = cylinder_wrap(start, end, surface.radius_mm, surface.length_mm, surface.quadrant)
+        wrap = surface_wrap(surface, start, end)
         if wrap is None:
             continue
         change = wrap.length_mm(start, end) - float(np.linalg.norm(end - start))

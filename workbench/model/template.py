@@ -16,8 +16,8 @@ to the nearest surface patch.
 
 Wrapping surfaces (:func:`wrap_surfaces`): the seed's action lines are straight, so several elbow
 muscles' moment arms change sign inside the elbow's range; cylinders about the elbow's hinge axis
-and over the humeral head keep them on the anatomical side of the joints (placement documented
-there).
+keep them on the anatomical side of the joint, and a sphere for the humeral head keeps the deltoid
+heads out of it (placement documented in :func:`_elbow_cylinders` and :func:`_humeral_head`).
 """
 
 from __future__ import annotations
@@ -237,10 +237,36 @@ def _elbow_cylinders(model: Model) -> list[dict]:
     return surfaces
 
 
+#: The deltoid heads, which wrap over the humeral head.
+DELTOID_HEADS = ("deltoideus_anterior", "deltoideus_lateral", "deltoideus_posterior")
+#: the rotator-cuff lines, whose humeral attachments rim the articular head
+ROTATOR_CUFF = ("supraspinatus", "infraspinatus", "subscapularis", "teres_minor")
+
+
+def _humeral_head(model: Model) -> dict:
+    """The humeral head, a sphere on the humerus under the deltoid heads.
+
+    Centre: the GH centre (origin of the joint's relative frame H, the centre of the head the
+    joint turns about).  Radius: the distance from it to the nearest humeral attachment of the
+    rotator cuff, which inserts on the tubercles at the margin of the articular head (24.0 mm
+    here; the adult head's radius of curvature is 22-25 mm).  A sphere and not a cylinder: the
+    deltoid crosses the head in every direction the ball-and-socket joint turns, and a cylinder
+    bends a path only in the planes normal to its axis (tried: with one cylinder per deltoid head,
+    the great circle of each at rest, the anterior deltoid's clavicular origin moves so far along
+    its axis in extension and rotation that the path passes the cylinder's end, enters the head
+    and jumps where the wrap stops).
+    """
+    centre = np.asarray(model.joint("GH").relative_frame)
+    cuff = [model.attachment(name) for line in ROTATOR_CUFF for name in model.action_line(line).attachments]
+    radius = min(float(np.linalg.norm(np.asarray(a.centroid) - centre[:3, 3])) for a in cuff if a.bone == "humerus")
+    return {"name": "humeral_head", "bone": "humerus", "type": "sphere", "frame": centre.tolist(), "radius_mm": radius,
+            "description": "humeral head under the deltoid heads (GH centre)"}
+
+
 def wrap_surfaces(model: Model) -> tuple[list[dict], dict[str, list[str]]]:
     """The template's wrapping surfaces and, per action line, the surfaces it wraps over."""
-    surfaces = _elbow_cylinders(model)
-    lines: dict[str, list[str]] = {}
+    surfaces = _elbow_cylinders(model) + [_humeral_head(model)]
+    lines: dict[str, list[str]] = {line: ["humeral_head"] for line in DELTOID_HEADS}
     for name, _, _, over in ELBOW_WRAPS:
         for line in over:
             lines.setdefault(line, []).append(name)
