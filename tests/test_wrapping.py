@@ -392,3 +392,48 @@ def test_opensim_lengths_and_moment_arms_equal_ours(model, tmp_path):
     for line, (wrapped, excess, slope, computed) in worst.items():
         print(f"  {line:22s} {wrapped:2d} {excess:.4f} {slope:.4f} {computed:.4f}")
     assert all(record[0] for record in worst.values())  # every wrapped line wrapped somewhere
+
+
+def test_path_polyline_follows_the_wraps_on_their_surfaces(model):
+    """The drawn polyline: through the path's points, its arc samples on the surface, and its
+    length the path's as the samples get dense."""
+    from workbench.model.paths import path_polyline
+
+    for line, pose in (("brachialis", {"UH": {"theta_u": -5.0}}), ("triceps_long_head", {"UH": {"theta_u": -135.0}}),
+                       ("deltoideus_lateral", {"GH": {"theta_h": -38.0}})):
+        posture = kin.forward_kinematics(model, pose)
+        path = line_path(model, posture, line)
+        assert any(a is not None for a in path.arcs)
+        dense = path_polyline(model, posture, path, step_mm=0.01)
+        assert np.linalg.norm(np.diff(dense, axis=0), axis=1).sum() == pytest.approx(path.length_mm, abs=1e-4)
+        surface = model.wrap_surface(next(p.surface for p in path.points if p.surface))
+        local = (kin.inverse(posture.bones[surface.bone] @ np.asarray(surface.frame)) @ np.c_[dense, np.ones(len(dense))].T).T[:, :3]
+        distance = np.linalg.norm(local, axis=1) if surface.type == "sphere" else np.hypot(local[:, 0], local[:, 1])
+        assert distance.min() >= surface.radius_mm - 1e-6
+
+
+def test_muscles_plugin_places_a_wrap_surface(model):
+    """The muscle dock's headless editor: a cylinder about the elbow's hinge axis, at the UH
+    centre, for the brachialis, wraps it as the template's anterior cylinder does."""
+    from workbench_muscles import add_action_line, add_wrap_surface
+    from workbench_muscles.editor import MuscleEditor
+
+    plain = parse_model({k: v for k, v in model.to_json().items() if k != "wrap_surfaces"} | {"action_lines": [
+        {k: v for k, v in line.items() if k != "wrap_surfaces"} for line in model.to_json()["action_lines"]]})
+    editor = MuscleEditor(plain, Path("."))
+    template = model.wrap_surface("elbow_anterior")
+    centre = (kin.forward_kinematics(model).bones["humerus"] @ np.asarray(template.frame))[:3, 3]
+    editor.add_wrap_surface(name="elbow", bone="humerus", point_o0=centre, axis_joint="UH", radius_mm=template.radius_mm,
+                            length_mm=template.length_mm, quadrant="+x", lines=("brachialis",))
+    surface = editor.model.wrap_surface("elbow")
+    np.testing.assert_allclose(np.asarray(surface.frame)[:3, 2], np.asarray(template.frame)[:3, 2], atol=1e-9)  # the hinge axis
+    np.testing.assert_allclose(np.asarray(surface.frame)[:3, 0], np.asarray(model.joint("UH").reference_frame)[:3, 0], atol=1e-9)
+    posture = kin.forward_kinematics(editor.model, {"UH": {"theta_u": -5.0}})
+    assert line_path(editor.model, posture, "brachialis").length_mm == pytest.approx(
+        line_path(model, posture, "brachialis").length_mm, abs=1e-6)  # both wrap in front of the hinge here
+    line = editor.model.action_line("brachialis")
+    assert add_action_line(editor.model, name="brachialis", attachments=line.attachments).action_line("brachialis").wrap_surfaces == ["elbow"]
+    with pytest.raises(WorkbenchError, match="^wrap surface 'x': no action line 'nope' in the model$"):
+        add_wrap_surface(plain, name="x", bone="humerus", radius_mm=5, length_mm=10, lines=("nope",))
+    with pytest.raises(WorkbenchError, match="^wrap surface 'x': a sphere has a radius only"):
+        add_wrap_surface(plain, name="x", bone="humerus", type="sphere", radius_mm=5, length_mm=10)

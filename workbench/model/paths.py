@@ -297,6 +297,40 @@ def line_path(model: Model, posture: Posture, line_name: str) -> Path:
     return Path(line.name, points, arcs)
 
 
+def path_polyline(model: Model, posture: Posture, path: Path, *, step_mm: float = 2.0) -> np.ndarray:
+    """``(N, 3)`` points (mm, ``O0``) along ``path``: its points, with every arc sampled about
+    every ``step_mm`` on its surface (a helix on a cylinder, a great circle on a sphere) -- what a
+    3-D view draws."""
+    out = [path.points[0].position]
+    for previous, a, b, arc in zip([None, *path.points], path.points, path.points[1:], path.arcs):
+        if arc is not None:
+            out.extend(_arc_points(model.wrap_surface(a.surface), posture, previous, a, b, arc, step_mm))
+        out.append(b.position)
+    return np.asarray(out)
+
+
+def _arc_points(surface: WrapSurface, posture: Posture, previous: PathPoint, a: PathPoint, b: PathPoint, arc: float, step_mm: float):
+    """Points strictly between the tangent points ``a`` and ``b``, turning the way the path
+    arrives at ``a`` from ``previous``."""
+    from scipy.spatial.transform import Rotation
+
+    frame = posture.bones[surface.bone] @ np.asarray(surface.frame, float)
+    to_surface = inverse(frame)
+    start, end, before = (_apply(to_surface, p.position) for p in (a, b, previous))
+    rise = end[2] - start[2] if surface.type == "cylinder" else 0.0
+    if surface.type == "cylinder":
+        axis = np.array([0.0, 0.0, 1.0]) * np.sign(np.cross(start, start - before)[2])
+        base = start * [1.0, 1.0, 0.0]
+    else:
+        axis, base = np.cross(start, start - before), start
+        axis = axis / np.linalg.norm(axis)
+    turn = np.sqrt(max(arc**2 - rise**2, 0.0)) / surface.radius_mm
+    count = max(int(arc / step_mm), 1)
+    for t in np.arange(1, count) / count:
+        point = Rotation.from_rotvec(t * turn * axis).apply(base) + [0.0, 0.0, start[2] * (surface.type == "cylinder") + t * rise]
+        yield _apply(frame, point)
+
+
 def line_lengths(model: Model, posture: Posture) -> dict[str, float]:
     """Every action line's path length (mm) at ``posture``."""
     return {line.name: line_path(model, posture, line.name).length_mm for line in model.action_lines}

@@ -5,7 +5,8 @@ headless model package never touches a viewer.
 napari orders world axes like the volume layers of the workbench GUI, ``(z, y, x)`` in mm, so
 every point here is the model's ``(x, y, z)`` mm in ``O0`` reversed.  Bones are posed surfaces,
 joint frames three axis vectors (reference frames drawn blue, relative frames pink, as in the
-seed's modeler), action lines polylines through their attachment centroids.
+seed's modeler), action lines polylines through their attachment centroids and over their
+wrapping surfaces.
 :func:`show` adds or refreshes a layer on anything with napari's ``layers`` / ``add_<kind>``
 interface, so the dock widgets of the plugins share one way of drawing.
 """
@@ -18,6 +19,7 @@ import numpy as np
 
 from workbench.surfaces.mesh import read_mesh
 from workbench.model import kinematics as kin
+from workbench.model.paths import line_path, path_polyline
 from workbench.model.entities import Model
 
 REFERENCE_COLOUR = "royalblue"
@@ -52,13 +54,9 @@ def frame_vectors(frames, *, length_mm: float = 20.0) -> np.ndarray:
 
 
 def action_line_paths(model: Model, posture: kin.Posture) -> dict[str, np.ndarray]:
-    """Action line -> ``(N, 3)`` napari points of its attachment centroids in order."""
-    out = {}
-    for line in model.action_lines:
-        attachments = [model.attachment(name) for name in line.attachments]
-        points = [(posture.bones[a.bone] @ np.append(a.centroid, 1.0))[:3] for a in attachments]
-        out[line.name] = to_napari(points)
-    return out
+    """Action line -> ``(N, 3)`` napari points of its path: attachment centroids in order, its
+    wraps over wrapping surfaces sampled on the surfaces."""
+    return {line.name: to_napari(path_polyline(model, posture, line_path(model, posture, line.name))) for line in model.action_lines}
 
 
 def show(viewer, kind: str, name: str, data, **kwargs):

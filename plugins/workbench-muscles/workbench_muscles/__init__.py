@@ -3,12 +3,13 @@
 Headless API of the topological modeler's muscle tool (seed §5.2.3): select triangles on a bone
 surface to make an attachment (origin, insertion or guide) whose centroid is the area-weighted
 centroid of the selection, build action lines by the ordered selection of attachments, group
-them into muscles, enter mass (kg), PCSA (cm^2) and material strength (MPa = MN/m^2).  Points
+them into muscles, enter mass (kg), PCSA (cm^2) and material strength (MPa = MN/m^2), and place
+wrapping surfaces (cylinders, spheres) on bones for action lines to wrap over.  Points
 are ``(x, y, z)`` mm: in the bone's geometric frame for attachments (the frame of its mesh
 vertices), in ``O0`` for the polylines returned by :func:`action_line_polylines`.
 
 Steps (entry point ``workbench_muscles:STEPS``): ``muscles.attachment``, ``muscles.action_line``,
-``muscles.muscle``.
+``muscles.muscle``, ``muscles.wrap_surface``.
 """
 
 from __future__ import annotations
@@ -17,18 +18,20 @@ from pathlib import Path
 from typing import Literal, Optional
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from workbench.errors import WorkbenchError
 from workbench.model import kinematics as kin
 from workbench.model.editing import MODEL_ARTEFACT, run_model_edit, with_entity
-from workbench.model.entities import ActionLine, Attachment, Model, Muscle, parse_model
+from workbench.model.entities import ActionLine, Attachment, Model, Muscle, WrapSurface, parse_model
 from workbench.model.export import max_isometric_force
 from workbench.model.geometry import attachment_centroid, surface_patch
+from workbench.model.paths import line_path, path_polyline
 from workbench.plugins import FunctionStep
 
 __version__ = "0.1.0"
-__all__ = ["add_attachment", "add_action_line", "add_muscle", "select_triangles", "action_line_polylines", "max_isometric_force", "STEPS"]
+__all__ = ["add_attachment", "add_action_line", "add_muscle", "add_wrap_surface", "select_triangles", "action_line_polylines",
+           "max_isometric_force", "STEPS"]
 
 
 def select_triangles(mesh, *, centre_mm, radius_mm: float) -> np.ndarray:
@@ -62,10 +65,14 @@ def add_attachment(model: Model, *, name: str, bone: str, kind: Literal["origin"
 
 
 def add_action_line(model: Model, *, name: str, attachments: list[str], muscle: Optional[str] = None, pcsa_cm2: Optional[float] = None,
-                    mass_kg: Optional[float] = None, activation: float = 0.0) -> Model:
+                    mass_kg: Optional[float] = None, activation: float = 0.0, wrap_surfaces: Optional[list[str]] = None) -> Model:
     """A copy of ``model`` with action line ``name`` through ``attachments`` in order (origin,
-    guides, insertion), added to ``muscle`` (created if needed, default: a muscle of its own)."""
-    line = ActionLine(name=name, attachments=list(attachments), pcsa_cm2=pcsa_cm2, mass_kg=mass_kg, activation=activation)
+    guides, insertion), added to ``muscle`` (created if needed, default: a muscle of its own),
+    wrapping over ``wrap_surfaces`` (default: those of the line it replaces, else none)."""
+    if wrap_surfaces is None:
+        wrap_surfaces = next((l.wrap_surfaces for l in model.action_lines if l.name == name), [])
+    line = ActionLine(name=name, attachments=list(attachments), pcsa_cm2=pcsa_cm2, mass_kg=mass_kg, activation=activation,
+                      wrap_surfaces=list(wrap_surfaces))
     muscle_name = muscle or name
     existing = next((m for m in model.muscles if m.name == muscle_name), None)
     if existing:
@@ -89,15 +96,35 @@ def add_muscle(model: Model, *, name: str, action_lines: list[str], material_str
     return parse_model(data)
 
 
+def add_wrap_surface(model: Model, *, name: str, bone: str, radius_mm: float, type: Literal["cylinder", "sphere"] = "cylinder",
+                     frame=None, length_mm: Optional[float] = None, quadrant: str = "all", lines: tuple[str, ...] = (),
+                     description: str = "") -> Model:
+    """A copy of ``model`` with wrapping surface ``name`` on ``bone`` (``frame``: 4 x 4 mm in the
+    bone's geometric frame, a cylinder along its z axis, a sphere at its origin) and each of
+    ``lines`` wrapping over it (appended to the lines' surfaces, in the order they are applied)."""
+    try:
+        surface = WrapSurface(name=name, bone=bone, type=type, frame=np.eye(4).tolist() if frame is None else np.asarray(frame).tolist(),
+                              radius_mm=radius_mm, length_mm=length_mm, quadrant=quadrant, description=description)
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        where = ".".join(str(part) for part in error["loc"])
+        raise WorkbenchError(f"wrap surface {name!r}: {where + ': ' if where else ''}{error['msg'].removeprefix('Value error, ')}") from None
+    data = with_entity(model, "wrap_surfaces", surface).to_json()
+    for line in data["action_lines"]:
+        if line["name"] in lines and name not in line.setdefault("wrap_surfaces", []):
+            line["wrap_surfaces"].append(name)
+    missing = sorted(set(lines) - {line["name"] for line in data["action_lines"]})
+    if missing:
+        raise WorkbenchError(f"wrap surface {name!r}: no action line {missing[0]!r} in the model")
+    return parse_model(data)
+
+
 def action_line_polylines(model: Model, pose: Optional[dict] = None) -> dict[str, np.ndarray]:
-    """Each action line as its attachment centroids in order, ``(N, 3)`` mm in ``O0`` at
-    ``pose`` (default rest) -- what the 3-D view draws."""
+    """Each action line's path at ``pose`` (default rest) as ``(N, 3)`` mm in ``O0``: its
+    attachment centroids in order, with its wraps over wrapping surfaces sampled on the
+    surfaces -- what the 3-D view draws."""
     posture = kin.forward_kinematics(model, pose)
-    out = {}
-    for line in model.action_lines:
-        points = [model.attachment(name) for name in line.attachments]
-        out[line.name] = np.array([(posture.bones[a.bone] @ np.append(a.centroid, 1.0))[:3] for a in points])
-    return out
+    return {line.name: path_polyline(model, posture, line_path(model, posture, line.name)) for line in model.action_lines}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -126,6 +153,7 @@ class ActionLineParameters(BaseModel):
     pcsa_cm2: Optional[float] = None
     mass_kg: Optional[float] = None
     activation: float = 0.0
+    wrap_surfaces: Optional[list[str]] = None
 
 
 class MuscleParameters(BaseModel):
@@ -135,6 +163,22 @@ class MuscleParameters(BaseModel):
     name: str
     action_lines: list[str]
     material_strength_mpa: Optional[float] = None
+
+
+class WrapSurfaceParameters(BaseModel):
+    """``muscles.wrap_surface``: a cylinder (radius, length, quadrant) or sphere (radius) on a
+    bone, its frame (4 x 4, mm, bone frame; default identity), the action lines wrapping over it."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: str
+    bone: str
+    type: Literal["cylinder", "sphere"] = "cylinder"
+    radius_mm: float = Field(gt=0)
+    length_mm: Optional[float] = Field(None, gt=0)
+    quadrant: Literal["all", "+x", "-x", "+y", "-y"] = "all"
+    frame: Optional[list[list[float]]] = None
+    lines: list[str] = Field(default_factory=list)
+    description: str = ""
 
 
 def _attachment_edit(model, model_dir, p: AttachmentParameters):
@@ -157,4 +201,8 @@ STEPS = [
     FunctionStep("muscles.muscle", lambda c, p: run_model_edit(c, p, lambda m, _d, q: (add_muscle(m, **q.model_dump()), {})),
                  MuscleParameters, reads=(MODEL_ARTEFACT,), writes=(MODEL_ARTEFACT,), version=__version__,
                  summary="group action lines into a muscle with its material strength"),
+    FunctionStep("muscles.wrap_surface",
+                 lambda c, p: run_model_edit(c, p, lambda m, _d, q: (add_wrap_surface(m, **q.model_dump() | {"lines": tuple(q.lines)}), {})),
+                 WrapSurfaceParameters, reads=(MODEL_ARTEFACT,), writes=(MODEL_ARTEFACT,), version=__version__,
+                 summary="wrapping surface (cylinder or sphere, as OpenSim's) on a bone, and the action lines wrapping over it"),
 ]

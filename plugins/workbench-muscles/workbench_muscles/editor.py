@@ -15,7 +15,8 @@ import numpy as np
 
 from workbench.model import kinematics as kin
 from workbench.model.entities import Model, load_model, save_model
-from workbench_muscles import add_action_line, add_attachment, add_muscle, bone_mesh, select_triangles
+from workbench.model.geometry import frame_from_axis
+from workbench_muscles import add_action_line, add_attachment, add_muscle, add_wrap_surface, bone_mesh, select_triangles
 
 
 @dataclass
@@ -54,6 +55,16 @@ class MuscleEditor:
     def add_muscle(self, **muscle) -> None:
         """See :func:`workbench_muscles.add_muscle`."""
         self.model = add_muscle(self.model, **muscle)
+
+    def add_wrap_surface(self, *, name: str, bone: str, point_o0, axis_joint: str | None = None, **surface) -> None:
+        """Add (or replace) a wrapping surface on ``bone`` centred at ``point_o0`` (mm, ``O0`` at
+        the assembly posture), a cylinder's axis along the z axis of joint ``axis_joint``'s
+        reference frame (a hinge's axis) and its x axis (which the quadrant names) along that
+        frame's x; see :func:`workbench_muscles.add_wrap_surface`."""
+        posture = kin.forward_kinematics(self.model)
+        axes = posture.reference[axis_joint][:3, :3] if axis_joint else np.eye(3)
+        frame = kin.inverse(posture.bones[bone]) @ frame_from_axis(np.asarray(point_o0, float), axes[:, 2], x_hint=axes[:, 0])
+        self.model = add_wrap_surface(self.model, name=name, bone=bone, frame=frame, **surface)
 
     def save(self, path) -> Path:
         """Write the edited model (and its meshes) atomically to ``path``."""

@@ -3,7 +3,8 @@ lines from ordered attachments, group them into muscles, save.
 
 Click points into the ``attachment brush`` Points layer on a bone surface (napari ``(z, y, x)``
 mm), then *add attachment*: the triangles within the brush radius of the surface point nearest
-the last point become the attachment.  Bones, joint frames and the action lines (polylines
+the last point become the attachment.  *add wrap surface* places a cylinder (axis along a joint's
+Z axis) or a sphere centred at the last brush point, on the chosen bone, for the listed lines.  Bones, joint frames and the action lines (polylines
 through the attachment centroids) are drawn with :mod:`workbench.napari.model_view`; the logic is
 :class:`workbench_muscles.editor.MuscleEditor`.  Registered through ``napari.yaml`` (npe2).
 """
@@ -44,19 +45,30 @@ class MusclesWidget(ModelDock):
         self.strength = FloatSpinBox(label="strength (MPa)", value=0.7, min=0.01, max=10.0, step=0.05)
         self.group_lines = LineEdit(label="muscle's action lines")
         self.add_muscle_button = PushButton(text="group into muscle")
+        self.wrap_name = LineEdit(label="wrap surface")
+        self.wrap_type = ComboBox(label="type", choices=["cylinder", "sphere"])
+        self.wrap_axis = ComboBox(label="cylinder axis: Z of joint", choices=[])
+        self.wrap_radius = FloatSpinBox(label="radius (mm)", value=10.0, min=0.1, max=200.0, step=0.5)
+        self.wrap_length = FloatSpinBox(label="length (mm)", value=50.0, min=0.1, max=500.0, step=1.0)
+        self.wrap_quadrant = ComboBox(label="quadrant", choices=["all", "+x", "-x", "+y", "-y"])
+        self.wrap_lines = LineEdit(label="lines wrapping over it")
+        self.add_wrap_button = PushButton(text="add wrap surface")
         self.save_button = PushButton(text="save")
         self.add_attachment_button.changed.connect(lambda _=None: self.guard(self._add_attachment))
         self.add_line_button.changed.connect(lambda _=None: self.guard(self._add_line))
         self.add_muscle_button.changed.connect(lambda _=None: self.guard(self._add_muscle))
+        self.add_wrap_button.changed.connect(lambda _=None: self.guard(self._add_wrap))
         self.save_button.changed.connect(lambda _=None: self.guard(self._save))
         controls = [self.bone, self.kind, self.attachment_name, self.radius, self.add_attachment_button, self.line_name,
                     self.line_attachments, self.muscle_name, self.pcsa, self.add_line_button, self.strength, self.group_lines,
-                    self.add_muscle_button, self.save_button]
+                    self.add_muscle_button, self.wrap_name, self.wrap_type, self.wrap_axis, self.wrap_radius, self.wrap_length,
+                    self.wrap_quadrant, self.wrap_lines, self.add_wrap_button, self.save_button]
         super().__init__(napari_viewer, controls, model_path=model_path)
 
     def load(self, path):
         self.editor = MuscleEditor.open(path)
         self.bone.choices = [b.name for b in self.editor.model.bones if b.mesh is not None]
+        self.wrap_axis.choices = [j.name for j in self.editor.model.tree_joints()]
         self._draw()
         if BRUSH_LAYER not in self.viewer.layers:
             self.viewer.add_points(np.empty((0, 3)), name=BRUSH_LAYER, ndim=3, size=2, face_color="yellow")
@@ -84,6 +96,18 @@ class MusclesWidget(ModelDock):
         self.editor.add_muscle(name=self.muscle_name.value.strip(), action_lines=_names(self.group_lines.value),
                                material_strength_mpa=self.strength.value)
         self.status.value = f"muscle {self.muscle_name.value.strip()}"
+
+    def _add_wrap(self):
+        points = np.asarray(self.viewer.layers[BRUSH_LAYER].data)
+        if not len(points):
+            raise WorkbenchError("click the surface's centre into the 'attachment brush' layer first")
+        name, cylinder = self.wrap_name.value.strip(), self.wrap_type.value == "cylinder"
+        self.editor.add_wrap_surface(name=name, bone=self.bone.value, point_o0=points[-1][::-1], type=self.wrap_type.value,
+                                     axis_joint=self.wrap_axis.value if cylinder else None, radius_mm=self.wrap_radius.value,
+                                     length_mm=self.wrap_length.value if cylinder else None,
+                                     quadrant=self.wrap_quadrant.value if cylinder else "all", lines=tuple(_names(self.wrap_lines.value)))
+        self.status.value = f"wrap surface {name} on {self.bone.value}: {', '.join(self.editor.model.lines_over(name)) or 'no line'}"
+        self._draw()
 
     def _save(self):
         self.status.value = f"saved {self.editor.save(self.path.value)}"
