@@ -179,7 +179,7 @@ def test_elbow_moment_arms_keep_their_anatomical_sign_over_the_whole_range(model
 
 @pytest.mark.xfail(strict=True, reason="the seed's anconeus runs radially from the lateral epicondyle to the olecranon tip at "
                    "full extension (origin and insertion 4 deg apart about the hinge), so no surface about the hinge reaches "
-                   "it; its moment arm is -2.7 mm (flexing) over the last 6 deg of extension")
+                   "it; its moment arm is down to -2.6 mm (flexing) from -3.9 deg to full extension")
 def test_anconeus_extends_over_the_whole_range(model):
     values = inner(coordinate(model, *ELBOW))
     assert (moment_arms(model, *ELBOW, ("anconeus",), values)["anconeus"] > 0).all()

@@ -16,28 +16,31 @@ segments are straight.
 
 Wrapping (:func:`cylinder_wrap`, :func:`sphere_wrap`): an action line names the wrapping surfaces
 it wraps over (``ActionLine.wrap_surfaces``, each a cylinder or a sphere fixed to a bone, as
-OpenSim's ``WrapCylinder`` and ``WrapSphere``).
-For each, in that order, the segments of the current path are tried as OpenSim's
-``GeometryPath::applyWrapObjects`` does: the first segment the surface *must* wrap (the straight
-segment cuts the cylinder) wins, else the one whose wrap lengthens the path least; that segment
-becomes straight segment -- helix -- straight segment, with the two tangent points as material
-points of the surface's bone.  When a segment wraps is OpenSim's ``WrapCylinder::wrapLine``
-(quadrant rules, both ends outside the cylinder, tangent points within its length), the side it
-wraps on too; the wrapped path itself is the exact geodesic (a helix, straight once the cylinder is
-unrolled), where OpenSim places its tangent heights by a plane construction (and refines them
-only on paths with several wrap objects) -- the lengths agree to second order in that residual,
-which the OpenSim cross-check measures (``tests/test_wrapping.py``).  A sphere wraps a segment
-that cuts it along the great circle in the plane through its centre and the segment's ends, as
-OpenSim's ``WrapSphere`` does: that plane's cross-section is a cylinder's with no rise.  Several surfaces on one line are applied once each, in order
-(OpenSim iterates up to 8 passes when a path has more than one).
+OpenSim's ``WrapCylinder`` and ``WrapSphere``).  For each, in that order, the segments of the
+current path are tried as OpenSim's ``GeometryPath::applyWrapObjects`` does: the first segment the
+surface *must* wrap (the straight segment cuts it) wins, else the one whose wrap lengthens the path
+least; that segment becomes straight segment -- arc -- straight segment, the two tangent points
+material points of the surface's bone.  Several surfaces on one line are applied once each, in
+order (OpenSim iterates up to 8 passes when a path has more than one).
 
-What is hand-written and why: no Python library computes muscle wrapping over cylinders with
-OpenSim's semantics (OpenSim's own is C++ behind a whole-model API), so the geometry below --
-2-D tangents, the side rules and the unrolled-cylinder geodesic -- is written here.
+* Cylinder: when a segment wraps, and on which side, is OpenSim's ``WrapCylinder::wrapLine``
+  (quadrant rules, both ends outside, not both tangent points beyond the ends).  The wrapped path
+  is the exact geodesic, a helix (straight once the cylinder is unrolled); OpenSim places its
+  tangent heights by a plane construction, refined only on paths with several wrap objects, so
+  its length exceeds the geodesic to second order in that residual -- measured by the OpenSim
+  cross-check in ``tests/test_wrapping.py``.
+* Sphere (every side active): a segment that cuts it wraps along the great circle in the plane of
+  the centre and the segment's ends, as OpenSim's ``WrapSphere`` (exact there too); in that
+  plane's coordinates it is a cylinder's cross-section with no rise.
+* Ellipsoids (OpenSim's ``WrapEllipsoid``, iterative) are not implemented.
+
+What is hand-written and why: no Python library computes muscle wrapping over cylinders or
+spheres with OpenSim's semantics (OpenSim's own is C++ behind a whole-model API), so the geometry
+below -- 2-D tangents, the side rules and the unrolled-cylinder geodesic -- is written here.
 
 Conventions: points are ``(x, y, z)`` millimetres; ``local`` in the geometric frame of ``bone``,
 ``position`` in ``O0`` at the posture; lengths mm.  A surface's own coordinates are those of its
-``frame`` (cylinder axis z, centred at the origin).
+``frame`` (cylinder axis z, centred at the origin; sphere centred at the origin).
 """
 
 from __future__ import annotations
