@@ -13,6 +13,11 @@ Without reconstructed bones every bone gets placeholder geometry: the convex hul
 spheres around its joint centres and attachment points (the thorax: its ellipsoid), flagged
 ``placeholder``.  :func:`bind_meshes` swaps in reconstructed surfaces and snaps every attachment
 to the nearest surface patch.
+
+Wrapping surfaces (:func:`wrap_surfaces`): the seed's action lines are straight, so several elbow
+muscles' moment arms change sign inside the elbow's range; cylinders about the elbow's hinge axis
+keep them on the anatomical side of the joint, and a sphere for the humeral head keeps the deltoid
+heads out of it (placement documented in :func:`_elbow_cylinders` and :func:`_humeral_head`).
 """
 
 from __future__ import annotations
@@ -180,6 +185,95 @@ def _rigid_bodies(model: Model, frames) -> dict[str, dict]:
 
 
 # ----------------------------------------------------------------------------------------------
+# wrapping surfaces
+# ----------------------------------------------------------------------------------------------
+#: The elbow's wrapping cylinders: (name, quadrant, description, action lines).  Both lie about
+#: the UH hinge axis, on the humerus: the flexors pass in front of the distal humerus, the
+#: extensors behind it (x of the UH frame is Z_H, the normal to the humeral front plane, forwards).
+ELBOW_WRAPS = (
+    ("elbow_anterior", "+x", "elbow flexors over the front of the trochlea and capitulum (UH hinge axis)",
+     ("brachialis", "brachioradialis", "pronator_teres", "biceps_long_head", "biceps_short_head")),
+    ("elbow_posterior", "-x", "elbow extensors over the back of the trochlea and capitulum (UH hinge axis)",
+     ("triceps_long_head", "triceps_lateral_head", "triceps_short_head")),
+)
+#: Turn (degrees) of each elbow cylinder's active side from straight in front of (behind) the
+#: hinge towards the shoulder; see :func:`_elbow_cylinders`.
+ELBOW_SIDE_TURN_DEG = 45.0
+
+
+def _elbow_cylinders(model: Model) -> list[dict]:
+    """The two elbow cylinders, in the humerus's geometric frame.
+
+    Axis: the UH hinge axis (z of the joint's reference frame).  Radius: half the distance from
+    the ulno-humeral centre O_UH (trochlea) to the humero-radial centre O_HR (capitulum, where
+    the UH and UR axes meet) -- trochlea and capitulum sit side by side on the axis, each about as
+    wide as round (9.7 mm here; the adult capitulum's radius of curvature is about 10 mm).  Span
+    along the axis: the distal humerus from the medial epicondyle (the pronator teres origin) to
+    the lateral rim of the capitulum (O_HR + radius); centred on that span.
+
+    Active side (OpenSim's quadrant, a half-space bounded by a plane through the axis): a flexor
+    runs in front of the hinge when the elbow is straight and above it (on the humerus's side)
+    when the elbow is fully bent, and its humeral origin lies up the shaft; an extensor likewise
+    behind the hinge and up the shaft.  So each cylinder's active half faces the front (back) of
+    the joint turned by :data:`ELBOW_SIDE_TURN_DEG` towards the shoulder (-y of the UH frame):
+    the humeral origins and guides (along the shaft) lie inside it, and a line wraps exactly when
+    it would cross to the other side of the hinge.
+    """
+    posture = kin.forward_kinematics(model)
+    uh, ur = posture.reference["UH"], posture.reference["UR"]
+    to_uh = kin.inverse(uh)
+    hr = (to_uh @ np.append(closest_point_of_lines(uh[:3, 3], uh[:3, 2], ur[:3, 3], ur[:3, 2]), 1.0))[2]
+    radius = abs(hr) / 2
+    medial = model.attachment("pronator_teres.origin")
+    medial_z = (to_uh @ posture.bones[medial.bone] @ np.append(medial.centroid, 1.0))[2]
+    ends = sorted((medial_z, hr + np.sign(hr - medial_z) * radius))
+    surfaces = []
+    for name, quadrant, description, _ in ELBOW_WRAPS:
+        turn = -ELBOW_SIDE_TURN_DEG if quadrant == "+x" else ELBOW_SIDE_TURN_DEG  # towards -y either way
+        frame = np.asarray(model.joint("UH").reference_frame) @ kin.homogeneous(
+            kin.euler_to_matrix(turn, 0.0, 0.0, side="left"), [0.0, 0.0, (ends[0] + ends[1]) / 2])
+        surfaces.append({"name": name, "bone": "humerus", "type": "cylinder", "frame": frame.tolist(), "radius_mm": radius,
+                         "length_mm": ends[1] - ends[0], "quadrant": quadrant, "description": description})
+    return surfaces
+
+
+#: The deltoid heads, which wrap over the humeral head.
+DELTOID_HEADS = ("deltoideus_anterior", "deltoideus_lateral", "deltoideus_posterior")
+#: the rotator-cuff lines, whose humeral attachments rim the articular head
+ROTATOR_CUFF = ("supraspinatus", "infraspinatus", "subscapularis", "teres_minor")
+
+
+def _humeral_head(model: Model) -> dict:
+    """The humeral head, a sphere on the humerus under the deltoid heads.
+
+    Centre: the GH centre (origin of the joint's relative frame H, the centre of the head the
+    joint turns about).  Radius: the distance from it to the nearest humeral attachment of the
+    rotator cuff, which inserts on the tubercles at the margin of the articular head (24.0 mm
+    here; the adult head's radius of curvature is 22-25 mm).  A sphere and not a cylinder: the
+    deltoid crosses the head in every direction the ball-and-socket joint turns, and a cylinder
+    bends a path only in the planes normal to its axis (tried: with one cylinder per deltoid head,
+    the great circle of each at rest, the anterior deltoid's clavicular origin moves so far along
+    its axis in extension and rotation that the path passes the cylinder's end, enters the head
+    and jumps where the wrap stops).
+    """
+    centre = np.asarray(model.joint("GH").relative_frame)
+    cuff = [model.attachment(name) for line in ROTATOR_CUFF for name in model.action_line(line).attachments]
+    radius = min(float(np.linalg.norm(np.asarray(a.centroid) - centre[:3, 3])) for a in cuff if a.bone == "humerus")
+    return {"name": "humeral_head", "bone": "humerus", "type": "sphere", "frame": centre.tolist(), "radius_mm": radius,
+            "description": "humeral head under the deltoid heads (GH centre)"}
+
+
+def wrap_surfaces(model: Model) -> tuple[list[dict], dict[str, list[str]]]:
+    """The template's wrapping surfaces and, per action line, the surfaces it wraps over."""
+    surfaces = _elbow_cylinders(model) + [_humeral_head(model)]
+    lines: dict[str, list[str]] = {line: ["humeral_head"] for line in DELTOID_HEADS}
+    for name, _, _, over in ELBOW_WRAPS:
+        for line in over:
+            lines.setdefault(line, []).append(name)
+    return surfaces, lines
+
+
+# ----------------------------------------------------------------------------------------------
 # placeholder geometry
 # ----------------------------------------------------------------------------------------------
 def placeholder_meshes(model: Model) -> dict[str, object]:
@@ -245,6 +339,10 @@ def upper_limb() -> tuple[Model, dict]:
     }
     for bone in document["bones"]:
         bone.update(mesh=mesh_file(bone["name"]), placeholder=True, rigid_body=bodies.get(bone["name"]))
+    surfaces, wrapped = wrap_surfaces(Model.model_validate(document))
+    document["wrap_surfaces"] = surfaces
+    for line in document["action_lines"]:
+        line["wrap_surfaces"] = wrapped.get(line["name"], [])
     model = Model.model_validate(document)
     check_integrity(model)
     meshes = placeholder_meshes(model)
