@@ -3,8 +3,9 @@ that has OpenSim (not in the workbench's process: OpenSim and CasADi cannot shar
 
     python _opensim_static.py MODEL.osim MOTION.mot FREE_COORDINATE OUT_DIR
 
-Every coordinate but FREE_COORDINATE is locked, so OpenSim balances that one alone; muscles are
-ideal force generators (``use_muscle_physiology`` off: F = a F_max), the criterion ``sum a^2``;
+Every coordinate but FREE_COORDINATE is locked, so OpenSim balances that one alone; muscles
+become ideal force generators on their paths (PathActuators, F = a F_max, 0 <= a <= 1), the
+criterion ``sum a^2``;
 one reserve actuator on the free coordinate, of optimal force 1 N m, so it carries only what
 the muscles cannot.  Writes OUT_DIR/forces.json: times, muscle names, forces (N), the seconds
 per frame of the analysis.
@@ -18,6 +19,23 @@ from pathlib import Path
 import opensim as osim
 
 
+def _ideal_actuators(model):
+    """Replace every muscle by a PathActuator on the same path (wraps included) with optimal
+    force F_max and control in [0, 1]: an ideal force generator, whose SO cost is (F / F_max)^2.
+    (Thelen's muscles clamp activation at >= 0.01 even with muscle physiology off.)"""
+    forces = model.updForceSet()
+    muscles = [osim.Muscle.safeDownCast(forces.get(i)) for i in range(forces.getSize())]
+    for muscle in [m for m in muscles if m is not None]:
+        actuator = osim.PathActuator()
+        actuator.setName(muscle.getName())
+        actuator.set_path(muscle.get_path())
+        actuator.setOptimalForce(muscle.getMaxIsometricForce())
+        actuator.setMinControl(0.0)
+        actuator.setMaxControl(1.0)
+        forces.remove(forces.getIndex(muscle.getName()))
+        model.addForce(actuator)
+
+
 def main(model_path, motion_path, free, out_dir):
     out_dir = Path(out_dir)
     model = osim.Model(model_path)
@@ -26,6 +44,7 @@ def main(model_path, motion_path, free, out_dir):
         coordinate = coordinates.get(index)
         coordinate.set_locked(coordinate.getName() != free)
         coordinate.set_clamped(False)
+    _ideal_actuators(model)
     reserve = osim.CoordinateActuator(free)
     reserve.setName(f"reserve_{free}")
     reserve.setOptimalForce(1.0)
@@ -34,6 +53,7 @@ def main(model_path, motion_path, free, out_dir):
     model.addForce(reserve)
     motion = osim.Storage(motion_path)
     start, end = motion.getFirstTime(), motion.getLastTime()
+    model.printToXML(str(out_dir / "model_with_reserve.osim"))
     analysis = osim.StaticOptimization()
     analysis.setStartTime(start)
     analysis.setEndTime(end)
@@ -41,16 +61,17 @@ def main(model_path, motion_path, free, out_dir):
     analysis.setActivationExponent(2)
     analysis.setConvergenceCriterion(1e-10)
     analysis.setMaxIterations(1000)
-    model.addAnalysis(analysis)
-    model.initSystem()
-    tool = osim.AnalyzeTool(model)
-    tool.setName("so")
-    tool.setModel(model)
-    tool.setCoordinatesFileName(str(motion_path))
-    tool.setLowpassCutoffFrequency(-1)
-    tool.setInitialTime(start)
-    tool.setFinalTime(end)
-    tool.setResultsDir(str(out_dir))
+    setup = osim.AnalyzeTool()
+    setup.setName("so")
+    setup.setModelFilename(str(out_dir / "model_with_reserve.osim"))
+    setup.setCoordinatesFileName(str(motion_path))
+    setup.setLowpassCutoffFrequency(-1)
+    setup.setInitialTime(start)
+    setup.setFinalTime(end)
+    setup.setResultsDir(str(out_dir))
+    setup.getAnalysisSet().cloneAndAppend(analysis)
+    setup.printToXML(str(out_dir / "setup.xml"))
+    tool = osim.AnalyzeTool(str(out_dir / "setup.xml"))  # loads the model and the motion (opensim-core #2426)
     began = time.perf_counter()
     tool.run()
     elapsed = time.perf_counter() - began

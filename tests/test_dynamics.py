@@ -101,13 +101,13 @@ def test_moment_arm_is_the_seed_formula_for_a_straight_line(arm):
     """eq. 5.4: A = [(x - z) ^ l] . u, l the unit line direction from insertion to origin."""
     posture = forward_kinematics(arm.source)
     model = arm.source
-    origin, insertion = (model.attachment(n) for n in model.action_line("brachialis").attachments)
+    origin, insertion = (model.attachment(n) for n in model.action_line("anconeus").attachments)
     point = {a.name: (posture.bones[a.bone] @ np.append(a.centroid, 1.0))[:3] for a in (origin, insertion)}
     line = point[origin.name] - point[insertion.name]
     line /= np.linalg.norm(line)
     hinge = posture.reference["UH"]
     expected = np.cross(point[insertion.name] - hinge[:3, 3], line) @ hinge[:3, 2]
-    measured = moment_arms(arm, arm.rest(), lines=["brachialis"])[0, arm.names.index("UH.theta_u")]
+    measured = moment_arms(arm, arm.rest(), lines=["anconeus"])[0, arm.names.index("UH.theta_u")]
     assert measured == pytest.approx(expected, rel=1e-9)
 
 

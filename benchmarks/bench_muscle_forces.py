@@ -1,0 +1,96 @@
+"""Static optimisation of the upper-limb template against OpenSim's, in one run.
+
+    python benchmarks/bench_muscle_forces.py [--opensim-python PATH]
+
+The elbow flexion of ``bench_dynamics.py`` (-10 -> -100 deg in 1 s, 101 frames) with 2 kg at the
+wrist, the elbow (UH.theta_u) balanced alone by the 34 action lines, criterion sum (F/F_max)^2:
+
+* workbench: ``static_optimization(..., coordinates=["UH.theta_u"])`` (Clarabel), and the full
+  11-coordinate problem;
+* OpenSim 4.6 (its own interpreter, ``--opensim-python`` or ``$WORKBENCH_OPENSIM_PYTHON``):
+  AnalyzeTool + StaticOptimization on the exported ``.osim``, every other coordinate locked, the
+  muscles as ideal force generators on the same (wrapped) paths -- ``_opensim_static.py``.
+
+Prints the largest force difference (% of F_max), time per frame and the ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench_dynamics import WRIST, motions, template_model
+from workbench.model.export import osim_document
+from workbench_dynamics.multibody import build_multibody, merge_point_mass
+from workbench_muscle_forces.static import static_optimization
+
+HERE = Path(__file__).resolve().parent
+
+
+def write_mot(path: Path, body, motion) -> Path:
+    """An OpenSim motion file (degrees) of ``motion``, coordinates by their OpenSim names."""
+    names = [c.parameter for c in body.coordinates]
+    lines = ["name=motion", "version=1", f"nRows={len(motion.time)}", f"nColumns={len(names) + 1}", "inDegrees=yes", "endheader",
+             "\t".join(["time", *names])]
+    lines += ["\t".join(f"{v:.10g}" for v in [t, *row]) for t, row in zip(motion.time, motion.values)]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def opensim_static(python: str, model, body, motion, free: str, folder: Path) -> dict:
+    osim_document(model).write(folder / "arm.osim")
+    write_mot(folder / "motion.mot", body, motion)
+    subprocess.run([python, str(HERE / "_opensim_static.py"), str(folder / "arm.osim"), str(folder / "motion.mot"), free, str(folder)],
+                   check=True, capture_output=True)
+    return json.loads((folder / "forces.json").read_text())
+
+
+def loaded_flexion():
+    model, _ = template_model()
+    loaded = merge_point_mass(model, "radius", WRIST, 2.0)
+    body = build_multibody(loaded)
+    return loaded, body, motions(body)["elbow flexion"][0]
+
+
+def difference_percent(ours, theirs) -> float:
+    """Largest |F_ours - F_OpenSim| over lines and frames, % of the line's F_max."""
+    worst = 0.0
+    for index, name in enumerate(ours.lines):
+        column = np.asarray(theirs["forces"])[:, theirs["names"].index(name)]
+        mine = np.interp(theirs["time"], ours.time, ours.forces[:, index])
+        worst = max(worst, float(np.abs(column - mine).max() / ours.max_forces[index]))
+    return worst * 100
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--opensim-python", default=os.environ.get("WORKBENCH_OPENSIM_PYTHON"))
+    args = parser.parse_args()
+    model, body, motion = loaded_flexion()
+    frames = len(motion.time)
+    print(f"machine: {os.cpu_count()} cores; elbow flexion with 2 kg, {frames} frames, 34 action lines")
+    timings = {}
+    for label, coordinates in (("elbow alone", ["UH.theta_u"]), ("all 11 coordinates", None)):
+        began = time.perf_counter()
+        result = static_optimization(body, motion, coordinates=coordinates)
+        timings[label] = ((time.perf_counter() - began) / frames, result)
+    print(f"{'problem':20} {'workbench ms/frame':>19} {'KKT max':>9} {'OpenSim ms/frame':>17} {'ratio':>6} {'|diff| % F_max':>15}")
+    for label, (seconds, result) in timings.items():
+        row = f"{label:20} {seconds * 1e3:19.1f} {result.kkt.max():9.1e}"
+        if args.opensim_python and label == "elbow alone":
+            with tempfile.TemporaryDirectory() as folder:
+                theirs = opensim_static(args.opensim_python, model, body, motion, "theta_u", Path(folder))
+            row += f" {theirs['seconds_per_frame'] * 1e3:17.1f} {theirs['seconds_per_frame'] / seconds:6.1f} {difference_percent(result, theirs):15.3f}"
+        print(row)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
