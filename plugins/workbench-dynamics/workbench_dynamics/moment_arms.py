@@ -43,11 +43,25 @@ def moment_arms(body: Multibody, q, *, lines: list[str] | None = None) -> np.nda
     names = lines if lines is not None else [line.name for line in model.action_lines]
     posture = Posture(body.bone_frames(q), {}, {})  # the bones are all a path needs
     body.update_jacobians(q)
-    arms = np.zeros((len(names), len(body.coordinates)))
+    rows, units, points, joints, signs = [], [], [], [], []
     for row, name in enumerate(names):
         for start, end, unit in line_path(model, posture, name).straight_segments():
-            velocity = body.point_jacobian(end.bone, end.position) - body.point_jacobian(start.bone, start.position)
-            arms[row] -= unit @ velocity
+            for point, sign in ((end, 1.0), (start, -1.0)):
+                rows.append(row)
+                units.append(unit)
+                points.append(point.position)
+                joints.append(body.bone_placements[point.bone][0])
+                signs.append(sign)
+    arms = np.zeros((len(names), len(body.coordinates)))
+    if rows:
+        # d|p_end - p_start| / dq = u . (J(p_end) - J(p_start)), J(p) = J_v - [p - o]x J_w for the
+        # point's joint: u . J(p) = u . J_v + ((p - o) x u) . J_w, all segments at once
+        linear, angular, origins = body.joint_jacobians(np.unique(joints))
+        joints = np.asarray(joints)
+        units = np.asarray(units) * np.asarray(signs)[:, None]
+        lever = np.asarray(points) * MM - origins[joints]
+        rates = np.einsum("si,sin->sn", units, linear[joints]) + np.einsum("si,sin->sn", np.cross(lever, units), angular[joints])
+        np.add.at(arms, np.asarray(rows), -rates)
     # the Jacobians are in m per rad (or m per m): convert the length change to mm
     return arms / MM * np.array([1.0 if c.rotational else MM for c in body.coordinates])
 

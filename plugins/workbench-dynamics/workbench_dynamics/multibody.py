@@ -103,7 +103,6 @@ class Multibody:
 
     def __post_init__(self):
         self.data = self.pin_model.createData()
-        self._jacobians: dict[int, np.ndarray] = {}
 
     # conversions -----------------------------------------------------------------------------
     @property
@@ -151,27 +150,27 @@ class Multibody:
             frames[bone] = frame
         return frames
 
-    def point_jacobian(self, bone: str, point_mm) -> np.ndarray:
-        """``d p / d q`` (3 x nv; m per rad or m per m) of the material point of ``bone`` now at
-        ``point_mm`` ((x, y, z) mm in ``O0``); needs :meth:`update_jacobians` at the posture."""
+    def joint_jacobians(self, joint_ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Linear and angular Jacobians (``(n_joints, 3, nv)``, world-aligned, at each joint's
+        origin) and the origins (``(n_joints, 3)``, m), indexed by joint id (joint 0, the
+        ground, has zeros); needs :meth:`update_jacobians` at the posture."""
         import pinocchio as pin
 
-        joint_id, _ = self.bone_placements[bone]
-        if joint_id == 0:
-            return np.zeros((3, self.pin_model.nv))
-        jacobian = self._jacobians.get(joint_id)
-        if jacobian is None:
-            jacobian = pin.getJointJacobian(self.pin_model, self.data, joint_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-            jacobian = self._jacobians[joint_id] = jacobian.reshape(6, self.pin_model.nv)  # 6 x 1 comes back as a vector
-        arm = np.asarray(point_mm, float) * MM - self.data.oMi[joint_id].translation
-        return jacobian[:3] - _skew(arm) @ jacobian[3:]
+        size = self.pin_model.njoints
+        linear, angular, origins = np.zeros((size, 3, self.pin_model.nv)), np.zeros((size, 3, self.pin_model.nv)), np.zeros((size, 3))
+        for joint_id in joint_ids:
+            if joint_id == 0:
+                continue
+            jacobian = pin.getJointJacobian(self.pin_model, self.data, int(joint_id), pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            jacobian = jacobian.reshape(6, self.pin_model.nv)
+            linear[joint_id], angular[joint_id], origins[joint_id] = jacobian[:3], jacobian[3:], self.data.oMi[int(joint_id)].translation
+        return linear, angular, origins
 
     def update_jacobians(self, q) -> None:
         """Forward kinematics and every joint Jacobian at ``q`` (rad / m)."""
         import pinocchio as pin
 
         pin.computeJointJacobians(self.pin_model, self.data, np.asarray(q, float))
-        self._jacobians = {}
 
     def check_limits(self, values: np.ndarray, *, where: str = "") -> None:
         """One-line error for the first coordinate outside its limits (``values`` in deg / mm,
@@ -184,10 +183,6 @@ class Multibody:
                 row = int(outside[0])
                 raise WorkbenchError(f"{where}frame {row}: {coordinate.name} = {column[row]:g} {coordinate.unit} outside its limits "
                                      f"[{coordinate.min:g}, {coordinate.max:g}] (use --clamp to clamp with a warning)")
-
-
-def _skew(v) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 # ----------------------------------------------------------------------------------------------
