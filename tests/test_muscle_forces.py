@@ -115,3 +115,23 @@ def test_command_writes_forces_and_normalised_forces(tmp_path):
     assert (tmp_path / "forces_normalised.csv").is_file() and (tmp_path / "forces.png").read_bytes()[:4] == b"\x89PNG"
     bad = cli("model", "static-optimization", tmp_path / "arm" / "model.json", "--motion", motion, "--lines", "nope", "--out", tmp_path / "x.csv")
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and not (tmp_path / "x.csv").exists()
+
+
+def test_the_muscles_controller_tracks_with_line_forces(loaded_arm, flexion):
+    """simulate --controller muscles: computed torque shared among the lines at every step."""
+    from workbench_dynamics.simulate import SimulationOptions, simulate
+    from workbench_muscle_forces.static import ForceSharing
+
+    sharing = ForceSharing(loaded_arm)
+    result = simulate(loaded_arm, flexion, SimulationOptions(controller="muscles", contact="penalty", duration_s=0.05), muscles=sharing)
+    assert max(result.summary["tracking_rms"].values()) <= 0.5
+    assert result.line_names == sharing.lines and result.line_forces.shape == (51, len(sharing.lines))
+    assert (result.line_forces >= -1e-9).all() and (result.line_forces <= sharing.max_forces + 1e-9).all()
+    assert result.line_forces[:, sharing.lines.index("brachialis")].min() > 10  # the elbow flexor works throughout
+
+
+def test_the_muscles_controller_needs_a_force_sharing(loaded_arm, flexion):
+    from workbench_dynamics.simulate import SimulationOptions, simulate
+
+    with pytest.raises(WorkbenchError, match="muscles controller needs a force-sharing function"):
+        simulate(loaded_arm, flexion, SimulationOptions(controller="muscles"))

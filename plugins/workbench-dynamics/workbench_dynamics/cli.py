@@ -122,7 +122,7 @@ def simulate_command(
     model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Model document."),
     motion_file: Path = typer.Option(..., "--motion", help="Target MOTION.csv (its first frame is the initial state)."),
     out: Path = typer.Option(..., "--out", help="RUN_DIR: trajectory.csv, torques.csv, state.csv, report.json, tracking.png."),
-    controller: str = typer.Option("pd", "--controller", help="pd | pid | computed-torque | open-loop | none."),
+    controller: str = typer.Option("pd", "--controller", help="pd | pid | computed-torque | muscles | open-loop | none."),
     st: str = typer.Option("penalty", "--st", help="Scapulo-thoracic contact: penalty | constraint | none."),
     torques: Optional[Path] = typer.Option(None, "--torques", help="TAU.csv to replay (controller open-loop)."),
     dt: float = typer.Option(1e-3, "--dt", help="Integration step, s (RK4)."),
@@ -157,7 +157,7 @@ def simulate_command(
     body = load_body(model_file, density, loads, locked=lock)
     target = read_motion(motion_file, body, clamp=clamp, warn=_warn)
     table = _read_torques(torques, body) if torques is not None else None
-    result = simulate(body, target, options, torques=table)
+    result = simulate(body, target, options, torques=table, muscles=_force_sharing(body) if controller == "muscles" else None)
     with atomic_folder(out, force=force) as folder:
         write_simulation(result, folder, options=options, shown=_target_columns(motion_file))
     summary = result.summary
@@ -171,6 +171,17 @@ def _target_columns(path: Path) -> list[str]:
     from workbench_dynamics.motion import read_table_csv
 
     return read_table_csv(path)[0][1:]
+
+
+def _force_sharing(body):
+    """The muscle-forces plugin's static optimisation as the muscles controller's force sharing."""
+    from workbench.errors import WorkbenchError
+
+    try:
+        from workbench_muscle_forces.static import ForceSharing
+    except ImportError:
+        raise WorkbenchError("--controller muscles needs the workbench-muscle-forces plugin (pip install -e plugins/workbench-muscle-forces)") from None
+    return ForceSharing(body)
 
 
 def _read_torques(path: Path, body):

@@ -5,6 +5,7 @@ MOTION.csv form (so it can be replayed or fed to ``inverse-dynamics``); ``refere
 target at the same times; ``torques.csv`` -- the generalised forces the controller applied (N mm /
 N); ``state.csv`` -- per contact its gap (mm) and normal force (N), and the kinetic, potential
 and total energy (J); ``report.json`` -- the options and :func:`~workbench_dynamics.simulate.summarise`;
+``muscle_forces.csv`` (with the ``muscles`` controller) -- each action line's force (N);
 ``tracking.png`` -- tracking error and generalised force over time of the coordinates the target
 names (matplotlib, Agg backend: no display needed).
 """
@@ -39,6 +40,8 @@ def write_simulation(result: SimulationResult, folder: Path, *, options: Simulat
     write_table_csv(folder / "state.csv", header, np.column_stack(columns))
     write_json(folder / "report.json", {"format": FORMAT, "options": asdict(options), "summary": result.summary,
                                         "units": {"time": "s", "angle": "deg", "length": "mm", "torque": "N mm", "energy": "J"}})
+    if result.line_forces is not None:
+        write_table_csv(folder / "muscle_forces.csv", ["time", *result.line_names], np.column_stack([result.time, result.line_forces]))
     plot_tracking(result, folder / "tracking.png", shown=shown or result.names)
 
 

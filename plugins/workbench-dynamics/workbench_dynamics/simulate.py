@@ -30,6 +30,11 @@ Controllers (all in Pinocchio SI inside, the model's units outside):
   such a mode goes unstable within 0.5 s of an elbow flexion;
 * ``computed-torque`` -- ``tau = M(q) (qdd_ref + Kd de/dt + Kp e) + h(q, qd)``, ``Kp = w^2``,
   ``Kd = 2 z w``;
+* ``muscles`` -- the computed-torque law's generalised forces shared among the action lines by
+  a force-sharing callable (``muscles(q, tau) -> (forces N, residuals N mm, kkt)``; the
+  muscle-forces plugin's static optimisation, ``ForceSharing``), once per step and held over its
+  stages; what the lines cannot carry goes to residual actuators, so the applied forces are
+  ``A^T F + r``; the lines' forces are recorded;
 * ``open-loop`` -- replays given generalised forces (TAU.csv of ``inverse-dynamics``), linearly
   interpolated in time.
 
@@ -50,7 +55,7 @@ from workbench_dynamics.contact import thorax_contacts
 from workbench_dynamics.motion import Motion, Trajectory
 from workbench_dynamics.multibody import MM, Multibody
 
-CONTROLLERS = ("pd", "pid", "computed-torque", "open-loop", "none")
+CONTROLLERS = ("pd", "pid", "computed-torque", "muscles", "open-loop", "none")
 CONTACT_MODES = ("penalty", "constraint", "none")
 
 
@@ -101,6 +106,9 @@ class SimulationResult:
     potential_j: np.ndarray
     wall_s: float
     summary: dict = field(default_factory=dict)
+    #: with the ``muscles`` controller: the action lines and their forces (N) per recorded step
+    line_names: list[str] = field(default_factory=list)
+    line_forces: np.ndarray | None = None
 
     @property
     def energy_j(self) -> np.ndarray:
@@ -127,7 +135,24 @@ class _Reference:
         return tuple(self.trajectory(t, nu) * self.scales for nu in (0, 1, 2))
 
 
-def _controller(body: Multibody, options: SimulationOptions, reference: _Reference, torques):
+class _MuscleDrive:
+    """Computed torque shared among the lines by ``sharing`` at each step (held over the step's
+    stages: recomputed only when the time moves on)."""
+
+    def __init__(self, body: Multibody, sharing, law):
+        self.body, self.sharing, self.law = body, sharing, law
+        self.time, self.tau, self.forces, self.residuals = None, None, None, None
+
+    def __call__(self, t, q, v, integral):
+        if t != self.time:
+            desired = self.law(t, q, v, integral) * self.body.force_scales
+            self.forces, self.residuals, _ = self.sharing(q, desired)
+            # the lines apply A^T F = desired - residuals and the residual actuators the rest
+            self.tau, self.time = desired / self.body.force_scales, t
+        return self.tau
+
+
+def _controller(body: Multibody, options: SimulationOptions, reference: _Reference, torques, sharing=None):
     """A function ``(t, q, v, integral) -> tau`` (SI) for ``options.controller``."""
     import pinocchio as pin
 
@@ -138,13 +163,13 @@ def _controller(body: Multibody, options: SimulationOptions, reference: _Referen
         return lambda t, q, v, integral: np.zeros(model.nv)
     if options.controller == "open-loop":
         return lambda t, q, v, integral: torques(t)
-    if options.controller == "computed-torque":
+    if options.controller in ("computed-torque", "muscles"):
         def computed_torque(t, q, v, integral):
             q_ref, v_ref, a_ref = reference(t)
             command = a_ref + 2 * zeta * omega * (v_ref - v) + omega**2 * (q_ref - q)
             return pin.rnea(model, data, q, v, command)
 
-        return computed_torque
+        return computed_torque if options.controller == "computed-torque" else _MuscleDrive(body, sharing, computed_torque)
     integral_gain = omega / 10.0 if options.controller == "pid" else 0.0
     rnea, still = pin.rnea, np.zeros(model.nv)
 
@@ -248,20 +273,22 @@ def _project_onto_contacts(dynamics: _Dynamics, q: np.ndarray, v: np.ndarray) ->
 # simulation
 # ----------------------------------------------------------------------------------------------
 def simulate(body: Multibody, target: Motion, options: SimulationOptions = SimulationOptions(), *,
-             torques: tuple[np.ndarray, np.ndarray] | None = None) -> SimulationResult:
+             torques: tuple[np.ndarray, np.ndarray] | None = None, muscles=None) -> SimulationResult:
     """Integrate the motion of ``body`` tracking ``target`` (see the module docstring).
 
     ``torques`` = ``(time s, tau N mm / N per coordinate)`` is required by the ``open-loop``
-    controller.  The target's first frame (values and velocities) is the initial state.
+    controller, ``muscles`` (a force-sharing callable, see the module docstring) by ``muscles``.  The target's first frame (values and velocities) is the initial state.
     """
     if options.controller == "open-loop" and torques is None:
         raise WorkbenchError("the open-loop controller needs the generalised forces to replay (--torques TAU.csv)")
+    if options.controller == "muscles" and muscles is None:
+        raise WorkbenchError("the muscles controller needs a force-sharing function (the workbench-muscle-forces plugin)")
     start = float(target.time[0])
     end = start + options.duration_s if options.duration_s is not None else float(target.time[-1])
     steps = max(1, int(round((end - start) / options.dt_s)))
     dt = (end - start) / steps
     reference = _Reference(body, Trajectory(target, smoothing=options.smoothing), start=start, dt=dt, steps=steps)
-    control = _controller(body, options, reference, _open_loop_torques(body, torques))
+    control = _controller(body, options, reference, _open_loop_torques(body, torques), muscles)
     dynamics = _Dynamics(body, options, control, reference)
     q0, v0, _ = reference(start)
     q0, v0 = _project_onto_contacts(dynamics, q0, v0)
@@ -301,6 +328,9 @@ class _Recorder:
         self.potential = np.zeros(count)
         self.gaps = {c.name: np.zeros(count) for c in dynamics.contacts}
         self.forces = {c.name: np.zeros(count) for c in dynamics.contacts}
+        drive = dynamics.control if isinstance(dynamics.control, _MuscleDrive) else None
+        self.drive = drive
+        self.line_forces = np.zeros((count, len(drive.sharing.lines))) if drive else None
 
     def add(self, step: int, t: float, state: np.ndarray) -> None:
         import pinocchio as pin
@@ -310,6 +340,8 @@ class _Recorder:
         _, tau, forces = self.dynamics(t, state)
         model, data = self.body.pin_model, self.body.data
         self.time[step], self.q[step], self.tau[step] = t, q, tau
+        if self.drive is not None:
+            self.line_forces[step] = self.drive.forces
         self.kinetic[step] = pin.computeKineticEnergy(model, data, q, v)
         self.potential[step] = pin.computePotentialEnergy(model, data, q)
         for contact, (gap, _), force in zip(self.dynamics.contacts, self.dynamics.contact_terms(q), forces or [0.0] * len(self.gaps)):
@@ -323,7 +355,8 @@ class _Recorder:
         values = self.q / body.scales
         target = np.stack([reference(t)[0] for t in self.time]) / body.scales
         result = SimulationResult(self.time, list(body.names), values, target, self.tau * body.force_scales,
-                                  self.gaps, self.forces, self.kinetic, self.potential, wall)
+                                  self.gaps, self.forces, self.kinetic, self.potential, wall,
+                                  line_names=list(self.drive.sharing.lines) if self.drive else [], line_forces=self.line_forces)
         result.summary = summarise(result)
         return result
 

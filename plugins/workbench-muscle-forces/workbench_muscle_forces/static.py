@@ -134,32 +134,47 @@ def static_optimization(body: Multibody, motion: Motion, *, criterion: str = "st
     >>> bool((result.forces >= 0).all() and (result.kkt < 1e-6).all())
     True
     """
-    if criterion not in CRITERIA:
-        raise WorkbenchError(f"--criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
-    if solver not in SOLVERS:
-        raise WorkbenchError(f"--solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
-    if strength_mpa is not None and not (math.isfinite(strength_mpa) and strength_mpa > 0):
-        raise WorkbenchError(f"--strength must be a positive number of MPa, got {strength_mpa:g}")
-    model = body.source
-    line_names = _chosen(lines, [line.name for line in model.action_lines], "action line", "--lines")
-    balanced = _chosen(coordinates, body.names, "coordinate", "--coordinates")
-    max_forces, strengths = _capacities(model, line_names, strength_mpa)
+    sharing = ForceSharing(body, criterion=criterion, strength_mpa=strength_mpa, lines=lines, coordinates=coordinates, solver=solver)
     torques = inverse_dynamics(body, motion, smoothing=smoothing, contact=contact).tau
     values = derivatives(motion, smoothing=smoothing)[0]
-    columns = [body.names.index(n) for n in balanced]
-    forces = np.zeros((len(motion.time), len(line_names)))
+    forces = np.zeros((len(motion.time), len(sharing.lines)))
     residuals = np.zeros((len(motion.time), len(body.names)))
     kkt = np.zeros(len(motion.time))
-    previous = None
     for frame in range(len(motion.time)):
-        arms = moment_arms(body, values[frame] * body.scales, lines=line_names)
-        problem = _problem(arms[:, columns], torques[frame, columns], max_forces, strengths, CRITERIA[criterion])
-        solution = _solve(problem, solver, previous)
-        previous = solution
-        kkt[frame] = kkt_violation(problem, solution)
-        forces[frame] = solution * max_forces
-        residuals[frame] = torques[frame] - forces[frame] @ arms
-    return StaticResult(motion.time, line_names, list(body.names), forces, residuals, max_forces, criterion, kkt, balanced)
+        forces[frame], residuals[frame], kkt[frame] = sharing(values[frame] * body.scales, torques[frame])
+    return StaticResult(motion.time, sharing.lines, list(body.names), forces, residuals, sharing.max_forces, criterion, kkt, sharing.balanced)
+
+
+class ForceSharing:
+    """The per-frame problem of :func:`static_optimization`, kept between calls (the options
+    checked once, OSQP warm-started from the previous frame): calling it with a posture ``q``
+    (rad / m) and generalised forces ``tau`` (N mm / N) gives the lines' forces (N), the
+    residuals (N mm, every coordinate) and the frame's KKT violation.  Also what the dynamics
+    plugin's muscle-driven controller calls at every control step."""
+
+    def __init__(self, body: Multibody, *, criterion: str = "stress2", strength_mpa: float | None = None,
+                 lines: list[str] | None = None, coordinates: list[str] | None = None, solver: str = "clarabel"):
+        if criterion not in CRITERIA:
+            raise WorkbenchError(f"--criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
+        if solver not in SOLVERS:
+            raise WorkbenchError(f"--solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+        if strength_mpa is not None and not (math.isfinite(strength_mpa) and strength_mpa > 0):
+            raise WorkbenchError(f"--strength must be a positive number of MPa, got {strength_mpa:g}")
+        model = body.source
+        self.body, self.power, self.solver = body, CRITERIA[criterion], solver
+        self.lines = _chosen(lines, [line.name for line in model.action_lines], "action line", "--lines")
+        self.balanced = _chosen(coordinates, body.names, "coordinate", "--coordinates")
+        self.columns = [body.names.index(n) for n in self.balanced]
+        self.max_forces, self.strengths = _capacities(model, self.lines, strength_mpa)
+        self.previous = None
+
+    def __call__(self, q, tau) -> tuple[np.ndarray, np.ndarray, float]:
+        arms = moment_arms(self.body, q, lines=self.lines)
+        problem = _problem(arms[:, self.columns], np.asarray(tau, float)[self.columns], self.max_forces, self.strengths, self.power)
+        solution = _solve(problem, self.solver, self.previous)
+        self.previous = solution
+        forces = solution * self.max_forces
+        return forces, np.asarray(tau, float) - forces @ arms, kkt_violation(problem, solution)
 
 
 def _chosen(names, available: list[str], what: str, option: str) -> list[str]:
