@@ -18,14 +18,8 @@ simulate``).  Pinocchio (BSD) does every rigid-body algorithm.
 Units everywhere outside Pinocchio: mm, deg, kg, s, N, N mm; points (x, y, z) mm in ``O0``.
 """
 
+from workbench.lazy import attach
+
 __version__ = "0.1.0"
-__all__ = ["STEPS"]
-
-
-def __getattr__(name):
-    # loaded on first use: the command entry point imports this package at every start-up
-    if name == "STEPS":
-        from workbench_dynamics.steps import STEPS
-
-        return STEPS
-    raise AttributeError(f"module 'workbench_dynamics' has no attribute {name!r}")
+# loaded on first use: the command entry point imports this package at every start-up
+__getattr__, __dir__, __all__ = attach("workbench_dynamics", {"steps": ["STEPS"]})

@@ -13,14 +13,8 @@ Builds on the dynamics plugin (moment arms, inverse dynamics).  Units: forces N,
 stress MPa (= N/mm^2), PCSA cm^2, coordinates ``JOINT.parameter`` deg / mm.
 """
 
+from workbench.lazy import attach
+
 __version__ = "0.1.0"
-__all__ = ["STEPS"]
-
-
-def __getattr__(name):
-    # loaded on first use: the command entry point imports this package at every start-up
-    if name == "STEPS":
-        from workbench_muscle_forces.steps import STEPS
-
-        return STEPS
-    raise AttributeError(f"module 'workbench_muscle_forces' has no attribute {name!r}")
+# loaded on first use: the command entry point imports this package at every start-up
+__getattr__, __dir__, __all__ = attach("workbench_muscle_forces", {"steps": ["STEPS"]})
