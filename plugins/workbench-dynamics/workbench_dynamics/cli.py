@@ -173,6 +173,37 @@ def _target_columns(path: Path) -> list[str]:
     return read_table_csv(path)[0][1:]
 
 
+@app.command("ik")
+def ik_command(
+    model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Model document."),
+    targets_file: Path = typer.Option(..., "--targets", help="TARGETS.csv: time (s), x, y, z (mm, O0)."),
+    effector: str = typer.Option(..., "--effector", help="BONE:x,y,z -- the point (mm of O0 at rest) to bring to the targets."),
+    secondary: str = typer.Option("rest", "--secondary", help="Null-space task: rest | comfort (mid-range) | none."),
+    out: Path = typer.Option(..., "--out", help="MOTION.csv: time, every coordinate (deg / mm)."),
+    lock: Optional[list[str]] = LOCK_OPTION,
+):
+    """Inverse kinematics: postures bringing a point of a bone to the targets (limits and the ST contact kept)."""
+    import numpy as np
+
+    from workbench.errors import WorkbenchError
+
+    from workbench_dynamics.ik import inverse_kinematics, parse_effector
+    from workbench_dynamics.motion import read_table_csv, write_table_csv
+
+    _refuse_folder(out)
+    point = parse_effector(effector)
+    header, table = read_table_csv(targets_file)
+    if header[:4] != ["time", "x", "y", "z"]:
+        raise WorkbenchError(f"needs the columns time, x, y, z (mm, O0), got {', '.join(header)}", source=targets_file)
+    if len(table) == 0 or (np.diff(table[:, 0]) <= 0).any():
+        raise WorkbenchError("needs at least one row and strictly increasing time", source=targets_file)
+    body = load_body(model_file, None, None, kinematic_only=True, locked=lock)
+    result = inverse_kinematics(body, point, table[:, 0], table[:, 1:4], secondary=secondary, warn=_warn)
+    write_table_csv(out, ["time", *body.names], np.column_stack([result.time, result.values]))
+    typer.echo(f"{len(result.time)} targets; largest remaining distance {result.distance_mm.max():.3g} mm, "
+               f"largest ST gap {result.contact_gap_mm.max():.3g} mm -> {out}")
+
+
 def _force_sharing(body):
     """The muscle-forces plugin's static optimisation as the muscles controller's force sharing."""
     from workbench.errors import WorkbenchError

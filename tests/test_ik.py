@@ -1,0 +1,105 @@
+"""Inverse kinematics (issue 16, item 2) against forward kinematics, the limits, the ST contact."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pinocchio")
+pytest.importorskip("qpsolvers")
+
+from workbench.errors import WorkbenchError  # noqa: E402
+from workbench.model.kinematics import forward_kinematics  # noqa: E402
+from workbench.model.template import upper_limb  # noqa: E402
+from workbench_dynamics.ik import Effector, InverseKinematics, inverse_kinematics  # noqa: E402
+from workbench_dynamics.multibody import build_multibody  # noqa: E402
+
+WRIST = Effector("radius", (490.0, 117.0, -752.0))
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return build_multibody(upper_limb()[0], kinematic_only=True)
+
+
+def limits(body):
+    return np.array([c.min for c in body.coordinates]) * body.scales, np.array([c.max for c in body.coordinates]) * body.scales
+
+
+def wrist_at(body, q):
+    """The wrist point in O0 at q, by the workbench's own kinematics (no Pinocchio)."""
+    model = body.source
+    rest = forward_kinematics(model).bones["radius"]
+    local = np.linalg.inv(rest) @ np.append(WRIST.point, 1.0)
+    return (forward_kinematics(model, body.pose_of(q), check=False).bones["radius"] @ local)[:3]
+
+
+def test_reaches_targets_of_random_poses(arm):
+    solver = InverseKinematics(arm, WRIST)
+    low, high = limits(arm)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        target = wrist_at(arm, rng.uniform(low, high))
+        q, distance = solver.solve(target, arm.rest())
+        assert distance <= 0.5 and np.linalg.norm(wrist_at(arm, q) - target) <= 0.5
+        assert ((q >= low - 1e-9) & (q <= high + 1e-9)).all()
+        arm.update_jacobians(q)
+        assert abs(solver.contacts[0].jacobian()[0]) * 1000 <= 1.0  # the scapula on the thorax, mm
+
+
+def test_an_unreachable_target_gets_the_closest_reach_within_the_limits(arm):
+    warnings = []
+    result = inverse_kinematics(arm, WRIST, [0.0, 0.1], [[490.0, 117.0, -752.0], [2000.0, 0.0, 0.0]], warn=warnings.append)
+    low, high = limits(arm)
+    q = result.values[1] * arm.scales
+    assert ((q >= low - 1e-9) & (q <= high + 1e-9)).all() and result.contact_gap_mm.max() <= 1.0
+    assert result.distance_mm[1] > 900 and "out of reach" in warnings[0] and f"{result.distance_mm[1]:.2f} mm" in warnings[0]
+    # no posture within the limits comes closer: sampled
+    rng = np.random.default_rng(1)
+    closest = min(np.linalg.norm(wrist_at(arm, rng.uniform(low, high)) - [2000.0, 0.0, 0.0]) for _ in range(300))
+    assert result.distance_mm[1] <= closest + 1.0
+
+
+def test_the_secondary_task_moves_the_elbow_not_the_hand(arm):
+    target = wrist_at(arm, arm.q_from_values({"GH.theta_h": 30.0, "UH.theta_u": -90.0}))
+    rest_q, _ = InverseKinematics(arm, WRIST, secondary="rest").solve(target, arm.rest())
+    comfort_q, _ = InverseKinematics(arm, WRIST, secondary="comfort").solve(target, arm.rest())
+    elbow = {name: forward_kinematics(arm.source, arm.pose_of(q), check=False).relative["UH"][:3, 3] for name, q in (("rest", rest_q), ("comfort", comfort_q))}
+    assert np.linalg.norm(elbow["rest"] - elbow["comfort"]) > 5.0  # mm: the null space used
+    assert np.linalg.norm(wrist_at(arm, rest_q) - target) <= 0.1 and np.linalg.norm(wrist_at(arm, comfort_q) - target) <= 0.1
+
+
+def test_bad_effectors_and_secondaries_are_refused(arm):
+    with pytest.raises(WorkbenchError, match="--effector: no bone 'femur'"):
+        InverseKinematics(arm, Effector("femur", (0.0, 0.0, 0.0)))
+    with pytest.raises(WorkbenchError, match="--effector: bone 'thorax' does not move"):
+        InverseKinematics(arm, Effector("thorax", (0.0, 0.0, 0.0)))
+    with pytest.raises(WorkbenchError, match="--secondary must be one of"):
+        InverseKinematics(arm, WRIST, secondary="lazy")
+    with pytest.raises(WorkbenchError, match="targets must be finite"):
+        inverse_kinematics(arm, WRIST, [0.0], [[np.nan, 0.0, 0.0]])
+
+
+def test_the_command_writes_a_motion_inverse_dynamics_accepts(tmp_path):
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True)
+
+    assert cli("model", "template", "upper-limb", "--out", tmp_path / "arm", "--density", 1100).returncode == 0
+    time = np.linspace(0, 1, 11)
+    path = np.column_stack([490 - 30 * time, 117 - 40 * time, -752 + 60 * time])
+    (tmp_path / "targets.csv").write_text("time,x,y,z\n" + "".join(f"{t},{x},{y},{z}\n" for t, (x, y, z) in zip(time, path)))
+    result = cli("model", "ik", tmp_path / "arm" / "model.json", "--targets", tmp_path / "targets.csv", "--effector", "radius:490,117,-752",
+                 "--out", tmp_path / "motion.csv")
+    assert result.returncode == 0, result.stderr
+    rows = (tmp_path / "motion.csv").read_text().splitlines()
+    assert rows[0].startswith("time,SC.theta_c") and len(rows) == 12
+    values = np.array([[float(v) for v in row.split(",")[1:]] for row in rows[1:]])
+    assert np.abs(np.diff(values, axis=0)).max() < 10.0  # degrees between frames: no jumps
+    again = cli("model", "inverse-dynamics", tmp_path / "arm" / "model.json", "--motion", tmp_path / "motion.csv", "--out", tmp_path / "tau.csv")
+    assert again.returncode == 0, again.stderr
+    bad = cli("model", "ik", tmp_path / "arm" / "model.json", "--targets", tmp_path / "targets.csv", "--effector", "femur:0,0,0",
+              "--out", tmp_path / "m2.csv")
+    assert bad.returncode == 2 and "--effector: no bone 'femur'" in bad.stderr and not (tmp_path / "m2.csv").exists()
