@@ -398,7 +398,8 @@ def test_a_duplicated_contour_is_refused_with_its_label_and_slice(tmp_path):
 # 7 / 11 (part). nonsense and oversized reconstruction options refused up front, with the estimate
 # ----------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("option, value, needle", [
-    ("--edge-length", "1e9", "more than half the structure's smallest extent"),
+    ("--edge-length", "1e9", "--edge-length must be a number of mm in [0, 10000], got 1e+09"),
+    ("--edge-length", "5000", "more than half the structure's smallest extent"),
     ("--edge-length", "nan", "--edge-length"),
     ("--edge-length", "0.0001", "triangles"),
     ("--resolution", "0", "--resolution"),

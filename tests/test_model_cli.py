@@ -255,7 +255,10 @@ BAD_POSES = {
     "unknown joint": ({"elbow": {"theta": 1}}, ["no joint 'elbow'"]),
     "unknown parameter": ({"GH": {"alpha": 1}}, ["joint 'GH': no parameter 'alpha'"]),
     "posing the gliding contact": ({"ST": {"theta_ost": 125}}, ["joint 'ST' is a gliding contact"]),
-    "not a number": ({"GH": {"theta_h": "ten"}}, ["joint 'GH': theta_h must be a number, got 'ten'"]),
+    "not a number": ({"GH": {"theta_h": "ten"}}, ["joint 'GH': theta_h must be a number in", "got 'ten'"]),
+    # issue 18: true is not 1 degree, NaN is no angle, and joints as a list is no traceback
+    "true as an angle": ({"GH": {"theta_h": True}}, ["joint 'GH': theta_h must be a number in", "got true"]),
+    "joints a list": ([{"GH": {"theta_h": 10}}], ["'joints' must be an object of joint names", "got an array"]),
 }
 
 

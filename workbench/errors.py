@@ -19,3 +19,22 @@ class WorkbenchError(ValueError):
             text = f"{source}: {text}"
         super().__init__(text)
         self.source = source
+
+
+def plain(value) -> str:
+    """``value`` as a message shows it: numbers plainly (``0.5``, not ``np.float64(0.5)``),
+    sequences and arrays as ``(1, 2, 3)``, ``true``/``false``/``null`` as in JSON, strings quoted,
+    anything else by ``repr``."""
+    if isinstance(value, bool) or value is None:
+        return {True: "true", False: "false", None: "null"}[value]  # as JSON, TOML and YAML spell them
+    if isinstance(value, str):
+        return repr(value)
+    if hasattr(value, "tolist"):  # a numpy scalar or array
+        value = value.tolist()
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, (list, tuple)):
+        return "(" + ", ".join(plain(v) for v in value) + ")"
+    return repr(value)

@@ -226,4 +226,4 @@ def validate_parameters(step: Step, values: dict) -> BaseModel:
     except ValidationError as exc:
         error = exc.errors()[0]
         where = ".".join(str(part) for part in error["loc"]) or "parameters"
-        raise WorkbenchError(f"step {step.id!r}: {where}: {error['msg']}") from None
+        raise WorkbenchError(f"step {step.id!r}: {where}: {error['msg'].removeprefix('Value error, ')}") from None

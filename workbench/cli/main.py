@@ -8,14 +8,14 @@ imported inside the commands so that ``workbench --help`` and ``workbench preset
 from __future__ import annotations
 
 import errno
-import math
 import sys
 from pathlib import Path
 from typing import Optional, Tuple
 
 import typer
 
-from workbench.cli.common import FORCE_OPTION
+from workbench import ranges
+from workbench.cli.common import FORCE_OPTION, number_option, output_file_option
 from workbench.errors import WorkbenchError
 
 app = typer.Typer(
@@ -26,22 +26,16 @@ app = typer.Typer(
 )
 
 
-def _spacing_option(values):
-    if values is None:
-        return None
-    if len(values) != 3 or min(values) <= 0:
-        raise WorkbenchError(f"--spacing needs three positive numbers DZ DY DX, got {values}")
-    return tuple(values)
-
-
 @app.command()
 def segment(
     image: Path = typer.Argument(..., help="Volume file (NIfTI, MHA/MHD, NRRD, TIFF), DICOM folder or folder of slices."),
     contours: Path = typer.Option(..., "--contours", help="Rough polygons (workbench.contours/1 JSON)."),
-    out: Path = typer.Option(..., "--out", help="Where to write the fitted contour document."),
+    out: Path = output_file_option(..., "--out", help="Where to write the fitted contour document."),
     preset: Optional[str] = typer.Option(None, "--preset", help="Preset for contours without their own."),
     axis: Optional[str] = typer.Option(None, "--axis", help="axial | coronal | sagittal (default: the document's)."),
-    spacing: Optional[Tuple[float, float, float]] = typer.Option(None, "--spacing", help="DZ DY DX in mm, overriding file and document.", show_default=False),
+    spacing: Optional[Tuple[float, float, float]] = number_option(
+        None, "--spacing", allowed=ranges.VOXEL_MM, help="DZ DY DX in mm, overriding file and document", show_default=False
+    ),
     no_neighbours: bool = typer.Option(False, "--no-neighbours", help="Fit each contour on its own."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ):
@@ -50,7 +44,6 @@ def segment(
     from workbench.io import read_volume, volume_has_geometry
     from workbench.segmentation.segment import orient_for, segment_document
 
-    spacing_override = _spacing_option(spacing)
     document = load_document(contours)
     if axis is not None:
         document = document.model_copy(update={"axis": axis})
@@ -58,8 +51,8 @@ def segment(
     volume = orient_for(source, document)
     has_geometry = volume_has_geometry(image)
     geometry = {"origin": tuple(source.origin), "direction": tuple(map(tuple, source.direction))} if has_geometry else {}
-    if spacing_override is not None:
-        volume = volume.with_array(volume.array, spacing=spacing_override)
+    if spacing is not None:
+        volume = volume.with_array(volume.array, spacing=spacing)
     elif not has_geometry and document.spacing is not None:
         volume = volume.with_array(volume.array, spacing=document.spacing)
     if preset is not None:
@@ -94,7 +87,7 @@ def _progress(what: str):
 def evaluate(
     fitted: Path = typer.Argument(..., help="Fitted contour document."),
     truth: Path = typer.Option(..., "--truth", help="Ground-truth contour document (e.g. a phantom's truth_ct.json)."),
-    json_out: Optional[Path] = typer.Option(None, "--json", help="Also write the summary as JSON."),
+    json_out: Optional[Path] = output_file_option(None, "--json", help="Also write the summary as JSON."),
 ):
     """Boundary distance (px) of fitted contours to ground truth, per label: median and p90."""
     from workbench.contours import load_document
@@ -132,7 +125,7 @@ def presets():
 @app.command()
 def phantom(
     out_dir: Path = typer.Argument(..., help="Folder to write the phantom into (replaced only if the workbench wrote it)."),
-    seed: int = typer.Option(0, "--seed", min=0, max=2**32 - 1, help="Random seed: the same seed gives byte-identical files."),
+    seed: int = number_option(0, "--seed", allowed=ranges.SEED, help="Random seed: the same seed gives byte-identical files"),
     force: bool = FORCE_OPTION,
 ):
     """Write the two-modality forearm phantom with its ground truth and rough polygons."""
@@ -149,13 +142,13 @@ def reconstruct(
     contours: Path = typer.Argument(..., help="Contour document (workbench.contours/1 JSON), e.g. from `workbench segment`."),
     out: Path = typer.Option(..., "--out", help="Mesh file (.ply/.stl/.obj) for one label, else a folder for <label>.ply + report.json."),
     label: Optional[list[str]] = typer.Option(None, "--label", help="Label to reconstruct (repeatable; default: all)."),
-    edge_length: Optional[float] = typer.Option(
-        None, "--edge-length", min=0.0, help="Remesh to this edge length in mm, finite, >= 0 (default: twice the pixel size; 0: raw)."
+    edge_length: Optional[float] = number_option(
+        None, "--edge-length", allowed=ranges.EDGE_LENGTH_MM, help="Remesh to this edge length (default: twice the pixel size; 0: raw)"
     ),
     caps: str = typer.Option("rounded", "--caps", help="End caps: flat | half | rounded."),
-    smooth: int = typer.Option(0, "--smooth", min=0, max=1000, help="Taubin smoothing iterations before remeshing (0-1000)."),
-    resolution: Optional[float] = typer.Option(
-        None, "--resolution", help="In-plane grid step in mm, finite, > 0 (default: the pixel size)."
+    smooth: int = number_option(0, "--smooth", allowed=ranges.SMOOTH_ITERATIONS, help="Taubin smoothing iterations before remeshing"),
+    resolution: Optional[float] = number_option(
+        None, "--resolution", allowed=ranges.VOXEL_MM, help="In-plane grid step (default: the pixel size)"
     ),
     skin: Optional[str] = typer.Option(None, "--skin-thickness", help="OUTER:INNER labels: store the skin thickness on OUTER's vertices."),
     force: bool = FORCE_OPTION,
@@ -168,11 +161,6 @@ def reconstruct(
 
     from workbench.surfaces.mesh import MESH_SUFFIXES
 
-    for name, value in (("--edge-length", edge_length), ("--resolution", resolution)):
-        if value is not None and not math.isfinite(value):
-            raise WorkbenchError(f"{name} must be a finite number of mm, got {value}")
-    if resolution is not None and resolution <= 0:
-        raise WorkbenchError(f"--resolution must be a positive number of mm, got {resolution:g}")
     document = load_document(contours)
     thickness = _label_pair(skin)
     wanted = list(label) if label else None

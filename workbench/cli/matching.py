@@ -11,7 +11,8 @@ from typing import List, Optional
 
 import typer
 
-from workbench.cli.common import FORCE_OPTION
+from workbench import ranges
+from workbench.cli.common import FORCE_OPTION, number_option, output_file_option
 from workbench.errors import WorkbenchError
 
 
@@ -23,30 +24,26 @@ def _warn(lines) -> None:
 def match(
     fixed: Path = typer.Option(..., "--fixed", help="Landmarks in the fixed space (CSV label,x,y,z mm or Slicer .mrk.json)."),
     moving: Path = typer.Option(..., "--moving", help="Landmarks in the moving space, paired with the fixed ones by label."),
-    out: Path = typer.Option(..., "--out", help="Transform JSON to write (matrix maps moving -> fixed)."),
+    out: Path = output_file_option(..., "--out", help="Transform JSON to write (matrix maps moving -> fixed)."),
     model: str = typer.Option("auto", "--model", help="rigid | similarity | affine | auto (least leave-one-out error)."),
-    ransac_threshold: Optional[float] = typer.Option(
-        None, "--ransac-threshold", help="Inlier residual limit in mm (default: estimated from the data).", show_default=False
+    ransac_threshold: Optional[float] = number_option(
+        None, "--ransac-threshold", allowed=ranges.DISTANCE_MM, help="Inlier residual limit (default: estimated from the data)", show_default=False
     ),
     no_ransac: bool = typer.Option(False, "--no-ransac", help="Use every common landmark (no outlier rejection)."),
     targets: Optional[Path] = typer.Option(None, "--targets", help="Target points (moving space) to predict the error at.", show_default=False),
     fixed_image: Optional[Path] = typer.Option(None, "--fixed-image", help="Refine with Mattes mutual information between this volume ...", show_default=False),
     moving_image: Optional[Path] = typer.Option(None, "--moving-image", help="... and this one (both needed).", show_default=False),
-    holdout: float = typer.Option(0.25, "--holdout", help="With refinement: fraction of inlier landmarks held out to check it, in [0, 1)."),
-    outlier_alpha: float = typer.Option(
-        0.01, "--outlier-alpha",
-        help="False-alarm level of the outlier test for the whole landmark set, in (0, 0.5]: the chance of flagging a good landmark when there is no outlier.",
+    holdout: float = number_option(0.25, "--holdout", allowed=ranges.HOLDOUT, help="With refinement: the inlier landmarks held out to check it"),
+    outlier_alpha: float = number_option(
+        0.01, "--outlier-alpha", allowed=ranges.OUTLIER_ALPHA,
+        help="False-alarm level of the outlier test for the whole landmark set: the chance of flagging a good landmark when there is no outlier",
     ),
-    seed: int = typer.Option(0, "--seed", help="Seed of the outlier search and image sampling."),
+    seed: int = number_option(0, "--seed", allowed=ranges.SEED, help="Seed of the outlier search and image sampling"),
 ):
     """Fit the transform taking MOVING landmarks onto FIXED ones and write it with its error report."""
     from workbench.io import write_json
-    from workbench.registration.matching import check_outlier_alpha, read_landmarks
-    from workbench.registration.refine import check_holdout
+    from workbench.registration.matching import read_landmarks
 
-    # every option is checked before any file is read, so a typo costs nothing
-    check_outlier_alpha(outlier_alpha)
-    check_holdout(holdout)
     if (fixed_image is None) != (moving_image is None):
         raise WorkbenchError("intensity refinement needs both --fixed-image and --moving-image")
     fixed_landmarks, moving_landmarks = read_landmarks(fixed), read_landmarks(moving)

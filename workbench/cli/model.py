@@ -12,7 +12,8 @@ from typing import Optional
 
 import typer
 
-from workbench.cli.common import FORCE_OPTION
+from workbench import ranges
+from workbench.cli.common import FORCE_OPTION, number_option, output_file_option
 from workbench.errors import WorkbenchError
 from workbench.io import atomic_folder, check_replaceable
 
@@ -26,7 +27,7 @@ def template(
     name: str = typer.Argument(..., help="Template name: upper-limb."),
     out: Path = typer.Option(..., "--out", help="Folder for model.json and meshes/ (created; replaced only if the workbench wrote it)."),
     meshes: Optional[Path] = typer.Option(None, "--meshes", help="Folder of reconstructed <bone>.ply surfaces (mm, O0) to bind."),
-    patch_radius: float = typer.Option(2.0, "--patch-radius", help="Attachment patch radius on bound meshes, mm."),
+    patch_radius: float = number_option(2.0, "--patch-radius", allowed=ranges.DISTANCE_MM, help="Attachment patch radius on bound meshes"),
     force: bool = FORCE_OPTION,
 ):
     """Write a template model (placeholder bone geometry unless --meshes binds reconstructions)."""
@@ -81,7 +82,7 @@ def check(model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Mod
 def pose(
     model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Model document."),
     pose_file: Optional[Path] = typer.Option(None, "--pose", help='JSON {"joints": {"GH": {"theta_h": 30}}} (deg / mm; default rest).'),
-    out: Path = typer.Option(..., "--out", help="Where to write the frames (JSON)."),
+    out: Path = output_file_option(..., "--out", help="Where to write the frames (JSON)."),
 ):
     """Forward kinematics: every joint's reference and relative frame in O0 (4x4, mm, row-major)
     and the scapulo-thoracic contact point."""

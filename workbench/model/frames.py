@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from workbench import ranges
 from workbench.errors import WorkbenchError
 
 #: Per side, the sign applied to (theta, phi, psi) before the left-side sequence.
@@ -107,10 +108,7 @@ def joint_values(joint, values: dict | None = None, *, check: bool = True) -> di
             raise WorkbenchError(f"joint {joint.name!r}: no parameter {name!r} (has {', '.join(known)})")
     out = {}
     for name, parameter in known.items():
-        try:
-            value = float(values.get(name, parameter.rest))
-        except (TypeError, ValueError):
-            raise WorkbenchError(f"joint {joint.name!r}: {name} must be a number, got {values[name]!r}") from None
+        value = ranges.JOINT_VALUE.check(values.get(name, parameter.rest), name=f"joint {joint.name!r}: {name}")
         if check and not parameter.min - 1e-9 <= value <= parameter.max + 1e-9:
             raise WorkbenchError(f"joint {joint.name!r}: {name} = {value:g} outside its limits [{parameter.min:g}, {parameter.max:g}]")
         out[name] = value

@@ -59,12 +59,17 @@ class Posture:
     values: dict[str, dict[str, float]] = field(default_factory=dict)
 
 
+_JSON_TYPES = {list: "an array", str: "a string", int: "a number", float: "a number", bool: "true/false"}
+
+
 def resolve_pose(model: Model, pose: dict | None, *, check: bool = True) -> dict[str, dict[str, float]]:
     """Joint name -> parameter values for every tree joint (rest where ``pose`` says nothing).
 
     ``pose`` maps joint names to ``{parameter: value}`` (mm / degrees).  Ellipsoid joints are not
     posed: their angles follow from the moving bone (seed §2.3.2).
     """
+    if pose is not None and not isinstance(pose, dict):
+        raise WorkbenchError(f"pose: 'joints' must be an object of joint names to parameter values, got {_JSON_TYPES.get(type(pose), type(pose).__name__)}")
     pose = dict(pose or {})
     joints = {j.name: j for j in model.joints}
     for name in pose:

@@ -21,11 +21,13 @@ dask.distributed cluster with identical results.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from workbench import ranges
 from workbench.errors import WorkbenchError
 from workbench.plugins import FunctionStep, InputFile, InputFileOrFolder, RunContext
 
@@ -34,14 +36,16 @@ class _Parameters(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
-PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+VoxelMm = ranges.VOXEL_MM.type()
+#: a recipe's downsampling factors are whole numbers (the library takes real ones too)
+WholeFactor = replace(ranges.DOWNSAMPLE_FACTOR, integer=True).type()
 
 
 # ----------------------------------------------------------------------------------------------
 # phantom / load / preprocess
 # ----------------------------------------------------------------------------------------------
 class PhantomParameters(_Parameters):
-    seed: int = 0
+    seed: ranges.SEED.type() = 0
 
 
 def _phantom(context: RunContext, parameters: PhantomParameters) -> dict[str, Path]:
@@ -82,7 +86,7 @@ class LoadParameters(_Parameters):
     contours: InputFile | None = None
     #: landmarks (CSV or 3D Slicer ``.mrk.json``), parsed and stored as ``label,x,y,z`` CSV
     landmarks: InputFile | None = None
-    spacing: tuple[PositiveFinite, PositiveFinite, PositiveFinite] | None = None
+    spacing: tuple[VoxelMm, VoxelMm, VoxelMm] | None = None
 
 
 def _load_artefacts(parameters: LoadParameters):
@@ -115,12 +119,12 @@ def _load(context: RunContext, parameters: LoadParameters) -> dict[str, Path]:
 
 class Operation(_Parameters):
     op: Literal["median", "gaussian", "edge_preserving", "window_level", "downsample"]
-    radius: int = 1
-    sigma_mm: float = 0.5
-    iterations: int = 5
-    window: float = 400.0
-    level: float = 40.0
-    factors: tuple[int, int, int] = (1, 2, 2)
+    radius: ranges.MEDIAN_RADIUS_PX.type() = 1
+    sigma_mm: ranges.SIGMA_MM.type() = 0.5
+    iterations: ranges.DIFFUSION_ITERATIONS.type() = 5
+    window: ranges.WINDOW.type() = 400.0
+    level: ranges.LEVEL.type() = 40.0
+    factors: tuple[WholeFactor, WholeFactor, WholeFactor] = (1, 2, 2)
 
 
 class PreprocessParameters(_Parameters):
@@ -196,7 +200,7 @@ def _segment(context: RunContext, parameters: SegmentParameters) -> dict[str, Pa
 class ReconstructParameters(_Parameters):
     modality: str
     caps: Literal["flat", "half", "rounded"] = "rounded"
-    edge_length: float | None = None
+    edge_length: ranges.EDGE_LENGTH_MM.type() | None = None
     labels: list[str] | None = None
     source: Literal["fitted", "truth", "rough"] = "fitted"
 
@@ -240,10 +244,10 @@ class MatchParameters(_Parameters):
     moving: str = "cryo"
     model: Literal["rigid", "similarity", "affine", "auto"] = "auto"
     ransac: bool = True
-    ransac_threshold: float | None = None
+    ransac_threshold: ranges.DISTANCE_MM.type() | None = None
     #: false-alarm level of the leverage-aware outlier test, for the whole landmark set
-    outlier_alpha: float = Field(0.01, gt=0, le=0.5)
-    seed: int = 0
+    outlier_alpha: ranges.OUTLIER_ALPHA.type() = 0.01
+    seed: ranges.SEED.type() = 0
 
 
 def _match(context: RunContext, parameters: MatchParameters) -> dict[str, Path]:
@@ -307,7 +311,7 @@ def _model_from_assembly(context: RunContext, parameters: FromAssemblyParameters
 # ----------------------------------------------------------------------------------------------
 class EvaluateParameters(_Parameters):
     modalities: list[str] = Field(default_factory=lambda: ["ct", "cryo"])
-    samples: int = 5000
+    samples: ranges.Range("a number of samples", 1, 10**7, integer=True).type() = 5000
 
 
 def _evaluate(context: RunContext, parameters: EvaluateParameters) -> dict[str, Path]:

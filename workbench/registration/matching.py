@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench import ranges
 from workbench.errors import WorkbenchError
 from workbench.geometry import apply_matrix  # noqa: F401  (public here too)
 
@@ -1071,19 +1072,12 @@ def match_landmarks(
 
 
 #: the range of the outlier test's false-alarm level
-OUTLIER_ALPHA_RANGE = (0.0, 0.5)
+OUTLIER_ALPHA_RANGE = (ranges.OUTLIER_ALPHA.low, ranges.OUTLIER_ALPHA.high)
 
 
 def check_outlier_alpha(alpha) -> float:
     """``alpha`` as a float if it is a false-alarm level in (0, 0.5], else a :class:`WorkbenchError`."""
-    low, high = OUTLIER_ALPHA_RANGE
-    try:
-        value = float(alpha)
-    except (TypeError, ValueError):
-        value = float("nan")
-    if not (low < value <= high):
-        raise WorkbenchError(f"--outlier-alpha must be a probability in ({low:g}, {high:g}], got {alpha}")
-    return value
+    return ranges.OUTLIER_ALPHA.check(alpha, name="--outlier-alpha")
 
 
 def with_matrix(result: MatchResult, matrix, fixed: Landmarks, moving: Landmarks) -> MatchResult:
@@ -1152,8 +1146,8 @@ def _split_outliers(pairs: Pairs, model: str, ransac: bool, threshold, seed: int
     if count < needed:
         warnings.append(f"outlier rejection skipped: {count} landmarks, {_article(model)} fit needs {needed} for it")
         return everyone, {"enabled": False, "reason": "too few landmarks"}
-    if threshold is not None and not (np.isfinite(threshold) and threshold > 0):
-        raise WorkbenchError(f"--ransac-threshold must be a positive number of mm, got {threshold:g}")
+    if threshold is not None:
+        ranges.DISTANCE_MM.check(threshold, name="--ransac-threshold")
     inliers, limit, test, kept = _robust_split(pairs.moving, pairs.fixed, model=model, threshold=threshold, max_trials=2000, seed=seed, alpha=alpha)
     labels = pairs.labels
     outliers = [label for label, keep in zip(labels, inliers) if not keep]

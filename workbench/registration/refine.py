@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from workbench import ranges
 from workbench.errors import WorkbenchError
 from workbench.registration.matching import MODELS, Landmarks, apply_matrix, fit_transform, match_landmarks, pair_landmarks, with_matrix
 from workbench.registration.transforms import corner_points
@@ -219,13 +220,7 @@ def _verdict(before: float, after: float, tolerance: float, metric_before: float
 
 def check_holdout(fraction) -> float:
     """``fraction`` as a float if it is a held-out fraction in [0, 1), else a :class:`WorkbenchError`."""
-    try:
-        value = float(fraction)
-    except (TypeError, ValueError):
-        value = float("nan")
-    if not 0.0 <= value < 1.0:
-        raise WorkbenchError(f"--holdout must be a fraction of the inlier landmarks in [0, 1), got {fraction}")
-    return value
+    return ranges.HOLDOUT.check(fraction, name="--holdout")
 
 
 def split_holdout(labels, *, fraction: float, keep: int, seed: int = 0) -> tuple[list[str], list[str]]:

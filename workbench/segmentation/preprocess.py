@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from workbench.errors import WorkbenchError
+from workbench import ranges
+from workbench.errors import WorkbenchError, plain
 from workbench.volume import Volume, axis_index
 
 #: Rec. 601 luma weights, the usual "luminance" of an sRGB photograph.
@@ -38,9 +39,7 @@ def downsample(volume: Volume, *, factors=(1, 2, 2)) -> Volume:
     sitk = _sitk()
     from workbench.io import from_sitk, to_sitk
 
-    factors = np.broadcast_to(np.asarray(factors, dtype=float), (3,))
-    if np.any(factors < 1):
-        raise WorkbenchError(f"downsampling factors must be >= 1, got {tuple(factors)}")
+    factors = _check_factors(factors, volume.shape)
     spacing = np.asarray(volume.spacing) * factors
     shape = np.maximum(1, np.floor(np.asarray(volume.shape) / factors)).astype(int)
     image = to_sitk(volume.with_array(volume.array.astype(np.float32)))
@@ -65,10 +64,23 @@ def downsample(volume: Volume, *, factors=(1, 2, 2)) -> Volume:
     return result.with_array(result.array.astype(np.float32))
 
 
+def _check_factors(factors, shape) -> np.ndarray:
+    """Three factors in :data:`ranges.DOWNSAMPLE_FACTOR`, none larger than its axis (which would
+    leave a volume of one meaningless voxel along it)."""
+    values = np.ravel(factors) if np.ndim(factors) else np.repeat(factors, 3)
+    if values.size != 3:
+        raise WorkbenchError(f"downsampling factors must be three numbers (z, y, x), got {plain(factors)}")
+    values = np.array([ranges.DOWNSAMPLE_FACTOR.check(v, name="downsampling factor") for v in values], dtype=float)
+    too_large = [f"{f:g} along an axis of {n} voxels" for f, n in zip(values, shape) if f > 1 and f > n / 2]
+    if too_large:
+        raise WorkbenchError(f"downsampling factor {too_large[0]} would leave fewer than 2 voxels along it")
+    return values
+
+
 def gaussian(volume: Volume, *, sigma_mm: float) -> Volume:
-    """Gaussian smoothing with a physical sigma (mm), exact for anisotropic spacing."""
+    """Gaussian smoothing with a physical sigma (mm), exact for anisotropic spacing (0: unchanged)."""
     _require_grey(volume, "gaussian")
-    if sigma_mm <= 0:
+    if ranges.SIGMA_MM.check(sigma_mm, name="gaussian sigma_mm") == 0:
         return volume
     sitk = _sitk()
     from workbench.io import to_sitk
@@ -102,21 +114,34 @@ def smooth_slices(volume: Volume, *, sigma_px: float) -> Volume:
 
 
 def median(volume: Volume, *, radius: int = 1) -> Volume:
-    """Per-slice median filter of a ``(2 radius + 1)`` square window (OpenCV, 8/16-bit or float)."""
+    """Per-slice median filter of a ``(2 radius + 1)`` square window, any pixel type.
+
+    ``radius`` is in :data:`ranges.MEDIAN_RADIUS_PX` and the window must fit in a slice.
+    OpenCV filters small windows (and 8-bit slices); SimpleITK the larger windows of other
+    types, which OpenCV supports only for 8-bit pixels.
+    """
     import cv2
 
     _require_grey(volume, "median")
+    radius = ranges.MEDIAN_RADIUS_PX.check(radius, name="median radius")
+    if 2 * radius + 1 > min(volume.shape[1:]):
+        raise WorkbenchError(f"median radius {radius} px: the {2 * radius + 1} px window is larger than the "
+                             f"{volume.shape[1]}x{volume.shape[2]} slices")
     array = volume.array
-    if array.dtype not in (np.uint8, np.uint16, np.float32) or (array.dtype != np.uint8 and radius > 2):
-        array = array.astype(np.float32) if radius <= 2 else _to_uint16(array)
-    window = 2 * int(radius) + 1
+    if radius > 2 and array.dtype != np.uint8:
+        return volume.with_array(_sitk_slice_median(array, radius).astype(array.dtype, copy=False))
+    if array.dtype not in (np.uint8, np.uint16, np.float32):
+        array = array.astype(np.float32)
+    window = 2 * radius + 1
     out = np.stack([cv2.medianBlur(np.ascontiguousarray(s), window) for s in array])
     return volume.with_array(out.astype(volume.array.dtype, copy=False))
 
 
-def _to_uint16(array: np.ndarray) -> np.ndarray:
-    low, high = float(array.min()), float(array.max())
-    return ((array - low) * (65535.0 / max(high - low, 1e-12))).astype(np.uint16)
+def _sitk_slice_median(array: np.ndarray, radius: int) -> np.ndarray:
+    """The in-plane median of every ``(y, x)`` slice (SimpleITK, radius 0 across slices)."""
+    sitk = _sitk()
+    image = sitk.GetImageFromArray(np.asarray(array, dtype=np.float32))
+    return sitk.GetArrayFromImage(sitk.Median(image, [radius, radius, 0]))
 
 
 def edge_preserving(volume: Volume, *, iterations: int = 5, time_step: float | None = None, conductance: float = 3.0) -> Volume:
@@ -125,6 +150,7 @@ def edge_preserving(volume: Volume, *, iterations: int = 5, time_step: float | N
     ``time_step`` defaults to the largest stable one, ``min(spacing) / 2**(3 + 1)`` mm (ITK's
     bound for a 3-D image in physical units)."""
     _require_grey(volume, "edge_preserving")
+    iterations = ranges.DIFFUSION_ITERATIONS.check(iterations, name="edge_preserving iterations")
     if time_step is None:
         time_step = min(volume.spacing) / 2**4
     sitk = _sitk()
@@ -139,8 +165,8 @@ def edge_preserving(volume: Volume, *, iterations: int = 5, time_step: float | N
 
 def window_level(volume: Volume, *, window: float, level: float) -> Volume:
     """Map ``[level - window/2, level + window/2]`` linearly onto ``[0, 1]`` (clipped), float32."""
-    if window <= 0:
-        raise WorkbenchError(f"window must be positive, got {window}")
+    window = ranges.WINDOW.check(window, name="window")
+    level = ranges.LEVEL.check(level, name="level")
     low = level - window / 2.0
     array = (np.asarray(volume.array, dtype=np.float32) - np.float32(low)) / np.float32(window)
     return volume.with_array(np.clip(array, 0.0, 1.0))

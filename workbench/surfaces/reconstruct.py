@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench.contours import ContourDocument, signed_area
+from workbench import ranges
 from workbench.errors import WorkbenchError
 from workbench.filenames import safe_filename, unique_filenames  # noqa: F401  (safe_filename: old import path)
 from workbench.volume import axis_index
@@ -553,8 +554,7 @@ MAX_TRIANGLES = 20_000_000
 def _check_edge_length(label: str, mesh, edge_length: float) -> None:
     """Refuse an edge length that cannot describe the structure (longer than half its smallest
     extent) or that would make more triangles than :data:`MAX_TRIANGLES`."""
-    if not np.isfinite(edge_length) or edge_length < 0:
-        raise WorkbenchError(f"label {label!r}: edge length must be a finite number of mm >= 0, got {edge_length}")
+    ranges.EDGE_LENGTH_MM.check(edge_length, name=f"label {label!r}: edge length")
     smallest = float(np.min(mesh.extents))
     if edge_length > smallest / 2:
         raise WorkbenchError(f"label {label!r}: edge length {edge_length:g} mm is more than half the structure's smallest extent "
