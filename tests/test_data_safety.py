@@ -410,3 +410,199 @@ def test_nonsense_reconstruction_options_are_refused(tmp_path, bones, option, va
     result = cli("reconstruct", bones / "radius.json", "--out", tmp_path / "surfaces", option, value)
     assert_refused(result, needle)
     assert not (tmp_path / "surfaces").exists()
+
+
+# ----------------------------------------------------------------------------------------------
+# tracebacks and silent results that became one line (issue 18, "tracebacks instead of one line")
+# ----------------------------------------------------------------------------------------------
+def _identity_transform(folder: Path, scale: float = 1.0) -> Path:
+    path = folder / "t.json"
+    path.write_text(json.dumps({"format": "workbench.transform/1", "matrix": np.diag([scale, scale, scale, 1.0]).tolist()}))
+    return path
+
+
+def _write_sitk(array, path: Path) -> Path:
+    import SimpleITK as sitk
+
+    sitk.WriteImage(sitk.GetImageFromArray(array), str(path))
+    return path
+
+
+def test_segment_onto_a_folder_is_refused_before_the_fit(tmp_path, monkeypatch, capsys):
+    import workbench.segmentation.segment as segment
+    from workbench.cli.main import main
+
+    monkeypatch.setattr(segment, "segment_document", lambda *a, **k: pytest.fail("the fit ran before --out was checked"))
+    (tmp_path / "fitted").mkdir()
+    code = main(["segment", str(SAMPLE / "ct.nii.gz"), "--contours", str(SAMPLE / "rough_ct.json"), "--out", str(tmp_path / "fitted")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "fitted: is a folder" in err
+    assert list((tmp_path / "fitted").iterdir()) == []
+
+
+def test_apply_writes_all_inputs_or_none(tmp_path):
+    meshes = tmp_path / "in"
+    meshes.mkdir()
+    for name, radius in (("a.ply", 5.0), ("b.ply", 3.0)):
+        trimesh.creation.icosphere(radius=radius).export(meshes / name)
+    (tmp_path / "out" / "b.ply").mkdir(parents=True)  # the second target is a folder
+    result = cli("apply", _identity_transform(tmp_path), meshes / "a.ply", meshes / "b.ply", "--out", tmp_path / "out")
+    assert_refused(result, "b.ply: is a folder", "nothing was written")
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["b.ply"] and not any((tmp_path / "out" / "b.ply").iterdir())
+
+
+def test_apply_with_a_huge_scale_states_the_memory_it_would_need(tmp_path):
+    result = cli("apply", _identity_transform(tmp_path, 1e12), SAMPLE / "ct.nii.gz", "--out", tmp_path / "moved.nii.gz")
+    assert_refused(result, "ct.nii.gz", "the transformed volume would be", "GB", "memory available")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.json"]
+
+
+def _recipe(folder: Path, operation: str) -> Path:
+    (folder / "ct.nii.gz").write_bytes((SAMPLE / "ct.nii.gz").read_bytes())
+    recipe = folder / "r.toml"
+    recipe.write_text('[[steps]]\nid = "load"\n[steps.parameters]\nmodality = "ct"\nimage = "ct.nii.gz"\n'
+                      f'[[steps]]\nid = "preprocess"\n[steps.parameters]\nmodality = "ct"\noperations = [{operation}]\n')
+    return recipe
+
+
+@pytest.mark.parametrize("operation, needle", [
+    ('{op = "median", radius = 100000}', "operations.0.radius: must be a number of pixels in [1, 50], got 100000"),
+    ('{op = "median", radius = true}', "radius: must be a number of pixels in [1, 50], got true"),
+    ('{op = "gaussian", sigma_mm = -1}', "sigma_mm: must be a number of mm in [0, 1000], got -1"),
+    ('{op = "window_level", window = nan}', "window: must be a window width"),
+    ('{op = "downsample", factors = [1, 2, 0]}', "factors.2: must be a factor in [1, 1000], got 0"),
+])
+def test_nonsense_preprocessing_is_refused_before_the_run(tmp_path, operation, needle):
+    result = cli("run", _recipe(tmp_path, operation), "--out", tmp_path / "run", "--quiet")
+    assert_refused(result, "step 'preprocess'", needle)
+    assert not (tmp_path / "run").exists()
+
+
+def test_downsampling_past_the_volume_is_refused(tmp_path):
+    result = cli("run", _recipe(tmp_path, '{op = "downsample", factors = [1000, 1000, 1000]}'), "--out", tmp_path / "run", "--quiet")
+    assert_refused(result, "step 'preprocess'", "downsampling factor 1000", "fewer than 2 voxels")
+    assert not (tmp_path / "run" / "preprocess").exists()  # the load step that finished is kept
+
+
+def test_a_failing_first_step_leaves_no_run_folder(tmp_path):
+    (tmp_path / "empty.nii.gz").write_bytes(b"")
+    recipe = tmp_path / "r.toml"
+    recipe.write_text('[[steps]]\nid = "load"\n[steps.parameters]\nmodality = "ct"\nimage = "empty.nii.gz"\n')
+    assert_refused(cli("run", recipe, "--out", tmp_path / "run", "--quiet"), "step 'load'", "empty.nii.gz: empty file (0 bytes)")
+    assert not (tmp_path / "run").exists()
+    (tmp_path / "mine").mkdir()  # a folder that was there before stays
+    assert_refused(cli("run", recipe, "--out", tmp_path / "mine", "--quiet"), "empty file")
+    assert (tmp_path / "mine").is_dir()
+
+
+def test_a_constant_image_is_refused_for_fitting_and_for_refinement(tmp_path):
+    constant = _write_sitk(np.full((16, 160, 160), 100, np.int16), tmp_path / "constant.mha")
+    result = cli("segment", constant, "--contours", SAMPLE / "rough_ct.json", "--out", tmp_path / "fitted.json")
+    assert_refused(result, "constant.mha: the image is constant", "is 100", "a snake needs edges")
+    result = cli("match", "--fixed", SAMPLE / "landmarks_ct.csv", "--moving", SAMPLE / "landmarks_cryo.csv", "--out", tmp_path / "t.json",
+                 "--fixed-image", SAMPLE / "ct.nii.gz", "--moving-image", constant)
+    assert_refused(result, "constant.mha: the image is constant", "mutual information needs contrast")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["constant.mha"]
+
+
+def _nan_origin_nifti(path: Path) -> Path:
+    import struct
+
+    data = bytearray(_write_sitk(np.ones((4, 5, 6), np.int16), path).read_bytes())
+    struct.pack_into("<f", data, 268, float("nan"))  # qoffset_x; ITK takes the sform and says nothing
+    path.write_bytes(bytes(data))
+    return path
+
+
+def _nan_origin_mha(path: Path) -> Path:
+    data = _write_sitk(np.ones((4, 5, 6), np.int16), path).read_bytes()
+    path.write_bytes(data.replace(b"Offset = 0 0 0", b"Offset = nan 0 0"))  # ITK reads the NaN as 0
+    return path
+
+
+@pytest.mark.parametrize("make, needle", [(_nan_origin_nifti, "non-finite qform in the header"), (_nan_origin_mha, "header field Offset = 'nan 0 0'")])
+def test_a_nan_origin_in_a_volume_header_is_refused(tmp_path, make, needle):
+    volume = make(tmp_path / ("v.nii" if make is _nan_origin_nifti else "v.mha"))
+    result = cli("apply", _identity_transform(tmp_path), volume, "--out", tmp_path / "moved.mha")
+    assert_refused(result, volume.name, needle)
+    assert not (tmp_path / "moved.mha").exists()
+
+
+def test_empty_and_oversized_volume_files_are_named_plainly(tmp_path):
+    (tmp_path / "empty.mha").write_bytes(b"")
+    huge = _write_sitk(np.ones((4, 5, 6), np.int16), tmp_path / "huge.mha")
+    huge.write_bytes(huge.read_bytes().replace(b"DimSize = 6 5 4", b"DimSize = 100000 100000 100000"))
+    transform = _identity_transform(tmp_path)
+    assert_refused(cli("apply", transform, tmp_path / "empty.mha", "--out", tmp_path / "a.mha"), "empty.mha: empty file (0 bytes)")
+    assert_refused(cli("apply", transform, huge, "--out", tmp_path / "b.mha"),
+                   "huge.mha: the header promises 100000x100000x100000 voxels", "GB", "memory available")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.mha", "huge.mha", "t.json"]
+
+
+def test_messages_print_numbers_plainly():
+    with pytest.raises(WorkbenchError) as error:
+        Volume(np.zeros((2, 2, 2)), origin=np.array([np.nan, 0.0, 1.5]))
+    assert str(error.value) == "origin must be three finite numbers, got (nan, 0, 1.5)"
+    with pytest.raises(WorkbenchError) as error:
+        Volume(np.zeros((2, 2, 2)), spacing=(np.float64(0.0), 1, 1))
+    assert "np." not in str(error.value) and "(0, 1, 1)" in str(error.value)
+
+
+# ----------------------------------------------------------------------------------------------
+# 5. every numeric option checked in one place: one line naming the option, the range in --help
+# ----------------------------------------------------------------------------------------------
+NUMERIC_OPTIONS = [  # command, the arguments it needs, the option, a bad value
+    (["phantom", "OUT/p"], "--seed", "-1"),
+    (["phantom", "OUT/p"], "--seed", "2.5"),
+    (["phantom", "OUT/p"], "--seed", "ten"),
+    (["segment", SAMPLE / "ct.nii.gz", "--contours", SAMPLE / "rough_ct.json", "--out", "OUT/f.json"], "--spacing", ["nan", "1", "1"]),
+    (["segment", SAMPLE / "ct.nii.gz", "--contours", SAMPLE / "rough_ct.json", "--out", "OUT/f.json"], "--spacing", ["1", "0", "1"]),
+    (["segment", SAMPLE / "ct.nii.gz", "--contours", SAMPLE / "rough_ct.json", "--out", "OUT/f.json"], "--spacing", ["1", "1", "1e12"]),
+    (["reconstruct", SAMPLE / "truth_ct.json", "--out", "OUT/s"], "--edge-length", "inf"),
+    (["reconstruct", SAMPLE / "truth_ct.json", "--out", "OUT/s"], "--edge-length", "-1"),
+    (["reconstruct", SAMPLE / "truth_ct.json", "--out", "OUT/s"], "--resolution", "-0.5"),
+    (["reconstruct", SAMPLE / "truth_ct.json", "--out", "OUT/s"], "--smooth", "100000"),
+    (["match", "--fixed", SAMPLE / "landmarks_ct.csv", "--moving", SAMPLE / "landmarks_cryo.csv", "--out", "OUT/t.json"], "--ransac-threshold", "0"),
+    (["match", "--fixed", SAMPLE / "landmarks_ct.csv", "--moving", SAMPLE / "landmarks_cryo.csv", "--out", "OUT/t.json"], "--ransac-threshold", "nan"),
+    (["match", "--fixed", SAMPLE / "landmarks_ct.csv", "--moving", SAMPLE / "landmarks_cryo.csv", "--out", "OUT/t.json"], "--holdout", "inf"),
+    (["match", "--fixed", SAMPLE / "landmarks_ct.csv", "--moving", SAMPLE / "landmarks_cryo.csv", "--out", "OUT/t.json"], "--seed", "-3"),
+    (["model", "template", "upper-limb", "--out", "OUT/arm"], "--patch-radius", "-5"),
+    (["model", "template", "upper-limb", "--out", "OUT/arm"], "--patch-radius", "nan"),
+]
+
+
+@pytest.mark.parametrize("arguments, option, value", NUMERIC_OPTIONS, ids=[f"{a[0]} {o} {v}" for a, o, v in NUMERIC_OPTIONS])
+def test_every_numeric_option_refuses_nonsense_in_one_line(tmp_path, capsys, arguments, option, value):
+    from workbench.cli.main import main
+
+    values = value if isinstance(value, list) else [value]
+    argv = [str(a).replace("OUT", str(tmp_path / "out")) for a in arguments] + [option, *values]
+    code = main(argv)
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and lines[0].startswith(f"workbench: error: {option} must be "), err
+    assert " in [" in lines[0] or " in (" in lines[0]  # the allowed range
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("command, option, shown", [
+    (["reconstruct"], "--smooth", "a number of iterations in [0, 1000]"),
+    (["match"], "--holdout", "a fraction of the inlier landmarks in [0, 1)"),
+    (["model", "template"], "--patch-radius", "a number of mm in (0, 10000]"),
+    (["phantom"], "--seed", "an integer seed in [0, 4294967295]"),
+])
+def test_help_shows_the_allowed_range(capsys, command, option, shown):
+    from workbench.cli.main import main
+
+    assert main([*command, "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.replace("│", " ").split())
+    assert option in text and shown in text
+
+
+def test_a_range_refuses_what_is_not_a_number_and_says_so():
+    from workbench.ranges import SMOOTH_ITERATIONS, VOXEL_MM
+
+    assert SMOOTH_ITERATIONS.check(np.int64(7), name="--smooth") == 7 and VOXEL_MM.check(0.5, name="spacing") == 0.5
+    for bad in (True, "3", None, [1], 2.5, -1, 1001, float("nan")):
+        with pytest.raises(WorkbenchError, match=r"^--smooth must be a number of iterations in \[0, 1000\], got "):
+            SMOOTH_ITERATIONS.check(bad, name="--smooth")

@@ -87,3 +87,31 @@ def test_map_slices_runs_per_slice_on_dask_and_numpy_alike():
     # chunks that split slices in-plane are merged first, so every slice is blurred whole
     lazy = map_slices(blur, da.from_array(volume, chunks=(2, 10, 11)))
     np.testing.assert_array_equal(lazy.compute(), expected)
+
+
+@pytest.mark.parametrize("dtype, radius", [(np.int16, 3), (np.float32, 4), (np.uint16, 2), (np.uint8, 5), (np.float64, 1)])
+def test_median_of_any_radius_and_type_is_the_in_plane_median(dtype, radius):
+    """Issue 18: a radius above 2 on CT (int16) crashed in OpenCV, which takes only 8-bit pixels for large windows."""
+    array = (np.random.default_rng(5).random((3, 24, 26)) * 200).astype(dtype)
+    filtered = preprocess.median(Volume(array), radius=radius).array
+    expected = ndimage.median_filter(array, size=(1, 2 * radius + 1, 2 * radius + 1), mode="nearest")
+    assert filtered.dtype == dtype
+    np.testing.assert_array_equal(filtered, expected)
+
+
+@pytest.mark.parametrize("call, needle", [
+    (lambda v: preprocess.median(v, radius=100_000), "median radius must be a number of pixels in [1, 50], got 100000"),
+    (lambda v: preprocess.median(v, radius=20), "the 41 px window is larger than the 24x26 slices"),
+    (lambda v: preprocess.median(v, radius=True), "got true"),
+    (lambda v: preprocess.gaussian(v, sigma_mm=-1), "gaussian sigma_mm must be a number of mm in [0, 1000], got -1"),
+    (lambda v: preprocess.downsample(v, factors=(1000, 1000, 1000)), "fewer than 2 voxels"),
+    (lambda v: preprocess.downsample(v, factors=(1, float("nan"), 2)), "downsampling factor must be a factor in [1, 1000], got nan"),
+    (lambda v: preprocess.window_level(v, window=float("inf"), level=0), "window must be a window width"),
+    (lambda v: preprocess.edge_preserving(v, iterations=-2), "edge_preserving iterations must be a number of iterations"),
+])
+def test_nonsense_filter_parameters_are_one_line_errors(call, needle):
+    from workbench.errors import WorkbenchError
+
+    with pytest.raises(WorkbenchError) as error:
+        call(Volume(np.zeros((3, 24, 26), np.float32)))
+    assert needle in str(error.value) and "\n" not in str(error.value)

@@ -7,6 +7,7 @@ line and exits with status 2; anything else is a bug and keeps its traceback.
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 
@@ -19,6 +20,20 @@ class WorkbenchError(ValueError):
             text = f"{source}: {text}"
         super().__init__(text)
         self.source = source
+
+
+@contextlib.contextmanager
+def naming(source: str | Path | None):
+    """Give the errors raised inside that name no file or entity ``source`` as theirs.
+
+    ``with naming(path): work(path)`` turns ``WorkbenchError("is constant")`` into
+    ``WorkbenchError("is constant", source=path)``; an error naming its own source is kept."""
+    try:
+        yield
+    except WorkbenchError as exc:
+        if exc.source is not None or source is None:
+            raise
+        raise WorkbenchError(str(exc), source=source) from None
 
 
 def plain(value) -> str:

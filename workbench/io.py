@@ -25,7 +25,7 @@ from typing import Iterator
 
 import numpy as np
 
-from workbench.errors import WorkbenchError
+from workbench.errors import WorkbenchError, plain
 from workbench.volume import Volume
 
 SLICE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".exr")
@@ -480,8 +480,13 @@ def _read_dicom_series(path: Path) -> Volume:
 def _read_sitk(path: Path) -> Volume:
     import SimpleITK as sitk
 
+    if path.stat().st_size == 0:
+        raise WorkbenchError("empty file (0 bytes); not a volume", source=path)
     if file_suffix(path) in (".nii", ".nii.gz"):
         check_nifti(path)
+    if file_suffix(path) in (".mha", ".mhd"):
+        check_metaimage_header(path)
+    _check_header_size(path)
     try:
         image = sitk.ReadImage(str(path))
     except RuntimeError as exc:
@@ -489,6 +494,82 @@ def _read_sitk(path: Path) -> Volume:
     if image.GetDimension() == 2:
         image = sitk.JoinSeries(image)
     return from_sitk(image)
+
+
+def _check_header_size(path: Path) -> None:
+    """Refuse, before ITK allocates it, a volume whose header promises more voxels than memory holds."""
+    import SimpleITK as sitk
+
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(str(path))
+    try:
+        reader.ReadImageInformation()
+    except RuntimeError as exc:
+        raise WorkbenchError(f"cannot read volume ({_sitk_reason(exc)})", source=path) from None
+    size = reader.GetSize()
+    pixel = sitk.GetPixelIDValueAsString(reader.GetPixelID()).removeprefix("vector of ")
+    per_voxel = reader.GetNumberOfComponents() * np.dtype(_SITK_BYTES.get(pixel, "f8")).itemsize
+    check_memory(int(np.prod(size, dtype=np.float64)) * per_voxel, what=f"the header promises {'x'.join(map(str, size))} voxels", source=path)
+
+
+#: bytes per pixel component, by SimpleITK's pixel type name
+_SITK_BYTES = {"8-bit unsigned integer": "u1", "8-bit signed integer": "i1", "16-bit unsigned integer": "u2", "16-bit signed integer": "i2",
+               "32-bit unsigned integer": "u4", "32-bit signed integer": "i4", "32-bit float": "f4"}
+
+
+def available_memory() -> int:
+    """Bytes of memory available to a new allocation (``MemAvailable``; all of it where unknown)."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as handle:
+            for line in handle:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_memory(nbytes: float, *, what: str, source=None) -> None:
+    """Refuse, with the estimate, to allocate ``nbytes`` when memory has not that much available.
+
+    ``what`` says what would take it (``the header promises 512x512x400 voxels``)."""
+    free = available_memory()
+    if nbytes > free:
+        raise WorkbenchError(f"{what}, {_gigabytes(nbytes)}: more than the {_gigabytes(free)} of memory available", source=source)
+
+
+def _gigabytes(nbytes: float) -> str:
+    return f"{nbytes / 1e9:.3g} GB"
+
+
+#: the numeric geometry fields of a MetaImage header (ITK reads a non-number in them as 0)
+_METAIMAGE_GEOMETRY = ("Offset", "Origin", "Position", "ElementSpacing", "ElementSize", "TransformMatrix", "Rotation", "Orientation",
+                       "CenterOfRotation", "DimSize")
+
+
+def check_metaimage_header(path: str | Path) -> None:
+    """Refuse a MetaImage (``.mha``/``.mhd``) whose geometry fields hold NaN, infinity or no
+    number: ITK's reader silently takes them as 0, moving the volume in space."""
+    path = Path(path)
+    with open(path, "rb") as handle:
+        head = handle.read(65536).decode("latin-1")
+    for line in head.splitlines():
+        key, _, value = line.partition("=")
+        key = key.strip()
+        if key == "ElementDataFile":
+            return
+        if key in _METAIMAGE_GEOMETRY:
+            numbers = [_finite_float(token) for token in value.split()]
+            if not numbers or None in numbers:
+                raise WorkbenchError(f"header field {key} = {value.strip()!r} is not all finite numbers", source=path)
+
+
+def _finite_float(token: str) -> float | None:
+    try:
+        number = float(token)
+    except ValueError:
+        return None
+    return number if np.isfinite(number) else None
 
 
 #: NIfTI datatype codes of floating-point voxels -> numpy type (``>``/``<`` added by the header's byte order)
@@ -520,6 +601,7 @@ def check_nifti(path: str | Path) -> None:
     if header is None:
         return
     endian, dims, datatype, bitpix, offset = header
+    _check_nifti_geometry(data, endian, len(dims), path)
     voxels = int(np.prod(dims, dtype=np.int64))
     expected = offset + voxels * bitpix // 8
     if len(data) < expected:
@@ -530,6 +612,26 @@ def check_nifti(path: str | Path) -> None:
         bad = int(np.count_nonzero(~np.isfinite(values)))
         if bad:
             raise WorkbenchError(f"{bad} non-finite voxel value(s) (NaN or infinity)", source=path)
+
+
+def _check_nifti_geometry(data: bytes, endian: str, rank: int, path: Path) -> None:
+    """Refuse NaN or infinite voxel sizes, or a NaN/infinite qform or sform that the header
+    says to use: ITK turns them into a volume at the origin, or a NaN origin."""
+    import struct
+
+    nifti2 = struct.unpack(endian + "i", data[:4])[0] == 540
+    real, size = ("d", 8) if nifti2 else ("f", 4)
+    pixdim_at, codes_at, codes = (104, 344, "2i") if nifti2 else (76, 252, "2h")
+    quatern_at = codes_at + struct.calcsize(codes)
+    fields = {"pixdim": struct.unpack_from(endian + 8 * real, data, pixdim_at)[1: rank + 1]}
+    qform_code, sform_code = struct.unpack_from(endian + codes, data, codes_at)
+    if qform_code > 0:
+        fields["qform"] = struct.unpack_from(endian + 6 * real, data, quatern_at)
+    if sform_code > 0:
+        fields["sform"] = struct.unpack_from(endian + 12 * real, data, quatern_at + 6 * size)
+    for name, values in fields.items():
+        if not np.all(np.isfinite(values)):
+            raise WorkbenchError(f"non-finite {name} in the header {plain(values)}; the volume's geometry is unknown", source=path)
 
 
 def _nifti_header(data: bytes, struct):

@@ -20,16 +20,19 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from workbench.errors import WorkbenchError
+from workbench.errors import WorkbenchError, plain
 from workbench.geometry import apply_matrix
 
 AXES = ("axial", "coronal", "sagittal")
 
 
 def _as_triple(values, name: str) -> tuple[float, float, float]:
-    triple = tuple(float(v) for v in np.asarray(values, dtype=float).ravel())
+    try:
+        triple = tuple(float(v) for v in np.asarray(values, dtype=float).ravel())
+    except (TypeError, ValueError):
+        triple = ()
     if len(triple) != 3 or not all(np.isfinite(triple)):
-        raise WorkbenchError(f"{name} must be three finite numbers, got {values!r}")
+        raise WorkbenchError(f"{name} must be three finite numbers, got {plain(values)}")
     return triple  # type: ignore[return-value]
 
 
@@ -66,7 +69,7 @@ class Volume:
             raise WorkbenchError(f"a volume needs 3 (z, y, x) or 4 (z, y, x, c) axes, got shape {array.shape}")
         spacing = _as_triple(self.spacing, "spacing")
         if min(spacing) <= 0:
-            raise WorkbenchError(f"spacing must be positive, got {spacing}")
+            raise WorkbenchError(f"spacing must be positive, got {plain(spacing)}")
         direction = np.asarray(self.direction, dtype=float).reshape(3, 3)
         if not np.allclose(np.abs(np.linalg.det(direction)), 1.0, atol=1e-3):
             raise WorkbenchError("direction must be an orthonormal 3 x 3 matrix")
@@ -130,3 +133,32 @@ def axis_index(axis: str | int) -> int:
         return AXES.index(str(axis).lower())
     except ValueError:
         raise WorkbenchError(f"unknown axis {axis!r}; choose one of {', '.join(AXES)}") from None
+
+
+def check_not_constant(volume: Volume, *, purpose: str, slices=None, source=None) -> None:
+    """Refuse a volume in which every voxel (of ``slices``, when given) has one value.
+
+    Parameters
+    ----------
+    volume : Volume
+        The image (a lazy one is read slice by slice).
+    purpose : str
+        What the contrast is needed for, ending the message: ``"a snake needs edges to fit to"``.
+    slices : iterable of int, optional
+        Only these slices along axis 0 (the ones a computation will read).
+    source : str or Path, optional
+        The file or entity the error names.
+    """
+    parts = [volume.array] if slices is None else [volume.array[k] for k in sorted(set(slices))]
+    low, high = np.inf, -np.inf
+    for part in parts:
+        low, high = min(low, float(_reduce(part, "min"))), max(high, float(_reduce(part, "max")))
+    if low == high:
+        where = "every voxel" if slices is None else "every voxel of the slices used"
+        raise WorkbenchError(f"the image is constant ({where} is {plain(low)}): {purpose}", source=source)
+
+
+def _reduce(array, how: str):
+    """``array.min()`` or ``.max()``, computed for a dask array."""
+    value = getattr(array, how)()
+    return value.compute() if is_lazy(value) else value

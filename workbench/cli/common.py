@@ -48,7 +48,16 @@ def number_option(default, *flags: str, allowed: Range, help: str, **options):
             return tuple(allowed.check(v, name=name) for v in value)
         return allowed.check(value, name=name)
 
-    return typer.Option(default, *flags, callback=check, help=f"{help} ({allowed.describe()}).", **options)
+    return typer.Option(default, *flags, callback=check, parser=_number, help=f"{help} ({allowed.describe()}).", **options)
+
+
+def _number(text: str):
+    """The option's text as a float, or the text itself for the range to refuse by name
+    (typer's own parsing would refuse ``1e3`` for an integer in its own words)."""
+    try:
+        return float(text)
+    except ValueError:
+        return text
 
 
 def check_output_file(path: Path | None) -> Path | None:

@@ -16,7 +16,7 @@ import typer
 
 from workbench import ranges
 from workbench.cli.common import FORCE_OPTION, number_option, output_file_option
-from workbench.errors import WorkbenchError
+from workbench.errors import WorkbenchError, naming
 
 app = typer.Typer(
     add_completion=False,
@@ -42,13 +42,15 @@ def segment(
     """Fit every contour of CONTOURS to the boundaries in IMAGE (discrete snakes)."""
     from workbench.contours import load_document, save_document
     from workbench.io import read_volume, volume_has_geometry
-    from workbench.segmentation.segment import orient_for, segment_document
+    from workbench.segmentation.segment import FITTING_NEEDS, orient_for, segment_document
+    from workbench.volume import check_not_constant
 
     document = load_document(contours)
     if axis is not None:
         document = document.model_copy(update={"axis": axis})
     source = read_volume(image)
     volume = orient_for(source, document)
+    check_not_constant(volume, purpose=FITTING_NEEDS, slices=[c.slice for c in document.contours if c.slice < volume.shape[0]], source=image)
     has_geometry = volume_has_geometry(image)
     geometry = {"origin": tuple(source.origin), "direction": tuple(map(tuple, source.direction))} if has_geometry else {}
     if spacing is not None:
@@ -60,10 +62,8 @@ def segment(
 
         resolve_parameters(preset)
     progress = None if quiet or not sys.stderr.isatty() else _progress("fitting")
-    try:
+    with naming(contours):
         fitted = segment_document(volume, document, preset=preset, neighbours=not no_neighbours, progress=progress)
-    except WorkbenchError as exc:
-        raise (exc if exc.source else WorkbenchError(str(exc), source=contours)) from None
     fitted = fitted.model_copy(update=geometry | {"spacing": tuple(volume.spacing)})
     save_document(fitted, out)
     converged = sum(bool(c.model_extra.get("fit", {}).get("converged")) for c in fitted.contours)
@@ -174,11 +174,9 @@ def reconstruct(
             raise WorkbenchError("is a folder; give a mesh file name", source=out)
     else:
         check_replaceable(out, force=force)  # before the work, not after it
-    try:
+    with naming(contours):
         surfaces = build(document, labels=wanted, caps=caps, resolution=resolution)
         surfaces = {name: finish(s, edge_length=edge_length, smooth_iterations=smooth) for name, s in surfaces.items()}
-    except WorkbenchError as exc:
-        raise (exc if exc.source else WorkbenchError(str(exc), source=contours)) from None
     for surface in surfaces.values():
         for warning in surface.warnings:
             sys.stderr.write(f"workbench: warning: {contours}: {warning}\n")

@@ -55,10 +55,13 @@ def match(
 
         result = match_landmarks(fixed_landmarks, moving_landmarks, **options)
     else:
-        from workbench.registration.refine import match_and_refine
+        from workbench.registration.refine import REFINING_NEEDS, match_and_refine
         from workbench.registration.transforms import read_physical_volume
+        from workbench.volume import check_not_constant
 
         images = read_physical_volume(fixed_image), read_physical_volume(moving_image)
+        for path, image in zip((fixed_image, moving_image), images):
+            check_not_constant(image, purpose=REFINING_NEEDS, source=path)
         result, refinement = match_and_refine(fixed_landmarks, moving_landmarks, *images, holdout=holdout, **options)
         extra["refinement"] = refinement.to_json() | {"fixed_image": str(fixed_image), "moving_image": str(moving_image)}
     write_json(out, result.to_json(**extra))

@@ -14,7 +14,7 @@ import typer
 
 from workbench import ranges
 from workbench.cli.common import FORCE_OPTION, number_option, output_file_option
-from workbench.errors import WorkbenchError
+from workbench.errors import WorkbenchError, naming
 from workbench.io import atomic_folder, check_replaceable
 
 app = typer.Typer(no_args_is_help=True, help="Topological model: template, check, pose, export.")
@@ -95,10 +95,8 @@ def pose(
     if pose_file is not None:
         document = read_json(pose_file)
         values = document.get("joints", document)
-    try:
+    with naming(pose_file or model_file):
         result = posture_document(model, values)
-    except WorkbenchError as exc:
-        raise (exc if exc.source else WorkbenchError(str(exc), source=pose_file or model_file)) from None
     write_json(out, result)
     typer.echo(f"{len(result['joints'])} joints posed -> {out}")
 
@@ -118,11 +116,9 @@ def export(
         raise WorkbenchError(f"unknown export format {format!r}; use osim, json or csv")
     _check_export_target(out, folder=format == "csv", force=force)
     model = load_model(model_file)
-    try:
+    with naming(model_file):
         if format == "osim":
             exports.export_osim(model, out, model_dir=model_file.parent, force=force)
         else:
             exports.export_tables(model, out, format=format, force=force)
-    except WorkbenchError as exc:
-        raise (exc if exc.source else WorkbenchError(str(exc), source=model_file)) from None
     typer.echo(f"{format}: {len(model.bones)} bodies, {len(model.tree_joints())} joints, {len(model.action_lines)} muscle paths -> {out}")

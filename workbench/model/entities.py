@@ -30,7 +30,7 @@ from typing import Annotated, Literal, Optional
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from workbench.errors import WorkbenchError
+from workbench.errors import WorkbenchError, plain
 from workbench.model.frames import assembly_problems
 
 FORMAT = "workbench.model/1"
@@ -139,7 +139,7 @@ class Ellipsoid(_Entity):
     @classmethod
     def _positive(cls, value):
         if min(value) <= 0:
-            raise ValueError(f"semi-axes must be positive, got {value}")
+            raise ValueError(f"semi-axes must be positive, got {plain(value)}")
         return value
 
 

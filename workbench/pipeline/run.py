@@ -38,6 +38,7 @@ import hashlib
 import json
 import platform
 import subprocess
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -355,15 +356,20 @@ def _adopt_legacy_step_folder(folder: Path) -> None:
 
 class _run_folder_lock:
     """An exclusive ``flock`` on ``RUN/.workbench-run.lock`` for the length of a run; a second
-    writer is refused at once (the lock dies with its process, so a killed run never blocks)."""
+    writer is refused at once (the lock dies with its process, so a killed run never blocks).
+
+    A run folder this run created is removed again when the run fails before any step
+    finished, so a failing first step leaves no empty folder behind."""
 
     def __init__(self, out_dir: Path):
         self.out_dir = out_dir
         self.handle = None
+        self.created = False
 
     def __enter__(self):
         import fcntl
 
+        self.created = not self.out_dir.exists()
         self.out_dir.mkdir(parents=True, exist_ok=True)
         if not (self.out_dir / MANIFEST_NAME).is_file():
             _write_run_manifest(self.out_dir)  # marks the folder as a run folder from the first step on
@@ -375,7 +381,9 @@ class _run_folder_lock:
             raise WorkbenchError("another workbench run is writing into this folder; wait for it or choose another folder", source=self.out_dir) from None
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, kind, *exc):
+        if kind is not None and self.created and all(p.name in RUN_FILES for p in self.out_dir.iterdir()):
+            shutil.rmtree(self.out_dir, ignore_errors=True)  # still locked: no other run is in it
         self.handle.close()  # releases the lock; the empty lock file stays (removing it would race)
         return False
 

@@ -18,7 +18,7 @@ from workbench import ranges
 from workbench.errors import WorkbenchError
 from workbench.registration.matching import MODELS, Landmarks, apply_matrix, fit_transform, match_landmarks, pair_landmarks, with_matrix
 from workbench.registration.transforms import corner_points
-from workbench.volume import Volume
+from workbench.volume import Volume, check_not_constant
 
 
 @dataclass
@@ -114,6 +114,14 @@ def describe_change(before, after, *, region) -> dict:
     }
 
 
+def _itk_call(function, *args):
+    """``function(*args)`` with ITK's multi-line exception as one line (its last)."""
+    try:
+        return function(*args)
+    except RuntimeError as exc:
+        raise WorkbenchError(f"mutual-information registration failed ({str(exc).strip().splitlines()[-1]})") from None
+
+
 def refine_mutual_information(
     fixed_image: Volume,
     moving_image: Volume,
@@ -176,14 +184,10 @@ def refine_mutual_information(
     method.SetSmoothingSigmasPerLevel(list(smoothing_mm))
     method.SmoothingSigmasAreSpecifiedInPhysicalUnitsOn()
     method.SetInitialTransform(_sitk_transform(initial, model, centre), inPlace=False)
-    metric_initial = method.MetricEvaluate(fixed, moving)
-    try:
-        final = method.Execute(fixed, moving)
-    except RuntimeError as exc:
-        raise WorkbenchError(f"mutual-information registration failed ({str(exc).strip().splitlines()[-1]})") from None
-    refined = matrix_from_sitk(final)
+    metric_initial = _itk_call(method.MetricEvaluate, fixed, moving)
+    refined = matrix_from_sitk(_itk_call(method.Execute, fixed, moving))
     method.SetInitialTransform(_sitk_transform(refined, model, centre), inPlace=False)
-    metric_final = method.MetricEvaluate(fixed, moving)
+    metric_final = _itk_call(method.MetricEvaluate, fixed, moving)
     before, after = _held_out_rms(initial, held_out_fixed, held_out_moving), _held_out_rms(refined, held_out_fixed, held_out_moving)
     accepted, reason = _verdict(before, after, tolerance_mm, metric_initial, metric_final)
     return Refinement(
@@ -236,6 +240,10 @@ def split_holdout(labels, *, fraction: float, keep: int, seed: int = 0) -> tuple
     return [label for label in labels if label not in held], [label for label in labels if label in held]
 
 
+#: why a constant image is refused for intensity refinement
+REFINING_NEEDS = "mutual information needs contrast to refine the match"
+
+
 def match_and_refine(
     fixed: Landmarks,
     moving: Landmarks,
@@ -258,6 +266,8 @@ def match_and_refine(
     (MatchResult, Refinement)
     """
     check_holdout(holdout)
+    for name, image in (("fixed image", fixed_image), ("moving image", moving_image)):
+        check_not_constant(image, purpose=REFINING_NEEDS, source=name)
     result = match_landmarks(fixed, moving, **options)
     pairs = pair_landmarks(fixed, moving)
     index = {label: i for i, label in enumerate(pairs.labels)}

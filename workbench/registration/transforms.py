@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.errors import WorkbenchError
+from workbench.errors import WorkbenchError, naming
 from workbench.registration.matching import Landmarks, apply_matrix, markups_coordinate_system, read_landmarks, write_landmarks
 from workbench.volume import Volume
 
@@ -97,6 +97,16 @@ def output_grid(volume: Volume, matrix) -> Grid:
     return Grid(shape, volume.spacing, tuple(origin), direction)
 
 
+def _check_grid_memory(grid: Grid, volume: Volume) -> None:
+    """Refuse, with the estimate, an output grid larger than memory (a transform that scales by
+    1e12 asks for one): the resampled voxels in float and their copy in the input's type."""
+    from workbench.io import check_memory
+
+    voxels = float(np.prod(np.asarray(grid.shape, dtype=float)))
+    nbytes = voxels * volume.channels * (4 + np.dtype(volume.array.dtype).itemsize)
+    check_memory(nbytes, what=f"the transformed volume would be {' x '.join(f'{n:g}' for n in map(float, grid.shape))} voxels")
+
+
 def transform_volume(
     volume: Volume, matrix, *, labels: bool = False, reference: Grid | Volume | None = None, fill: float = 0.0
 ) -> Volume:
@@ -125,6 +135,7 @@ def transform_volume(
     from workbench.io import from_sitk, to_sitk
 
     grid = output_grid(volume, matrix) if reference is None else (Grid.of(reference) if isinstance(reference, Volume) else reference)
+    _check_grid_memory(grid, volume)
     inverse = np.linalg.inv(np.asarray(matrix, dtype=float))  # SimpleITK maps output -> input points
     transform = sitk.AffineTransform(3)
     transform.SetMatrix(inverse[:3, :3].ravel().tolist())
@@ -206,8 +217,23 @@ def prepare(path: str | Path, matrix, *, labels: bool | None = None, reference: 
         return lambda out: write_landmarks(moved, out, coordinate_system=system)
     volume = read_physical_volume(path)
     nearest = is_label_volume(volume, path.name) if labels is None else labels
-    resampled = transform_volume(volume, matrix, labels=nearest, reference=reference)
+    with naming(path):
+        resampled = transform_volume(volume, matrix, labels=nearest, reference=reference)
     return lambda out: write_volume(resampled, out)
+
+
+def _check_targets(inputs: list[Path], targets: list[Path], out: Path, *, to_folder: bool) -> None:
+    """Refuse, before anything is read or written, targets that cannot all be written: two
+    inputs onto one name, a file where the output folder should be, or a folder where a
+    file output should go (a later refusal would leave the earlier files written)."""
+    clashes = sorted({t.name for t in targets if targets.count(t) > 1})
+    if clashes:
+        raise WorkbenchError(f"several inputs would be written to the same name(s) {', '.join(clashes)}", source=out)
+    if to_folder and out.exists() and not out.is_dir():
+        raise WorkbenchError("exists and is not a folder; give a folder for several inputs", source=out)
+    for source, target in zip(inputs, targets):
+        if target.is_dir() and not source.is_dir():
+            raise WorkbenchError(f"is a folder; cannot write {source.name} there (nothing was written)", source=target)
 
 
 def apply_to_files(
@@ -233,8 +259,6 @@ def apply_to_files(
     out = Path(out)
     to_folder = len(inputs) > 1 or out.is_dir() or not out.suffix
     targets = [out / p.name for p in inputs] if to_folder else [out]
-    clashes = sorted({t.name for t in targets if targets.count(t) > 1})
-    if clashes:
-        raise WorkbenchError(f"several inputs would be written to the same name(s) {', '.join(clashes)}", source=out)
+    _check_targets(inputs, targets, out, to_folder=to_folder)
     writers = [prepare(p, matrix, labels=labels, reference=reference) for p in inputs]
     return [writer(target) for writer, target in zip(writers, targets)]

@@ -22,7 +22,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from workbench.errors import WorkbenchError
+from workbench.errors import WorkbenchError, plain
 from workbench.volume import Volume
 
 _SMOOTH = np.array([1.0, 2.0, 1.0], dtype=np.float32)
@@ -80,7 +80,7 @@ def sobel3d(
         array = array.astype(np.float32)
     spacing = (1.0, 1.0, 1.0) if spacing is None else tuple(float(s) for s in spacing)
     if len(spacing) != 3 or min(spacing) <= 0:
-        raise WorkbenchError(f"spacing must be three positive numbers, got {spacing}")
+        raise WorkbenchError(f"spacing must be three positive numbers, got {plain(spacing)}")
     shape = array.shape if magnitude else (3,) + array.shape
     if out is None:
         out = np.empty(shape, dtype=np.float32)

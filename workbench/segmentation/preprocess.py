@@ -117,8 +117,8 @@ def median(volume: Volume, *, radius: int = 1) -> Volume:
     """Per-slice median filter of a ``(2 radius + 1)`` square window, any pixel type.
 
     ``radius`` is in :data:`ranges.MEDIAN_RADIUS_PX` and the window must fit in a slice.
-    OpenCV filters small windows (and 8-bit slices); SimpleITK the larger windows of other
-    types, which OpenCV supports only for 8-bit pixels.
+    OpenCV filters 8-bit slices and small windows of 16-bit and float32 slices; SimpleITK the
+    rest (OpenCV takes larger windows only for 8-bit pixels, and no other types), exactly.
     """
     import cv2
 
@@ -127,21 +127,19 @@ def median(volume: Volume, *, radius: int = 1) -> Volume:
     if 2 * radius + 1 > min(volume.shape[1:]):
         raise WorkbenchError(f"median radius {radius} px: the {2 * radius + 1} px window is larger than the "
                              f"{volume.shape[1]}x{volume.shape[2]} slices")
-    array = volume.array
-    if radius > 2 and array.dtype != np.uint8:
-        return volume.with_array(_sitk_slice_median(array, radius).astype(array.dtype, copy=False))
-    if array.dtype not in (np.uint8, np.uint16, np.float32):
-        array = array.astype(np.float32)
-    window = 2 * radius + 1
-    out = np.stack([cv2.medianBlur(np.ascontiguousarray(s), window) for s in array])
-    return volume.with_array(out.astype(volume.array.dtype, copy=False))
+    array = np.asarray(volume.array)
+    if array.dtype == np.uint8 or (radius <= 2 and array.dtype in (np.uint16, np.float32)):
+        window = 2 * radius + 1
+        return volume.with_array(np.stack([cv2.medianBlur(np.ascontiguousarray(s), window) for s in array]))
+    return volume.with_array(_sitk_slice_median(array, radius))
 
 
 def _sitk_slice_median(array: np.ndarray, radius: int) -> np.ndarray:
-    """The in-plane median of every ``(y, x)`` slice (SimpleITK, radius 0 across slices)."""
+    """The in-plane median of every ``(y, x)`` slice in the array's own type (SimpleITK,
+    radius 0 across slices, edges replicated as OpenCV does)."""
     sitk = _sitk()
-    image = sitk.GetImageFromArray(np.asarray(array, dtype=np.float32))
-    return sitk.GetArrayFromImage(sitk.Median(image, [radius, radius, 0]))
+    image = sitk.GetImageFromArray(array.astype(np.uint8) if array.dtype == bool else array)
+    return sitk.GetArrayFromImage(sitk.Median(image, [radius, radius, 0])).astype(array.dtype, copy=False)
 
 
 def edge_preserving(volume: Volume, *, iterations: int = 5, time_step: float | None = None, conductance: float = 3.0) -> Volume:

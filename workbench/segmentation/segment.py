@@ -17,7 +17,7 @@ import numpy as np
 
 from workbench.contours import Contour, ContourDocument
 from workbench.errors import WorkbenchError
-from workbench.volume import Volume, axis_index
+from workbench.volume import Volume, axis_index, check_not_constant
 
 
 def edge_volume(volume: Volume, params, slab, *, polygons=None, projection=None):
@@ -57,6 +57,10 @@ def edge_volume(volume: Volume, params, slab, *, polygons=None, projection=None)
     return grey.array, sobel3d(smoothed)
 
 
+#: why a constant image is refused for fitting
+FITTING_NEEDS = "a snake needs edges to fit to"
+
+
 def segment_document(
     volume: Volume,
     document: ContourDocument,
@@ -90,6 +94,7 @@ def segment_document(
         if contour.slice >= depth:
             raise WorkbenchError(f"contours[{index}] ({contour.label}): slice {contour.slice} is outside the volume's {depth} slices")
         validate_polygon(contour.points, volume.shape[1:], name=f"contours[{index}] ({contour.label}, slice {contour.slice})")
+    check_not_constant(volume, purpose=FITTING_NEEDS, slices=[c.slice for c in contours])
     colour = bool(volume.is_colour)
     modality = "cryosection" if colour else "ct"
     by_preset = defaultdict(list)

@@ -79,7 +79,7 @@ from importlib import resources
 import numpy as np
 
 from workbench.contours import box_around, perimeter, resample_closed, self_intersections, signed_area
-from workbench.errors import WorkbenchError
+from workbench.errors import WorkbenchError, plain
 from workbench.segmentation.septum import SeptumFilter, tissue_level
 
 POLARITIES = ("bright_inside", "dark_inside", "any")
@@ -588,7 +588,7 @@ def _pixel_mm(spacing) -> float | None:
         return None
     values = np.atleast_1d(np.asarray(spacing, dtype=float))
     if not np.isfinite(values).all() or (values <= 0).any():
-        raise WorkbenchError(f"spacing must be positive mm, got {spacing}")
+        raise WorkbenchError(f"spacing must be positive mm, got {plain(spacing)}")
     return float(values.max())
 
 

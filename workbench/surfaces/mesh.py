@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.errors import WorkbenchError
+from workbench.errors import WorkbenchError, plain
 
 MESH_SUFFIXES = (".ply", ".stl", ".obj", ".off", ".glb")
 
@@ -85,7 +85,7 @@ def remesh(mesh, *, edge_length: float, iterations: int = 5):
     import pymeshlab
 
     if edge_length <= 0:
-        raise WorkbenchError(f"edge length must be positive, got {edge_length}")
+        raise WorkbenchError(f"edge length must be positive, got {plain(edge_length)}")
     meshset = _meshset(mesh)
     meshset.meshing_isotropic_explicit_remeshing(
         iterations=iterations,
