@@ -606,3 +606,65 @@ def test_a_range_refuses_what_is_not_a_number_and_says_so():
     for bad in (True, "3", None, [1], 2.5, -1, 1001, float("nan")):
         with pytest.raises(WorkbenchError, match=r"^--smooth must be a number of iterations in \[0, 1000\], got "):
             SMOOTH_ITERATIONS.check(bad, name="--smooth")
+
+
+# ----------------------------------------------------------------------------------------------
+# 7. faults: a distributed run exits cleanly; a scheduler address that is none is refused at once
+# ----------------------------------------------------------------------------------------------
+CLUSTER = """
+import sys
+from distributed import LocalCluster
+with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+    print(cluster.scheduler_address, flush=True)
+    sys.stdin.read()  # until the test closes it
+"""
+
+
+@pytest.fixture()
+def local_cluster():
+    """The address of a two-worker LocalCluster running in its own process."""
+    pytest.importorskip("distributed")
+    process = subprocess.Popen([sys.executable, "-c", CLUSTER], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        yield process.stdout.readline().strip()
+    finally:
+        process.stdin.close()
+        process.wait(timeout=60)
+
+
+def _small_surfaces_recipe(folder: Path) -> Path:
+    """Load the sample CT with the radius' true contours on four slices, reconstruct and remesh them
+    (MeshLab on a worker; MeshLab's distances in the main process)."""
+    document = json.loads((SAMPLE / "truth_ct.json").read_text())
+    document["contours"] = [c for c in document["contours"] if c["label"] == "radius" and 4 <= c["slice"] <= 7]
+    (folder / "radius.json").write_text(json.dumps(document))
+    (folder / "ct.nii.gz").write_bytes((SAMPLE / "ct.nii.gz").read_bytes())
+    recipe = folder / "r.toml"
+    recipe.write_text('[[steps]]\nid = "load"\n[steps.parameters]\nmodality = "ct"\nimage = "ct.nii.gz"\ncontours = "radius.json"\n'
+                      '[[steps]]\nid = "reconstruct"\n[steps.parameters]\nmodality = "ct"\nsource = "rough"\nedge_length = 1.0\n')
+    return recipe
+
+
+def test_a_distributed_run_exits_cleanly_with_the_bytes_of_a_local_run(tmp_path, local_cluster):
+    from conftest import run_files
+
+    recipe = _small_surfaces_recipe(tmp_path)
+    remote = cli("run", recipe, "--out", tmp_path / "remote", "--scheduler", local_cluster, "--quiet")
+    assert remote.returncode == 0, remote.stderr  # 134 (malloc_consolidate at exit) before the fix
+    assert "malloc" not in remote.stderr
+    local = cli("run", recipe, "--out", tmp_path / "local", "--quiet")
+    assert local.returncode == 0, local.stderr
+    assert run_files(tmp_path / "remote") == run_files(tmp_path / "local")
+
+
+@pytest.mark.parametrize("address", ["garbage", "127.0.0.1:8786", "tcp://127.0.0.1:99999", "tcp://host:port"])
+def test_a_scheduler_address_that_is_none_is_refused_at_once(tmp_path, address):
+    import time
+
+    recipe = tmp_path / "r.toml"
+    recipe.write_text('[[steps]]\nid = "phantom"\n')
+    started = time.perf_counter()
+    result = cli("run", recipe, "--out", tmp_path / "run", "--scheduler", address, "--quiet")
+    assert_refused(result, f"--scheduler {address!r} is not a dask scheduler address", "tcp://127.0.0.1:8786")
+    assert time.perf_counter() - started < 10  # dask itself waited 20 s closing a client that never connected
+    assert "Exception ignored" not in result.stderr and not (tmp_path / "run").exists()

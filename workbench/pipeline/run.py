@@ -37,6 +37,7 @@ from __future__ import annotations
 import hashlib
 import json
 import platform
+import re
 import subprocess
 import shutil
 import sys
@@ -282,6 +283,8 @@ def run_recipe(
     folder); a second run into the same folder at the same time is refused (a lock), and
     scratch folders a killed run left behind are removed.
     """
+    if scheduler:
+        check_scheduler_address(scheduler)
     recipe, base = load_recipe(recipe_path)
     out_dir = Path(out_dir)
     planned = plan(recipe, base=base, allow_outside=allow_outside)
@@ -540,6 +543,19 @@ def map_tasks(function, items, *, scheduler: str | None = None, progress=None, w
             if progress:
                 progress(done, len(items), what)
     return results
+
+
+#: what a dask.distributed scheduler address looks like: PROTOCOL://HOST:PORT
+_SCHEDULER_ADDRESS = re.compile(r"^(tcp|tls|ucx|ws|wss)://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})$")
+
+
+def check_scheduler_address(address: str) -> str:
+    """Refuse, before anything runs, a ``--scheduler`` that is no ``PROTOCOL://HOST:PORT``:
+    dask would print the right error and then hang 20 s closing a client that never connected."""
+    found = _SCHEDULER_ADDRESS.match(address)
+    if not found or not 0 < int(found.group(3)) < 65536:
+        raise WorkbenchError(f"--scheduler {address!r} is not a dask scheduler address; give PROTOCOL://HOST:PORT, e.g. tcp://127.0.0.1:8786")
+    return address
 
 
 def _connect(scheduler: str):
