@@ -135,5 +135,7 @@ DOWNSAMPLE_FACTOR = Range("a factor", 1, 1000)
 #: an intensity window width and level (any unit of the image)
 WINDOW = Range("a window width", 0, 1e9, low_open=True)
 LEVEL = Range("a level", -1e9, 1e9)
+#: a slice number (0 is the first)
+SLICE_INDEX = Range("a slice number", 0, 10**6, integer=True)
 #: a joint parameter value (degrees or mm) before its own limits are checked
 JOINT_VALUE = Range("a number", -1e6, 1e6)

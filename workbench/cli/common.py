@@ -48,6 +48,7 @@ def number_option(default, *flags: str, allowed: Range, help: str, **options):
             return tuple(allowed.check(v, name=name) for v in value)
         return allowed.check(value, name=name)
 
+    check.allowed = allowed  # what the fuzz tests read to know the option's range
     return typer.Option(default, *flags, callback=check, parser=_number, help=f"{help} ({allowed.describe()}).", **options)
 
 

@@ -290,7 +290,7 @@ def gui(
     contours: Optional[Path] = typer.Option(None, "--contours", help="Add the contours of a contour document to the session."),
     screenshot: Optional[Path] = typer.Option(None, "--screenshot", help="Render one frame to this PNG and exit."),
     view: str = typer.Option("slice", "--view", help="With --screenshot: slice | stack (3-D)."),
-    slice_index: Optional[int] = typer.Option(None, "--slice", help="Slice to show first."),
+    slice_index: Optional[int] = number_option(None, "--slice", allowed=ranges.SLICE_INDEX, help="Slice to show first"),
     surfaces: bool = typer.Option(False, "--surfaces", help="Rebuild the structures' surfaces before showing (stack view)."),
 ):
     """Open the napari labelling application (needs the gui extra: napari, PyQt6)."""
