@@ -546,6 +546,10 @@ def test_messages_print_numbers_plainly():
     with pytest.raises(WorkbenchError) as error:
         Volume(np.zeros((2, 2, 2)), spacing=(np.float64(0.0), 1, 1))
     assert "np." not in str(error.value) and "(0, 1, 1)" in str(error.value)
+    from workbench.errors import plain
+
+    assert plain(np.float64(0.0)) == "0" and plain(np.bool_(True)) == "true" and plain(None) == "null" and plain("a") == "'a'"
+    assert plain(np.arange(20.0)) == "(0, 1, 2, 3, 4, 5, 6, 7, ...)" and plain(10**400) == "a huge integer" and plain(10**20) == "1e+20"
 
 
 # ----------------------------------------------------------------------------------------------
@@ -668,3 +672,28 @@ def test_a_scheduler_address_that_is_none_is_refused_at_once(tmp_path, address):
     assert_refused(result, f"--scheduler {address!r} is not a dask scheduler address", "tcp://127.0.0.1:8786")
     assert time.perf_counter() - started < 10  # dask itself waited 20 s closing a client that never connected
     assert "Exception ignored" not in result.stderr and not (tmp_path / "run").exists()
+
+
+def test_a_self_intersecting_contour_is_named_as_such_not_as_no_usable_contours(tmp_path):
+    document = json.loads((SAMPLE / "truth_ct.json").read_text())
+    bow_tie = [[60.0, 60.0], [100.0, 100.0], [100.0, 60.0], [60.0, 100.0]]  # its two lobes cancel
+    document["contours"] = [{"label": "radius", "slice": k, "points": bow_tie} for k in (4, 5, 6)]
+    (tmp_path / "bow.json").write_text(json.dumps(document))
+    result = cli("reconstruct", tmp_path / "bow.json", "--out", tmp_path / "surfaces", "--edge-length", "0")
+    assert_refused(result, "bow.json: label 'radius'", "slice 4: contours[0] crosses itself (edges 0 and 2)", "2 more dropped")
+    assert not (tmp_path / "surfaces").exists()
+
+
+def test_out_of_memory_names_the_command_its_files_and_the_size(tmp_path, monkeypatch, capsys):
+    import workbench.contours as contours
+    from workbench.cli.main import main
+
+    def exhausted(path):
+        raise MemoryError("Unable to allocate 37.3 GiB for an array with shape (100000, 50000) and data type float64")
+
+    monkeypatch.setattr(contours, "load_document", exhausted)
+    code = main(["reconstruct", str(SAMPLE / "truth_ct.json"), "--out", str(tmp_path / "surfaces")])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(lines) == 1, lines
+    assert lines[0].startswith(f"workbench: error: reconstruct {SAMPLE / 'truth_ct.json'}: out of memory (Unable to allocate 37.3 GiB")
+    assert lines[0].endswith("GB available") and not (tmp_path / "surfaces").exists()

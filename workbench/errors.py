@@ -37,19 +37,19 @@ def naming(source: str | Path | None):
 
 
 def plain(value) -> str:
-    """``value`` as a message shows it: numbers plainly (``0.5``, not ``np.float64(0.5)``),
-    sequences and arrays as ``(1, 2, 3)``, ``true``/``false``/``null`` as in JSON, strings quoted,
-    anything else by ``repr``."""
+    """``value`` as a message shows it: numbers plainly (``0.5``, not ``np.float64(0.5)``; a
+    huge integer briefly), sequences and arrays as ``(1, 2, 3)``, ``true``/``false``/``null`` as
+    in JSON, strings quoted, anything else by ``repr``."""
+    if hasattr(value, "tolist"):  # a numpy scalar or array
+        value = value.tolist()
     if isinstance(value, bool) or value is None:
         return {True: "true", False: "false", None: "null"}[value]  # as JSON, TOML and YAML spell them
     if isinstance(value, str):
         return repr(value)
-    if hasattr(value, "tolist"):  # a numpy scalar or array
-        value = value.tolist()
     if isinstance(value, float):
         return f"{value:g}"
     if isinstance(value, int):
-        return str(value)
-    if isinstance(value, (list, tuple)):
-        return "(" + ", ".join(plain(v) for v in value) + ")"
+        return str(value) if abs(value) < 10**15 else f"{float(value):g}" if abs(value) < 10**308 else "a huge integer"
+    if isinstance(value, (list, tuple)):  # a long one shows its first 8 values
+        return "(" + ", ".join([plain(v) for v in value[:8]] + (["..."] if len(value) > 8 else [])) + ")"
     return repr(value)

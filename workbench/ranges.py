@@ -53,7 +53,7 @@ class Range:
         return "finite"
 
     def describe(self) -> str:
-        """What ``--help`` shows: ``a length in mm > 0``."""
+        """What ``--help`` shows: ``a number of mm in (0, 1000]``."""
         return f"{self.noun} {self.interval()}"
 
     def contains(self, value: float) -> bool:
@@ -67,10 +67,10 @@ class Range:
     def check(self, value, *, name: str, source=None) -> float | int:
         """``value`` as a float (an int for an integer range), or a one-line :class:`WorkbenchError`
         ``<name> must be <noun> <interval>, got <value>`` (naming ``source`` when given)."""
-        number = _as_number(value)
-        if number is None or not self.contains(number):
+        accepted = self._accepted(value)
+        if accepted is None:
             raise WorkbenchError(f"{name} {self._refusal(value)}", source=source)
-        return int(number) if self.integer else number
+        return accepted
 
     def type(self):
         """A pydantic type (for recipe parameters) that accepts what :meth:`check` accepts; the
@@ -78,12 +78,19 @@ class Range:
         from pydantic import BeforeValidator
 
         def validate(value):
-            number = _as_number(value)
-            if number is None or not self.contains(number):
+            accepted = self._accepted(value)
+            if accepted is None:
                 raise ValueError(self._refusal(value))
-            return int(number) if self.integer else number
+            return accepted
 
         return Annotated[int if self.integer else float, BeforeValidator(validate)]
+
+    def _accepted(self, value) -> float | int | None:
+        """``value`` as the range's number type, or ``None`` when the range refuses it."""
+        number = _as_number(value)
+        if number is None or not self.contains(number):
+            return None
+        return int(number) if self.integer else number
 
     def _refusal(self, value) -> str:
         return f"must be {self.describe()}, got {plain(value)}"
@@ -97,12 +104,13 @@ def _bound(value: float) -> str:
 def _as_number(value) -> float | None:
     """A float for a real number (numpy scalars included), ``None`` for anything else --
     ``True``/``False``, strings and containers are not numbers."""
-    if isinstance(value, bool) or getattr(value, "dtype", None) is not None and value.dtype.kind == "b":
+    dtype = getattr(value, "dtype", None)
+    if isinstance(value, bool) or (dtype is not None and dtype.kind == "b"):
         return None
-    if isinstance(value, (int, float)) or getattr(value, "dtype", None) is not None and getattr(value, "ndim", 1) == 0:
+    if isinstance(value, (int, float)) or (dtype is not None and dtype.kind in "iuf" and getattr(value, "ndim", 1) == 0):
         try:
             return float(value)
-        except (TypeError, ValueError, OverflowError):
+        except OverflowError:  # an integer beyond any float
             return None
     return None
 

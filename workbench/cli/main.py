@@ -301,6 +301,17 @@ def gui(
     run(image, sample=sample, axis=axis, contours=contours, screenshot_path=screenshot, view=view, slice_index=slice_index, surfaces=surfaces)
 
 
+def _out_of_memory(argv: list[str], exc: MemoryError) -> str:
+    """The one line for a MemoryError: the command and the files it was given, what could not
+    be allocated (numpy says how much) and how much memory was available."""
+    from workbench.io import available_memory
+
+    files = [a for a in argv[1:] if not a.startswith("-") and Path(a).exists()]
+    what = " ".join([argv[0] if argv else "workbench", *files[:2]])
+    detail = " ".join(str(exc).split())
+    return f"{what}: out of memory{f' ({detail})' if detail else ''}; {available_memory() / 1e9:.1f} GB available"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: one-line errors, ``--debug`` for tracebacks."""
     from typer._click import exceptions as click_errors
@@ -331,10 +342,10 @@ def main(argv: list[str] | None = None) -> int:
         # every output is renamed into place only once complete, so what finished is whole
         sys.stderr.write("workbench: interrupted; finished steps and files are kept, nothing partial was written\n")
         return 130
-    except MemoryError:
+    except MemoryError as exc:
         if debug:
             raise
-        sys.stderr.write("workbench: error: out of memory\n")
+        sys.stderr.write(f"workbench: error: {_out_of_memory(argv, exc)}\n")
         return 2
     except OSError as exc:
         if debug or exc.errno not in (errno.ENOSPC, errno.EDQUOT):

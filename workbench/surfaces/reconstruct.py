@@ -233,7 +233,9 @@ def reconstruct_label(
     slices = sorted(sections)
     if len(slices) < 2:
         where = f"only slice {slices[0]} has contours" if slices else "no usable contours"
-        raise WorkbenchError(f"label {label!r}: {where}; a surface needs contours on at least two slices")
+        first = dropped[0].removeprefix(f"label {label!r}, ").removesuffix("; dropped as degenerate") if dropped else ""
+        why = f" ({first}{f'; {len(dropped) - 1} more dropped' if len(dropped) > 1 else ''})" if dropped else ""
+        raise WorkbenchError(f"label {label!r}: {where}{why}; a surface needs contours on at least two slices")
     missing = sorted(set(range(slices[0], slices[-1] + 1)) - set(slices))
     if missing:
         warnings.append(f"label {label!r}: no contour on slice(s) {_ranges(missing)} inside its range; interpolated across")
@@ -301,10 +303,21 @@ def _label_sections(document, label, geometry, *, min_area):
             raise WorkbenchError(f"label {label!r}, slice {contour.slice}: no entry in slice_positions")
         area = abs(signed_area(points))
         if area < min_area or len(np.unique(points, axis=0)) < 3:
-            warnings.append(f"label {label!r}, slice {contour.slice}: contours[{index}] encloses {area:.2g} px^2; dropped as degenerate")
+            warnings.append(f"label {label!r}, slice {contour.slice}: contours[{index}] {_degenerate(points, area)}; dropped as degenerate")
             continue
         sections[contour.slice].append(points * scale)
     return dict(sections), warnings
+
+
+def _degenerate(points: np.ndarray, area: float) -> str:
+    """Why a contour encloses (almost) nothing: it crosses itself (its lobes cancel) or is flat."""
+    from workbench.contours import self_intersections
+
+    crossings = self_intersections(points) if len(points) >= 4 else ()
+    if len(crossings):
+        i, j = crossings[0]
+        return f"crosses itself (edges {int(i)} and {int(j)}), its lobes cancelling to {area:.2g} px^2"
+    return f"encloses {area:.2g} px^2"
 
 
 def _ranges(values) -> str:
