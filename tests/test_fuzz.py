@@ -191,3 +191,14 @@ def test_any_preprocessing_operation_validates_or_fails_in_one_line(op, name, va
     else:  # what passes is a finite number (three for factors), never true
         accepted = getattr(parameters.operations[0], name)
         assert all(Range().contains(v) and not isinstance(v, bool) for v in (accepted if name == "factors" else [accepted]))
+
+
+@pytest.mark.parametrize("requires", [[""], ["../x"], ["a b"]])
+def test_a_required_package_that_is_no_package_name_fails_in_one_line(tmp_path, requires):
+    """Found by the recipe fuzz test: an empty name reached importlib.metadata (ValueError)."""
+    path = tmp_path / "r.json.yaml"
+    path.write_text(json.dumps({"requires": requires, "steps": [{"id": "phantom"}]}))
+    with pytest.raises(WorkbenchError, match="is not a package name") as error:
+        planned, base = load_recipe(path)
+        plan(planned, base=base)
+    assert_one_line(error.value)

@@ -213,11 +213,17 @@ def plan(recipe: Recipe, *, available=(), base: str | Path | None = None, allow_
     return planned
 
 
+#: a distribution name (PEP 508)
+_PACKAGE_NAME = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9._-]*[A-Za-z0-9])?$")
+
+
 def _check_requirements(packages) -> None:
     """Every plugin package a recipe requires is installed, or a one-line error saying which."""
     from importlib import metadata
 
     for package in packages:
+        if not _PACKAGE_NAME.match(package):
+            raise WorkbenchError(f"requires: {package!r} is not a package name (letters, digits, '.', '_', '-')")
         try:
             metadata.distribution(package)
         except metadata.PackageNotFoundError:
