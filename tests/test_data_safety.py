@@ -697,3 +697,18 @@ def test_out_of_memory_names_the_command_its_files_and_the_size(tmp_path, monkey
     assert code == 2 and len(lines) == 1, lines
     assert lines[0].startswith(f"workbench: error: reconstruct {SAMPLE / 'truth_ct.json'}: out of memory (Unable to allocate 37.3 GiB")
     assert lines[0].endswith("GB available") and not (tmp_path / "surfaces").exists()
+
+
+@pytest.mark.parametrize("name, content, needle", [
+    ("junk.mha", b"hello world" * 50, "cannot read volume (Unable to determine ImageIO reader)"),
+    ("nan.nrrd", None, "cannot read volume (existance of all space vector coefficients must be consistent"),
+])
+def test_itk_read_errors_say_what_is_wrong_not_where_in_itk(tmp_path, name, content, needle):
+    path = tmp_path / name
+    if content is None:  # a NRRD with a NaN origin: ITK's NRRD reader refuses it itself
+        data = _write_sitk(np.ones((4, 5, 6), np.int16), path).read_bytes()
+        content = data.replace(b"space origin: (0,0,0)", b"space origin: (nan,0,0)")
+    path.write_bytes(content)
+    result = cli("apply", _identity_transform(tmp_path), path, "--out", tmp_path / "moved.mha")
+    assert_refused(result, f"{name}: {needle}")
+    assert ".cxx" not in result.stderr and ".hxx" not in result.stderr and not (tmp_path / "moved.mha").exists()

@@ -653,11 +653,17 @@ def _nifti_header(data: bytes, struct):
 
 
 def _sitk_reason(exc: Exception) -> str:
+    """What an ITK exception says went wrong: its description, else its last line (the first
+    names only the C++ source line), without the library's prefixes and the file's name."""
     text = str(exc)
     for line in text.splitlines():
         if "Description:" in line:
             return line.split("Description:", 1)[1].strip()
-    return _first_line(text)
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    if len(lines) < 2:
+        return _first_line(text)
+    reason = re.sub(r"^(sitk::ERROR|itk::ERROR|\[\w+\] \w+):\s*", "", lines[-1])
+    return re.sub(r"\s*(for )?\"[^\"]*\"$", "", reason) or _first_line(text)
 
 
 def from_sitk(image) -> Volume:
