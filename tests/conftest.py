@@ -55,3 +55,19 @@ def variant_phantom():
     from workbench.synthetic.phantom import make_phantom
 
     return make_phantom(0, make="variant")
+
+
+def pytest_sessionfinish(session, exitstatus):
+    session.config.workbench_exit_status = int(exitstatus)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    """End a test run that loaded MeshLab without its native teardown, which frees memory twice
+    at exit and turned a run of passing tests into exit 134 (see ``workbench.cli.main.end_process``)."""
+    status = getattr(config, "workbench_exit_status", None)
+    if status is None or hasattr(config, "workerinput"):  # an xdist worker ends as xdist says
+        return
+    from workbench.cli.main import end_process
+
+    end_process(status)

@@ -313,10 +313,42 @@ def _out_of_memory(argv: list[str], exc: MemoryError) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Console entry point: one-line errors, ``--debug`` for tracebacks."""
+    """Console entry point: one-line errors, ``--debug`` for tracebacks.
+
+    Called without ``argv`` -- as the ``workbench`` program or ``python -m workbench.cli`` --
+    it ends the process itself, through :func:`end_process`; with ``argv`` it returns the exit
+    status (tests call it in-process)."""
+    status = _run(list(sys.argv[1:] if argv is None else argv))
+    if argv is None:
+        end_process(status)
+    return status
+
+
+def end_process(status: int) -> None:
+    """End the process now with ``status`` if MeshLab was loaded, without the native libraries'
+    C++ static destructors (else return, for a normal exit).
+
+    pymeshlab's teardown at exit frees memory twice: after every step of a ``--scheduler`` run
+    had finished and been written, glibc aborted in ``pmeshlab``/``libmeshlab-common``'s
+    static destructors (``malloc_consolidate(): unaligned fastbin chunk detected``, or with
+    ``MALLOC_CHECK_=3`` ``corrupted double-linked list``; exit 134), and whether it does depends
+    only on the heap's layout by then.  Python's ``atexit`` handlers still run and the standard
+    streams are flushed; only the native teardown, which holds nothing to save, is skipped."""
+    if "pymeshlab" not in sys.modules:
+        return
+    import atexit
+    import os
+
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    os._exit(status)
+
+
+def _run(argv: list[str]) -> int:
+    """Run the command line ``argv``; a user's error is one line and status 2."""
     from typer._click import exceptions as click_errors
 
-    argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
     argv = [a for a in argv if a != "--debug"]
     try:

@@ -31,23 +31,9 @@ def _one_at_a_time(function):
     def on_meshlab_thread(*args, **kwargs):
         if threading.current_thread().name.startswith("meshlab"):
             return function(*args, **kwargs)
-        _load_pymeshlab_on_the_main_thread()
         return _MESHLAB_THREAD.submit(function, *args, **kwargs).result()
 
     return on_meshlab_thread
-
-
-def _load_pymeshlab_on_the_main_thread() -> None:
-    """Load MeshLab's libraries from the main thread when it is the caller.
-
-    Loaded first on the MeshLab thread, ``libmeshlab-common``'s static colour-map table is
-    destroyed at exit from memory of that thread's malloc arena, and after a dask.distributed
-    run (whose client threads have come and gone) that aborts the process with
-    ``malloc_consolidate(): unaligned fastbin chunk detected`` -- exit 134 after every step had
-    finished (gdb: ``std::map<vcg::ColorMap, ...>::~map`` in ``__run_exit_handlers``).  Loaded
-    from the main thread, the table lives in the main arena and exit is clean."""
-    if threading.current_thread() is threading.main_thread():
-        import pymeshlab  # noqa: F401
 
 
 # ----------------------------------------------------------------------------------------------
