@@ -712,3 +712,15 @@ def test_itk_read_errors_say_what_is_wrong_not_where_in_itk(tmp_path, name, cont
     result = cli("apply", _identity_transform(tmp_path), path, "--out", tmp_path / "moved.mha")
     assert_refused(result, f"{name}: {needle}")
     assert ".cxx" not in result.stderr and ".hxx" not in result.stderr and not (tmp_path / "moved.mha").exists()
+
+
+@pytest.mark.parametrize("field, value", [("origin", [float("nan"), 0.0, 0.0]), ("slice_positions", [0.0, float("inf")]),
+                                          ("direction", [[1, 0, 0], [0, 1, 0], [0, 0, float("nan")]])])
+def test_a_contour_document_placed_nowhere_is_refused(tmp_path, field, value):
+    document = json.loads((SAMPLE / "truth_ct.json").read_text())
+    document["contours"] = [c for c in document["contours"] if c["label"] == "radius" and 4 <= c["slice"] <= 6]
+    document[field] = value
+    (tmp_path / "c.json").write_text(json.dumps(document))  # Python writes NaN and Infinity, as JSON readers take them
+    result = cli("reconstruct", tmp_path / "c.json", "--out", tmp_path / "surfaces", "--edge-length", "0")
+    assert_refused(result, "c.json", f"{field} must be finite numbers, got (")
+    assert not (tmp_path / "surfaces").exists()

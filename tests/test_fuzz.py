@@ -24,6 +24,7 @@ document = st.fixed_dictionaries(
     {"format": st.sampled_from(["workbench.contours/1", "workbench.contours/1", "other"])},
     optional={"axis": st.one_of(st.sampled_from(["axial", "coronal", "sagittal"]), st.text(max_size=4)),
               "spacing": st.lists(numbers, max_size=4), "slice_positions": st.lists(numbers, max_size=4),
+              "origin": st.lists(numbers, max_size=4), "direction": st.lists(st.lists(numbers, max_size=3), max_size=3),
               "contours": st.lists(contour, max_size=4)},
 )
 

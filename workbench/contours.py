@@ -21,7 +21,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from workbench.errors import WorkbenchError
+from workbench.errors import WorkbenchError, plain
 
 FORMAT = "workbench.contours/1"
 
@@ -70,6 +70,14 @@ class ContourDocument(BaseModel):
         if spacing is not None and (min(spacing) <= 0 or not np.isfinite(spacing).all()):
             raise ValueError(f"spacing must be positive and finite, got {list(spacing)}")
         return spacing
+
+    @field_validator("origin", "slice_positions", "direction")
+    @classmethod
+    def _finite(cls, values, info):
+        """A NaN origin, slice position or direction would place every contour nowhere."""
+        if values is not None and not np.isfinite(np.asarray(values, dtype=float)).all():
+            raise ValueError(f"{info.field_name} must be finite numbers, got {plain(values)}")
+        return values
 
     @model_validator(mode="after")
     def _no_duplicates(self):
