@@ -28,7 +28,8 @@ SAMPLE = REPO / "sample_slices"
 
 
 def cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd)
+    # UTF-8 whatever locale a native library left this process in (an ASCII one failed on "Elle ä")
+    return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, encoding="utf-8", cwd=cwd)
 
 
 def snapshot(folder: Path) -> dict[str, str]:
