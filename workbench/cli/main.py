@@ -8,15 +8,15 @@ imported inside the commands so that ``workbench --help`` and ``workbench preset
 from __future__ import annotations
 
 import errno
-import math
 import sys
 from pathlib import Path
 from typing import Optional, Tuple
 
 import typer
 
-from workbench.cli.common import FORCE_OPTION
-from workbench.errors import WorkbenchError
+from workbench import ranges
+from workbench.cli.common import FORCE_OPTION, number_option, output_file_option
+from workbench.errors import WorkbenchError, naming
 
 app = typer.Typer(
     add_completion=False,
@@ -26,40 +26,35 @@ app = typer.Typer(
 )
 
 
-def _spacing_option(values):
-    if values is None:
-        return None
-    if len(values) != 3 or min(values) <= 0:
-        raise WorkbenchError(f"--spacing needs three positive numbers DZ DY DX, got {values}")
-    return tuple(values)
-
-
 @app.command()
 def segment(
     image: Path = typer.Argument(..., help="Volume file (NIfTI, MHA/MHD, NRRD, TIFF), DICOM folder or folder of slices."),
     contours: Path = typer.Option(..., "--contours", help="Rough polygons (workbench.contours/1 JSON)."),
-    out: Path = typer.Option(..., "--out", help="Where to write the fitted contour document."),
+    out: Path = output_file_option(..., "--out", help="Where to write the fitted contour document."),
     preset: Optional[str] = typer.Option(None, "--preset", help="Preset for contours without their own."),
     axis: Optional[str] = typer.Option(None, "--axis", help="axial | coronal | sagittal (default: the document's)."),
-    spacing: Optional[Tuple[float, float, float]] = typer.Option(None, "--spacing", help="DZ DY DX in mm, overriding file and document.", show_default=False),
+    spacing: Optional[Tuple[float, float, float]] = number_option(
+        None, "--spacing", allowed=ranges.VOXEL_MM, help="DZ DY DX in mm, overriding file and document", show_default=False
+    ),
     no_neighbours: bool = typer.Option(False, "--no-neighbours", help="Fit each contour on its own."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ):
     """Fit every contour of CONTOURS to the boundaries in IMAGE (discrete snakes)."""
     from workbench.contours import load_document, save_document
     from workbench.io import read_volume, volume_has_geometry
-    from workbench.segmentation.segment import orient_for, segment_document
+    from workbench.segmentation.segment import FITTING_NEEDS, orient_for, segment_document
+    from workbench.volume import check_not_constant
 
-    spacing_override = _spacing_option(spacing)
     document = load_document(contours)
     if axis is not None:
         document = document.model_copy(update={"axis": axis})
     source = read_volume(image)
     volume = orient_for(source, document)
+    check_not_constant(volume, purpose=FITTING_NEEDS, slices=[c.slice for c in document.contours if c.slice < volume.shape[0]], source=image)
     has_geometry = volume_has_geometry(image)
     geometry = {"origin": tuple(source.origin), "direction": tuple(map(tuple, source.direction))} if has_geometry else {}
-    if spacing_override is not None:
-        volume = volume.with_array(volume.array, spacing=spacing_override)
+    if spacing is not None:
+        volume = volume.with_array(volume.array, spacing=spacing)
     elif not has_geometry and document.spacing is not None:
         volume = volume.with_array(volume.array, spacing=document.spacing)
     if preset is not None:
@@ -67,10 +62,8 @@ def segment(
 
         resolve_parameters(preset)
     progress = None if quiet or not sys.stderr.isatty() else _progress("fitting")
-    try:
+    with naming(contours):
         fitted = segment_document(volume, document, preset=preset, neighbours=not no_neighbours, progress=progress)
-    except WorkbenchError as exc:
-        raise (exc if exc.source else WorkbenchError(str(exc), source=contours)) from None
     fitted = fitted.model_copy(update=geometry | {"spacing": tuple(volume.spacing)})
     save_document(fitted, out)
     converged = sum(bool(c.model_extra.get("fit", {}).get("converged")) for c in fitted.contours)
@@ -94,7 +87,7 @@ def _progress(what: str):
 def evaluate(
     fitted: Path = typer.Argument(..., help="Fitted contour document."),
     truth: Path = typer.Option(..., "--truth", help="Ground-truth contour document (e.g. a phantom's truth_ct.json)."),
-    json_out: Optional[Path] = typer.Option(None, "--json", help="Also write the summary as JSON."),
+    json_out: Optional[Path] = output_file_option(None, "--json", help="Also write the summary as JSON."),
 ):
     """Boundary distance (px) of fitted contours to ground truth, per label: median and p90."""
     from workbench.contours import load_document
@@ -132,7 +125,7 @@ def presets():
 @app.command()
 def phantom(
     out_dir: Path = typer.Argument(..., help="Folder to write the phantom into (replaced only if the workbench wrote it)."),
-    seed: int = typer.Option(0, "--seed", min=0, max=2**32 - 1, help="Random seed: the same seed gives byte-identical files."),
+    seed: int = number_option(0, "--seed", allowed=ranges.SEED, help="Random seed: the same seed gives byte-identical files"),
     force: bool = FORCE_OPTION,
 ):
     """Write the two-modality forearm phantom with its ground truth and rough polygons."""
@@ -149,13 +142,13 @@ def reconstruct(
     contours: Path = typer.Argument(..., help="Contour document (workbench.contours/1 JSON), e.g. from `workbench segment`."),
     out: Path = typer.Option(..., "--out", help="Mesh file (.ply/.stl/.obj) for one label, else a folder for <label>.ply + report.json."),
     label: Optional[list[str]] = typer.Option(None, "--label", help="Label to reconstruct (repeatable; default: all)."),
-    edge_length: Optional[float] = typer.Option(
-        None, "--edge-length", min=0.0, help="Remesh to this edge length in mm, finite, >= 0 (default: twice the pixel size; 0: raw)."
+    edge_length: Optional[float] = number_option(
+        None, "--edge-length", allowed=ranges.EDGE_LENGTH_MM, help="Remesh to this edge length (default: twice the pixel size; 0: raw)"
     ),
     caps: str = typer.Option("rounded", "--caps", help="End caps: flat | half | rounded."),
-    smooth: int = typer.Option(0, "--smooth", min=0, max=1000, help="Taubin smoothing iterations before remeshing (0-1000)."),
-    resolution: Optional[float] = typer.Option(
-        None, "--resolution", help="In-plane grid step in mm, finite, > 0 (default: the pixel size)."
+    smooth: int = number_option(0, "--smooth", allowed=ranges.SMOOTH_ITERATIONS, help="Taubin smoothing iterations before remeshing"),
+    resolution: Optional[float] = number_option(
+        None, "--resolution", allowed=ranges.VOXEL_MM, help="In-plane grid step (default: the pixel size)"
     ),
     skin: Optional[str] = typer.Option(None, "--skin-thickness", help="OUTER:INNER labels: store the skin thickness on OUTER's vertices."),
     force: bool = FORCE_OPTION,
@@ -168,11 +161,6 @@ def reconstruct(
 
     from workbench.surfaces.mesh import MESH_SUFFIXES
 
-    for name, value in (("--edge-length", edge_length), ("--resolution", resolution)):
-        if value is not None and not math.isfinite(value):
-            raise WorkbenchError(f"{name} must be a finite number of mm, got {value}")
-    if resolution is not None and resolution <= 0:
-        raise WorkbenchError(f"--resolution must be a positive number of mm, got {resolution:g}")
     document = load_document(contours)
     thickness = _label_pair(skin)
     wanted = list(label) if label else None
@@ -186,11 +174,9 @@ def reconstruct(
             raise WorkbenchError("is a folder; give a mesh file name", source=out)
     else:
         check_replaceable(out, force=force)  # before the work, not after it
-    try:
+    with naming(contours):
         surfaces = build(document, labels=wanted, caps=caps, resolution=resolution)
         surfaces = {name: finish(s, edge_length=edge_length, smooth_iterations=smooth) for name, s in surfaces.items()}
-    except WorkbenchError as exc:
-        raise (exc if exc.source else WorkbenchError(str(exc), source=contours)) from None
     for surface in surfaces.values():
         for warning in surface.warnings:
             sys.stderr.write(f"workbench: warning: {contours}: {warning}\n")
@@ -310,7 +296,7 @@ def gui(
     contours: Optional[Path] = typer.Option(None, "--contours", help="Add the contours of a contour document to the session."),
     screenshot: Optional[Path] = typer.Option(None, "--screenshot", help="Render one frame to this PNG and exit."),
     view: str = typer.Option("slice", "--view", help="With --screenshot: slice | stack (3-D)."),
-    slice_index: Optional[int] = typer.Option(None, "--slice", help="Slice to show first."),
+    slice_index: Optional[int] = number_option(None, "--slice", allowed=ranges.SLICE_INDEX, help="Slice to show first"),
     surfaces: bool = typer.Option(False, "--surfaces", help="Rebuild the structures' surfaces before showing (stack view)."),
 ):
     """Open the napari labelling application (needs the gui extra: napari, PyQt6)."""
@@ -321,11 +307,54 @@ def gui(
     run(image, sample=sample, axis=axis, contours=contours, screenshot_path=screenshot, view=view, slice_index=slice_index, surfaces=surfaces)
 
 
+def _out_of_memory(argv: list[str], exc: MemoryError) -> str:
+    """The one line for a MemoryError: the command and the files it was given, what could not
+    be allocated (numpy says how much) and how much memory was available."""
+    from workbench.io import available_memory
+
+    files = [a for a in argv[1:] if not a.startswith("-") and Path(a).exists()]
+    what = " ".join([argv[0] if argv else "workbench", *files[:2]])
+    detail = " ".join(str(exc).split())
+    return f"{what}: out of memory{f' ({detail})' if detail else ''}; {available_memory() / 1e9:.1f} GB available"
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Console entry point: one-line errors, ``--debug`` for tracebacks."""
+    """Console entry point: one-line errors, ``--debug`` for tracebacks.
+
+    Called without ``argv`` -- as the ``workbench`` program or ``python -m workbench.cli`` --
+    it ends the process itself, through :func:`end_process`; with ``argv`` it returns the exit
+    status (tests call it in-process)."""
+    status = _run(list(sys.argv[1:] if argv is None else argv))
+    if argv is None:
+        end_process(status)
+    return status
+
+
+def end_process(status: int) -> None:
+    """End the process now with ``status`` if MeshLab was loaded, without the native libraries'
+    C++ static destructors (else return, for a normal exit).
+
+    pymeshlab's teardown at exit frees memory twice: after every step of a ``--scheduler`` run
+    had finished and been written, glibc aborted in ``pmeshlab``/``libmeshlab-common``'s
+    static destructors (``malloc_consolidate(): unaligned fastbin chunk detected``, or with
+    ``MALLOC_CHECK_=3`` ``corrupted double-linked list``; exit 134), and whether it does depends
+    only on the heap's layout by then.  Python's ``atexit`` handlers still run and the standard
+    streams are flushed; only the native teardown, which holds nothing to save, is skipped."""
+    if "pymeshlab" not in sys.modules:
+        return
+    import atexit
+    import os
+
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    os._exit(status)
+
+
+def _run(argv: list[str]) -> int:
+    """Run the command line ``argv``; a user's error is one line and status 2."""
     from typer._click import exceptions as click_errors
 
-    argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
     argv = [a for a in argv if a != "--debug"]
     try:
@@ -351,10 +380,10 @@ def main(argv: list[str] | None = None) -> int:
         # every output is renamed into place only once complete, so what finished is whole
         sys.stderr.write("workbench: interrupted; finished steps and files are kept, nothing partial was written\n")
         return 130
-    except MemoryError:
+    except MemoryError as exc:
         if debug:
             raise
-        sys.stderr.write("workbench: error: out of memory\n")
+        sys.stderr.write(f"workbench: error: {_out_of_memory(argv, exc)}\n")
         return 2
     except OSError as exc:
         if debug or exc.errno not in (errno.ENOSPC, errno.EDQUOT):

@@ -12,8 +12,9 @@ from typing import Optional
 
 import typer
 
-from workbench.cli.common import FORCE_OPTION
-from workbench.errors import WorkbenchError
+from workbench import ranges
+from workbench.cli.common import FORCE_OPTION, number_option, output_file_option
+from workbench.errors import WorkbenchError, naming
 from workbench.io import atomic_folder, check_replaceable
 
 app = typer.Typer(no_args_is_help=True, help="Topological model: template, check, pose, export.")
@@ -26,9 +27,10 @@ def template(
     name: str = typer.Argument(..., help="Template name: upper-limb."),
     out: Path = typer.Option(..., "--out", help="Folder for model.json and meshes/ (created; replaced only if the workbench wrote it)."),
     meshes: Optional[Path] = typer.Option(None, "--meshes", help="Folder of reconstructed <bone>.ply surfaces (mm, O0) to bind."),
-    patch_radius: float = typer.Option(2.0, "--patch-radius", help="Attachment patch radius on bound meshes, mm."),
-    density: Optional[float] = typer.Option(
-        None, "--density", help="kg/m^3: give every moving bone without a rigid body (clavicle, scapula) its mesh's mass and inertia."),
+    patch_radius: float = number_option(2.0, "--patch-radius", allowed=ranges.DISTANCE_MM, help="Attachment patch radius on bound meshes"),
+    density: Optional[float] = number_option(
+        None, "--density", allowed=ranges.DENSITY_KG_M3,
+        help="Give every moving bone without a rigid body (clavicle, scapula) its mesh's mass and inertia at this density"),
     force: bool = FORCE_OPTION,
 ):
     """Write a template model (placeholder bone geometry unless --meshes binds reconstructions)."""
@@ -58,8 +60,6 @@ def template(
 def _fill_rigid_bodies(model, files: dict, density: float):
     from workbench.model.editing import fill_rigid_bodies
 
-    if not (0 < density < 1e5):
-        raise WorkbenchError(f"--density must be a positive number of kg/m^3 below 1e5, got {density:g}")
     meshes = {bone.name: files[bone.mesh] for bone in model.bones if bone.mesh in files}
     model, masses = fill_rigid_bodies(model, meshes, density)
     if masses:
@@ -97,7 +97,7 @@ def check(model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Mod
 def pose(
     model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Model document."),
     pose_file: Optional[Path] = typer.Option(None, "--pose", help='JSON {"joints": {"GH": {"theta_h": 30}}} (deg / mm; default rest).'),
-    out: Path = typer.Option(..., "--out", help="Where to write the frames (JSON)."),
+    out: Path = output_file_option(..., "--out", help="Where to write the frames (JSON)."),
 ):
     """Forward kinematics: every joint's reference and relative frame in O0 (4x4, mm, row-major)
     and the scapulo-thoracic contact point."""
@@ -110,10 +110,8 @@ def pose(
     if pose_file is not None:
         document = read_json(pose_file)
         values = document.get("joints", document)
-    try:
+    with naming(pose_file or model_file):
         result = posture_document(model, values)
-    except WorkbenchError as exc:
-        raise (exc if exc.source else WorkbenchError(str(exc), source=pose_file or model_file)) from None
     write_json(out, result)
     typer.echo(f"{len(result['joints'])} joints posed -> {out}")
 
@@ -133,11 +131,9 @@ def export(
         raise WorkbenchError(f"unknown export format {format!r}; use osim, json or csv")
     _check_export_target(out, folder=format == "csv", force=force)
     model = load_model(model_file)
-    try:
+    with naming(model_file):
         if format == "osim":
             exports.export_osim(model, out, model_dir=model_file.parent, force=force)
         else:
             exports.export_tables(model, out, format=format, force=force)
-    except WorkbenchError as exc:
-        raise (exc if exc.source else WorkbenchError(str(exc), source=model_file)) from None
     typer.echo(f"{format}: {len(model.bones)} bodies, {len(model.tree_joints())} joints, {len(model.action_lines)} muscle paths -> {out}")

@@ -37,7 +37,9 @@ from __future__ import annotations
 import hashlib
 import json
 import platform
+import re
 import subprocess
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -211,11 +213,17 @@ def plan(recipe: Recipe, *, available=(), base: str | Path | None = None, allow_
     return planned
 
 
+#: a distribution name (PEP 508)
+_PACKAGE_NAME = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9._-]*[A-Za-z0-9])?$")
+
+
 def _check_requirements(packages) -> None:
     """Every plugin package a recipe requires is installed, or a one-line error saying which."""
     from importlib import metadata
 
     for package in packages:
+        if not _PACKAGE_NAME.match(package):
+            raise WorkbenchError(f"requires: {package!r} is not a package name (letters, digits, '.', '_', '-')")
         try:
             metadata.distribution(package)
         except metadata.PackageNotFoundError:
@@ -281,6 +289,8 @@ def run_recipe(
     folder); a second run into the same folder at the same time is refused (a lock), and
     scratch folders a killed run left behind are removed.
     """
+    if scheduler:
+        check_scheduler_address(scheduler)
     recipe, base = load_recipe(recipe_path)
     out_dir = Path(out_dir)
     planned = plan(recipe, base=base, allow_outside=allow_outside)
@@ -355,15 +365,20 @@ def _adopt_legacy_step_folder(folder: Path) -> None:
 
 class _run_folder_lock:
     """An exclusive ``flock`` on ``RUN/.workbench-run.lock`` for the length of a run; a second
-    writer is refused at once (the lock dies with its process, so a killed run never blocks)."""
+    writer is refused at once (the lock dies with its process, so a killed run never blocks).
+
+    A run folder this run created is removed again when the run fails before any step
+    finished, so a failing first step leaves no empty folder behind."""
 
     def __init__(self, out_dir: Path):
         self.out_dir = out_dir
         self.handle = None
+        self.created = False
 
     def __enter__(self):
         import fcntl
 
+        self.created = not self.out_dir.exists()
         self.out_dir.mkdir(parents=True, exist_ok=True)
         if not (self.out_dir / MANIFEST_NAME).is_file():
             _write_run_manifest(self.out_dir)  # marks the folder as a run folder from the first step on
@@ -375,7 +390,9 @@ class _run_folder_lock:
             raise WorkbenchError("another workbench run is writing into this folder; wait for it or choose another folder", source=self.out_dir) from None
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, kind, *exc):
+        if kind is not None and self.created and all(p.name in RUN_FILES for p in self.out_dir.iterdir()):
+            shutil.rmtree(self.out_dir, ignore_errors=True)  # still locked: no other run is in it
         self.handle.close()  # releases the lock; the empty lock file stays (removing it would race)
         return False
 
@@ -532,6 +549,19 @@ def map_tasks(function, items, *, scheduler: str | None = None, progress=None, w
             if progress:
                 progress(done, len(items), what)
     return results
+
+
+#: what a dask.distributed scheduler address looks like: PROTOCOL://HOST:PORT
+_SCHEDULER_ADDRESS = re.compile(r"^(tcp|tls|ucx|ws|wss)://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})$")
+
+
+def check_scheduler_address(address: str) -> str:
+    """Refuse, before anything runs, a ``--scheduler`` that is no ``PROTOCOL://HOST:PORT``:
+    dask would print the right error and then hang 20 s closing a client that never connected."""
+    found = _SCHEDULER_ADDRESS.match(address)
+    if not found or not 0 < int(found.group(3)) < 65536:
+        raise WorkbenchError(f"--scheduler {address!r} is not a dask scheduler address; give PROTOCOL://HOST:PORT, e.g. tcp://127.0.0.1:8786")
+    return address
 
 
 def _connect(scheduler: str):

@@ -18,13 +18,27 @@ from typing import Optional
 
 import typer
 
+from workbench import ranges
+from workbench.cli.common import number_option
+from workbench.ranges import Range
+
 app = typer.Typer()
 
-DENSITY_OPTION = typer.Option(None, "--density", help="kg/m^3 filling the mesh of a moving bone without a rigid body (e.g. 1100).")
+#: the dynamics' own numbers (the workbench's ranges take every option through one check)
+TIME_STEP_S = Range("a time step in s", 0, 0.05, low_open=True)
+DURATION_S = Range("a duration in s", 0, 3600, low_open=True)
+FREQUENCY_HZ = Range("a frequency in Hz", 0, 1000, low_open=True)
+DAMPING_RATIO = Range("a damping ratio", 0, 100)
+STIFFNESS_N_PER_MM = Range("a stiffness in N/mm", 0, 1e6)
+DAMPING_N_S_PER_MM = Range("a damping in N s/mm", 0, 1e4)
+SMOOTHING = Range("a smoothing penalty", 0, 1e12)
+
+DENSITY_OPTION = number_option(None, "--density", allowed=ranges.DENSITY_KG_M3,
+                               help="Fill the mesh of a moving bone without a rigid body at this density (e.g. 1100)")
 LOAD_OPTION = typer.Option(None, "--load", help="Point mass KG@BONE:x,y,z (kg; mm of O0 at rest), repeatable.", show_default=False)
 CLAMP_OPTION = typer.Option(False, "--clamp", help="Clamp motion values outside the joint limits (with a warning) instead of refusing.")
 LOCK_OPTION = typer.Option(None, "--lock", help="Hold a coordinate (JOINT.parameter) or a whole joint at rest, repeatable.", show_default=False)
-SMOOTHING_OPTION = typer.Option(0.0, "--smoothing", help="0: interpolating quintic spline; > 0: smoothing-spline penalty (noisy data).")
+SMOOTHING_OPTION = number_option(0.0, "--smoothing", allowed=SMOOTHING, help="0: interpolating quintic spline; > 0: smoothing-spline penalty (noisy data)")
 
 
 def load_body(model_file: Path, density: float | None, loads: list[str] | None, *, kinematic_only: bool = False, locked=None):
@@ -35,8 +49,6 @@ def load_body(model_file: Path, density: float | None, loads: list[str] | None, 
 
     from workbench_dynamics.multibody import build_multibody, parse_load
 
-    if density is not None and not (density > 0 and density < 1e5):
-        raise WorkbenchError(f"--density must be a positive number of kg/m^3 below 1e5, got {density:g}")
     parsed = [parse_load(text) for text in loads or []]
     model = load_model(model_file, check_meshes=density is not None)
     meshes = {}
@@ -125,12 +137,12 @@ def simulate_command(
     controller: str = typer.Option("pd", "--controller", help="pd | pid | computed-torque | muscles | open-loop | none."),
     st: str = typer.Option("penalty", "--st", help="Scapulo-thoracic contact: penalty | constraint | none."),
     torques: Optional[Path] = typer.Option(None, "--torques", help="TAU.csv to replay (controller open-loop)."),
-    dt: float = typer.Option(1e-3, "--dt", help="Integration step, s (RK4)."),
-    duration: Optional[float] = typer.Option(None, "--duration", help="Simulated time, s (default: the motion's)."),
-    frequency: float = typer.Option(10.0, "--frequency", help="Controller natural frequency, Hz."),
-    damping_ratio: float = typer.Option(1.0, "--damping-ratio", help="Controller damping ratio."),
-    stiffness: float = typer.Option(100.0, "--st-stiffness", help="Penalty stiffness, N/mm."),
-    contact_damping: float = typer.Option(0.3, "--st-damping", help="Penalty damping, N s/mm."),
+    dt: float = number_option(1e-3, "--dt", allowed=TIME_STEP_S, help="Integration step (RK4)"),
+    duration: Optional[float] = number_option(None, "--duration", allowed=DURATION_S, help="Simulated time (default: the motion's)"),
+    frequency: float = number_option(10.0, "--frequency", allowed=FREQUENCY_HZ, help="Controller natural frequency"),
+    damping_ratio: float = number_option(1.0, "--damping-ratio", allowed=DAMPING_RATIO, help="Controller damping ratio"),
+    stiffness: float = number_option(100.0, "--st-stiffness", allowed=STIFFNESS_N_PER_MM, help="Penalty stiffness"),
+    contact_damping: float = number_option(0.3, "--st-damping", allowed=DAMPING_N_S_PER_MM, help="Penalty damping"),
     loads: Optional[list[str]] = LOAD_OPTION,
     density: Optional[float] = DENSITY_OPTION,
     lock: Optional[list[str]] = LOCK_OPTION,
@@ -147,8 +159,6 @@ def simulate_command(
     from workbench_dynamics.simulate import SimulationOptions, simulate
 
     check_replaceable(out, force=force)
-    if duration is not None and not duration > 0:
-        raise WorkbenchError(f"--duration must be positive, got {duration:g}")
     options = SimulationOptions(controller=controller, contact=st, dt_s=dt, frequency_hz=frequency, damping_ratio=damping_ratio,
                                 stiffness_n_per_mm=stiffness, contact_damping_n_s_per_mm=contact_damping, smoothing=smoothing,
                                 duration_s=duration)

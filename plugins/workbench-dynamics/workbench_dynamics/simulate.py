@@ -277,7 +277,8 @@ def simulate(body: Multibody, target: Motion, options: SimulationOptions = Simul
     """Integrate the motion of ``body`` tracking ``target`` (see the module docstring).
 
     ``torques`` = ``(time s, tau N mm / N per coordinate)`` is required by the ``open-loop``
-    controller, ``muscles`` (a force-sharing callable, see the module docstring) by ``muscles``.  The target's first frame (values and velocities) is the initial state.
+    controller, ``muscles`` (a force-sharing callable, see the module docstring) by ``muscles``.
+    The target's first frame (values and velocities) is the initial state.
     """
     if options.controller == "open-loop" and torques is None:
         raise WorkbenchError("the open-loop controller needs the generalised forces to replay (--torques TAU.csv)")

@@ -15,7 +15,11 @@ from typing import Optional
 
 import typer
 
+from workbench.cli.common import number_option
+from workbench.ranges import Range
 from workbench_dynamics.cli import CLAMP_OPTION, DENSITY_OPTION, LOAD_OPTION, LOCK_OPTION, SMOOTHING_OPTION
+
+STRENGTH_MPA = Range("a strength in MPa", 0, 100, low_open=True)
 
 app = typer.Typer()
 #: residuals above this are warned about (N mm)
@@ -32,7 +36,7 @@ def static_optimization_command(
     motion_file: Path = typer.Option(..., "--motion", help="MOTION.csv: time (s), then JOINT.parameter columns (deg / mm)."),
     out: Path = typer.Option(..., "--out", help="FORCES.csv (FORCES_normalised.csv and FORCES.png beside it)."),
     criterion: str = typer.Option("stress2", "--criterion", help="stress2 (sum (F/PCSA)^2, Karlsson) | stress3 (Crowninshield-Brand)."),
-    strength: Optional[float] = typer.Option(None, "--strength", help="Material strength k of every line, MPa (default: each muscle's, 0.7)."),
+    strength: Optional[float] = number_option(None, "--strength", allowed=STRENGTH_MPA, help="Material strength k of every line (default: each muscle's, 0.7)"),
     coordinates: Optional[str] = typer.Option(None, "--coordinates", help="Balance only these coordinates (comma-separated); the rest go to residuals."),
     lines: Optional[str] = typer.Option(None, "--lines", help="Use only these action lines (comma-separated)."),
     solver: str = typer.Option("clarabel", "--solver", help="QP solver: clarabel | osqp."),
