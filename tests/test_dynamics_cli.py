@@ -119,9 +119,9 @@ def test_clamp_clamps_with_a_warning(template, tmp_path):
     (["--density", 1100, "--load", "2@femur:0,0,0"], ["--load: no bone 'femur'"]),
     (["--density", 1100, "--load", "2@thorax:0,0,0"], ["bone 'thorax' does not move"]),
     (["--density", 1100, "--load", "heavy"], ["--load 'heavy': expected KG@BONE:x,y,z"]),
-    (["--density", -3], ["--density must be a positive number"]),
+    (["--density", -3], ["--density must be a density in kg/m^3 in (0, 100000], got -3"]),
     (["--density", 1100, "--lock", "XX"], ["--lock 'XX': no joint or free coordinate"]),
-    (["--density", 1100, "--smoothing", -1], ["--smoothing must be a finite number >= 0"]),
+    (["--density", 1100, "--smoothing", -1], ["--smoothing must be a smoothing penalty in [0, 1e+12], got -1"]),
 ])
 def test_bad_models_and_options_are_refused(template, tmp_path, extra, needles):
     motion = write_motion(tmp_path / "m.csv", flexion_rows())
@@ -132,7 +132,7 @@ def test_bad_models_and_options_are_refused(template, tmp_path, extra, needles):
 def test_simulate_options_are_checked_before_any_work(template, tmp_path):
     motion = write_motion(tmp_path / "m.csv", flexion_rows())
     for extra, needle in ((["--controller", "magic"], "--controller must be one of"), (["--st", "glue"], "--st must be one of"),
-                          (["--dt", 0], "dt_s must be a positive number"), (["--controller", "open-loop"], "--torques TAU.csv goes with")):
+                          (["--dt", 0], "--dt must be a time step in s in (0, 0.05], got 0"), (["--controller", "open-loop"], "--torques TAU.csv goes with")):
         refused(cli("model", "simulate", template, "--motion", motion, "--density", 1100, "--out", tmp_path / "run", *extra), needle)
         assert not (tmp_path / "run").exists()
 
