@@ -384,3 +384,58 @@ def test_editors_without_a_gui(template_dir, tmp_path):
     assert len(site.triangles) >= 3 and np.linalg.norm(np.asarray(site.centroid) - muscles.mesh("ulna").vertices[0]) < 4.0 + 5.0
     saved = load_model(muscles.save(tmp_path / "edited" / "model.json"))
     assert saved.attachment("ulna.site").triangles == site.triangles
+
+
+THIRD_PARTY_COMMANDS = '''
+import typer
+
+good = typer.Typer()
+
+
+@good.command("acme-hello")
+def hello(name: str = typer.Option("arm", "--name")):
+    """Greet a model."""
+    typer.echo(f"hello {name}")
+
+
+clash = typer.Typer()
+
+
+@clash.command("pose")
+def pose():
+    """Shadows workbench model pose."""
+
+
+GOOD = {"model": good}
+CLASH = {"model": clash}
+NOWHERE = {"nowhere": good}
+'''
+
+
+def test_plugin_commands_join_their_group_and_bad_ones_are_reported(tmp_path):
+    """The workbench.commands entry point: a command joins `workbench model`; a clash with an
+    existing command, an unknown group and a broken import are left out and reported."""
+    import subprocess
+    import sys
+
+    site = tmp_path / "site"
+    (site / "acme_commands").mkdir(parents=True)
+    (site / "acme_commands" / "__init__.py").write_text(THIRD_PARTY_COMMANDS)
+    info = site / "acme_commands-1.0.dist-info"
+    info.mkdir()
+    info.joinpath("METADATA").write_text("Metadata-Version: 2.1\nName: acme-commands\nVersion: 1.0\n")
+    info.joinpath("entry_points.txt").write_text(
+        "[workbench.commands]\nacme_good = acme_commands:GOOD\nacme_clash = acme_commands:CLASH\n"
+        "acme_nowhere = acme_commands:NOWHERE\nacme_broken = acme_missing:COMMANDS\n")
+    environment = {**__import__("os").environ, "PYTHONPATH": str(site)}
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "workbench.cli", *args], capture_output=True, text=True, env=environment)
+
+    assert cli("model", "acme-hello", "--name", "ulna").stdout.strip() == "hello ulna"
+    listed = cli("plugins")
+    assert listed.returncode == 0
+    assert "acme_clash: commands left out (command 'pose' already exists in 'model')" in listed.stderr
+    assert "acme_nowhere: commands left out (unknown command group 'nowhere'" in listed.stderr
+    assert "acme_broken: commands left out (ModuleNotFoundError" in listed.stderr
+    assert "Forward kinematics" in cli("model", "pose", "--help").stdout  # the workbench's own command kept
