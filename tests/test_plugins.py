@@ -438,4 +438,5 @@ def test_plugin_commands_join_their_group_and_bad_ones_are_reported(tmp_path):
     assert "acme_clash: commands left out (command 'pose' already exists in 'model')" in listed.stderr
     assert "acme_nowhere: commands left out (unknown command group 'nowhere'" in listed.stderr
     assert "acme_broken: commands left out (ModuleNotFoundError" in listed.stderr
-    assert "Forward kinematics" in cli("model", "pose", "--help").stdout  # the workbench's own command kept
+    kept = cli("model", "pose", "--help")  # the workbench's own command, not the clash, answers
+    assert kept.returncode == 0 and "--pose" in kept.stdout and "Shadows" not in kept.stdout
