@@ -21,7 +21,7 @@ from workbench_dynamics.multibody import build_multibody  # noqa: E402
 
 
 def cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd)
+    return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True, encoding="utf-8", cwd=cwd)
 
 
 def refused(result, *needles):

@@ -85,7 +85,7 @@ def test_bad_effectors_and_secondaries_are_refused(arm):
 
 def test_the_command_writes_a_motion_inverse_dynamics_accepts(tmp_path):
     def cli(*args):
-        return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True)
+        return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True, encoding="utf-8")
 
     assert cli("model", "template", "upper-limb", "--out", tmp_path / "arm", "--density", 1100).returncode == 0
     time = np.linspace(0, 1, 11)

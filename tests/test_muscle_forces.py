@@ -100,7 +100,7 @@ def test_bad_options_are_refused(loaded_arm, flexion, options, message):
 
 def test_command_writes_forces_and_normalised_forces(tmp_path):
     def cli(*args):
-        return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True)
+        return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True, encoding="utf-8")
 
     assert cli("model", "template", "upper-limb", "--out", tmp_path / "arm", "--density", 1100).returncode == 0
     motion = tmp_path / "m.csv"

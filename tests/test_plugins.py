@@ -430,7 +430,7 @@ def test_plugin_commands_join_their_group_and_bad_ones_are_reported(tmp_path):
     environment = {**__import__("os").environ, "PYTHONPATH": str(site)}
 
     def cli(*args):
-        return subprocess.run([sys.executable, "-m", "workbench.cli", *args], capture_output=True, text=True, env=environment)
+        return subprocess.run([sys.executable, "-m", "workbench.cli", *args], capture_output=True, text=True, encoding="utf-8", env=environment)
 
     assert cli("model", "acme-hello", "--name", "ulna").stdout.strip() == "hello ulna"
     listed = cli("plugins")
