@@ -306,15 +306,24 @@ def write_json(path: str | Path, document, *, compact: bool = False) -> Path:
     return write_text(path, text + "\n")
 
 
+def read_text(path: str | Path, *, noun: str | None = None) -> str:
+    """A UTF-8 text file's content; a missing or unreadable file is a one-line
+    :class:`WorkbenchError` naming it (``noun``: what the file is, e.g. ``"recipe"``)."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise WorkbenchError(f"{noun or 'file'} not found", source=path) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise WorkbenchError(f"cannot read{' ' + noun if noun else ''} ({exc})", source=path) from None
+
+
 def read_json(path: str | Path) -> dict:
     """Read a JSON object, turning any failure into a one-line :class:`WorkbenchError`."""
     path = Path(path)
+    text = read_text(path)
     try:
-        document = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise WorkbenchError("file not found", source=path) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise WorkbenchError(f"cannot read ({exc})", source=path) from None
+        document = json.loads(text)
     except json.JSONDecodeError as exc:
         raise WorkbenchError(f"not valid JSON ({exc.msg} at line {exc.lineno})", source=path) from None
     except RecursionError:

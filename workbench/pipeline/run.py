@@ -50,7 +50,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from workbench.errors import WorkbenchError
 from workbench.filenames import check_step_name
-from workbench.io import MANIFEST_FORMAT, MANIFEST_NAME, atomic_folder, content_hash, read_json, read_manifest, sweep_temporaries, write_json, write_manifest
+from workbench.io import (MANIFEST_FORMAT, MANIFEST_NAME, atomic_folder, content_hash, read_json, read_manifest, read_text, sweep_temporaries,
+                          write_json, write_manifest)
 from workbench.pipeline.artefacts import artefact_kind, artefact_kinds, check_layout
 from workbench.plugins import RunContext, Step, declared_inputs, discover, get_step, resolve_kinds, validate_parameters
 
@@ -113,13 +114,7 @@ class Recipe(BaseModel):
 def load_recipe(path: str | Path) -> tuple[Recipe, Path]:
     """Read a TOML or YAML recipe; returns it with the folder its relative paths start from."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise WorkbenchError("recipe not found", source=path) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise WorkbenchError(f"cannot read recipe ({exc})", source=path) from None
-    data = _parse_recipe_text(text, path)
+    data = _parse_recipe_text(read_text(path, noun="recipe"), path)
     if data.get("format", RECIPE_FORMAT) != RECIPE_FORMAT:
         raise WorkbenchError(f"not a recipe (format is {data.get('format')!r}, expected {RECIPE_FORMAT!r})", source=path)
     try:

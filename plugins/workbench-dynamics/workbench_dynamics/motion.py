@@ -44,13 +44,10 @@ class Motion:
 
 def read_table_csv(path: str | Path) -> tuple[list[str], np.ndarray]:
     """Header and float rows of a numeric CSV; one-line errors naming the row and column."""
+    from workbench.io import read_text
+
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise WorkbenchError("file not found", source=path) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise WorkbenchError(f"cannot read: {exc}", source=path) from None
+    text = read_text(path)
     rows = [row for row in csv.reader(io.StringIO(text)) if row and not row[0].lstrip().startswith("#")]
     if not rows:
         raise WorkbenchError("empty CSV (needs a header row and frames)", source=path)

@@ -95,9 +95,6 @@ class _Frame:
     def objective(self, x) -> float:
         return float(np.sum((self.strength * np.abs(x)) ** self.power))
 
-    def hessian_diagonal(self, x) -> np.ndarray:
-        return self.power * (self.power - 1) * self.strength**self.power * np.abs(x) ** (self.power - 2)
-
 
 def static_optimization(body: Multibody, motion: Motion, *, criterion: str = "stress2", strength_mpa: float | None = None,
                         lines: list[str] | None = None, coordinates: list[str] | None = None, solver: str = "clarabel",
