@@ -2,7 +2,8 @@
 
 A plugin package registers a mapping ``{group: typer.Typer}`` under the entry-point group
 :data:`COMMANDS_GROUP`; every command of each Typer app joins the named group of the workbench
-(``""`` the top level, ``"model"`` the ``workbench model`` commands)::
+(``""`` the top level, ``"model"`` the ``workbench model`` commands); its sub-groups
+(``app.add_typer(fe_app, name="fe")``) join too, as new command groups::
 
     [project.entry-points."workbench.commands"]
     my_plugin = "my_package.cli:COMMANDS"   # COMMANDS = {"model": app}
@@ -44,10 +45,11 @@ def _add(name: str, loaded, groups: dict[str, typer.Typer]) -> str | None:
             return f"unknown command group {group!r} (known: {', '.join(repr(g) for g in groups)})"
         taken = {_command_name(info) for info in groups[group].registered_commands}
         taken |= {info.name for info in groups[group].registered_groups}
-        for info in app.registered_commands:
-            if _command_name(info) in taken:
-                return f"command {_command_name(info)!r} already exists in {group or 'workbench'!r}"
+        for name in [_command_name(info) for info in app.registered_commands] + [info.name for info in app.registered_groups]:
+            if name in taken:
+                return f"command {name!r} already exists in {group or 'workbench'!r}"
         groups[group].registered_commands.extend(app.registered_commands)
+        groups[group].registered_groups.extend(app.registered_groups)
     return None
 
 

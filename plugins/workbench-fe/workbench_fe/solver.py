@@ -1,0 +1,448 @@
+"""Total-Lagrangian Newton solver for quasi-incompressible soft tissue on linear tetrahedra,
+assembled with scikit-fem.
+
+**Formulation.**  Displacement ``u`` in P1 (scikit-fem ``ElementVector(ElementTetP1)``), pressure
+in P1 with a *lumped* pressure mass, condensed node by node: the average-nodal-pressure
+tetrahedron of Bonet & Burton (1998, *Commun. Numer. Meth. Engng* 14, 437-449).  Every node ``a``
+has a reference volume ``V0_a = ∫ N_a dV`` and a current one ``v_a = ∫ N_a J dV``; the volumetric
+energy ``Σ_a V0_a κ_a/2 (v_a/V0_a − 1)²`` constrains nodal volumes, not element volumes, which
+is what keeps four-node tetrahedra from locking as ``κ/μ → ∞`` (one volume constraint per node
+instead of the ~5 per node of element-wise constraints).  The isochoric energy is each element's
+``W̄(F)`` (:mod:`.materials`).  The total potential ``Π(u) = Σ_e V0_e W̄ + Σ_a V0_a U_a − f·u`` is
+minimised by Newton's method with the consistent tangent ``∂²Π/∂u²`` and a backtracking line search
+on ``Π``; load steps that fail are bisected.  Quasi-linear viscoelastic materials (eq. 5.32-5.35)
+add the Prony history of their isochoric second Piola-Kirchhoff stress, whose incremental
+potential keeps the same scheme.
+
+**Units and frames.**  Coordinates and displacements in mm (x, y, z) of the mesh's frame, forces N,
+stresses MPa, time s.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from workbench_fe.materials import isochoric_response
+from workbench_fe.tensors import Kinematics
+
+
+def _stiffness_form():
+    from skfem import BilinearForm
+
+    # the vector tangent's (c, d) block: v.grad_i A[c, i, d, j] u.grad_j, written out because a
+    # three-operand einsum per basis pair costs ten times more
+    @BilinearForm
+    def block(u, v, w):
+        A, gu, gv = w["A"].view(np.ndarray), u.grad.view(np.ndarray), v.grad.view(np.ndarray)
+        Au = np.einsum("ij...,j...->i...", A, gu)
+        return gv[0] * Au[0] + gv[1] * Au[1] + gv[2] * Au[2]
+
+    return block
+
+
+def _coupling_form():
+    from skfem import BilinearForm
+
+    @BilinearForm
+    def block(u, q, w):
+        g, gu = w["g"].view(np.ndarray), u.grad.view(np.ndarray)
+        return q.view(np.ndarray) * (g[0] * gu[0] + g[1] * gu[1] + g[2] * gu[2])
+
+    return block
+
+
+class _LazyForm:
+    def __init__(self, make):
+        self._make, self._form = make, None
+
+    def assemble(self, *args, **kwargs):
+        if self._form is None:
+            self._form = self._make()
+        return self._form.assemble(*args, **kwargs)
+
+
+_stiffness_block = _LazyForm(_stiffness_form)
+_coupling_block = _LazyForm(_coupling_form)
+
+
+class ConvergenceError(RuntimeError):
+    """A load step that Newton's method could not solve even after bisection."""
+
+
+@dataclass
+class Dirichlet:
+    """Prescribed displacement of some degrees of freedom (mm, at the full load)."""
+
+    name: str
+    dofs: np.ndarray
+    values: np.ndarray
+    ramp: tuple[int, int] | None = None
+
+
+@dataclass
+class Load:
+    """An external load: ``vector`` (N over the whole mesh, at the full load) or a contractile strain."""
+
+    name: str
+    vector: np.ndarray | None = None
+    contractile_strain: float = 0.0
+    elements: np.ndarray | None = None
+    ramp: tuple[int, int] | None = None
+
+
+@dataclass
+class StepResult:
+    step: int
+    time_s: float
+    displacement: np.ndarray          # (nodes, 3) mm
+    cauchy: np.ndarray                # (elements, 3, 3) MPa
+    fibre_stretch: np.ndarray         # (elements,) 1 where there are no fibres
+    pressure: np.ndarray              # (nodes,) MPa
+    jacobian: np.ndarray              # (elements,)
+    reactions: dict                   # boundary name -> (3,) N
+    iterations: int
+    residual: float
+    seconds: float
+
+
+@dataclass
+class _History:
+    """Prony internal variables of the quasi-linear viscoelastic elements."""
+
+    elastic_stress: np.ndarray        # S^e at the last converged state (3, 3, nel, nqp)
+    internal: list = field(default_factory=list)   # per Prony term (3, 3, nel, nqp)
+
+
+def ramp_factor(step: float, ramp: tuple[int, int] | None, steps: int) -> float:
+    """Load factor in [0, 1] at (possibly fractional) ``step`` of a load that ramps linearly over
+    steps ``ramp = (first, last)`` (1-based, inclusive) and is held afterwards."""
+    first, last = ramp if ramp is not None else (1, steps)
+    return float(np.clip((step - (first - 1)) / (last - first + 1), 0.0, 1.0))
+
+
+class Problem:
+    """A meshed body with materials, fibres, boundary conditions and loads.
+
+    Parameters
+    ----------
+    points : (n, 3) array
+        Node coordinates (x, y, z) in mm.
+    tetrahedra : (m, 4) int array
+        Node indices of the linear tetrahedra.
+    materials : list
+        Material objects (:mod:`.materials`).
+    element_material : (m,) int array
+        Index into ``materials`` of every element.
+    fibres : (m, 3) array, optional
+        Reference fibre direction of every element (normalised here).
+    """
+
+    def __init__(self, points, tetrahedra, materials, element_material, fibres=None):
+        from skfem import Basis, ElementTetP1, ElementVector, MeshTet
+
+        self.mesh = MeshTet(np.ascontiguousarray(np.asarray(points, float).T),
+                            np.ascontiguousarray(np.asarray(tetrahedra).T))
+        self.points = self.mesh.p.T
+        self.materials = list(materials)
+        self.element_material = np.asarray(element_material, dtype=int)
+        self.vector_basis = Basis(self.mesh, ElementVector(ElementTetP1()), intorder=1)
+        self.scalar_basis = Basis(self.mesh, ElementTetP1(), intorder=1)
+        self.ndof = self.vector_basis.N
+        nel = self.mesh.t.shape[1]
+        self.fibres = None
+        if fibres is not None:
+            f = np.asarray(fibres, dtype=float)
+            self.fibres = (f / np.linalg.norm(f, axis=1, keepdims=True)).T[:, :, None] * np.ones((1, 1, 1))
+        if any(m.needs_fibres for m in self.materials) and self.fibres is None:
+            raise ValueError("a fibre-reinforced material needs fibre directions (mesh cell data 'fibre')")
+        self._nodal_volume = self._lumped(np.ones(nel))
+        bulk = np.array([m.bulk for m in self.materials])[self.element_material]
+        self._nodal_bulk = self._lumped(bulk) / self._nodal_volume
+        self.dirichlet: list[Dirichlet] = []
+        self.loads: list[Load] = []
+
+    # -- element-wise fields ----------------------------------------------------------------
+    def _element_field(self, values: np.ndarray) -> np.ndarray:
+        return np.asarray(values, float)[:, None] * np.ones((1, self.vector_basis.X.shape[-1]))
+
+    def _lumped(self, element_values: np.ndarray) -> np.ndarray:
+        from skfem import LinearForm
+
+        return LinearForm(lambda q, w: w["c"] * q).assemble(self.scalar_basis, c=self._element_field(element_values))
+
+    def nodal_dofs(self, nodes: np.ndarray, components) -> np.ndarray:
+        """Degrees of freedom of ``nodes`` for components ``components`` (0 = x, 1 = y, 2 = z)."""
+        return self.vector_basis.nodal_dofs[np.asarray(components)][:, np.asarray(nodes)].ravel()
+
+    def traction_load(self, name: str, nodes: np.ndarray, force_n, *, ramp=None) -> Load:
+        """A total dead load ``force_n`` (N, x y z) spread as a uniform traction over the
+        boundary facets whose three nodes are all in ``nodes`` (or equally over the nodes when
+        they span no facet)."""
+        from skfem import ElementTetP1, ElementVector, FacetBasis, LinearForm
+
+        force = np.asarray(force_n, dtype=float)
+        selected = np.zeros(self.mesh.p.shape[1], bool)
+        selected[nodes] = True
+        boundary = self.mesh.boundary_facets()
+        facets = boundary[selected[self.mesh.facets[:, boundary]].all(axis=0)]
+        vector = np.zeros(self.ndof)
+        if len(facets):
+            fb = FacetBasis(self.mesh, ElementVector(ElementTetP1()), facets=facets, intorder=2)
+            area = float(LinearForm(lambda v, w: v[0] + 0 * w.x[0]).assemble(
+                FacetBasis(self.mesh, ElementTetP1(), facets=facets, intorder=2)).sum())
+            traction = force / area
+            vector = LinearForm(lambda v, w: sum(traction[i] * v[i] for i in range(3))).assemble(fb)
+        else:
+            for c in range(3):
+                vector[self.nodal_dofs(nodes, [c])] = force[c] / len(nodes)
+        load = Load(name, vector=vector, ramp=ramp)
+        self.loads.append(load)
+        return load
+
+    # -- the potential, its gradient and Hessian ---------------------------------------------
+    def _kinematics(self, u: np.ndarray) -> Kinematics:
+        grad = self.vector_basis.interpolate(u).grad
+        F = np.asarray(grad) + np.eye(3)[:, :, None, None]
+        return Kinematics(F, self.fibres)
+
+    def _material_response(self, kin: Kinematics, zeta: np.ndarray, history: _History | None, dt: float):
+        """``(W̄, P̄, Ā)`` of every element, with the viscous history folded in."""
+        energy = np.zeros_like(kin.J)
+        stress = np.zeros_like(kin.F)
+        tangent = np.zeros((3, 3, *kin.F.shape))
+        for index, material in enumerate(self.materials):
+            mask = self.element_material == index
+            if not mask.any():
+                continue
+            sub = Kinematics(kin.F[:, :, mask], None if kin.N is None else kin.N[:, mask])
+            zeta_values = zeta[mask][:, None]
+            W, P, A = isochoric_response(material, sub, zeta_values)
+            if material.prony and history is not None:
+                W, P, A = self._viscous(material, sub, W, P, A, history, mask, dt)
+            energy[mask], stress[:, :, mask], tangent[:, :, :, :, mask] = W, P, A
+        return energy, stress, tangent
+
+    @staticmethod
+    def _relaxation_split(material, dt):
+        decay = [math.exp(-dt / p.tau_s) for p in material.prony]
+        gamma = [(1 - d) / (dt / p.tau_s) for d, p in zip(decay, material.prony)]
+        instantaneous = 1 - sum(p.g for p in material.prony) + sum(p.g * g for p, g in zip(material.prony, gamma))
+        return decay, gamma, instantaneous
+
+    def _history_stress(self, material, history, mask, dt):
+        decay, gamma, instantaneous = self._relaxation_split(material, dt)
+        h = sum(d * H[:, :, mask] - p.g * g * history.elastic_stress[:, :, mask]
+                for d, g, p, H in zip(decay, gamma, material.prony, history.internal))
+        return h, instantaneous
+
+    def _viscous(self, material, kin, W, P, A, history, mask, dt):
+        """Incremental potential of QLV: ``S = (1 − D_v) S^e + h_n`` (eq. 5.33-5.35), i.e.
+        ``P = (1 − D_v) P^e + F h_n``, ``Π = (1 − D_v) W̄ + ½ h_n : C``."""
+        h, instantaneous = self._history_stress(material, history, mask, dt)
+        W = instantaneous * W + 0.5 * np.einsum("ij...,ij...->...", h, kin.C)
+        P = instantaneous * P + np.einsum("ik...,kj...->ij...", kin.F, h)
+        A = instantaneous * A + np.einsum("ik,lj...->ijkl...", np.eye(3), h)
+        return W, P, A
+
+    def evaluate(self, u, zeta, history=None, dt=1.0, *, tangent=True):
+        """``(Π_internal, internal force vector, stiffness, details)`` at displacement ``u``."""
+        from skfem import BilinearForm, Functional, LinearForm
+
+        kin = self._kinematics(u)
+        W, P, A = self._material_response(kin, zeta, history, dt)
+        dJ, ddJ = kin.volumetric()
+        current = LinearForm(lambda q, w: w["J"] * q).assemble(self.scalar_basis, J=kin.J)
+        theta = current / self._nodal_volume
+        nodal_pressure = self._nodal_bulk * (theta - 1.0)
+        pbar = self.scalar_basis.interpolate(nodal_pressure)
+        energy = Functional(lambda w: w["W"]).assemble(self.vector_basis, W=W)
+        energy += float(np.sum(self._nodal_volume * self._nodal_bulk / 2.0 * (theta - 1.0) ** 2))
+        total_P = P + np.asarray(pbar) * dJ
+        force = LinearForm(lambda v, w: np.einsum("ij...,ij...->...", w["P"], v.grad)).assemble(
+            self.vector_basis, P=total_P)
+        details = dict(kin=kin, P=total_P, pressure=nodal_pressure)
+        if not tangent:
+            return energy, force, None, details
+        total_A = A + np.asarray(pbar) * ddJ
+        K = self._vector_matrix([[_stiffness_block.assemble(self.scalar_basis, A=np.ascontiguousarray(total_A[c, :, d, :]))
+                                  for d in range(3)] for c in range(3)])
+        coupling = self._vector_columns([_coupling_block.assemble(self.scalar_basis, g=np.ascontiguousarray(dJ[c]))
+                                         for c in range(3)])
+        K = K + coupling.T @ sp.diags(self._nodal_bulk / self._nodal_volume) @ coupling
+        return energy, force, K.tocsr(), details
+
+    def _vector_matrix(self, blocks) -> sp.csr_matrix:
+        """The vector stiffness from its 3 x 3 scalar blocks ``K_cd[a, b] = ∂²Π/∂u_{a,c}∂u_{b,d}``,
+        in the vector basis' degree-of-freedom numbering."""
+        coo = sp.bmat(blocks, format="coo")
+        order = self.vector_basis.nodal_dofs.ravel()  # (component, node) -> dof
+        return sp.csr_matrix((coo.data, (order[coo.row], order[coo.col])), shape=(self.ndof, self.ndof))
+
+    def _vector_columns(self, blocks) -> sp.csr_matrix:
+        coo = sp.hstack(blocks, format="coo")
+        order = self.vector_basis.nodal_dofs.ravel()
+        return sp.csr_matrix((coo.data, (coo.row, order[coo.col])), shape=(blocks[0].shape[0], self.ndof))
+
+    # -- solving -------------------------------------------------------------------------------
+    def solve(self, *, steps: int, duration_s: float = None, tolerance: float = 1e-8, max_iterations: int = 30,
+              max_bisections: int = 8, on_step=None) -> list[StepResult]:
+        """Apply the loads and prescribed displacements in ``steps`` equal increments (time
+        ``duration_s``, default one second per step) and return the converged state of every
+        step.  Raises :class:`ConvergenceError` naming the step, after ``on_step`` has seen every
+        converged one."""
+        duration_s = float(steps) if duration_s is None else float(duration_s)
+        u = np.zeros(self.ndof)
+        history = self._initial_history()
+        results = []
+        done = 0.0
+        for step in range(1, steps + 1):
+            started = time.perf_counter()
+            iterations = 0
+            target, increment, cuts = float(step), 1.0, 0
+            while done < target - 1e-12:
+                trial = min(done + increment, target)
+                dt = (trial - done) * duration_s / steps
+                try:
+                    u_new, its, residual = self._newton(u, trial, steps, history, dt, tolerance, max_iterations)
+                except (ConvergenceError, FloatingPointError, np.linalg.LinAlgError, RuntimeError) as exc:
+                    cuts += 1
+                    if cuts > max_bisections:
+                        raise ConvergenceError(f"load step {step} did not converge ({exc}) after "
+                                               f"{max_bisections} bisections") from None
+                    increment /= 2.0
+                    continue
+                iterations += its
+                solved_with = (history, dt)
+                history = self._advance_history(u_new, trial, steps, history, dt)
+                u, done = u_new, trial
+            result = self._result(step, step * duration_s / steps, u, self._zeta(done, steps), *solved_with,
+                                  iterations, residual, time.perf_counter() - started)
+            results.append(result)
+            if on_step is not None:
+                on_step(result)
+        return results
+
+    def _zeta(self, step: float, steps: int) -> np.ndarray:
+        zeta = np.zeros(self.mesh.t.shape[1])
+        for load in self.loads:
+            if load.contractile_strain:
+                where = slice(None) if load.elements is None else load.elements
+                zeta[where] += load.contractile_strain * ramp_factor(step, load.ramp, steps)
+        return zeta
+
+    def _external(self, step, steps):
+        f = np.zeros(self.ndof)
+        for load in self.loads:
+            if load.vector is not None:
+                f += ramp_factor(step, load.ramp, steps) * load.vector
+        return f
+
+    def _prescribed(self, step, steps):
+        dofs = [np.zeros(0, int)]
+        values = [np.zeros(0)]
+        for bc in self.dirichlet:
+            dofs.append(bc.dofs)
+            values.append(bc.values * ramp_factor(step, bc.ramp, steps))
+        dofs, values = np.concatenate(dofs), np.concatenate(values)
+        unique, first = np.unique(dofs, return_index=True)
+        return unique, values[first]
+
+    def _newton(self, u, step, steps, history, dt, tolerance, max_iterations):
+        zeta = self._zeta(step, steps)
+        f_ext = self._external(step, steps)
+        fixed, values = self._prescribed(step, steps)
+        free = np.setdiff1d(np.arange(self.ndof), fixed)
+        u = u.copy()
+        u[fixed] = values
+        scale = max(np.linalg.norm(f_ext), 1.0)
+        for iteration in range(1, max_iterations + 1):
+            energy, force, K, details = self.evaluate(u, zeta, history, dt)
+            residual = force - f_ext
+            norm = np.linalg.norm(residual[free])
+            if iteration > 1 and norm <= tolerance * scale:
+                return u, iteration - 1, norm / scale
+            du = np.zeros(self.ndof)
+            du[free] = _solve(K[free][:, free], -residual[free])
+            u = self._line_search(u, du, energy - f_ext @ u, residual, zeta, history, dt, f_ext, free)
+            if np.max(np.abs(du)) <= 1e-14 * max(1.0, np.max(np.abs(u))) and norm <= 1e3 * tolerance * scale:
+                return u, iteration, norm / scale
+        raise ConvergenceError(f"Newton's method did not converge in {max_iterations} iterations "
+                               f"(residual {norm / scale:.2e} of the load)")
+
+    def _line_search(self, u, du, potential, residual, zeta, history, dt, f_ext, free):
+        """Backtrack along ``du`` until the potential decreases enough (Armijo) or, once its
+        change is lost in round-off near the solution, the residual does."""
+        slope = residual @ du
+        norm = np.linalg.norm(residual[free])
+        step = 1.0
+        for _ in range(12):
+            trial = u + step * du
+            try:
+                energy, force, _, _ = self.evaluate(trial, zeta, history, dt, tangent=False)
+            except FloatingPointError:
+                step /= 2.0
+                continue
+            if slope >= 0 or energy - f_ext @ trial <= potential + 1e-4 * step * slope \
+                    or np.linalg.norm((force - f_ext)[free]) < norm:
+                return trial
+            step /= 2.0
+        return u + step * du
+
+    def _initial_history(self):
+        if not any(m.prony for m in self.materials):
+            return None
+        shape = (3, 3, self.mesh.t.shape[1], self.vector_basis.X.shape[-1])
+        count = max(len(m.prony) for m in self.materials)
+        return _History(np.zeros(shape), [np.zeros(shape) for _ in range(count)])
+
+    def _advance_history(self, u, step, steps, history, dt):
+        """Update the Prony internal variables over a converged increment of ``dt`` s."""
+        if history is None:
+            return None
+        kin = self._kinematics(u)
+        zeta = self._zeta(step, steps)
+        elastic = np.zeros_like(history.elastic_stress)
+        internal = [H.copy() for H in history.internal]
+        for index, material in enumerate(self.materials):
+            mask = self.element_material == index
+            if not material.prony or not mask.any():
+                continue
+            sub = Kinematics(kin.F[:, :, mask], None if kin.N is None else kin.N[:, mask])
+            _, P, _ = isochoric_response(material, sub, zeta[mask][:, None])
+            S = np.einsum("ki...,kj...->ij...", sub.F_inv_T, P)  # S = F⁻¹ P
+            decay, gamma, _ = self._relaxation_split(material, dt)
+            for term, (d, g, p) in enumerate(zip(decay, gamma, material.prony)):
+                internal[term][:, :, mask] = d * history.internal[term][:, :, mask] + p.g * g * (S - history.elastic_stress[:, :, mask])
+            elastic[:, :, mask] = S
+        return _History(elastic, internal)
+
+    def _result(self, step, time_s, u, zeta, history, dt, iterations, residual, seconds) -> StepResult:
+        """The converged state; ``history`` and ``dt`` are those its last increment was solved with."""
+        _, force, _, details = self.evaluate(u, zeta, history, dt, tangent=False)
+        kin = details["kin"]
+        P = details["P"]
+        cauchy = np.moveaxis(kin.cauchy(P)[:, :, :, 0], 2, 0)
+        stretch = kin.fibre_stretch()
+        reactions = {bc.name: np.array([force[np.intersect1d(bc.dofs, self.vector_basis.nodal_dofs[c])].sum()
+                                        for c in range(3)]) for bc in self.dirichlet}
+        return StepResult(step=step, time_s=time_s,
+                          displacement=u[self.vector_basis.nodal_dofs].T.copy(), cauchy=cauchy,
+                          fibre_stretch=np.ones(len(cauchy)) if stretch is None else stretch[:, 0],
+                          pressure=details["pressure"], jacobian=kin.J[:, 0], reactions=reactions,
+                          iterations=iterations, residual=float(residual), seconds=seconds)
+
+
+def _solve(K: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
+    """A sparse direct solve of the (symmetric) tangent; SuperLU with a symmetric ordering."""
+    lu = spla.splu(K.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                   options={"SymmetricMode": True})
+    x = lu.solve(rhs)
+    if not np.all(np.isfinite(x)):
+        raise np.linalg.LinAlgError("singular tangent (is the body held against rigid motion?)")
+    return x
