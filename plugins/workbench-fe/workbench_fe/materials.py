@@ -180,15 +180,34 @@ def material_from(document: dict):
     return MATERIALS[model](model=model, **parameters, **extra)
 
 
-def isochoric_response(material: _Material, kin: Kinematics, zeta: float = 0.0):
+def isochoric_response(material: _Material, kin: Kinematics, zeta=0.0, *, tangent: bool = True):
     """``(W̄, P̄, Ā)``: isochoric energy (MPa), first Piola-Kirchhoff stress (MPa) and its
-    derivative ``∂P/∂F`` (MPa) at every quadrature point of ``kin``."""
+    derivative ``∂P/∂F`` (MPa; ``None`` unless ``tangent``) at every point of ``kin``.
+
+    With ``c_k = f'_k J^{α_k}`` the Hessian is assembled once for all invariants:
+    ``Ā = Σ f''_k ∂Ī_k⊗∂Ī_k + Σ c_k ∂²I_k + H⊗G + G⊗H + (Σ c_k α_k² I_k) G⊗G − (Σ c_k α_k I_k) G_il G_kj``
+    with ``G = F⁻ᵀ`` and ``H = Σ c_k α_k ∂I_k`` (see :mod:`workbench_fe.tensors`)."""
+    from workbench_fe.tensors import outer, swap_jl
+
     energy = np.zeros_like(kin.J)
     stress = np.zeros_like(kin.F)
-    tangent = np.zeros((3, 3, *kin.F.shape))
+    hessian = np.zeros((3, 3, *kin.F.shape)) if tangent else None
+    H = np.zeros_like(kin.F)
+    gg_coefficient = np.zeros_like(kin.J)
+    swapped_coefficient = np.zeros_like(kin.J)
     for name, f, df, ddf in material.terms(kin, zeta):
-        _, d_bar, dd_bar = kin.isochoric(name)
+        value, first, _, d_bar, alpha = kin.first(name)
         energy = energy + f
         stress = stress + df * d_bar
-        tangent = tangent + ddf * np.einsum("ij...,kl...->ijkl...", d_bar, d_bar) + df * dd_bar
-    return energy, stress, tangent
+        if not tangent:
+            continue
+        c = df * kin.J ** alpha
+        hessian += ddf * outer(d_bar, d_bar) + c * kin.plain_second(name)
+        H += c * alpha * first
+        gg_coefficient += c * alpha ** 2 * value
+        swapped_coefficient += c * alpha * value
+    if tangent:
+        G = kin.F_inv_T
+        GG = outer(G, G)
+        hessian += outer(H, G) + outer(G, H) + gg_coefficient * GG - swapped_coefficient * swap_jl(GG)
+    return energy, stress, hessian

@@ -158,7 +158,7 @@ class Problem:
         self.fibres = None
         if fibres is not None:
             f = np.asarray(fibres, dtype=float)
-            self.fibres = (f / np.linalg.norm(f, axis=1, keepdims=True)).T[:, :, None] * np.ones((1, 1, 1))
+            self.fibres = np.ascontiguousarray((f / np.linalg.norm(f, axis=1, keepdims=True)).T)
         if any(m.needs_fibres for m in self.materials) and self.fibres is None:
             raise ValueError("a fibre-reinforced material needs fibre directions (mesh cell data 'fibre')")
         self._nodal_volume = self._lumped(np.ones(nel))
@@ -207,26 +207,37 @@ class Problem:
 
     # -- the potential, its gradient and Hessian ---------------------------------------------
     def _kinematics(self, u: np.ndarray) -> Kinematics:
-        grad = self.vector_basis.interpolate(u).grad
-        F = np.asarray(grad) + np.eye(3)[:, :, None, None]
-        return Kinematics(F, self.fibres)
+        """Kinematics of every element (one quadrature point: ``F`` is constant on a P1 tetrahedron),
+        as (3, 3, elements) arrays -- the element axis last and contiguous, which makes the
+        tensor algebra several times faster than scikit-fem's (…, elements, points) layout."""
+        grad = np.asarray(self.vector_basis.interpolate(u).grad)[..., 0]
+        return Kinematics(np.ascontiguousarray(grad + np.eye(3)[:, :, None]), self.fibres)
 
-    def _material_response(self, kin: Kinematics, zeta: np.ndarray, history: _History | None, dt: float):
+    def _subset(self, kin: Kinematics, mask: np.ndarray) -> Kinematics:
+        if mask.all():
+            return kin
+        return Kinematics(kin.F[:, :, mask], None if kin.N is None else kin.N[:, mask])
+
+    def _material_response(self, kin: Kinematics, zeta: np.ndarray, history: _History | None, dt: float,
+                           tangent: bool = True):
         """``(W̄, P̄, Ā)`` of every element, with the viscous history folded in."""
+        if len(self.materials) == 1 and not (self.materials[0].prony and history is not None):
+            return isochoric_response(self.materials[0], kin, zeta, tangent=tangent)
         energy = np.zeros_like(kin.J)
         stress = np.zeros_like(kin.F)
-        tangent = np.zeros((3, 3, *kin.F.shape))
+        stiffness = np.zeros((3, 3, *kin.F.shape)) if tangent else None
         for index, material in enumerate(self.materials):
             mask = self.element_material == index
             if not mask.any():
                 continue
-            sub = Kinematics(kin.F[:, :, mask], None if kin.N is None else kin.N[:, mask])
-            zeta_values = zeta[mask][:, None]
-            W, P, A = isochoric_response(material, sub, zeta_values)
+            sub = self._subset(kin, mask)
+            W, P, A = isochoric_response(material, sub, zeta[mask], tangent=tangent)
             if material.prony and history is not None:
                 W, P, A = self._viscous(material, sub, W, P, A, history, mask, dt)
-            energy[mask], stress[:, :, mask], tangent[:, :, :, :, mask] = W, P, A
-        return energy, stress, tangent
+            energy[mask], stress[:, :, mask] = W, P
+            if tangent:
+                stiffness[:, :, :, :, mask] = A
+        return energy, stress, stiffness
 
     @staticmethod
     def _relaxation_split(material, dt):
@@ -247,7 +258,8 @@ class Problem:
         h, instantaneous = self._history_stress(material, history, mask, dt)
         W = instantaneous * W + 0.5 * np.einsum("ij...,ij...->...", h, kin.C)
         P = instantaneous * P + np.einsum("ik...,kj...->ij...", kin.F, h)
-        A = instantaneous * A + np.einsum("ik,lj...->ijkl...", np.eye(3), h)
+        if A is not None:
+            A = instantaneous * A + np.einsum("ik,lj...->ijkl...", np.eye(3), h)
         return W, P, A
 
     def evaluate(self, u, zeta, history=None, dt=1.0, *, tangent=True):
@@ -255,27 +267,32 @@ class Problem:
         from skfem import BilinearForm, Functional, LinearForm
 
         kin = self._kinematics(u)
-        W, P, A = self._material_response(kin, zeta, history, dt)
-        dJ, ddJ = kin.volumetric()
-        current = LinearForm(lambda q, w: w["J"] * q).assemble(self.scalar_basis, J=kin.J)
+        W, P, A = self._material_response(kin, zeta, history, dt, tangent)
+        dJ = kin.J * kin.F_inv_T
+        current = LinearForm(lambda q, w: w["J"] * q).assemble(self.scalar_basis, J=kin.J[:, None])
         theta = current / self._nodal_volume
         nodal_pressure = self._nodal_bulk * (theta - 1.0)
-        pbar = self.scalar_basis.interpolate(nodal_pressure)
-        energy = Functional(lambda w: w["W"]).assemble(self.vector_basis, W=W)
+        pbar = np.asarray(self.scalar_basis.interpolate(nodal_pressure))[:, 0]
+        energy = Functional(lambda w: w["W"]).assemble(self.vector_basis, W=W[:, None])
         energy += float(np.sum(self._nodal_volume * self._nodal_bulk / 2.0 * (theta - 1.0) ** 2))
-        total_P = P + np.asarray(pbar) * dJ
+        total_P = P + pbar * dJ
         force = LinearForm(lambda v, w: np.einsum("ij...,ij...->...", w["P"], v.grad)).assemble(
-            self.vector_basis, P=total_P)
+            self.vector_basis, P=total_P[..., None])
         details = dict(kin=kin, P=total_P, pressure=nodal_pressure)
         if not tangent:
             return energy, force, None, details
-        total_A = A + np.asarray(pbar) * ddJ
-        K = self._vector_matrix([[_stiffness_block.assemble(self.scalar_basis, A=np.ascontiguousarray(total_A[c, :, d, :]))
-                                  for d in range(3)] for c in range(3)])
-        coupling = self._vector_columns([_coupling_block.assemble(self.scalar_basis, g=np.ascontiguousarray(dJ[c]))
+        total_A = A + pbar * kin.volumetric()[1]
+        # major symmetry A_cidj = A_djci: K_dc = K_cdᵀ, so only the six blocks c <= d are assembled
+        blocks = [[None] * 3 for _ in range(3)]
+        for c in range(3):
+            for d in range(c, 3):
+                blocks[c][d] = _stiffness_block.assemble(self.scalar_basis, A=total_A[c, :, d, :, :, None])
+                if d > c:
+                    blocks[d][c] = blocks[c][d].T
+        K = self._vector_matrix(blocks)
+        coupling = self._vector_columns([_coupling_block.assemble(self.scalar_basis, g=dJ[c][..., None])
                                          for c in range(3)])
-        K = K + coupling.T @ sp.diags(self._nodal_bulk / self._nodal_volume) @ coupling
-        return energy, force, K.tocsr(), details
+        return energy, force, Tangent(K, coupling, self._nodal_bulk / self._nodal_volume), details
 
     def _vector_matrix(self, blocks) -> sp.csr_matrix:
         """The vector stiffness from its 3 x 3 scalar blocks ``K_cd[a, b] = ∂²Π/∂u_{a,c}∂u_{b,d}``,
@@ -365,10 +382,12 @@ class Problem:
             energy, force, K, details = self.evaluate(u, zeta, history, dt)
             residual = force - f_ext
             norm = np.linalg.norm(residual[free])
+            if not np.isfinite(norm):
+                raise ConvergenceError("the stress became infinite")
             if iteration > 1 and norm <= tolerance * scale:
                 return u, iteration - 1, norm / scale
             du = np.zeros(self.ndof)
-            du[free] = _solve(K[free][:, free], -residual[free])
+            du[free] = K.solve(free, -residual[free])
             u = self._line_search(u, du, energy - f_ext @ u, residual, zeta, history, dt, f_ext, free)
             if np.max(np.abs(du)) <= 1e-14 * max(1.0, np.max(np.abs(u))) and norm <= 1e3 * tolerance * scale:
                 return u, iteration, norm / scale
@@ -384,8 +403,12 @@ class Problem:
         for _ in range(12):
             trial = u + step * du
             try:
-                energy, force, _, _ = self.evaluate(trial, zeta, history, dt, tangent=False)
+                with np.errstate(over="ignore", invalid="ignore"):
+                    energy, force, _, _ = self.evaluate(trial, zeta, history, dt, tangent=False)
             except FloatingPointError:
+                step /= 2.0
+                continue
+            if not (np.isfinite(energy) and np.all(np.isfinite(force))):
                 step /= 2.0
                 continue
             if slope >= 0 or energy - f_ext @ trial <= potential + 1e-4 * step * slope \
@@ -397,7 +420,7 @@ class Problem:
     def _initial_history(self):
         if not any(m.prony for m in self.materials):
             return None
-        shape = (3, 3, self.mesh.t.shape[1], self.vector_basis.X.shape[-1])
+        shape = (3, 3, self.mesh.t.shape[1])
         count = max(len(m.prony) for m in self.materials)
         return _History(np.zeros(shape), [np.zeros(shape) for _ in range(count)])
 
@@ -413,8 +436,8 @@ class Problem:
             mask = self.element_material == index
             if not material.prony or not mask.any():
                 continue
-            sub = Kinematics(kin.F[:, :, mask], None if kin.N is None else kin.N[:, mask])
-            _, P, _ = isochoric_response(material, sub, zeta[mask][:, None])
+            sub = self._subset(kin, mask)
+            _, P, _ = isochoric_response(material, sub, zeta[mask], tangent=False)
             S = np.einsum("ki...,kj...->ij...", sub.F_inv_T, P)  # S = F⁻¹ P
             decay, gamma, _ = self._relaxation_split(material, dt)
             for term, (d, g, p) in enumerate(zip(decay, gamma, material.prony)):
@@ -427,22 +450,65 @@ class Problem:
         _, force, _, details = self.evaluate(u, zeta, history, dt, tangent=False)
         kin = details["kin"]
         P = details["P"]
-        cauchy = np.moveaxis(kin.cauchy(P)[:, :, :, 0], 2, 0)
+        cauchy = np.moveaxis(kin.cauchy(P), 2, 0)
         stretch = kin.fibre_stretch()
         reactions = {bc.name: np.array([force[np.intersect1d(bc.dofs, self.vector_basis.nodal_dofs[c])].sum()
                                         for c in range(3)]) for bc in self.dirichlet}
         return StepResult(step=step, time_s=time_s,
                           displacement=u[self.vector_basis.nodal_dofs].T.copy(), cauchy=cauchy,
-                          fibre_stretch=np.ones(len(cauchy)) if stretch is None else stretch[:, 0],
-                          pressure=details["pressure"], jacobian=kin.J[:, 0], reactions=reactions,
+                          fibre_stretch=np.ones(len(cauchy)) if stretch is None else stretch,
+                          pressure=details["pressure"], jacobian=kin.J, reactions=reactions,
                           iterations=iterations, residual=float(residual), seconds=seconds)
 
 
-def _solve(K: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
-    """A sparse direct solve of the (symmetric) tangent; SuperLU with a symmetric ordering."""
-    lu = spla.splu(K.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                   options={"SymmetricMode": True})
-    x = lu.solve(rhs)
-    if not np.all(np.isfinite(x)):
-        raise np.linalg.LinAlgError("singular tangent (is the body held against rigid motion?)")
-    return x
+class Tangent:
+    """The Hessian of the potential, ``K + Cᵀ diag(w) C``: the deviatoric and geometric stiffness
+    ``K``, the nodal-volume gradients ``C`` (nodes x dofs) and the weights ``w = κ_a / V0_a``.
+
+    It is solved in the uncondensed saddle-point form ``[[K, Cᵀ], [C, −diag(1/w)]]``, which is
+    far sparser than the condensed matrix (``Cᵀ C`` couples nodes two elements apart), with a
+    METIS nested-dissection ordering (pymetis) computed once per sparsity pattern and SuperLU
+    in symmetric mode -- three times faster than SuperLU's own orderings on these meshes."""
+
+    _orderings: dict = {}
+
+    def __init__(self, stiffness, coupling, weights):
+        self.stiffness, self.coupling, self.weights = stiffness, coupling, weights
+
+    def condensed(self) -> sp.csr_matrix:
+        return (self.stiffness + self.coupling.T @ sp.diags(self.weights) @ self.coupling).tocsr()
+
+    def solve(self, free: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        K = self.stiffness[free][:, free]
+        C = self.coupling[:, free]
+        saddle = sp.bmat([[K, C.T], [C, sp.diags(-1.0 / self.weights)]], format="csc")
+        order = self._ordering(saddle, free)
+        padded = np.concatenate([rhs, np.zeros(C.shape[0])])
+        lu = spla.splu(saddle[order][:, order].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                       options={"SymmetricMode": True})
+        solution = np.empty_like(padded)
+        solution[order] = lu.solve(padded[order])
+        x = solution[:len(rhs)]
+        if not np.all(np.isfinite(x)):
+            raise np.linalg.LinAlgError("singular tangent (is the body held against rigid motion?)")
+        return x
+
+    def _ordering(self, matrix: sp.csc_matrix, free: np.ndarray) -> np.ndarray:
+        key = (matrix.shape, matrix.nnz, hash(free.tobytes()))
+        if key not in self._orderings:
+            self._orderings.clear()
+            self._orderings[key] = nested_dissection(matrix)
+        return self._orderings[key]
+
+
+def nested_dissection(matrix: sp.spmatrix) -> np.ndarray:
+    """A fill-reducing symmetric permutation of ``matrix`` (METIS nested dissection)."""
+    import pymetis
+
+    graph = sp.csr_matrix(matrix, copy=True)
+    graph.setdiag(0)
+    graph.eliminate_zeros()
+    graph = (graph + graph.T).tocsr()
+    graph.sort_indices()
+    permutation, _ = pymetis.nested_dissection(pymetis.CSRAdjacency(graph.indptr, graph.indices))
+    return np.asarray(permutation)

@@ -26,22 +26,30 @@ import numpy as np
 IDENTITY = np.eye(3)
 
 
-def _outer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.einsum("ij...,kl...->ijkl...", a, b)
+def outer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a_ij b_kl`` (broadcast multiplication: several times faster than einsum here)."""
+    return a[:, :, None, None] * b[None, None]
 
 
 def _delta_ik(b: np.ndarray) -> np.ndarray:
     """``δ_ik b_jl`` (``b`` a (3, 3, ...) field)."""
-    return np.einsum("ik,jl...->ijkl...", IDENTITY, b)
+    out = np.zeros((3, 3, 3, 3, *b.shape[2:]))
+    for i in range(3):
+        out[i, :, i, :] = b
+    return out
 
 
-def _delta_jl(b: np.ndarray) -> np.ndarray:
+def _b_delta_jl(b: np.ndarray) -> np.ndarray:
     """``b_ik δ_jl``."""
-    return np.einsum("ik...,jl->ijkl...", b, IDENTITY)
+    out = np.zeros((3, 3, 3, 3, *b.shape[2:]))
+    for j in range(3):
+        out[:, j, :, j] = b
+    return out
 
 
-def _broadcast_identity(shape: tuple) -> np.ndarray:
-    return IDENTITY.reshape(3, 3, *([1] * (len(shape) - 2))) * np.ones(shape)
+def swap_jl(a: np.ndarray) -> np.ndarray:
+    """``T_ijkl -> T_ilkj``."""
+    return a.swapaxes(1, 3)
 
 
 @dataclass
@@ -70,45 +78,53 @@ class Kinematics:
         self.I1_bar = self.J ** (-2.0 / 3.0) * self.I1
         self.I2_bar = self.J ** (-4.0 / 3.0) * self.I2
 
-    def _dF_inv_T(self) -> np.ndarray:
-        """``∂F⁻ᵀ_ij/∂F_kl = −F⁻ᵀ_il F⁻ᵀ_kj``."""
-        return -np.einsum("il...,kj...->ijkl...", self.F_inv_T, self.F_inv_T)
-
-    def _plain(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-        """``(I, ∂I/∂F, ∂²I/∂F∂F, α)`` of a plain invariant."""
+    def first(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+        """``(I, ∂I/∂F, Ī, ∂Ī/∂F, α)`` of ``name`` in ``"I1" | "I2" | "I4"``."""
         F = self.F
         if name == "I1":
-            second = 2.0 * _delta_ik(_broadcast_identity(F.shape))
-            return self.I1, 2.0 * F, second, -2.0 / 3.0
-        if name == "I2":
-            FC = np.einsum("ik...,kj...->ij...", F, self.C)
-            first = 2.0 * (self.I1 * F - FC)
-            # ∂(I1 F_ij)/∂F_kl = 2 F_kl F_ij + I1 δik δjl ; ∂(FC)_ij/∂F_kl = δik C_lj + F_il F_kj + B_ik δjl
-            second = 2.0 * (2.0 * _outer(F, F) + self.I1 * _delta_ik(_broadcast_identity(F.shape))
-                            - _delta_ik(np.swapaxes(self.C, 0, 1)) - np.einsum("il...,kj...->ijkl...", F, F)
-                            - _delta_jl(self.B))
-            return self.I2, first, second, -4.0 / 3.0
+            value, first, alpha = self.I1, 2.0 * F, -2.0 / 3.0
+        elif name == "I2":
+            value, alpha = self.I2, -4.0 / 3.0
+            first = 2.0 * (self.I1 * F - np.einsum("ik...,kj...->ij...", F, self.C))
+        elif name == "I4":
+            value, alpha = self.I4, -2.0 / 3.0
+            first = 2.0 * self.FN[:, None] * self.N[None, :]
+        else:
+            raise KeyError(name)
+        scale = self.J ** alpha
+        return value, first, scale * value, scale * (first + alpha * value * self.F_inv_T), alpha
+
+    def plain_second(self, name: str) -> np.ndarray:
+        """``∂²I/∂F∂F`` of a plain invariant."""
+        F = self.F
+        if name == "I1":
+            return 2.0 * _delta_ik(np.broadcast_to(np.eye(3).reshape(3, 3, *([1] * (F.ndim - 2))), F.shape))
         if name == "I4":
-            first = 2.0 * np.einsum("i...,j...->ij...", self.FN, self.N)
-            NN = np.einsum("j...,l...->jl...", self.N, self.N)
-            second = 2.0 * _delta_ik(NN)
-            return self.I4, first, second, -2.0 / 3.0
+            return 2.0 * _delta_ik(self.N[:, None] * self.N[None, :])
+        if name == "I2":
+            # ∂(I1 F_ij)/∂F_kl = 2 F_kl F_ij + I1 δik δjl ; ∂(FC)_ij/∂F_kl = δik C_lj + F_il F_kj + B_ik δjl
+            identity = np.broadcast_to(np.eye(3).reshape(3, 3, *([1] * (F.ndim - 2))), F.shape)
+            FF = outer(F, F)
+            return 2.0 * (2.0 * FF + _delta_ik(self.I1 * identity - self.C) - swap_jl(FF)
+                          - _b_delta_jl(self.B))
         raise KeyError(name)
 
     def isochoric(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(Ī, ∂Ī/∂F, ∂²Ī/∂F∂F)`` of ``name`` in ``"I1" | "I2" | "I4"``."""
-        value, first, second, alpha = self._plain(name)
-        scale = self.J ** alpha
+        """``(Ī, ∂Ī/∂F, ∂²Ī/∂F∂F)`` of ``name`` in ``"I1" | "I2" | "I4"``.
+
+        ``∂²Ī = J^α [∂²I + α(∂I⊗F⁻ᵀ + F⁻ᵀ⊗∂I) + α² I F⁻ᵀ⊗F⁻ᵀ − α I F⁻ᵀ_il F⁻ᵀ_kj]``."""
+        value, first, bar, d_bar, alpha = self.first(name)
         G = self.F_inv_T
-        d_bar = scale * (first + alpha * value * G)
-        dd_bar = scale * (second + alpha * (_outer(first, G) + _outer(G, first))
-                          + alpha ** 2 * value * _outer(G, G) + alpha * value * self._dF_inv_T())
-        return scale * value, d_bar, dd_bar
+        GG = outer(G, G)
+        dd_bar = self.J ** alpha * (self.plain_second(name) + alpha * (outer(first, G) + outer(G, first))
+                                    + alpha ** 2 * value * GG - alpha * value * swap_jl(GG))
+        return bar, d_bar, dd_bar
 
     def volumetric(self) -> tuple[np.ndarray, np.ndarray]:
         """``(∂J/∂F, ∂²J/∂F∂F) = (J F⁻ᵀ, J(F⁻ᵀ⊗F⁻ᵀ − F⁻ᵀ_il F⁻ᵀ_kj))``."""
         G = self.F_inv_T
-        return self.J * G, self.J * (_outer(G, G) + self._dF_inv_T())
+        GG = outer(G, G)
+        return self.J * G, self.J * (GG - swap_jl(GG))
 
     def cauchy(self, P: np.ndarray) -> np.ndarray:
         """Cauchy stress ``σ = P Fᵀ / J`` from the first Piola-Kirchhoff stress (MPa)."""
