@@ -371,12 +371,17 @@ class Problem:
         return unique, values[first]
 
     def _newton(self, u, step, steps, history, dt, tolerance, max_iterations):
+        """Newton's method from the last converged ``u``.  The first iteration carries the
+        prescribed displacements' increment through the tangent (``K_ff du_f = −r_f − K_fc du_c``),
+        so that a displacement-controlled step starts from the linearised response instead of
+        from elements crushed next to the moved nodes."""
         zeta = self._zeta(step, steps)
         f_ext = self._external(step, steps)
         fixed, values = self._prescribed(step, steps)
         free = np.setdiff1d(np.arange(self.ndof), fixed)
+        prescribed = np.zeros(self.ndof)
+        prescribed[fixed] = values - u[fixed]
         u = u.copy()
-        u[fixed] = values
         scale = max(np.linalg.norm(f_ext), 1.0)
         for iteration in range(1, max_iterations + 1):
             energy, force, K, details = self.evaluate(u, zeta, history, dt)
@@ -386,17 +391,23 @@ class Problem:
                 raise ConvergenceError("the stress became infinite")
             if iteration > 1 and norm <= tolerance * scale:
                 return u, iteration - 1, norm / scale
-            du = np.zeros(self.ndof)
-            du[free] = K.solve(free, -residual[free])
-            u = self._line_search(u, du, energy - f_ext @ u, residual, zeta, history, dt, f_ext, free)
+            du = prescribed.copy()
+            du[free] = K.solve(free, -residual[free] - K.product(prescribed)[free])
+            u = self._line_search(u, du, energy - f_ext @ u, residual, zeta, history, dt, f_ext, free,
+                                  moves_supports=bool(np.any(prescribed)))
+            prescribed[:] = 0.0
             if np.max(np.abs(du)) <= 1e-14 * max(1.0, np.max(np.abs(u))) and norm <= 1e3 * tolerance * scale:
                 return u, iteration, norm / scale
         raise ConvergenceError(f"Newton's method did not converge in {max_iterations} iterations "
                                f"(residual {norm / scale:.2e} of the load)")
 
-    def _line_search(self, u, du, potential, residual, zeta, history, dt, f_ext, free):
+    def _line_search(self, u, du, potential, residual, zeta, history, dt, f_ext, free, *, moves_supports=False):
         """Backtrack along ``du`` until the potential decreases enough (Armijo) or, once its
-        change is lost in round-off near the solution, the residual does."""
+        change is lost in round-off near the solution, the residual does.  A step that moves the
+        supports is taken whole (the prescribed values must be reached; the potential of the
+        new support position is not comparable with the old one)."""
+        if moves_supports:
+            return u + du
         slope = residual @ du
         norm = np.linalg.norm(residual[free])
         step = 1.0
@@ -474,6 +485,10 @@ class Tangent:
 
     def __init__(self, stiffness, coupling, weights):
         self.stiffness, self.coupling, self.weights = stiffness, coupling, weights
+
+    def product(self, vector: np.ndarray) -> np.ndarray:
+        """``(K + Cᵀ diag(w) C) vector``."""
+        return self.stiffness @ vector + self.coupling.T @ (self.weights * (self.coupling @ vector))
 
     def condensed(self) -> sp.csr_matrix:
         return (self.stiffness + self.coupling.T @ sp.diags(self.weights) @ self.coupling).tocsr()
