@@ -397,3 +397,29 @@ def _check_feb_schema(path: Path) -> None:
     schema = lxml.XMLSchema(lxml.parse(str(Path(__file__).parent / "data" / "febio_spec_4_subset.xsd")))
     document = lxml.parse(str(path))
     assert schema.validate(document), schema.error_log
+
+
+def test_recipe_step_loads_the_case_with_an_action_lines_force(tmp_path):
+    from workbench.plugins import RunContext, get_step
+
+    step = get_step("fe.solve")
+    case = write_case(tmp_path, force=1.0)
+    forces = tmp_path / "FORCES.csv"
+    forces.write_text("time,brachialis,biceps_long_head\n0.0,2.0,1.0\n0.5,6.0,3.0\n1.0,4.0,2.0\n")
+    out = tmp_path / "step"
+    out.mkdir()
+    context = RunContext(out_dir=out, inputs={"muscle_forces": forces}, base_dir=tmp_path)
+    written = step.run(context, step.Parameters(case="case.toml", line="brachialis"))
+    report = json.loads((written["fe_run"] / "report.json").read_text())
+    assert np.isclose(report["steps"][-1]["load_N"], 6.0)  # the peak of the brachialis
+    assert np.allclose(report["steps"][-1]["reactions_N"]["bottom"], [0, 0, -6.0], atol=1e-6)
+    written = step.run(context, step.Parameters(case="case.toml", line="biceps_long_head", time_s=0.9))
+    assert np.isclose(json.loads((written["fe_run"] / "report.json").read_text())["steps"][-1]["load_N"], 2.0)
+
+
+def test_body_load_is_the_weight_of_the_mesh():
+    mesh = box(2, 2, 4)
+    problem = problem_on(mesh, "neo_hookean", MATERIALS["neo_hookean"])
+    load = problem.body_load("weight", [0.0, 0.0, -1.06e-5])  # 1.06 g/cm³ x 9.81 m/s², N/mm³
+    assert np.isclose(load.vector[problem.vector_basis.nodal_dofs[2]].sum(), -1.06e-5 * 2000.0)
+    assert np.allclose(load.vector[problem.vector_basis.nodal_dofs[:2]], 0.0)

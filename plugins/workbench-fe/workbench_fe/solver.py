@@ -205,6 +205,22 @@ class Problem:
         self.loads.append(load)
         return load
 
+    def body_load(self, name: str, force_density, *, ramp=None) -> Load:
+        """A dead body force ``force_density`` (N/mm³, x y z; gravity is ρ g) over the whole mesh."""
+        from skfem import LinearForm
+
+        density = np.asarray(force_density, dtype=float)
+        vector = LinearForm(lambda v, w: sum(density[i] * v[i] for i in range(3))).assemble(
+            self._body_basis())
+        load = Load(name, vector=vector, ramp=ramp)
+        self.loads.append(load)
+        return load
+
+    def _body_basis(self):
+        from skfem import Basis, ElementTetP1, ElementVector
+
+        return Basis(self.mesh, ElementVector(ElementTetP1()), intorder=2)
+
     # -- the potential, its gradient and Hessian ---------------------------------------------
     def _kinematics(self, u: np.ndarray) -> Kinematics:
         """Kinematics of every element (one quadrature point: ``F`` is constant on a P1 tetrahedron),

@@ -1,0 +1,176 @@
+"""Finite elements of the soft tissues (issue 15): the seed's brachialis experiment, time per
+Newton iteration and per load step against the mesh size, and mesh convergence, in one run.
+
+    python benchmarks/bench_fe.py [--sizes 5000,20000,100000] [--skip-seed]
+
+1. **Seed's experiment** (``examples/fe/brachialis_cylinder.toml``): a 200 mm cylinder of 8.4 cm²
+   meshed by ``workbench fe mesh`` (fTetWild), 588 N traction then ζ^CE = −7.5 % at held traction;
+   the elongation of both phases beside the seed's (5 mm at 588 N; ~8 mm of shortening).
+2. **Speed**: one load step of the active Humphrey-Yin muscle and the time per Newton
+   iteration on structured cylinders of about 5 k, 20 k and 100 k tetrahedra, with the
+   workbench's linear solve (METIS nested dissection + SuperLU on the saddle-point form) beside
+   scipy's default ``spsolve`` of the condensed tangent -- what a scikit-fem user writes -- and
+   the felupe-class figure the issue quotes (1.5 s per solve of ~1000 nodes; felupe is GPL, so it
+   is not run here).
+3. **Mesh convergence**: a square prism clamped at its base and bent by an end load
+   (neo-Hookean, κ/μ = 1000), four nested refinements; the error of the tip deflection against
+   the Richardson extrapolation of the finest three, and the observed order (2 expected for P1
+   displacements once out of the pre-asymptotic range).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse.linalg as spla
+
+ROOT = Path(__file__).resolve().parent.parent
+SEED = {"elongation_588N_mm": 5.0, "shortening_mm": 8.0, "nodes": 1029, "tetrahedra": 4050}
+FELUPE_SECONDS_PER_SOLVE = 1.5
+
+
+def structured_cylinder(cells: int, layers: int, radius: float = 16.35, length: float = 200.0, *, round_section: bool = True):
+    """Tetrahedra of a cylinder (x, y, z mm; axis z from 0 to ``length``): a box of
+    ``cells x cells x layers`` cubes (6 tetrahedra each) whose square cross-section is mapped
+    onto the disc (x' = x √(1 − y²/2), y' = y √(1 − x²/2)); refinement halves every cell."""
+    from skfem import MeshTet
+
+    from workbench_fe.volume_mesh import TetMesh
+
+    m = MeshTet.init_tensor(np.linspace(-1, 1, cells + 1), np.linspace(-1, 1, cells + 1), np.linspace(0, length, layers + 1))
+    x, y, z = m.p
+    if round_section:
+        points = np.column_stack([radius * x * np.sqrt(1 - y ** 2 / 2), radius * y * np.sqrt(1 - x ** 2 / 2), z])
+    else:
+        points = np.column_stack([radius * x, radius * y, z])
+    mesh = TetMesh(points, m.t.T.copy(), fibres=np.tile([0.0, 0.0, 1.0], (m.t.shape[1], 1)))
+    flipped = mesh.volumes() < 0
+    mesh.tetrahedra[flipped] = mesh.tetrahedra[flipped][:, [0, 2, 1, 3]]
+    return mesh
+
+
+def end_loaded(mesh, material: dict, force_n: float, *, ramp=None):
+    from workbench_fe.materials import material_from
+    from workbench_fe.solver import Dirichlet, Problem
+
+    problem = Problem(mesh.points, mesh.tetrahedra, [material_from(material)], np.zeros(len(mesh.tetrahedra), int), fibres=mesh.fibres)
+    base = np.flatnonzero(np.isclose(mesh.points[:, 2], 0.0))
+    top = np.flatnonzero(np.isclose(mesh.points[:, 2], mesh.points[:, 2].max()))
+    problem.dirichlet.append(Dirichlet("base", problem.nodal_dofs(base, [0, 1, 2]), np.zeros(3 * len(base))))
+    problem.traction_load("end", top, [0.0, 0.0, force_n], ramp=ramp)
+    return problem, top
+
+
+def seed_experiment(out: Path) -> dict:
+    case = ROOT / "examples" / "fe" / "brachialis_cylinder.toml"
+    mesh = out / "brachialis_cylinder.vtu"
+    subprocess.run([sys.executable, "-m", "workbench.cli", "fe", "mesh", str(case.with_suffix(".ply")), "--out", str(mesh),
+                    "--edge-length", "10", "--patch", "origin=0,0,0", "--patch", "insertion=0,0,200", "--patch-radius", "17"],
+                   check=True)
+    local = out / case.name
+    local.write_text(case.read_text())
+    started = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "workbench.cli", "fe", "solve", str(local), "--out", str(out / "run")], check=True)
+    report = json.loads((out / "run" / "report.json").read_text())
+    steps = report["steps"]
+    at_588 = steps[9]["elongation_mm"]
+    return {"nodes": report["nodes"], "tetrahedra": report["tetrahedra"], "elongation_588N_mm": at_588,
+            "shortening_mm": at_588 - steps[-1]["elongation_mm"], "newton_iterations": report["newton_iterations"],
+            "seconds": time.perf_counter() - started, "seconds_per_step": report["solve_seconds"] / len(steps)}
+
+
+def speed(target_tetrahedra: int) -> dict:
+    from workbench_fe.solver import ramp_factor  # noqa: F401  (imports the solver before timing)
+
+    layers = 12
+    cells = max(2, int(round(np.sqrt(target_tetrahedra / (6 * layers)))))
+    while 6 * cells * cells * layers < 0.8 * target_tetrahedra:
+        layers += 4
+    mesh = structured_cylinder(cells, layers)
+    active = {"model": "humphrey_yin", "parameters": dict(c=0.002, b=2.0, A=0.0, a=1.0, T0=0.7, bulk=100.0)}
+    problem, _ = end_loaded(mesh, active, 0.7 * 840.0 / 10, ramp=(1, 1))
+    zeta = np.zeros(len(mesh.tetrahedra))
+    u = np.zeros(problem.ndof)
+    free = np.setdiff1d(np.arange(problem.ndof), problem.dirichlet[0].dofs)
+    started = time.perf_counter()
+    _, force, tangent, _ = problem.evaluate(u, zeta)
+    assembled = time.perf_counter() - started
+    started = time.perf_counter()
+    tangent.solve(free, -force[free])
+    solved = time.perf_counter() - started
+    condensed = tangent.condensed()[free][:, free].tocsc()
+    started = time.perf_counter()
+    spla.spsolve(condensed, -force[free]) if len(free) <= 40000 else None
+    scipy_seconds = time.perf_counter() - started if len(free) <= 40000 else float("nan")
+    started = time.perf_counter()
+    result = problem.solve(steps=1)[-1]
+    step = time.perf_counter() - started
+    return {"nodes": len(mesh.points), "tetrahedra": len(mesh.tetrahedra), "dofs": problem.ndof, "assembly_s": assembled,
+            "solve_s": solved, "scipy_spsolve_s": scipy_seconds, "step_s": step, "iterations": result.iterations,
+            "per_iteration_s": step / max(result.iterations, 1)}
+
+
+def convergence(levels=(1, 2, 4, 8)) -> list[dict]:
+    """A square prism (20 x 20 x 60 mm: a cylinder of square section, so that every refinement
+    meshes exactly the same body) clamped at its base and bent by a transverse end traction --
+    the case where linear tetrahedra are worst and their error is largest; the tip deflection
+    of each of four nested refinements."""
+    material = {"model": "neo_hookean", "parameters": dict(mu=0.01, bulk=10.0)}
+    rows = []
+    for level in levels:
+        mesh = structured_cylinder(2 * level, 6 * level, radius=10.0, length=60.0, round_section=False)
+        problem, top = end_loaded(mesh, material, 0.0)
+        problem.loads[0].vector = problem.traction_load("shear", top, [0.02, 0.0, 0.0]).vector
+        problem.loads.pop()
+        result = problem.solve(steps=1)[-1]
+        rows.append({"level": level, "nodes": len(mesh.points), "tetrahedra": len(mesh.tetrahedra), "h_mm": 10.0 / level,
+                     "tip_mm": float(result.displacement[top, 0].mean())})
+    d = [r["tip_mm"] for r in rows]
+    order = np.log2(abs(d[-3] - d[-2]) / abs(d[-2] - d[-1]))
+    reference = d[-1] + (d[-1] - d[-2]) / (2 ** order - 1)
+    for r in rows:
+        r["error_mm"] = abs(r["tip_mm"] - reference)
+    for previous, current in zip(rows, rows[1:]):
+        current["observed_order"] = float(np.log2(previous["error_mm"] / current["error_mm"]))
+    return rows
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default="5000,20000,100000", help="target tetrahedron counts of the speed runs")
+    parser.add_argument("--skip-seed", action="store_true")
+    args = parser.parse_args(argv)
+    if not args.skip_seed:
+        with tempfile.TemporaryDirectory() as folder:
+            seed = seed_experiment(Path(folder))
+        print("\nseed's brachialis experiment (200 mm, 8.4 cm², 588 N then ζ^CE = −7.5 %)")
+        print(f"{'':24s}{'workbench':>12s}{'seed':>10s}")
+        for key in ("nodes", "tetrahedra", "elongation_588N_mm", "shortening_mm"):
+            print(f"{key:24s}{seed[key]:>12.4g}{SEED[key]:>10.4g}")
+        print(f"20 steps, {seed['newton_iterations']} Newton iterations, {seed['seconds_per_step']:.2f} s per step")
+    print("\nspeed: one load step of the active muscle (0.7 MPa end traction), structured cylinders")
+    print(f"{'tets':>8s}{'nodes':>8s}{'dofs':>8s}{'assembly s':>12s}{'solve s':>10s}{'scipy s':>10s}{'ratio':>7s}"
+          f"{'its':>5s}{'s/iter':>8s}{'s/step':>8s}{'felupe-class s/solve':>22s}")
+    for size in (int(s) for s in args.sizes.split(",")):
+        row = speed(size)
+        ratio = row["scipy_spsolve_s"] / row["solve_s"]
+        print(f"{row['tetrahedra']:>8d}{row['nodes']:>8d}{row['dofs']:>8d}{row['assembly_s']:>12.3f}{row['solve_s']:>10.3f}"
+              f"{row['scipy_spsolve_s']:>10.3f}{ratio:>7.1f}{row['iterations']:>5d}{row['per_iteration_s']:>8.3f}"
+              f"{row['step_s']:>8.2f}{FELUPE_SECONDS_PER_SOLVE:>22.1f}")
+    print("\nmesh convergence: square prism 20 x 20 x 60 mm clamped at its base, 0.02 N transverse end load, neo-Hookean μ = 0.01, κ = 10 MPa")
+    print(f"{'level':>6s}{'tets':>8s}{'h mm':>7s}{'tip mm':>12s}{'error mm':>11s}{'order':>7s}")
+    for row in convergence():
+        print(f"{row['level']:>6d}{row['tetrahedra']:>8d}{row['h_mm']:>7.2f}{row['tip_mm']:>12.6f}"
+              f"{row['error_mm']:>11.2e}{row.get('observed_order', float('nan')):>7.2f}")
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).parent))
+    main()
