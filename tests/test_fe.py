@@ -122,7 +122,7 @@ def closed_form_nominal_stress(model: str, p: dict, stretch: float) -> float:
     along the load): ``σ = λ P = 2(λ² − 1/λ)(W1 + W2/λ) + λ W_f'(λ)``, written from the papers'
     energies, independently of the package."""
     lam = stretch
-    i1, i2 = lam ** 2 + 2 / lam, 2 * lam + 1 / lam ** 2
+    i1 = lam ** 2 + 2 / lam
     w1 = w2 = fibre = 0.0
     if model == "neo_hookean":
         w1 = p["mu"] / 2
@@ -403,7 +403,7 @@ def test_recipe_step_loads_the_case_with_an_action_lines_force(tmp_path):
     from workbench.plugins import RunContext, get_step
 
     step = get_step("fe.solve")
-    case = write_case(tmp_path, force=1.0)
+    write_case(tmp_path, force=1.0)
     forces = tmp_path / "FORCES.csv"
     forces.write_text("time,brachialis,biceps_long_head\n0.0,2.0,1.0\n0.5,6.0,3.0\n1.0,4.0,2.0\n")
     out = tmp_path / "step"

@@ -42,11 +42,14 @@ def mesh_command(
     out: Path = typer.Option(..., "--out", help="MESH.vtu (a quality report MESH.json beside it)."),
     edge_length: float = number_option(None, "--edge-length", allowed=EDGE_LENGTH_MM,
                                        help="Target edge length in mm (default: 1/20 of the bounding-box diagonal)"),
-    patches: Optional[list[str]] = typer.Option(None, "--patch", help="Node set NAME=x,y,z: boundary nodes within --patch-radius of the point (mm). Repeatable."),
+    patches: Optional[list[str]] = typer.Option(
+        None, "--patch", help="Node set NAME=x,y,z: boundary nodes within --patch-radius of the point (mm). Repeatable."),
     patch_radius: float = number_option(5.0, "--patch-radius", allowed=PATCH_RADIUS_MM, help="Radius of every --patch, mm"),
     model_file: Optional[Path] = typer.Option(None, "--model", help="MODEL.json whose action line --line gives the 'origin' and 'insertion' patches at rest."),
     line: Optional[str] = typer.Option(None, "--line", help="Action line of --model."),
-    fibres: str = typer.Option("auto", "--fibres", help="auto (Laplace between 'origin' and 'insertion' if both exist, else the principal axis) | laplace | axis | none."),
+    fibres: str = typer.Option(
+        "auto", "--fibres",
+        help="auto (Laplace between 'origin' and 'insertion' if both exist, else the principal axis) | laplace | axis | none."),
 ):
     """Tetrahedral mesh of a closed surface (fTetWild), with node sets and fibre directions."""
     import numpy as np

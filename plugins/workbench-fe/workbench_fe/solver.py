@@ -280,7 +280,7 @@ class Problem:
 
     def evaluate(self, u, zeta, history=None, dt=1.0, *, tangent=True):
         """``(Π_internal, internal force vector, stiffness, details)`` at displacement ``u``."""
-        from skfem import BilinearForm, Functional, LinearForm
+        from skfem import Functional, LinearForm
 
         kin = self._kinematics(u)
         W, P, A = self._material_response(kin, zeta, history, dt, tangent)
