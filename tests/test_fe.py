@@ -423,3 +423,16 @@ def test_body_load_is_the_weight_of_the_mesh():
     load = problem.body_load("weight", [0.0, 0.0, -1.06e-5])  # 1.06 g/cm³ x 9.81 m/s², N/mm³
     assert np.isclose(load.vector[problem.vector_basis.nodal_dofs[2]].sum(), -1.06e-5 * 2000.0)
     assert np.allclose(load.vector[problem.vector_basis.nodal_dofs[:2]], 0.0)
+
+
+def test_presets_fill_a_material_and_name_their_source():
+    from workbench_fe.materials import presets
+
+    for name, preset in presets().items():
+        assert preset["source"], name
+        material = material_from({"preset": name})
+        assert material.model == preset["model"] and material.initial_shear_modulus() > 0
+    overridden = material_from({"preset": "zajac_muscle", "parameters": {"T0": 0.35}})
+    assert overridden.T0 == 0.35 and overridden.c == presets()["zajac_muscle"]["parameters"]["c"]
+    with pytest.raises(ValueError, match="unknown material preset 'rubber'"):
+        material_from({"preset": "rubber"})

@@ -169,9 +169,26 @@ MATERIALS = {cls.model_fields["model"].annotation.__args__[0]: cls
              for cls in (NeoHookean, MooneyRivlin, VerondaWestmann, HumphreyYin)}
 
 
+def presets() -> dict:
+    """The material presets shipped in ``data/materials.toml`` (name -> model, parameters, source)."""
+    import tomllib
+    from importlib import resources
+
+    return tomllib.loads(resources.files("workbench_fe").joinpath("data/materials.toml").read_text(encoding="utf-8"))
+
+
 def material_from(document: dict):
     """The material a case's ``[[materials]]`` table describes (raises ``ValueError`` naming
-    the unknown model or the bad parameter)."""
+    the unknown model, preset or bad parameter).  ``preset = "NAME"`` starts from a preset of
+    :func:`presets`; the table's own ``model`` and ``parameters`` override it."""
+    document = dict(document)
+    if "preset" in document:
+        name = document.pop("preset")
+        known = presets()
+        if name not in known:
+            raise ValueError(f"unknown material preset {name!r} (known: {', '.join(sorted(known))})")
+        document.setdefault("model", known[name]["model"])
+        document["parameters"] = {**known[name]["parameters"], **document.get("parameters", {})}
     model = document.get("model")
     if model not in MATERIALS:
         raise ValueError(f"unknown material model {model!r} (known: {', '.join(sorted(MATERIALS))})")
