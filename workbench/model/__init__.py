@@ -8,7 +8,7 @@ The entity classes are importable from here (loaded on first use, so the command
 without numpy/pydantic).
 """
 
-_ENTITIES = ("FORMAT", "ActionLine", "Attachment", "Bone", "Ellipsoid", "Joint", "Model", "Muscle", "Parameter",
+_ENTITIES = ("FORMAT", "ActionLine", "Attachment", "Bone", "Ellipsoid", "Joint", "Model", "Muscle", "Musculotendon", "Parameter",
              "RigidBody", "Skin", "check_integrity", "load_model", "parse_model", "save_model")
 __all__ = list(_ENTITIES)
 

@@ -294,10 +294,28 @@ class WrapSurface(_Entity):
         return self
 
 
+class Musculotendon(_Entity):
+    """Zajac's (1989) musculotendon architecture of one action line (seed §3.3.2, Fig. 3.17).
+
+    ``optimal_fibre_length_mm`` (mm; l_0^M, where the fibres develop F_max) and
+    ``tendon_slack_length_mm`` (mm; l_0^T) left unset are derived from the line's path length at
+    the rest posture, 60 % fibre / 40 % tendon (the split the OpenSim export always used; the seed
+    gives no architecture).  ``pennation_deg`` (deg) is the pennation at optimal fibre length,
+    ``max_contraction_velocity`` (optimal fibre lengths per second) and ``tendon_strain_at_max``
+    (the tendon strain at F_max, dimensionless; Zajac's 0.033) complete the seed's parameter list."""
+
+    optimal_fibre_length_mm: Optional[float] = Field(None, gt=0)
+    tendon_slack_length_mm: Optional[float] = Field(None, ge=0)
+    pennation_deg: float = Field(0.0, ge=0, lt=60)
+    max_contraction_velocity: float = Field(10.0, gt=0, le=100)
+    tendon_strain_at_max: float = Field(0.033, gt=0, lt=0.5)
+
+
 class ActionLine(_Entity):
     """A line of action (seed §5.2.3): ordered attachments from origin through guides to
     insertion, mass (kg), activation (0..1) and physiological cross-section area (cm^2);
-    ``wrap_surfaces`` names the wrapping surfaces its path wraps over, applied in that order."""
+    ``wrap_surfaces`` names the wrapping surfaces its path wraps over, applied in that order;
+    ``musculotendon`` its Zajac architecture (:class:`Musculotendon`; unset: the defaults)."""
 
     name: Name
     attachments: list[Name] = Field(min_length=2)
@@ -305,6 +323,7 @@ class ActionLine(_Entity):
     pcsa_cm2: Optional[float] = Field(None, gt=0)
     mass_kg: Optional[float] = Field(None, gt=0)
     activation: float = Field(0.0, ge=0, le=1)
+    musculotendon: Optional[Musculotendon] = None
 
 
 class Muscle(_Entity):
@@ -389,12 +408,15 @@ class Model(_Entity):
         return _tree_order(self)
 
     def to_json(self) -> dict:
-        """The document; empty ``wrap_surfaces`` lists are left out, so a model without wrapping
-        reads as it did before wrapping surfaces existed."""
+        """The document; empty ``wrap_surfaces`` lists and unset ``musculotendon`` entries are
+        left out, so a model without them reads as it did before they existed."""
         data = self.model_dump(mode="json")
         for entry in (data, *data["action_lines"]):
             if not entry["wrap_surfaces"]:
                 del entry["wrap_surfaces"]
+        for entry in data["action_lines"]:
+            if entry["musculotendon"] is None:
+                del entry["musculotendon"]
         return data
 
 

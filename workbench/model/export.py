@@ -49,6 +49,21 @@ def max_isometric_force(model: Model, line_name: str) -> float | None:
     return model.muscle_of(line_name).strength_mpa * line.pcsa_cm2 * 100.0
 
 
+def musculotendon_lengths(model: Model, line_name: str, posture=None) -> tuple[float, float]:
+    """``(optimal fibre length, tendon slack length)`` of an action line (mm): its
+    :class:`~workbench.model.entities.Musculotendon` values, or, for those unset, the 60 / 40
+    split (:data:`FIBRE_SHARE`) of its path length at ``posture`` (default: the rest posture)."""
+    line = model.action_line(line_name)
+    stored = line.musculotendon
+    fibre = stored.optimal_fibre_length_mm if stored else None
+    tendon = stored.tendon_slack_length_mm if stored else None
+    if fibre is None or tendon is None:
+        length = line_path(model, posture if posture is not None else kin.forward_kinematics(model), line_name).length_mm
+        fibre = FIBRE_SHARE * length if fibre is None else fibre
+        tendon = (1 - FIBRE_SHARE) * length if tendon is None else tendon
+    return fibre, tendon
+
+
 def osim_name(name: str) -> str:
     """A name OpenSim accepts (no spaces, slashes, ``\\ * +`` or tabs)."""
     import re
@@ -199,9 +214,14 @@ def _muscle(parent, model: Model, line, posture) -> None:
     if force is None:
         raise WorkbenchError(f"action line {line.name!r}: has no PCSA, so no maximal isometric force for OpenSim")
     points = [model.attachment(name) for name in line.attachments]
-    length = line_path(model, posture, line.name).length_mm * MM
-    parent.append(ET.Comment(f" {line.name} of {model.muscle_of(line.name).name}: F = k PCSA = {force:.1f} N; fibre/tendon = "
-                             f"{FIBRE_SHARE:.0%}/{1 - FIBRE_SHARE:.0%} of the rest path length {length * 1000:.1f} mm (assumed) "))
+    fibre, tendon = musculotendon_lengths(model, line.name, posture)
+    architecture = line.musculotendon
+    if architecture is None or architecture.optimal_fibre_length_mm is None or architecture.tendon_slack_length_mm is None:
+        length = line_path(model, posture, line.name).length_mm
+        split = f"fibre/tendon = {FIBRE_SHARE:.0%}/{1 - FIBRE_SHARE:.0%} of the rest path length {length:.1f} mm where unset (assumed)"
+    else:
+        split = f"fibre {fibre:.1f} mm, tendon slack {tendon:.1f} mm (set in the model)"
+    parent.append(ET.Comment(f" {line.name} of {model.muscle_of(line.name).name}: F = k PCSA = {force:.1f} N; {split} "))
     muscle = _sub(parent, "Thelen2003Muscle", name=line.name)
     path = _sub(muscle, "GeometryPath", name="path")
     path_points = _sub(_sub(path, "PathPointSet"), "objects")
@@ -217,9 +237,12 @@ def _muscle(parent, model: Model, line, posture) -> None:
             _sub(wrap, "method", "hybrid")
             _sub(wrap, "range", "-1 -1")
     _sub(muscle, "max_isometric_force", f"{force:.6g}")
-    _sub(muscle, "optimal_fiber_length", f"{FIBRE_SHARE * length:.6g}")
-    _sub(muscle, "tendon_slack_length", f"{(1 - FIBRE_SHARE) * length:.6g}")
-    _sub(muscle, "pennation_angle_at_optimal", "0")
+    _sub(muscle, "optimal_fiber_length", f"{fibre * MM:.6g}")
+    _sub(muscle, "tendon_slack_length", f"{tendon * MM:.6g}")
+    _sub(muscle, "pennation_angle_at_optimal", f"{np.radians(architecture.pennation_deg if architecture else 0.0):.6g}")
+    if architecture is not None:
+        _sub(muscle, "max_contraction_velocity", f"{architecture.max_contraction_velocity:.6g}")
+        _sub(muscle, "FmaxTendonStrain", f"{architecture.tendon_strain_at_max:.6g}")
     _sub(muscle, "default_activation", f"{max(line.activation, 0.01):.6g}")
 
 
