@@ -20,6 +20,12 @@ solved by Clarabel (interior point) or OSQP (warm-started from the previous fram
 qpsolvers, then polished on its active set; ``p = 3`` (Crowninshield-Brand) is convex on
 ``F >= 0`` and solved by scipy's SLSQP from the ``p = 2`` solution.
 
+``force_length`` (``--force-length``, the seed's eq. 5.13: static optimisation "by considering
+the force-length property only") lowers each line's upper bound to ``F_max f_L(l~) cos alpha``,
+the fully active isometric force of its rigid-tendon Zajac unit at the frame's path length
+(:func:`workbench_muscle_forces.musculotendon.rigid_tendon_capacity`; the passive force is left
+out, as the seed's static problem did).
+
 :func:`kkt_violation` checks a frame's solution against the Karush-Kuhn-Tucker conditions
 itself (multipliers recovered by least squares on the free variables), independently of the
 solver that produced it.
@@ -36,9 +42,11 @@ from workbench.errors import WorkbenchError
 from workbench.model.export import max_isometric_force
 
 from workbench_dynamics.inverse import inverse_dynamics
-from workbench_dynamics.moment_arms import moment_arms
+from workbench_dynamics.moment_arms import moment_arms, path_lengths
 from workbench_dynamics.motion import Motion, derivatives
 from workbench_dynamics.multibody import Multibody
+
+from workbench_muscle_forces.musculotendon import line_parameters, rigid_tendon_capacity
 
 CRITERIA = {"stress2": 2, "stress3": 3}
 SOLVERS = ("clarabel", "osqp")
@@ -54,7 +62,8 @@ SOLVER_OPTIONS = {
 @dataclass
 class StaticResult:
     """Forces (N, frames x lines), residuals (N mm, frames x coordinates), the lines' maximal
-    forces (N) and each frame's KKT violation (normalised units)."""
+    forces (N), each frame's KKT violation (normalised units) and the forces' upper bounds (N,
+    frames x lines: ``F_max``, or ``F_max f_L cos alpha`` with ``force_length``)."""
 
     time: np.ndarray
     lines: list[str]
@@ -65,6 +74,7 @@ class StaticResult:
     criterion: str
     kkt: np.ndarray
     balanced: list[str]
+    bounds: np.ndarray | None = None
 
     @property
     def normalised(self) -> np.ndarray:
@@ -82,12 +92,13 @@ class StaticResult:
 @dataclass(frozen=True)
 class _Frame:
     """One frame's criterion stage in normalised variables ``x = F / F_max`` in [0, 1]:
-    ``moments @ x = target`` (N m), stress ``strength * x`` (MPa)."""
+    ``moments @ x = target`` (N m), stress ``strength * x`` (MPa), ``x <= upper``."""
 
     strength: np.ndarray
     moments: np.ndarray
     target: np.ndarray
     power: int
+    upper: np.ndarray
 
     def gradient(self, x) -> np.ndarray:
         return self.power * self.strength**self.power * np.abs(x) ** (self.power - 1)
@@ -98,7 +109,7 @@ class _Frame:
 
 def static_optimization(body: Multibody, motion: Motion, *, criterion: str = "stress2", strength_mpa: float | None = None,
                         lines: list[str] | None = None, coordinates: list[str] | None = None, solver: str = "clarabel",
-                        smoothing: float = 0.0, contact: str = "least-squares") -> StaticResult:
+                        smoothing: float = 0.0, contact: str = "least-squares", force_length: bool = False) -> StaticResult:
     """Muscle forces along ``motion`` (see the module docstring).
 
     Parameters
@@ -115,6 +126,8 @@ def static_optimization(body: Multibody, motion: Motion, *, criterion: str = "st
         Restrict the problem to these action lines and balanced coordinates (default: all).
     solver : {"clarabel", "osqp"}
         The QP solver (the p = 2 problem, and the warm start of p = 3).
+    force_length : bool
+        Bound each line by ``F_max f_L(l~) cos alpha`` at the frame's path length (seed eq. 5.13).
 
     Examples
     --------
@@ -131,26 +144,32 @@ def static_optimization(body: Multibody, motion: Motion, *, criterion: str = "st
     >>> bool((result.forces >= 0).all() and (result.kkt < 1e-6).all())
     True
     """
-    sharing = ForceSharing(body, criterion=criterion, strength_mpa=strength_mpa, lines=lines, coordinates=coordinates, solver=solver)
+    sharing = ForceSharing(body, criterion=criterion, strength_mpa=strength_mpa, lines=lines, coordinates=coordinates, solver=solver,
+                           force_length=force_length)
     torques = inverse_dynamics(body, motion, smoothing=smoothing, contact=contact).tau
     values = derivatives(motion, smoothing=smoothing)[0]
     forces = np.zeros((len(motion.time), len(sharing.lines)))
     residuals = np.zeros((len(motion.time), len(body.names)))
     kkt = np.zeros(len(motion.time))
+    bounds = np.zeros_like(forces)
     for frame in range(len(motion.time)):
         forces[frame], residuals[frame], kkt[frame] = sharing(values[frame] * body.scales, torques[frame])
-    return StaticResult(motion.time, sharing.lines, list(body.names), forces, residuals, sharing.max_forces, criterion, kkt, sharing.balanced)
+        bounds[frame] = sharing.bounds
+    return StaticResult(motion.time, sharing.lines, list(body.names), forces, residuals, sharing.max_forces, criterion, kkt,
+                        sharing.balanced, bounds)
 
 
 class ForceSharing:
     """The per-frame problem of :func:`static_optimization`, kept between calls (the options
     checked once, OSQP warm-started from the previous frame): calling it with a posture ``q``
     (rad / m) and generalised forces ``tau`` (N mm / N) gives the lines' forces (N), the
-    residuals (N mm, every coordinate) and the frame's KKT violation.  Also what the dynamics
-    plugin's muscle-driven controller calls at every control step."""
+    residuals (N mm, every coordinate) and the frame's KKT violation; ``bounds`` then holds the
+    frame's upper bounds (N).  Also what the dynamics plugin's muscle-driven controller calls at
+    every control step."""
 
     def __init__(self, body: Multibody, *, criterion: str = "stress2", strength_mpa: float | None = None,
-                 lines: list[str] | None = None, coordinates: list[str] | None = None, solver: str = "clarabel"):
+                 lines: list[str] | None = None, coordinates: list[str] | None = None, solver: str = "clarabel",
+                 force_length: bool = False):
         if criterion not in CRITERIA:
             raise WorkbenchError(f"--criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
         if solver not in SOLVERS:
@@ -163,11 +182,18 @@ class ForceSharing:
         self.balanced = _chosen(coordinates, body.names, "coordinate", "--coordinates")
         self.columns = [body.names.index(n) for n in self.balanced]
         self.max_forces, self.strengths = _capacities(model, self.lines, strength_mpa)
+        self.units = line_parameters(model, self.lines, strength_mpa=strength_mpa) if force_length else None
         self.previous = None
+        self.bounds = self.max_forces
 
     def __call__(self, q, tau) -> tuple[np.ndarray, np.ndarray, float]:
         arms = moment_arms(self.body, q, lines=self.lines)
-        problem = _problem(arms[:, self.columns], np.asarray(tau, float)[self.columns], self.max_forces, self.strengths, self.power)
+        upper = np.ones(len(self.lines))
+        if self.units is not None:
+            lengths = path_lengths(self.body, q, lines=self.lines)
+            upper = np.array([rigid_tendon_capacity(unit, length) for unit, length in zip(self.units, lengths)])
+        self.bounds = upper * self.max_forces
+        problem = _problem(arms[:, self.columns], np.asarray(tau, float)[self.columns], self.max_forces, self.strengths, self.power, upper)
         solution = _solve(problem, self.solver, self.previous)
         self.previous = solution
         forces = solution * self.max_forces
@@ -198,16 +224,22 @@ def _capacities(model, lines: list[str], strength_mpa: float | None) -> tuple[np
     return np.array(forces), np.array(strengths)
 
 
-def _problem(arms: np.ndarray, torques: np.ndarray, max_forces: np.ndarray, strengths: np.ndarray, power: int) -> _Frame:
-    """Stage 1 (the smallest residuals) and the criterion stage's problem, in N m."""
+def _problem(arms: np.ndarray, torques: np.ndarray, max_forces: np.ndarray, strengths: np.ndarray, power: int,
+             upper: np.ndarray) -> _Frame:
+    """Stage 1 (the smallest residuals) and the criterion stage's problem, in N m; ``upper`` the
+    bounds of ``x = F / F_max``."""
     from scipy.optimize import lsq_linear
 
     moments = arms.T * max_forces / 1000.0
     target = torques / 1000.0
     if not moments.any():
-        return _Frame(strengths, moments, np.zeros_like(target), power)
-    best = lsq_linear(moments, target, bounds=(0.0, 1.0), method="bvls", tol=1e-13)
-    return _Frame(strengths, moments, moments @ np.clip(best.x, 0.0, 1.0), power)
+        return _Frame(strengths, moments, np.zeros_like(target), power, upper)
+    # bvls needs lower < upper: a line with no capacity left is held at 0
+    free = upper > 1e-12
+    best = np.zeros(len(upper))
+    if free.any():
+        best[free] = lsq_linear(moments[:, free], target, bounds=(0.0, upper[free]), method="bvls", tol=1e-13).x
+    return _Frame(strengths, moments, moments @ np.clip(best, 0.0, upper), power, upper)
 
 
 def _solve(problem: _Frame, solver: str, previous) -> np.ndarray:
@@ -225,22 +257,22 @@ def _solve_power(problem: _Frame, start: np.ndarray) -> np.ndarray:
     count = len(problem.strength)
     rows = np.abs(problem.moments).max(axis=1) > 0
     moments, target = problem.moments[rows], problem.target[rows]
-    result = minimize(problem.objective, start, jac=problem.gradient, method="SLSQP", bounds=[(0.0, 1.0)] * count,
+    result = minimize(problem.objective, start, jac=problem.gradient, method="SLSQP", bounds=list(zip(np.zeros(count), problem.upper)),
                       constraints=[{"type": "eq", "fun": lambda x: moments @ x - target, "jac": lambda x: moments}],
                       options={"ftol": 1e-14, "maxiter": 1000})
-    solution = np.clip(result.x, 0.0, 1.0)
+    solution = np.clip(result.x, 0.0, problem.upper)
     if kkt_violation(problem, solution) > KKT_TOLERANCE:
         raise WorkbenchError(f"the p = {problem.power} criterion did not converge ({result.message})")
     return solution
 
 
 def _solve_qp(weights: np.ndarray, problem: _Frame, solver: str, start) -> np.ndarray:
-    """``min sum weights x^2`` subject to ``moments x = target``, ``0 <= x <= 1``, polished."""
+    """``min sum weights x^2`` subject to ``moments x = target``, ``0 <= x <= upper``, polished."""
     import qpsolvers
     from scipy import sparse
 
     count = len(weights)
-    lower, upper = np.zeros(count), np.ones(count)
+    lower, upper = np.zeros(count), problem.upper
     solution = qpsolvers.solve_qp(sparse.diags(2 * weights).tocsc(), np.zeros(count), A=sparse.csc_matrix(problem.moments),
                                   b=problem.target, lb=lower, ub=upper, solver=solver,
                                   initvals=start if solver == "osqp" else None, **SOLVER_OPTIONS[solver])
@@ -252,8 +284,8 @@ def _solve_qp(weights: np.ndarray, problem: _Frame, solver: str, start) -> np.nd
 def _polish(weights: np.ndarray, problem: _Frame, x: np.ndarray, *, active: float = 1e-6) -> np.ndarray:
     """Solve the equality-constrained QP exactly on the solver's active set (the bounds it
     reached held fixed), as OSQP's polishing does; keep the solver's answer if that leaves the box."""
-    fixed = (x <= active) | (x >= 1.0 - active)
-    held = np.where(x >= 1.0 - active, 1.0, 0.0) * fixed
+    fixed = (x <= active) | (x >= problem.upper - active)
+    held = np.where(x >= problem.upper - active, problem.upper, 0.0) * fixed
     free = ~fixed
     if not free.any():
         return held
@@ -262,10 +294,10 @@ def _polish(weights: np.ndarray, problem: _Frame, x: np.ndarray, *, active: floa
     inverse = 1.0 / (2 * weights[free])
     polished = held.copy()
     polished[free] = inverse * (matrix.T @ (np.linalg.pinv((matrix * inverse) @ matrix.T) @ remainder))
-    inside = (polished[free] >= -1e-12).all() and (polished[free] <= 1 + 1e-12).all()
+    inside = (polished[free] >= -1e-12).all() and (polished[free] <= problem.upper[free] + 1e-12).all()
     before = np.abs(problem.moments @ x - problem.target).max(initial=0.0)
-    if inside and np.abs(problem.moments @ np.clip(polished, 0, 1) - problem.target).max(initial=0.0) <= max(before, 1e-12):
-        return np.clip(polished, 0.0, 1.0)
+    if inside and np.abs(problem.moments @ np.clip(polished, 0, problem.upper) - problem.target).max(initial=0.0) <= max(before, 1e-12):
+        return np.clip(polished, 0.0, problem.upper)
     return x
 
 
@@ -277,7 +309,7 @@ def kkt_violation(problem: _Frame, x: np.ndarray, *, active: float = 1e-6) -> fl
     from scipy.optimize import nnls
 
     gradient = problem.gradient(x)
-    at_lower, at_upper = np.flatnonzero(x <= active), np.flatnonzero(x >= 1.0 - active)
+    at_lower, at_upper = np.flatnonzero(x <= active), np.flatnonzero(x >= problem.upper - active)
     count = len(x)
     # nu = nu_plus - nu_minus, both >= 0, so that the whole fit is a non-negative least squares
     system = np.hstack([problem.moments.T, -problem.moments.T, -np.eye(count)[:, at_lower], np.eye(count)[:, at_upper]])
@@ -285,7 +317,7 @@ def kkt_violation(problem: _Frame, x: np.ndarray, *, active: float = 1e-6) -> fl
     scale = max(1.0, float(np.abs(gradient).max()))
     violations = [
         float(np.abs(problem.moments @ x - problem.target).max(initial=0.0)),
-        float(np.clip(-x, 0, None).max()), float(np.clip(x - 1.0, 0, None).max()),
+        float(np.clip(-x, 0, None).max()), float(np.clip(x - problem.upper, 0, None).max()),
         float(np.abs(system @ multipliers + gradient).max()) / scale,
     ]
     return max(violations)

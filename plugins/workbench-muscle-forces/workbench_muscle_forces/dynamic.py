@@ -1,0 +1,417 @@
+"""Dynamic optimisation: excitations, activations and forces of the action lines along a motion,
+by direct collocation with CasADi + IPOPT (the approach of OpenSim Moco; seed §5.4.1, eq. 5.15-5.20).
+
+The optimal control problem, on ``nodes`` equally spaced times of the motion (trapezoidal
+collocation, as Moco's ``trapezoidal`` transcription):
+
+* **controls** -- the excitations ``u_i`` in ``[a_min, 1]`` (seed eq. 5.19) and one reserve
+  actuator ``r_j`` (N m, or N) per optimised coordinate;
+* **states** -- the optimised coordinates ``q`` (rad / m), their rates ``qd`` and the activations
+  ``a_i`` in ``[a_min, 1]``; the accelerations ``qdd`` are variables too (implicit dynamics, as
+  Moco's ``implicit`` mode): ``M(q) qdd + b(q, qd) = A(q)^T F^T + r`` at every node (seed eq.
+  5.16), the other coordinates following the motion as prescribed;
+* **musculotendon** -- Zajac's unit with a *rigid tendon* (:func:`.musculotendon.rigid_tendon_force`:
+  force-length, force-velocity, pennation, passive force; in this first version the tendon
+  force is an algebraic function of ``a``, ``l_MT``, ``v_MT``, so eq. 5.15's tendon-force state is
+  not needed -- a compliant tendon is not offered here);
+* **activation dynamics** ``da/dt = (u - a)(u / tau_rise + (1 - u) / tau_fall)`` (seed eq. 5.17,
+  :func:`.musculotendon.activation_rate`);
+* **boundary conditions** -- ``q`` and ``qd`` of the first node are the motion's (eq. 5.18);
+  the first activations are free;
+* **objective** (seed eq. 5.20), integrated by the trapezoidal rule over the nodes:
+  ``C1 sum_i (F_i / PCSA_i)^p + C2 |q - q_d|^2 + C3 |qd - qd_d|^2 + C_r |r|^2 + C_u |u|^2``
+  with the weights of :class:`DynamicWeights`.  The stress term has the static criterion's
+  exponent ``p`` (2 by default): eq. 5.20 as printed has ``p = 1``, which makes the sharing a
+  linear programme (one line at a time, the one with the largest ``PCSA x moment arm``) and
+  contradicts the seed's own finding that dynamic and static optimisation give close forces.
+
+The multibody terms (Pinocchio's RNEA) and the path geometry (lengths and moment arms through
+the wrapped paths, :mod:`workbench_dynamics.moment_arms`) are not CasADi expressions; they enter
+as local models at every node, re-expanded at each solution until the exact dynamics hold
+(:class:`_Problem`), so that each NLP is pure CasADi and IPOPT (shipped inside the casadi wheel,
+MUMPS) has the exact Hessian.  The initial guess is the static optimisation with
+``force_length`` at the nodes (activations from its forces, reserves from its residuals) and
+the reference motion.
+
+CasADi is imported only here (never together with OpenSim in one process).
+"""
+
+from __future__ import annotations
+
+import math
+import time as clock
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from workbench.errors import WorkbenchError
+
+from workbench_dynamics.moment_arms import moment_arms, path_lengths
+from workbench_dynamics.motion import Motion, Trajectory
+from workbench_dynamics.multibody import Multibody
+
+from workbench_muscle_forces import musculotendon as mt
+from workbench_muscle_forces.static import CRITERIA, _chosen, static_optimization
+
+#: IPOPT statuses accepted as a solution
+SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+#: finite-difference step (rad / m) of the moment arms' derivatives
+FD_STEP = 1e-6
+#: largest exact dynamics defect accepted (N m / N) and the local models' expansions allowed
+DEFECT_TOLERANCE = 1e-6
+MAX_EXPANSIONS = 8
+
+
+@dataclass(frozen=True)
+class DynamicWeights:
+    """Weights of the objective (seed eq. 5.20), each per second of motion.
+
+    Attributes
+    ----------
+    stress : float
+        ``C1``, per MPa^p of ``sum (F / PCSA)^p``.
+    tracking : float
+        ``C2``, per rad^2 (or m^2) of ``|q - q_d|^2``: 1e4 makes a 1 deg error cost about
+        what the stress of the whole elbow flexion with 10 kg does.
+    tracking_rate : float
+        ``C3``, per (rad/s)^2 of ``|qd - qd_d|^2``.
+    reserve : float
+        per (N m)^2 of the reserve actuators: large, so that they carry only what the lines cannot.
+    excitation : float
+        per unit excitation squared: a small regularisation, as Moco's control effort.
+    """
+
+    stress: float = 1.0
+    tracking: float = 1e4
+    tracking_rate: float = 10.0
+    reserve: float = 1e3
+    excitation: float = 1e-3
+
+
+@dataclass
+class DynamicResult:
+    """The solved trajectory at the nodes.
+
+    Attributes
+    ----------
+    time : ndarray
+        Node times (s).
+    lines, coordinates : list of str
+        The action lines and the optimised coordinates (``JOINT.parameter``).
+    forces : ndarray
+        Tendon forces (N), nodes x lines.
+    activations, excitations : ndarray
+        ``a`` and ``u`` (dimensionless), nodes x lines.
+    values, reference : ndarray
+        Optimised and desired coordinates (deg / mm), nodes x coordinates.
+    reserves : ndarray
+        Reserve actuators (N mm / N), nodes x coordinates.
+    max_forces : ndarray
+        ``F_max`` (N) per line.
+    static_forces : ndarray
+        The static optimisation with ``force_length`` at the nodes (N), the initial guess.
+    report : dict
+        Solver status, iterations, seconds, objective terms, weights.
+    """
+
+    time: np.ndarray
+    lines: list[str]
+    coordinates: list[str]
+    forces: np.ndarray
+    activations: np.ndarray
+    excitations: np.ndarray
+    values: np.ndarray
+    reference: np.ndarray
+    reserves: np.ndarray
+    max_forces: np.ndarray
+    static_forces: np.ndarray
+    report: dict = field(default_factory=dict)
+
+    @property
+    def normalised(self) -> np.ndarray:
+        """``F / F_max`` (dimensionless), nodes x lines."""
+        return self.forces / self.max_forces
+
+    @property
+    def tracking_error(self) -> np.ndarray:
+        """``q - q_d`` (deg / mm), nodes x coordinates."""
+        return self.values - self.reference
+
+
+def dynamic_optimization(body: Multibody, motion: Motion, *, lines: list[str] | None = None, coordinates: list[str] | None = None,
+                         nodes: int = 21, criterion: str = "stress2", strength_mpa: float | None = None,
+                         weights: DynamicWeights = DynamicWeights(), max_iterations: int = 1000, smoothing: float = 0.0) -> DynamicResult:
+    """Solve the optimal control problem of the module docstring along ``motion``.
+
+    Parameters
+    ----------
+    body : Multibody
+        The model's multibody system (loads included).
+    motion : Motion
+        The desired motion (deg / mm per coordinate, time s); the coordinates not optimised
+        follow it as prescribed.
+    lines : list of str, optional
+        The action lines (default: all of the model's).
+    coordinates : list of str, optional
+        The optimised coordinates (default: those the motion moves).  Their torques must not
+        involve the scapulo-thoracic contact (joints distal to the scapula: GH, UH, UR).
+    nodes : int
+        Collocation nodes over the motion's span (the seed used 21).
+    criterion : {"stress2", "stress3"}
+        The exponent ``p`` of the stress term.
+    strength_mpa : float, optional
+        Material strength ``k`` (MPa) of every line, instead of each muscle's own.
+    weights : DynamicWeights
+        The objective's weights.
+    max_iterations : int
+        IPOPT's iteration limit.
+    """
+    import casadi as ca
+
+    if criterion not in CRITERIA:
+        raise WorkbenchError(f"--criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
+    if not (isinstance(nodes, int) and 3 <= nodes <= 500):
+        raise WorkbenchError(f"--nodes must be an integer from 3 to 500, got {nodes!r}")
+    model = body.source
+    names = _chosen(lines, [line.name for line in model.action_lines], "action line", "--lines")
+    moving = [n for n, column in zip(motion.names, motion.values.T) if np.ptp(column) > 0]
+    chosen = _chosen(coordinates if coordinates is not None else (moving or None), list(body.names), "coordinate", "--coordinates")
+    if coordinates is None and not moving:
+        raise WorkbenchError("--coordinates: the motion moves no coordinate; name the ones to optimise")
+    units = mt.line_parameters(model, names, strength_mpa=strength_mpa)
+    power = CRITERIA[criterion]
+    columns = [body.names.index(n) for n in chosen]
+    started = clock.perf_counter()
+
+    # the reference at the nodes, in body units (rad / m) and in the motion's units (deg / mm)
+    times = np.linspace(motion.time[0], motion.time[-1], nodes)
+    step = times[1] - times[0]
+    trajectory = Trajectory(motion, smoothing=smoothing)
+    position, rate, acceleration = (_full(body, motion, trajectory(times, nu), nu) for nu in (0, 1, 2))
+    q_ref, qd_ref, qdd_ref = (d * body.scales for d in (position, rate, acceleration))
+    pcsa_mm2 = np.array([model.action_line(n).pcsa_cm2 * 100.0 for n in names])
+
+    static = static_optimization(body, Motion(times, list(body.names), position), lines=names, coordinates=chosen,
+                                 criterion=criterion, strength_mpa=strength_mpa, force_length=True, smoothing=smoothing)
+    guess = np.clip(static.forces / np.maximum(static.bounds, 1e-9), mt.MINIMUM_ACTIVATION, 1.0)
+    problem = _Problem(body, names, units, columns, q_ref, qd_ref, qdd_ref, step, power, pcsa_mm2, weights)
+    iterate = {"q": q_ref[:, columns], "qd": qd_ref[:, columns], "qdd": qdd_ref[:, columns], "a": guess, "u": guess,
+               "r": static.residuals[:, columns] / body.force_scales[columns]}
+    history = []
+    for outer in range(MAX_EXPANSIONS):
+        solved, stats, objective = problem.solve(iterate, max_iterations)
+        change = max(float(np.abs(solved[key] - iterate[key]).max()) for key in ("q", "qd", "qdd"))
+        iterate = solved
+        defect = problem.exact_defect(iterate)
+        history.append({"iterations": int(stats["iter_count"]), "status": stats["return_status"], "expansion_change": change,
+                        "dynamics_defect": defect})
+        if stats["return_status"] not in SOLVED:
+            raise WorkbenchError(f"dynamic optimisation: IPOPT stopped without a solution ({stats['return_status']}, "
+                                 f"{stats['iter_count']} iterations); try more --nodes or fewer --lines")
+        if defect <= DEFECT_TOLERANCE:
+            break
+    else:
+        raise WorkbenchError(f"dynamic optimisation: the local models did not converge (dynamics defect {defect:.3g} N m "
+                             f"after {MAX_EXPANSIONS} expansions)")
+    forces = problem.exact_forces(iterate)
+    result = DynamicResult(
+        time=times, lines=names, coordinates=chosen, forces=forces, activations=iterate["a"], excitations=iterate["u"],
+        values=iterate["q"] / body.scales[columns], reference=position[:, columns], reserves=iterate["r"] * body.force_scales[columns],
+        max_forces=np.array([u.max_isometric_force_n for u in units]), static_forces=static.forces,
+    )
+    result.report = {
+        "solver": f"ipopt (casadi {ca.__version__}), trapezoidal direct collocation, rigid tendon, exact Hessian of local models",
+        "status": history[-1]["status"], "iterations": sum(h["iterations"] for h in history), "expansions": history,
+        "seconds": clock.perf_counter() - started, "nodes": nodes, "criterion": criterion, "weights": asdict(weights),
+        "objective": objective, "dynamics_defect_n_m": history[-1]["dynamics_defect"],
+        "tracking_error_max": {n: float(np.abs(result.tracking_error[:, i]).max()) for i, n in enumerate(chosen)},
+        "reserve_max": {n: float(np.abs(result.reserves[:, i]).max()) for i, n in enumerate(chosen)},
+        "static_difference_percent_of_peak": static_difference(result),
+    }
+    return result
+
+
+def static_difference(result: DynamicResult) -> dict[str, float]:
+    """Per line, the largest ``|F_dynamic - F_static|`` over the nodes as a percentage of the
+    static force's peak (the static optimisation with force-length, at the same nodes)."""
+    peaks = np.maximum(result.static_forces.max(axis=0), 1e-12)
+    difference = np.abs(result.forces - result.static_forces).max(axis=0) / peaks * 100
+    return {name: float(d) for name, d in zip(result.lines, difference)}
+
+
+def _full(body: Multibody, motion: Motion, table: np.ndarray, nu: int) -> np.ndarray:
+    """Every coordinate's value (nu = 0) or derivative at the nodes, from the motion's columns
+    (the coordinates the motion leaves out rest, still)."""
+    table = np.atleast_2d(table).reshape(table.shape[0], -1)
+    full = np.tile([c.rest if nu == 0 else 0.0 for c in body.coordinates], (table.shape[0], 1))
+    for column, name in enumerate(motion.names):
+        full[:, body.names.index(name)] = table[:, column]
+    return full
+
+
+class _Math:
+    """CasADi's functions under numpy's names, for the curves of :mod:`.musculotendon`."""
+
+    def __init__(self):
+        import casadi as ca
+
+        self.exp, self.log, self.sqrt, self.fmax, self.fmin = ca.exp, ca.log, ca.sqrt, ca.fmax, ca.fmin
+        self.where = ca.if_else
+
+
+class _Problem:
+    """The collocation NLP on local models of the skeleton, re-expanded until exact.
+
+    Per node ``k``, around the current iterate ``(q~, qd~, qdd~)`` of the optimised coordinates:
+
+    * path lengths to second order, ``l(q) = l~ - A~ d + d^T H d / 2`` (``d = q - q~``; ``A~`` the
+      exact moment arms, ``H = -dA/dq`` by central differences of them), and the moment arms as
+      its exact derivative ``A(q) = A~ - H d`` -- so the lines do work consistently with their
+      lengths (the polynomial path models of Falisse et al. 2019, here local);
+    * the inverse dynamics to first order, ``tau~ + dtau/dq d + dtau/dqd d' + M d''`` (Pinocchio's
+      analytical RNEA derivatives);
+    * the prescribed coordinates' share of the path rates, to first order in ``d``.
+
+    Each NLP is pure CasADi (IPOPT with the exact Hessian); after a solve the models are
+    expanded again at the solution, until the exact dynamics (:meth:`exact_defect`, evaluated
+    with Pinocchio and the wrapped paths) hold to :data:`DEFECT_TOLERANCE` at every node.
+    """
+
+    def __init__(self, body, names, units, columns, q_ref, qd_ref, qdd_ref, step, power, pcsa_mm2, weights):
+        self.body, self.names, self.units, self.columns = body, names, units, columns
+        self.q_ref, self.qd_ref, self.qdd_ref = q_ref, qd_ref, qdd_ref
+        self.step, self.power, self.pcsa_mm2, self.weights = step, power, pcsa_mm2, weights
+        self.others = [j for j in range(len(body.names)) if j not in columns]
+        self.length_units = np.array([1.0 if c.rotational else 1000.0 for c in body.coordinates])
+        self.force_scales = body.force_scales[columns]
+
+    def _full(self, k, iterate):
+        """Full-model ``(q, qd, qdd)`` (rad / m) at node ``k``: the iterate's optimised coordinates."""
+        state = [self.q_ref[k].copy(), self.qd_ref[k].copy(), self.qdd_ref[k].copy()]
+        for full, key in zip(state, ("q", "qd", "qdd")):
+            full[self.columns] = iterate[key][k]
+        return state
+
+    def _geometry(self, q, k):
+        """Exact ``(A over the optimised coordinates mm, l_MT mm, path rates mm/s the prescribed
+        coordinates cause at node k)`` at ``q`` (rad / m)."""
+        arms = moment_arms(self.body, q, lines=self.names)
+        rates = self.qd_ref[k, self.others] * self.length_units[self.others]
+        return arms[:, self.columns], path_lengths(self.body, q, lines=self.names), -arms[:, self.others] @ rates
+
+    def _expansion(self, k, iterate):
+        """The local models of node ``k`` around the iterate (numpy coefficients)."""
+        import pinocchio as pin
+
+        q, qd, qdd = self._full(k, iterate)
+        arms, lengths, prescribed = self._geometry(q, k)
+        count = len(self.columns)
+        hessians = np.zeros((len(self.names), count, count))
+        prescribed_slope = np.zeros((len(self.names), count))
+        for index, j in enumerate(self.columns):
+            delta = np.zeros_like(q)
+            delta[j] = FD_STEP
+            plus, minus = self._geometry(q + delta, k), self._geometry(q - delta, k)
+            hessians[:, :, index] = -(plus[0] - minus[0]) / (2 * FD_STEP)
+            prescribed_slope[:, index] = (plus[2] - minus[2]) / (2 * FD_STEP)
+        hessians = (hessians + hessians.transpose(0, 2, 1)) / 2
+        dq, dv, da = pin.computeRNEADerivatives(self.body.pin_model, self.body.data, q, qd, qdd)
+        mass = np.triu(da) + np.triu(da, 1).T
+        tau = pin.rnea(self.body.pin_model, self.body.data, q, qd, qdd)
+        c = self.columns
+        return {"q": q[c], "qd": qd[c], "qdd": qdd[c], "arms": arms, "lengths": lengths, "hessians": hessians,
+                "prescribed": prescribed, "prescribed_slope": prescribed_slope, "tau": tau[c], "dq": dq[np.ix_(c, c)],
+                "dv": dv[np.ix_(c, c)], "mass": mass[np.ix_(c, c)]}
+
+    def _force(self, xp, activation, lengths, velocities):
+        import casadi as ca
+
+        return ca.vertcat(*[mt.rigid_tendon_force(unit, activation[i], lengths[i], velocities[i], xp) for i, unit in enumerate(self.units)])
+
+    def solve(self, iterate, max_iterations):
+        """One NLP on the models expanded at ``iterate``; returns the solution (numpy, nodes first),
+        IPOPT's statistics and the objective's terms."""
+        import casadi as ca
+
+        nodes, n_c, n_l = len(self.q_ref), len(self.columns), len(self.names)
+        weights, step, xp = self.weights, self.step, _Math()
+        opti = ca.Opti()
+        Q, QD, QDD, R = (opti.variable(n_c, nodes) for _ in range(4))
+        A, U = opti.variable(n_l, nodes), opti.variable(n_l, nodes)
+        forces, rates = [], []
+        for k in range(nodes):
+            e = self._expansion(k, iterate)
+            d = Q[:, k] - e["q"]
+            arms = ca.DM(e["arms"]) - ca.horzcat(*[ca.mtimes(ca.DM(e["hessians"][:, :, j]), d) for j in range(n_c)]) if n_c > 1 else \
+                ca.DM(e["arms"]) - ca.DM(e["hessians"][:, :, 0]) * d
+            lengths = ca.vertcat(*[e["lengths"][i] - ca.dot(ca.DM(e["arms"][i]), d) + ca.bilin(ca.DM(e["hessians"][i]), d, d) / 2
+                                   for i in range(n_l)])
+            velocities = -ca.mtimes(arms, QD[:, k] * self.length_units[self.columns]) + e["prescribed"] + ca.mtimes(ca.DM(e["prescribed_slope"]), d)
+            force = self._force(xp, A[:, k], lengths, velocities)
+            forces.append(force)
+            tau = e["tau"] + ca.mtimes(ca.DM(e["dq"]), d) + ca.mtimes(ca.DM(e["dv"]), QD[:, k] - e["qd"]) + ca.mtimes(ca.DM(e["mass"]), QDD[:, k] - e["qdd"])
+            opti.subject_to(tau - ca.mtimes(arms.T, force) / self.force_scales - R[:, k] == 0)
+            rates.append(mt.activation_rate(U[:, k], A[:, k]))
+        for k in range(nodes - 1):
+            opti.subject_to(Q[:, k + 1] - Q[:, k] == step / 2 * (QD[:, k] + QD[:, k + 1]))
+            opti.subject_to(QD[:, k + 1] - QD[:, k] == step / 2 * (QDD[:, k] + QDD[:, k + 1]))
+            opti.subject_to(A[:, k + 1] - A[:, k] == step / 2 * (rates[k] + rates[k + 1]))
+        opti.subject_to(Q[:, 0] == self.q_ref[0, self.columns])
+        opti.subject_to(QD[:, 0] == self.qd_ref[0, self.columns])
+        opti.subject_to(opti.bounded(mt.MINIMUM_ACTIVATION, ca.vec(A), 1.0))
+        opti.subject_to(opti.bounded(mt.MINIMUM_ACTIVATION, ca.vec(U), 1.0))
+        for row, j in enumerate(self.columns):
+            c = self.body.coordinates[j]
+            opti.subject_to(opti.bounded(c.min * c.scale, Q[row, :], c.max * c.scale))
+        quadrature = np.full(nodes, step)
+        quadrature[[0, -1]] = step / 2
+        q_ref, qd_ref = self.q_ref[:, self.columns], self.qd_ref[:, self.columns]
+        terms = {
+            "stress": weights.stress * sum(quadrature[k] * ca.sum1((forces[k] / self.pcsa_mm2) ** self.power) for k in range(nodes)),
+            "tracking": weights.tracking * sum(quadrature[k] * ca.sumsqr(Q[:, k] - q_ref[k]) for k in range(nodes)),
+            "tracking_rate": weights.tracking_rate * sum(quadrature[k] * ca.sumsqr(QD[:, k] - qd_ref[k]) for k in range(nodes)),
+            "reserve": weights.reserve * sum(quadrature[k] * ca.sumsqr(R[:, k]) for k in range(nodes)),
+            "excitation": weights.excitation * sum(quadrature[k] * ca.sumsqr(U[:, k]) for k in range(nodes)),
+        }
+        opti.minimize(sum(terms.values()))
+        for variable, key in ((Q, "q"), (QD, "qd"), (QDD, "qdd"), (A, "a"), (U, "u"), (R, "r")):
+            opti.set_initial(variable, np.asarray(iterate[key]).T)
+        opti.solver("ipopt", {"print_time": False}, {"print_level": int(__import__("os").environ.get("WB_IPOPT_PRINT", 0)),
+                                                      "max_iter": max_iterations, "tol": 1e-8, "acceptable_tol": 1e-6, "mu_strategy": "adaptive"})
+        try:
+            solution = opti.solve()
+        except RuntimeError:
+            stats = opti.stats()
+            return iterate, {"return_status": stats.get("return_status", "unknown"), "iter_count": stats.get("iter_count", 0)}, {}
+        value = solution.value
+
+        def table(variable, rows):
+            return np.asarray(value(variable)).reshape(rows, nodes).T
+
+        solved = {"q": table(Q, n_c), "qd": table(QD, n_c), "qdd": table(QDD, n_c), "a": table(A, n_l), "u": table(U, n_l),
+                  "r": table(R, n_c)}
+        return solved, solution.stats(), {name: float(value(term)) for name, term in terms.items()}
+
+    def exact_forces(self, iterate) -> np.ndarray:
+        """Tendon forces (N, nodes x lines) of the iterate on the exact path geometry."""
+        rows = []
+        for k in range(len(self.q_ref)):
+            q, qd, _ = self._full(k, iterate)
+            arms, lengths, prescribed = self._geometry(q, k)
+            velocities = -arms @ (qd[self.columns] * self.length_units[self.columns]) + prescribed
+            rows.append([mt.rigid_tendon_force(unit, iterate["a"][k, i], lengths[i], velocities[i]) for i, unit in enumerate(self.units)])
+        return np.array(rows)
+
+    def exact_defect(self, iterate) -> float:
+        """Largest ``|tau(q, qd, qdd) - A^T F / 1000 - r|`` (N m / N) over the nodes, on the exact
+        multibody (Pinocchio RNEA) and path geometry: zero when the local models are exact."""
+        import pinocchio as pin
+
+        forces = self.exact_forces(iterate)
+        worst = 0.0
+        for k in range(len(self.q_ref)):
+            q, qd, qdd = self._full(k, iterate)
+            arms = self._geometry(q, k)[0]
+            tau = pin.rnea(self.body.pin_model, self.body.data, q, qd, qdd)[self.columns]
+            worst = max(worst, float(np.abs(tau - arms.T @ forces[k] / self.force_scales - iterate["r"][k]).max()))
+        return worst
