@@ -135,3 +135,34 @@ def test_the_muscles_controller_needs_a_force_sharing(loaded_arm, flexion):
 
     with pytest.raises(WorkbenchError, match="muscles controller needs a force-sharing function"):
         simulate(loaded_arm, flexion, SimulationOptions(controller="muscles"))
+
+
+def test_force_length_bounds_bind_in_deep_flexion():
+    """--force-length (seed eq. 5.13): each line's bound is F_max f_L(l_M / l_0^M) cos(alpha) at the
+    frame's path length (recomputed here from the rigid-tendon geometry), and in deep flexion with
+    10 kg the bounds bind -- forces at the bound, the rest left to the residual."""
+    from workbench_dynamics.moment_arms import path_lengths
+    from workbench_muscle_forces import musculotendon as mt
+
+    model, files = upper_limb()
+    body = build_multibody(model, density_kg_m3=1100, meshes={b.name: files[b.mesh] for b in model.bones},
+                           loads=[PointLoad(10.0, "radius", (490.0, 117.0, -752.0))])
+    three = ["biceps_long_head", "brachialis", "brachioradialis"]
+    time, values = minimum_jerk([-45.0], [-135.0], 1.0, rate_hz=10)
+    table = np.tile([c.rest for c in body.coordinates], (len(time), 1))
+    table[:, body.names.index("UH.theta_u")] = values[:, 0]
+    motion = Motion(time, list(body.names), table)
+    free = static_optimization(body, motion, coordinates=["UH.theta_u"], lines=three)
+    bounded = static_optimization(body, motion, coordinates=["UH.theta_u"], lines=three, force_length=True)
+    units = mt.line_parameters(model, three)
+    for frame in range(len(time)):
+        lengths = path_lengths(body, table[frame] * body.scales, lines=three)
+        for i, unit in enumerate(units):
+            fibre = lengths[i] - unit.tendon_slack_length_mm  # no pennation: l_M = l_MT - l_0^T
+            assert bounded.bounds[frame, i] == pytest.approx(unit.max_isometric_force_n * mt.active_force_length(fibre / unit.optimal_fibre_length_mm))
+    assert (bounded.forces <= bounded.bounds + 1e-9).all() and (bounded.kkt <= 1e-6).all()
+    last = -1  # 135 deg: the fibres are short, the bounds far below F_max and all reached
+    assert (bounded.bounds[last] < 0.6 * bounded.max_forces).all()
+    assert np.allclose(bounded.forces[last], bounded.bounds[last], rtol=1e-6)
+    assert (free.forces[last] > bounded.bounds[last] + 1).any()  # without the bound some line carries more
+    assert abs(bounded.residuals[last, body.names.index("UH.theta_u")]) > abs(free.residuals[last, body.names.index("UH.theta_u")]) + 1000

@@ -60,6 +60,8 @@ FD_STEP = 1e-6
 #: largest exact dynamics defect accepted (N m / N) and the local models' expansions allowed
 DEFECT_TOLERANCE = 1e-6
 MAX_EXPANSIONS = 8
+#: IPOPT's options (exact Hessian, MUMPS; ``sb`` silences its banner)
+IPOPT_OPTIONS = {"print_level": 0, "sb": "yes", "tol": 1e-8, "acceptable_tol": 1e-6, "mu_strategy": "adaptive"}
 
 
 @dataclass(frozen=True)
@@ -104,6 +106,9 @@ class DynamicResult:
         ``a`` and ``u`` (dimensionless), nodes x lines.
     values, reference : ndarray
         Optimised and desired coordinates (deg / mm), nodes x coordinates.
+    rates, accelerations : ndarray
+        The optimised coordinates' first and second time derivatives (deg/s, deg/s^2 or mm/s,
+        mm/s^2), nodes x coordinates.
     reserves : ndarray
         Reserve actuators (N mm / N), nodes x coordinates.
     max_forces : ndarray
@@ -122,6 +127,8 @@ class DynamicResult:
     excitations: np.ndarray
     values: np.ndarray
     reference: np.ndarray
+    rates: np.ndarray
+    accelerations: np.ndarray
     reserves: np.ndarray
     max_forces: np.ndarray
     static_forces: np.ndarray
@@ -216,7 +223,8 @@ def dynamic_optimization(body: Multibody, motion: Motion, *, lines: list[str] | 
     forces = problem.exact_forces(iterate)
     result = DynamicResult(
         time=times, lines=names, coordinates=chosen, forces=forces, activations=iterate["a"], excitations=iterate["u"],
-        values=iterate["q"] / body.scales[columns], reference=position[:, columns], reserves=iterate["r"] * body.force_scales[columns],
+        values=iterate["q"] / body.scales[columns], reference=position[:, columns], rates=iterate["qd"] / body.scales[columns],
+        accelerations=iterate["qdd"] / body.scales[columns], reserves=iterate["r"] * body.force_scales[columns],
         max_forces=np.array([u.max_isometric_force_n for u in units]), static_forces=static.forces,
     )
     result.report = {
@@ -376,8 +384,7 @@ class _Problem:
         opti.minimize(sum(terms.values()))
         for variable, key in ((Q, "q"), (QD, "qd"), (QDD, "qdd"), (A, "a"), (U, "u"), (R, "r")):
             opti.set_initial(variable, np.asarray(iterate[key]).T)
-        opti.solver("ipopt", {"print_time": False}, {"print_level": int(__import__("os").environ.get("WB_IPOPT_PRINT", 0)),
-                                                      "max_iter": max_iterations, "tol": 1e-8, "acceptable_tol": 1e-6, "mu_strategy": "adaptive"})
+        opti.solver("ipopt", {"print_time": False}, IPOPT_OPTIONS | {"max_iter": max_iterations})
         try:
             solution = opti.solve()
         except RuntimeError:

@@ -1,6 +1,8 @@
-"""Recipe step ``muscles.static_optimization`` (reads ``topological_model`` and ``motion``,
+"""Recipe steps ``muscles.static_optimization`` (reads ``topological_model`` and ``motion``,
 writes ``muscle_forces``: FORCES.csv as ``workbench model static-optimization`` writes it) and
-the artefact kind it adds.  Imports only pydantic and the plugin API at load time."""
+``muscles.dynamic_optimization`` (same inputs, writes ``muscle_dynamics``: the run folder of
+``workbench model dynamic-optimization``), and the artefact kinds they add.  Imports only
+pydantic and the plugin API at load time."""
 
 from __future__ import annotations
 
@@ -23,6 +25,19 @@ class StaticParameters(BaseModel):
     lines: Optional[list[str]] = None
     density_kg_m3: Optional[float] = Field(None, gt=0, lt=1e5)
     loads: list[str] = Field(default_factory=list, description="point masses KG@BONE:x,y,z (kg; mm of O0 at rest)")
+    force_length: bool = Field(False, description="bound each line by F_max f_L cos(alpha) at its current length (seed eq. 5.13)")
+
+
+class DynamicParameters(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    criterion: str = Field("stress2", pattern="^(stress2|stress3)$")
+    strength_mpa: Optional[float] = Field(None, gt=0, le=100)
+    coordinates: Optional[list[str]] = None
+    lines: Optional[list[str]] = None
+    nodes: int = Field(21, ge=3, le=500, description="collocation nodes (the seed used 21)")
+    density_kg_m3: Optional[float] = Field(None, gt=0, lt=1e5)
+    loads: list[str] = Field(default_factory=list, description="point masses KG@BONE:x,y,z (kg; mm of O0 at rest)")
 
 
 def _static_step(context: RunContext, parameters: StaticParameters) -> dict[str, Path]:
@@ -35,11 +50,33 @@ def _static_step(context: RunContext, parameters: StaticParameters) -> dict[str,
     body = body_for_step(context, parameters)
     motion = read_motion(context.input("motion"), body)
     result = static_optimization(body, motion, criterion=parameters.criterion, strength_mpa=parameters.strength_mpa,
-                                 lines=parameters.lines, coordinates=parameters.coordinates)
+                                 lines=parameters.lines, coordinates=parameters.coordinates, force_length=parameters.force_length)
     header = ["time", *result.lines, *(f"residual.{n}" for n in result.coordinates)]
     path = write_table_csv(context.out_dir / "forces.csv", header, np.column_stack([result.time, result.forces, result.residuals]))
     write_table_csv(context.out_dir / "forces_normalised.csv", ["time", *result.lines], np.column_stack([result.time, result.normalised]))
     return {"muscle_forces": path}
+
+
+def _dynamic_step(context: RunContext, parameters: DynamicParameters) -> dict[str, Path]:
+    from workbench_dynamics.motion import read_motion
+    from workbench_dynamics.steps import body_for_step
+    from workbench_muscle_forces.cli import write_dynamic
+    from workbench_muscle_forces.dynamic import dynamic_optimization
+
+    body = body_for_step(context, parameters)
+    motion = read_motion(context.input("motion"), body)
+    result = dynamic_optimization(body, motion, lines=parameters.lines, coordinates=parameters.coordinates, nodes=parameters.nodes,
+                                  criterion=parameters.criterion, strength_mpa=parameters.strength_mpa)
+    folder = context.out_dir / "dynamic_optimization"
+    folder.mkdir(parents=True, exist_ok=True)
+    write_dynamic(result, folder)
+    return {"muscle_dynamics": folder}
+
+
+def _folder(path):
+    from workbench.io import read_json
+
+    return read_json(Path(path) / "report.json")
 
 
 def _csv(path):
@@ -48,9 +85,14 @@ def _csv(path):
     return read_table_csv(path)
 
 
-KINDS = [ArtefactKind("muscle_forces", "file", "FORCES.csv: time (s), force per action line (N), residual.JOINT.param (N mm)", _csv)]
+KINDS = [ArtefactKind("muscle_forces", "file", "FORCES.csv: time (s), force per action line (N), residual.JOINT.param (N mm)", _csv),
+         ArtefactKind("muscle_dynamics", "folder", "a dynamic optimisation run: forces/activations/excitations/tracking CSV + PNG, "
+                      "report.json", _folder)]
 
 STEPS = [
     FunctionStep("muscles.static_optimization", _static_step, StaticParameters, reads=(MODEL_ARTEFACT, "motion"), writes=("muscle_forces",),
-                 version="1", summary="muscle forces by static optimisation (sum of stress^p, residual actuators) along a motion"),
+                 version="2", summary="muscle forces by static optimisation (sum of stress^p, residual actuators) along a motion"),
+    FunctionStep("muscles.dynamic_optimization", _dynamic_step, DynamicParameters, reads=(MODEL_ARTEFACT, "motion"),
+                 writes=("muscle_dynamics",), version="1",
+                 summary="excitations, activations and forces by direct collocation (CasADi + IPOPT, Zajac units) tracking a motion"),
 ]

@@ -1,0 +1,173 @@
+"""Dynamic optimisation (issue 14, item 3) on the seed's 1-DOF three-line elbow: the exact
+dynamics, tracking, the static optimisation at the same nodes, the closed form of the sharing,
+and an independent integration of the activation dynamics."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pinocchio")
+pytest.importorskip("casadi")
+
+from workbench.errors import WorkbenchError  # noqa: E402
+from workbench.model.template import upper_limb  # noqa: E402
+from workbench_dynamics.moment_arms import moment_arms, path_lengths  # noqa: E402
+from workbench_dynamics.motion import Motion, minimum_jerk  # noqa: E402
+from workbench_dynamics.multibody import PointLoad, build_multibody  # noqa: E402
+from workbench_muscle_forces import musculotendon as mt  # noqa: E402
+from workbench_muscle_forces.dynamic import dynamic_optimization  # noqa: E402
+from workbench_muscle_forces.static import static_optimization  # noqa: E402
+
+THREE = ["biceps_long_head", "brachialis", "brachioradialis"]
+WRIST = (490.0, 117.0, -752.0)
+ELBOW = "UH.theta_u"
+
+
+def _arm(kg):
+    model, files = upper_limb()
+    return build_multibody(model, density_kg_m3=1100, meshes={b.name: files[b.mesh] for b in model.bones}, loads=[PointLoad(kg, "radius", WRIST)])
+
+
+def _flexion():
+    """Elbow flexion 45 -> 135 deg (UH.theta_u -45 -> -135, flexion negative) in 1 s, minimum jerk."""
+    time, values = minimum_jerk([-45.0], [-135.0], 1.0, rate_hz=100)
+    return Motion(time, [ELBOW], values)
+
+
+@pytest.fixture(scope="module")
+def elbow():
+    body = _arm(2.0)
+    return body, dynamic_optimization(body, _flexion(), lines=THREE, nodes=21)
+
+
+def _full(body, result, values):
+    table = np.tile([c.rest for c in body.coordinates], (len(result.time), 1))
+    table[:, body.names.index(ELBOW)] = values
+    return table
+
+
+def test_the_solution_satisfies_the_exact_dynamics(elbow):
+    """Recomputed here: Pinocchio's RNEA at the solution equals the lines' torque plus the reserve,
+    and the forces are the rigid-tendon units' at the exact path lengths and rates."""
+    import pinocchio as pin
+
+    body, result = elbow
+    units = mt.line_parameters(body.source, THREE)
+    column = body.names.index(ELBOW)
+    q, qd, qdd = (_full(body, result, v) * body.scales for v in (result.values[:, 0], result.rates[:, 0], result.accelerations[:, 0]))
+    qd[:, [j for j in range(len(body.names)) if j != column]] = 0
+    qdd[:, [j for j in range(len(body.names)) if j != column]] = 0
+    for k in range(len(result.time)):
+        arms = moment_arms(body, q[k], lines=THREE)[:, column]
+        lengths = path_lengths(body, q[k], lines=THREE)
+        forces = [mt.rigid_tendon_force(u, result.activations[k, i], lengths[i], -arms[i] * qd[k, column]) for i, u in enumerate(units)]
+        assert np.allclose(forces, result.forces[k], rtol=1e-9, atol=1e-9)
+        tau = pin.rnea(body.pin_model, body.data, q[k], qd[k], qdd[k])[column] * 1000  # N mm
+        assert tau == pytest.approx(arms @ result.forces[k] + result.reserves[k, 0], abs=1e-3)
+    assert result.report["status"] == "Solve_Succeeded"
+
+
+def test_tracks_to_a_degree_and_matches_the_static_forces(elbow):
+    """The seed (§5.4.1, Fig. 5.19): dynamic and static optimisation give close forces."""
+    body, result = elbow
+    assert np.abs(result.tracking_error).max() <= 1.0
+    assert np.abs(result.reserves).max() < 1.0  # N mm: the lines carry the motion
+    motion = Motion(result.time, list(body.names), _full(body, result, result.reference[:, 0]))
+    for force_length in (False, True):
+        static = static_optimization(body, motion, lines=THREE, coordinates=[ELBOW], force_length=force_length).forces
+        peak = static.max(axis=0)
+        assert (np.abs(result.forces - static) <= 0.15 * peak).all()
+    assert max(result.report["static_difference_percent_of_peak"].values()) <= 15
+
+
+def test_the_stress_share_follows_pcsa_times_moment_arm(elbow):
+    """min sum (F/PCSA)^2 subject to sum r F = tau: the stresses F_i / PCSA_i are in proportion to
+    PCSA_i r_i (the seed's explanation of Fig. 5.19) -- to 3 % of their sum at the nodes away
+    from the start (activation dynamics, force-velocity and the excitation term perturb it)."""
+    body, result = elbow
+    pcsa = np.array([body.source.action_line(n).pcsa_cm2 for n in THREE])
+    column = body.names.index(ELBOW)
+    q = _full(body, result, result.values[:, 0]) * body.scales
+    for k in range(3, len(result.time)):
+        arms = -moment_arms(body, q[k], lines=THREE)[:, column]
+        stress = result.forces[k] / pcsa
+        expected = pcsa * arms / np.sum(pcsa * arms) * stress.sum()
+        assert np.abs(stress - expected).max() <= 0.03 * stress.sum()
+
+
+def test_the_activations_follow_the_excitations(elbow):
+    """scipy integrates da/dt from the solution's first activations under its excitations,
+    linear between the nodes (as the seed reconstructed them): the collocation's activations agree."""
+    from scipy.integrate import solve_ivp
+
+    _, result = elbow
+
+    def rate(t, a):
+        u = np.array([np.interp(t, result.time, result.excitations[:, i]) for i in range(len(a))])
+        return mt.activation_rate(u, a)
+
+    solution = solve_ivp(rate, (result.time[0], result.time[-1]), result.activations[0], t_eval=result.time, rtol=1e-9, atol=1e-11,
+                         max_step=0.005)
+    assert np.abs(solution.y.T - result.activations).max() < 0.02
+
+
+@pytest.mark.xfail(strict=True, reason="with 10 kg the three lines cannot carry the flexion past ~110 deg in this model: the static "
+                                       "optimisation with force-length already needs residuals of ~10 N m at 135 deg (docs/muscle_forces.md)")
+def test_the_seeds_ten_kilogram_case():
+    body = _arm(10.0)
+    result = dynamic_optimization(body, _flexion(), lines=THREE, nodes=21)
+    assert np.abs(result.tracking_error).max() <= 1.0 and max(result.report["static_difference_percent_of_peak"].values()) <= 15
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"lines": ["nope"]}, "--lines: no action line 'nope'"),
+    ({"coordinates": ["XX.y"]}, "--coordinates: no coordinate 'XX.y'"),
+    ({"nodes": 2}, "--nodes must be an integer from 3 to 500"),
+    ({"criterion": "stress9"}, "--criterion must be one of"),
+])
+def test_bad_options_are_refused(options, message):
+    body = _arm(0.0)
+    with pytest.raises(WorkbenchError, match=message):
+        dynamic_optimization(body, _flexion(), **({"lines": THREE} | options))
+
+
+def test_command_writes_the_run_folder(tmp_path):
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True, encoding="utf-8")
+
+    assert cli("model", "template", "upper-limb", "--out", tmp_path / "arm", "--density", 1100).returncode == 0
+    motion = tmp_path / "m.csv"
+    time, values = minimum_jerk([-45.0], [-135.0], 1.0, rate_hz=50)
+    motion.write_text("time,UH.theta_u\n" + "".join(f"{t},{v}\n" for t, v in zip(time, values[:, 0])))
+    model = tmp_path / "arm" / "model.json"
+    run = cli("model", "dynamic-optimization", model, "--motion", motion, "--lines", ",".join(THREE), "--nodes", 11,
+              "--load", f"2@radius:{','.join(map(str, WRIST))}", "--out", tmp_path / "run")
+    assert run.returncode == 0, run.stderr
+    names = {"forces.csv", "forces_normalised.csv", "activations.csv", "excitations.csv", "tracking.csv", "report.json",
+             "forces.png", "activations.png", "tracking.png"}
+    assert names <= {p.name for p in (tmp_path / "run").iterdir()}
+    assert (tmp_path / "run" / "forces.csv").read_text().splitlines()[0] == "time," + ",".join(THREE) + ",reserve.UH.theta_u"
+    report = json.loads((tmp_path / "run" / "report.json").read_text())
+    assert report["status"] == "Solve_Succeeded" and report["tracking_error_max"]["UH.theta_u"] <= 1.0
+    bad = cli("model", "dynamic-optimization", model, "--motion", motion, "--lines", "nope", "--out", tmp_path / "bad")
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "nope" in bad.stderr and not (tmp_path / "bad").exists()
+
+
+def test_recipe_step_writes_the_run_folder(tmp_path):
+    from workbench.model.entities import save_model
+    from workbench.plugins import RunContext, get_step, validate_parameters
+
+    model, meshes = upper_limb()
+    save_model(model, tmp_path / "model.json", meshes=meshes)
+    time, values = minimum_jerk([-45.0], [-100.0], 1.0, rate_hz=50)
+    (tmp_path / "m.csv").write_text("time,UH.theta_u\n" + "".join(f"{t},{v}\n" for t, v in zip(time, values[:, 0])))
+    step = get_step("muscles.dynamic_optimization")
+    parameters = validate_parameters(step, {"lines": THREE, "nodes": 7, "density_kg_m3": 1100})
+    written = step.run(RunContext(out_dir=tmp_path / "out", inputs={"topological_model": tmp_path / "model.json", "motion": tmp_path / "m.csv"}),
+                       parameters)
+    assert (written["muscle_dynamics"] / "report.json").is_file() and (written["muscle_dynamics"] / "forces.csv").is_file()
