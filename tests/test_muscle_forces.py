@@ -166,3 +166,28 @@ def test_force_length_bounds_bind_in_deep_flexion():
     assert np.allclose(bounded.forces[last], bounded.bounds[last], rtol=1e-6)
     assert (free.forces[last] > bounded.bounds[last] + 1).any()  # without the bound some line carries more
     assert abs(bounded.residuals[last, body.names.index("UH.theta_u")]) > abs(free.residuals[last, body.names.index("UH.theta_u")]) + 1000
+
+
+def test_abduction_ranking_and_the_geometry_that_explains_it(loaded_arm):
+    """Abduction 15 -> 60 deg (GH.theta_h) in 1 s with 2 kg, the seed's 5 DOF (clavicle and scapula
+    fixed).  The seed (Fig. 5.18) finds deltoid, supraspinatus and subscapularis largest; here the
+    lateral deltoid and the supraspinatus rank 4th and 5th: they have the two largest abduction
+    arms, but the abductors cannot balance the three shoulder rotations together (a residual of
+    several N m on GH.theta_h), and the subscapularis is an adductor in this geometry.  What
+    docs/muscle_forces.md tables; not tuned."""
+    five = ["GH.theta_h", "GH.phi_h", "GH.psi_h", "UH.theta_u", "UR.theta_r"]
+    time, values = minimum_jerk([15.0], [60.0], 1.0, rate_hz=20)
+    table = np.tile([c.rest for c in loaded_arm.coordinates], (len(time), 1))
+    column = loaded_arm.names.index("GH.theta_h")
+    table[:, column] = values[:, 0]
+    result = static_optimization(loaded_arm, Motion(time, list(loaded_arm.names), table), coordinates=five)
+    mean = dict(zip(result.lines, result.forces.mean(axis=0)))
+    ranking = sorted(mean, key=mean.get, reverse=True)
+    assert ranking[:3] == ["deltoideus_posterior", "infraspinatus", "pectoralis_major_upper"]
+    assert set(ranking[3:5]) == {"deltoideus_lateral", "supraspinatus"}
+    arms = moment_arms(loaded_arm, table[0] * loaded_arm.scales)[:, column]
+    abductors = [result.lines[i] for i in np.argsort(-arms)[:2]]
+    assert set(abductors) == {"deltoideus_lateral", "supraspinatus"}
+    assert arms[result.lines.index("subscapularis")] < 0
+    name, largest, _ = result.largest_residual()
+    assert name == "GH.theta_h" and largest > 1000  # N mm
