@@ -12,6 +12,12 @@ wrist, the elbow (UH.theta_u) balanced alone by the 34 action lines, criterion s
   muscles as ideal force generators on the same (wrapped) paths -- ``_opensim_static.py``.
 
 Prints the largest force difference (% of F_max), time per frame and the ratio.
+
+Then the dynamic optimisation (CasADi + IPOPT) of the seed's 1-DOF elbow -- biceps long head,
+brachialis, brachioradialis; UH.theta_u -45 -> -135 deg in 1 s, minimum jerk -- with 2 kg and
+with the seed's 10 kg at the wrist, 21 nodes: wall time, IPOPT iterations, largest tracking error
+(deg), largest reserve (N mm) and the largest force difference from the static optimisation with
+force-length at the same nodes (% of its peak).
 """
 
 from __future__ import annotations
@@ -90,6 +96,28 @@ def main():
                 theirs = opensim_static(args.opensim_python, model, body, motion, "theta_u", Path(folder))
             row += f" {theirs['seconds_per_frame'] * 1e3:17.1f} {theirs['seconds_per_frame'] / seconds:6.1f} {difference_percent(result, theirs):15.3f}"
         print(row)
+    dynamic_elbow()
+
+
+def dynamic_elbow():
+    from workbench.model.template import upper_limb
+    from workbench_dynamics.motion import Motion, minimum_jerk
+    from workbench_dynamics.multibody import PointLoad
+    from workbench_muscle_forces.dynamic import dynamic_optimization
+
+    three = ["biceps_long_head", "brachialis", "brachioradialis"]
+    model, files = upper_limb()
+    stamp, values = minimum_jerk([-45.0], [-135.0], 1.0, rate_hz=100)
+    print(f"\ndynamic optimisation, 1-DOF elbow, {', '.join(three)}; -45 -> -135 deg in 1 s, 21 nodes")
+    print(f"{'load':>5} {'wall s':>7} {'iterations':>10} {'track max deg':>13} {'reserve max N mm':>16} {'|F - F_static| % peak':>22}")
+    for kg in (2.0, 10.0):
+        body = build_multibody(model, density_kg_m3=1100, meshes={b.name: files[b.mesh] for b in model.bones},
+                               loads=[PointLoad(kg, "radius", WRIST)])
+        began = time.perf_counter()
+        result = dynamic_optimization(body, Motion(stamp, ["UH.theta_u"], values), lines=three, nodes=21)
+        report = result.report
+        print(f"{kg:5.0f} {time.perf_counter() - began:7.1f} {report['iterations']:10d} {max(report['tracking_error_max'].values()):13.3f} "
+              f"{max(report['reserve_max'].values()):16.1f} {max(report['static_difference_percent_of_peak'].values()):22.1f}")
 
 
 if __name__ == "__main__":

@@ -38,7 +38,6 @@ CasADi is imported only here (never together with OpenSim in one process).
 
 from __future__ import annotations
 
-import math
 import time as clock
 from dataclasses import asdict, dataclass, field
 
@@ -51,7 +50,7 @@ from workbench_dynamics.motion import Motion, Trajectory
 from workbench_dynamics.multibody import Multibody
 
 from workbench_muscle_forces import musculotendon as mt
-from workbench_muscle_forces.static import CRITERIA, _chosen, static_optimization
+from workbench_muscle_forces.static import CRITERIA, chosen_names, static_optimization
 
 #: IPOPT statuses accepted as a solution
 SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -180,9 +179,9 @@ def dynamic_optimization(body: Multibody, motion: Motion, *, lines: list[str] | 
     if not (isinstance(nodes, int) and 3 <= nodes <= 500):
         raise WorkbenchError(f"--nodes must be an integer from 3 to 500, got {nodes!r}")
     model = body.source
-    names = _chosen(lines, [line.name for line in model.action_lines], "action line", "--lines")
+    names = chosen_names(lines, [line.name for line in model.action_lines], "action line", "--lines")
     moving = [n for n, column in zip(motion.names, motion.values.T) if np.ptp(column) > 0]
-    chosen = _chosen(coordinates if coordinates is not None else (moving or None), list(body.names), "coordinate", "--coordinates")
+    chosen = chosen_names(coordinates if coordinates is not None else (moving or None), list(body.names), "coordinate", "--coordinates")
     if coordinates is None and not moving:
         raise WorkbenchError("--coordinates: the motion moves no coordinate; name the ones to optimise")
     units = mt.line_parameters(model, names, strength_mpa=strength_mpa)

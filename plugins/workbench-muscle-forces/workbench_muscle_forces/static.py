@@ -178,8 +178,8 @@ class ForceSharing:
             raise WorkbenchError(f"--strength must be a positive number of MPa, got {strength_mpa:g}")
         model = body.source
         self.body, self.power, self.solver = body, CRITERIA[criterion], solver
-        self.lines = _chosen(lines, [line.name for line in model.action_lines], "action line", "--lines")
-        self.balanced = _chosen(coordinates, body.names, "coordinate", "--coordinates")
+        self.lines = chosen_names(lines, [line.name for line in model.action_lines], "action line", "--lines")
+        self.balanced = chosen_names(coordinates, body.names, "coordinate", "--coordinates")
         self.columns = [body.names.index(n) for n in self.balanced]
         self.max_forces, self.strengths = _capacities(model, self.lines, strength_mpa)
         self.units = line_parameters(model, self.lines, strength_mpa=strength_mpa) if force_length else None
@@ -200,7 +200,9 @@ class ForceSharing:
         return forces, np.asarray(tau, float) - forces @ arms, kkt_violation(problem, solution)
 
 
-def _chosen(names, available: list[str], what: str, option: str) -> list[str]:
+def chosen_names(names, available: list[str], what: str, option: str) -> list[str]:
+    """``names`` (all of ``available`` when ``None``), checked against ``available`` and
+    deduplicated; an unknown or empty choice is a one-line error naming ``option``."""
     if names is None:
         return list(available)
     unknown = [n for n in names if n not in available]
