@@ -7,6 +7,26 @@ REPO = Path(__file__).resolve().parents[1]
 REAL_CT = REPO.parent / "shared" / "real_ct" / "vhp_male_ct_neck"
 
 
+def workbench_cli(*args):
+    """Run ``python -m workbench.cli ARGS`` (paths and numbers as text), output decoded as UTF-8."""
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True, encoding="utf-8")
+
+
+def elbow_template_and_motion(folder: Path, start_deg: float, end_deg: float, rate_hz: float) -> tuple[Path, Path]:
+    """The upper-limb template written to ``folder/arm`` (1100 kg/m^3) and a minimum-jerk
+    MOTION.csv of UH.theta_u from ``start_deg`` to ``end_deg`` in 1 s: ``(model.json, motion)``."""
+    from workbench_dynamics.motion import minimum_jerk
+
+    assert workbench_cli("model", "template", "upper-limb", "--out", folder / "arm", "--density", 1100).returncode == 0
+    motion = folder / "m.csv"
+    time, values = minimum_jerk([start_deg], [end_deg], 1.0, rate_hz=rate_hz)
+    motion.write_text("time,UH.theta_u\n" + "".join(f"{t},{v}\n" for t, v in zip(time, values[:, 0])))
+    return folder / "arm" / "model.json", motion
+
+
 def run_files(folder: Path) -> dict[str, str]:
     """Relative path -> SHA-256 of every file of a run folder but its ``provenance.json``
     (timings, versions): what two runs of one recipe must have the same."""

@@ -5,11 +5,11 @@ and an independent integration of the activation dynamics."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from conftest import elbow_template_and_motion
+from conftest import workbench_cli as cli
 
 pytest.importorskip("pinocchio")
 pytest.importorskip("casadi")
@@ -137,14 +137,7 @@ def test_bad_options_are_refused(options, message):
 
 
 def test_command_writes_the_run_folder(tmp_path):
-    def cli(*args):
-        return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True, encoding="utf-8")
-
-    assert cli("model", "template", "upper-limb", "--out", tmp_path / "arm", "--density", 1100).returncode == 0
-    motion = tmp_path / "m.csv"
-    time, values = minimum_jerk([-45.0], [-135.0], 1.0, rate_hz=50)
-    motion.write_text("time,UH.theta_u\n" + "".join(f"{t},{v}\n" for t, v in zip(time, values[:, 0])))
-    model = tmp_path / "arm" / "model.json"
+    model, motion = elbow_template_and_motion(tmp_path, -45.0, -135.0, 50)
     run = cli("model", "dynamic-optimization", model, "--motion", motion, "--lines", ",".join(THREE), "--nodes", 11,
               "--load", f"2@radius:{','.join(map(str, WRIST))}", "--out", tmp_path / "run")
     assert run.returncode == 0, run.stderr

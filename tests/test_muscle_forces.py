@@ -3,11 +3,10 @@ form of the one-coordinate problem and the seed's reported ranking."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
+from conftest import elbow_template_and_motion
+from conftest import workbench_cli as cli
 
 pytest.importorskip("pinocchio")
 pytest.importorskip("qpsolvers")
@@ -99,21 +98,15 @@ def test_bad_options_are_refused(loaded_arm, flexion, options, message):
 
 
 def test_command_writes_forces_and_normalised_forces(tmp_path):
-    def cli(*args):
-        return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True, encoding="utf-8")
-
-    assert cli("model", "template", "upper-limb", "--out", tmp_path / "arm", "--density", 1100).returncode == 0
-    motion = tmp_path / "m.csv"
-    time, values = minimum_jerk([-10.0], [-100.0], 1.0, rate_hz=20)
-    motion.write_text("time,UH.theta_u\n" + "".join(f"{t},{v}\n" for t, v in zip(time, values[:, 0])))
-    result = cli("model", "static-optimization", tmp_path / "arm" / "model.json", "--motion", motion, "--coordinates", "UH.theta_u",
+    model, motion = elbow_template_and_motion(tmp_path, -10.0, -100.0, 20)
+    result = cli("model", "static-optimization", model, "--motion", motion, "--coordinates", "UH.theta_u",
                  "--load", "2@radius:490,117,-752", "--out", tmp_path / "forces.csv")
     assert result.returncode == 0, result.stderr
     assert "warning" not in result.stderr  # the unbalanced coordinates' residuals are asked for
     header = (tmp_path / "forces.csv").read_text().splitlines()[0].split(",")
     assert header[0] == "time" and "brachialis" in header and "residual.UH.theta_u" in header and header[-1] == "criterion"
     assert (tmp_path / "forces_normalised.csv").is_file() and (tmp_path / "forces.png").read_bytes()[:4] == b"\x89PNG"
-    bad = cli("model", "static-optimization", tmp_path / "arm" / "model.json", "--motion", motion, "--lines", "nope", "--out", tmp_path / "x.csv")
+    bad = cli("model", "static-optimization", model, "--motion", motion, "--lines", "nope", "--out", tmp_path / "x.csv")
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and not (tmp_path / "x.csv").exists()
 
 

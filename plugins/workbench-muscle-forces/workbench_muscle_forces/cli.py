@@ -82,27 +82,11 @@ def static_optimization_command(
 def plot_forces(result, path: Path, *, leading: int = 6, title: str | None = None) -> Path:
     """``F / F_max`` over time of the ``leading`` lines with the largest mean force (as the
     seed's Fig. 5.17-5.19), written atomically as PNG (matplotlib, Agg)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
 
-    from workbench.io import atomic_path
-
     order = np.argsort(-result.forces.mean(axis=0))[:leading]
-    figure, axis = plt.subplots(figsize=(7, 4), constrained_layout=True)
-    for index in order:
-        axis.plot(result.time, result.normalised[:, index], label=result.lines[index])
-    axis.set_xlabel("time (s)")
-    axis.set_ylabel("F / F_max")
-    axis.set_title(title or f"static optimisation ({result.criterion}): the {len(order)} leading action lines")
-    axis.grid(alpha=0.3)
-    axis.legend(fontsize="small")
-    with atomic_path(path) as tmp:
-        figure.savefig(tmp, format="png", dpi=100)
-    plt.close(figure)
-    return path
+    return _plot_series(path, result.time, {result.lines[i]: result.normalised[:, i] for i in order}, "F / F_max",
+                        title or f"static optimisation ({result.criterion}): the {len(order)} leading action lines")
 
 
 @app.command("dynamic-optimization")
@@ -178,8 +162,9 @@ def write_dynamic(result, folder: Path) -> None:
                  "tracking error (deg or mm)")
 
 
-def _plot_series(path: Path, time, series: dict, label: str) -> Path:
-    """A PNG of ``series`` (name -> values) over ``time`` (s), written atomically."""
+def _plot_series(path: Path, time, series: dict, label: str, title: str | None = None) -> Path:
+    """A PNG of ``series`` (name -> values; names starting ``u `` dashed) over ``time`` (s),
+    written atomically (matplotlib, Agg)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -192,6 +177,8 @@ def _plot_series(path: Path, time, series: dict, label: str) -> Path:
         axis.plot(time, values, "--" if name.startswith("u ") else "-", label=name)
     axis.set_xlabel("time (s)")
     axis.set_ylabel(label)
+    if title:
+        axis.set_title(title)
     axis.grid(alpha=0.3)
     axis.legend(fontsize="small")
     with atomic_path(path) as tmp:

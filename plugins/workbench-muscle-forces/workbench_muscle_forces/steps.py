@@ -16,7 +16,10 @@ from workbench.pipeline.artefacts import ArtefactKind
 from workbench.plugins import FunctionStep, RunContext
 
 
-class StaticParameters(BaseModel):
+class _ForceParameters(BaseModel):
+    """What both optimisations take: criterion, strength (MPa), the lines and coordinates, and
+    how the model becomes a multibody system."""
+
     model_config = ConfigDict(extra="forbid")
 
     criterion: str = Field("stress2", pattern="^(stress2|stress3)$")
@@ -25,19 +28,14 @@ class StaticParameters(BaseModel):
     lines: Optional[list[str]] = None
     density_kg_m3: Optional[float] = Field(None, gt=0, lt=1e5)
     loads: list[str] = Field(default_factory=list, description="point masses KG@BONE:x,y,z (kg; mm of O0 at rest)")
+
+
+class StaticParameters(_ForceParameters):
     force_length: bool = Field(False, description="bound each line by F_max f_L cos(alpha) at its current length (seed eq. 5.13)")
 
 
-class DynamicParameters(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-    criterion: str = Field("stress2", pattern="^(stress2|stress3)$")
-    strength_mpa: Optional[float] = Field(None, gt=0, le=100)
-    coordinates: Optional[list[str]] = None
-    lines: Optional[list[str]] = None
+class DynamicParameters(_ForceParameters):
     nodes: int = Field(21, ge=3, le=500, description="collocation nodes (the seed used 21)")
-    density_kg_m3: Optional[float] = Field(None, gt=0, lt=1e5)
-    loads: list[str] = Field(default_factory=list, description="point masses KG@BONE:x,y,z (kg; mm of O0 at rest)")
 
 
 def _static_step(context: RunContext, parameters: StaticParameters) -> dict[str, Path]:
