@@ -116,8 +116,8 @@ def test_the_activations_follow_the_excitations(elbow):
     assert np.abs(solution.y.T - result.activations).max() < 0.02
 
 
-@pytest.mark.xfail(strict=True, reason="with 10 kg the three lines cannot carry the flexion past ~110 deg in this model: the static "
-                                       "optimisation with force-length already needs residuals of ~10 N m at 135 deg (docs/muscle_forces.md)")
+@pytest.mark.xfail(strict=True, reason="with 10 kg the three lines cannot carry the flexion beyond ~125 deg in this model: the static "
+                                       "optimisation with force-length needs residuals of up to 10.9 N m there (docs/muscle_forces.md)")
 def test_the_seeds_ten_kilogram_case():
     body = _arm(10.0)
     result = dynamic_optimization(body, _flexion(), lines=THREE, nodes=21)
