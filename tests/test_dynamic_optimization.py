@@ -129,6 +129,7 @@ def test_the_seeds_ten_kilogram_case():
     ({"coordinates": ["XX.y"]}, "--coordinates: no coordinate 'XX.y'"),
     ({"nodes": 2}, "--nodes must be an integer from 3 to 500"),
     ({"criterion": "stress9"}, "--criterion must be one of"),
+    ({"coordinates": ["SC.theta_c"]}, "--coordinates: SC.theta_c moves the scapula, whose contact"),
 ])
 def test_bad_options_are_refused(options, message):
     body = _arm(0.0)

@@ -159,8 +159,8 @@ def dynamic_optimization(body: Multibody, motion: Motion, *, lines: list[str] | 
     lines : list of str, optional
         The action lines (default: all of the model's).
     coordinates : list of str, optional
-        The optimised coordinates (default: those the motion moves).  Their torques must not
-        involve the scapulo-thoracic contact (joints distal to the scapula: GH, UH, UR).
+        The optimised coordinates (default: those the motion moves).  A coordinate that moves
+        the scapula (whose thorax contact is not modelled here) is refused.
     nodes : int
         Collocation nodes over the motion's span (the seed used 21).
     criterion : {"stress2", "stress3"}
@@ -170,7 +170,15 @@ def dynamic_optimization(body: Multibody, motion: Motion, *, lines: list[str] | 
     weights : DynamicWeights
         The objective's weights.
     max_iterations : int
-        IPOPT's iteration limit.
+        IPOPT's iteration limit (per expansion of the local models).
+    smoothing : float
+        Spline smoothing of the motion (0: interpolating).
+
+    Returns
+    -------
+    DynamicResult
+        Forces (N), activations and excitations at the nodes, the solved coordinates (deg / mm)
+        beside the desired ones, the reserves (N mm / N) and ``report``.
     """
     import casadi as ca
 
@@ -184,6 +192,7 @@ def dynamic_optimization(body: Multibody, motion: Motion, *, lines: list[str] | 
     chosen = chosen_names(coordinates if coordinates is not None else (moving or None), list(body.names), "coordinate", "--coordinates")
     if coordinates is None and not moving:
         raise WorkbenchError("--coordinates: the motion moves no coordinate; name the ones to optimise")
+    _refuse_contact_coordinates(body, chosen)
     units = mt.line_parameters(model, names, strength_mpa=strength_mpa)
     power = CRITERIA[criterion]
     columns = [body.names.index(n) for n in chosen]
@@ -236,6 +245,21 @@ def dynamic_optimization(body: Multibody, motion: Motion, *, lines: list[str] | 
         "static_difference_percent_of_peak": static_difference(result),
     }
     return result
+
+
+def _refuse_contact_coordinates(body: Multibody, chosen: list[str]) -> None:
+    """A coordinate that moves a bone of a loop-closing (scapulo-thoracic) contact is refused:
+    the contact's force is not part of the optimisation's dynamics."""
+    model = body.pin_model
+    for joint in body.source.joints:
+        placement = body.bone_placements.get(joint.moving_bone, (0,))[0] if joint.closes_loop else 0
+        if placement == 0:
+            continue
+        supporting = {model.joints[j].idx_v for j in model.supports[placement] if j > 0}
+        for name in chosen:
+            if body.names.index(name) in supporting:
+                raise WorkbenchError(f"--coordinates: {name} moves the {joint.moving_bone}, whose contact {joint.name} the dynamic "
+                                     "optimisation does not model; optimise joints distal to it (GH, UH, UR)")
 
 
 def static_difference(result: DynamicResult) -> dict[str, float]:
