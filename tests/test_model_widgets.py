@@ -86,6 +86,7 @@ def test_muscles_widget_brushes_attachments_and_builds_a_line(viewer, template_p
         widget.add_attachment_button.clicked()
         assert widget.status.value.startswith(f"attachment {name}:"), widget.status.value
     widget.line_name.value, widget.line_attachments.value, widget.pcsa.value = "new_line", "new.origin, new.insertion", 2.5
+    widget.fibre_length.value, widget.pennation.value = 90.0, 5.0  # the tendon slack left to the default
     widget.add_line_button.clicked()
     assert len(viewer.layers["action lines"].data) == paths_before + 1
     widget.muscle_name.value, widget.group_lines.value, widget.strength.value = "new_muscle", "new_line", 0.5
@@ -99,3 +100,5 @@ def test_muscles_widget_brushes_attachments_and_builds_a_line(viewer, template_p
     assert edited.muscle("new_muscle").action_lines == ["new_line"] and edited.muscle("new_muscle").material_strength_mpa == 0.5
     origin = edited.attachment("new.origin")
     assert origin.triangles and edited.action_line("new_line").pcsa_cm2 == 2.5
+    architecture = edited.action_line("new_line").musculotendon
+    assert (architecture.optimal_fibre_length_mm, architecture.tendon_slack_length_mm, architecture.pennation_deg) == (90.0, None, 5.0)

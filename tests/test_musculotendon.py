@@ -135,3 +135,26 @@ def test_the_osim_export_writes_the_stored_architecture():
     assert float(muscle.findtext("optimal_fiber_length")) == pytest.approx(0.09)
     assert float(muscle.findtext("tendon_slack_length")) == pytest.approx(0.02)
     assert float(muscle.findtext("pennation_angle_at_optimal")) == pytest.approx(math.radians(5.0))
+
+
+def test_the_action_line_step_sets_the_architecture(tmp_path):
+    from workbench.model.entities import load_model, save_model
+    from workbench.model.template import upper_limb
+    from workbench.plugins import RunContext, get_step, validate_parameters
+
+    model, meshes = upper_limb()
+    save_model(model, tmp_path / "model.json", meshes=meshes)
+    line = model.action_line("brachialis")
+    step = get_step("muscles.action_line")
+
+    def run(architecture, out):
+        parameters = validate_parameters(step, {"name": "brachialis", "attachments": line.attachments, "muscle": "brachialis",
+                                                "pcsa_cm2": line.pcsa_cm2, "musculotendon": architecture})
+        return step.run(RunContext(out_dir=tmp_path / out, inputs={"topological_model": tmp_path / "model.json"}), parameters)
+
+    written = run({"optimal_fibre_length_mm": 95.0, "tendon_slack_length_mm": 30.0}, "good")
+    stored = load_model(written["topological_model"]).action_line("brachialis").musculotendon
+    assert (stored.optimal_fibre_length_mm, stored.tendon_slack_length_mm, stored.pennation_deg) == (95.0, 30.0, 0.0)
+    with pytest.raises(WorkbenchError, match="action line 'brachialis': musculotendon.pennation_deg") as error:
+        run({"pennation_deg": 80}, "bad")
+    assert "\n" not in str(error.value)

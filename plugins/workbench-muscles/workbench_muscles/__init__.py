@@ -65,12 +65,20 @@ def add_attachment(model: Model, *, name: str, bone: str, kind: Literal["origin"
 
 
 def add_action_line(model: Model, *, name: str, attachments: list[str], muscle: Optional[str] = None, pcsa_cm2: Optional[float] = None,
-                    mass_kg: Optional[float] = None, activation: float = 0.0, wrap_surfaces: Optional[list[str]] = None) -> Model:
+                    mass_kg: Optional[float] = None, activation: float = 0.0, wrap_surfaces: Optional[list[str]] = None,
+                    musculotendon: Optional[dict] = None) -> Model:
     """A copy of ``model`` with action line ``name`` through ``attachments`` in order (origin,
     guides, insertion), added to ``muscle`` (created if needed, default: a muscle of its own),
-    wrapping over ``wrap_surfaces`` (default: those of the line it replaces, else none)."""
+    wrapping over ``wrap_surfaces`` (default: those of the line it replaces, else none), with
+    the Zajac architecture ``musculotendon`` (the fields of
+    :class:`~workbench.model.entities.Musculotendon`: mm, deg; default: that of the line it
+    replaces, else the defaults derived from the rest path).  A bad value is a one-line error
+    naming the line."""
+    replaced = next((l for l in model.action_lines if l.name == name), None)
     if wrap_surfaces is None:
-        wrap_surfaces = next((l.wrap_surfaces for l in model.action_lines if l.name == name), [])
+        wrap_surfaces = replaced.wrap_surfaces if replaced else []
+    if musculotendon is None and replaced is not None and replaced.musculotendon is not None:
+        musculotendon = replaced.musculotendon.model_dump(mode="json")
     line = ActionLine(name=name, attachments=list(attachments), pcsa_cm2=pcsa_cm2, mass_kg=mass_kg, activation=activation,
                       wrap_surfaces=list(wrap_surfaces))
     muscle_name = muscle or name
@@ -80,7 +88,10 @@ def add_action_line(model: Model, *, name: str, attachments: list[str], muscle: 
     else:
         owner = Muscle(name=muscle_name, action_lines=[name])
     data = model.to_json()
-    data["action_lines"] = [l for l in data["action_lines"] if l["name"] != name] + [line.model_dump(mode="json")]
+    entry = line.model_dump(mode="json", exclude={"musculotendon"})
+    if musculotendon is not None:
+        entry["musculotendon"] = dict(musculotendon)
+    data["action_lines"] = [l for l in data["action_lines"] if l["name"] != name] + [entry]
     data["muscles"] = [m for m in data["muscles"] if m["name"] != muscle_name] + [owner.model_dump(mode="json")]
     return parse_model(data)
 
@@ -144,7 +155,9 @@ class AttachmentParameters(BaseModel):
 
 
 class ActionLineParameters(BaseModel):
-    """``muscles.action_line``: ordered attachments, PCSA cm^2, mass kg, activation 0..1."""
+    """``muscles.action_line``: ordered attachments, PCSA cm^2, mass kg, activation 0..1, and the
+    Zajac architecture ``musculotendon`` (``optimal_fibre_length_mm``, ``tendon_slack_length_mm``,
+    ``pennation_deg``, ``max_contraction_velocity``, ``tendon_strain_at_max``; validated with the model)."""
 
     model_config = ConfigDict(extra="forbid")
     name: str
@@ -154,6 +167,7 @@ class ActionLineParameters(BaseModel):
     mass_kg: Optional[float] = None
     activation: float = 0.0
     wrap_surfaces: Optional[list[str]] = None
+    musculotendon: Optional[dict] = None
 
 
 class MuscleParameters(BaseModel):

@@ -41,6 +41,10 @@ class MusclesWidget(ModelDock):
         self.line_attachments = LineEdit(label="attachments (in order)")
         self.muscle_name = LineEdit(label="muscle")
         self.pcsa = FloatSpinBox(label="PCSA (cm^2)", value=1.0, min=0.01, max=100.0, step=0.1)
+        # Zajac's architecture of the line (0: derived from the rest path, 60 % fibre / 40 % tendon)
+        self.fibre_length = FloatSpinBox(label="optimal fibre length (mm; 0: from the path)", value=0.0, min=0.0, max=1000.0, step=1.0)
+        self.tendon_slack = FloatSpinBox(label="tendon slack length (mm; 0: from the path)", value=0.0, min=0.0, max=1000.0, step=1.0)
+        self.pennation = FloatSpinBox(label="pennation (deg)", value=0.0, min=0.0, max=59.0, step=1.0)
         self.add_line_button = PushButton(text="add action line")
         self.strength = FloatSpinBox(label="strength (MPa)", value=0.7, min=0.01, max=10.0, step=0.05)
         self.group_lines = LineEdit(label="muscle's action lines")
@@ -60,7 +64,8 @@ class MusclesWidget(ModelDock):
         self.add_wrap_button.changed.connect(lambda _=None: self.guard(self._add_wrap))
         self.save_button.changed.connect(lambda _=None: self.guard(self._save))
         controls = [self.bone, self.kind, self.attachment_name, self.radius, self.add_attachment_button, self.line_name,
-                    self.line_attachments, self.muscle_name, self.pcsa, self.add_line_button, self.strength, self.group_lines,
+                    self.line_attachments, self.muscle_name, self.pcsa, self.fibre_length, self.tendon_slack, self.pennation,
+                    self.add_line_button, self.strength, self.group_lines,
                     self.add_muscle_button, self.wrap_name, self.wrap_type, self.wrap_axis, self.wrap_radius, self.wrap_length,
                     self.wrap_quadrant, self.wrap_lines, self.add_wrap_button, self.save_button]
         super().__init__(napari_viewer, controls, model_path=model_path)
@@ -87,8 +92,11 @@ class MusclesWidget(ModelDock):
         self._draw()
 
     def _add_line(self):
+        architecture = {"optimal_fibre_length_mm": self.fibre_length.value or None, "tendon_slack_length_mm": self.tendon_slack.value or None,
+                        "pennation_deg": self.pennation.value}
         self.editor.add_action_line(name=self.line_name.value.strip(), attachments=_names(self.line_attachments.value),
-                                    muscle=self.muscle_name.value.strip() or None, pcsa_cm2=self.pcsa.value)
+                                    muscle=self.muscle_name.value.strip() or None, pcsa_cm2=self.pcsa.value,
+                                    musculotendon=architecture if any(architecture.values()) else None)
         self.status.value = f"action line {self.line_name.value.strip()}"
         self._draw()
 
