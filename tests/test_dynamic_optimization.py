@@ -116,6 +116,36 @@ def test_the_activations_follow_the_excitations(elbow):
     assert np.abs(solution.y.T - result.activations).max() < 0.02
 
 
+def test_a_forward_simulation_of_the_controls_follows_the_solution(elbow):
+    """Independent of the collocation: scipy integrates the forward dynamics (Pinocchio's mass
+    matrix and bias, the Zajac units on the exact paths, eq. 5.17) under the solution's
+    excitations and reserves, linear between the nodes, from its first state; the elbow follows
+    the collocated trajectory to 0.5 deg (trapezoidal error on 21 nodes; 0.05 deg on 41)."""
+    import pinocchio as pin
+    from scipy.integrate import solve_ivp
+
+    body, result = elbow
+    units = mt.line_parameters(body.source, THREE)
+    column = body.names.index(ELBOW)
+    rest = body.rest()
+
+    def rate(t, y):
+        q, qd = rest.copy(), np.zeros_like(rest)
+        q[column], qd[column] = y[0], y[1]
+        arms = moment_arms(body, q, lines=THREE)[:, column]
+        lengths = path_lengths(body, q, lines=THREE)
+        forces = [mt.rigid_tendon_force(u, y[2 + i], lengths[i], -arms[i] * y[1]) for i, u in enumerate(units)]
+        tau = (arms @ forces + np.interp(t, result.time, result.reserves[:, 0])) / 1000  # N m
+        mass = pin.crba(body.pin_model, body.data, q)[column, column]
+        bias = pin.rnea(body.pin_model, body.data, q, qd, np.zeros_like(q))[column]
+        excitation = np.array([np.interp(t, result.time, result.excitations[:, i]) for i in range(len(THREE))])
+        return np.concatenate([[y[1], (tau - bias) / mass], mt.activation_rate(excitation, y[2:])])
+
+    start = np.concatenate([np.radians([result.values[0, 0], result.rates[0, 0]]), result.activations[0]])
+    simulated = solve_ivp(rate, (result.time[0], result.time[-1]), start, t_eval=result.time, rtol=1e-8, atol=1e-10, max_step=0.005)
+    assert np.abs(np.degrees(simulated.y[0]) - result.values[:, 0]).max() < 0.5
+
+
 @pytest.mark.xfail(strict=True, reason="with 10 kg the three lines cannot carry the flexion beyond ~125 deg in this model: the static "
                                        "optimisation with force-length needs residuals of up to 10.9 N m there (docs/muscle_forces.md)")
 def test_the_seeds_ten_kilogram_case():

@@ -80,6 +80,10 @@ class DynamicWeights:
         per (N m)^2 of the reserve actuators: large, so that they carry only what the lines cannot.
     excitation : float
         per unit excitation squared: a small regularisation, as Moco's control effort.
+    excitation_rate : float
+        per (1/s)^2 of the excitations' rate between nodes: suppresses the node-to-node zigzag of
+        the controls that the trapezoidal rule cannot see (alternating excitations integrate to
+        the same activation).
     """
 
     stress: float = 1.0
@@ -87,6 +91,7 @@ class DynamicWeights:
     tracking_rate: float = 10.0
     reserve: float = 1e3
     excitation: float = 1e-3
+    excitation_rate: float = 1e-5
 
 
 @dataclass
@@ -403,6 +408,7 @@ class _Problem:
             "tracking_rate": weights.tracking_rate * sum(quadrature[k] * ca.sumsqr(QD[:, k] - qd_ref[k]) for k in range(nodes)),
             "reserve": weights.reserve * sum(quadrature[k] * ca.sumsqr(R[:, k]) for k in range(nodes)),
             "excitation": weights.excitation * sum(quadrature[k] * ca.sumsqr(U[:, k]) for k in range(nodes)),
+            "excitation_rate": weights.excitation_rate * sum(step * ca.sumsqr((U[:, k + 1] - U[:, k]) / step) for k in range(nodes - 1)),
         }
         opti.minimize(sum(terms.values()))
         for variable, key in ((Q, "q"), (QD, "qd"), (QDD, "qdd"), (A, "a"), (U, "u"), (R, "r")):
