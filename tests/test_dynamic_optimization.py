@@ -146,6 +146,26 @@ def test_a_forward_simulation_of_the_controls_follows_the_solution(elbow):
     assert np.abs(np.degrees(simulated.y[0]) - result.values[:, 0]).max() < 0.5
 
 
+def test_compliant_tendons_stretch_as_their_closed_form_and_barely_change_the_forces(elbow):
+    """--tendon compliant: at every node the tendon equilibrium holds (musculotendon's numpy
+    residual), each fibre is the path minus a tendon stretched by ``eps_0 F / F_max`` (linear
+    tendon, no pennation: ``l_M = l_MT - l_0^T (1 + eps_0 F / F_max)``), and the forces stay within
+    2 % of peak of the rigid tendons' (the tendons stretch by under a millimetre)."""
+    body, rigid = elbow
+    result = dynamic_optimization(body, _flexion(), lines=THREE, nodes=21, tendon="compliant")
+    assert result.report["tendon_equilibrium_residual"] < 1e-8 and np.abs(result.tracking_error).max() <= 1.0
+    units = mt.line_parameters(body.source, THREE)
+    q = _full(body, result, result.values[:, 0]) * body.scales
+    for k in range(len(result.time)):
+        lengths = path_lengths(body, q[k], lines=THREE)
+        for i, unit in enumerate(units):
+            stretched = unit.tendon_slack_length_mm * (1 + unit.tendon_strain_at_max * result.forces[k, i] / unit.max_isometric_force_n)
+            assert result.fibre_lengths[k, i] == pytest.approx(lengths[i] - stretched, abs=1e-6)
+            assert abs(mt.tendon_equilibrium_residual(unit, result.activations[k, i], lengths[i], result.fibre_lengths[k, i],
+                                                      np.gradient(result.fibre_lengths[:, i], result.time)[k])) < 0.05
+    assert (np.abs(result.forces - rigid.forces) <= 0.02 * rigid.forces.max(axis=0)).all()
+
+
 @pytest.mark.xfail(strict=True, reason="with 10 kg the three lines cannot carry the flexion beyond ~125 deg in this model: the static "
                                        "optimisation with force-length needs residuals of up to 10.9 N m there (docs/muscle_forces.md)")
 def test_the_seeds_ten_kilogram_case():
@@ -159,6 +179,7 @@ def test_the_seeds_ten_kilogram_case():
     ({"coordinates": ["XX.y"]}, "--coordinates: no coordinate 'XX.y'"),
     ({"nodes": 2}, "--nodes must be an integer from 3 to 500"),
     ({"criterion": "stress9"}, "--criterion must be one of"),
+    ({"tendon": "elastic"}, "--tendon must be one of rigid, compliant"),
     ({"coordinates": ["SC.theta_c"]}, "--coordinates: SC.theta_c moves the scapula, whose contact"),
 ])
 def test_bad_options_are_refused(options, message):

@@ -98,6 +98,7 @@ def dynamic_optimization_command(
     coordinates: Optional[str] = typer.Option(None, "--coordinates", help="Optimise these coordinates (default: those the motion moves)."),
     nodes: int = typer.Option(21, "--nodes", help="Collocation nodes, 3 to 500 (the seed used 21)."),
     criterion: str = typer.Option("stress2", "--criterion", help="stress2 | stress3: the exponent of the stress term."),
+    tendon: str = typer.Option("rigid", "--tendon", help="rigid | compliant (fibre lengths as states, tendon equilibrium imposed)."),
     strength: Optional[float] = number_option(None, "--strength", allowed=STRENGTH_MPA, help="Material strength k of every line (default: each muscle's, 0.7)"),
     loads: Optional[list[str]] = LOAD_OPTION,
     density: Optional[float] = DENSITY_OPTION,
@@ -117,7 +118,7 @@ def dynamic_optimization_command(
     body = load_body(model_file, density, loads, locked=lock)
     motion = read_motion(motion_file, body, clamp=clamp, warn=_warn)
     result = dynamic_optimization(body, motion, lines=_names(lines), coordinates=_names(coordinates), nodes=nodes,
-                                  criterion=criterion, strength_mpa=strength, smoothing=smoothing)
+                                  criterion=criterion, strength_mpa=strength, smoothing=smoothing, tendon=tendon)
     with atomic_folder(out, force=force) as folder:
         write_dynamic(result, folder)
     report = result.report
@@ -132,7 +133,8 @@ def dynamic_optimization_command(
 def write_dynamic(result, folder: Path) -> None:
     """Write a dynamic optimisation's run folder: ``forces.csv`` (``time`` s, one column per line N,
     ``reserve.JOINT.param`` N mm / N), ``forces_normalised.csv`` (``F / F_max``),
-    ``activations.csv`` and ``excitations.csv`` (per line, dimensionless), ``tracking.csv`` (per
+    ``activations.csv`` and ``excitations.csv`` (per line, dimensionless), ``fibre_lengths.csv``
+    (per line, mm), ``tracking.csv`` (per
     coordinate: ``JOINT.param`` the solution, ``JOINT.param.desired``, ``JOINT.param.error``; deg /
     mm), ``forces.png``, ``activations.png``, ``tracking.png`` and ``report.json``."""
     import numpy as np
@@ -147,6 +149,7 @@ def write_dynamic(result, folder: Path) -> None:
     write_table_csv(folder / "forces_normalised.csv", ["time", *result.lines], np.column_stack([time, result.normalised]))
     write_table_csv(folder / "activations.csv", ["time", *result.lines], np.column_stack([time, result.activations]))
     write_table_csv(folder / "excitations.csv", ["time", *result.lines], np.column_stack([time, result.excitations]))
+    write_table_csv(folder / "fibre_lengths.csv", ["time", *result.lines], np.column_stack([time, result.fibre_lengths]))
     header = ["time"] + [f"{n}{suffix}" for n in result.coordinates for suffix in ("", ".desired", ".error")]
     table = [time] + [column for i in range(len(result.coordinates))
                       for column in (result.values[:, i], result.reference[:, i], result.tracking_error[:, i])]

@@ -10,10 +10,12 @@ collocation, as Moco's ``trapezoidal`` transcription):
   ``a_i`` in ``[a_min, 1]``; the accelerations ``qdd`` are variables too (implicit dynamics, as
   Moco's ``implicit`` mode): ``M(q) qdd + b(q, qd) = A(q)^T F^T + r`` at every node (seed eq.
   5.16), the other coordinates following the motion as prescribed;
-* **musculotendon** -- Zajac's unit with a *rigid tendon* (:func:`.musculotendon.rigid_tendon_force`:
-  force-length, force-velocity, pennation, passive force; in this first version the tendon
-  force is an algebraic function of ``a``, ``l_MT``, ``v_MT``, so eq. 5.15's tendon-force state is
-  not needed -- a compliant tendon is not offered here);
+* **musculotendon** -- Zajac's units (:mod:`.musculotendon`: force-length, force-velocity,
+  pennation, passive force), by default with a *rigid tendon*: the tendon force is then an
+  algebraic function of ``a``, ``l_MT``, ``v_MT`` (:func:`.musculotendon.rigid_tendon_force`) and
+  eq. 5.15's tendon-force state is not needed.  ``tendon="compliant"`` makes the normalised fibre
+  lengths states and their velocities controls, with the tendon equilibrium ``f_T(eps) = (a f_L
+  f_V + f_PE) cos alpha`` imposed at every node (the implicit form of eq. 5.15, as Moco's);
 * **activation dynamics** ``da/dt = (u - a)(u / tau_rise + (1 - u) / tau_fall)`` (seed eq. 5.17,
   :func:`.musculotendon.activation_rate`);
 * **boundary conditions** -- ``q`` and ``qd`` of the first node are the motion's (eq. 5.18);
@@ -52,6 +54,7 @@ from workbench_dynamics.multibody import Multibody
 from workbench_muscle_forces import musculotendon as mt
 from workbench_muscle_forces.static import CRITERIA, chosen_names, static_optimization
 
+TENDONS = ("rigid", "compliant")
 #: IPOPT statuses accepted as a solution
 SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 #: finite-difference step (rad / m) of the moment arms' derivatives
@@ -119,6 +122,8 @@ class DynamicResult:
         ``F_max`` (N) per line.
     static_forces : ndarray
         The static optimisation with ``force_length`` at the nodes (N), the initial guess.
+    fibre_lengths : ndarray
+        Fibre lengths ``l_M`` (mm), nodes x lines.
     report : dict
         Solver status, iterations, seconds, objective terms, weights.
     """
@@ -136,6 +141,7 @@ class DynamicResult:
     reserves: np.ndarray
     max_forces: np.ndarray
     static_forces: np.ndarray
+    fibre_lengths: np.ndarray
     report: dict = field(default_factory=dict)
 
     @property
@@ -151,7 +157,8 @@ class DynamicResult:
 
 def dynamic_optimization(body: Multibody, motion: Motion, *, lines: list[str] | None = None, coordinates: list[str] | None = None,
                          nodes: int = 21, criterion: str = "stress2", strength_mpa: float | None = None,
-                         weights: DynamicWeights = DynamicWeights(), max_iterations: int = 1000, smoothing: float = 0.0) -> DynamicResult:
+                         weights: DynamicWeights = DynamicWeights(), max_iterations: int = 1000, smoothing: float = 0.0,
+                         tendon: str = "rigid") -> DynamicResult:
     """Solve the optimal control problem of the module docstring along ``motion``.
 
     Parameters
@@ -178,6 +185,10 @@ def dynamic_optimization(body: Multibody, motion: Motion, *, lines: list[str] | 
         IPOPT's iteration limit (per expansion of the local models).
     smoothing : float
         Spline smoothing of the motion (0: interpolating).
+    tendon : {"rigid", "compliant"}
+        Rigid tendons (the force an algebraic function of the states), or compliant ones: the
+        normalised fibre lengths become states and their velocities controls, with the tendon
+        equilibrium imposed at every node (implicit, as Moco's).
 
     Returns
     -------
@@ -189,6 +200,8 @@ def dynamic_optimization(body: Multibody, motion: Motion, *, lines: list[str] | 
 
     if criterion not in CRITERIA:
         raise WorkbenchError(f"--criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
+    if tendon not in TENDONS:
+        raise WorkbenchError(f"--tendon must be one of {', '.join(TENDONS)}, got {tendon!r}")
     if not (isinstance(nodes, int) and 3 <= nodes <= 500):
         raise WorkbenchError(f"--nodes must be an integer from 3 to 500, got {nodes!r}")
     model = body.source
@@ -214,9 +227,11 @@ def dynamic_optimization(body: Multibody, motion: Motion, *, lines: list[str] | 
     static = static_optimization(body, Motion(times, list(body.names), position), lines=names, coordinates=chosen,
                                  criterion=criterion, strength_mpa=strength_mpa, force_length=True, smoothing=smoothing)
     guess = np.clip(static.forces / np.maximum(static.bounds, 1e-9), mt.MINIMUM_ACTIVATION, 1.0)
-    problem = _Problem(body, names, units, columns, q_ref, qd_ref, qdd_ref, step, power, pcsa_mm2, weights)
+    problem = _Problem(body, names, units, columns, q_ref, qd_ref, qdd_ref, step, power, pcsa_mm2, weights, tendon)
     iterate = {"q": q_ref[:, columns], "qd": qd_ref[:, columns], "qdd": qdd_ref[:, columns], "a": guess, "u": guess,
                "r": static.residuals[:, columns] / body.force_scales[columns]}
+    if tendon == "compliant":
+        iterate["lm"], iterate["vm"] = problem.rigid_fibres(iterate)
     history = []
     for outer in range(MAX_EXPANSIONS):
         solved, stats, objective = problem.solve(iterate, max_iterations)
@@ -234,14 +249,17 @@ def dynamic_optimization(body: Multibody, motion: Motion, *, lines: list[str] | 
         raise WorkbenchError(f"dynamic optimisation: the local models did not converge (dynamics defect {defect:.3g} N m "
                              f"after {MAX_EXPANSIONS} expansions)")
     forces = problem.exact_forces(iterate)
+    fibres = iterate["lm"] if tendon == "compliant" else problem.rigid_fibres(iterate)[0]
     result = DynamicResult(
         time=times, lines=names, coordinates=chosen, forces=forces, activations=iterate["a"], excitations=iterate["u"],
         values=iterate["q"] / body.scales[columns], reference=position[:, columns], rates=iterate["qd"] / body.scales[columns],
         accelerations=iterate["qdd"] / body.scales[columns], reserves=iterate["r"] * body.force_scales[columns],
         max_forces=np.array([u.max_isometric_force_n for u in units]), static_forces=static.forces,
+        fibre_lengths=fibres * np.array([u.optimal_fibre_length_mm for u in units]),
     )
     result.report = {
-        "solver": f"ipopt (casadi {ca.__version__}), trapezoidal direct collocation, rigid tendon, exact Hessian of local models",
+        "solver": f"ipopt (casadi {ca.__version__}), trapezoidal direct collocation, {tendon} tendon, exact Hessian of local models",
+        "tendon": tendon, "tendon_equilibrium_residual": problem.equilibrium_residual(iterate),
         "status": history[-1]["status"], "iterations": sum(h["iterations"] for h in history), "expansions": history,
         "seconds": clock.perf_counter() - started, "nodes": nodes, "criterion": criterion, "weights": asdict(weights),
         "objective": objective, "dynamics_defect_n_m": history[-1]["dynamics_defect"],
@@ -313,8 +331,8 @@ class _Problem:
     with Pinocchio and the wrapped paths) hold to :data:`DEFECT_TOLERANCE` at every node.
     """
 
-    def __init__(self, body, names, units, columns, q_ref, qd_ref, qdd_ref, step, power, pcsa_mm2, weights):
-        self.body, self.names, self.units, self.columns = body, names, units, columns
+    def __init__(self, body, names, units, columns, q_ref, qd_ref, qdd_ref, step, power, pcsa_mm2, weights, tendon="rigid"):
+        self.body, self.names, self.units, self.columns, self.tendon = body, names, units, columns, tendon
         self.q_ref, self.qd_ref, self.qdd_ref = q_ref, qd_ref, qdd_ref
         self.step, self.power, self.pcsa_mm2, self.weights = step, power, pcsa_mm2, weights
         self.others = [j for j in range(len(body.names)) if j not in columns]
@@ -364,6 +382,24 @@ class _Problem:
 
         return ca.vertcat(*[mt.rigid_tendon_force(unit, activation[i], lengths[i], velocities[i], xp) for i, unit in enumerate(self.units)])
 
+    def _compliant(self, opti, xp, activation, lengths, fibres, speeds):
+        """Tendon forces (N) of the compliant units at one node, their equilibrium (tendon force =
+        pennated fibre force) imposed: ``fibres`` the normalised fibre lengths ``l~`` (states),
+        ``speeds`` the normalised fibre velocities ``v~`` (controls, implicit as Moco's)."""
+        import casadi as ca
+
+        forces = []
+        for i, unit in enumerate(self.units):
+            fibre = fibres[i] * unit.optimal_fibre_length_mm
+            along = ca.sqrt(fibre**2 - unit.thickness_mm**2)
+            cosine = along / fibre
+            strain = (lengths[i] - along) / unit.tendon_slack_length_mm - 1.0
+            tendon = mt.tendon_force_length(strain, unit.tendon_strain_at_max, xp)
+            pulled = activation[i] * mt.active_force_length(fibres[i], xp) * mt.force_velocity(speeds[i], xp) + mt.passive_force_length(fibres[i], xp)
+            opti.subject_to(tendon - pulled * cosine == 0)
+            forces.append(unit.max_isometric_force_n * tendon)
+        return ca.vertcat(*forces)
+
     def solve(self, iterate, max_iterations):
         """One NLP on the models expanded at ``iterate``; returns the solution (numpy, nodes first),
         IPOPT's statistics and the objective's terms."""
@@ -374,6 +410,9 @@ class _Problem:
         opti = ca.Opti()
         Q, QD, QDD, R = (opti.variable(n_c, nodes) for _ in range(4))
         A, U = opti.variable(n_l, nodes), opti.variable(n_l, nodes)
+        compliant = self.tendon == "compliant"
+        if compliant:
+            LM, VM = opti.variable(n_l, nodes), opti.variable(n_l, nodes)
         forces, rates = [], []
         for k in range(nodes):
             e = self._expansion(k, iterate)
@@ -383,7 +422,7 @@ class _Problem:
             lengths = ca.vertcat(*[e["lengths"][i] - ca.dot(ca.DM(e["arms"][i]), d) + ca.bilin(ca.DM(e["hessians"][i]), d, d) / 2
                                    for i in range(n_l)])
             velocities = -ca.mtimes(arms, QD[:, k] * self.length_units[self.columns]) + e["prescribed"] + ca.mtimes(ca.DM(e["prescribed_slope"]), d)
-            force = self._force(xp, A[:, k], lengths, velocities)
+            force = self._compliant(opti, xp, A[:, k], lengths, LM[:, k], VM[:, k]) if compliant else self._force(xp, A[:, k], lengths, velocities)
             forces.append(force)
             tau = e["tau"] + ca.mtimes(ca.DM(e["dq"]), d) + ca.mtimes(ca.DM(e["dv"]), QD[:, k] - e["qd"]) + ca.mtimes(ca.DM(e["mass"]), QDD[:, k] - e["qdd"])
             opti.subject_to(tau - ca.mtimes(arms.T, force) / self.force_scales - R[:, k] == 0)
@@ -392,6 +431,11 @@ class _Problem:
             opti.subject_to(Q[:, k + 1] - Q[:, k] == step / 2 * (QD[:, k] + QD[:, k + 1]))
             opti.subject_to(QD[:, k + 1] - QD[:, k] == step / 2 * (QDD[:, k] + QDD[:, k + 1]))
             opti.subject_to(A[:, k + 1] - A[:, k] == step / 2 * (rates[k] + rates[k + 1]))
+            if compliant:
+                opti.subject_to(LM[:, k + 1] - LM[:, k] == step / 2 * self.vmax * (VM[:, k] + VM[:, k + 1]))
+        if compliant:
+            opti.subject_to(opti.bounded(np.tile(self.shortest, nodes), ca.vec(LM), 1.8))
+            opti.subject_to(opti.bounded(-1.0, ca.vec(VM), 1.0))
         opti.subject_to(Q[:, 0] == self.q_ref[0, self.columns])
         opti.subject_to(QD[:, 0] == self.qd_ref[0, self.columns])
         opti.subject_to(opti.bounded(mt.MINIMUM_ACTIVATION, ca.vec(A), 1.0))
@@ -411,7 +455,8 @@ class _Problem:
             "excitation_rate": weights.excitation_rate * sum(step * ca.sumsqr((U[:, k + 1] - U[:, k]) / step) for k in range(nodes - 1)),
         }
         opti.minimize(sum(terms.values()))
-        for variable, key in ((Q, "q"), (QD, "qd"), (QDD, "qdd"), (A, "a"), (U, "u"), (R, "r")):
+        variables = [(Q, "q"), (QD, "qd"), (QDD, "qdd"), (A, "a"), (U, "u"), (R, "r")] + ([(LM, "lm"), (VM, "vm")] if compliant else [])
+        for variable, key in variables:
             opti.set_initial(variable, np.asarray(iterate[key]).T)
         opti.solver("ipopt", {"print_time": False}, IPOPT_OPTIONS | {"max_iter": max_iterations})
         try:
@@ -424,19 +469,56 @@ class _Problem:
         def table(variable, rows):
             return np.asarray(value(variable)).reshape(rows, nodes).T
 
-        solved = {"q": table(Q, n_c), "qd": table(QD, n_c), "qdd": table(QDD, n_c), "a": table(A, n_l), "u": table(U, n_l),
-                  "r": table(R, n_c)}
+        solved = {key: table(variable, n_c if key in ("q", "qd", "qdd", "r") else n_l) for variable, key in variables}
         return solved, solution.stats(), {name: float(value(term)) for name, term in terms.items()}
+
+    @property
+    def vmax(self) -> np.ndarray:
+        """``v_max`` per line (optimal lengths per second)."""
+        return np.array([u.max_contraction_velocity for u in self.units])
+
+    @property
+    def shortest(self) -> np.ndarray:
+        """The normalised fibre length's lower bound per line: 0.2, or just above the thickness."""
+        return np.array([max(0.2, 1.001 * u.thickness_mm / u.optimal_fibre_length_mm) for u in self.units])
+
+    def exact_paths(self, iterate) -> tuple[np.ndarray, np.ndarray]:
+        """Path lengths (mm) and their rates (mm/s), nodes x lines, of the iterate on the exact geometry."""
+        lengths, rates = [], []
+        for k in range(len(self.q_ref)):
+            q, qd, _ = self._full(k, iterate)
+            arms, length, prescribed = self._geometry(q, k)
+            lengths.append(length)
+            rates.append(-arms @ (qd[self.columns] * self.length_units[self.columns]) + prescribed)
+        return np.array(lengths), np.array(rates)
+
+    def rigid_fibres(self, iterate) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised fibre lengths and velocities (nodes x lines) of rigid tendons along the
+        iterate: the compliant problem's initial guess."""
+        lengths, rates = self.exact_paths(iterate)
+        along = lengths - np.array([u.tendon_slack_length_mm for u in self.units])
+        fibre = np.hypot(along, [u.thickness_mm for u in self.units])
+        optimal = np.array([u.optimal_fibre_length_mm for u in self.units])
+        return fibre / optimal, rates * along / fibre / (self.vmax * optimal)
 
     def exact_forces(self, iterate) -> np.ndarray:
         """Tendon forces (N, nodes x lines) of the iterate on the exact path geometry."""
-        rows = []
-        for k in range(len(self.q_ref)):
-            q, qd, _ = self._full(k, iterate)
-            arms, lengths, prescribed = self._geometry(q, k)
-            velocities = -arms @ (qd[self.columns] * self.length_units[self.columns]) + prescribed
-            rows.append([mt.rigid_tendon_force(unit, iterate["a"][k, i], lengths[i], velocities[i]) for i, unit in enumerate(self.units)])
-        return np.array(rows)
+        lengths, rates = self.exact_paths(iterate)
+        if self.tendon == "compliant":
+            return np.array([[mt.compliant_tendon_force(unit, lengths[k, i], iterate["lm"][k, i] * unit.optimal_fibre_length_mm)
+                              for i, unit in enumerate(self.units)] for k in range(len(lengths))])
+        return np.array([[mt.rigid_tendon_force(unit, iterate["a"][k, i], lengths[k, i], rates[k, i]) for i, unit in enumerate(self.units)]
+                         for k in range(len(lengths))])
+
+    def equilibrium_residual(self, iterate) -> float:
+        """Largest ``|tendon_equilibrium_residual|`` (x F_max) of the compliant units at the nodes, on
+        the exact paths (numpy, :mod:`.musculotendon`); 0 for rigid tendons."""
+        if self.tendon != "compliant":
+            return 0.0
+        lengths, _ = self.exact_paths(iterate)
+        return float(max(abs(mt.tendon_equilibrium_residual(unit, iterate["a"][k, i], lengths[k, i], iterate["lm"][k, i] * unit.optimal_fibre_length_mm,
+                                                            iterate["vm"][k, i] * unit.max_contraction_velocity * unit.optimal_fibre_length_mm))
+                             for k in range(len(lengths)) for i, unit in enumerate(self.units)))
 
     def exact_defect(self, iterate) -> float:
         """Largest ``|tau(q, qd, qdd) - A^T F / 1000 - r|`` (N m / N) over the nodes, on the exact

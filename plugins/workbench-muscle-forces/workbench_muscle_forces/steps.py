@@ -36,6 +36,7 @@ class StaticParameters(_ForceParameters):
 
 class DynamicParameters(_ForceParameters):
     nodes: int = Field(21, ge=3, le=500, description="collocation nodes (the seed used 21)")
+    tendon: str = Field("rigid", pattern="^(rigid|compliant)$")
 
 
 def _static_step(context: RunContext, parameters: StaticParameters) -> dict[str, Path]:
@@ -64,7 +65,7 @@ def _dynamic_step(context: RunContext, parameters: DynamicParameters) -> dict[st
     body = body_for_step(context, parameters)
     motion = read_motion(context.input("motion"), body)
     result = dynamic_optimization(body, motion, lines=parameters.lines, coordinates=parameters.coordinates, nodes=parameters.nodes,
-                                  criterion=parameters.criterion, strength_mpa=parameters.strength_mpa)
+                                  criterion=parameters.criterion, strength_mpa=parameters.strength_mpa, tendon=parameters.tendon)
     folder = context.out_dir / "dynamic_optimization"
     folder.mkdir(parents=True, exist_ok=True)
     write_dynamic(result, folder)
