@@ -39,6 +39,7 @@ LOAD_OPTION = typer.Option(None, "--load", help="Point mass KG@BONE:x,y,z (kg; m
 CLAMP_OPTION = typer.Option(False, "--clamp", help="Clamp motion values outside the joint limits (with a warning) instead of refusing.")
 LOCK_OPTION = typer.Option(None, "--lock", help="Hold a coordinate (JOINT.parameter) or a whole joint at rest, repeatable.", show_default=False)
 SMOOTHING_OPTION = number_option(0.0, "--smoothing", allowed=SMOOTHING, help="0: interpolating quintic spline; > 0: smoothing-spline penalty (noisy data)")
+FORCE_OPTION = typer.Option(False, "--force", help="Replace an existing RUN_DIR the workbench did not write.")
 
 
 def load_body(model_file: Path, density: float | None, loads: list[str] | None, *, kinematic_only: bool = False, locked=None):
@@ -59,6 +60,15 @@ def load_body(model_file: Path, density: float | None, loads: list[str] | None, 
                                locked=locked or ())
     except WorkbenchError as exc:
         raise (exc if exc.source else WorkbenchError(str(exc), source=model_file)) from None
+
+
+def load_body_and_motion(model_file: Path, motion_file: Path, density: float | None, loads: list[str] | None, *, locked=None,
+                         clamp: bool = False):
+    """:func:`load_body` and the MOTION.csv read against it (limits checked; ``clamp`` clamps with a warning)."""
+    from workbench_dynamics.motion import read_motion
+
+    body = load_body(model_file, density, loads, locked=locked)
+    return body, read_motion(motion_file, body, clamp=clamp, warn=_warn)
 
 
 def _warn(message: str) -> None:
@@ -116,11 +126,10 @@ def inverse_dynamics_command(
 ):
     """Inverse dynamics (Pinocchio RNEA): the generalised forces that produce a motion."""
     from workbench_dynamics.inverse import inverse_dynamics
-    from workbench_dynamics.motion import read_motion, write_table_csv
+    from workbench_dynamics.motion import write_table_csv
 
     _refuse_folder(out)
-    body = load_body(model_file, density, loads, locked=lock)
-    motion = read_motion(motion_file, body, clamp=clamp, warn=_warn)
+    body, motion = load_body_and_motion(model_file, motion_file, density, loads, locked=lock, clamp=clamp)
     result = inverse_dynamics(body, motion, smoothing=smoothing, contact=st)
     header, rows = result.columns()
     write_table_csv(out, header, rows)
@@ -148,13 +157,12 @@ def simulate_command(
     lock: Optional[list[str]] = LOCK_OPTION,
     smoothing: float = SMOOTHING_OPTION,
     clamp: bool = CLAMP_OPTION,
-    force: bool = typer.Option(False, "--force", help="Replace an existing RUN_DIR the workbench did not write."),
+    force: bool = FORCE_OPTION,
 ):
     """Forward dynamics under a controller (RK4), with the scapulo-thoracic loop closed."""
     from workbench.errors import WorkbenchError
     from workbench.io import atomic_folder, check_replaceable
 
-    from workbench_dynamics.motion import read_motion
     from workbench_dynamics.report import write_simulation
     from workbench_dynamics.simulate import SimulationOptions, simulate
 
@@ -164,8 +172,7 @@ def simulate_command(
                                 duration_s=duration)
     if (torques is None) == (controller == "open-loop"):
         raise WorkbenchError("--torques TAU.csv goes with --controller open-loop, and only with it")
-    body = load_body(model_file, density, loads, locked=lock)
-    target = read_motion(motion_file, body, clamp=clamp, warn=_warn)
+    body, target = load_body_and_motion(model_file, motion_file, density, loads, locked=lock, clamp=clamp)
     table = _read_torques(torques, body) if torques is not None else None
     result = simulate(body, target, options, torques=table, muscles=_force_sharing(body) if controller == "muscles" else None)
     with atomic_folder(out, force=force) as folder:

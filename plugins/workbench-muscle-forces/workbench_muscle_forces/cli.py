@@ -21,7 +21,7 @@ import typer
 
 from workbench.cli.common import number_option
 from workbench.ranges import Range
-from workbench_dynamics.cli import CLAMP_OPTION, DENSITY_OPTION, LOAD_OPTION, LOCK_OPTION, SMOOTHING_OPTION
+from workbench_dynamics.cli import CLAMP_OPTION, DENSITY_OPTION, FORCE_OPTION, LOAD_OPTION, LOCK_OPTION, SMOOTHING_OPTION
 
 STRENGTH_MPA = Range("a strength in MPa", 0, 100, low_open=True)
 
@@ -56,14 +56,13 @@ def static_optimization_command(
 
     from workbench.errors import WorkbenchError
 
-    from workbench_dynamics.cli import load_body
-    from workbench_dynamics.motion import read_motion, write_table_csv
+    from workbench_dynamics.cli import load_body_and_motion
+    from workbench_dynamics.motion import write_table_csv
     from workbench_muscle_forces.static import static_optimization
 
     if out.is_dir():
         raise WorkbenchError("is a folder; give a file name", source=out)
-    body = load_body(model_file, density, loads, locked=lock)
-    motion = read_motion(motion_file, body, clamp=clamp, warn=_warn)
+    body, motion = load_body_and_motion(model_file, motion_file, density, loads, locked=lock, clamp=clamp)
     result = static_optimization(body, motion, criterion=criterion, strength_mpa=strength, lines=_names(lines),
                                  coordinates=_names(coordinates), solver=solver, smoothing=smoothing, force_length=force_length)
     stress = result.forces / (np.array([body.source.action_line(n).pcsa_cm2 for n in result.lines]) * 100.0)
@@ -105,18 +104,16 @@ def dynamic_optimization_command(
     lock: Optional[list[str]] = LOCK_OPTION,
     smoothing: float = SMOOTHING_OPTION,
     clamp: bool = CLAMP_OPTION,
-    force: bool = typer.Option(False, "--force", help="Replace an existing RUN_DIR the workbench did not write."),
+    force: bool = FORCE_OPTION,
 ):
     """Dynamic optimisation (direct collocation, CasADi + IPOPT): excitations, activations and forces tracking the motion."""
     from workbench.io import atomic_folder, check_replaceable
 
-    from workbench_dynamics.cli import load_body
-    from workbench_dynamics.motion import read_motion
+    from workbench_dynamics.cli import load_body_and_motion
     from workbench_muscle_forces.dynamic import dynamic_optimization
 
     check_replaceable(out, force=force)
-    body = load_body(model_file, density, loads, locked=lock)
-    motion = read_motion(motion_file, body, clamp=clamp, warn=_warn)
+    body, motion = load_body_and_motion(model_file, motion_file, density, loads, locked=lock, clamp=clamp)
     result = dynamic_optimization(body, motion, lines=_names(lines), coordinates=_names(coordinates), nodes=nodes,
                                   criterion=criterion, strength_mpa=strength, smoothing=smoothing, tendon=tendon)
     with atomic_folder(out, force=force) as folder:
