@@ -28,6 +28,8 @@ STRENGTH_MPA = Range("a strength in MPa", 0, 100, low_open=True)
 app = typer.Typer()
 #: residuals above this are warned about (N mm)
 RESIDUAL_WARNING_N_MM = 1.0
+#: dynamic optimisation: tracking errors above this are warned about (deg / mm)
+TRACKING_WARNING = 1.0
 
 
 def _names(text: str | None) -> list[str] | None:
@@ -123,6 +125,9 @@ def dynamic_optimization_command(
     reserve = max(report["reserve_max"].values())
     if reserve > RESIDUAL_WARNING_N_MM:
         _warn(f"reserve actuators carry up to {reserve:.4g} N mm: the lines cannot produce the motion alone; see forces.csv")
+    if report["tracking_error_max"][worst] > TRACKING_WARNING:
+        _warn(f"the solution lags the motion by up to {report['tracking_error_max'][worst]:.3g} deg / mm on {worst}: "
+              "the lines cannot produce it; see tracking.csv")
     typer.echo(f"{report['status']} in {report['iterations']} iterations ({report['seconds']:.1f} s); largest tracking error "
                f"{report['tracking_error_max'][worst]:.3g} on {worst} -> {out}")
 
