@@ -3,11 +3,10 @@ form of the one-coordinate problem and the seed's reported ranking."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
+from conftest import elbow_template_and_motion
+from conftest import workbench_cli as cli
 
 pytest.importorskip("pinocchio")
 pytest.importorskip("qpsolvers")
@@ -99,21 +98,15 @@ def test_bad_options_are_refused(loaded_arm, flexion, options, message):
 
 
 def test_command_writes_forces_and_normalised_forces(tmp_path):
-    def cli(*args):
-        return subprocess.run([sys.executable, "-m", "workbench.cli", *map(str, args)], capture_output=True, text=True, encoding="utf-8")
-
-    assert cli("model", "template", "upper-limb", "--out", tmp_path / "arm", "--density", 1100).returncode == 0
-    motion = tmp_path / "m.csv"
-    time, values = minimum_jerk([-10.0], [-100.0], 1.0, rate_hz=20)
-    motion.write_text("time,UH.theta_u\n" + "".join(f"{t},{v}\n" for t, v in zip(time, values[:, 0])))
-    result = cli("model", "static-optimization", tmp_path / "arm" / "model.json", "--motion", motion, "--coordinates", "UH.theta_u",
+    model, motion = elbow_template_and_motion(tmp_path, -10.0, -100.0, 20)
+    result = cli("model", "static-optimization", model, "--motion", motion, "--coordinates", "UH.theta_u",
                  "--load", "2@radius:490,117,-752", "--out", tmp_path / "forces.csv")
     assert result.returncode == 0, result.stderr
     assert "warning" not in result.stderr  # the unbalanced coordinates' residuals are asked for
     header = (tmp_path / "forces.csv").read_text().splitlines()[0].split(",")
     assert header[0] == "time" and "brachialis" in header and "residual.UH.theta_u" in header and header[-1] == "criterion"
     assert (tmp_path / "forces_normalised.csv").is_file() and (tmp_path / "forces.png").read_bytes()[:4] == b"\x89PNG"
-    bad = cli("model", "static-optimization", tmp_path / "arm" / "model.json", "--motion", motion, "--lines", "nope", "--out", tmp_path / "x.csv")
+    bad = cli("model", "static-optimization", model, "--motion", motion, "--lines", "nope", "--out", tmp_path / "x.csv")
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and not (tmp_path / "x.csv").exists()
 
 
@@ -135,3 +128,59 @@ def test_the_muscles_controller_needs_a_force_sharing(loaded_arm, flexion):
 
     with pytest.raises(WorkbenchError, match="muscles controller needs a force-sharing function"):
         simulate(loaded_arm, flexion, SimulationOptions(controller="muscles"))
+
+
+def test_force_length_bounds_bind_in_deep_flexion():
+    """--force-length (seed eq. 5.13): each line's bound is F_max f_L(l_M / l_0^M) cos(alpha) at the
+    frame's path length (recomputed here from the rigid-tendon geometry), and in deep flexion with
+    10 kg the bounds bind -- forces at the bound, the rest left to the residual."""
+    from workbench_dynamics.moment_arms import path_lengths
+    from workbench_muscle_forces import musculotendon as mt
+
+    model, files = upper_limb()
+    body = build_multibody(model, density_kg_m3=1100, meshes={b.name: files[b.mesh] for b in model.bones},
+                           loads=[PointLoad(10.0, "radius", (490.0, 117.0, -752.0))])
+    three = ["biceps_long_head", "brachialis", "brachioradialis"]
+    time, values = minimum_jerk([-45.0], [-135.0], 1.0, rate_hz=10)
+    table = np.tile([c.rest for c in body.coordinates], (len(time), 1))
+    table[:, body.names.index("UH.theta_u")] = values[:, 0]
+    motion = Motion(time, list(body.names), table)
+    free = static_optimization(body, motion, coordinates=["UH.theta_u"], lines=three)
+    bounded = static_optimization(body, motion, coordinates=["UH.theta_u"], lines=three, force_length=True)
+    units = mt.line_parameters(model, three)
+    for frame in range(len(time)):
+        lengths = path_lengths(body, table[frame] * body.scales, lines=three)
+        for i, unit in enumerate(units):
+            fibre = lengths[i] - unit.tendon_slack_length_mm  # no pennation: l_M = l_MT - l_0^T
+            assert bounded.bounds[frame, i] == pytest.approx(unit.max_isometric_force_n * mt.active_force_length(fibre / unit.optimal_fibre_length_mm))
+    assert (bounded.forces <= bounded.bounds + 1e-9).all() and (bounded.kkt <= 1e-6).all()
+    last = -1  # 135 deg: the fibres are short, the bounds far below F_max and all reached
+    assert (bounded.bounds[last] < 0.6 * bounded.max_forces).all()
+    assert np.allclose(bounded.forces[last], bounded.bounds[last], rtol=1e-6)
+    assert (free.forces[last] > bounded.bounds[last] + 1).any()  # without the bound some line carries more
+    assert abs(bounded.residuals[last, body.names.index("UH.theta_u")]) > abs(free.residuals[last, body.names.index("UH.theta_u")]) + 1000
+
+
+def test_abduction_ranking_and_the_geometry_that_explains_it(loaded_arm):
+    """Abduction 15 -> 60 deg (GH.theta_h) in 1 s with 2 kg, the seed's 5 DOF (clavicle and scapula
+    fixed).  The seed (Fig. 5.18) finds deltoid, supraspinatus and subscapularis largest; here the
+    lateral deltoid and the supraspinatus rank 4th and 5th: they have the two largest abduction
+    arms, but the abductors cannot balance the three shoulder rotations together (a residual of
+    several N m on GH.theta_h), and the subscapularis is an adductor in this geometry.  What
+    docs/muscle_forces.md tables; not tuned."""
+    five = ["GH.theta_h", "GH.phi_h", "GH.psi_h", "UH.theta_u", "UR.theta_r"]
+    time, values = minimum_jerk([15.0], [60.0], 1.0, rate_hz=20)
+    table = np.tile([c.rest for c in loaded_arm.coordinates], (len(time), 1))
+    column = loaded_arm.names.index("GH.theta_h")
+    table[:, column] = values[:, 0]
+    result = static_optimization(loaded_arm, Motion(time, list(loaded_arm.names), table), coordinates=five)
+    mean = dict(zip(result.lines, result.forces.mean(axis=0)))
+    ranking = sorted(mean, key=mean.get, reverse=True)
+    assert ranking[:3] == ["deltoideus_posterior", "infraspinatus", "pectoralis_major_upper"]
+    assert set(ranking[3:5]) == {"deltoideus_lateral", "supraspinatus"}
+    arms = moment_arms(loaded_arm, table[0] * loaded_arm.scales)[:, column]
+    abductors = [result.lines[i] for i in np.argsort(-arms)[:2]]
+    assert set(abductors) == {"deltoideus_lateral", "supraspinatus"}
+    assert arms[result.lines.index("subscapularis")] < 0
+    name, largest, _ = result.largest_residual()
+    assert name == "GH.theta_h" and largest > 1000  # N mm
