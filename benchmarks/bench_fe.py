@@ -125,12 +125,12 @@ def convergence(levels=(1, 2, 4, 8)) -> list[dict]:
     material = {"model": "neo_hookean", "parameters": dict(mu=0.01, bulk=10.0)}
     rows = []
     for level in levels:
-        mesh = structured_cylinder(2 * level, 6 * level, radius=10.0, length=60.0, round_section=False)
+        mesh = structured_cylinder(level, 3 * level, radius=10.0, length=60.0, round_section=False)
         problem, top = end_loaded(mesh, material, 0.0)
         problem.loads[0].vector = problem.traction_load("shear", top, [0.02, 0.0, 0.0]).vector
         problem.loads.pop()
         result = problem.solve(steps=1)[-1]
-        rows.append({"level": level, "nodes": len(mesh.points), "tetrahedra": len(mesh.tetrahedra), "h_mm": 10.0 / level,
+        rows.append({"level": level, "nodes": len(mesh.points), "tetrahedra": len(mesh.tetrahedra), "h_mm": 20.0 / level,
                      "tip_mm": float(result.displacement[top, 0].mean())})
     d = [r["tip_mm"] for r in rows]
     order = np.log2(abs(d[-3] - d[-2]) / abs(d[-2] - d[-1]))

@@ -436,3 +436,31 @@ def test_presets_fill_a_material_and_name_their_source():
     assert overridden.T0 == 0.35 and overridden.c == presets()["zajac_muscle"]["parameters"]["c"]
     with pytest.raises(ValueError, match="unknown material preset 'rubber'"):
         material_from({"preset": "rubber"})
+
+
+def test_mesh_takes_the_attachment_patches_of_a_models_action_line(tmp_path):
+    """A muscle surface spanning the brachialis' origin and insertion of the upper-limb template:
+    ``--model/--line`` put the node sets at those attachments and the fibres run between them."""
+    trimesh = pytest.importorskip("trimesh")
+    pytest.importorskip("pytetwild")
+    from workbench.model.entities import save_model
+    from workbench.model.kinematics import forward_kinematics
+    from workbench.model.paths import line_path
+    from workbench.model.template import upper_limb
+
+    model, meshes = upper_limb()
+    model_path = save_model(model, tmp_path / "arm" / "model.json", meshes=meshes)
+    path = line_path(model, forward_kinematics(model), "brachialis")
+    origin, insertion = path.points[0].position, path.points[-1].position
+    trimesh.creation.cylinder(radius=8.0, segment=[origin, insertion], sections=24).export(tmp_path / "brachialis.ply")
+    out = tmp_path / "brachialis.vtu"
+    run = workbench("fe", "mesh", tmp_path / "brachialis.ply", "--out", out, "--edge-length", "6", "--model", model_path,
+                    "--line", "brachialis", "--patch-radius", "9")
+    assert run.returncode == 0, run.stderr
+    mesh = read_tet_mesh(out)
+    for name, point in (("origin", origin), ("insertion", insertion)):
+        assert np.linalg.norm(mesh.points[mesh.node_sets[name]] - point, axis=1).max() <= 9.0 + 1e-9
+    axis = (insertion - origin) / np.linalg.norm(insertion - origin)
+    assert np.mean(np.abs(mesh.fibres @ axis)) > 0.95
+    bad = workbench("fe", "mesh", tmp_path / "brachialis.ply", "--out", tmp_path / "x.vtu", "--model", model_path, "--line", "nope")
+    assert bad.returncode == 2 and "model.json: no action line named 'nope'" in bad.stderr

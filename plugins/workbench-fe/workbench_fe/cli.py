@@ -95,16 +95,14 @@ def mesh_command(
 
 
 def _line_patches(model_file: Path, line: str):
-    from workbench.errors import WorkbenchError
+    from workbench.errors import naming
     from workbench.model.entities import load_model
     from workbench.model.kinematics import forward_kinematics
     from workbench.model.paths import line_path
 
     model = load_model(model_file, check_meshes=False)
-    try:
+    with naming(model_file):
         path = line_path(model, forward_kinematics(model), line)
-    except KeyError:
-        raise WorkbenchError(f"no action line {line!r}", source=model_file) from None
     return [("origin", path.points[0].position.tolist()), ("insertion", path.points[-1].position.tolist())]
 
 
