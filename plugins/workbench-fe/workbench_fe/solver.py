@@ -40,8 +40,10 @@ def _stiffness_form():
     @BilinearForm
     def block(u, v, w):
         A, gu, gv = w["A"].view(np.ndarray), u.grad.view(np.ndarray), v.grad.view(np.ndarray)
-        Au = np.einsum("ij...,j...->i...", A, gu)
-        return gv[0] * Au[0] + gv[1] * Au[1] + gv[2] * Au[2]
+        total = 0.0
+        for i in range(3):
+            total = total + gv[i] * (A[i, 0] * gu[0] + A[i, 1] * gu[1] + A[i, 2] * gu[2])
+        return total
 
     return block
 
@@ -525,7 +527,9 @@ class Tangent:
         return x
 
     def _ordering(self, matrix: sp.csc_matrix, free: np.ndarray) -> np.ndarray:
-        key = (matrix.shape, matrix.nnz, hash(free.tobytes()))
+        # the pattern is the mesh's (entries that happen to vanish do not change it enough to
+        # matter: any symmetric permutation is valid, this one only has to reduce the fill)
+        key = (matrix.shape, hash(free.tobytes()))
         if key not in self._orderings:
             self._orderings.clear()
             self._orderings[key] = nested_dissection(matrix)
