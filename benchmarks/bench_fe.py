@@ -56,7 +56,8 @@ def structured_cylinder(cells: int, layers: int, radius: float = 16.35, length: 
     return mesh
 
 
-def end_loaded(mesh, material: dict, force_n: float, *, ramp=None):
+def end_loaded(mesh, material: dict, force_n, *, ramp=None):
+    """``mesh`` clamped at z = 0 under a total end force ``force_n`` (N along z, or an (x, y, z) vector)."""
     from workbench_fe.materials import material_from
     from workbench_fe.solver import Dirichlet, Problem
 
@@ -64,7 +65,8 @@ def end_loaded(mesh, material: dict, force_n: float, *, ramp=None):
     base = np.flatnonzero(np.isclose(mesh.points[:, 2], 0.0))
     top = np.flatnonzero(np.isclose(mesh.points[:, 2], mesh.points[:, 2].max()))
     problem.dirichlet.append(Dirichlet("base", problem.nodal_dofs(base, [0, 1, 2]), np.zeros(3 * len(base))))
-    problem.traction_load("end", top, [0.0, 0.0, force_n], ramp=ramp)
+    force = np.array([0.0, 0.0, force_n]) if np.ndim(force_n) == 0 else np.asarray(force_n, float)
+    problem.traction_load("end", top, force, ramp=ramp)
     return problem, top
 
 
@@ -126,9 +128,7 @@ def convergence(levels=(1, 2, 4, 8)) -> list[dict]:
     rows = []
     for level in levels:
         mesh = structured_cylinder(level, 3 * level, radius=10.0, length=60.0, round_section=False)
-        problem, top = end_loaded(mesh, material, 0.0)
-        problem.loads[0].vector = problem.traction_load("shear", top, [0.02, 0.0, 0.0]).vector
-        problem.loads.pop()
+        problem, top = end_loaded(mesh, material, [0.02, 0.0, 0.0])
         result = problem.solve(steps=1)[-1]
         rows.append({"level": level, "nodes": len(mesh.points), "tetrahedra": len(mesh.tetrahedra), "h_mm": 20.0 / level,
                      "tip_mm": float(result.displacement[top, 0].mean())})

@@ -208,7 +208,7 @@ def build_problem(case: Case, folder: Path, *, source=None):
         raise WorkbenchError(f"{mesh_path.name} has no fibre directions (cell data 'fibre'), which "
                              f"{next(m.model for m in materials if m.needs_fibres)} needs; mesh it with "
                              "'workbench fe mesh' or add them", source=source)
-    problem = Problem(mesh.points, mesh.tetrahedra, materials, element_material, fibres=fibres)
+    problem = Problem(mesh.points, mesh.tetrahedra, materials, element_material, fibres=fibres, tet_mesh=mesh)
     for index, bc in enumerate(case.boundary, 1):
         nodes = select_nodes(mesh, bc.select, source=source)
         name = bc.name or f"boundary{index}"
@@ -223,14 +223,12 @@ def build_problem(case: Case, folder: Path, *, source=None):
         name = spec.name or f"load{index}"
         if spec.force_N is not None:
             nodes = select_nodes(mesh, spec.select, source=source)
-            load = problem.traction_load(name, nodes, spec.force_N, ramp=spec.steps)
-            load.nodes = nodes
+            problem.traction_load(name, nodes, spec.force_N, ramp=spec.steps)
         else:
             elements = None
             if spec.region is not None:
                 elements = _region_elements(mesh, spec.region, source)
             problem.loads.append(Load(name, contractile_strain=spec.contractile_strain, elements=elements, ramp=spec.steps))
-    problem.tet_mesh = mesh
     return problem
 
 

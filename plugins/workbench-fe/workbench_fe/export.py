@@ -156,7 +156,7 @@ def _feb(case, problem, sets, notes) -> str:
             ET.SubElement(part, "elem", id=str(e + 1)).text = _ids(tets[e])
     for name, members in sets.items():
         ET.SubElement(mesh, "NodeSet", name=name).text = _ids(members)
-    force_loads = [(load, getattr(load, "nodes", None)) for load in problem.loads if load.vector is not None]
+    force_loads = [(load, load.nodes) for load in problem.loads if load.vector is not None]
     for load, members in force_loads:
         surface = ET.SubElement(mesh, "Surface", name=f"{load.name}_surface")
         for i, facet in enumerate(_load_facets(problem, members), 1):

@@ -19,20 +19,20 @@ from workbench.errors import WorkbenchError
 RUN_FORMAT = "workbench.fe-run/1"
 
 
-def _elongation(problem, result) -> tuple[float, float]:
+def _elongation(problem, result, steps: int) -> tuple[float, float]:
     """Mean displacement of the first force load's nodes along its direction (mm), and that
     load's current magnitude (N)."""
     from workbench_fe.solver import ramp_factor
 
     for load in problem.loads:
-        nodes = getattr(load, "nodes", None)
+        nodes = load.nodes
         if load.vector is None or nodes is None:
             continue
         total = np.array([load.vector[problem.vector_basis.nodal_dofs[c]].sum() for c in range(3)])
         magnitude = float(np.linalg.norm(total))
         direction = total / magnitude if magnitude else np.zeros(3)
         elongation = float(result.displacement[nodes].mean(axis=0) @ direction)
-        return elongation, magnitude * ramp_factor(result.step, load.ramp, problem.steps)
+        return elongation, magnitude * ramp_factor(result.step, load.ramp, steps)
     return float("nan"), float("nan")
 
 
@@ -51,13 +51,12 @@ def solve_case(case_path: str | Path, out: str | Path, *, force: bool = False,
     case, folder = load_case(case_path)
     started = time.perf_counter()
     problem = build_problem(case, folder, source=case_path)
-    problem.steps = case.steps
     _rescale(problem, load_magnitudes or {}, case_path)
     setup_seconds = time.perf_counter() - started
     steps, failure = [], None
     with atomic_folder(out, force=force) as tmp:
         def write(result):
-            elongation, load = _elongation(problem, result)
+            elongation, load = _elongation(problem, result, case.steps)
             write_tet_mesh(problem.tet_mesh, tmp / f"step_{result.step:03d}.vtu",
                            point_data={"displacement": result.displacement, "pressure": result.pressure},
                            cell_data={"cauchy_stress": result.cauchy.reshape(-1, 9), "fibre_stretch": result.fibre_stretch,

@@ -96,6 +96,7 @@ class Load:
     contractile_strain: float = 0.0
     elements: np.ndarray | None = None
     ramp: tuple[int, int] | None = None
+    nodes: np.ndarray | None = None       # the nodes a force load acts on
 
 
 @dataclass
@@ -143,9 +144,11 @@ class Problem:
         Index into ``materials`` of every element.
     fibres : (m, 3) array, optional
         Reference fibre direction of every element (normalised here).
+    tet_mesh : TetMesh, optional
+        The mesh document it comes from, kept for writing results with its node sets.
     """
 
-    def __init__(self, points, tetrahedra, materials, element_material, fibres=None):
+    def __init__(self, points, tetrahedra, materials, element_material, fibres=None, *, tet_mesh=None):
         from skfem import Basis, ElementTetP1, ElementVector, MeshTet
 
         self.mesh = MeshTet(np.ascontiguousarray(np.asarray(points, float).T),
@@ -168,6 +171,8 @@ class Problem:
         self._nodal_bulk = self._lumped(bulk) / self._nodal_volume
         self.dirichlet: list[Dirichlet] = []
         self.loads: list[Load] = []
+        #: the :class:`~workbench_fe.volume_mesh.TetMesh` it was built from (node sets, regions), if any
+        self.tet_mesh = tet_mesh
 
     # -- element-wise fields ----------------------------------------------------------------
     def _element_field(self, values: np.ndarray) -> np.ndarray:
@@ -203,7 +208,7 @@ class Problem:
         else:
             for c in range(3):
                 vector[self.nodal_dofs(nodes, [c])] = force[c] / len(nodes)
-        load = Load(name, vector=vector, ramp=ramp)
+        load = Load(name, vector=vector, ramp=ramp, nodes=np.asarray(nodes))
         self.loads.append(load)
         return load
 
