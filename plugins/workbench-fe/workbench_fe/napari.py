@@ -66,7 +66,9 @@ def read_vtu_layers(path) -> list[tuple]:
         values, label = np.zeros(len(points)), "none"
     faces = boundary_faces(tetrahedra)
     vertices = deformed[:, ::-1].astype(np.float32)  # (x, y, z) mm -> napari (z, y, x)
+    # 1st-99th percentiles: a clamped edge's stress peak must not wash out the rest of the body
+    low, high = (float(v) for v in np.percentile(values, [1, 99]))
     kwargs = {"name": path.name, "colormap": "viridis", "shading": "smooth", "units": ("mm",) * 3,
-              "contrast_limits": (float(values.min()), float(max(values.max(), values.min() + 1e-12))),
+              "contrast_limits": (low, max(high, low + 1e-12)),
               "metadata": {"workbench_fe_field": label, "tetrahedra": int(len(tetrahedra))}}
     return [((vertices, faces.astype(np.int32), values.astype(np.float32)), kwargs, "surface")]
