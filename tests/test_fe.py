@@ -227,8 +227,10 @@ def cylinder_mesh(tmp_path_factory):
     out = folder / "muscle.vtu"
     run = subprocess.run([sys.executable, "-m", "workbench.cli", "fe", "mesh", str(folder / "muscle.ply"), "--out", str(out),
                           "--edge-length", "4", "--patch", "origin=0,0,0", "--patch", "insertion=0,0,40",
-                          "--patch-radius", "4"], capture_output=True, text=True, encoding="utf-8")
+                          "--patch-radius", "4"], capture_output=True, text=True, encoding="utf-8", cwd=folder)
     assert run.returncode == 0, run.stderr
+    # fTetWild's scratch file stays out of the user's folder
+    assert sorted(p.name for p in folder.iterdir()) == ["muscle.json", "muscle.ply", "muscle.vtu"]
     return out, float(surface.volume)
 
 

@@ -17,6 +17,10 @@ Coordinates (x, y, z) in mm throughout.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import tempfile
+
 import numpy as np
 
 from workbench.errors import WorkbenchError
@@ -59,8 +63,9 @@ def tetrahedralize(vertices, faces, *, edge_length_mm: float, epsilon: float = 1
     import pytetwild
 
     try:
-        points, tets = pytetwild.tetrahedralize(np.asarray(vertices, float), np.asarray(faces, np.int32),
-                                                edge_length_abs=float(edge_length_mm), epsilon=epsilon, quiet=True)
+        with _in_scratch_folder():
+            points, tets = pytetwild.tetrahedralize(np.asarray(vertices, float), np.asarray(faces, np.int32),
+                                                    edge_length_abs=float(edge_length_mm), epsilon=epsilon, quiet=True)
     except Exception as exc:  # the C++ mesher reports failures as generic runtime errors
         raise WorkbenchError(f"fTetWild could not mesh the surface ({exc})") from None
     if len(tets) == 0:
@@ -69,6 +74,20 @@ def tetrahedralize(vertices, faces, *, edge_length_mm: float, epsilon: float = 1
     flipped = mesh.volumes() < 0
     mesh.tetrahedra[flipped] = mesh.tetrahedra[flipped][:, [0, 2, 1, 3]]
     return _without_unused_nodes(mesh)
+
+
+@contextlib.contextmanager
+def _in_scratch_folder():
+    """Run in a temporary working folder: fTetWild writes ``__tracked_surface.stl`` into the
+    current folder and offers no way to turn that off, and a user's folder must not get it.
+    (The working folder is per process: do not mesh from several threads at once.)"""
+    previous = os.getcwd()
+    with tempfile.TemporaryDirectory(prefix="workbench-ftetwild-") as folder:
+        os.chdir(folder)
+        try:
+            yield
+        finally:
+            os.chdir(previous)
 
 
 def _without_unused_nodes(mesh: TetMesh) -> TetMesh:
