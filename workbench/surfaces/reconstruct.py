@@ -56,6 +56,13 @@ CAPS = ("flat", "half", "rounded")
 #: ``_STACK_TO_ARRAY[a][k]`` is the original array axis of stack axis ``k``.
 _STACK_TO_ARRAY = {0: (0, 1, 2), 1: (1, 0, 2), 2: (2, 0, 1)}
 
+#: half-width, in grid steps, of the band around the contours where the in-plane distance is
+#: computed exactly (elsewhere: the distance to the rasterised contour, within 0.71 steps)
+EXACT_BAND = 4.0
+#: a column whose distance is at least this many grid steps from zero, on the same side, on both
+#: planes of a slab is not interpolated (its interior levels are clamped); see _slab_volume
+ACTIVE_BAND = 3.0
+
 
 # ----------------------------------------------------------------------------------------------
 # geometry of a contour stack
@@ -180,6 +187,7 @@ def reconstruct(
     resolution: float | None = None,
     z_step: float | None = None,
     min_area: float = 1.0,
+    workers: int | None = None,
 ) -> dict[str, Surface]:
     """Reconstruct one closed surface per label of a contour document.
 
@@ -198,6 +206,9 @@ def reconstruct(
         ``resolution``).
     min_area : float
         Contours enclosing less than this many square pixels are dropped with a warning.
+    workers : int, optional
+        Threads for a label's slices and slabs (default: one per core; 1 runs everything in
+        the calling thread).  The result does not depend on it.
 
     Returns
     -------
@@ -209,8 +220,10 @@ def reconstruct(
     for label in wanted:
         if label not in known:
             raise WorkbenchError(f"label {label!r}: no contours (labels present: {', '.join(sorted(known)) or 'none'})")
+    # labels one after the other, each with all the threads: meshes built by trimesh in worker
+    # threads and remeshed afterwards corrupted the heap (see _run)
     return {
-        label: reconstruct_label(document, label, caps=caps, resolution=resolution, z_step=z_step, min_area=min_area)
+        label: reconstruct_label(document, label, caps=caps, resolution=resolution, z_step=z_step, min_area=min_area, workers=workers)
         for label in wanted
     }
 
@@ -223,6 +236,7 @@ def reconstruct_label(
     resolution: float | None = None,
     z_step: float | None = None,
     min_area: float = 1.0,
+    workers: int | None = None,
 ) -> Surface:
     """Reconstruct the closed surface of one label; see :func:`reconstruct` for parameters."""
     if caps not in CAPS:
@@ -251,7 +265,7 @@ def reconstruct_label(
         raise WorkbenchError(f"label {label!r}: two contour slices lie at the same position")
     grid = _Grid.around(ordered, step=h, margin=_cap_reach(offsets, caps) + 3 * h)
     _check_grid_size(label, grid, offsets, hz, resolution=h)
-    fields = np.stack([grid.signed_distance(polylines) for polylines in ordered])
+    fields = np.stack(_run([lambda polylines=polylines: grid.signed_distance(polylines) for polylines in ordered], workers))
     for k, field in enumerate(fields):
         closed = _close_subgrid_features(field, tiny=1e-3 * h)
         if closed:
@@ -260,9 +274,7 @@ def reconstruct_label(
                 f"label {label!r}, slice {slice_}: {closed} inlet(s) or spike(s) thinner than the {h:g} mm grid smoothed over "
                 f"(a contour that nearly touches itself; a finer --resolution keeps them)"
             )
-    levels, volume = _interpolate_levels(offsets, fields, z_step=hz)
-    levels, volume = _add_caps(levels, volume, offsets, caps=caps, z_step=hz)
-    mesh = _extract_surface(volume, levels, grid, geometry)
+    mesh = _stack_surface(offsets, fields, grid, geometry, caps=caps, z_step=hz, workers=workers)
     mesh, specks = _drop_specks(mesh, cell_volume=h * h * hz)
     if specks:
         warnings.append(f"label {label!r}: dropped {specks} speck(s) smaller than the grid can resolve (features thinner than {h:g} mm)")
@@ -353,39 +365,67 @@ class _Grid:
         shape = tuple(int(n) for n in np.ceil((high - low) / step).astype(int) + 1)
         return cls(float(low[0]), float(low[1]), float(step), shape)
 
-    def nodes(self) -> np.ndarray:
-        u = self.u0 + self.step * np.arange(self.shape[0])
-        v = self.v0 + self.step * np.arange(self.shape[1])
-        return np.stack(np.meshgrid(u, v, indexing="ij"), axis=-1).reshape(-1, 2)
+    def nodes(self, flat=None) -> np.ndarray:
+        """``(N, 2)`` mm ``(u, v)`` of the nodes with flat (row-major) indices ``flat`` (default: all)."""
+        if flat is None:
+            flat = np.arange(self.shape[0] * self.shape[1])
+        i, j = np.divmod(np.asarray(flat), self.shape[1])
+        return np.column_stack([self.u0 + self.step * i, self.v0 + self.step * j])
 
     def signed_distance(self, polylines) -> np.ndarray:
-        """Exact distance (mm) from every node to the closed ``polylines``; negative inside
-        under the even-odd rule."""
-        nodes = self.nodes()
-        distance = _distance_to_polylines(nodes, polylines, fine=self.step / 2)
-        inside = self._even_odd(polylines, nodes, distance)
-        return np.where(inside, -distance, distance).reshape(self.shape).astype(np.float32)
+        """Distance (mm) from every node to the closed ``polylines``, negative inside under the
+        even-odd rule: exact within :data:`EXACT_BAND` grid steps of a contour, elsewhere the
+        Euclidean distance to the rasterised contour (within 0.71 of a step of the exact one).
 
-    def _even_odd(self, polylines, nodes, distance):
-        """Inside test: OpenCV rasterisation (fast, may err within a node of an edge), redone
-        exactly with point-in-polygon where a node is that close to a contour."""
+        Only nodes near the surface decide where marching cubes puts vertices, and there the
+        distance is exact; the far field only needs the right sign and a distance good to a
+        fraction of a step (it steers the through-plane interpolation where a contour moves
+        far between slices: a hole opening, a branch appearing).
+        """
         import cv2
-        from skimage.measure import points_in_poly
 
         shift = 8
-        parity = np.zeros(self.shape, dtype=np.uint8)  # rows u, columns v
+        contour = np.full(self.shape, 255, dtype=np.uint8)  # rows u, columns v; 0 on the contours
         for polyline in polylines:
-            nodes_xy = ((polyline[:, ::-1] - (self.v0, self.u0)) / self.step * (1 << shift)).round().astype(np.int32)
-            mask = np.zeros_like(parity)
-            cv2.fillPoly(mask, [nodes_xy], 1, lineType=cv2.LINE_8, shift=shift)
-            parity ^= mask
-        inside = parity.reshape(-1).astype(bool)
-        near = np.flatnonzero(distance < 1.5 * self.step)
-        exact = np.zeros(len(near), dtype=bool)
-        for polyline in polylines:
-            exact ^= points_in_poly(nodes[near], polyline)
-        inside[near] = exact
-        return inside
+            cv2.polylines(contour, [self._raster_nodes(polyline, shift)], True, 0, thickness=1, lineType=cv2.LINE_8, shift=shift)
+        distance = cv2.distanceTransform(contour, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).reshape(-1)
+        band = np.flatnonzero(distance < EXACT_BAND)
+        distance *= np.float32(self.step)
+        exact = _distance_to_polylines(self.nodes(band), polylines, fine=self.step / 2)
+        distance[band] = exact
+        inside = self.inside(polylines).reshape(-1)
+        return np.where(inside, -distance, distance).reshape(self.shape).astype(np.float32)
+
+    def _raster_nodes(self, polyline, shift):
+        """A polyline's ``(col, row)`` node coordinates in OpenCV's fixed point (``shift`` bits)."""
+        return ((polyline[:, ::-1] - (self.v0, self.u0)) / self.step * (1 << shift)).round().astype(np.int32)
+
+    def inside(self, polylines) -> np.ndarray:
+        """Exact even-odd inside test of every node, ``(rows, cols)`` bool.
+
+        Scan lines: each grid row meets the polygon edges at sorted crossings, and a node is
+        inside when an odd number of them lie beyond it along the row (an edge counts for a
+        row when exactly one of its ends is at or above it, so a vertex on the row counts once).
+        """
+        rows, cols = self.shape
+        a = np.concatenate(polylines)
+        b = np.concatenate([np.roll(p, -1, axis=0) for p in polylines])
+        low = np.minimum(a[:, 0], b[:, 0])
+        high = np.maximum(a[:, 0], b[:, 0])
+        first = np.clip(np.floor((low - self.u0) / self.step).astype(int), 0, rows)
+        last = np.clip(np.ceil((high - self.u0) / self.step).astype(int) + 1, 0, rows)
+        count = np.maximum(last - first, 0)
+        edge = np.repeat(np.arange(len(a)), count)
+        row = first[edge] + np.arange(len(edge)) - np.repeat(np.cumsum(count) - count, count)
+        u = self.u0 + self.step * row
+        crosses = (a[edge, 0] <= u) != (b[edge, 0] <= u)
+        edge, row, u = edge[crosses], row[crosses], u[crosses]
+        t = (u - a[edge, 0]) / (b[edge, 0] - a[edge, 0])
+        column = (a[edge, 1] + t * (b[edge, 1] - a[edge, 1]) - self.v0) / self.step  # crossing, in columns
+        keys = np.sort(row * (cols + 2.0) + np.clip(column, -1.0, cols))
+        nodes = (np.arange(rows)[:, None] * (cols + 2.0) + np.arange(cols)[None, :]).ravel()
+        beyond = np.searchsorted(keys, np.repeat(np.arange(1, rows + 1) * (cols + 2.0) - 1.5, cols)) - np.searchsorted(keys, nodes, side="right")
+        return (beyond % 2 == 1).reshape(rows, cols)
 
 
 def _distance_to_polylines(points: np.ndarray, polylines, *, fine: float) -> np.ndarray:
@@ -410,7 +450,7 @@ def _distance_to_polylines(points: np.ndarray, polylines, *, fine: float) -> np.
     following = np.concatenate(ends_index)
     preceding = np.empty_like(following)
     preceding[following] = np.arange(len(following))
-    _, nearest = cKDTree(vertices).query(points, workers=-1)
+    _, nearest = cKDTree(vertices).query(points)  # one thread: the slices run in parallel
     here = vertices[nearest]
     return np.minimum(
         _segment_distance(points, here, vertices[following[nearest]]),
@@ -423,8 +463,8 @@ def _densify(polyline: np.ndarray, *, fine: float, count: int) -> np.ndarray:
     closed = np.vstack([polyline, polyline[:1]])
     edges = np.diff(closed, axis=0)
     pieces = np.maximum(1, np.ceil(np.linalg.norm(edges, axis=1) / fine).astype(int))
-    fractions = np.concatenate([np.arange(n) / n for n in pieces])
     owners = np.repeat(np.arange(len(polyline)), pieces)
+    fractions = (np.arange(len(owners)) - np.repeat(np.cumsum(pieces) - pieces, pieces)) / pieces[owners]
     dense = polyline[owners] + fractions[:, None] * edges[owners]
     keep = np.concatenate([[True], np.linalg.norm(np.diff(dense, axis=0), axis=1) > 1e-9])
     return dense[keep]
@@ -465,22 +505,55 @@ def _close_subgrid_features(field: np.ndarray, *, tiny: float, largest: int = 2)
 
 
 # ----------------------------------------------------------------------------------------------
-# through-plane interpolation and caps
+# through-plane interpolation, caps and iso-surface, slab by slab
 # ----------------------------------------------------------------------------------------------
-def _interpolate_levels(offsets, fields, *, z_step):
-    """Levels along the stack axis (every contour plane plus evenly spread levels between
-    them, no further apart than ``z_step``) and the PCHIP-interpolated fields there."""
-    from scipy.interpolate import PchipInterpolator
+# The stack is meshed one slab at a time -- the levels between two consecutive contour planes,
+# both planes included, and one slab per cap.  A slab's interpolated levels depend only on the
+# fields of its two planes and their neighbours (PCHIP's derivatives), so slabs are independent
+# tasks (threads: scipy, numpy and scikit-image's marching cubes release the GIL) and a slab
+# whose four fields did not change can be reused as it is.  Vertices on a plane are computed
+# from the plane's field alone, identically by the slab below and the slab above, and merged.
+#
+# Narrow band: a column (grid node across the levels) of a slab whose distance has the same
+# sign on both planes and is at least ACTIVE_BAND steps from zero on both stays on that side
+# everywhere in between (PCHIP is monotone on each interval), and so do its in-plane neighbours
+# (the distance changes by at most one step plus twice the far field's error, less than
+# ACTIVE_BAND steps, from node to node).  No cube touching such a column crosses the surface,
+# so the column is not interpolated: its interior levels hold the clamped value
+# +-ACTIVE_BAND steps and marching cubes skips it (``mask``).  Only columns within one node
+# of an active column are interpolated and meshed; the result is the one of the full grid.
 
-    levels = [offsets[:1]]
+def _slab_levels(offsets, *, z_step) -> list[np.ndarray]:
+    """Per slab between consecutive contour planes, its levels along the stack axis (both
+    planes included, evenly spread levels between them no further apart than ``z_step``)."""
+    slabs = []
     for low, high in zip(offsets[:-1], offsets[1:]):
         pieces = max(1, math.ceil((high - low) / z_step - 1e-9))
-        levels.append(low + (high - low) * np.arange(1, pieces + 1) / pieces)
-    levels = np.concatenate(levels)
-    volume = PchipInterpolator(offsets, fields, axis=0)(levels).astype(np.float32)
-    at_nodes = np.searchsorted(levels, offsets)
-    volume[at_nodes] = fields  # exact at the contour planes
-    return levels, volume
+        levels = low + (high - low) * np.arange(pieces + 1) / pieces
+        levels[0], levels[-1] = low, high  # the planes exactly, shared with the neighbours
+        slabs.append(levels)
+    return slabs
+
+
+def _slab_volume(offsets, fields, j, levels, *, step):
+    """The float32 volume of slab ``j`` (``levels`` x grid) and marching cubes' mask
+    (``None``: every cube), PCHIP-interpolated in the active columns only."""
+    from scipy.interpolate import PchipInterpolator
+    from scipy.ndimage import binary_dilation
+
+    low, high = fields[j], fields[j + 1]
+    volume = np.empty((len(levels),) + low.shape, dtype=np.float32)
+    volume[0], volume[-1] = low, high
+    if len(levels) == 2:
+        return volume, None
+    reach = np.float32(ACTIVE_BAND * step)
+    active = (np.signbit(low) != np.signbit(high)) | (np.minimum(np.abs(low), np.abs(high)) < reach)
+    active = binary_dilation(active, structure=np.ones((3, 3), dtype=bool))
+    volume[1:-1] = np.where(low < 0, -reach, reach)
+    first, last = max(0, j - 1), min(len(fields), j + 3)  # the nodes PCHIP's derivatives at j, j + 1 use
+    columns = fields[first:last][:, active]
+    volume[1:-1, active] = PchipInterpolator(offsets[first:last], columns, axis=0)(levels[1:-1])
+    return volume, np.broadcast_to(active, volume.shape).copy()
 
 
 def _cap_reach(offsets, caps) -> float:
@@ -489,14 +562,16 @@ def _cap_reach(offsets, caps) -> float:
     return 0.5 * float(max(offsets[1] - offsets[0], offsets[-1] - offsets[-2]))
 
 
-def _add_caps(levels, volume, offsets, *, caps, z_step):
-    """Append the levels that close the surface beyond both end planes."""
-    outside = np.float32(1e4 * max(float(np.abs(volume).max()), 1.0))
-    before = _cap(volume[0], offsets[1] - offsets[0], caps=caps, z_step=z_step, outside=outside)
-    after = _cap(volume[-1], offsets[-1] - offsets[-2], caps=caps, z_step=z_step, outside=outside)
-    levels = np.concatenate([levels[0] - before[0][::-1], levels, levels[-1] + after[0]])
-    volume = np.concatenate([before[1][::-1], volume, after[1]])
-    return levels, volume
+def _cap_slabs(offsets, fields, *, caps, z_step):
+    """The two cap slabs ``(levels, volume)`` that close the surface beyond the end planes,
+    each ordered along the stack axis and ending (starting) with the end plane's field."""
+    outside = np.float32(1e4 * max(float(np.abs(fields).max()), 1.0))
+    before = _cap(fields[0], offsets[1] - offsets[0], caps=caps, z_step=z_step, outside=outside)
+    after = _cap(fields[-1], offsets[-1] - offsets[-2], caps=caps, z_step=z_step, outside=outside)
+    return (
+        (np.concatenate([offsets[0] - before[0][::-1], offsets[:1]]), np.concatenate([before[1][::-1], fields[:1]])),
+        (np.concatenate([offsets[-1:], offsets[-1] + after[0]]), np.concatenate([fields[-1:], after[1]])),
+    )
 
 
 def _cap(end_field, spacing, *, caps, z_step, outside):
@@ -519,42 +594,115 @@ def _cap(end_field, spacing, *, caps, z_step, outside):
     return distances, np.stack(fields).astype(np.float32)
 
 
-# ----------------------------------------------------------------------------------------------
-# iso-surface
-# ----------------------------------------------------------------------------------------------
-def _extract_surface(volume, levels, grid: _Grid, geometry: StackGeometry):
-    """Marching cubes on the zero level, mapped to physical mm and oriented outwards."""
-    import trimesh
+def _slab_surface(volume, mask=None):
+    """Marching cubes on the zero level of one slab: ``(vertices, faces)``, vertices as float32
+    ``(level, row, col)`` indices of the slab's volume."""
     from skimage.measure import marching_cubes
 
     # a node exactly on the level makes marching cubes emit degenerate, non-manifold pieces
-    volume = np.where(volume == 0, np.float32(1e-6 * grid.step), volume)
-    vertices, faces, _, _ = marching_cubes(volume, level=0.0, allow_degenerate=False, method="lewiner")
-    stack_mm = np.column_stack(
-        [
-            np.interp(vertices[:, 0], np.arange(len(levels)), levels),
-            grid.u0 + grid.step * vertices[:, 1],
-            grid.v0 + grid.step * vertices[:, 2],
-        ]
-    )
-    mesh = trimesh.Trimesh(geometry.to_physical(stack_mm), faces, process=True, validate=True)
-    if mesh.volume < 0:
-        mesh.invert()
-    return mesh
+    volume[volume == 0] = np.float32(1e-6)
+    vertices, faces, _, _ = marching_cubes(volume, level=0.0, allow_degenerate=False, method="lewiner", mask=mask)
+    return vertices, faces
+
+
+def _stack_surface(offsets, fields, grid: _Grid, geometry: StackGeometry, *, caps, z_step, workers=None):
+    """The closed zero level set of the interpolated stack, mapped to physical mm and
+    oriented outwards: both caps and every slab meshed (in threads), then joined."""
+    slabs = _slab_levels(offsets, z_step=z_step)
+    ends = _cap_slabs(offsets, fields, caps=caps, z_step=z_step)
+
+    def between(j):
+        volume, mask = _slab_volume(offsets, fields, j, slabs[j], step=grid.step)
+        return _slab_surface(volume, mask)
+
+    tasks = [lambda: _slab_surface(ends[0][1])] + [lambda j=j: between(j) for j in range(len(slabs))] + [lambda: _slab_surface(ends[1][1])]
+    return _join(_run(tasks, workers), [ends[0][0]] + slabs + [ends[1][0]], grid, geometry)
+
+
+def _join(pieces, levels, grid: _Grid, geometry: StackGeometry):
+    """One outward-oriented trimesh from the meshes of consecutive slabs (``pieces``, in
+    order along the stack axis, with their ``levels``): the vertices on the plane between two
+    slabs, computed identically by both from the plane's field, are merged."""
+    import trimesh
+
+    vertices, faces, keys, start = [], [], [], 0
+    for p, ((local, triangles), along) in enumerate(zip(pieces, levels)):
+        plane = np.full(len(local), -1)
+        if p > 0:
+            plane[local[:, 0] == 0] = p - 1
+        if p < len(pieces) - 1:
+            plane[local[:, 0] == len(along) - 1] = p
+        keys.append(np.column_stack([plane, local[:, 1:]]))
+        vertices.append(np.column_stack([np.interp(local[:, 0], np.arange(len(along)), along), grid.u0 + grid.step * local[:, 1], grid.v0 + grid.step * local[:, 2]]))
+        faces.append(triangles + start)
+        start += len(local)
+    keys, vertices, faces = np.concatenate(keys), np.concatenate(vertices), np.concatenate(faces)
+    shared = keys[:, 0] >= 0
+    own = int((~shared).sum())
+    _, first, inverse = np.unique(keys[shared], axis=0, return_index=True, return_inverse=True)
+    index = np.empty(len(keys), dtype=np.int64)
+    index[~shared] = np.arange(own)
+    index[shared] = own + inverse.ravel()
+    vertices = np.concatenate([vertices[~shared], vertices[shared][first]])
+    faces = index[faces]
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+    vertices = geometry.to_physical(vertices)
+    if _signed_volumes(vertices, faces).sum() < 0:
+        faces = faces[:, ::-1]
+    return trimesh.Trimesh(vertices, np.ascontiguousarray(faces), process=False)
+
+
+def _signed_volumes(vertices, faces) -> np.ndarray:
+    """Per face, the signed volume of the tetrahedron it spans with the origin (sum: the
+    enclosed volume of a closed surface, positive when it is oriented outwards)."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    return np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
+
+
+def _run(tasks, workers=None) -> list:
+    """Results of the argument-less callables ``tasks``, in order; in ``workers`` threads
+    (default: one per core).
+
+    Only numerical work runs here (OpenCV, scipy, scikit-image, which release the GIL); trimesh
+    meshes are built in the calling thread: whole labels reconstructed in worker threads, then
+    remeshed by pymeshlab, abort with heap corruption (``malloc_consolidate``) on the 5-label
+    phantom -- as the pipeline's per-label threads already did before the narrow band.
+    """
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    workers = workers or os.cpu_count() or 1
+    if workers == 1 or len(tasks) == 1:
+        return [task() for task in tasks]
+    with ThreadPoolExecutor(max_workers=min(workers, len(tasks))) as pool:
+        return list(pool.map(lambda task: task(), tasks))
 
 
 def _drop_specks(mesh, *, cell_volume: float):
     """Remove closed pieces smaller than a few grid cells: marching cubes turns a feature
     thinner than the grid (a spike of a contour on an end plane) into isolated blobs."""
     import trimesh
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
 
-    parts = mesh.split(only_watertight=False)
-    if len(parts) <= 1:
+    faces = mesh.faces
+    n = len(mesh.vertices)
+    edges = np.concatenate([faces[:, :2], faces[:, 1:]])
+    count, component = connected_components(coo_matrix((np.ones(len(edges), dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n)), directed=False)
+    if count <= 1:
         return mesh, 0
-    keep = [part for part in parts if abs(part.volume) >= 8 * cell_volume]
-    if not keep:
-        keep = [max(parts, key=lambda part: abs(part.volume))]
-    return (trimesh.util.concatenate(keep) if len(keep) < len(parts) else mesh), len(parts) - len(keep)
+    of_face = component[faces[:, 0]]
+    volumes = np.abs(np.bincount(of_face, weights=_signed_volumes(mesh.vertices, faces), minlength=count))
+    used = np.bincount(component, minlength=count) > 0
+    keep = used & (volumes >= 8 * cell_volume)
+    if not keep.any():
+        keep = volumes == volumes[used].max()
+    dropped = int(used.sum() - keep.sum())
+    if not dropped:
+        return mesh, 0
+    kept = trimesh.Trimesh(mesh.vertices, faces[keep[of_face]], process=False)
+    kept.remove_unreferenced_vertices()
+    return kept, dropped
 
 
 # ----------------------------------------------------------------------------------------------
