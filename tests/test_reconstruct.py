@@ -255,3 +255,46 @@ def test_smoothing_and_decimation_keep_the_surface_closed_and_faithful(scene_sur
         distances = shapes.surface_distances(mesh, labelled["vessel"], z_range=z_range, count=8000)
         assert max(np.percentile(d, 95) for d in distances.values()) <= 0.35
         assert quality_report(mesh, contour_points=surface.contour_points)["contour_fidelity_mm"]["mean"] <= 0.10
+
+
+# -- narrow band and incremental rebuild ------------------------------------------------------
+def test_narrow_band_gives_the_surface_of_the_exact_distance_everywhere(monkeypatch, scene_surfaces):
+    """Clamping the far field of slabs and masking marching cubes changes nothing: with the
+    exact distance on the whole grid the surface is the same to within 0.1 mm, and the
+    narrow band's far field (a distance transform) moves it by at most a few hundredths on
+    the analytic scene where contours move most between slices."""
+    from workbench.surfaces import mesh as meshes
+    from workbench.surfaces import reconstruct as module
+
+    document, _, _, surfaces = scene_surfaces["torus_along"]
+    monkeypatch.setattr(module, "EXACT_BAND", 1e9)
+    exact = reconstruct(document)["ring"].mesh
+    band = surfaces["ring"].mesh
+    assert len(exact.faces) == len(band.faces)
+    distance = meshes.point_distance(exact, band.vertices)
+    assert distance.max() < 0.1 and np.percentile(distance, 95) < 0.02
+
+
+def test_cached_rebuild_after_an_edit_equals_a_fresh_reconstruction():
+    from workbench.surfaces.reconstruct import SurfaceCache
+
+    labelled, positions = SCENES["two_labels"]
+    document = shapes.contour_stack(labelled, positions)
+    cache = SurfaceCache()
+    reconstruct(document, cache=cache)
+    second = sorted({c.slice for c in document.contours if c.label == "right"})[1]  # inside the label's bounding box
+    k = next(i for i, c in enumerate(document.contours) if c.label == "right" and c.slice == second)
+    points = document.contours[k].array()
+    centre = points.mean(axis=0)  # shrunk about its centre: the label's grid stays
+    edited = document.contours[k].model_copy(update={"points": (centre + 0.95 * (points - centre)).tolist()})
+    document = document.model_copy(update={"contours": document.contours[:k] + [edited] + document.contours[k + 1:]})
+    cache.hits = cache.misses = 0
+    rebuilt = reconstruct(document, cache=cache)
+    fresh = reconstruct(document)
+    # the edited (second) slice's field and the three slabs whose interpolation uses it (slabs
+    # 0-2: PCHIP's derivatives reach one plane beyond a slab); everything else reused
+    assert cache.misses == 4 and cache.hits > 6 * cache.misses
+    for label in labelled:
+        np.testing.assert_array_equal(rebuilt[label].mesh.faces, fresh[label].mesh.faces)
+        np.testing.assert_array_equal(rebuilt[label].mesh.vertices, fresh[label].mesh.vertices)
+    assert rebuilt["right"].mesh.is_watertight

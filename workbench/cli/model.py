@@ -15,7 +15,6 @@ import typer
 from workbench import ranges
 from workbench.cli.common import FORCE_OPTION, number_option, output_file_option
 from workbench.errors import WorkbenchError, naming
-from workbench.io import atomic_folder, check_replaceable
 
 app = typer.Typer(no_args_is_help=True, help="Topological model: template, check, pose, export.")
 
@@ -34,6 +33,7 @@ def template(
     force: bool = FORCE_OPTION,
 ):
     """Write a template model (placeholder bone geometry unless --meshes binds reconstructions)."""
+    from workbench.io import check_replaceable
     from workbench.model import template as templates
 
     if name not in TEMPLATES:
@@ -69,6 +69,8 @@ def _fill_rigid_bodies(model, files: dict, density: float):
 
 def _check_export_target(out: Path, *, folder: bool, force: bool) -> None:
     """Refuse, before any work, to replace a folder with a file, or a folder the workbench did not write."""
+    from workbench.io import check_replaceable
+
     if not folder and out.is_dir():
         raise WorkbenchError("is a folder; give a file name", source=out)
     if folder:
@@ -76,6 +78,7 @@ def _check_export_target(out: Path, *, folder: bool, force: bool) -> None:
 
 
 def _write_model_folder(model, files: dict, out: Path, *, force: bool) -> None:
+    from workbench.io import atomic_folder
     from workbench.model.entities import save_model
 
     with atomic_folder(out, force=force) as folder:

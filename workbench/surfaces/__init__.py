@@ -10,6 +10,6 @@ Imports the core and :mod:`workbench.segmentation` only.
 from workbench.lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
-    "reconstruct": ["Surface", "reconstruct", "reconstruct_label", "finish", "export_surfaces", "read_surfaces", "stack_geometry"],
+    "reconstruct": ["Surface", "SurfaceCache", "reconstruct", "reconstruct_label", "finish", "export_surfaces", "read_surfaces", "stack_geometry"],
     "mesh": ["read_mesh", "write_mesh", "remesh", "decimate", "smooth", "repair", "quality_report", "point_distance", "with_thickness", "MESH_SUFFIXES"],
 })

@@ -4,9 +4,10 @@ Method (shape-based interpolation of signed distance, after Raya & Udupa 1990 an
 al. 1992, with an exact in-plane distance and a monotone through-plane interpolant):
 
 1. On every slice that has contours of the label, a 2-D signed distance field is computed on a
-   regular grid: the *exact* Euclidean distance to the drawn polylines, negative inside.  The
-   sign follows the even-odd rule over all contours of the label on that slice, so several
-   components and holes need no special case.
+   regular grid: the *exact* Euclidean distance to the drawn polylines within a narrow band
+   (:data:`EXACT_BAND` grid steps), the distance transform of the contour beyond it, negative
+   inside.  The sign follows the even-odd rule over all contours of the label on that slice
+   (exact, by scan lines), so several components and holes need no special case.
 2. The fields of consecutive contour slices are interpolated along the stack axis at their real
    positions (uneven spacing is native) with PCHIP, a piecewise cubic that is monotone on every
    interval: a grid column that is inside on both slices stays inside between them, and one
@@ -15,13 +16,17 @@ al. 1992, with an exact in-plane distance and a monotone through-plane interpola
    across) therefore come out of the interpolation without any correspondence search.
 3. Marching cubes (scikit-image) extracts the zero level set on levels that include every
    contour plane, so the mesh's section at an input plane is the marching-squares contour of
-   the exact distance -- the drawn contour to within a few micrometres.
+   the exact distance -- the drawn contour to within a few micrometres.  Steps 2 and 3 run slab
+   by slab (between two contour planes), in threads, on the columns near the surface only; the
+   others provably stay on one side and are clamped (see the notes above :func:`_slab_levels`).
+   A :class:`SurfaceCache` keeps fields and slab meshes for the rebuild after an edit.
 4. Beyond the first and last contour the surface is closed by a cap (see :data:`CAPS`).
 
 Why by hand: no maintained Python library joins planar contours into a surface.  VTK's ruled
 surface filter leaves holes and cannot branch; SlicerRT's planar-contour converter lives only
-inside 3D Slicer.  The heavy lifting is still done by libraries: scipy (k-d tree, PCHIP),
-OpenCV (polygon rasterisation), scikit-image (point-in-polygon, marching cubes), trimesh.
+inside 3D Slicer.  The heavy lifting is still done by libraries: scipy (k-d tree, PCHIP,
+distance transform, connected components), scikit-image (masked marching cubes), trimesh.
+Performance: docs/surfaces.md.
 
 Coordinates: contour points are ``(row, col)`` in the slice's own array coordinates.  A stack
 point ``(slice, row, col)`` maps to the original volume index by undoing the reorientation of
@@ -57,11 +62,12 @@ CAPS = ("flat", "half", "rounded")
 _STACK_TO_ARRAY = {0: (0, 1, 2), 1: (1, 0, 2), 2: (2, 0, 1)}
 
 #: half-width, in grid steps, of the band around the contours where the in-plane distance is
-#: computed exactly (elsewhere: the distance to the rasterised contour, within 0.71 steps)
-EXACT_BAND = 4.0
+#: computed exactly (elsewhere: the distance transform of the contour's nodes, within 0.96 steps)
+EXACT_BAND = 5.0
 #: a column whose distance is at least this many grid steps from zero, on the same side, on both
-#: planes of a slab is not interpolated (its interior levels are clamped); see _slab_volume
-ACTIVE_BAND = 3.0
+#: planes of a slab is not interpolated (its interior levels are clamped); see _slab_volume.
+#: More than one step plus twice the far field's error (2.92 steps)
+ACTIVE_BAND = 3.5
 
 
 # ----------------------------------------------------------------------------------------------
@@ -188,6 +194,7 @@ def reconstruct(
     z_step: float | None = None,
     min_area: float = 1.0,
     workers: int | None = None,
+    cache: SurfaceCache | None = None,
 ) -> dict[str, Surface]:
     """Reconstruct one closed surface per label of a contour document.
 
@@ -207,8 +214,14 @@ def reconstruct(
     min_area : float
         Contours enclosing less than this many square pixels are dropped with a warning.
     workers : int, optional
-        Threads for a label's slices and slabs (default: one per core; 1 runs everything in
-        the calling thread).  The result does not depend on it.
+        Threads for a label's slices and slabs (default 1: everything in the calling thread).
+        The result does not depend on it.  Off by default: with 2 workers, runs of the
+        benchmark aborted at exit with heap corruption (``malloc_consolidate``) one time in
+        two or three, a cause not yet isolated (see :func:`_run`).
+    cache : SurfaceCache, optional
+        Keeps the slice fields and slab meshes of this call for the next one: reconstructing
+        an edited document with the same cache recomputes only the slices and slabs the edits
+        touch (the GUI's "Rebuild surfaces").  The result does not depend on it.
 
     Returns
     -------
@@ -222,10 +235,13 @@ def reconstruct(
             raise WorkbenchError(f"label {label!r}: no contours (labels present: {', '.join(sorted(known)) or 'none'})")
     # labels one after the other, each with all the threads: meshes built by trimesh in worker
     # threads and remeshed afterwards corrupted the heap (see _run)
-    return {
-        label: reconstruct_label(document, label, caps=caps, resolution=resolution, z_step=z_step, min_area=min_area, workers=workers)
+    surfaces = {
+        label: reconstruct_label(document, label, caps=caps, resolution=resolution, z_step=z_step, min_area=min_area, workers=workers, cache=cache)
         for label in wanted
     }
+    if cache is not None:
+        cache.sweep()
+    return surfaces
 
 
 def reconstruct_label(
@@ -237,8 +253,10 @@ def reconstruct_label(
     z_step: float | None = None,
     min_area: float = 1.0,
     workers: int | None = None,
+    cache: SurfaceCache | None = None,
 ) -> Surface:
-    """Reconstruct the closed surface of one label; see :func:`reconstruct` for parameters."""
+    """Reconstruct the closed surface of one label; see :func:`reconstruct` for parameters
+    (``cache`` is not swept here: :meth:`SurfaceCache.sweep` after the last label)."""
     if caps not in CAPS:
         raise WorkbenchError(f"unknown cap kind {caps!r}; choose one of {', '.join(CAPS)}")
     geometry, warnings = stack_geometry(document)
@@ -265,16 +283,23 @@ def reconstruct_label(
         raise WorkbenchError(f"label {label!r}: two contour slices lie at the same position")
     grid = _Grid.around(ordered, step=h, margin=_cap_reach(offsets, caps) + 3 * h)
     _check_grid_size(label, grid, offsets, hz, resolution=h)
-    fields = np.stack(_run([lambda polylines=polylines: grid.signed_distance(polylines) for polylines in ordered], workers))
-    for k, field in enumerate(fields):
-        closed = _close_subgrid_features(field, tiny=1e-3 * h)
+    cache = cache if cache is not None else SurfaceCache()
+    keys = [("field", grid, _polylines_key(polylines)) for polylines in ordered]
+
+    def field(polylines):
+        values = grid.signed_distance(polylines)
+        return values, _close_subgrid_features(values, tiny=1e-3 * h)
+
+    computed = _run([lambda k=k, p=p: cache.get(k, lambda: field(p)) for k, p in zip(keys, ordered)], workers)
+    fields = np.stack([values for values, _ in computed])
+    for k, (_, closed) in enumerate(computed):
         if closed:
             slice_ = slices[order[k]]
             warnings.append(
                 f"label {label!r}, slice {slice_}: {closed} inlet(s) or spike(s) thinner than the {h:g} mm grid smoothed over "
                 f"(a contour that nearly touches itself; a finer --resolution keeps them)"
             )
-    mesh = _stack_surface(offsets, fields, grid, geometry, caps=caps, z_step=hz, workers=workers)
+    mesh = _stack_surface(offsets, fields, grid, geometry, caps=caps, z_step=hz, workers=workers, cache=cache, keys=keys)
     mesh, specks = _drop_specks(mesh, cell_volume=h * h * hz)
     if specks:
         warnings.append(f"label {label!r}: dropped {specks} speck(s) smaller than the grid can resolve (features thinner than {h:g} mm)")
@@ -375,30 +400,28 @@ class _Grid:
     def signed_distance(self, polylines) -> np.ndarray:
         """Distance (mm) from every node to the closed ``polylines``, negative inside under the
         even-odd rule: exact within :data:`EXACT_BAND` grid steps of a contour, elsewhere the
-        Euclidean distance to the rasterised contour (within 0.71 of a step of the exact one).
+        Euclidean distance transform of the contour's nodes (within 0.96 of a step of the exact
+        distance: the polylines, resampled to half a step, each vertex on its nearest node).
 
         Only nodes near the surface decide where marching cubes puts vertices, and there the
         distance is exact; the far field only needs the right sign and a distance good to a
         fraction of a step (it steers the through-plane interpolation where a contour moves
-        far between slices: a hole opening, a branch appearing).
+        far between slices: a hole opening, a branch appearing).  scipy only: OpenCV's
+        rasterisation and distance transform, called from worker threads, corrupted the heap.
         """
-        import cv2
+        from scipy import ndimage
 
-        shift = 8
-        contour = np.full(self.shape, 255, dtype=np.uint8)  # rows u, columns v; 0 on the contours
+        far = np.ones(self.shape, dtype=bool)
         for polyline in polylines:
-            cv2.polylines(contour, [self._raster_nodes(polyline, shift)], True, 0, thickness=1, lineType=cv2.LINE_8, shift=shift)
-        distance = cv2.distanceTransform(contour, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).reshape(-1)
+            node = np.rint((_densify(polyline, fine=self.step / 2) - (self.u0, self.v0)) / self.step).astype(np.int64)
+            node = node[(node >= 0).all(axis=1) & (node[:, 0] < self.shape[0]) & (node[:, 1] < self.shape[1])]
+            far[node[:, 0], node[:, 1]] = False
+        distance = ndimage.distance_transform_edt(far).astype(np.float32).reshape(-1)
         band = np.flatnonzero(distance < EXACT_BAND)
         distance *= np.float32(self.step)
-        exact = _distance_to_polylines(self.nodes(band), polylines, fine=self.step / 2)
-        distance[band] = exact
+        distance[band] = _distance_to_polylines(self.nodes(band), polylines, fine=self.step / 2)
         inside = self.inside(polylines).reshape(-1)
         return np.where(inside, -distance, distance).reshape(self.shape).astype(np.float32)
-
-    def _raster_nodes(self, polyline, shift):
-        """A polyline's ``(col, row)`` node coordinates in OpenCV's fixed point (``shift`` bits)."""
-        return ((polyline[:, ::-1] - (self.v0, self.u0)) / self.step * (1 << shift)).round().astype(np.int32)
 
     def inside(self, polylines) -> np.ndarray:
         """Exact even-odd inside test of every node, ``(rows, cols)`` bool.
@@ -422,10 +445,12 @@ class _Grid:
         edge, row, u = edge[crosses], row[crosses], u[crosses]
         t = (u - a[edge, 0]) / (b[edge, 0] - a[edge, 0])
         column = (a[edge, 1] + t * (b[edge, 1] - a[edge, 1]) - self.v0) / self.step  # crossing, in columns
-        keys = np.sort(row * (cols + 2.0) + np.clip(column, -1.0, cols))
-        nodes = (np.arange(rows)[:, None] * (cols + 2.0) + np.arange(cols)[None, :]).ravel()
-        beyond = np.searchsorted(keys, np.repeat(np.arange(1, rows + 1) * (cols + 2.0) - 1.5, cols)) - np.searchsorted(keys, nodes, side="right")
-        return (beyond % 2 == 1).reshape(rows, cols)
+        # the last node before each crossing: node c is passed by the crossings with bin >= c
+        last_before = np.minimum(np.ceil(column) - 1, cols - 1).astype(np.int64)
+        counted = last_before >= 0
+        passed = np.bincount(row[counted] * cols + last_before[counted], minlength=rows * cols).reshape(rows, cols)
+        beyond = np.cumsum(passed[:, ::-1], axis=1)[:, ::-1]
+        return beyond % 2 == 1
 
 
 def _distance_to_polylines(points: np.ndarray, polylines, *, fine: float) -> np.ndarray:
@@ -441,7 +466,7 @@ def _distance_to_polylines(points: np.ndarray, polylines, *, fine: float) -> np.
     offset = 0
     for polyline in polylines:
         length = float(np.linalg.norm(np.diff(np.vstack([polyline, polyline[:1]]), axis=0), axis=1).sum())
-        dense = _densify(polyline, fine=fine, count=max(len(polyline), math.ceil(length / fine)))
+        dense = _densify(polyline, fine=fine)
         n = len(dense)
         starts.append(dense)
         ends_index.append(offset + (np.arange(n) + 1) % n)
@@ -458,7 +483,7 @@ def _distance_to_polylines(points: np.ndarray, polylines, *, fine: float) -> np.
     )
 
 
-def _densify(polyline: np.ndarray, *, fine: float, count: int) -> np.ndarray:
+def _densify(polyline: np.ndarray, *, fine: float) -> np.ndarray:
     """Keep every drawn vertex and subdivide edges longer than ``fine``."""
     closed = np.vstack([polyline, polyline[:1]])
     edges = np.diff(closed, axis=0)
@@ -510,7 +535,7 @@ def _close_subgrid_features(field: np.ndarray, *, tiny: float, largest: int = 2)
 # The stack is meshed one slab at a time -- the levels between two consecutive contour planes,
 # both planes included, and one slab per cap.  A slab's interpolated levels depend only on the
 # fields of its two planes and their neighbours (PCHIP's derivatives), so slabs are independent
-# tasks (threads: scipy, numpy and scikit-image's marching cubes release the GIL) and a slab
+# tasks (threads, opt-in: see _run) and a slab
 # whose four fields did not change can be reused as it is.  Vertices on a plane are computed
 # from the plane's field alone, identically by the slab below and the slab above, and merged.
 #
@@ -539,7 +564,6 @@ def _slab_volume(offsets, fields, j, levels, *, step):
     """The float32 volume of slab ``j`` (``levels`` x grid) and marching cubes' mask
     (``None``: every cube), PCHIP-interpolated in the active columns only."""
     from scipy.interpolate import PchipInterpolator
-    from scipy.ndimage import binary_dilation
 
     low, high = fields[j], fields[j + 1]
     volume = np.empty((len(levels),) + low.shape, dtype=np.float32)
@@ -548,12 +572,23 @@ def _slab_volume(offsets, fields, j, levels, *, step):
         return volume, None
     reach = np.float32(ACTIVE_BAND * step)
     active = (np.signbit(low) != np.signbit(high)) | (np.minimum(np.abs(low), np.abs(high)) < reach)
-    active = binary_dilation(active, structure=np.ones((3, 3), dtype=bool))
+    active = _dilate(active)
     volume[1:-1] = np.where(low < 0, -reach, reach)
     first, last = max(0, j - 1), min(len(fields), j + 3)  # the nodes PCHIP's derivatives at j, j + 1 use
     columns = fields[first:last][:, active]
     volume[1:-1, active] = PchipInterpolator(offsets[first:last], columns, axis=0)(levels[1:-1])
     return volume, np.broadcast_to(active, volume.shape).copy()
+
+
+def _dilate(mask: np.ndarray) -> np.ndarray:
+    """``mask`` grown by one node in all eight directions (a 3 x 3 dilation)."""
+    rows = mask.copy()
+    rows[1:] |= mask[:-1]
+    rows[:-1] |= mask[1:]
+    grown = rows.copy()
+    grown[:, 1:] |= rows[:, :-1]
+    grown[:, :-1] |= rows[:, 1:]
+    return grown
 
 
 def _cap_reach(offsets, caps) -> float:
@@ -565,9 +600,9 @@ def _cap_reach(offsets, caps) -> float:
 def _cap_slabs(offsets, fields, *, caps, z_step):
     """The two cap slabs ``(levels, volume)`` that close the surface beyond the end planes,
     each ordered along the stack axis and ending (starting) with the end plane's field."""
-    outside = np.float32(1e4 * max(float(np.abs(fields).max()), 1.0))
-    before = _cap(fields[0], offsets[1] - offsets[0], caps=caps, z_step=z_step, outside=outside)
-    after = _cap(fields[-1], offsets[-1] - offsets[-2], caps=caps, z_step=z_step, outside=outside)
+    # far beyond any distance of the end plane (from that plane alone, so a cap depends on it only)
+    before = _cap(fields[0], offsets[1] - offsets[0], caps=caps, z_step=z_step, outside=np.float32(1e4 * max(float(np.abs(fields[0]).max()), 1.0)))
+    after = _cap(fields[-1], offsets[-1] - offsets[-2], caps=caps, z_step=z_step, outside=np.float32(1e4 * max(float(np.abs(fields[-1]).max()), 1.0)))
     return (
         (np.concatenate([offsets[0] - before[0][::-1], offsets[:1]]), np.concatenate([before[1][::-1], fields[:1]])),
         (np.concatenate([offsets[-1:], offsets[-1] + after[0]]), np.concatenate([fields[-1:], after[1]])),
@@ -605,9 +640,12 @@ def _slab_surface(volume, mask=None):
     return vertices, faces
 
 
-def _stack_surface(offsets, fields, grid: _Grid, geometry: StackGeometry, *, caps, z_step, workers=None):
+def _stack_surface(offsets, fields, grid: _Grid, geometry: StackGeometry, *, caps, z_step, workers=None, cache=None, keys=None):
     """The closed zero level set of the interpolated stack, mapped to physical mm and
-    oriented outwards: both caps and every slab meshed (in threads), then joined."""
+    oriented outwards: both caps and every slab meshed (in threads; from ``cache`` when their
+    levels and the fields they depend on, named by ``keys``, are unchanged), then joined."""
+    cache = cache if cache is not None else SurfaceCache()
+    keys = keys if keys is not None else [("field", id(f)) for f in fields]
     slabs = _slab_levels(offsets, z_step=z_step)
     ends = _cap_slabs(offsets, fields, caps=caps, z_step=z_step)
 
@@ -615,8 +653,72 @@ def _stack_surface(offsets, fields, grid: _Grid, geometry: StackGeometry, *, cap
         volume, mask = _slab_volume(offsets, fields, j, slabs[j], step=grid.step)
         return _slab_surface(volume, mask)
 
-    tasks = [lambda: _slab_surface(ends[0][1])] + [lambda j=j: between(j) for j in range(len(slabs))] + [lambda: _slab_surface(ends[1][1])]
+    first, last = [max(0, j - 1) for j in range(len(slabs))], [min(len(fields), j + 3) for j in range(len(slabs))]
+    tasks = [lambda: cache.get(("cap", "before", grid, caps, z_step, tuple(offsets[:2]), keys[0]), lambda: _slab_surface(ends[0][1]))]
+    tasks += [
+        lambda j=j: cache.get(("slab", grid, z_step, j - first[j], tuple(offsets[first[j]:last[j]]), tuple(keys[first[j]:last[j]])), lambda: between(j))
+        for j in range(len(slabs))
+    ]
+    tasks += [lambda: cache.get(("cap", "after", grid, caps, z_step, tuple(offsets[-2:]), keys[-1]), lambda: _slab_surface(ends[1][1]))]
     return _join(_run(tasks, workers), [ends[0][0]] + slabs + [ends[1][0]], grid, geometry)
+
+
+class SurfaceCache:
+    """What reconstructions computed, for the next reconstruction of an edited document.
+
+    Per label, the slice fields (named by the grid and the slice's polylines) and the meshes of
+    the slabs and caps (named by the grid, the levels and the fields they depend on: a slab's
+    two planes and their neighbours).  After editing one contour, a reconstruction with the
+    same cache recomputes that slice's field and the up to four slabs whose interpolation uses
+    it, reuses everything else and joins; if the edit moves the label's bounding box (its
+    grid), the label is recomputed.  :meth:`sweep` (called by :func:`reconstruct`) forgets
+    what the last reconstruction did not use, so the cache holds one reconstruction's worth.
+    Safe to share between the threads of one reconstruction.
+    """
+
+    def __init__(self):
+        import threading
+
+        self._items: dict = {}
+        self._used: set = set()
+        self._lock = threading.Lock()
+        self.hits = 0
+        self.misses = 0
+
+    def get(self, key, compute):
+        """The value stored under ``key``, else ``compute()`` stored there."""
+        with self._lock:
+            if key in self._items:
+                self._used.add(key)
+                self.hits += 1
+                return self._items[key]
+        value = compute()
+        with self._lock:
+            self._items[key] = value
+            self._used.add(key)
+            self.misses += 1
+        return value
+
+    def sweep(self) -> None:
+        """Forget every entry not used since the last sweep."""
+        with self._lock:
+            self._items = {key: value for key, value in self._items.items() if key in self._used}
+            self._used = set()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+def _polylines_key(polylines) -> str:
+    """A digest of one slice's polylines (shapes and exact values)."""
+    import hashlib
+
+    digest = hashlib.blake2b(digest_size=16)
+    for polyline in polylines:
+        array = np.ascontiguousarray(polyline, dtype=float)
+        digest.update(np.asarray(array.shape, dtype=np.int64).tobytes())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
 
 
 def _join(pieces, levels, grid: _Grid, geometry: StackGeometry):
@@ -639,11 +741,16 @@ def _join(pieces, levels, grid: _Grid, geometry: StackGeometry):
     keys, vertices, faces = np.concatenate(keys), np.concatenate(vertices), np.concatenate(faces)
     shared = keys[:, 0] >= 0
     own = int((~shared).sum())
-    _, first, inverse = np.unique(keys[shared], axis=0, return_index=True, return_inverse=True)
+    on_plane = keys[shared]
+    order = np.lexsort(on_plane.T[::-1])
+    ordered = on_plane[order]
+    new = np.concatenate([[True], (ordered[1:] != ordered[:-1]).any(axis=1)])
+    group = np.empty(len(order), dtype=np.int64)
+    group[order] = np.cumsum(new) - 1
     index = np.empty(len(keys), dtype=np.int64)
     index[~shared] = np.arange(own)
-    index[shared] = own + inverse.ravel()
-    vertices = np.concatenate([vertices[~shared], vertices[shared][first]])
+    index[shared] = own + group
+    vertices = np.concatenate([vertices[~shared], vertices[shared][order[new]]])
     faces = index[faces]
     faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
     vertices = geometry.to_physical(vertices)
@@ -656,22 +763,24 @@ def _signed_volumes(vertices, faces) -> np.ndarray:
     """Per face, the signed volume of the tetrahedron it spans with the origin (sum: the
     enclosed volume of a closed surface, positive when it is oriented outwards)."""
     a, b, c = (vertices[faces[:, k]] for k in range(3))
-    return np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
+    return (a[:, 0] * (b[:, 1] * c[:, 2] - b[:, 2] * c[:, 1]) + a[:, 1] * (b[:, 2] * c[:, 0] - b[:, 0] * c[:, 2])
+            + a[:, 2] * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0])) / 6.0
 
 
 def _run(tasks, workers=None) -> list:
     """Results of the argument-less callables ``tasks``, in order; in ``workers`` threads
-    (default: one per core).
+    (default 1: in the calling thread).
 
-    Only numerical work runs here (OpenCV, scipy, scikit-image, which release the GIL); trimesh
-    meshes are built in the calling thread: whole labels reconstructed in worker threads, then
-    remeshed by pymeshlab, abort with heap corruption (``malloc_consolidate``) on the 5-label
-    phantom -- as the pipeline's per-label threads already did before the narrow band.
+    Only numerical work runs here (scipy, numpy, scikit-image); trimesh meshes are built in the
+    calling thread.  Heap corruption seen with threads: OpenCV 5.1 (opencv-contrib-python-headless
+    5.1.0.95) called from worker threads corrupts the heap -- reconstruct_label run by the
+    pipeline's per-label threads, then remeshed, aborted on the 5-label phantom before this
+    module stopped using OpenCV; without OpenCV, 2 workers here still abort at interpreter exit
+    in about one benchmark run in three, so threads are opt-in.
     """
-    import os
     from concurrent.futures import ThreadPoolExecutor
 
-    workers = workers or os.cpu_count() or 1
+    workers = workers or 1
     if workers == 1 or len(tasks) == 1:
         return [task() for task in tasks]
     with ThreadPoolExecutor(max_workers=min(workers, len(tasks))) as pool:

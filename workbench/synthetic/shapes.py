@@ -249,14 +249,12 @@ def benchmark_scenes(seed: int = 0) -> dict[str, tuple[dict[str, Shape], np.ndar
     }
 
 
-def rasterised_marching_cubes(document, label):
-    """The naive reference a user would otherwise run: fill each slice's contours of ``label``
-    (even-odd) on the pixel grid, stack the masks at their real positions (one empty slice
-    beyond each end) and run scikit-image's marching cubes at 0.5.  Returns a trimesh in
-    physical ``(x, y, z)`` mm."""
-    import trimesh
+def slice_masks(document, label):
+    """Each contour slice of ``label`` filled (even-odd) on the pixel grid: ``(masks, offsets,
+    geometry)`` with ``masks`` a ``(slices, rows, cols)`` bool stack in slice order, ``offsets``
+    their positions along the stack axis (mm from the origin) and the document's
+    :class:`~workbench.surfaces.reconstruct.StackGeometry`."""
     from skimage.draw import polygon2mask
-    from skimage.measure import marching_cubes
 
     from workbench.surfaces.reconstruct import stack_geometry
 
@@ -265,17 +263,35 @@ def rasterised_marching_cubes(document, label):
     slices = sorted({c.slice for c in contours})
     points = np.concatenate([c.array() for c in contours])
     shape = tuple(int(v) for v in np.ceil(points.max(axis=0)) + 3)
-    masks = np.zeros((len(slices) + 2,) + shape, dtype=np.float32)
+    masks = np.zeros((len(slices),) + shape, dtype=bool)
     for c in contours:
-        k = slices.index(c.slice) + 1
-        masks[k] = np.logical_xor(masks[k] > 0, polygon2mask(shape, c.array()))
-    offsets = geometry.slice_offset(slices)
-    padded = np.concatenate([[2 * offsets[0] - offsets[1]], offsets, [2 * offsets[-1] - offsets[-2]]])
-    vertices, faces, _, _ = marching_cubes(masks, 0.5)
+        k = slices.index(c.slice)
+        masks[k] ^= polygon2mask(shape, c.array())
+    return masks, geometry.slice_offset(slices), geometry
+
+
+def masks_to_mesh(volume, positions, geometry):
+    """Marching cubes at 0.5 on a ``(levels, rows, cols)`` stack of 0/1 masks whose levels lie at
+    ``positions`` (mm along the stack axis): a trimesh in physical ``(x, y, z)`` mm, outwards."""
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    vertices, faces, _, _ = marching_cubes(np.asarray(volume, dtype=np.float32), 0.5)
     stack_mm = np.column_stack(
-        [np.interp(vertices[:, 0], np.arange(len(padded)), padded), vertices[:, 1] * geometry.spacing[1], vertices[:, 2] * geometry.spacing[2]]
+        [np.interp(vertices[:, 0], np.arange(len(positions)), positions), vertices[:, 1] * geometry.spacing[1], vertices[:, 2] * geometry.spacing[2]]
     )
     mesh = trimesh.Trimesh(geometry.to_physical(stack_mm), faces, process=True)
     if mesh.volume < 0:
         mesh.invert()
     return mesh
+
+
+def rasterised_marching_cubes(document, label):
+    """The naive reference a user would otherwise run: fill each slice's contours of ``label``
+    (even-odd) on the pixel grid, stack the masks at their real positions (one empty slice
+    beyond each end) and run scikit-image's marching cubes at 0.5.  Returns a trimesh in
+    physical ``(x, y, z)`` mm."""
+    masks, offsets, geometry = slice_masks(document, label)
+    padded = np.concatenate([[2 * offsets[0] - offsets[1]], offsets, [2 * offsets[-1] - offsets[-2]]])
+    empty = np.zeros((1,) + masks.shape[1:], dtype=bool)
+    return masks_to_mesh(np.concatenate([empty, masks, empty]), padded, geometry)
