@@ -75,20 +75,40 @@ def report_text(reports: dict, warnings: dict | None = None) -> str:
     return "\n".join(lines)
 
 
-def build_surfaces(document, *, caps: str = "rounded", edge_length: float | None = None) -> tuple[dict, dict, dict]:
+def build_surfaces(document, *, caps: str = "rounded", edge_length: float | None = None, cache=None) -> tuple[dict, dict, dict]:
     """Reconstruct and finish every label of ``document``: (surfaces, quality reports, warnings).
-    Pure (no Qt): runs in a napari ``thread_worker``."""
-    from workbench.surfaces.mesh import quality_report
-    from workbench.surfaces.reconstruct import finish, reconstruct
+    Pure (no Qt): runs in a napari ``thread_worker``.
 
+    With a :class:`workbench.surfaces.reconstruct.SurfaceCache` (the panel keeps one), a rebuild
+    after an edit recomputes only the slices and slabs the edit touched, and finishes (remeshes)
+    and reports only the labels whose raw surface changed."""
+    from workbench.surfaces.mesh import quality_report
+    from workbench.surfaces.reconstruct import SurfaceCache, finish, reconstruct_label
+
+    cache = cache if cache is not None else SurfaceCache()
     built, reports, warnings = {}, {}, {}
     labels = [label for label in document.labels() if len({c.slice for c in document.contours if c.label == label}) >= 2]
-    for label, surface in reconstruct(document, labels=labels, caps=caps).items():
-        surface = finish(surface, edge_length=edge_length)
-        built[label] = surface
-        reports[label] = quality_report(surface.mesh, contour_points=surface.contour_points)
-        warnings[label] = surface.warnings
+    for label in labels:
+        surface = reconstruct_label(document, label, caps=caps, cache=cache)
+        key = ("finished", label, edge_length, _mesh_digest(surface.mesh), tuple(surface.warnings))
+
+        def finished(surface=surface):
+            done = finish(surface, edge_length=edge_length)
+            return done, quality_report(done.mesh, contour_points=done.contour_points)
+
+        built[label], reports[label] = cache.get(key, finished)
+        warnings[label] = built[label].warnings
+    cache.sweep()  # after the finished surfaces too: the cache holds this rebuild's worth
     return built, reports, warnings
+
+
+def _mesh_digest(mesh) -> str:
+    import hashlib
+
+    digest = hashlib.blake2b(digest_size=16)
+    digest.update(np.ascontiguousarray(mesh.vertices).tobytes())
+    digest.update(np.ascontiguousarray(mesh.faces).tobytes())
+    return digest.hexdigest()
 
 
 class SurfacesPanel:
@@ -110,6 +130,7 @@ class SurfacesPanel:
         self.widget = Container(widgets=[self.caps, self.edge_length, self.button, self.report], labels=True)
         self.button.changed.connect(lambda *_: self.rebuild())
         self.worker = None
+        self.cache = None  # a SurfaceCache, made on the first rebuild (keeps Qt-free imports lazy)
 
     def rebuild(self):
         """Start reconstructing in the background; layers and report update when it returns."""
@@ -122,7 +143,11 @@ class SurfacesPanel:
         edge = float(self.edge_length.value) or 0.0
         self.button.enabled = False
         self.report.value = "reconstructing ..."
-        worker = thread_worker(build_surfaces)(document, caps=self.caps.value, edge_length=edge)
+        if self.cache is None:
+            from workbench.surfaces.reconstruct import SurfaceCache
+
+            self.cache = SurfaceCache()
+        worker = thread_worker(build_surfaces)(document, caps=self.caps.value, edge_length=edge, cache=self.cache)
         worker.returned.connect(self._show)
         worker.errored.connect(self._failed)
         worker.finished.connect(lambda: setattr(self.button, "enabled", True))

@@ -465,7 +465,6 @@ def _distance_to_polylines(points: np.ndarray, polylines, *, fine: float) -> np.
     starts, ends_index = [], []
     offset = 0
     for polyline in polylines:
-        length = float(np.linalg.norm(np.diff(np.vstack([polyline, polyline[:1]]), axis=0), axis=1).sum())
         dense = _densify(polyline, fine=fine)
         n = len(dense)
         starts.append(dense)
@@ -735,7 +734,8 @@ def _join(pieces, levels, grid: _Grid, geometry: StackGeometry):
         if p < len(pieces) - 1:
             plane[local[:, 0] == len(along) - 1] = p
         keys.append(np.column_stack([plane, local[:, 1:]]))
-        vertices.append(np.column_stack([np.interp(local[:, 0], np.arange(len(along)), along), grid.u0 + grid.step * local[:, 1], grid.v0 + grid.step * local[:, 2]]))
+        t = np.interp(local[:, 0], np.arange(len(along)), along)
+        vertices.append(np.column_stack([t, grid.u0 + grid.step * local[:, 1], grid.v0 + grid.step * local[:, 2]]))
         faces.append(triangles + start)
         start += len(local)
     keys, vertices, faces = np.concatenate(keys), np.concatenate(vertices), np.concatenate(faces)

@@ -1,0 +1,79 @@
+"""The GUI's "Rebuild surfaces" after editing one contour of the phantom: incremental (the panel's
+:class:`~workbench.surfaces.reconstruct.SurfaceCache`) against a rebuild from scratch.
+
+The phantom stack of ``bench_reconstruct.py`` (5 truth labels on 256 x 256 x 24, 0.375 mm
+pixels).  One contour -- of ``--label``, on the first slice whose contour lies strictly inside the
+label's bounding box (so the label's grid stays) -- is shrunk by 2 % about its centre, as a
+user's nudge would, and :func:`workbench.napari.surfaces.build_surfaces` (what the panel runs in
+its worker thread: reconstruct, finish, quality report per label) runs again.  Raw surfaces
+(edge 0, the panel's "edge mm (0 raw)") and remeshed ones (``--edge-length``).  The napari layer
+update after the worker returns is not included (see ``bench_gui_latency.py`` for the canvas).
+Target (issue 19): <= 300 ms.
+
+    python benchmarks/bench_rebuild.py [--label flexors] [--edge-length 1.0] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def edited(document, label):
+    """``document`` with one contour of ``label`` shrunk by 2 % about its centre, and its slice."""
+    contours = [c for c in document.contours if c.label == label]
+    points = np.concatenate([c.array() for c in contours])
+    low, high = points.min(axis=0), points.max(axis=0)
+    inside = [
+        (i, c) for i, c in enumerate(document.contours)
+        if c.label == label and (c.array().min(axis=0) > low).all() and (c.array().max(axis=0) < high).all()
+    ]
+    k, contour = inside[0]
+    array = contour.array()
+    centre = array.mean(axis=0)
+    moved = contour.model_copy(update={"points": (centre + 0.98 * (array - centre)).tolist()})
+    return document.model_copy(update={"contours": document.contours[:k] + [moved] + document.contours[k + 1:]}), contour.slice
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--label", default="flexors")
+    parser.add_argument("--edge-length", type=float, default=1.0)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    sys.path.insert(0, str(Path(__file__).parent))
+    from bench_reconstruct import phantom_stack
+
+    from workbench.napari.surfaces import build_surfaces
+    from workbench.surfaces.reconstruct import SurfaceCache
+
+    document, _ = phantom_stack()
+    changed, slice_ = edited(document, args.label)
+    print(f"phantom: {len(document.labels())} labels, {len(document.contours)} contours; editing {args.label!r} on slice {slice_}")
+    for edge in (0.0, args.edge_length):
+        cold, warm, scratch = [], [], []
+        for _ in range(args.repeats):
+            cache = SurfaceCache()
+            start = time.perf_counter()
+            build_surfaces(document, edge_length=edge, cache=cache)
+            cold.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            built, _, _ = build_surfaces(changed, edge_length=edge, cache=cache)
+            warm.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            fresh, _, _ = build_surfaces(changed, edge_length=edge)
+            scratch.append(time.perf_counter() - start)
+            assert all(np.array_equal(built[label].mesh.faces, fresh[label].mesh.faces) for label in fresh)
+        print(
+            f"edge {edge:g} mm: first build {statistics.median(cold):.2f} s; after the edit: incremental "
+            f"{1000 * statistics.median(warm):.0f} ms, from scratch {statistics.median(scratch):.2f} s (median of {args.repeats})"
+        )
+
+
+if __name__ == "__main__":
+    main()

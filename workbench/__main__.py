@@ -1,0 +1,5 @@
+"""``python -m workbench ...``: the ``workbench`` command line."""
+
+from workbench.cli.main import main
+
+main()
