@@ -23,7 +23,8 @@ last contour planes, 95th percentile of both directions (mesh -> shape, shape ->
 2. Three stack sizes, time of every route and the ratios: ``small`` (an ellipsoid on 160 x 160
    pixels x 12 slices), ``phantom`` (the forearm phantom's 5 truth labels on 256 x 256 x 24,
    0.375 mm pixels, 1.67 mm slices; no analytic truth, so time only) and ``ct`` (a real-CT-sized
-   skin: a 124 mm capsule on 512 x 512 pixels x 80 slices, 0.5 mm x 2.5 mm).
+   skin: a tilted 118 mm capsule on 512 x 512 pixels x 80 slices, 0.5 mm x 2.5 mm).  The
+   ``grid`` column is the contours' extent in pixels.
 
 Times are wall-clock seconds of one call after a warm-up (imports, first-touch pages); ITK's
 first-use import time is printed on its own.  Target (issue 19): on every size the workbench no
@@ -77,13 +78,18 @@ def workbench_meshes(document, *, workers=None) -> dict:
     return {label: surface.mesh for label, surface in reconstruct(document, workers=workers).items()}
 
 
-def routes(document, *, itk_z_step, workers, with_itk):
-    """route -> (label -> mesh, seconds)"""
-    out = {"workbench": timed(workbench_meshes, document, workers=workers)}
+def route_functions(document, *, itk_z_step, workers, with_itk):
+    """route -> function returning label -> mesh"""
+    out = {"workbench": lambda: workbench_meshes(document, workers=workers)}
     if with_itk:
-        out["ITK + MC"] = timed(lambda: {label: itk_interpolated_marching_cubes(document, label, z_step=itk_z_step) for label in document.labels()})
-    out["masks + MC"] = timed(lambda: {label: rasterised_marching_cubes(document, label) for label in document.labels()})
+        out["ITK + MC"] = lambda: {label: itk_interpolated_marching_cubes(document, label, z_step=itk_z_step) for label in document.labels()}
+    out["masks + MC"] = lambda: {label: rasterised_marching_cubes(document, label) for label in document.labels()}
     return out
+
+
+def routes(document, **options):
+    """route -> (label -> mesh, seconds)"""
+    return {route: timed(function) for route, function in route_functions(document, **options).items()}
 
 
 def timed(function, *args, **kwargs):
@@ -114,10 +120,11 @@ def phantom_stack():
 
 
 def ct_stack():
-    """A real-CT-sized skin: a 124 mm capsule along z on 512 x 512 pixels (0.5 mm) x 80 slices (2.5 mm)."""
+    """A real-CT-sized skin: a 118 mm capsule on 512 x 512 pixels (0.5 mm) x 80 slices (2.5 mm), its
+    axis tilted so that every slice's contour differs (identical slices would share one field)."""
     from workbench.synthetic.shapes import Capsules, contour_stack
 
-    shapes = {"skin": Capsules((((0, 0, -20), (0, 0, 220)),), 124.0)}
+    shapes = {"skin": Capsules((((0, 0, -20), (12, 8, 220)),), 118.0)}
     return contour_stack(shapes, np.arange(80) * 2.5), shapes
 
 
@@ -198,10 +205,11 @@ def size_table(args, with_itk):
         document, shapes = STACKS[name]()
         rows, cols = (int(np.ceil(np.concatenate([c.array() for c in document.contours]).max(axis=0)[k])) + 1 for k in range(2))
         grid = f"{rows} x {cols} x {len({c.slice for c in document.contours})}"
-        results = routes(document, itk_z_step=args.itk_z_step, workers=args.workers, with_itk=with_itk)
-        ours = results["workbench"][1]
         samples = {label: truth_samples(shape, z_range(document, label)) for label, shape in (shapes or {}).items()}
-        for route, (meshes, seconds) in results.items():
+        ours = None
+        for route, function in route_functions(document, itk_z_step=args.itk_z_step, workers=args.workers, with_itk=with_itk).items():
+            meshes, seconds = timed(function)  # the workbench first
+            ours = ours or seconds
             accuracy = "-"
             if shapes is not None:
                 accuracy = f"{max(p95(meshes[label], shape, z_range(document, label), samples[label]) for label, shape in shapes.items()):.3f}"

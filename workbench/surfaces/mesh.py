@@ -152,7 +152,8 @@ def radius_ratio(mesh) -> np.ndarray:
 
 def is_two_manifold(mesh) -> bool:
     """Every edge shared by exactly two faces and the faces around every vertex one fan."""
-    _, counts = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
+    edges = np.asarray(mesh.edges_sorted, dtype=np.int64)
+    _, counts = np.unique(edges[:, 0] * len(mesh.vertices) + edges[:, 1], return_counts=True)  # 1-D keys: unique(axis=0) is slow
     if len(counts) == 0 or not (counts == 2).all():
         return False
     return bool((_fans_per_vertex(mesh) == 1).all())
@@ -176,8 +177,8 @@ def _fans_per_vertex(mesh) -> np.ndarray:
     cols = np.concatenate([ends[1], ends[3]])
     graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(corners), len(corners)))
     _, fan = connected_components(graph, directed=False)
-    vertex_fans = np.unique(np.column_stack([corners // n_faces, fan]), axis=0)
-    return np.bincount(vertex_fans[:, 0], minlength=len(mesh.vertices))
+    vertex_fans = np.unique((corners // n_faces) * len(corners) + fan) // len(corners)  # distinct (vertex, fan) pairs
+    return np.bincount(vertex_fans, minlength=len(mesh.vertices))
 
 
 def quality_report(mesh, *, contour_points=None) -> dict:
