@@ -8,6 +8,7 @@ user's nudge would, and :func:`workbench.napari.surfaces.build_surfaces` (what t
 its worker thread: reconstruct, finish, quality report per label) runs again.  Raw surfaces
 (edge 0, the panel's "edge mm (0 raw)") and remeshed ones (``--edge-length``).  The napari layer
 update after the worker returns is not included (see ``bench_gui_latency.py`` for the canvas).
+Also timed: the reconstruction alone (raw meshes, no finishing or quality report).
 Target (issue 19): <= 300 ms.
 
     python benchmarks/bench_rebuild.py [--label flexors] [--edge-length 1.0] [--repeats 3]
@@ -50,11 +51,19 @@ def main():
     from bench_reconstruct import phantom_stack
 
     from workbench.napari.surfaces import build_surfaces
-    from workbench.surfaces.reconstruct import SurfaceCache
+    from workbench.surfaces.reconstruct import SurfaceCache, reconstruct
 
     document, _ = phantom_stack()
     changed, slice_ = edited(document, args.label)
     print(f"phantom: {len(document.labels())} labels, {len(document.contours)} contours; editing {args.label!r} on slice {slice_}")
+    steps = []
+    for _ in range(args.repeats):
+        cache = SurfaceCache()
+        reconstruct(document, cache=cache)
+        start = time.perf_counter()
+        reconstruct(changed, cache=cache)
+        steps.append(time.perf_counter() - start)
+    print(f"reconstruct alone (raw meshes, no finish or quality report) after the edit, with the cache: {1000 * statistics.median(steps):.0f} ms")
     for edge in (0.0, args.edge_length):
         cold, warm, scratch = [], [], []
         for _ in range(args.repeats):

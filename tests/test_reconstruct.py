@@ -291,9 +291,10 @@ def test_cached_rebuild_after_an_edit_equals_a_fresh_reconstruction():
     cache.hits = cache.misses = 0
     rebuilt = reconstruct(document, cache=cache)
     fresh = reconstruct(document)
-    # the edited (second) slice's field and the three slabs whose interpolation uses it (slabs
-    # 0-2: PCHIP's derivatives reach one plane beyond a slab); everything else reused
-    assert cache.misses == 4 and cache.hits > 6 * cache.misses
+    # the edited (second) slice's field, the three slabs whose interpolation uses it (slabs
+    # 0-2: PCHIP's derivatives reach one plane beyond a slab) and the label's joined mesh;
+    # everything else reused, the other label's mesh as a whole
+    assert cache.misses == 5 and cache.hits > 4 * cache.misses
     for label in labelled:
         np.testing.assert_array_equal(rebuilt[label].mesh.faces, fresh[label].mesh.faces)
         np.testing.assert_array_equal(rebuilt[label].mesh.vertices, fresh[label].mesh.vertices)

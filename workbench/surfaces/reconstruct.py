@@ -299,8 +299,13 @@ def reconstruct_label(
                 f"label {label!r}, slice {slice_}: {closed} inlet(s) or spike(s) thinner than the {h:g} mm grid smoothed over "
                 f"(a contour that nearly touches itself; a finer --resolution keeps them)"
             )
-    mesh = _stack_surface(offsets, fields, grid, geometry, caps=caps, z_step=hz, workers=workers, cache=cache, keys=keys)
-    mesh, specks = _drop_specks(mesh, cell_volume=h * h * hz)
+
+    def surface():
+        mesh = _stack_surface(offsets, fields, grid, geometry, caps=caps, z_step=hz, workers=workers, cache=cache, keys=keys)
+        return _drop_specks(mesh, cell_volume=h * h * hz)
+
+    # the whole label's mesh is reused when none of its fields and levels changed
+    mesh, specks = cache.get(("label", grid, caps, hz, tuple(offsets), tuple(keys), geometry.axis, geometry.origin, geometry.direction.tobytes()), surface)
     if specks:
         warnings.append(f"label {label!r}: dropped {specks} speck(s) smaller than the grid can resolve (features thinner than {h:g} mm)")
     points = np.concatenate([np.column_stack([np.full(len(p), offsets[k]), p]) for k, polylines in enumerate(ordered) for p in polylines])
@@ -646,20 +651,27 @@ def _stack_surface(offsets, fields, grid: _Grid, geometry: StackGeometry, *, cap
     cache = cache if cache is not None else SurfaceCache()
     keys = keys if keys is not None else [("field", id(f)) for f in fields]
     slabs = _slab_levels(offsets, z_step=z_step)
-    ends = _cap_slabs(offsets, fields, caps=caps, z_step=z_step)
+    ends = [None]
+
+    def cap(end):
+        if ends[0] is None:
+            ends[0] = _cap_slabs(offsets, fields, caps=caps, z_step=z_step)
+        return _slab_surface(ends[0][end][1])
 
     def between(j):
         volume, mask = _slab_volume(offsets, fields, j, slabs[j], step=grid.step)
         return _slab_surface(volume, mask)
 
     first, last = [max(0, j - 1) for j in range(len(slabs))], [min(len(fields), j + 3) for j in range(len(slabs))]
-    tasks = [lambda: cache.get(("cap", "before", grid, caps, z_step, tuple(offsets[:2]), keys[0]), lambda: _slab_surface(ends[0][1]))]
+    tasks = [lambda: cache.get(("cap", "before", grid, caps, z_step, tuple(offsets[:2]), keys[0]), lambda: cap(0))]
     tasks += [
         lambda j=j: cache.get(("slab", grid, z_step, j - first[j], tuple(offsets[first[j]:last[j]]), tuple(keys[first[j]:last[j]])), lambda: between(j))
         for j in range(len(slabs))
     ]
-    tasks += [lambda: cache.get(("cap", "after", grid, caps, z_step, tuple(offsets[-2:]), keys[-1]), lambda: _slab_surface(ends[1][1]))]
-    return _join(_run(tasks, workers), [ends[0][0]] + slabs + [ends[1][0]], grid, geometry)
+    tasks += [lambda: cache.get(("cap", "after", grid, caps, z_step, tuple(offsets[-2:]), keys[-1]), lambda: cap(1))]
+    pieces = _run(tasks, workers)
+    levels = _cap_slabs(offsets, np.zeros((len(fields), 1, 1), np.float32), caps=caps, z_step=z_step)  # the caps' levels only
+    return _join(pieces, [levels[0][0]] + slabs + [levels[1][0]], grid, geometry)
 
 
 class SurfaceCache:
