@@ -4,9 +4,10 @@ Method (shape-based interpolation of signed distance, after Raya & Udupa 1990 an
 al. 1992, with an exact in-plane distance and a monotone through-plane interpolant):
 
 1. On every slice that has contours of the label, a 2-D signed distance field is computed on a
-   regular grid: the *exact* Euclidean distance to the drawn polylines, negative inside.  The
-   sign follows the even-odd rule over all contours of the label on that slice, so several
-   components and holes need no special case.
+   regular grid: the *exact* Euclidean distance to the drawn polylines within a narrow band
+   (:data:`EXACT_BAND` grid steps), the distance transform of the contour beyond it, negative
+   inside.  The sign follows the even-odd rule over all contours of the label on that slice
+   (exact, by scan lines), so several components and holes need no special case.
 2. The fields of consecutive contour slices are interpolated along the stack axis at their real
    positions (uneven spacing is native) with PCHIP, a piecewise cubic that is monotone on every
    interval: a grid column that is inside on both slices stays inside between them, and one
@@ -15,13 +16,17 @@ al. 1992, with an exact in-plane distance and a monotone through-plane interpola
    across) therefore come out of the interpolation without any correspondence search.
 3. Marching cubes (scikit-image) extracts the zero level set on levels that include every
    contour plane, so the mesh's section at an input plane is the marching-squares contour of
-   the exact distance -- the drawn contour to within a few micrometres.
+   the exact distance -- the drawn contour to within a few micrometres.  Steps 2 and 3 run slab
+   by slab (between two contour planes), in threads, on the columns near the surface only; the
+   others provably stay on one side and are clamped (see the notes above :func:`_slab_levels`).
+   A :class:`SurfaceCache` keeps fields and slab meshes for the rebuild after an edit.
 4. Beyond the first and last contour the surface is closed by a cap (see :data:`CAPS`).
 
 Why by hand: no maintained Python library joins planar contours into a surface.  VTK's ruled
 surface filter leaves holes and cannot branch; SlicerRT's planar-contour converter lives only
-inside 3D Slicer.  The heavy lifting is still done by libraries: scipy (k-d tree, PCHIP),
-OpenCV (polygon rasterisation), scikit-image (point-in-polygon, marching cubes), trimesh.
+inside 3D Slicer.  The heavy lifting is still done by libraries: scipy (k-d tree, PCHIP,
+distance transform, connected components), scikit-image (masked marching cubes), trimesh.
+Performance: docs/surfaces.md.
 
 Coordinates: contour points are ``(row, col)`` in the slice's own array coordinates.  A stack
 point ``(slice, row, col)`` maps to the original volume index by undoing the reorientation of
@@ -55,6 +60,14 @@ CAPS = ("flat", "half", "rounded")
 #: Stack axes (slice, row, col) -> original array axes (z, y, x), per reconstruction axis.
 #: ``_STACK_TO_ARRAY[a][k]`` is the original array axis of stack axis ``k``.
 _STACK_TO_ARRAY = {0: (0, 1, 2), 1: (1, 0, 2), 2: (2, 0, 1)}
+
+#: half-width, in grid steps, of the band around the contours where the in-plane distance is
+#: computed exactly (elsewhere: the distance transform of the contour's nodes, within 0.96 steps)
+EXACT_BAND = 5.0
+#: a column whose distance is at least this many grid steps from zero, on the same side, on both
+#: planes of a slab is not interpolated (its interior levels are clamped); see _slab_volume.
+#: More than one step plus twice the far field's error (2.92 steps)
+ACTIVE_BAND = 3.5
 
 
 # ----------------------------------------------------------------------------------------------
@@ -180,6 +193,8 @@ def reconstruct(
     resolution: float | None = None,
     z_step: float | None = None,
     min_area: float = 1.0,
+    workers: int | None = None,
+    cache: SurfaceCache | None = None,
 ) -> dict[str, Surface]:
     """Reconstruct one closed surface per label of a contour document.
 
@@ -198,6 +213,15 @@ def reconstruct(
         ``resolution``).
     min_area : float
         Contours enclosing less than this many square pixels are dropped with a warning.
+    workers : int, optional
+        Threads for a label's slices and slabs (default 1: everything in the calling thread).
+        The result does not depend on it.  Off by default: with 2 workers, runs of the
+        benchmark aborted at exit with heap corruption (``malloc_consolidate``) one time in
+        two or three, a cause not yet isolated (see :func:`_run`).
+    cache : SurfaceCache, optional
+        Keeps the slice fields and slab meshes of this call for the next one: reconstructing
+        an edited document with the same cache recomputes only the slices and slabs the edits
+        touch (the GUI's "Rebuild surfaces").  The result does not depend on it.
 
     Returns
     -------
@@ -209,10 +233,15 @@ def reconstruct(
     for label in wanted:
         if label not in known:
             raise WorkbenchError(f"label {label!r}: no contours (labels present: {', '.join(sorted(known)) or 'none'})")
-    return {
-        label: reconstruct_label(document, label, caps=caps, resolution=resolution, z_step=z_step, min_area=min_area)
+    # labels one after the other, each with all the threads: meshes built by trimesh in worker
+    # threads and remeshed afterwards corrupted the heap (see _run)
+    surfaces = {
+        label: reconstruct_label(document, label, caps=caps, resolution=resolution, z_step=z_step, min_area=min_area, workers=workers, cache=cache)
         for label in wanted
     }
+    if cache is not None:
+        cache.sweep()
+    return surfaces
 
 
 def reconstruct_label(
@@ -223,8 +252,11 @@ def reconstruct_label(
     resolution: float | None = None,
     z_step: float | None = None,
     min_area: float = 1.0,
+    workers: int | None = None,
+    cache: SurfaceCache | None = None,
 ) -> Surface:
-    """Reconstruct the closed surface of one label; see :func:`reconstruct` for parameters."""
+    """Reconstruct the closed surface of one label; see :func:`reconstruct` for parameters
+    (``cache`` is not swept here: :meth:`SurfaceCache.sweep` after the last label)."""
     if caps not in CAPS:
         raise WorkbenchError(f"unknown cap kind {caps!r}; choose one of {', '.join(CAPS)}")
     geometry, warnings = stack_geometry(document)
@@ -251,19 +283,29 @@ def reconstruct_label(
         raise WorkbenchError(f"label {label!r}: two contour slices lie at the same position")
     grid = _Grid.around(ordered, step=h, margin=_cap_reach(offsets, caps) + 3 * h)
     _check_grid_size(label, grid, offsets, hz, resolution=h)
-    fields = np.stack([grid.signed_distance(polylines) for polylines in ordered])
-    for k, field in enumerate(fields):
-        closed = _close_subgrid_features(field, tiny=1e-3 * h)
+    cache = cache if cache is not None else SurfaceCache()
+    keys = [("field", grid, _polylines_key(polylines)) for polylines in ordered]
+
+    def field(polylines):
+        values = grid.signed_distance(polylines)
+        return values, _close_subgrid_features(values, tiny=1e-3 * h)
+
+    computed = _run([lambda k=k, p=p: cache.get(k, lambda: field(p)) for k, p in zip(keys, ordered)], workers)
+    fields = np.stack([values for values, _ in computed])
+    for k, (_, closed) in enumerate(computed):
         if closed:
             slice_ = slices[order[k]]
             warnings.append(
                 f"label {label!r}, slice {slice_}: {closed} inlet(s) or spike(s) thinner than the {h:g} mm grid smoothed over "
                 f"(a contour that nearly touches itself; a finer --resolution keeps them)"
             )
-    levels, volume = _interpolate_levels(offsets, fields, z_step=hz)
-    levels, volume = _add_caps(levels, volume, offsets, caps=caps, z_step=hz)
-    mesh = _extract_surface(volume, levels, grid, geometry)
-    mesh, specks = _drop_specks(mesh, cell_volume=h * h * hz)
+
+    def surface():
+        mesh = _stack_surface(offsets, fields, grid, geometry, caps=caps, z_step=hz, workers=workers, cache=cache, keys=keys)
+        return _drop_specks(mesh, cell_volume=h * h * hz)
+
+    # the whole label's mesh is reused when none of its fields and levels changed
+    mesh, specks = cache.get(("label", grid, caps, hz, tuple(offsets), tuple(keys), geometry.axis, geometry.origin, geometry.direction.tobytes()), surface)
     if specks:
         warnings.append(f"label {label!r}: dropped {specks} speck(s) smaller than the grid can resolve (features thinner than {h:g} mm)")
     points = np.concatenate([np.column_stack([np.full(len(p), offsets[k]), p]) for k, polylines in enumerate(ordered) for p in polylines])
@@ -353,39 +395,67 @@ class _Grid:
         shape = tuple(int(n) for n in np.ceil((high - low) / step).astype(int) + 1)
         return cls(float(low[0]), float(low[1]), float(step), shape)
 
-    def nodes(self) -> np.ndarray:
-        u = self.u0 + self.step * np.arange(self.shape[0])
-        v = self.v0 + self.step * np.arange(self.shape[1])
-        return np.stack(np.meshgrid(u, v, indexing="ij"), axis=-1).reshape(-1, 2)
+    def nodes(self, flat=None) -> np.ndarray:
+        """``(N, 2)`` mm ``(u, v)`` of the nodes with flat (row-major) indices ``flat`` (default: all)."""
+        if flat is None:
+            flat = np.arange(self.shape[0] * self.shape[1])
+        i, j = np.divmod(np.asarray(flat), self.shape[1])
+        return np.column_stack([self.u0 + self.step * i, self.v0 + self.step * j])
 
     def signed_distance(self, polylines) -> np.ndarray:
-        """Exact distance (mm) from every node to the closed ``polylines``; negative inside
-        under the even-odd rule."""
-        nodes = self.nodes()
-        distance = _distance_to_polylines(nodes, polylines, fine=self.step / 2)
-        inside = self._even_odd(polylines, nodes, distance)
+        """Distance (mm) from every node to the closed ``polylines``, negative inside under the
+        even-odd rule: exact within :data:`EXACT_BAND` grid steps of a contour, elsewhere the
+        Euclidean distance transform of the contour's nodes (within 0.96 of a step of the exact
+        distance: the polylines, resampled to half a step, each vertex on its nearest node).
+
+        Only nodes near the surface decide where marching cubes puts vertices, and there the
+        distance is exact; the far field only needs the right sign and a distance good to a
+        fraction of a step (it steers the through-plane interpolation where a contour moves
+        far between slices: a hole opening, a branch appearing).  scipy only: OpenCV's
+        rasterisation and distance transform, called from worker threads, corrupted the heap.
+        """
+        from scipy import ndimage
+
+        far = np.ones(self.shape, dtype=bool)
+        for polyline in polylines:
+            node = np.rint((_densify(polyline, fine=self.step / 2) - (self.u0, self.v0)) / self.step).astype(np.int64)
+            node = node[(node >= 0).all(axis=1) & (node[:, 0] < self.shape[0]) & (node[:, 1] < self.shape[1])]
+            far[node[:, 0], node[:, 1]] = False
+        distance = ndimage.distance_transform_edt(far).astype(np.float32).reshape(-1)
+        band = np.flatnonzero(distance < EXACT_BAND)
+        distance *= np.float32(self.step)
+        distance[band] = _distance_to_polylines(self.nodes(band), polylines, fine=self.step / 2)
+        inside = self.inside(polylines).reshape(-1)
         return np.where(inside, -distance, distance).reshape(self.shape).astype(np.float32)
 
-    def _even_odd(self, polylines, nodes, distance):
-        """Inside test: OpenCV rasterisation (fast, may err within a node of an edge), redone
-        exactly with point-in-polygon where a node is that close to a contour."""
-        import cv2
-        from skimage.measure import points_in_poly
+    def inside(self, polylines) -> np.ndarray:
+        """Exact even-odd inside test of every node, ``(rows, cols)`` bool.
 
-        shift = 8
-        parity = np.zeros(self.shape, dtype=np.uint8)  # rows u, columns v
-        for polyline in polylines:
-            nodes_xy = ((polyline[:, ::-1] - (self.v0, self.u0)) / self.step * (1 << shift)).round().astype(np.int32)
-            mask = np.zeros_like(parity)
-            cv2.fillPoly(mask, [nodes_xy], 1, lineType=cv2.LINE_8, shift=shift)
-            parity ^= mask
-        inside = parity.reshape(-1).astype(bool)
-        near = np.flatnonzero(distance < 1.5 * self.step)
-        exact = np.zeros(len(near), dtype=bool)
-        for polyline in polylines:
-            exact ^= points_in_poly(nodes[near], polyline)
-        inside[near] = exact
-        return inside
+        Scan lines: each grid row meets the polygon edges at sorted crossings, and a node is
+        inside when an odd number of them lie beyond it along the row (an edge counts for a
+        row when exactly one of its ends is at or above it, so a vertex on the row counts once).
+        """
+        rows, cols = self.shape
+        a = np.concatenate(polylines)
+        b = np.concatenate([np.roll(p, -1, axis=0) for p in polylines])
+        low = np.minimum(a[:, 0], b[:, 0])
+        high = np.maximum(a[:, 0], b[:, 0])
+        first = np.clip(np.floor((low - self.u0) / self.step).astype(int), 0, rows)
+        last = np.clip(np.ceil((high - self.u0) / self.step).astype(int) + 1, 0, rows)
+        count = np.maximum(last - first, 0)
+        edge = np.repeat(np.arange(len(a)), count)
+        row = first[edge] + np.arange(len(edge)) - np.repeat(np.cumsum(count) - count, count)
+        u = self.u0 + self.step * row
+        crosses = (a[edge, 0] <= u) != (b[edge, 0] <= u)
+        edge, row, u = edge[crosses], row[crosses], u[crosses]
+        t = (u - a[edge, 0]) / (b[edge, 0] - a[edge, 0])
+        column = (a[edge, 1] + t * (b[edge, 1] - a[edge, 1]) - self.v0) / self.step  # crossing, in columns
+        # the last node before each crossing: node c is passed by the crossings with bin >= c
+        last_before = np.minimum(np.ceil(column) - 1, cols - 1).astype(np.int64)
+        counted = last_before >= 0
+        passed = np.bincount(row[counted] * cols + last_before[counted], minlength=rows * cols).reshape(rows, cols)
+        beyond = np.cumsum(passed[:, ::-1], axis=1)[:, ::-1]
+        return beyond % 2 == 1
 
 
 def _distance_to_polylines(points: np.ndarray, polylines, *, fine: float) -> np.ndarray:
@@ -400,8 +470,7 @@ def _distance_to_polylines(points: np.ndarray, polylines, *, fine: float) -> np.
     starts, ends_index = [], []
     offset = 0
     for polyline in polylines:
-        length = float(np.linalg.norm(np.diff(np.vstack([polyline, polyline[:1]]), axis=0), axis=1).sum())
-        dense = _densify(polyline, fine=fine, count=max(len(polyline), math.ceil(length / fine)))
+        dense = _densify(polyline, fine=fine)
         n = len(dense)
         starts.append(dense)
         ends_index.append(offset + (np.arange(n) + 1) % n)
@@ -410,7 +479,7 @@ def _distance_to_polylines(points: np.ndarray, polylines, *, fine: float) -> np.
     following = np.concatenate(ends_index)
     preceding = np.empty_like(following)
     preceding[following] = np.arange(len(following))
-    _, nearest = cKDTree(vertices).query(points, workers=-1)
+    _, nearest = cKDTree(vertices).query(points)  # one thread: the slices run in parallel
     here = vertices[nearest]
     return np.minimum(
         _segment_distance(points, here, vertices[following[nearest]]),
@@ -418,13 +487,13 @@ def _distance_to_polylines(points: np.ndarray, polylines, *, fine: float) -> np.
     )
 
 
-def _densify(polyline: np.ndarray, *, fine: float, count: int) -> np.ndarray:
+def _densify(polyline: np.ndarray, *, fine: float) -> np.ndarray:
     """Keep every drawn vertex and subdivide edges longer than ``fine``."""
     closed = np.vstack([polyline, polyline[:1]])
     edges = np.diff(closed, axis=0)
     pieces = np.maximum(1, np.ceil(np.linalg.norm(edges, axis=1) / fine).astype(int))
-    fractions = np.concatenate([np.arange(n) / n for n in pieces])
     owners = np.repeat(np.arange(len(polyline)), pieces)
+    fractions = (np.arange(len(owners)) - np.repeat(np.cumsum(pieces) - pieces, pieces)) / pieces[owners]
     dense = polyline[owners] + fractions[:, None] * edges[owners]
     keep = np.concatenate([[True], np.linalg.norm(np.diff(dense, axis=0), axis=1) > 1e-9])
     return dense[keep]
@@ -465,22 +534,65 @@ def _close_subgrid_features(field: np.ndarray, *, tiny: float, largest: int = 2)
 
 
 # ----------------------------------------------------------------------------------------------
-# through-plane interpolation and caps
+# through-plane interpolation, caps and iso-surface, slab by slab
 # ----------------------------------------------------------------------------------------------
-def _interpolate_levels(offsets, fields, *, z_step):
-    """Levels along the stack axis (every contour plane plus evenly spread levels between
-    them, no further apart than ``z_step``) and the PCHIP-interpolated fields there."""
-    from scipy.interpolate import PchipInterpolator
+# The stack is meshed one slab at a time -- the levels between two consecutive contour planes,
+# both planes included, and one slab per cap.  A slab's interpolated levels depend only on the
+# fields of its two planes and their neighbours (PCHIP's derivatives), so slabs are independent
+# tasks (threads, opt-in: see _run) and a slab
+# whose four fields did not change can be reused as it is.  Vertices on a plane are computed
+# from the plane's field alone, identically by the slab below and the slab above, and merged.
+#
+# Narrow band: a column (grid node across the levels) of a slab whose distance has the same
+# sign on both planes and is at least ACTIVE_BAND steps from zero on both stays on that side
+# everywhere in between (PCHIP is monotone on each interval), and so do its in-plane neighbours
+# (the distance changes by at most one step plus twice the far field's error, less than
+# ACTIVE_BAND steps, from node to node).  No cube touching such a column crosses the surface,
+# so the column is not interpolated: its interior levels hold the clamped value
+# +-ACTIVE_BAND steps and marching cubes skips it (``mask``).  Only columns within one node
+# of an active column are interpolated and meshed; the result is the one of the full grid.
 
-    levels = [offsets[:1]]
+def _slab_levels(offsets, *, z_step) -> list[np.ndarray]:
+    """Per slab between consecutive contour planes, its levels along the stack axis (both
+    planes included, evenly spread levels between them no further apart than ``z_step``)."""
+    slabs = []
     for low, high in zip(offsets[:-1], offsets[1:]):
         pieces = max(1, math.ceil((high - low) / z_step - 1e-9))
-        levels.append(low + (high - low) * np.arange(1, pieces + 1) / pieces)
-    levels = np.concatenate(levels)
-    volume = PchipInterpolator(offsets, fields, axis=0)(levels).astype(np.float32)
-    at_nodes = np.searchsorted(levels, offsets)
-    volume[at_nodes] = fields  # exact at the contour planes
-    return levels, volume
+        levels = low + (high - low) * np.arange(pieces + 1) / pieces
+        levels[0], levels[-1] = low, high  # the planes exactly, shared with the neighbours
+        slabs.append(levels)
+    return slabs
+
+
+def _slab_volume(offsets, fields, j, levels, *, step):
+    """The float32 volume of slab ``j`` (``levels`` x grid) and marching cubes' mask
+    (``None``: every cube), PCHIP-interpolated in the active columns only."""
+    from scipy.interpolate import PchipInterpolator
+
+    low, high = fields[j], fields[j + 1]
+    volume = np.empty((len(levels),) + low.shape, dtype=np.float32)
+    volume[0], volume[-1] = low, high
+    if len(levels) == 2:
+        return volume, None
+    reach = np.float32(ACTIVE_BAND * step)
+    active = (np.signbit(low) != np.signbit(high)) | (np.minimum(np.abs(low), np.abs(high)) < reach)
+    active = _dilate(active)
+    volume[1:-1] = np.where(low < 0, -reach, reach)
+    first, last = max(0, j - 1), min(len(fields), j + 3)  # the nodes PCHIP's derivatives at j, j + 1 use
+    columns = fields[first:last][:, active]
+    volume[1:-1, active] = PchipInterpolator(offsets[first:last], columns, axis=0)(levels[1:-1])
+    return volume, np.broadcast_to(active, volume.shape).copy()
+
+
+def _dilate(mask: np.ndarray) -> np.ndarray:
+    """``mask`` grown by one node in all eight directions (a 3 x 3 dilation)."""
+    rows = mask.copy()
+    rows[1:] |= mask[:-1]
+    rows[:-1] |= mask[1:]
+    grown = rows.copy()
+    grown[:, 1:] |= rows[:, :-1]
+    grown[:, :-1] |= rows[:, 1:]
+    return grown
 
 
 def _cap_reach(offsets, caps) -> float:
@@ -489,14 +601,16 @@ def _cap_reach(offsets, caps) -> float:
     return 0.5 * float(max(offsets[1] - offsets[0], offsets[-1] - offsets[-2]))
 
 
-def _add_caps(levels, volume, offsets, *, caps, z_step):
-    """Append the levels that close the surface beyond both end planes."""
-    outside = np.float32(1e4 * max(float(np.abs(volume).max()), 1.0))
-    before = _cap(volume[0], offsets[1] - offsets[0], caps=caps, z_step=z_step, outside=outside)
-    after = _cap(volume[-1], offsets[-1] - offsets[-2], caps=caps, z_step=z_step, outside=outside)
-    levels = np.concatenate([levels[0] - before[0][::-1], levels, levels[-1] + after[0]])
-    volume = np.concatenate([before[1][::-1], volume, after[1]])
-    return levels, volume
+def _cap_slabs(offsets, fields, *, caps, z_step):
+    """The two cap slabs ``(levels, volume)`` that close the surface beyond the end planes,
+    each ordered along the stack axis and ending (starting) with the end plane's field."""
+    # far beyond any distance of the end plane (from that plane alone, so a cap depends on it only)
+    before = _cap(fields[0], offsets[1] - offsets[0], caps=caps, z_step=z_step, outside=np.float32(1e4 * max(float(np.abs(fields[0]).max()), 1.0)))
+    after = _cap(fields[-1], offsets[-1] - offsets[-2], caps=caps, z_step=z_step, outside=np.float32(1e4 * max(float(np.abs(fields[-1]).max()), 1.0)))
+    return (
+        (np.concatenate([offsets[0] - before[0][::-1], offsets[:1]]), np.concatenate([before[1][::-1], fields[:1]])),
+        (np.concatenate([offsets[-1:], offsets[-1] + after[0]]), np.concatenate([fields[-1:], after[1]])),
+    )
 
 
 def _cap(end_field, spacing, *, caps, z_step, outside):
@@ -519,42 +633,197 @@ def _cap(end_field, spacing, *, caps, z_step, outside):
     return distances, np.stack(fields).astype(np.float32)
 
 
-# ----------------------------------------------------------------------------------------------
-# iso-surface
-# ----------------------------------------------------------------------------------------------
-def _extract_surface(volume, levels, grid: _Grid, geometry: StackGeometry):
-    """Marching cubes on the zero level, mapped to physical mm and oriented outwards."""
-    import trimesh
+def _slab_surface(volume, mask=None):
+    """Marching cubes on the zero level of one slab: ``(vertices, faces)``, vertices as float32
+    ``(level, row, col)`` indices of the slab's volume."""
     from skimage.measure import marching_cubes
 
     # a node exactly on the level makes marching cubes emit degenerate, non-manifold pieces
-    volume = np.where(volume == 0, np.float32(1e-6 * grid.step), volume)
-    vertices, faces, _, _ = marching_cubes(volume, level=0.0, allow_degenerate=False, method="lewiner")
-    stack_mm = np.column_stack(
-        [
-            np.interp(vertices[:, 0], np.arange(len(levels)), levels),
-            grid.u0 + grid.step * vertices[:, 1],
-            grid.v0 + grid.step * vertices[:, 2],
-        ]
-    )
-    mesh = trimesh.Trimesh(geometry.to_physical(stack_mm), faces, process=True, validate=True)
-    if mesh.volume < 0:
-        mesh.invert()
-    return mesh
+    volume[volume == 0] = np.float32(1e-6)
+    vertices, faces, _, _ = marching_cubes(volume, level=0.0, allow_degenerate=False, method="lewiner", mask=mask)
+    return vertices, faces
+
+
+def _stack_surface(offsets, fields, grid: _Grid, geometry: StackGeometry, *, caps, z_step, workers=None, cache=None, keys=None):
+    """The closed zero level set of the interpolated stack, mapped to physical mm and
+    oriented outwards: both caps and every slab meshed (in threads; from ``cache`` when their
+    levels and the fields they depend on, named by ``keys``, are unchanged), then joined."""
+    cache = cache if cache is not None else SurfaceCache()
+    keys = keys if keys is not None else [("field", id(f)) for f in fields]
+    slabs = _slab_levels(offsets, z_step=z_step)
+    ends = [None]
+
+    def cap(end):
+        if ends[0] is None:
+            ends[0] = _cap_slabs(offsets, fields, caps=caps, z_step=z_step)
+        return _slab_surface(ends[0][end][1])
+
+    def between(j):
+        volume, mask = _slab_volume(offsets, fields, j, slabs[j], step=grid.step)
+        return _slab_surface(volume, mask)
+
+    first, last = [max(0, j - 1) for j in range(len(slabs))], [min(len(fields), j + 3) for j in range(len(slabs))]
+    tasks = [lambda: cache.get(("cap", "before", grid, caps, z_step, tuple(offsets[:2]), keys[0]), lambda: cap(0))]
+    tasks += [
+        lambda j=j: cache.get(("slab", grid, z_step, j - first[j], tuple(offsets[first[j]:last[j]]), tuple(keys[first[j]:last[j]])), lambda: between(j))
+        for j in range(len(slabs))
+    ]
+    tasks += [lambda: cache.get(("cap", "after", grid, caps, z_step, tuple(offsets[-2:]), keys[-1]), lambda: cap(1))]
+    pieces = _run(tasks, workers)
+    levels = _cap_slabs(offsets, np.zeros((len(fields), 1, 1), np.float32), caps=caps, z_step=z_step)  # the caps' levels only
+    return _join(pieces, [levels[0][0]] + slabs + [levels[1][0]], grid, geometry)
+
+
+class SurfaceCache:
+    """What reconstructions computed, for the next reconstruction of an edited document.
+
+    Per label, the slice fields (named by the grid and the slice's polylines) and the meshes of
+    the slabs and caps (named by the grid, the levels and the fields they depend on: a slab's
+    two planes and their neighbours).  After editing one contour, a reconstruction with the
+    same cache recomputes that slice's field and the up to four slabs whose interpolation uses
+    it, reuses everything else and joins; if the edit moves the label's bounding box (its
+    grid), the label is recomputed.  :meth:`sweep` (called by :func:`reconstruct`) forgets
+    what the last reconstruction did not use, so the cache holds one reconstruction's worth.
+    Safe to share between the threads of one reconstruction.
+    """
+
+    def __init__(self):
+        import threading
+
+        self._items: dict = {}
+        self._used: set = set()
+        self._lock = threading.Lock()
+        self.hits = 0
+        self.misses = 0
+
+    def get(self, key, compute):
+        """The value stored under ``key``, else ``compute()`` stored there."""
+        with self._lock:
+            if key in self._items:
+                self._used.add(key)
+                self.hits += 1
+                return self._items[key]
+        value = compute()
+        with self._lock:
+            self._items[key] = value
+            self._used.add(key)
+            self.misses += 1
+        return value
+
+    def sweep(self) -> None:
+        """Forget every entry not used since the last sweep."""
+        with self._lock:
+            self._items = {key: value for key, value in self._items.items() if key in self._used}
+            self._used = set()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+def _polylines_key(polylines) -> str:
+    """A digest of one slice's polylines (shapes and exact values)."""
+    import hashlib
+
+    digest = hashlib.blake2b(digest_size=16)
+    for polyline in polylines:
+        array = np.ascontiguousarray(polyline, dtype=float)
+        digest.update(np.asarray(array.shape, dtype=np.int64).tobytes())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
+def _join(pieces, levels, grid: _Grid, geometry: StackGeometry):
+    """One outward-oriented trimesh from the meshes of consecutive slabs (``pieces``, in
+    order along the stack axis, with their ``levels``): the vertices on the plane between two
+    slabs, computed identically by both from the plane's field, are merged."""
+    import trimesh
+
+    vertices, faces, keys, start = [], [], [], 0
+    for p, ((local, triangles), along) in enumerate(zip(pieces, levels)):
+        plane = np.full(len(local), -1)
+        if p > 0:
+            plane[local[:, 0] == 0] = p - 1
+        if p < len(pieces) - 1:
+            plane[local[:, 0] == len(along) - 1] = p
+        keys.append(np.column_stack([plane, local[:, 1:]]))
+        t = np.interp(local[:, 0], np.arange(len(along)), along)
+        vertices.append(np.column_stack([t, grid.u0 + grid.step * local[:, 1], grid.v0 + grid.step * local[:, 2]]))
+        faces.append(triangles + start)
+        start += len(local)
+    keys, vertices, faces = np.concatenate(keys), np.concatenate(vertices), np.concatenate(faces)
+    shared = keys[:, 0] >= 0
+    own = int((~shared).sum())
+    on_plane = keys[shared]
+    order = np.lexsort(on_plane.T[::-1])
+    ordered = on_plane[order]
+    new = np.concatenate([[True], (ordered[1:] != ordered[:-1]).any(axis=1)])
+    group = np.empty(len(order), dtype=np.int64)
+    group[order] = np.cumsum(new) - 1
+    index = np.empty(len(keys), dtype=np.int64)
+    index[~shared] = np.arange(own)
+    index[shared] = own + group
+    vertices = np.concatenate([vertices[~shared], vertices[shared][order[new]]])
+    faces = index[faces]
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+    vertices = geometry.to_physical(vertices)
+    if _signed_volumes(vertices, faces).sum() < 0:
+        faces = faces[:, ::-1]
+    return trimesh.Trimesh(vertices, np.ascontiguousarray(faces), process=False)
+
+
+def _signed_volumes(vertices, faces) -> np.ndarray:
+    """Per face, the signed volume of the tetrahedron it spans with the origin (sum: the
+    enclosed volume of a closed surface, positive when it is oriented outwards)."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    return (a[:, 0] * (b[:, 1] * c[:, 2] - b[:, 2] * c[:, 1]) + a[:, 1] * (b[:, 2] * c[:, 0] - b[:, 0] * c[:, 2])
+            + a[:, 2] * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0])) / 6.0
+
+
+def _run(tasks, workers=None) -> list:
+    """Results of the argument-less callables ``tasks``, in order; in ``workers`` threads
+    (default 1: in the calling thread).
+
+    Only numerical work runs here (scipy, numpy, scikit-image); trimesh meshes are built in the
+    calling thread.  Heap corruption seen with threads: OpenCV 5.1 (opencv-contrib-python-headless
+    5.1.0.95) called from worker threads corrupts the heap -- reconstruct_label run by the
+    pipeline's per-label threads, then remeshed, aborted on the 5-label phantom before this
+    module stopped using OpenCV; without OpenCV, 2 workers here still abort at interpreter exit
+    in about one benchmark run in three, so threads are opt-in.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    workers = workers or 1
+    if workers == 1 or len(tasks) == 1:
+        return [task() for task in tasks]
+    with ThreadPoolExecutor(max_workers=min(workers, len(tasks))) as pool:
+        return list(pool.map(lambda task: task(), tasks))
 
 
 def _drop_specks(mesh, *, cell_volume: float):
     """Remove closed pieces smaller than a few grid cells: marching cubes turns a feature
     thinner than the grid (a spike of a contour on an end plane) into isolated blobs."""
     import trimesh
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
 
-    parts = mesh.split(only_watertight=False)
-    if len(parts) <= 1:
+    faces = mesh.faces
+    n = len(mesh.vertices)
+    edges = np.concatenate([faces[:, :2], faces[:, 1:]])
+    count, component = connected_components(coo_matrix((np.ones(len(edges), dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n)), directed=False)
+    if count <= 1:
         return mesh, 0
-    keep = [part for part in parts if abs(part.volume) >= 8 * cell_volume]
-    if not keep:
-        keep = [max(parts, key=lambda part: abs(part.volume))]
-    return (trimesh.util.concatenate(keep) if len(keep) < len(parts) else mesh), len(parts) - len(keep)
+    of_face = component[faces[:, 0]]
+    volumes = np.abs(np.bincount(of_face, weights=_signed_volumes(mesh.vertices, faces), minlength=count))
+    used = np.bincount(component, minlength=count) > 0
+    keep = used & (volumes >= 8 * cell_volume)
+    if not keep.any():
+        keep = volumes == volumes[used].max()
+    dropped = int(used.sum() - keep.sum())
+    if not dropped:
+        return mesh, 0
+    kept = trimesh.Trimesh(mesh.vertices, faces[keep[of_face]], process=False)
+    kept.remove_unreferenced_vertices()
+    return kept, dropped
 
 
 # ----------------------------------------------------------------------------------------------
