@@ -89,8 +89,6 @@ def seed_experiment(out: Path) -> dict:
 
 
 def speed(target_tetrahedra: int) -> dict:
-    from workbench_fe.solver import ramp_factor  # noqa: F401  (imports the solver before timing)
-
     layers = 12
     cells = max(2, int(round(np.sqrt(target_tetrahedra / (6 * layers)))))
     while 6 * cells * cells * layers < 0.8 * target_tetrahedra:

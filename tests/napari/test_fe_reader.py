@@ -18,7 +18,8 @@ def test_a_run_step_opens_deformed_and_coloured_by_von_mises(make_napari_viewer,
     sys.path.insert(0, str(Path(__file__).parent.parent))
     from test_fe import write_case
 
-    from workbench_fe.napari import boundary_faces, von_mises
+    from workbench_fe.napari import von_mises
+    from workbench_fe.volume_mesh import boundary_faces
     from workbench_fe.run import solve_case
     from workbench_fe.volume_mesh import read_tet_mesh
 

@@ -148,8 +148,7 @@ def load_case(path: str | Path) -> tuple[Case, Path]:
     except ValidationError as exc:
         raise WorkbenchError(_first_error(exc), source=path) from None
     for index, load in enumerate(case.loads, 1):
-        for ramp in (load.steps,):
-            _check_ramp(ramp, case.steps, f"loads[{index}]", path)
+        _check_ramp(load.steps, case.steps, f"loads[{index}]", path)
     for index, bc in enumerate(case.boundary, 1):
         _check_ramp(bc.steps, case.steps, f"boundary[{index}]", path)
     return case, path.parent

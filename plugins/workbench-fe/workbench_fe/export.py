@@ -55,10 +55,7 @@ def _equivalent_neo_hookean(material, notes, target):
 
 
 def _load_facets(problem, nodes) -> np.ndarray:
-    selected = np.zeros(len(problem.points), bool)
-    selected[nodes] = True
-    boundary = problem.mesh.boundary_facets()
-    facets = problem.mesh.facets[:, boundary[selected[problem.mesh.facets[:, boundary]].all(axis=0)]].T
+    facets = problem.mesh.facets[:, problem.boundary_facets_of(nodes)].T
     # orient each facet outwards (away from its tetrahedron's fourth node)
     centre = problem.points.mean(axis=0)
     p = problem.points[facets]
@@ -178,7 +175,7 @@ def _feb(case, problem, sets, notes) -> str:
             ET.SubElement(moved, "relative").text = "0"
     loads = ET.SubElement(root, "Loads")
     for load, members in force_loads:
-        total = np.array([load.vector[problem.vector_basis.nodal_dofs[c]].sum() for c in range(3)])
+        total = problem.load_total(load)
         area = _area(problem, _load_facets(problem, members))
         traction = ET.SubElement(loads, "surface_load", name=load.name, type="traction", surface=f"{load.name}_surface")
         ET.SubElement(traction, "scale", lc="1").text = "1"

@@ -67,11 +67,6 @@ class _Material(BaseModel):
         """``μ0`` (MPa): ``2 (∂W/∂I1 + ∂W/∂I2)`` at ``F = I``."""
         raise NotImplementedError
 
-    def relaxation(self, time_s: np.ndarray) -> np.ndarray:
-        """``G(t)`` (eq. 5.23); 1 for an elastic material."""
-        t = np.asarray(time_s, dtype=float)
-        return 1.0 - sum(p.g * (1.0 - np.exp(-t / p.tau_s)) for p in self.prony)
-
 
 def _linear(slope, value):
     return slope * (value - 3.0), np.full_like(value, slope), np.zeros_like(value)

@@ -25,7 +25,7 @@ import numpy as np
 
 from workbench.errors import WorkbenchError
 
-from workbench_fe.volume_mesh import TetMesh
+from workbench_fe.volume_mesh import TETRAHEDRON_FACES, TetMesh, boundary_faces
 
 
 def check_surface(mesh, *, source=None) -> None:
@@ -99,9 +99,8 @@ def _without_unused_nodes(mesh: TetMesh) -> TetMesh:
 
 def _dihedral_angles(p: np.ndarray) -> np.ndarray:
     """(m, 6) dihedral angles (degrees) of tetrahedra with corner coordinates ``p`` (m, 4, 3)."""
-    faces = [(1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1)]
     normals = []
-    for a, b, c in faces:
+    for a, b, c in TETRAHEDRON_FACES:
         n = np.cross(p[:, b] - p[:, a], p[:, c] - p[:, a])
         normals.append(n / np.linalg.norm(n, axis=1, keepdims=True))
     angles = []
@@ -116,7 +115,7 @@ def radius_ratio(p: np.ndarray) -> np.ndarray:
     """``3 r_in / r_circ`` of each tetrahedron (1 for the regular one, 0 for a flat one)."""
     volume = np.abs(np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0])) / 6.0
     area = sum(0.5 * np.linalg.norm(np.cross(p[:, b] - p[:, a], p[:, c] - p[:, a]), axis=1)
-               for a, b, c in [(1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1)])
+               for a, b, c in TETRAHEDRON_FACES)
     inradius = 3.0 * volume / area
     # circumradius: |a|² (b × c) + |b|² (c × a) + |c|² (a × b) over 12 V, edges from corner 0
     a, b, c = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]
@@ -146,10 +145,7 @@ def mesh_quality(mesh: TetMesh, surface_volume_mm3: float | None = None) -> dict
 
 def boundary_nodes(mesh: TetMesh) -> np.ndarray:
     """Indices of the nodes on the mesh's boundary (faces used by one tetrahedron only)."""
-    t = mesh.tetrahedra
-    faces = np.sort(np.concatenate([t[:, [1, 2, 3]], t[:, [0, 2, 3]], t[:, [0, 1, 3]], t[:, [0, 1, 2]]]), axis=1)
-    unique, counts = np.unique(faces, axis=0, return_counts=True)
-    return np.unique(unique[counts == 1])
+    return np.unique(boundary_faces(mesh.tetrahedra))
 
 
 def attachment_patch(mesh: TetMesh, point, radius_mm: float, *, minimum: int = 3) -> np.ndarray:

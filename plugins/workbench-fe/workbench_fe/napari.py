@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench_fe.volume_mesh import boundary_faces
+
 
 def get_reader(path):
     """npe2 reader hook: ``.vtu`` files holding linear tetrahedra."""
@@ -26,15 +28,6 @@ def von_mises(cauchy: np.ndarray) -> np.ndarray:
     """Von Mises stress of (m, 3, 3) Cauchy stresses (MPa)."""
     deviator = cauchy - np.trace(cauchy, axis1=1, axis2=2)[:, None, None] * np.eye(3) / 3.0
     return np.sqrt(1.5 * np.einsum("mij,mij->m", deviator, deviator))
-
-
-def boundary_faces(tetrahedra: np.ndarray) -> np.ndarray:
-    """(f, 3) outward-wound boundary triangles of positively oriented tetrahedra."""
-    local = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
-    faces = tetrahedra[:, local].reshape(-1, 3)
-    keys = np.sort(faces, axis=1)
-    _, index, counts = np.unique(keys, axis=0, return_index=True, return_counts=True)
-    return faces[index[counts == 1]]
 
 
 def nodal_average(tetrahedra: np.ndarray, values: np.ndarray, nodes: int) -> np.ndarray:

@@ -28,7 +28,7 @@ def _elongation(problem, result, steps: int) -> tuple[float, float]:
         nodes = load.nodes
         if load.vector is None or nodes is None:
             continue
-        total = np.array([load.vector[problem.vector_basis.nodal_dofs[c]].sum() for c in range(3)])
+        total = problem.load_total(load)
         magnitude = float(np.linalg.norm(total))
         direction = total / magnitude if magnitude else np.zeros(3)
         elongation = float(result.displacement[nodes].mean(axis=0) @ direction)
@@ -92,11 +92,10 @@ def _rescale(problem, magnitudes: dict[str, float], source) -> None:
     for name, newtons in magnitudes.items():
         if name not in loads:
             raise WorkbenchError(f"no force load named {name!r} (the case has: {', '.join(loads) or 'none'})", source=source)
-        vector = loads[name].vector
-        total = np.linalg.norm([vector[problem.vector_basis.nodal_dofs[c]].sum() for c in range(3)])
+        total = np.linalg.norm(problem.load_total(loads[name]))
         if total == 0:
             raise WorkbenchError(f"load {name!r} is zero, so it has no direction to keep", source=source)
-        loads[name].vector = vector * (float(newtons) / total)
+        loads[name].vector = loads[name].vector * (float(newtons) / total)
 
 
 def plot_force_elongation(steps: list[dict], path: Path) -> Path:

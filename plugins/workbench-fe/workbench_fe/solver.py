@@ -194,10 +194,7 @@ class Problem:
         from skfem import ElementTetP1, ElementVector, FacetBasis, LinearForm
 
         force = np.asarray(force_n, dtype=float)
-        selected = np.zeros(self.mesh.p.shape[1], bool)
-        selected[nodes] = True
-        boundary = self.mesh.boundary_facets()
-        facets = boundary[selected[self.mesh.facets[:, boundary]].all(axis=0)]
+        facets = self.boundary_facets_of(nodes)
         vector = np.zeros(self.ndof)
         if len(facets):
             fb = FacetBasis(self.mesh, ElementVector(ElementTetP1()), facets=facets, intorder=2)
@@ -211,6 +208,17 @@ class Problem:
         load = Load(name, vector=vector, ramp=ramp, nodes=np.asarray(nodes))
         self.loads.append(load)
         return load
+
+    def boundary_facets_of(self, nodes) -> np.ndarray:
+        """Indices (scikit-fem facets) of the boundary facets whose three nodes are all in ``nodes``."""
+        selected = np.zeros(self.mesh.p.shape[1], bool)
+        selected[nodes] = True
+        boundary = self.mesh.boundary_facets()
+        return boundary[selected[self.mesh.facets[:, boundary]].all(axis=0)]
+
+    def load_total(self, load: Load) -> np.ndarray:
+        """The total force (N, x y z) of a force load at its full value."""
+        return np.array([load.vector[self.vector_basis.nodal_dofs[c]].sum() for c in range(3)])
 
     def body_load(self, name: str, force_density, *, ramp=None) -> Load:
         """A dead body force ``force_density`` (N/mm³, x y z; gravity is ρ g) over the whole mesh."""

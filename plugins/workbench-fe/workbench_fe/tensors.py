@@ -98,27 +98,16 @@ class Kinematics:
         """``∂²I/∂F∂F`` of a plain invariant."""
         F = self.F
         if name == "I1":
-            return 2.0 * _delta_ik(np.broadcast_to(np.eye(3).reshape(3, 3, *([1] * (F.ndim - 2))), F.shape))
+            return 2.0 * _delta_ik(np.broadcast_to(IDENTITY.reshape(3, 3, *([1] * (F.ndim - 2))), F.shape))
         if name == "I4":
             return 2.0 * _delta_ik(self.N[:, None] * self.N[None, :])
         if name == "I2":
             # ∂(I1 F_ij)/∂F_kl = 2 F_kl F_ij + I1 δik δjl ; ∂(FC)_ij/∂F_kl = δik C_lj + F_il F_kj + B_ik δjl
-            identity = np.broadcast_to(np.eye(3).reshape(3, 3, *([1] * (F.ndim - 2))), F.shape)
+            identity = np.broadcast_to(IDENTITY.reshape(3, 3, *([1] * (F.ndim - 2))), F.shape)
             FF = outer(F, F)
             return 2.0 * (2.0 * FF + _delta_ik(self.I1 * identity - self.C) - swap_jl(FF)
                           - _b_delta_jl(self.B))
         raise KeyError(name)
-
-    def isochoric(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(Ī, ∂Ī/∂F, ∂²Ī/∂F∂F)`` of ``name`` in ``"I1" | "I2" | "I4"``.
-
-        ``∂²Ī = J^α [∂²I + α(∂I⊗F⁻ᵀ + F⁻ᵀ⊗∂I) + α² I F⁻ᵀ⊗F⁻ᵀ − α I F⁻ᵀ_il F⁻ᵀ_kj]``."""
-        value, first, bar, d_bar, alpha = self.first(name)
-        G = self.F_inv_T
-        GG = outer(G, G)
-        dd_bar = self.J ** alpha * (self.plain_second(name) + alpha * (outer(first, G) + outer(G, first))
-                                    + alpha ** 2 * value * GG - alpha * value * swap_jl(GG))
-        return bar, d_bar, dd_bar
 
     def volumetric(self) -> tuple[np.ndarray, np.ndarray]:
         """``(∂J/∂F, ∂²J/∂F∂F) = (J F⁻ᵀ, J(F⁻ᵀ⊗F⁻ᵀ − F⁻ᵀ_il F⁻ᵀ_kj))``."""

@@ -34,6 +34,18 @@ class TetMesh:
         return np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) / 6.0
 
 
+#: the faces of a tetrahedron (a, b, c, d), each wound outwards for positive orientation
+TETRAHEDRON_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
+
+
+def boundary_faces(tetrahedra: np.ndarray) -> np.ndarray:
+    """(f, 3) the outward-wound boundary triangles (faces used by one tetrahedron only) of
+    positively oriented tetrahedra."""
+    faces = np.asarray(tetrahedra)[:, TETRAHEDRON_FACES].reshape(-1, 3)
+    _, index, counts = np.unique(np.sort(faces, axis=1), axis=0, return_index=True, return_counts=True)
+    return faces[index[counts == 1]]
+
+
 def write_tet_mesh(mesh: TetMesh, path: str | Path, *, point_data=None, cell_data=None) -> Path:
     """Write ``mesh`` (plus extra point/cell data arrays) atomically as ``.vtu``."""
     import meshio
