@@ -12,8 +12,10 @@ pytest.importorskip("pinocchio")
 pytest.importorskip("qpsolvers")
 
 from workbench.errors import WorkbenchError  # noqa: E402
+from workbench.model.cones import in_cones, joint_margins  # noqa: E402
 from workbench.model.kinematics import forward_kinematics  # noqa: E402
 from workbench.model.template import upper_limb  # noqa: E402
+from workbench_dynamics.contact import thorax_contacts  # noqa: E402
 from workbench_dynamics.ik import Effector, InverseKinematics, inverse_kinematics  # noqa: E402
 from workbench_dynamics.multibody import build_multibody  # noqa: E402
 
@@ -37,17 +39,57 @@ def wrist_at(body, q):
     return (forward_kinematics(model, body.pose_of(q), check=False).bones["radius"] @ local)[:3]
 
 
-def test_reaches_targets_of_random_poses(arm):
+def poses_inside_limits_and_cones(body, count, seed=0):
+    """Random postures (rad) inside the joint limits and every cone with the scapula on the
+    thorax (uniform in the limits, put on the ellipsoid, then rejection sampling)."""
+    low, high = limits(body)
+    rng = np.random.default_rng(seed)
+    onto_thorax = InverseKinematics(body, WRIST, cones=False).onto_constraints
+    poses = []
+    while len(poses) < count:
+        q = onto_thorax(rng.uniform(low, high))
+        body.update_jacobians(q)
+        on_thorax = abs(thorax_contacts(body)[0].jacobian()[0]) < 1e-6
+        if on_thorax and in_cones(body.source, body.bone_frames(q)):
+            poses.append(q)
+    return poses
+
+
+def cone_margins(body, q):
+    return joint_margins(body.source, body.bone_frames(q))
+
+
+def test_reaches_targets_of_random_poses_inside_limits_and_cones(arm):
     solver = InverseKinematics(arm, WRIST)
+    assert [c.joint.name for c in solver.cones] == ["SC", "AC", "GH"]
     low, high = limits(arm)
-    rng = np.random.default_rng(0)
-    for _ in range(10):
-        target = wrist_at(arm, rng.uniform(low, high))
+    for pose in poses_inside_limits_and_cones(arm, 10):
+        target = wrist_at(arm, pose)
         q, distance = solver.solve(target, arm.rest())
         assert distance <= 0.5 and np.linalg.norm(wrist_at(arm, q) - target) <= 0.5
         assert ((q >= low - 1e-9) & (q <= high + 1e-9)).all()
+        assert min(cone_margins(arm, q).values()) >= -0.01  # degrees: inside every cone
         arm.update_jacobians(q)
         assert abs(solver.contacts[0].jacobian()[0]) * 1000 <= 1.0  # the scapula on the thorax, mm
+
+
+def test_a_cone_bounds_the_posture_where_the_limits_alone_would_not(arm):
+    # a posture inside the limits but outside the GH cone: IK without cones reaches it, with
+    # cones it stops on the cone's boundary (a constraint, not a clamp of the answer)
+    low, high = limits(arm)
+    rng = np.random.default_rng(3)
+    while True:
+        pose = rng.uniform(low, high)
+        margins = cone_margins(arm, pose)
+        if margins["GH"] < -10.0 and margins["SC"] > 0 and margins["AC"] > 0:
+            break
+    target = wrist_at(arm, pose)
+    free_q, free_distance = InverseKinematics(arm, WRIST, cones=False).solve(target, arm.rest())
+    assert free_distance <= 0.5 and cone_margins(arm, free_q)["GH"] < 0
+    bound_q, bound_distance = InverseKinematics(arm, WRIST).solve(target, arm.rest())
+    assert bound_distance > 1.0  # the cone keeps the wrist from the target
+    assert min(cone_margins(arm, bound_q).values()) >= -0.01
+    assert ((bound_q >= low - 1e-9) & (bound_q <= high + 1e-9)).all()
 
 
 def test_an_unreachable_target_gets_the_closest_reach_within_the_limits(arm):
@@ -56,10 +98,10 @@ def test_an_unreachable_target_gets_the_closest_reach_within_the_limits(arm):
     low, high = limits(arm)
     q = result.values[1] * arm.scales
     assert ((q >= low - 1e-9) & (q <= high + 1e-9)).all() and result.contact_gap_mm.max() <= 1.0
+    assert min(cone_margins(arm, q).values()) >= -0.01
     assert result.distance_mm[1] > 900 and "out of reach" in warnings[0] and f"{result.distance_mm[1]:.2f} mm" in warnings[0]
-    # no posture within the limits comes closer: sampled
-    rng = np.random.default_rng(1)
-    closest = min(np.linalg.norm(wrist_at(arm, rng.uniform(low, high)) - [2000.0, 0.0, 0.0]) for _ in range(300))
+    # no posture within the limits and cones comes closer: sampled
+    closest = min(np.linalg.norm(wrist_at(arm, q) - [2000.0, 0.0, 0.0]) for q in poses_inside_limits_and_cones(arm, 300, seed=1))
     assert result.distance_mm[1] <= closest + 1.0
 
 

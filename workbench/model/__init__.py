@@ -9,7 +9,7 @@ without numpy/pydantic).
 """
 
 _ENTITIES = ("FORMAT", "ActionLine", "Attachment", "Bone", "Ellipsoid", "Joint", "Model", "Muscle", "Musculotendon", "Parameter",
-             "RigidBody", "Skin", "check_integrity", "load_model", "parse_model", "save_model")
+             "RigidBody", "SinusCone", "Skin", "check_integrity", "load_model", "parse_model", "save_model")
 __all__ = list(_ENTITIES)
 
 

@@ -146,6 +146,45 @@ class Ellipsoid(_Entity):
         return value
 
 
+class SinusCone(_Entity):
+    """A joint sinus cone (seed ch. 7, after Engin & Tumer 1989): the elliptic cone bounding the
+    direction of the moving bone's axis.
+
+    ``frame`` (4 x 4, mm) is the cone's frame in the *reference* bone's geometric frame (the cone
+    follows the reference bone): its origin is the apex (the joint centre), its z axis the cone
+    axis and its x axis the direction of the long half-angle.  ``half_angles_deg`` are the half
+    opening angles (degrees, each in (0, 90)) about the x (long) and y (short) directions: a
+    direction ``(x, y, z)`` of the cone frame is inside when ``z > 0`` and
+    ``(x / tan a)^2 + (y / tan b)^2 <= z^2``.  ``bone_axis`` is the bounded direction, a unit vector
+    in the *moving* bone's geometric frame (from the joint centre towards the bone's distal joint).
+    ``height_mm`` and ``basis_nodes`` only shape the drawing; ``active`` says whether inverse
+    kinematics enforces the cone.  See :mod:`workbench.model.cones`.
+    """
+
+    frame: Frame = Field(default_factory=_identity)
+    half_angles_deg: Annotated[list[float], Field(min_length=2, max_length=2)]
+    bone_axis: Point3 = Field(default_factory=lambda: [0.0, 0.0, 1.0])
+    height_mm: float = Field(40.0, gt=0)
+    basis_nodes: int = Field(24, ge=3, le=360)
+    active: bool = True
+
+    @field_validator("half_angles_deg")
+    @classmethod
+    def _opening(cls, value):
+        for angle in value:
+            if not 0.0 < angle < 90.0:
+                raise ValueError(f"half-angles must lie in (0, 90) degrees, got {plain(value)}")
+        return value
+
+    @field_validator("bone_axis")
+    @classmethod
+    def _unit(cls, value):
+        norm = float(np.linalg.norm(value))
+        if not np.isfinite(norm) or norm < 1e-9:
+            raise ValueError(f"bone_axis must be a finite non-zero direction, got {plain(value)}")
+        return (np.asarray(value, float) / norm).tolist()
+
+
 class Joint(_Entity):
     """A joint between a reference bone and a moving bone (seed §2.3.3, §5.2.2).
 
@@ -169,6 +208,7 @@ class Joint(_Entity):
     translation: list[Parameter] = Field(default_factory=lambda: [_fixed("x"), _fixed("y"), _fixed("z")], min_length=3, max_length=3)
     rotation: list[Parameter] = Field(default_factory=lambda: [_fixed("theta"), _fixed("phi"), _fixed("psi")], min_length=3, max_length=3)
     ellipsoid: Optional[Ellipsoid] = None
+    cone: Optional[SinusCone] = None
 
 
     @model_validator(mode="after")
@@ -177,6 +217,8 @@ class Joint(_Entity):
             raise ValueError(f"reference and moving bone are both {self.moving_bone!r}")
         if self.type == "hinge" and (self.rotation[1].free or self.rotation[2].free):
             raise ValueError("a hinge rotates about Z only (phi and psi must have min = max)")
+        if self.cone is not None and self.type != "ball_and_socket":
+            raise ValueError("only a ball-and-socket joint may have a sinus cone")
         if (self.type == "ellipsoid") != (self.ellipsoid is not None):
             raise ValueError("an ellipsoid joint needs 'ellipsoid' and only an ellipsoid joint may have one")
         names = [p.name for p in self.parameters()]
@@ -417,6 +459,9 @@ class Model(_Entity):
         for entry in data["action_lines"]:
             if entry["musculotendon"] is None:
                 del entry["musculotendon"]
+        for entry in data["joints"]:
+            if entry["cone"] is None:
+                del entry["cone"]
         return data
 
 

@@ -276,6 +276,20 @@ def wrap_surfaces(model: Model) -> tuple[list[dict], dict[str, list[str]]]:
 # ----------------------------------------------------------------------------------------------
 # placeholder geometry
 # ----------------------------------------------------------------------------------------------
+def sinus_cones(model: Model) -> dict[str, dict]:
+    """``{joint: cone document}`` for the joints of ``joint_sinus_cones.csv`` (seed Table 7.1)
+    on ``model``'s side; see :mod:`workbench.model.cones` for how a row becomes a cone."""
+    from workbench.model.cones import cone_from_table
+
+    joints = {joint.name: joint for joint in model.joints}
+    found = {}
+    for row in read_table("joint_sinus_cones.csv"):
+        joint = joints.get(row["joint"])
+        if joint is not None and joint.side == row["side"]:
+            found[joint.name] = cone_from_table(model, joint, row).model_dump(mode="json")
+    return found
+
+
 def placeholder_meshes(model: Model) -> dict[str, object]:
     """Stand-in bone surfaces in each bone's geometric frame (mm): the hull of 5 mm spheres
     around the joint centres and attachment points on the bone, split to edges of at most 5 mm;
@@ -343,6 +357,9 @@ def upper_limb() -> tuple[Model, dict]:
     document["wrap_surfaces"] = surfaces
     for line in document["action_lines"]:
         line["wrap_surfaces"] = wrapped.get(line["name"], [])
+    cones = sinus_cones(Model.model_validate(document))
+    for joint in document["joints"]:
+        joint["cone"] = cones.get(joint["name"])
     model = Model.model_validate(document)
     check_integrity(model)
     meshes = placeholder_meshes(model)
