@@ -79,9 +79,9 @@ def margin_deg(cone: SinusCone, direction) -> float:
     u = u / np.linalg.norm(u)
     ta, tb = tangents(cone)
 
-    def angle(t):
+    def angle(t):  # atan2 of |u x ray| and u . ray: exact near zero, where acos is not
         ray = np.array([ta * math.cos(t), tb * math.sin(t), 1.0])
-        return math.acos(max(-1.0, min(1.0, float(u @ ray) / float(np.linalg.norm(ray)))))
+        return math.atan2(float(np.linalg.norm(np.cross(u, ray))), float(u @ ray))
 
     grid = np.linspace(0.0, 2.0 * np.pi, 720, endpoint=False)
     rays = np.column_stack([ta * np.cos(grid), tb * np.sin(grid), np.ones_like(grid)])

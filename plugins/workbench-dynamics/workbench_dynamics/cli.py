@@ -221,6 +221,35 @@ def ik_command(
                f"largest ST gap {result.contact_gap_mm.max():.3g} mm -> {out}")
 
 
+@app.command("motion")
+def motion_command(
+    commands_file: Path = typer.Argument(..., metavar="COMMANDS.toml", help="Motion commands: reach / set / hold with durations."),
+    model_file: Path = typer.Option(..., "--model", help="Model document (model.json)."),
+    out: Path = typer.Option(..., "--out", help="MOTION.csv: time, every coordinate (deg / mm)."),
+    mot: Optional[Path] = typer.Option(None, "--mot", help="Also write the frames as an OpenSim .mot (coordinates named as in the .osim export).",
+                                       show_default=False),
+    lock: Optional[list[str]] = LOCK_OPTION,
+):
+    """Motion commands (reach here, set a coordinate, hold) -> a minimum-jerk motion, by inverse kinematics."""
+    from workbench_dynamics.commands import load_commands, run_commands, write_mot
+    from workbench_dynamics.motion import write_table_csv
+
+    import numpy as np
+
+    _refuse_folder(out)
+    if mot is not None:
+        _refuse_folder(mot)
+    commands = load_commands(commands_file)
+    body = load_body(model_file, None, None, kinematic_only=True, locked=lock)
+    motion = run_commands(body, commands, warn=_warn)
+    write_table_csv(out, ["time", *motion.names], np.column_stack([motion.time, motion.values]))
+    if mot is not None:
+        write_mot(mot, body, motion.time, motion.values, name=commands_file.stem)
+    jump = float(np.abs(np.diff(motion.values, axis=0)).max()) if len(motion.time) > 1 else 0.0
+    typer.echo(f"{len(commands.command)} commands, {len(motion.time)} frames at {commands.rate_hz:g} Hz; "
+               f"largest change between frames {jump:.3g} deg/mm -> {out}" + (f" and {mot}" if mot else ""))
+
+
 def _force_sharing(body):
     """The muscle-forces plugin's static optimisation as the muscles controller's force sharing."""
     from workbench.errors import WorkbenchError

@@ -114,23 +114,25 @@ class InverseKinematics:
     #: how far inside its cone a step aims (f units: ~tan of the angle, so 1e-4 ~ 0.006 deg)
     CONE_MARGIN = 1e-4
 
-    def __init__(self, body: Multibody, effector: Effector, *, secondary: str = "rest", damping: float = 1e-3,
+    def __init__(self, body: Multibody, effector: Effector | None, *, secondary: str = "rest", damping: float = 1e-3,
                  weight: float = 1e-4, step_rad: float = 0.1, cones: bool = True):
         if secondary not in SECONDARY:
             raise WorkbenchError(f"--secondary must be one of {', '.join(SECONDARY)}, got {secondary!r}")
-        if effector.bone not in body.bone_placements:
-            raise WorkbenchError(f"--effector: no bone {effector.bone!r} in the model")
-        joint_id, _ = body.bone_placements[effector.bone]
-        if joint_id == 0:
-            raise WorkbenchError(f"--effector: bone {effector.bone!r} does not move")
-        self.body, self.joint_id = body, joint_id
-        body.bone_frames(body.rest())
-        carrier = body.data.oMi[joint_id].homogeneous
-        self.local = (np.linalg.inv(carrier) @ np.append(np.asarray(effector.point, float) * MM, 1.0))[:3]  # in the joint frame, m
+        self.body, self.joint_id, self.local = body, None, None
+        if effector is not None:  # without one, only the constraints (onto_constraints)
+            if effector.bone not in body.bone_placements:
+                raise WorkbenchError(f"--effector: no bone {effector.bone!r} in the model")
+            self.joint_id, _ = body.bone_placements[effector.bone]
+            if self.joint_id == 0:
+                raise WorkbenchError(f"--effector: bone {effector.bone!r} does not move")
+            body.bone_frames(body.rest())
+            carrier = body.data.oMi[self.joint_id].homogeneous
+            self.local = (np.linalg.inv(carrier) @ np.append(np.asarray(effector.point, float) * MM, 1.0))[:3]  # in the joint frame, m
         self.contacts = thorax_contacts(body)
         self.cones = [_ConeRow(body, j) for j in body.source.joints
                       if cones and j.cone is not None and j.cone.active and body.bone_placements[j.moving_bone][0] != 0]
-        self.joint_ids = sorted({joint_id, *(c.moving_id for c in self.cones), *(c.reference_id for c in self.cones)})
+        self.joint_ids = sorted({*([self.joint_id] if self.joint_id else []), *(c.moving_id for c in self.cones),
+                                 *(c.reference_id for c in self.cones)} - {0})
         self.low = np.array([c.min for c in body.coordinates]) * body.scales
         self.high = np.array([c.max for c in body.coordinates]) * body.scales
         goal = {"rest": body.rest(), "comfort": 0.5 * (self.low + self.high), "none": None}[secondary]
@@ -148,9 +150,11 @@ class InverseKinematics:
         import pinocchio as pin
 
         model, data = self.body.pin_model, self.body.data
-        placement = data.oMi[self.joint_id]
-        point = placement.rotation @ self.local + placement.translation
-        angular, jacobian = {}, None
+        point = angular = jacobian = None
+        if self.joint_id is not None:
+            placement = data.oMi[self.joint_id]
+            point = placement.rotation @ self.local + placement.translation
+        angular = {}
         for joint_id in self.joint_ids:
             full = pin.getJointJacobian(model, data, joint_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
             angular[joint_id] = full[3:]
@@ -250,15 +254,19 @@ class InverseKinematics:
             distance = float(np.linalg.norm(target / MM - point))
         return q, distance
 
-    def onto_constraints(self, q, *, tolerance_m: float = 1e-6, iterations: int = 20) -> np.ndarray:
+    def onto_constraints(self, q, *, fixed=None, tolerance_m: float = 1e-6, iterations: int = 20) -> np.ndarray:
         """The nearest posture to ``q`` (rad / m) on the thorax ellipsoid and inside the limits
         and every active cone: Gauss-Newton on the constraints alone (each step the smallest
         ``dq`` meeting their linearisation), as after a step whose curvature left the contact or
-        a cone (the linearisation drifts by the step's square)."""
+        a cone (the linearisation drifts by the step's square).  ``fixed`` (a boolean mask over
+        the coordinates) keeps those coordinates where ``q`` has them."""
         import daqp
 
         count = len(q)
         q = np.clip(np.asarray(q, float), self.low, self.high)
+        low, high = self.low.copy(), self.high.copy()
+        if fixed is not None:
+            low[fixed], high[fixed] = q[fixed], q[fixed]
         for _ in range(iterations):
             if not self.contacts and not self.cones:
                 return q
@@ -270,8 +278,8 @@ class InverseKinematics:
             outside = float(max(0.0, -(upper[contacts:] + self.CONE_MARGIN).min())) if len(self.cones) else 0.0
             if gap < tolerance_m and outside < 1e-7:
                 return q
-            upper_all = np.concatenate([self.high - q, upper])
-            lower_all = np.concatenate([self.low - q, lower])
+            upper_all = np.concatenate([high - q, upper])
+            lower_all = np.concatenate([low - q, lower])
             all_senses = np.concatenate([np.zeros(count, np.int32), senses])
             step, _, flag, _ = daqp.solve(np.eye(count), np.zeros(count), rows, upper_all, lower_all, all_senses)
             if flag < 0:
@@ -279,7 +287,7 @@ class InverseKinematics:
                 step, _, flag, _ = daqp.solve(np.eye(count), np.zeros(count), rows, upper_all, lower_all, all_senses)
             if flag < 0:
                 return q
-            q = np.clip(q + step, self.low, self.high)
+            q = np.clip(q + step, low, high)
         return q
 
     def _step(self, q, error, jacobian, rows, upper, lower, senses, *, secondary: bool, radius: float, pull: float) -> np.ndarray:
