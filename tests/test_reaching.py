@@ -24,8 +24,9 @@ from workbench.model.cones import boundary_rays, cone_surface, direction_in_cone
 from workbench.model.entities import SinusCone, parse_model  # noqa: E402
 from workbench.model.kinematics import forward_kinematics  # noqa: E402
 from workbench.model.template import read_table, upper_limb  # noqa: E402
-from workbench_dynamics.commands import CommandList, minimum_jerk, run_commands  # noqa: E402
+from workbench_dynamics.commands import CommandList, run_commands  # noqa: E402
 from workbench_dynamics.contact import thorax_contacts  # noqa: E402
+from workbench_dynamics.motion import minimum_jerk_profile as minimum_jerk  # noqa: E402
 from workbench_dynamics.multibody import build_multibody  # noqa: E402
 
 WRIST = "radius:490,117,-752"

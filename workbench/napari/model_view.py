@@ -24,6 +24,8 @@ from workbench.model.entities import Model
 
 REFERENCE_COLOUR = "royalblue"
 RELATIVE_COLOUR = "hotpink"
+CONE_COLOURMAP = "yellow"
+CONE_OPACITY = 0.25
 
 
 def to_napari(points) -> np.ndarray:
@@ -53,6 +55,19 @@ def frame_vectors(frames, *, length_mm: float = 20.0) -> np.ndarray:
     return np.asarray(out).reshape(-1, 2, 3)
 
 
+def cone_surfaces(model: Model, posture: kin.Posture) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Joint -> ``(vertices (z, y, x) mm, faces)`` of its sinus cone, on its reference bone at
+    ``posture`` (:func:`workbench.model.cones.cone_surface`)."""
+    from workbench.model.cones import cone_surface
+
+    out = {}
+    for joint in model.joints:
+        if joint.cone is not None:
+            vertices, faces = cone_surface(joint.cone, posture.bones[joint.reference_bone])
+            out[joint.name] = (to_napari(vertices), faces)
+    return out
+
+
 def action_line_paths(model: Model, posture: kin.Posture) -> dict[str, np.ndarray]:
     """Action line -> ``(N, 3)`` napari points of its path: attachment centroids in order, its
     wraps over wrapping surfaces sampled on the surfaces."""
@@ -75,12 +90,17 @@ def show(viewer, kind: str, name: str, data, **kwargs):
 
 
 def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix: str = "") -> None:
-    """Bones, joint frames (reference blue, relative pink) and action lines on ``viewer``."""
+    """Bones, joint frames (reference blue, relative pink), joint sinus cones (translucent
+    yellow; dimmer when inactive) and action lines on ``viewer``."""
     for bone, surface in bone_surfaces(model, model_dir, posture).items():
         show(viewer, "surface", f"{prefix}bone {bone}", surface, opacity=0.6)
     if posture.reference:
         show(viewer, "vectors", f"{prefix}reference frames", frame_vectors(posture.reference.values()), edge_color=REFERENCE_COLOUR, edge_width=1.5)
         show(viewer, "vectors", f"{prefix}relative frames", frame_vectors(posture.relative.values()), edge_color=RELATIVE_COLOUR, edge_width=1.5)
+    for joint, (vertices, faces) in cone_surfaces(model, posture).items():
+        active = model.joint(joint).cone.active
+        show(viewer, "surface", f"{prefix}cone {joint}", (vertices, faces, np.full(len(vertices), 1.0 if active else 0.4)),
+             colormap=CONE_COLOURMAP, contrast_limits=(0.0, 1.0), opacity=CONE_OPACITY, blending="translucent_no_depth")
     paths = list(action_line_paths(model, posture).values())
     if paths:
         show(viewer, "shapes", f"{prefix}action lines", paths, shape_type="path", edge_color="crimson", edge_width=1.0)

@@ -43,16 +43,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from workbench.errors import WorkbenchError
 
+from workbench_dynamics.motion import minimum_jerk_profile
 from workbench_dynamics.multibody import Multibody
 
 FORMAT = "workbench.motion-commands/1"
 Point3 = Annotated[list[float], Field(min_length=3, max_length=3)]
-
-
-def minimum_jerk(tau) -> np.ndarray:
-    """The minimum-jerk profile ``10 tau^3 - 15 tau^4 + 6 tau^5`` of ``tau`` in [0, 1]."""
-    tau = np.clip(np.asarray(tau, float), 0.0, 1.0)
-    return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
 
 
 def _flatten(values: dict, prefix: str = "") -> dict[str, float]:
@@ -179,7 +174,7 @@ def run_commands(body: Multibody, commands: CommandList, *, warn=None) -> Comman
     frames, targets, misses = [q], [np.full(3, np.nan)], []
     for number, command in enumerate(commands.command, start=1):
         count = max(1, round(command.duration / dt))
-        profile = minimum_jerk(np.arange(1, count + 1) / count)
+        profile = minimum_jerk_profile(np.arange(1, count + 1) / count)
         if isinstance(command, Reach):
             begin, _ = solver.position(q)
             worst = 0.0

@@ -145,14 +145,20 @@ def derivatives(motion: Motion, *, smoothing: float = 0.0) -> tuple[np.ndarray, 
     return tuple(trajectory(motion.time, nu) for nu in (0, 1, 2))
 
 
+def minimum_jerk_profile(tau) -> np.ndarray:
+    """The minimum-jerk shape ``10 tau^3 - 15 tau^4 + 6 tau^5`` (Flash & Hogan 1985: zero velocity
+    and acceleration at both ends) of ``tau``, clipped to [0, 1]."""
+    tau = np.clip(np.asarray(tau, float), 0.0, 1.0)
+    return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+
+
 def minimum_jerk(start, end, duration: float, *, rate_hz: float, delay: float = 0.0, hold: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Minimum-jerk profile (Flash & Hogan) from ``start`` to ``end`` (any units) in
     ``duration`` s, sampled at ``rate_hz``, after ``delay`` s at rest and followed by ``hold`` s;
     returns ``(time, values)``."""
     count = int(round((delay + duration + hold) * rate_hz)) + 1
     time = np.arange(count) / rate_hz
-    s = np.clip((time - delay) / duration, 0.0, 1.0)
-    shape = 10 * s**3 - 15 * s**4 + 6 * s**5
+    shape = minimum_jerk_profile((time - delay) / duration)
     start, end = np.asarray(start, float), np.asarray(end, float)
     return time, start + np.multiply.outer(shape, end - start)
 

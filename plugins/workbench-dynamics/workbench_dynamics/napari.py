@@ -131,3 +131,169 @@ class DynamicsWidget(ModelDock):
         paths = [to_napari([p.position for p in line_path(self.body.source, posture, name).points]) for name in lines]
         colours = np.column_stack([np.clip(share, 0, 1), np.zeros_like(share), 1 - np.clip(share, 0, 1), np.ones_like(share)])
         show(self.viewer, "shapes", FORCE_LAYER, paths, shape_type="path", edge_color=colours, edge_width=2.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# reaching: commanded motions, cones, animation export
+# ----------------------------------------------------------------------------------------------
+TARGET_LAYER = "reach targets"
+PATH_LAYER = "effector path"
+
+
+class ReachingWidget(ModelDock):
+    """Play a commanded motion (COMMANDS.toml, run here by inverse kinematics) or a MOTION.csv on
+    the model with its sinus cones, draw the effector's targets and path, edit the cones and
+    export a screenshot or an animation.
+
+    The animation is written frame by frame (the bones are re-posed per frame, which napari's
+    keyframe animation cannot interpolate) from ``viewer.screenshot`` with imageio (GIF or MP4 by
+    the file's suffix).  Points are napari ``(z, y, x)`` mm; angles degrees.
+    """
+
+    def __init__(self, napari_viewer, model_path=None):
+        from magicgui.widgets import CheckBox, ComboBox, PushButton
+
+        self.body = self.frames = None
+        self.commands_file = FileEdit(label="commands", filter="*.toml")
+        self.motion_file = FileEdit(label="or motion", filter="*.csv")
+        self.time = Slider(label="frame", min=0, max=0, value=0)
+        self.cone = ComboBox(label="cone", choices=self._cone_choices)
+        self.long_angle = FloatSpinBox(label="long half-angle (deg)", min=0.5, max=89.5, step=0.5)
+        self.short_angle = FloatSpinBox(label="short half-angle (deg)", min=0.5, max=89.5, step=0.5)
+        self.active = CheckBox(label="enforced by IK")
+        self.save_as = FileEdit(label="save model as", mode="w", filter="*.json")
+        self.save_button = PushButton(text="Save model")
+        self.export_to = FileEdit(label="export to", mode="w", filter="*.png *.gif *.mp4")
+        self.export_button = PushButton(text="Export (png: screenshot; gif/mp4: animation)")
+        self.commands_file.changed.connect(lambda value: self.guard(self.run_commands, value))
+        self.motion_file.changed.connect(lambda value: self.guard(self.load_motion, value))
+        self.time.changed.connect(lambda value: self.guard(self.show_frame, value))
+        self.cone.changed.connect(lambda value: self.guard(self._show_cone, value))
+        for box in (self.long_angle, self.short_angle, self.active):
+            box.changed.connect(lambda _value: self.guard(self.edit_cone))
+        self.save_button.clicked.connect(lambda: self.guard(self.save))
+        self.export_button.clicked.connect(lambda: self.guard(self.export, self.export_to.value))
+        super().__init__(napari_viewer, [self.commands_file, self.motion_file, self.time, self.cone, self.long_angle, self.short_angle,
+                                         self.active, self.save_as, self.save_button, self.export_to, self.export_button],
+                         model_path=model_path)
+
+    def _cone_choices(self, _widget=None):
+        return [] if self.body is None else [j.name for j in self.body.source.joints if j.cone is not None]
+
+    # loading ----------------------------------------------------------------------------------
+    def load(self, path):
+        from workbench_dynamics.cli import load_body
+
+        path = Path(path)
+        if not path.is_file():
+            raise WorkbenchError("no such model file", source=path)
+        self.body = load_body(path, None, None, kinematic_only=True)
+        self.model_dir, self.frames, self.targets = path.parent, None, None
+        self.cone.reset_choices()
+        self.status.value = f"{len(self.body.names)} coordinates; cones on {', '.join(self._cone_choices()) or 'no joint'}"
+        self._draw(self.body.rest())
+        self.viewer.dims.ndisplay = 3  # a model is seen in 3-D
+        self.viewer.reset_view()
+
+    def run_commands(self, path):
+        from workbench_dynamics.commands import load_commands, run_commands
+
+        if self.body is None or not Path(path).is_file():
+            return
+        warnings = []
+        motion = run_commands(self.body, load_commands(path), warn=warnings.append)
+        self._set_frames(motion.time, motion.values, motion.targets, motion.effector_path)
+        self.status.value = f"{len(motion.time)} frames" + (f"; {warnings[0]}" if warnings else "")
+
+    def load_motion(self, path):
+        from workbench_dynamics.motion import read_motion
+
+        if self.body is None or not Path(path).is_file():
+            return
+        motion = read_motion(path, self.body)
+        self._set_frames(motion.time, motion.values, None, None)
+        self.status.value = f"{len(motion.time)} frames, {motion.time[-1] - motion.time[0]:g} s"
+
+    def _set_frames(self, time, values, targets, path):
+        self.frames = (np.asarray(time), np.asarray(values))
+        if targets is not None and np.isfinite(targets).any():
+            show(self.viewer, "points", TARGET_LAYER, to_napari(targets[np.isfinite(targets).all(axis=1)]), size=2.0, face_color="lime")
+        if path is not None and np.isfinite(path).all():
+            show(self.viewer, "shapes", PATH_LAYER, [to_napari(path)], shape_type="path", edge_color="orange", edge_width=1.0)
+        with self.time.changed.blocked():
+            self.time.max, self.time.value = len(time) - 1, 0
+        self.show_frame(0)
+
+    # showing and editing ----------------------------------------------------------------------
+    def show_frame(self, frame: int):
+        if self.frames is not None:
+            self._draw(self.frames[1][frame] * self.body.scales)
+
+    def _draw(self, q):
+        from workbench.model.kinematics import forward_kinematics
+
+        show_model(self.viewer, self.body.source, self.model_dir, forward_kinematics(self.body.source, self.body.pose_of(q), check=False))
+
+    def _show_cone(self, name):
+        if not name:
+            return
+        cone = self.body.source.joint(name).cone
+        for box, value in ((self.long_angle, cone.half_angles_deg[0]), (self.short_angle, cone.half_angles_deg[1]), (self.active, cone.active)):
+            with box.changed.blocked():
+                box.value = value
+
+    def edit_cone(self):
+        """The shown cone takes the boxes' half-angles and activity; the model is rebuilt (IK
+        reads the cones when it binds to the model) and redrawn."""
+        from workbench_dynamics.multibody import build_multibody
+
+        if self.body is None or not self.cone.value:
+            return
+        model = self.body.source
+        joint = model.joint(self.cone.value)
+        cone = joint.cone.model_copy(update={"half_angles_deg": [self.long_angle.value, self.short_angle.value], "active": self.active.value})
+        type(cone).model_validate(cone.model_dump())  # model_copy skips validation: the entity's own checks
+        joints = [j.model_copy(update={"cone": cone}) if j.name == joint.name else j for j in model.joints]
+        self.body = build_multibody(model.model_copy(update={"joints": joints}), kinematic_only=True)
+        if self.frames is not None:
+            self.show_frame(self.time.value)
+        else:
+            self._draw(self.body.rest())
+
+    def save(self):
+        from workbench.model.entities import save_model
+
+        target = Path(self.save_as.value)
+        if not target.name or target.is_dir():
+            raise WorkbenchError("choose a file to save the model as (save model as)")
+        save_model(self.body.source, target, copy_from=self.model_dir)
+        self.status.value = f"saved {target}"
+
+    def export(self, path):
+        """A screenshot (``.png``) of the shown frame, or every frame as an animation (``.gif``
+        / ``.mp4``, 25 frames per second)."""
+        import imageio.v3 as iio
+
+        path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix not in (".png", ".gif", ".mp4"):
+            raise WorkbenchError("export needs a .png, .gif or .mp4 file name", source=path)
+        if suffix == ".png":
+            image = self.viewer.screenshot(canvas_only=True)
+            frames = None
+        else:
+            if self.frames is None:
+                raise WorkbenchError("no motion to animate: open commands or a motion first")
+            step = max(1, int(round(len(self.frames[0]) / (self.frames[0][-1] - self.frames[0][0] or 1) / 25)))
+            frames = []
+            for frame in range(0, len(self.frames[0]), step):
+                self.show_frame(frame)
+                frames.append(self.viewer.screenshot(canvas_only=True))
+        from workbench.io import atomic_path
+
+        with atomic_path(path) as scratch:
+            if frames is None:
+                iio.imwrite(scratch, image, extension=suffix)
+            else:
+                iio.imwrite(scratch, np.stack(frames), extension=suffix, **({"duration": 40, "loop": 0} if suffix == ".gif" else {"fps": 25}))
+        self.status.value = f"exported {path}"
