@@ -21,7 +21,7 @@ smallest rotation that takes its z axis onto the bone axis (seed Fig. 7.8-7.9, e
 :func:`cone_from_table` reproduces on this model's joints.  The seed's BODY skeleton and this
 model (CHARM, ch. 5) do not share joint frames, so the roll of the ellipse about its axis is an
 approximation to edit in the napari model view; the tilt of the axis from the rest direction
-(3-5 deg for SC and AC) does not depend on it.
+(5.5 and 3.2 deg for the left SC and AC, 37.3 deg for GH) does not depend on it.
 
 Conventions: points ``(x, y, z)`` mm; frames 4 x 4 (column vectors, ``p_parent = M @ p``);
 angles in degrees at the interface.
