@@ -14,7 +14,8 @@ frame from the previous one, solved by
 
 Printed per reach: wall time, time per frame and per IK step, the largest remaining distance
 (mm), the largest ST gap (mm), the largest joint change between frames (deg) and the
-scipy/workbench time ratio.  Timings are best of ``--repeats``.
+scipy/workbench time ratio.  The workbench's timings are best of ``--repeats``; scipy's (about a
+minute a reach) are of one run.
 """
 
 from __future__ import annotations
@@ -105,11 +106,9 @@ def main() -> None:
             ours = result.values * body.scales
         ik_module.InverseKinematics._step = original
         count = steps[0]
-        theirs_best, theirs = np.inf, None
-        for _ in range(args.repeats):
-            begin = time.perf_counter()
-            theirs = scipy_reach(body, targets)
-            theirs_best = min(theirs_best, time.perf_counter() - begin)
+        begin = time.perf_counter()  # once: the reference takes a minute a reach
+        theirs = scipy_reach(body, targets)
+        theirs_best = time.perf_counter() - begin
         label = "(" + ", ".join(f"{v:g}" for v in offset) + ")"
         for route, wall, frames, per_step in (("workbench (DAQP, cones)", best, ours, best / count * 1e3),
                                               ("scipy least_squares (no cones)", theirs_best, theirs, float("nan"))):
