@@ -145,3 +145,23 @@ def test_the_command_writes_a_motion_inverse_dynamics_accepts(tmp_path):
     bad = cli("model", "ik", tmp_path / "arm" / "model.json", "--targets", tmp_path / "targets.csv", "--effector", "femur:0,0,0",
               "--out", tmp_path / "m2.csv")
     assert bad.returncode == 2 and "--effector: no bone 'femur'" in bad.stderr and not (tmp_path / "m2.csv").exists()
+
+
+def test_orientation_targets_are_reached_with_the_position(arm):
+    from scipy.spatial.transform import Rotation
+
+    poses = poses_inside_limits_and_cones(arm, 4, seed=5)
+    rest = forward_kinematics(arm.source).bones["radius"][:3, :3]
+    targets, turns = [], []
+    for pose in poses:
+        targets.append(wrist_at(arm, pose))
+        rotation = forward_kinematics(arm.source, arm.pose_of(pose), check=False).bones["radius"][:3, :3]
+        turns.append(np.degrees(Rotation.from_matrix(rotation @ rest.T).as_rotvec()))  # R = Rot(r) R_rest
+    result = inverse_kinematics(arm, WRIST, np.arange(4.0), targets, orientations=turns)
+    assert result.distance_mm.max() <= 0.5 and result.angle_error_deg.max() <= 0.5
+    for q, target, turn in zip(result.values * arm.scales, targets, turns):
+        assert np.linalg.norm(wrist_at(arm, q) - target) <= 0.5
+        rotation = forward_kinematics(arm.source, arm.pose_of(q), check=False).bones["radius"][:3, :3]
+        wanted = Rotation.from_rotvec(np.radians(turn)).as_matrix() @ rest
+        assert np.degrees(Rotation.from_matrix(rotation @ wanted.T).magnitude()) <= 0.5
+        assert min(cone_margins(arm, q).values()) >= -0.01

@@ -193,7 +193,7 @@ def _target_columns(path: Path) -> list[str]:
 @app.command("ik")
 def ik_command(
     model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Model document."),
-    targets_file: Path = typer.Option(..., "--targets", help="TARGETS.csv: time (s), x, y, z (mm, O0)."),
+    targets_file: Path = typer.Option(..., "--targets", help="TARGETS.csv: time (s), x, y, z (mm, O0) [, rx, ry, rz: the effector bone's rotation vector from rest, deg]."),
     effector: str = typer.Option(..., "--effector", help="BONE:x,y,z -- the point (mm of O0 at rest) to bring to the targets."),
     secondary: str = typer.Option("rest", "--secondary", help="Null-space task: rest | comfort (mid-range) | none."),
     out: Path = typer.Option(..., "--out", help="MOTION.csv: time, every coordinate (deg / mm)."),
@@ -210,14 +210,17 @@ def ik_command(
     _refuse_folder(out)
     point = parse_effector(effector)
     header, table = read_table_csv(targets_file)
-    if header[:4] != ["time", "x", "y", "z"]:
-        raise WorkbenchError(f"needs the columns time, x, y, z (mm, O0), got {', '.join(header)}", source=targets_file)
+    if header not in (["time", "x", "y", "z"], ["time", "x", "y", "z", "rx", "ry", "rz"]):
+        raise WorkbenchError(f"needs the columns time, x, y, z (mm, O0) and optionally rx, ry, rz (deg), got {', '.join(header)}",
+                             source=targets_file)
     if len(table) == 0 or (np.diff(table[:, 0]) <= 0).any():
         raise WorkbenchError("needs at least one row and strictly increasing time", source=targets_file)
     body = load_body(model_file, None, None, kinematic_only=True, locked=lock)
-    result = inverse_kinematics(body, point, table[:, 0], table[:, 1:4], secondary=secondary, warn=_warn)
+    orientations = table[:, 4:7] if len(header) == 7 else None
+    result = inverse_kinematics(body, point, table[:, 0], table[:, 1:4], secondary=secondary, warn=_warn, orientations=orientations)
     write_table_csv(out, ["time", *body.names], np.column_stack([result.time, result.values]))
-    typer.echo(f"{len(result.time)} targets; largest remaining distance {result.distance_mm.max():.3g} mm, "
+    turned = "" if orientations is None else f", largest remaining angle {np.nanmax(result.angle_error_deg):.3g} deg"
+    typer.echo(f"{len(result.time)} targets; largest remaining distance {result.distance_mm.max():.3g} mm{turned}, "
                f"largest ST gap {result.contact_gap_mm.max():.3g} mm -> {out}")
 
 

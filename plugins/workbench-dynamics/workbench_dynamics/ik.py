@@ -63,14 +63,15 @@ def parse_effector(text: str) -> Effector:
 
 @dataclass
 class IKResult:
-    """Postures (frames x coordinates, deg / mm), the effector's remaining distance (mm) and
-    the ST gap (mm) per frame."""
+    """Postures (frames x coordinates, deg / mm), the effector's remaining distance (mm), the
+    ST gap (mm) and, with orientation targets, the remaining angle (deg) per frame."""
 
     time: np.ndarray
     names: list[str]
     values: np.ndarray
     distance_mm: np.ndarray
     contact_gap_mm: np.ndarray
+    angle_error_deg: np.ndarray | None = None
 
 
 class _ConeRow:
@@ -109,6 +110,8 @@ class _ConeRow:
 class InverseKinematics:
     """IK of ``effector`` on ``body`` (see the module docstring)."""
 
+    #: how many mm of position error one radian of orientation error weighs as
+    ORIENTATION_LENGTH_MM = 100.0
     #: the largest pull of the secondary task on a coordinate per step while tracking (rad)
     TRACKING_PULL_RAD = 0.002
     #: how far inside its cone a step aims (f units: ~tan of the angle, so 1e-4 ~ 0.006 deg)
@@ -125,9 +128,11 @@ class InverseKinematics:
             self.joint_id, _ = body.bone_placements[effector.bone]
             if self.joint_id == 0:
                 raise WorkbenchError(f"--effector: bone {effector.bone!r} does not move")
-            body.bone_frames(body.rest())
+            frames = body.bone_frames(body.rest())
             carrier = body.data.oMi[self.joint_id].homogeneous
             self.local = (np.linalg.inv(carrier) @ np.append(np.asarray(effector.point, float) * MM, 1.0))[:3]  # in the joint frame, m
+            self.bone_in_joint = body.bone_placements[effector.bone][1][:3, :3]
+            self.rest_rotation = frames[effector.bone][:3, :3]
         self.contacts = thorax_contacts(body)
         self.cones = [_ConeRow(body, j) for j in body.source.joints
                       if cones and j.cone is not None and j.cone.active and body.bone_placements[j.moving_bone][0] != 0]
@@ -184,7 +189,7 @@ class InverseKinematics:
         return np.array(rows, float).reshape(-1, count), np.array(upper), np.array(lower), senses
 
     def solve(self, target, start, *, iterations: int = 60, tolerance_mm: float = 1e-3, restarts: int = 8,
-              tracking: bool = False) -> tuple[np.ndarray, float]:
+              tracking: bool = False, orientation=None) -> tuple[np.ndarray, float]:
         """The posture (rad / m) reaching ``target`` (mm, ``O0``) from ``start``, and the
         remaining distance (mm).
 
@@ -198,22 +203,27 @@ class InverseKinematics:
         from the previous frame's posture) only two weighted steps are taken per frame, each
         moving a coordinate by at most ``TRACKING_PULL_RAD`` towards the secondary goal: the
         null-space motion accumulates over the frames instead of jumping in one.
+
+        ``orientation`` (3 x 3, optional) is a target rotation of the effector's bone in ``O0``:
+        its error joins the primary task as a rotation vector times ``ORIENTATION_LENGTH_MM`` (so
+        1 deg weighs as ~1.7 mm) and the returned distance is then that of the combined error.
         """
         weighted, pull = (2, self.TRACKING_PULL_RAD) if tracking else (iterations // 2, self.step)
-        q, distance = self._descend(target, start, iterations, tolerance_mm, weighted, pull)
+        q, distance = self._descend(target, start, iterations, tolerance_mm, weighted, pull, orientation)
         if distance <= 10 * tolerance_mm:
             return q, distance
         rng = np.random.default_rng(0)
         starts = [0.5 * (self.low + self.high)] + [rng.uniform(self.low, self.high) for _ in range(restarts - 1)]
         for other in starts[:restarts]:
-            candidate, reach = self._descend(target, other, iterations, tolerance_mm, iterations // 2, self.step)
+            candidate, reach = self._descend(target, other, iterations, tolerance_mm, iterations // 2, self.step, orientation)
             if reach < distance - 1e-9:
                 q, distance = candidate, reach
             if distance <= 10 * tolerance_mm:
                 break
         return q, distance
 
-    def _descend(self, target, start, iterations: int, tolerance_mm: float, weighted: int, pull: float) -> tuple[np.ndarray, float]:
+    def _descend(self, target, start, iterations: int, tolerance_mm: float, weighted: int, pull: float,
+                 orientation=None) -> tuple[np.ndarray, float]:
         """One Gauss-Newton descent from ``start`` (see :meth:`solve`)."""
         q = np.clip(np.asarray(start, float), self.low, self.high)
         target = np.asarray(target, float) * MM
@@ -223,6 +233,8 @@ class InverseKinematics:
             self.body.update_jacobians(q)
             point, jacobian, angular = self._effector()
             error = target - point
+            if orientation is not None:
+                error, jacobian = self._with_orientation(error, jacobian, angular, orientation)
             distance = math.sqrt(float(error @ error)) / MM
             rows, upper, lower, senses = self._constraints(angular)
             gaps = upper[: len(self.contacts)]
@@ -243,16 +255,37 @@ class InverseKinematics:
                 stalled = True
         else:
             self.body.update_jacobians(q)
-            point, _, angular = self._effector()
-            distance = float(np.linalg.norm(target - point)) / MM
+            point, jacobian, angular = self._effector()
+            error = target - point
+            if orientation is not None:
+                error, _ = self._with_orientation(error, jacobian, angular, orientation)
+            distance = float(np.linalg.norm(error)) / MM
             rows, upper, lower, senses = self._constraints(angular)
             gap = float(np.abs(upper[: len(self.contacts)]).max()) if self.contacts else 0.0
         outside = len(self.cones) and (upper[len(self.contacts):] + self.CONE_MARGIN).min() < -1e-7
         if gap >= 1e-6 or outside:
             q = self.onto_constraints(q)
-            point, _ = self.position(q)
-            distance = float(np.linalg.norm(target / MM - point))
+            self.body.update_jacobians(q)
+            point, jacobian, angular = self._effector()
+            error = target - point
+            if orientation is not None:
+                error, _ = self._with_orientation(error, jacobian, angular, orientation)
+            distance = float(np.linalg.norm(error)) / MM
         return q, distance
+
+    def rotation(self, q) -> np.ndarray:
+        """The effector bone's rotation (3 x 3) in ``O0`` at ``q``."""
+        self.body.update_jacobians(q)
+        return self.body.data.oMi[self.joint_id].rotation @ self.bone_in_joint
+
+    def _with_orientation(self, error, jacobian, angular, orientation):
+        """The position error and Jacobian with the orientation's rows appended (m-equivalent)."""
+        from scipy.spatial.transform import Rotation
+
+        current = self.body.data.oMi[self.joint_id].rotation @ self.bone_in_joint
+        turn = Rotation.from_matrix(np.asarray(orientation) @ current.T).as_rotvec()  # world frame, rad
+        length = self.ORIENTATION_LENGTH_MM * MM
+        return np.concatenate([error, length * turn]), np.vstack([jacobian, length * angular[self.joint_id]])
 
     def onto_constraints(self, q, *, fixed=None, tolerance_m: float = 1e-6, iterations: int = 20) -> np.ndarray:
         """The nearest posture to ``q`` (rad / m) on the thorax ellipsoid and inside the limits
@@ -314,24 +347,42 @@ class InverseKinematics:
         return np.zeros(count) if flag < 0 else np.clip(step, bound_low, bound_high)
 
 
-def inverse_kinematics(body: Multibody, effector: Effector, time, targets, *, secondary: str = "rest", warn=None) -> IKResult:
+def inverse_kinematics(body: Multibody, effector: Effector, time, targets, *, secondary: str = "rest", warn=None,
+                       orientations=None) -> IKResult:
     """Postures along ``targets`` (frames x 3, mm in ``O0``) at ``time`` (s), each frame from the
-    previous one (the first from rest); ``warn`` is told of every target left out of reach."""
+    previous one (the first from rest); ``warn`` is told of every target left out of reach.
+
+    ``orientations`` (frames x 3, optional): rotation vectors (degrees, ``O0``) of the effector's
+    bone from its rest orientation, ``R_target = Rot(r) @ R_rest``; the result then reports the
+    remaining angle per frame (``angle_error_deg``).
+    """
+    from scipy.spatial.transform import Rotation
+
     targets = np.asarray(targets, float)
     if targets.ndim != 2 or targets.shape[1] != 3 or not np.isfinite(targets).all():
         raise WorkbenchError("targets must be finite (x, y, z) mm rows")
     solver = InverseKinematics(body, effector, secondary=secondary)
+    rotations = [None] * len(targets)
+    if orientations is not None:
+        orientations = np.asarray(orientations, float)
+        if orientations.shape != targets.shape or not np.isfinite(orientations).all():
+            raise WorkbenchError("orientations must be finite (rx, ry, rz) degree rows, one per target")
+        rotations = [Rotation.from_rotvec(np.radians(r)).as_matrix() @ solver.rest_rotation for r in orientations]
     q = body.rest()
-    values, distances, gaps = [], [], []
-    for frame, target in enumerate(targets):
-        q, distance = solver.solve(target, q, tracking=frame > 0, tolerance_mm=TRACKING_TOLERANCE_MM)
+    values, distances, angles, gaps = [], [], [], []
+    for frame, (target, rotation) in enumerate(zip(targets, rotations)):
+        q, _ = solver.solve(target, q, tracking=frame > 0, tolerance_mm=TRACKING_TOLERANCE_MM, orientation=rotation)
         values.append(q / body.scales)
-        distances.append(distance)
+        point, _ = solver.position(q)
+        distances.append(float(np.linalg.norm(point - target)))
+        angles.append(np.nan if rotation is None else
+                      float(np.degrees(np.linalg.norm(Rotation.from_matrix(rotation @ solver.rotation(q).T).as_rotvec()))))
         body.update_jacobians(q)
         gaps.append(max((abs(c.jacobian()[0]) / MM for c in solver.contacts), default=0.0))
-    distances = np.array(distances)
-    far = np.flatnonzero(distances > 0.5)
+    distances, angles = np.array(distances), np.array(angles)
+    far = np.flatnonzero((distances > 0.5) | (np.nan_to_num(angles) > 0.5))
     if far.size and warn is not None:
-        worst = int(far[np.argmax(distances[far])])
-        warn(f"{far.size} target(s) out of reach; the farthest, at t = {time[worst]:g} s, is left {distances[worst]:.2f} mm away")
-    return IKResult(np.asarray(time, float), list(body.names), np.array(values), distances, np.array(gaps))
+        worst = int(far[np.argmax(distances[far] + np.nan_to_num(angles[far]))])
+        turned = "" if np.isnan(angles[worst]) else f" and {angles[worst]:.2f} deg"
+        warn(f"{far.size} target(s) out of reach; the farthest, at t = {time[worst]:g} s, is left {distances[worst]:.2f} mm{turned} away")
+    return IKResult(np.asarray(time, float), list(body.names), np.array(values), distances, np.array(gaps), angles)
