@@ -229,17 +229,12 @@ class InverseKinematics:
         target = np.asarray(target, float) * MM
         secondary, stalled = self.goal is not None and weighted > 0, False
         radius, merit = self.step, np.inf
-        for iteration in range(iterations):
-            self.body.update_jacobians(q)
-            point, jacobian, angular = self._effector()
-            error = target - point
-            if orientation is not None:
-                error, jacobian = self._with_orientation(error, jacobian, angular, orientation)
+        for iteration in range(iterations + 1):
+            error, jacobian, rows, upper, lower, senses = self._linearise(q, target, orientation)
             distance = math.sqrt(float(error @ error)) / MM
-            rows, upper, lower, senses = self._constraints(angular)
             gaps = upper[: len(self.contacts)]
             gap = float(np.abs(gaps).max()) if len(gaps) else 0.0
-            if stalled or (not secondary and distance < tolerance_mm and gap < 1e-6):
+            if iteration == iterations or stalled or (not secondary and distance < tolerance_mm and gap < 1e-6):
                 break
             # a trust radius: steps that make the error and gap worse (the linearisation
             # overshooting) halve it, good ones let it grow back
@@ -253,25 +248,22 @@ class InverseKinematics:
                 secondary, radius, merit = False, self.step, np.inf
             elif not secondary and size < 1e-9:
                 stalled = True
-        else:
-            self.body.update_jacobians(q)
-            point, jacobian, angular = self._effector()
-            error = target - point
-            if orientation is not None:
-                error, _ = self._with_orientation(error, jacobian, angular, orientation)
-            distance = float(np.linalg.norm(error)) / MM
-            rows, upper, lower, senses = self._constraints(angular)
-            gap = float(np.abs(upper[: len(self.contacts)]).max()) if self.contacts else 0.0
         outside = len(self.cones) and (upper[len(self.contacts):] + self.CONE_MARGIN).min() < -1e-7
         if gap >= 1e-6 or outside:
             q = self.onto_constraints(q)
-            self.body.update_jacobians(q)
-            point, jacobian, angular = self._effector()
-            error = target - point
-            if orientation is not None:
-                error, _ = self._with_orientation(error, jacobian, angular, orientation)
+            error = self._linearise(q, target, orientation)[0]
             distance = float(np.linalg.norm(error)) / MM
         return q, distance
+
+    def _linearise(self, q, target, orientation):
+        """At ``q``: the primary error (m; with the orientation's rows when given) and its
+        Jacobian, and the constraint rows of :meth:`_constraints`."""
+        self.body.update_jacobians(q)
+        point, jacobian, angular = self._effector()
+        error = target - point
+        if orientation is not None:
+            error, jacobian = self._with_orientation(error, jacobian, angular, orientation)
+        return (error, jacobian, *self._constraints(angular))
 
     def rotation(self, q) -> np.ndarray:
         """The effector bone's rotation (3 x 3) in ``O0`` at ``q``."""
