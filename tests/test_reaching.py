@@ -250,3 +250,20 @@ def test_an_unreachable_reach_warns_with_the_distance_left(arm):
     low = np.array([c.min for c in arm.coordinates]) - 1e-9
     high = np.array([c.max for c in arm.coordinates]) + 1e-9
     assert ((motion.values >= low) & (motion.values <= high)).all()
+
+
+def test_the_recipe_step_makes_the_same_motion_as_the_command(tmp_path, arm):
+    recipe = tmp_path / "reach.toml"
+    recipe.write_text('name = "reach"\n[[steps]]\nid = "model.template"\n'
+                      '[[steps]]\nid = "dynamics.motion_commands"\n[steps.parameters]\nrate_hz = 50\n'
+                      f'effector = "{WRIST}"\n'
+                      '[[steps.parameters.command]]\nreach = [420.0, 160.0, -600.0]\nduration = 0.4\n'
+                      '[[steps.parameters.command]]\nhold = true\nduration = 0.1\n')
+    result = cli("run", recipe, "--out", tmp_path / "run")
+    assert result.returncode == 0, result.stderr
+    written = next((tmp_path / "run").rglob("motion.csv")).read_text().splitlines()
+    expected = run_commands(arm, commands(rate_hz=50, effector=WRIST, command=[{"reach": [420.0, 160.0, -600.0], "duration": 0.4},
+                                                                               {"hold": True, "duration": 0.1}]))
+    values = np.array([[float(v) for v in row.split(",")] for row in written[1:]])
+    assert written[0].split(",") == ["time", *expected.names]
+    np.testing.assert_allclose(values[:, 1:], expected.values, atol=1e-6)

@@ -36,15 +36,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal, Optional, Union
+from typing import TYPE_CHECKING, Annotated, Literal, Optional, Union
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from workbench.errors import WorkbenchError
 
-from workbench_dynamics.motion import minimum_jerk_profile
-from workbench_dynamics.multibody import Multibody
+if TYPE_CHECKING:  # the command models load with the plugin's steps; numpy and Pinocchio when a motion is made
+    import numpy as np
+
+    from workbench_dynamics.multibody import Multibody
 
 FORMAT = "workbench.motion-commands/1"
 Point3 = Annotated[list[float], Field(min_length=3, max_length=3)]
@@ -76,7 +77,7 @@ class Reach(_Command):
     @field_validator("reach")
     @classmethod
     def _finite(cls, value):
-        if not np.isfinite(value).all():
+        if not all(math.isfinite(v) for v in value):
             raise ValueError(f"reach target must be finite (x, y, z) mm, got {value}")
         return value
 
@@ -163,7 +164,10 @@ class CommandedMotion:
 def run_commands(body: Multibody, commands: CommandList, *, warn=None) -> CommandedMotion:
     """Sample ``commands`` on ``body`` (see the module docstring); ``warn`` is told of every
     reach left out of reach, with its command number and the distance left."""
+    import numpy as np
+
     from workbench_dynamics.ik import InverseKinematics, parse_effector
+    from workbench_dynamics.motion import minimum_jerk_profile
 
     q = body.q_from_values(commands.start)
     body.check_limits(q / body.scales, where="start: ")
@@ -181,7 +185,8 @@ def run_commands(body: Multibody, commands: CommandList, *, warn=None) -> Comman
             for s in profile:
                 target = begin + s * (np.asarray(command.reach) - begin)
                 q, distance = solver.solve(target, q, tracking=True)
-                frames.append(q), targets.append(target)
+                frames.append(q)
+                targets.append(target)
                 worst = max(worst, distance)
             misses.append(worst)
             if worst > 0.5 and warn is not None:
@@ -192,9 +197,11 @@ def run_commands(body: Multibody, commands: CommandList, *, warn=None) -> Comman
             start = q.copy()
             for s in profile:
                 q = solver.onto_constraints(start + s * (goal - start), fixed=fixed)
-                frames.append(q), targets.append(np.full(3, np.nan))
+                frames.append(q)
+                targets.append(np.full(3, np.nan))
         else:
-            frames.extend([q] * count), targets.extend([np.full(3, np.nan)] * count)
+            frames.extend([q] * count)
+            targets.extend([np.full(3, np.nan)] * count)
     values = np.array(frames) / body.scales
     time = np.arange(len(frames)) * dt
     path = np.array([solver.position(f)[0] for f in frames]) if commands.effector else np.full((len(frames), 3), np.nan)
@@ -202,7 +209,7 @@ def run_commands(body: Multibody, commands: CommandList, *, warn=None) -> Comman
 
 
 def _set_goal(body: Multibody, q, values: dict[str, float], number: int) -> np.ndarray:
-    goal = q.copy()
+    goal = q.copy()  # rad / m
     for name, value in values.items():
         if name not in body.names:
             raise WorkbenchError(f"command {number}: no coordinate {name!r} in the model (has {', '.join(body.names)})")
@@ -224,6 +231,8 @@ def write_mot(path: str | Path, body: Multibody, time, values, *, name: str = "w
     """An OpenSim ``.mot`` (Storage, version 1) of a motion: ``time`` (s) and one column per
     coordinate, named as the ``.osim`` export names coordinates (the parameter's name), in
     degrees for rotations (``inDegrees=yes``) and metres for translations (OpenSim's unit)."""
+    import numpy as np
+
     from workbench.io import write_text
 
     values = np.atleast_2d(np.asarray(values, float))

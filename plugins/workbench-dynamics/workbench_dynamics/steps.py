@@ -1,6 +1,9 @@
 """Recipe steps of the dynamics plugin and the artefact kinds they hand each other.
 
 * ``dynamics.motion`` -- a minimum-jerk MOTION.csv between two postures (writes ``motion``);
+* ``dynamics.motion_commands`` -- a MOTION.csv of reach / set / hold commands by inverse
+  kinematics (reads ``topological_model``, writes ``motion``; the parameters are the body of a
+  COMMANDS.toml, :mod:`workbench_dynamics.commands`);
 * ``dynamics.moment_arms`` -- A.csv at a pose (reads ``topological_model``, writes ``moment_arms``);
 * ``dynamics.inverse`` -- TAU.csv of the motion (reads ``topological_model`` and ``motion``,
   writes ``generalised_forces``);
@@ -24,6 +27,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from workbench.model.editing import MODEL_ARTEFACT
 from workbench.pipeline.artefacts import ArtefactKind
 from workbench.plugins import FunctionStep, RunContext
+
+from workbench_dynamics.commands import CommandList
 
 
 class _Parameters(BaseModel):
@@ -110,6 +115,19 @@ def _motion_step(context: RunContext, parameters: MotionParameters) -> dict[str,
     return {"motion": path}
 
 
+def _commands_step(context: RunContext, parameters) -> dict[str, Path]:
+    import warnings
+
+    import numpy as np
+
+    from workbench_dynamics.commands import run_commands
+    from workbench_dynamics.motion import write_table_csv
+
+    body = body_for_step(context, parameters, kinematic_only=True)
+    motion = run_commands(body, parameters, warn=lambda message: warnings.warn(f"step dynamics.motion_commands: {message}", UserWarning))
+    return {"motion": write_table_csv(context.out_dir / "motion.csv", ["time", *motion.names], np.column_stack([motion.time, motion.values]))}
+
+
 def _moment_arm_step(context: RunContext, parameters: MomentArmParameters) -> dict[str, Path]:
     from workbench_dynamics.moment_arms import moment_arms
     from workbench_dynamics.motion import write_rows_csv
@@ -169,6 +187,8 @@ KINDS = [
 STEPS = [
     FunctionStep("dynamics.motion", _motion_step, MotionParameters, reads=(MODEL_ARTEFACT,), writes=("motion",), version="1",
                  summary="minimum-jerk MOTION.csv between two postures of the model"),
+    FunctionStep("dynamics.motion_commands", _commands_step, CommandList, reads=(MODEL_ARTEFACT,), writes=("motion",), version="1",
+                 summary="MOTION.csv of reach / set / hold commands on minimum-jerk profiles, by inverse kinematics (limits, cones, ST contact)"),
     FunctionStep("dynamics.moment_arms", _moment_arm_step, MomentArmParameters, reads=(MODEL_ARTEFACT,), writes=("moment_arms",), version="1",
                  summary="moment arms -dl/dq of every action line about every coordinate (mm) at a pose"),
     FunctionStep("dynamics.inverse", _inverse_step, InverseParameters, reads=(MODEL_ARTEFACT, "motion"), writes=("generalised_forces",),
