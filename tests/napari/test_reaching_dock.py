@@ -76,9 +76,19 @@ def test_the_dock_plays_commands_with_cones_edits_a_cone_and_exports(make_napari
     rim = (vertices[1] - frame[:3, 3]) @ frame[:3, :3]
     assert abs(margin_deg(cone, rim)) < 1e-4  # the drawing follows the edit
 
+    # turn its axis by 10 deg about the cone's x axis with the dock's button
+    axis_before = np.asarray(cone.frame)[:3, 2]
+    widget.turn_x.value = 10.0
+    widget.turn_button.native.click()
+    turned = widget.body.source.joint("GH").cone
+    assert np.degrees(np.arccos(np.clip(axis_before @ np.asarray(turned.frame)[:3, 2], -1, 1))) == pytest.approx(10.0, abs=1e-6)
+    assert np.asarray(turned.frame)[:3, 3] == pytest.approx(np.asarray(cone.frame)[:3, 3])  # the apex stays
+
     widget.save_as.value = tmp_path / "edited" / "model.json"
     widget.save_button.native.click()
-    assert load_model(tmp_path / "edited" / "model.json").joint("GH").cone.half_angles_deg[0] == pytest.approx(55.0)
+    saved = load_model(tmp_path / "edited" / "model.json").joint("GH").cone
+    assert saved.half_angles_deg[0] == pytest.approx(55.0)
+    np.testing.assert_allclose(saved.frame, turned.frame, atol=1e-9)
 
     widget.export_to.value = tmp_path / "frame.png"
     widget.export_button.native.click()

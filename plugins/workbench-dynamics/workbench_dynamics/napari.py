@@ -161,6 +161,9 @@ class ReachingWidget(ModelDock):
         self.long_angle = FloatSpinBox(label="long half-angle (deg)", min=0.5, max=89.5, step=0.5)
         self.short_angle = FloatSpinBox(label="short half-angle (deg)", min=0.5, max=89.5, step=0.5)
         self.active = CheckBox(label="enforced by IK")
+        self.turn_x = FloatSpinBox(label="turn axis about cone x (deg)", min=-90.0, max=90.0, step=1.0)
+        self.turn_y = FloatSpinBox(label="turn axis about cone y (deg)", min=-90.0, max=90.0, step=1.0)
+        self.turn_button = PushButton(text="Turn the cone's axis")
         self.save_as = FileEdit(label="save model as", mode="w", filter="*.json")
         self.save_button = PushButton(text="Save model")
         self.export_to = FileEdit(label="export to", mode="w", filter="*.png *.gif *.mp4")
@@ -172,9 +175,10 @@ class ReachingWidget(ModelDock):
         for box in (self.long_angle, self.short_angle, self.active):
             box.changed.connect(lambda _value: self.guard(self.edit_cone))
         self.save_button.clicked.connect(lambda: self.guard(self.save))
+        self.turn_button.clicked.connect(lambda: self.guard(self.turn_axis, self.turn_x.value, self.turn_y.value))
         self.export_button.clicked.connect(lambda: self.guard(self.export, self.export_to.value))
         super().__init__(napari_viewer, [self.commands_file, self.motion_file, self.time, self.cone, self.long_angle, self.short_angle,
-                                         self.active, self.save_as, self.save_button, self.export_to, self.export_button],
+                                         self.active, self.turn_x, self.turn_y, self.turn_button, self.save_as, self.save_button, self.export_to, self.export_button],
                          model_path=model_path)
 
     def _cone_choices(self, _widget=None):
@@ -243,16 +247,34 @@ class ReachingWidget(ModelDock):
                 box.value = value
 
     def edit_cone(self):
-        """The shown cone takes the boxes' half-angles and activity; the model is rebuilt (IK
-        reads the cones when it binds to the model) and redrawn."""
-        from workbench_dynamics.multibody import build_multibody
+        """The shown cone takes the boxes' half-angles and activity."""
+        if self.body is None or not self.cone.value:
+            return
+        self._replace_cone(half_angles_deg=[self.long_angle.value, self.short_angle.value], active=self.active.value)
+
+    def turn_axis(self, about_x_deg: float, about_y_deg: float):
+        """Turn the shown cone's frame about its own x, then y axis (degrees): the axis moves,
+        the apex stays at the joint centre."""
+        from scipy.spatial.transform import Rotation
 
         if self.body is None or not self.cone.value:
             return
+        frame = np.asarray(self.body.source.joint(self.cone.value).cone.frame, float)
+        frame[:3, :3] = frame[:3, :3] @ Rotation.from_euler("xy", [about_x_deg, about_y_deg], degrees=True).as_matrix()
+        self._replace_cone(frame=frame.tolist())
+
+    def _replace_cone(self, **changes):
+        """The shown cone with ``changes`` (validated as the entity), the multibody rebuilt (IK
+        binds the cones when it is made) and the view redrawn."""
+        from workbench.model.entities import SinusCone
+        from workbench_dynamics.multibody import build_multibody
+
         model = self.body.source
         joint = model.joint(self.cone.value)
-        cone = joint.cone.model_copy(update={"half_angles_deg": [self.long_angle.value, self.short_angle.value], "active": self.active.value})
-        type(cone).model_validate(cone.model_dump())  # model_copy skips validation: the entity's own checks
+        try:
+            cone = SinusCone.model_validate(joint.cone.model_dump() | changes)
+        except ValueError as error:  # pydantic's ValidationError: one line for the status
+            raise WorkbenchError(f"cone of joint {joint.name!r}: {error.errors()[0]['msg'] if hasattr(error, 'errors') else error}") from None
         joints = [j.model_copy(update={"cone": cone}) if j.name == joint.name else j for j in model.joints]
         self.body = build_multibody(model.model_copy(update={"joints": joints}), kinematic_only=True)
         if self.frames is not None:
