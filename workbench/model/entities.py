@@ -44,6 +44,12 @@ ATTACHMENT_KINDS = ("origin", "insertion", "guide")
 WRAP_QUADRANTS = ("all", "+x", "-x", "+y", "-y")
 #: Material strength k of F = k * PCSA when a muscle sets none (seed: 0.7 MN/m^2).
 DEFAULT_STRENGTH_MPA = 0.7
+#: Widest range (mm for x, y, z; degrees for angles) a joint parameter may span and still be
+#: *fixed*: a range ``max - min <= FIXED_TOLERANCE`` is empty within tolerance -- a rounding
+#: residue such as ``[0, 2.5e-17]`` read off an assembly, not a degree of freedom.  Equal to the
+#: assembly tolerance of :mod:`workbench.model.frames` (1e-3 mm / 1e-3 deg), the precision to which
+#: stored bone frames must sit at the rest posture anyway.
+FIXED_TOLERANCE = 1e-3
 
 Matrix4 = Annotated[list[Annotated[list[float], Field(min_length=4, max_length=4)]], Field(min_length=4, max_length=4)]
 Point3 = Annotated[list[float], Field(min_length=3, max_length=3)]
@@ -102,7 +108,12 @@ def _identity() -> list[list[float]]:
 # joints
 # ----------------------------------------------------------------------------------------------
 class Parameter(_Entity):
-    """One joint coordinate with its range: millimetres (Cartesian) or degrees (angular)."""
+    """One joint coordinate with its range: millimetres (Cartesian) or degrees (angular).
+
+    A parameter is *free* (a coordinate of the joint: a slider in the docks, a ``Coordinate`` in
+    the OpenSim export) only when its range is wider than :data:`FIXED_TOLERANCE`; otherwise it
+    is fixed at ``rest``.
+    """
 
     name: Name
     min: float = 0.0
@@ -119,7 +130,8 @@ class Parameter(_Entity):
 
     @property
     def free(self) -> bool:
-        return self.max > self.min
+        """True when the range is not empty within :data:`FIXED_TOLERANCE` (mm or degrees)."""
+        return self.max - self.min > FIXED_TOLERANCE
 
 
 def _fixed(name: str) -> Parameter:

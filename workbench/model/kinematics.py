@@ -36,10 +36,22 @@ from workbench.model.frames import (  # noqa: F401  (the frame algebra is part o
 # ----------------------------------------------------------------------------------------------
 # forward kinematics (non-hierarchical form)
 # ----------------------------------------------------------------------------------------------
+#: Largest gap (mm) between the moving bone's contact point and the thorax ellipsoid that a
+#: gliding contact may have and still be *within limits*.  The template's rest posture has a
+#: 0.34 mm gap (its frames are tabulated to three decimals); inverse kinematics closes the gap to
+#: below 1e-3 mm.  With SC at (theta_c, phi_c) = (30, 40) deg the scapula is 18.4 mm off the
+#: ellipsoid: outside.
+CONTACT_TOLERANCE_MM = 1.0
+
+
 @dataclass
 class Contact:
     """A gliding contact on an ellipsoid: the point (mm, ``O0``), its ellipsoidal angles
-    (degrees) and the distance (mm) from the moving bone's contact frame origin to it."""
+    (degrees) and the distance (mm) from the moving bone's contact frame origin to it.
+
+    ``within_limits`` is true when both angles are inside the joint's longitude and latitude
+    ranges *and* ``gap_mm <= CONTACT_TOLERANCE_MM`` (the bone stays on the ellipsoid).
+    """
 
     point: np.ndarray
     angles_deg: tuple[float, float]
@@ -128,8 +140,9 @@ def ellipsoid_contact(joint: Joint, reference_frame, point) -> Contact:
     local = (inverse(reference_frame) @ np.append(point, 1.0))[:3]
     theta, phi = ellipsoid_angles(joint.ellipsoid.semi_axes_mm, local)
     surface = (np.asarray(reference_frame) @ np.append(ellipsoid_point(joint.ellipsoid.semi_axes_mm, theta, phi), 1.0))[:3]
+    gap = float(np.linalg.norm(surface - np.asarray(point, float)))
     inside = all(p.min <= v <= p.max for p, v in ((joint.ellipsoid.longitude, theta), (joint.ellipsoid.latitude, phi)))
-    return Contact(surface, (theta, phi), float(np.linalg.norm(surface - np.asarray(point, float))), inside)
+    return Contact(surface, (theta, phi), gap, inside and gap <= CONTACT_TOLERANCE_MM)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -203,10 +216,23 @@ def from_hierarchical(hierarchy: Hierarchy, model: Model) -> Model:
     return model.model_copy(update={"bones": bones, "joints": joints})
 
 
+#: Departure (mm or degrees) from a parameter's range that :func:`rest_from_assembly` treats as
+#: floating-point residue of the frame algebra.
+_RESIDUE = 1e-9
+
+
 def rest_from_assembly(model: Model, joint: Joint) -> Joint:
     """The joint with rest values read off the bones' assembly frames (seed §5.2.2: "the resting
     state of the skeleton was automatically derived from the skeleton assembly"), limits widened
-    to include them."""
+    to include them.
+
+    A value within ``1e-9`` (mm or degrees: floating-point residue, far below the assembly
+    tolerance) of its parameter's range is clamped into that range instead, so a fixed parameter
+    (e.g. a hinge's translation ``z = 0``) keeps its exact value when the assembly yields a
+    residue such as ``2.5e-17`` mm.  A larger departure still widens the range, and the parameter
+    stays fixed as long as that range is empty within
+    :data:`~workbench.model.entities.FIXED_TOLERANCE` (:attr:`Parameter.free`).
+    """
     transform = (inverse(np.asarray(model.bone(joint.reference_bone).frame) @ np.asarray(joint.reference_frame))
                  @ np.asarray(model.bone(joint.moving_bone).frame) @ np.asarray(joint.relative_frame))
     values = transform_to_values(joint, transform)
@@ -214,6 +240,8 @@ def rest_from_assembly(model: Model, joint: Joint) -> Joint:
     for group in ("translation", "rotation"):
         for parameter in document[group]:
             value = values[parameter["name"]]
+            if parameter["min"] - _RESIDUE <= value <= parameter["max"] + _RESIDUE:
+                value = min(max(value, parameter["min"]), parameter["max"])
             parameter.update(rest=value, min=min(parameter["min"], value), max=max(parameter["max"], value))
     try:
         return Joint.model_validate(document)
