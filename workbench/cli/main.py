@@ -298,13 +298,16 @@ def gui(
     view: str = typer.Option("slice", "--view", help="With --screenshot: slice | stack (3-D)."),
     slice_index: Optional[int] = number_option(None, "--slice", allowed=ranges.SLICE_INDEX, help="Slice to show first"),
     surfaces: bool = typer.Option(False, "--surfaces", help="Rebuild the structures' surfaces before showing (stack view)."),
+    model: Optional[Path] = typer.Option(None, "--model", help="Open this model.json in the Joints and Muscles docks (3-D view)."),
 ):
-    """Open the napari labelling application (needs the gui extra: napari, PyQt6)."""
+    """Open the napari labelling application, or with --model the topological modeler (needs
+    the gui extra: napari, PyQt6)."""
     try:  # napari and Qt are imported only here, so headless commands stay Qt-free and fast
         from workbench.napari.app import run
     except ImportError as exc:
         raise WorkbenchError(f"the GUI needs napari and PyQt6 (pip install -e '.[gui]'): {exc}") from None
-    run(image, sample=sample, axis=axis, contours=contours, screenshot_path=screenshot, view=view, slice_index=slice_index, surfaces=surfaces)
+    run(image, sample=sample, axis=axis, contours=contours, screenshot_path=screenshot, view=view, slice_index=slice_index, surfaces=surfaces,
+        model=model)
 
 
 def _out_of_memory(argv: list[str], exc: MemoryError) -> str:

@@ -1,5 +1,6 @@
-"""``workbench gui``: a napari viewer with the labelling widget on an image or a sample, and
-one-frame screenshots for the docs and tests."""
+"""``workbench gui``: a napari viewer with the labelling widget on an image or a sample, or
+with the topological modeler's docks on a model (``--model``), and one-frame screenshots for
+the docs and tests."""
 
 from __future__ import annotations
 
@@ -9,6 +10,9 @@ from workbench.errors import WorkbenchError
 
 VIEWS = ("slice", "stack")
 WINDOW_SIZE = (1500, 950)
+#: the docks ``workbench gui --model`` opens, as (npe2 plugin, widget display name): the same
+#: contributions the Plugins menu lists
+MODEL_DOCKS = (("workbench-joints", "Joints"), ("workbench-muscles", "Muscles"))
 
 
 def open_viewer(
@@ -53,6 +57,35 @@ def open_viewer(
         import_document(widget.session, document, axis=axis)
         widget.show_status(f"imported {len(document.contours)} contours of {len(document.labels())} structures from {Path(contours).name}")
     return viewer, widget
+
+
+def open_model_viewer(model: str | Path, *, show: bool = True):
+    """A napari viewer in 3-D with the model docks (:data:`MODEL_DOCKS`, opened through their
+    npe2 manifests as the Plugins menu opens them) on the ``model.json`` at ``model``; returns
+    ``(viewer, {display name: dock widget})``.  The docks draw bones, joint frames and action
+    lines (napari ``(z, y, x)`` mm, :mod:`workbench.napari.model_view`)."""
+    import napari
+
+    model = Path(model)
+    if not model.is_file():
+        raise WorkbenchError("no such model file", source=model)
+    viewer = napari.Viewer(title="Anatomy workbench -- topological modeler", show=show)
+    viewer.window.resize(*WINDOW_SIZE)
+    viewer.dims.ndisplay = 3
+    widgets = {}
+    for plugin, name in MODEL_DOCKS:
+        try:
+            _, widget = viewer.window.add_plugin_dock_widget(plugin, name, tabify=bool(widgets))
+        except (KeyError, LookupError, ValueError) as exc:
+            viewer.close()
+            raise WorkbenchError(f"the {name} dock needs the {plugin} plugin (pip install -e plugins/{plugin}): {exc}") from None
+        widget.path.value = model
+        if widget.status.value.startswith("error"):
+            message = widget.status.value.removeprefix("error: ")
+            viewer.close()
+            raise WorkbenchError(message)
+        widgets[name] = widget
+    return viewer, widgets
 
 
 def surfaces_panel(viewer, widget):
@@ -122,15 +155,29 @@ def screenshot(viewer, path: str | Path, *, view: str = "slice", slice_index: in
     return Path(path)
 
 
-def run(image=None, *, sample=None, axis="axial", contours=None, screenshot_path=None, view="slice", slice_index=None, surfaces=False) -> None:
+def run(image=None, *, sample=None, axis="axial", contours=None, screenshot_path=None, view="slice", slice_index=None, surfaces=False,
+        model=None) -> None:
     """What ``workbench gui`` does: open the viewer; with ``screenshot_path`` render one frame
     to it and exit, else run the Qt event loop until the window is closed.  ``surfaces``
-    rebuilds the structures' surfaces first (as the *Rebuild surfaces* button does)."""
+    rebuilds the structures' surfaces first (as the *Rebuild surfaces* button does); ``model``
+    (a ``model.json``) opens the topological modeler's docks on it instead of labelling."""
     import napari
 
     if view not in VIEWS:
         raise WorkbenchError(f"unknown view {view!r}; choose one of {', '.join(VIEWS)}")
     require_display()
+    if model is not None:
+        if image is not None or sample is not None:
+            raise WorkbenchError("give either --model MODEL.json or an IMAGE / --sample NAME, not both")
+        viewer, _ = open_model_viewer(model)
+        if screenshot_path is None:
+            napari.run()
+            return
+        try:
+            screenshot(viewer, screenshot_path, view=view, canvas_only=False)
+        finally:
+            viewer.close()
+        return
     viewer, widget = open_viewer(image, sample=sample, axis=axis, contours=contours, autosave=screenshot_path is None)
     if surfaces:
         _build_surfaces_now(widget.surfaces_panel)

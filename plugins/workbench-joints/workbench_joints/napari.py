@@ -20,8 +20,9 @@ class JointsWidget(ModelDock):
 
     def __init__(self, napari_viewer, model_path=None):
         self.editor: JointEditor | None = None
-        self.joint = ComboBox(label="joint", choices=[])
-        self.parameter = ComboBox(label="parameter", choices=[])
+        # choices come from the open model, so napari's reset on layer changes keeps them
+        self.joint = ComboBox(label="joint", choices=self.names(lambda: [j.name for j in self.editor.model.tree_joints()]))
+        self.parameter = ComboBox(label="parameter", choices=self.names(lambda: self.editor.parameters(self.joint.value)))
         self.slider = FloatSlider(label="value (deg / mm)", min=-180, max=180)
         self.limit_buttons = {which: PushButton(text=f"set {which}") for which in ("min", "max", "rest")}
         self.save_button = PushButton(text="save")
@@ -36,23 +37,34 @@ class JointsWidget(ModelDock):
 
     def load(self, path):
         self.editor = JointEditor.open(path)
-        self.joint.choices = [j.name for j in self.editor.model.tree_joints()]
+        self.status.value = f"{len(self.editor.model.joints)} joints"
+
+    def loaded(self):
         self._parameters()
         self._draw()
-        self.status.value = f"{len(self.editor.model.joints)} joints"
 
     def _parameters(self):
         if self.editor and self.joint.value:
-            self.parameter.choices = self.editor.parameters(self.joint.value)
+            self.parameter.reset_choices()
             self._range()
 
     def _range(self):
+        """Fit the slider to the chosen parameter's range.  Only free parameters are offered, but
+        a range empty within tolerance (a fixed parameter) disables the slider instead of giving
+        it a range it cannot hold."""
         if not (self.editor and self.joint.value and self.parameter.value):
+            self.slider.enabled = False
             return
         spec = {p.name: p for p in self.editor.model.joint(self.joint.value).parameters()}[self.parameter.value]
+        value = self.editor.value(self.joint.value, self.parameter.value)
         with self.slider.changed.blocked():
-            self.slider.min, self.slider.max = spec.min, spec.max
-            self.slider.value = self.editor.value(self.joint.value, self.parameter.value)
+            if spec.free:
+                self.slider.min, self.slider.max = spec.min, spec.max
+                self.slider.value = min(max(value, spec.min), spec.max)
+            else:
+                self.slider.min, self.slider.max = spec.rest - 1.0, spec.rest + 1.0
+                self.slider.value = spec.rest
+            self.slider.enabled = spec.free
 
     def _move(self, value):
         if self.editor and self.joint.value and self.parameter.value:

@@ -32,7 +32,8 @@ class MusclesWidget(ModelDock):
 
     def __init__(self, napari_viewer, model_path=None):
         self.editor: MuscleEditor | None = None
-        self.bone = ComboBox(label="bone", choices=[])
+        # choices come from the open model, so napari's reset on layer changes keeps them
+        self.bone = ComboBox(label="bone", choices=self.names(lambda: [b.name for b in self.editor.model.bones if b.mesh is not None]))
         self.kind = ComboBox(label="kind", choices=["origin", "guide", "insertion"])
         self.attachment_name = LineEdit(label="attachment")
         self.radius = FloatSpinBox(label="brush radius (mm)", value=2.0, min=0.1, max=50.0, step=0.5)
@@ -51,7 +52,7 @@ class MusclesWidget(ModelDock):
         self.add_muscle_button = PushButton(text="group into muscle")
         self.wrap_name = LineEdit(label="wrap surface")
         self.wrap_type = ComboBox(label="type", choices=["cylinder", "sphere"])
-        self.wrap_axis = ComboBox(label="cylinder axis: Z of joint", choices=[])
+        self.wrap_axis = ComboBox(label="cylinder axis: Z of joint", choices=self.names(lambda: [j.name for j in self.editor.model.tree_joints()]))
         self.wrap_radius = FloatSpinBox(label="radius (mm)", value=10.0, min=0.1, max=200.0, step=0.5)
         self.wrap_length = FloatSpinBox(label="length (mm)", value=50.0, min=0.1, max=500.0, step=1.0)
         self.wrap_quadrant = ComboBox(label="quadrant", choices=["all", "+x", "-x", "+y", "-y"])
@@ -72,8 +73,6 @@ class MusclesWidget(ModelDock):
 
     def load(self, path):
         self.editor = MuscleEditor.open(path)
-        self.bone.choices = [b.name for b in self.editor.model.bones if b.mesh is not None]
-        self.wrap_axis.choices = [j.name for j in self.editor.model.tree_joints()]
         self._draw()
         if BRUSH_LAYER not in self.viewer.layers:
             self.viewer.add_points(np.empty((0, 3)), name=BRUSH_LAYER, ndim=3, size=2, face_color="yellow")
