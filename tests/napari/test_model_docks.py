@@ -142,20 +142,193 @@ def test_the_joint_slider_moves_the_elbow_by_keys(make_napari_viewer, qtbot, tem
     close_with_the_cross(qtbot, dock)
 
 
-def test_the_gui_command_opens_a_model_in_the_model_docks(qtbot, stray_hinge_path, tmp_path):
-    """``workbench gui --model MODEL.json`` (in-process): the viewer shows the model, both docks
-    have it open, and a screenshot of the 3-D view is written."""
+def test_the_gui_command_opens_a_model_in_the_model_docks(stray_hinge_path, tmp_path):
+    """``workbench gui --model MODEL.json --screenshot shot.png --view stack`` (its own process,
+    as a user runs it) on the model with the stray parameter: no abort, a drawn 3-D frame."""
+    import os
+    import subprocess
+    import sys
+
     import imageio.v3 as iio
 
-    from workbench.napari.app import open_model_viewer, screenshot
+    shot = tmp_path / "shot.png"
+    result = subprocess.run([sys.executable, "-m", "workbench.cli", "gui", "--model", str(stray_hinge_path), "--screenshot", str(shot),
+                             "--view", "stack"], capture_output=True, text=True, timeout=300, env=os.environ.copy())
+    assert result.returncode == 0, result.stderr[-2000:]
+    frame = iio.imread(shot)
+    assert frame.ndim == 3 and frame.shape[0] > 400 and frame[..., :3].std() > 10
 
-    viewer, widgets = open_model_viewer(stray_hinge_path, show=True)
-    try:
-        assert set(widgets) == {"Joints", "Muscles"}
-        assert widgets["Joints"].joint.choices == ("UR",) and widgets["Joints"].parameter.choices == ("theta_r",)
-        assert {"bone ulna", "bone radius", "reference frames", "relative frames", "action lines"} <= {layer.name for layer in viewer.layers}
-        shot = screenshot(viewer, tmp_path / "shot.png", view="stack")
-        image = iio.imread(shot)
-        assert image.ndim == 3 and image[..., :3].std() > 1.0  # something drawn, not a blank frame
-    finally:
-        viewer.close()
+
+def test_the_model_viewer_docks_both_widgets_on_the_model(make_napari_viewer, stray_hinge_path):
+    """What ``--model`` opens, in this process: both docks through their manifests, the model
+    loaded in each, bones, frames and action lines drawn."""
+    from workbench.napari.app import dock_model
+
+    viewer = make_napari_viewer(show=True)
+    widgets = dock_model(viewer, stray_hinge_path)
+    assert set(widgets) == {"Joints", "Muscles"}
+    assert widgets["Joints"].joint.choices == ("UR",) and widgets["Joints"].parameter.choices == ("theta_r",)
+    assert {"bone ulna", "bone radius", "reference frames", "relative frames", "action lines"} <= {layer.name for layer in viewer.layers}
+    assert viewer.dims.ndisplay == 3
+
+
+# -- picking on the surface (issue 17, item 2) ----------------------------------------------------
+CENTRE = np.array([40.0, -20.0, 15.0])  # the ball's centre, (x, y, z) mm
+RADIUS = 10.0
+
+
+@pytest.fixture(scope="module")
+def ball_path(tmp_path_factory):
+    """A model of two bones with analytic shapes: a ball (icosphere of radius 10 mm, 10242
+    vertices on the sphere) and a pebble (radius 4 mm) 40 mm behind it along +y, on the view
+    ray through the ball's centre in the first 3-D view (which must pick the ball, the first
+    surface from the camera)."""
+    import trimesh
+
+    from workbench.model.entities import Model, save_model
+
+    ball = trimesh.creation.icosphere(subdivisions=5, radius=RADIUS)
+    ball.apply_translation(CENTRE)
+    pebble = trimesh.creation.icosphere(subdivisions=3, radius=4.0)
+    pebble.apply_translation(CENTRE + [0.0, 40.0, 0.0])
+    model = Model.model_validate({"bones": [{"name": "ball", "mesh": "meshes/ball.ply"}, {"name": "pebble", "mesh": "meshes/pebble.ply"}]})
+    return save_model(model, tmp_path_factory.mktemp("ball") / "model.json", meshes={"meshes/ball.ply": ball, "meshes/pebble.ply": pebble})
+
+
+def camera_of(viewer):
+    return viewer.scene.camera if hasattr(viewer, "scene") else viewer.camera  # renamed in napari 0.9
+
+
+def canvas_of(viewer):
+    # the vispy canvas's Qt widget, where napari receives mouse events; napari has no public handle on it
+    return viewer.window._qt_viewer.canvas
+
+
+def sphere_entry(origin, direction):
+    """Where the line ``origin + t direction`` (mm, (x, y, z)) first enters the analytic ball."""
+    direction = direction / np.linalg.norm(direction)
+    offset = origin - CENTRE
+    b = direction @ offset
+    t = -b - np.sqrt(b * b - (offset @ offset - RADIUS**2))
+    return origin + t * direction
+
+
+def click(qtbot, viewer, col, row):
+    from qtpy.QtCore import QPoint, Qt
+    from qtpy.QtWidgets import QApplication
+
+    canvas = canvas_of(viewer).native
+    point = QPoint(int(round(col)), int(round(row)))
+    qtbot.mouseMove(canvas, point)
+    QApplication.processEvents()
+    qtbot.mouseClick(canvas, Qt.MouseButton.LeftButton, pos=point)
+    QApplication.processEvents()
+
+
+def brushed_attachment(widget, name):
+    widget.attachment_name.value, widget.kind.value = name, "origin"
+    widget.add_attachment_button.clicked()
+    assert widget.status.value.startswith(f"attachment {name}:"), widget.status.value
+    return widget.editor.model.attachment(name)
+
+
+@pytest.mark.parametrize("angles", [(0.0, 0.0, 90.0), (-25.0, 30.0, 140.0)])
+def test_a_click_in_3d_brushes_the_visible_surface_point(make_napari_viewer, qtbot, ball_path, angles):
+    """Clicks at three pixels of the 3-D view (orthographic camera): each attachment's centroid
+    is within 0.5 mm of where the pixel's view ray enters the analytic sphere; the pebble behind
+    behind is never picked; the brushed triangles are highlighted; the brush layer stays active."""
+    from qtpy.QtWidgets import QApplication
+
+    from workbench_muscles.napari import BRUSHED_RGBA, BRUSH_LAYER
+
+    viewer = make_napari_viewer(show=True)
+    dock, widget = viewer.window.add_plugin_dock_widget("workbench-muscles", "Muscles")
+    widget.path.value = ball_path
+    viewer.dims.ndisplay = 3
+    camera = camera_of(viewer)
+    camera.perspective = 0.0
+    camera.angles, camera.center, camera.zoom = angles, tuple(CENTRE[::-1]), 12.0  # 12 px per mm
+    QApplication.processEvents()
+    view = np.asarray(camera.view_direction, float)[::-1]  # (x, y, z)
+    up = np.asarray(camera.up_direction, float)[::-1]
+    right = np.cross(view[::-1], up[::-1])[::-1]  # napari's right: view x up in its (z, y, x) world
+    for index, (dx, dy) in enumerate([(0.0, 0.0), (0.0, -60.0), (48.0, 30.0)]):  # canvas pixels from the centre
+        QApplication.processEvents()
+        height, width = np.asarray(canvas_of(viewer).size, float)  # the camera centre is the canvas centre
+        dx, dy = dx + (np.round(width / 2 + dx) - (width / 2 + dx)), dy + (np.round(height / 2 + dy) - (height / 2 + dy))  # whole pixels
+        click(qtbot, viewer, width / 2 + dx, height / 2 + dy)
+        assert viewer.layers.selection.active.name == BRUSH_LAYER
+        assert widget.bone.value == "ball", widget.status.value
+        layer = viewer.layers["bone ball"]
+        colours = np.asarray(layer.vertex_colors)
+        brushed_vertices = np.unique(np.asarray(layer.data[1])[widget.brushed["ball"]])
+        np.testing.assert_allclose(colours[brushed_vertices], np.tile(BRUSHED_RGBA, (len(brushed_vertices), 1)))
+        assert len(brushed_vertices) < len(colours) / 10
+        origin = CENTRE + (dx * right - dy * up) / camera.zoom
+        truth = sphere_entry(origin, view)
+        attachment = brushed_attachment(widget, f"site{index}")
+        assert attachment.bone == "ball"
+        assert np.linalg.norm(np.asarray(attachment.centroid) - truth) <= 0.5
+        assert viewer.layers.selection.active.name == BRUSH_LAYER  # drawing the attachment did not move it
+        assert len(viewer.layers[BRUSH_LAYER].data) == 0 and viewer.layers["bone ball"].vertex_colors is None
+    dock.close()
+
+
+def test_a_click_in_a_2d_slice_brushes_the_cut_point(make_napari_viewer, qtbot, ball_path):
+    """On the axial slice 4 mm above the ball's centre, clicks on the circle where the slice cuts
+    the sphere brush attachments centred within 0.5 mm of the clicked points."""
+    from qtpy.QtWidgets import QApplication
+
+    from workbench_muscles.napari import BRUSH_LAYER
+
+    viewer = make_napari_viewer(show=True)
+    dock, widget = viewer.window.add_plugin_dock_widget("workbench-muscles", "Muscles")
+    widget.path.value = ball_path
+    viewer.dims.ndisplay = 2
+    viewer.dims.set_point(0, CENTRE[2] + 4.0)
+    camera = camera_of(viewer)
+    camera.center, camera.zoom = tuple(CENTRE[::-1][1:]), 12.0
+    QApplication.processEvents()
+    cut = np.sqrt(RADIUS**2 - 4.0**2)
+    for index, angle in enumerate(np.radians([0.0, 115.0, 250.0])):
+        QApplication.processEvents()
+        size = np.asarray(canvas_of(viewer).size, float)  # (height, width)
+        exact = CENTRE + [cut * np.cos(angle), cut * np.sin(angle), 4.0]
+        row, col = np.round((exact[::-1][1:] - np.asarray(camera.center)[-2:]) * camera.zoom + size / 2)
+        # the point the whole pixel shows: on the slice plane, within half a pixel (0.04 mm) of the cut
+        y, x = (np.array([row, col]) - size / 2) / camera.zoom + np.asarray(camera.center)[-2:]
+        truth = np.array([x, y, CENTRE[2] + 4.0])
+        assert abs(np.linalg.norm(truth - [CENTRE[0], CENTRE[1], truth[2]]) - cut) < 0.5 / camera.zoom * np.sqrt(2)
+        click(qtbot, viewer, col, row)
+        assert viewer.layers.selection.active.name == BRUSH_LAYER and widget.bone.value == "ball"
+        attachment = brushed_attachment(widget, f"cut{index}")
+        assert np.linalg.norm(np.asarray(attachment.centroid) - truth) <= 0.5
+    dock.close()
+
+
+def test_a_drag_turns_the_camera_and_brushes_nothing(make_napari_viewer, qtbot, ball_path):
+    from qtpy.QtCore import QPoint, Qt
+    from qtpy.QtWidgets import QApplication
+
+    from workbench_muscles.napari import BRUSH_LAYER
+
+    viewer = make_napari_viewer(show=True)
+    dock, widget = viewer.window.add_plugin_dock_widget("workbench-muscles", "Muscles")
+    widget.path.value = ball_path
+    viewer.dims.ndisplay = 3
+    camera = camera_of(viewer)
+    camera.center, camera.zoom = tuple(CENTRE[::-1]), 12.0
+    QApplication.processEvents()
+    before = tuple(camera.angles)
+    canvas = canvas_of(viewer).native
+    height, width = np.asarray(canvas_of(viewer).size, float)
+    start, end = QPoint(int(width / 2), int(height / 2)), QPoint(int(width / 2) + 80, int(height / 2) + 20)
+    qtbot.mousePress(canvas, Qt.MouseButton.LeftButton, pos=start)
+    for step in range(1, 9):
+        qtbot.mouseMove(canvas, start + (end - start) * step / 8)
+        QApplication.processEvents()
+    qtbot.mouseRelease(canvas, Qt.MouseButton.LeftButton, pos=end)
+    QApplication.processEvents()
+    assert len(viewer.layers[BRUSH_LAYER].data) == 0
+    assert tuple(camera.angles) != before
+    dock.close()

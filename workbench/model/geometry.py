@@ -1,9 +1,10 @@
 """Geometry on bone meshes shared by the template and the annotation plugins: attachment
-centroids from triangle selections, snapping a point to the nearest surface patch, frames from
-an axis, cylinder inertia.
+centroids from triangle selections, snapping a point to the nearest surface patch, the first
+surface a ray meets (picking), frames from an axis, cylinder inertia.
 
 Meshes are :class:`trimesh.Trimesh` with vertices ``(x, y, z)`` in mm (in whatever frame the
-caller uses; results are in the same frame).  Closest points come from trimesh.
+caller uses; results are in the same frame).  Closest points and ray-triangle intersections come
+from trimesh.
 """
 
 from __future__ import annotations
@@ -37,6 +38,24 @@ def surface_patch(mesh, point, *, radius_mm: float = 2.0) -> tuple[np.ndarray, f
     closest, distance, face = trimesh.proximity.closest_point(mesh, np.asarray(point, float).reshape(1, 3))
     near = np.flatnonzero(np.linalg.norm(mesh.triangles_center - closest[0], axis=1) <= radius_mm)
     return np.union1d(near, face[:1]).astype(int), float(distance[0])
+
+
+def ray_hit(mesh, origin, direction) -> tuple[np.ndarray, int, float] | None:
+    """The first point where the ray ``origin + t * direction`` (``t >= 0``; mm, mesh frame)
+    meets ``mesh``: ``(point, face, t)`` with ``t`` in units of ``|direction|``, or ``None`` when
+    it misses.  trimesh's ray-triangle intersection (an r-tree of the triangles, built on first
+    use and kept on the mesh)."""
+    origin = np.asarray(origin, float).reshape(1, 3)
+    direction = np.asarray(direction, float).reshape(1, 3)
+    points, _, faces = mesh.ray.intersects_location(origin, direction, multiple_hits=True)
+    if not len(points):
+        return None
+    t = (points - origin) @ direction[0] / float(direction[0] @ direction[0])
+    ahead = np.flatnonzero(t >= 0)
+    if not len(ahead):
+        return None
+    first = ahead[np.argmin(t[ahead])]
+    return points[first], int(faces[first]), float(t[first])
 
 
 def frame_from_axis(origin, z_axis, x_hint=(1.0, 0.0, 0.0)) -> np.ndarray:

@@ -60,10 +60,8 @@ def open_viewer(
 
 
 def open_model_viewer(model: str | Path, *, show: bool = True):
-    """A napari viewer in 3-D with the model docks (:data:`MODEL_DOCKS`, opened through their
-    npe2 manifests as the Plugins menu opens them) on the ``model.json`` at ``model``; returns
-    ``(viewer, {display name: dock widget})``.  The docks draw bones, joint frames and action
-    lines (napari ``(z, y, x)`` mm, :mod:`workbench.napari.model_view`)."""
+    """A napari viewer with the model docks on the ``model.json`` at ``model`` (see
+    :func:`dock_model`); returns ``(viewer, {display name: dock widget})``."""
     import napari
 
     model = Path(model)
@@ -71,21 +69,30 @@ def open_model_viewer(model: str | Path, *, show: bool = True):
         raise WorkbenchError("no such model file", source=model)
     viewer = napari.Viewer(title="Anatomy workbench -- topological modeler", show=show)
     viewer.window.resize(*WINDOW_SIZE)
+    try:
+        return viewer, dock_model(viewer, model)
+    except WorkbenchError:
+        viewer.close()
+        raise
+
+
+def dock_model(viewer, model: str | Path) -> dict:
+    """Open the model docks (:data:`MODEL_DOCKS`, through their npe2 manifests, as the Plugins
+    menu opens them) on ``viewer``, each on the ``model.json`` at ``model``, in the 3-D view;
+    returns ``{display name: dock widget}``.  The docks draw bones, joint frames and action
+    lines (napari ``(z, y, x)`` mm, :mod:`workbench.napari.model_view`)."""
     viewer.dims.ndisplay = 3
     widgets = {}
     for plugin, name in MODEL_DOCKS:
         try:
             _, widget = viewer.window.add_plugin_dock_widget(plugin, name, tabify=bool(widgets))
         except (KeyError, LookupError, ValueError) as exc:
-            viewer.close()
             raise WorkbenchError(f"the {name} dock needs the {plugin} plugin (pip install -e plugins/{plugin}): {exc}") from None
-        widget.path.value = model
+        widget.path.value = Path(model)
         if widget.status.value.startswith("error"):
-            message = widget.status.value.removeprefix("error: ")
-            viewer.close()
-            raise WorkbenchError(message)
+            raise WorkbenchError(widget.status.value.removeprefix("error: "))
         widgets[name] = widget
-    return viewer, widgets
+    return widgets
 
 
 def surfaces_panel(viewer, widget):

@@ -37,6 +37,7 @@ class ModelDock(Container):
         self.bindings = Bindings()
         self.path = FileEdit(label="model", filter="*.json")
         self.status = Label(value="")
+        self.status.native.setWordWrap(True)  # long messages wrap instead of widening the dock (and shrinking the canvas)
         self.extend([self.path, *controls, self.status])
         self.path.changed.connect(self.open)
         for name in RESET_CHOICES_EVENTS:  # napari connects these when docking and never disconnects them

@@ -1,9 +1,13 @@
 """napari dock widget of the muscles plugin: brush attachments on bone surfaces, build action
 lines from ordered attachments, group them into muscles, save.
 
-Click points into the ``attachment brush`` Points layer on a bone surface (napari ``(z, y, x)``
-mm), then *add attachment*: the triangles within the brush radius of the surface point nearest
-the last point become the attachment.  *add wrap surface* places a cylinder (axis along a joint's
+Select the ``attachment brush`` Points layer and click on a bone (napari ``(z, y, x)`` mm): in
+the 3-D view the click is ray-cast onto the first bone surface under the cursor, in a 2-D slice
+view it snaps to the nearest bone surface point; the bone box follows the bone clicked and the
+triangles within the brush radius of the clicks are highlighted on the bone (vertex colours).
+A drag still turns the camera.  *add attachment* makes the highlighted triangles of the chosen
+bone the attachment (points put into the brush layer by other means are snapped to that bone)
+and clears the brush; the brush layer stays the active layer.  *add wrap surface* places a cylinder (axis along a joint's
 Z axis) or a sphere centred at the last brush point, on the chosen bone, for the listed lines.  Bones, joint frames and the action lines (polylines
 through the attachment centroids) are drawn with :mod:`workbench.napari.model_view`; the logic is
 :class:`workbench_muscles.editor.MuscleEditor`.  Registered through ``napari.yaml`` (npe2).
@@ -21,6 +25,11 @@ from workbench.napari.model_dock import ModelDock
 from workbench_muscles.editor import MuscleEditor
 
 BRUSH_LAYER = "attachment brush"
+#: RGBA of a bone's vertices outside and inside the brushed triangles
+BONE_RGBA = (1.0, 1.0, 1.0, 1.0)
+BRUSHED_RGBA = (1.0, 0.45, 0.0, 1.0)
+#: a press and release farther apart than this (canvas pixels) is a drag (camera), not a click
+CLICK_TOLERANCE_PX = 4.0
 
 
 def _names(text: str) -> list[str]:
@@ -32,6 +41,8 @@ class MusclesWidget(ModelDock):
 
     def __init__(self, napari_viewer, model_path=None):
         self.editor: MuscleEditor | None = None
+        self.brushed: dict[str, np.ndarray] = {}  # bone -> highlighted triangles
+        self._brush_bound = None
         # choices come from the open model, so napari's reset on layer changes keeps them
         self.bone = ComboBox(label="bone", choices=self.names(lambda: [b.name for b in self.editor.model.bones if b.mesh is not None]))
         self.kind = ComboBox(label="kind", choices=["origin", "guide", "insertion"])
@@ -70,25 +81,96 @@ class MusclesWidget(ModelDock):
                     self.add_muscle_button, self.wrap_name, self.wrap_type, self.wrap_axis, self.wrap_radius, self.wrap_length,
                     self.wrap_quadrant, self.wrap_lines, self.add_wrap_button, self.save_button]
         super().__init__(napari_viewer, controls, model_path=model_path)
+        self.radius.changed.connect(lambda _=None: self.guard(self.highlight))
+        self.bone.changed.connect(lambda _=None: self.guard(self.highlight))
 
     def load(self, path):
         self.editor = MuscleEditor.open(path)
+        self.brushed = {}
         self._draw()
         if BRUSH_LAYER not in self.viewer.layers:
             self.viewer.add_points(np.empty((0, 3)), name=BRUSH_LAYER, ndim=3, size=2, face_color="yellow")
+        brush = self.viewer.layers[BRUSH_LAYER]
+        brush.mode = "pan_zoom"  # clicks are picked on the surface here, not dropped on the camera plane
+        if self._brush_bound is not brush:  # one callback per brush layer, released on close
+            self.bindings.append(brush.mouse_drag_callbacks, self._on_press)
+            self._brush_bound = brush
+        self.viewer.layers.selection.active = brush
         self.status.value = f"{len(self.editor.model.attachments)} attachments, {len(self.editor.model.action_lines)} action lines"
 
+    # picking ----------------------------------------------------------------------------------
+    def _on_press(self, layer, event):
+        """Brush layer mouse callback: a click (press and release without a drag) picks."""
+        if self.editor is None or event.button != 1:
+            return
+        position, direction, pressed = np.asarray(event.position, float), event.view_direction, np.asarray(event.pos, float)
+        displayed = list(event.dims_displayed)
+        yield
+        dragged = False
+        while event.type == "mouse_move":
+            dragged = dragged or float(np.linalg.norm(np.asarray(event.pos, float) - pressed)) > CLICK_TOLERANCE_PX
+            yield
+        if not dragged:
+            self.guard(self.pick_at, position, direction if len(displayed) == 3 else None)
+
+    def pick_at(self, position, view_direction=None) -> None:
+        """Brush at the bone surface a click at napari world ``position`` (``(z, y, x)`` mm)
+        shows: with ``view_direction`` (3-D view, ``(z, y, x)``) the first visible bone surface
+        along the view ray, without it (2-D slice view) the nearest bone surface point."""
+        visible = [b.name for b in self.editor.model.bones if b.mesh is not None
+                   and f"bone {b.name}" in self.viewer.layers and self.viewer.layers[f"bone {b.name}"].visible]
+        direction = None if view_direction is None else np.asarray(view_direction, float)[::-1]
+        picked = self.editor.pick(np.asarray(position, float)[::-1], direction, bones=visible)
+        if picked is None:
+            self.status.value = "no bone under the click"
+            return
+        bone, point = picked
+        brush = self.viewer.layers[BRUSH_LAYER]
+        if bone != self.bone.value:  # a stroke stays on one bone
+            brush.data = np.empty((0, 3))
+            self.bone.value = bone
+        brush.add(point[::-1])
+        self.highlight()
+        self.status.value = f"brushed {len(self.brushed.get(bone, []))} triangles on {bone}"
+
+    def brush_points(self) -> np.ndarray:
+        """The brush layer's points as ``(x, y, z)`` mm in ``O0``."""
+        return np.asarray(self.viewer.layers[BRUSH_LAYER].data, float).reshape(-1, 3)[:, ::-1] if BRUSH_LAYER in self.viewer.layers else np.empty((0, 3))
+
+    def highlight(self) -> None:
+        """Colour the triangles the brush points select on the chosen bone (vertex colours)."""
+        if self.editor is None:
+            return
+        points, bone = self.brush_points(), self.bone.value
+        self.brushed = {bone: self.editor.brush_all(bone, points, radius_mm=self.radius.value)} if len(points) and bone else {}
+        for entry in self.editor.model.bones:
+            name = f"bone {entry.name}"
+            if name not in self.viewer.layers or entry.mesh is None:
+                continue
+            layer = self.viewer.layers[name]
+            triangles = self.brushed.get(entry.name)
+            if triangles is None or not len(triangles):
+                if layer.vertex_colors is not None:
+                    layer.vertex_colors = None
+                continue
+            colours = np.tile(np.asarray(BONE_RGBA, np.float32), (len(layer.data[0]), 1))
+            colours[np.unique(np.asarray(layer.data[1])[triangles])] = BRUSHED_RGBA
+            layer.vertex_colors = colours
+
     def _add_attachment(self):
-        points = np.asarray(self.viewer.layers[BRUSH_LAYER].data)
+        points = self.brush_points()
         if not len(points):
-            raise WorkbenchError("click a point on the bone surface into the 'attachment brush' layer first")
+            raise WorkbenchError("select the 'attachment brush' layer and click on the bone surface first")
         name = self.attachment_name.value.strip()
         if not name:
             raise WorkbenchError("name the attachment")
-        self.editor.add_attachment(name=name, bone=self.bone.value, kind=self.kind.value, point_o0=points[-1][::-1], radius_mm=self.radius.value)
+        triangles = self.editor.brush_all(self.bone.value, points, radius_mm=self.radius.value)
+        self.editor.add_attachment(name=name, bone=self.bone.value, kind=self.kind.value, triangles=triangles)
         attachment = self.editor.model.attachment(name)
         self.status.value = f"attachment {name}: {len(attachment.triangles)} triangles on {attachment.bone}"
+        self.viewer.layers[BRUSH_LAYER].data = np.empty((0, 3))
         self._draw()
+        self.highlight()
 
     def _add_line(self):
         architecture = {"optimal_fibre_length_mm": self.fibre_length.value or None, "tendon_slack_length_mm": self.tendon_slack.value or None,
@@ -120,9 +202,14 @@ class MusclesWidget(ModelDock):
         self.status.value = f"saved {self.editor.save(self.path.value)}"
 
     def _draw(self):
+        """Bones, frames, action lines and attachment centroids; the active layer stays the one
+        the user works in (drawing a new layer would make it the active one)."""
+        active = self.viewer.layers.selection.active
         show_model(self.viewer, self.editor.model, self.editor.model_dir, kin.forward_kinematics(self.editor.model))
         attachments = self.editor.model.attachments
         if attachments:
             posture = kin.forward_kinematics(self.editor.model)
             centroids = np.array([(posture.bones[a.bone] @ np.append(a.centroid, 1.0))[:3][::-1] for a in attachments])
             show(self.viewer, "points", "attachments", centroids, size=3, face_color="orange")
+        if active is not None and active in self.viewer.layers:
+            self.viewer.layers.selection.active = active
