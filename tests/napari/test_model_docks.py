@@ -110,17 +110,19 @@ def test_every_model_dock_from_the_plugins_menu_keeps_its_choices(make_napari_vi
 
 
 def test_the_joint_slider_moves_the_elbow_by_keys(make_napari_viewer, qtbot, template_path):
-    """Choose UH in the box with the mouse and keys, step the slider with the arrow keys: the
-    ulna drawn is the ulna of forward kinematics at the slider's value."""
+    """Choose UH in the box with keys, step the slider with Page Up in the 3-D view: every bone
+    and action line drawn is where forward kinematics puts it at the slider's value."""
     import trimesh
     from qtpy.QtCore import Qt
     from qtpy.QtWidgets import QSlider
 
     from workbench.model import kinematics as kin
     from workbench.model.entities import load_model
+    from workbench.napari.model_view import action_line_paths
 
     viewer = make_napari_viewer(show=True)
     dock, widget = open_dock(viewer, "workbench-joints", "Joints")
+    viewer.dims.ndisplay = 3  # the view the modeler works in (layer updates skip re-slicing there)
     widget.path.value = template_path
     box = widget.joint.native
     box.setFocus()
@@ -135,10 +137,17 @@ def test_the_joint_slider_moves_the_elbow_by_keys(make_napari_viewer, qtbot, tem
     value = widget.slider.value
     assert value > -57
     model = load_model(template_path)
-    frame = kin.forward_kinematics(model, {"UH": {"theta_u": value}}).bones["ulna"]
-    mesh = trimesh.load(template_path.parent / model.bone("ulna").mesh, force="mesh")
-    expected = (frame[:3, :3] @ mesh.vertices.T).T + frame[:3, 3]
-    np.testing.assert_allclose(np.asarray(viewer.layers["bone ulna"].data[0])[:, ::-1], expected, atol=1e-6)
+    posture = kin.forward_kinematics(model, {"UH": {"theta_u": value}})
+    # every bone is drawn where it is (those the slider moves were redrawn, the others kept)
+    for bone in model.bones:
+        mesh = trimesh.load(template_path.parent / bone.mesh, force="mesh")
+        frame = posture.bones[bone.name]
+        expected = (frame[:3, :3] @ mesh.vertices.T).T + frame[:3, 3]
+        np.testing.assert_allclose(np.asarray(viewer.layers[f"bone {bone.name}"].data[0])[:, ::-1], expected, atol=1e-6)
+    lines = viewer.layers["action lines"]
+    assert set(lines.shape_type) == {"path"} and len(lines.data) == len(model.action_lines)
+    for shown, path in zip(lines.data, action_line_paths(model, posture).values()):
+        np.testing.assert_allclose(shown, path, atol=1e-9)
     close_with_the_cross(qtbot, dock)
 
 

@@ -13,6 +13,7 @@ interface, so the dock widgets of the plugins share one way of drawing.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,23 @@ from workbench.model.entities import Model
 
 REFERENCE_COLOUR = "royalblue"
 RELATIVE_COLOUR = "hotpink"
+#: metadata key of a bone's Surface layer: the 4 x 4 frame (``O0``, mm) its vertices were drawn at
+FRAME_KEY = "workbench_frame"
+#: meshes read by :func:`bone_surfaces`: (file, mtime_ns, size) -> (vertices (x, y, z) mm, faces)
+_MESHES: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+_MESH_CACHE_SIZE = 256
+
+
+def _mesh_arrays(file: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (mm, the bone frame) and faces of a mesh file, read once while it is unchanged."""
+    stat = file.stat()
+    key = (str(file.resolve()), stat.st_mtime_ns, stat.st_size)
+    if key not in _MESHES:
+        if len(_MESHES) >= _MESH_CACHE_SIZE:
+            _MESHES.pop(next(iter(_MESHES)))
+        mesh = read_mesh(file)
+        _MESHES[key] = (np.asarray(mesh.vertices, float), np.asarray(mesh.faces))
+    return _MESHES[key]
 
 
 def to_napari(points) -> np.ndarray:
@@ -31,15 +49,16 @@ def to_napari(points) -> np.ndarray:
     return np.asarray(points, float)[..., ::-1]
 
 
-def bone_surfaces(model: Model, model_dir, posture: kin.Posture) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Bone name -> ``(vertices (z, y, x) mm, faces)`` at ``posture``."""
+def bone_surfaces(model: Model, model_dir, posture: kin.Posture, *, bones=None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Bone name -> ``(vertices (z, y, x) mm, faces)`` at ``posture`` (every bone with a mesh,
+    or those named in ``bones``); mesh files are read once while they are unchanged."""
     out = {}
     for bone in model.bones:
-        if bone.mesh is None:
+        if bone.mesh is None or (bones is not None and bone.name not in bones):
             continue
-        mesh = read_mesh(Path(model_dir) / bone.mesh)
-        vertices = (posture.bones[bone.name] @ np.column_stack([mesh.vertices, np.ones(len(mesh.vertices))]).T).T[:, :3]
-        out[bone.name] = (to_napari(vertices), np.asarray(mesh.faces))
+        vertices, faces = _mesh_arrays(Path(model_dir) / bone.mesh)
+        frame = posture.bones[bone.name]
+        out[bone.name] = (to_napari(vertices @ frame[:3, :3].T + frame[:3, 3]), faces)
     return out
 
 
@@ -62,25 +81,56 @@ def action_line_paths(model: Model, posture: kin.Posture) -> dict[str, np.ndarra
 def show(viewer, kind: str, name: str, data, **kwargs):
     """Refresh layer ``name`` with ``data``, or add it with ``viewer.add_<kind>``.
 
-    Shapes layers are replaced rather than refreshed: assigning new data to one would reset the
-    shape types of paths whose count changed.
+    A Shapes layer keeps its layer when the number of shapes is unchanged (each shape given its
+    ``shape_type`` again, so paths stay paths) and is replaced otherwise: assigning a different
+    number of shapes would reset their types.  Refreshing in place sends no layer-list events,
+    so the docks' choice boxes and the active layer are left alone.
     """
     if name in viewer.layers:
+        layer = viewer.layers[name]
         if kind != "shapes":
-            layer = viewer.layers[name]
             layer.data = data
+            return layer
+        shape_type = kwargs.get("shape_type")
+        if shape_type is not None and len(layer.data) == len(data) and set(layer.shape_type) <= {shape_type}:
+            layer.data = [(np.asarray(shape), shape_type) for shape in data]
             return layer
         viewer.layers.remove(name)
     return getattr(viewer, f"add_{kind}")(data, name=name, **kwargs)
 
 
+def _moved(viewer, name: str, frame) -> bool:
+    """Whether bone layer ``name`` is missing or was drawn at a frame other than ``frame``."""
+    return name not in viewer.layers or not np.array_equal(viewer.layers[name].metadata.get(FRAME_KEY), frame)
+
+
 def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix: str = "") -> None:
-    """Bones, joint frames (reference blue, relative pink) and action lines on ``viewer``."""
-    for bone, surface in bone_surfaces(model, model_dir, posture).items():
-        show(viewer, "surface", f"{prefix}bone {bone}", surface, opacity=0.6)
-    if posture.reference:
-        show(viewer, "vectors", f"{prefix}reference frames", frame_vectors(posture.reference.values()), edge_color=REFERENCE_COLOUR, edge_width=1.5)
-        show(viewer, "vectors", f"{prefix}relative frames", frame_vectors(posture.relative.values()), edge_color=RELATIVE_COLOUR, edge_width=1.5)
-    paths = list(action_line_paths(model, posture).values())
-    if paths:
-        show(viewer, "shapes", f"{prefix}action lines", paths, shape_type="path", edge_color="crimson", edge_width=1.0)
+    """Bones, joint frames (reference blue, relative pink) and action lines on ``viewer``.
+
+    Only bones whose frame changed since they were last drawn get new vertices (a joint slider
+    moves the bones distal to its joint, not the whole skeleton)."""
+    moved = [b.name for b in model.bones if b.mesh is not None and _moved(viewer, f"{prefix}bone {b.name}", posture.bones[b.name])]
+    with _unsliced(viewer):
+        for bone, surface in bone_surfaces(model, model_dir, posture, bones=moved).items():
+            layer = show(viewer, "surface", f"{prefix}bone {bone}", surface, opacity=0.6)
+            layer.metadata[FRAME_KEY] = np.array(posture.bones[bone], float)
+        if posture.reference:
+            show(viewer, "vectors", f"{prefix}reference frames", frame_vectors(posture.reference.values()), edge_color=REFERENCE_COLOUR, edge_width=1.5)
+            show(viewer, "vectors", f"{prefix}relative frames", frame_vectors(posture.relative.values()), edge_color=RELATIVE_COLOUR, edge_width=1.5)
+        paths = list(action_line_paths(model, posture).values())
+        if paths:
+            show(viewer, "shapes", f"{prefix}action lines", paths, shape_type="path", edge_color="crimson", edge_width=1.0)
+
+
+@contextmanager
+def _unsliced(viewer):
+    """While every axis is displayed (the 3-D view of 3-D layers), hold back the dims point
+    events that a moved layer's new extent sends: napari would re-slice every layer for them
+    (recomputing all bones' normals, ~0.5 s on the template), though a slice of a fully
+    displayed layer does not depend on the point.  In a 2-D slice view nothing is held back."""
+    dims = viewer.dims
+    if dims.ndisplay < dims.ndim:
+        yield
+        return
+    with dims.events.point.blocker(), dims.events.current_step.blocker():
+        yield
