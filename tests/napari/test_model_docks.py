@@ -341,3 +341,39 @@ def test_a_drag_turns_the_camera_and_brushes_nothing(make_napari_viewer, qtbot, 
     assert len(viewer.layers[BRUSH_LAYER].data) == 0
     assert tuple(camera.angles) != before
     dock.close()
+
+
+def test_an_attachment_brushed_by_a_click_is_saved_and_reopened(make_napari_viewer, qtbot, ball_path, tmp_path):
+    """Brush by a click, type a 'save to' file, press *save* with the mouse: the model field (and
+    the open model) stay as they were, and the file reopened in a new dock holds the attachment."""
+    from qtpy.QtCore import Qt
+    from qtpy.QtWidgets import QApplication, QLineEdit
+
+    from workbench.model.entities import load_model
+
+    viewer = make_napari_viewer(show=True)
+    dock, widget = viewer.window.add_plugin_dock_widget("workbench-muscles", "Muscles")
+    widget.path.value = ball_path
+    viewer.dims.ndisplay = 3
+    camera = camera_of(viewer)
+    camera.angles, camera.center, camera.zoom = (0.0, 0.0, 90.0), tuple(CENTRE[::-1]), 12.0
+    QApplication.processEvents()
+    height, width = np.asarray(canvas_of(viewer).size, float)
+    click(qtbot, viewer, width / 2, height / 2)
+    attachment = brushed_attachment(widget, "site")
+    target = tmp_path / "edited" / "model.json"
+    field = widget.save_path.native.findChild(QLineEdit)
+    field.setFocus()
+    qtbot.keyClicks(field, str(target))
+    qtbot.keyClick(field, Qt.Key.Key_Return)
+    qtbot.mouseClick(widget.save_button.native, Qt.MouseButton.LeftButton)
+    assert widget.status.value.startswith("saved"), widget.status.value
+    assert widget.path.value == ball_path and "site" in {a.name for a in widget.editor.model.attachments}
+    assert [a.name for a in load_model(ball_path).attachments] == []  # the source untouched
+    close_with_the_cross(qtbot, dock)
+    dock, reopened = viewer.window.add_plugin_dock_widget("workbench-muscles", "Muscles")
+    reopened.path.value = target
+    saved = reopened.editor.model.attachment("site")
+    assert saved.triangles == attachment.triangles and saved.centroid == pytest.approx(attachment.centroid)
+    assert reopened.bone.choices == ("ball", "pebble")
+    close_with_the_cross(qtbot, dock)

@@ -76,6 +76,18 @@ class ModelDock(Container):
     def loaded(self) -> None:
         """Called after :meth:`load` succeeded and the choice boxes were refilled."""
 
+    def save_target(self):
+        """Where *save* writes: the dock's ``save_path`` field ("save to") when filled, else the
+        model file that is open -- so saving elsewhere never needs the model field changed (which
+        would re-open that path)."""
+        target = getattr(self, "save_path", None)
+        target = target.value if target is not None else None
+        if target is None or str(target) in ("", "."):
+            target = self.path.value
+        if target is None or str(target) in ("", "."):
+            raise WorkbenchError("choose where to save the model (the 'save to' field)")
+        return target
+
     def guard(self, action, *args) -> bool:
         """Run ``action``; a :class:`WorkbenchError` (or a value a control refuses) is shown in
         the status line, never raised into Qt (which aborts the process on an exception in a

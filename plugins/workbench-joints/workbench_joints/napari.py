@@ -8,7 +8,7 @@ Bones, reference (blue) and relative (pink) joint frames and action lines are dr
 
 from __future__ import annotations
 
-from magicgui.widgets import ComboBox, FloatSlider, PushButton
+from magicgui.widgets import ComboBox, FileEdit, FloatSlider, PushButton
 
 from workbench.napari.model_view import show_model
 from workbench.napari.model_dock import ModelDock
@@ -25,6 +25,7 @@ class JointsWidget(ModelDock):
         self.parameter = ComboBox(label="parameter", choices=self.names(lambda: self.editor.parameters(self.joint.value)))
         self.slider = FloatSlider(label="value (deg / mm)", min=-180, max=180)
         self.limit_buttons = {which: PushButton(text=f"set {which}") for which in ("min", "max", "rest")}
+        self.save_path = FileEdit(label="save to (empty: the model)", mode="w", filter="*.json", nullable=True)
         self.save_button = PushButton(text="save")
         self.joint.changed.connect(lambda _: self._parameters())
         self.parameter.changed.connect(lambda _: self._range())
@@ -32,7 +33,7 @@ class JointsWidget(ModelDock):
         for which, button in self.limit_buttons.items():
             button.changed.connect(lambda _=None, which=which: self.guard(self._set_limit, which))
         self.save_button.changed.connect(lambda _=None: self.guard(self._save))
-        controls = [self.joint, self.parameter, self.slider, *self.limit_buttons.values(), self.save_button]
+        controls = [self.joint, self.parameter, self.slider, *self.limit_buttons.values(), self.save_path, self.save_button]
         super().__init__(napari_viewer, controls, model_path=model_path)
 
     def load(self, path):
@@ -78,7 +79,7 @@ class JointsWidget(ModelDock):
         self._draw()
 
     def _save(self):
-        written = self.editor.save(self.path.value)
+        written = self.editor.save(self.save_target())
         self.status.value = f"saved {written}"
 
     def _draw(self):

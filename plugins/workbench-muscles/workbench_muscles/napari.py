@@ -16,7 +16,7 @@ through the attachment centroids) are drawn with :mod:`workbench.napari.model_vi
 from __future__ import annotations
 
 import numpy as np
-from magicgui.widgets import ComboBox, FloatSpinBox, LineEdit, PushButton
+from magicgui.widgets import ComboBox, FileEdit, FloatSpinBox, LineEdit, PushButton
 
 from workbench.errors import WorkbenchError
 from workbench.model import kinematics as kin
@@ -69,6 +69,7 @@ class MusclesWidget(ModelDock):
         self.wrap_quadrant = ComboBox(label="quadrant", choices=["all", "+x", "-x", "+y", "-y"])
         self.wrap_lines = LineEdit(label="lines wrapping over it")
         self.add_wrap_button = PushButton(text="add wrap surface")
+        self.save_path = FileEdit(label="save to (empty: the model)", mode="w", filter="*.json", nullable=True)
         self.save_button = PushButton(text="save")
         self.add_attachment_button.changed.connect(lambda _=None: self.guard(self._add_attachment))
         self.add_line_button.changed.connect(lambda _=None: self.guard(self._add_line))
@@ -79,7 +80,7 @@ class MusclesWidget(ModelDock):
                     self.line_attachments, self.muscle_name, self.pcsa, self.fibre_length, self.tendon_slack, self.pennation,
                     self.add_line_button, self.strength, self.group_lines,
                     self.add_muscle_button, self.wrap_name, self.wrap_type, self.wrap_axis, self.wrap_radius, self.wrap_length,
-                    self.wrap_quadrant, self.wrap_lines, self.add_wrap_button, self.save_button]
+                    self.wrap_quadrant, self.wrap_lines, self.add_wrap_button, self.save_path, self.save_button]
         super().__init__(napari_viewer, controls, model_path=model_path)
         self.radius.changed.connect(lambda _=None: self.guard(self.highlight))
         self.bone.changed.connect(lambda _=None: self.guard(self.highlight))
@@ -199,7 +200,7 @@ class MusclesWidget(ModelDock):
         self._draw()
 
     def _save(self):
-        self.status.value = f"saved {self.editor.save(self.path.value)}"
+        self.status.value = f"saved {self.editor.save(self.save_target())}"
 
     def _draw(self):
         """Bones, frames, action lines and attachment centroids; the active layer stays the one
