@@ -165,7 +165,7 @@ def real_ct(folder):
     reference = iso_contour(image, 115.0, front_bone)[:-1]
     for seed in (1, 2, 3):
         start = rough_polygon(reference, np.random.default_rng(seed), max_offset=3.0, vertices=(14, 16))
-        row(f"mandible 40 (seed {seed})", image, start, reference, preset="bone", capture_range=5.0)
+        row(f"mandible 40 (seed {seed})", image, start, reference, preset="bone", capture_range=2.5)
 
 
 def timed(run, repeats, times, name, preset):

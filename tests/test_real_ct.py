@@ -62,7 +62,7 @@ def test_snake_fits_mandible(volume):
 
     reference = iso_contour(image, 115.0, front_bone)[:-1]
     start = rough_polygon(reference, np.random.default_rng(1), max_offset=3.0, vertices=(14, 16))
-    result = fit(image, start, preset="bone", capture_range=5.0)
+    result = fit(image, start, preset="bone", capture_range=2.5)  # mm: 5 px at the 0.5 mm reference pixel
     d = boundary_distances(result.points, reference)
     before = boundary_distances(start, reference)
     assert np.median(d) < 0.8, np.median(d)

@@ -40,8 +40,8 @@ def test_polarity_selects_the_right_edge():
     inner = disk_image(centre=centre, radius=25.0, noise=0.5, seed=1)
     ring = outer - inner
     start = rough_circle(centre, 30.0, vertices=12, offset=1.0)
-    bright = fit_contour(ring, start, preset="bone", polarity="bright_inside", capture_range=8)
-    dark = fit_contour(ring, start, preset="bone", polarity="dark_inside", capture_range=8)
+    bright = fit_contour(ring, start, preset="bone", polarity="bright_inside", capture_range=4.0)
+    dark = fit_contour(ring, start, preset="bone", polarity="dark_inside", capture_range=4.0)
     assert np.median(np.hypot(*(bright - centre).T)) == pytest.approx(35.0, abs=0.2)
     assert np.median(np.hypot(*(dark - centre).T)) == pytest.approx(25.0, abs=0.2)
 
@@ -72,7 +72,7 @@ def test_gradient_argument_matches_internal_gradient():
     import cv2
 
     image = disk_image()
-    smoothed = cv2.GaussianBlur(image, (0, 0), presets()["bone"].smoothing, borderType=cv2.BORDER_REPLICATE)
+    smoothed = cv2.GaussianBlur(image, (0, 0), presets()["bone"].in_pixels().smoothing, borderType=cv2.BORDER_REPLICATE)
     start = rough_circle((80.3, 77.6), 35.2)
     a = fit_contour(image, start, preset="bone")
     b = fit_contour(image, start, preset="bone", gradient=sobel3d(smoothed[None])[:, 0])

@@ -186,3 +186,15 @@ def test_settle_clamps_and_damps_reversing_points():
     np.testing.assert_allclose(gain, [0.5, 0.25, 0.625])  # reversed, reversed, steady
     np.testing.assert_allclose(step[2], [0.0, 0.0])  # clamped at the far border too
     assert largest == pytest.approx(0.5)
+
+
+def test_srgb_to_lab_matches_skimage_for_every_input_type():
+    from skimage.color import rgb2lab
+
+    from workbench.segmentation import _snake_kernels as kernels
+
+    rgb = np.random.default_rng(5).integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    rgb[0, :8] = [[0, 0, 0], [255, 255, 255], [255, 0, 0], [0, 255, 0], [0, 0, 255], [10, 10, 10], [250, 240, 200], [200, 180, 60]]
+    expected = rgb2lab(rgb)
+    for image in (rgb, rgb.astype(np.float32), rgb.astype(np.uint16) * 257):
+        np.testing.assert_allclose(kernels.srgb_to_lab(image), expected, atol=0.01)

@@ -108,12 +108,22 @@ class Labeller:
             raise WorkbenchError(f"slice {slice_index} is outside the {depth} {axis} slices")
         return int(slice_index)
 
+    def pixel_mm(self, axis: str) -> float:
+        """The in-plane pixel size (mm; the larger of the two) of the slices along ``axis``."""
+        return float(max(self.oriented(axis).spacing[1:]))
+
+    def in_pixels(self, axis: str, params):
+        """``params`` (lengths in mm) for the slices along ``axis``
+        (:meth:`workbench.segmentation.snake.SnakeParameters.in_pixels`)."""
+        return params.in_pixels(self.pixel_mm(axis))
+
     def edge_slice(self, axis: str, params, slice_index: int) -> tuple[np.ndarray, np.ndarray]:
         """(grey ``(Y, X)``, 3-D Sobel gradient ``(3, Y, X)``) of one slice for ``params``' grey
         conversion and smoothing -- what ``workbench segment`` computes for the same slice."""
         from workbench.segmentation.segment import edge_volume
 
         slice_index = self.check_slice(axis, slice_index)
+        params = self.in_pixels(axis, params)
         key = (AXES[axis_index(axis)], params.channel, params.colour, params.smoothing, slice_index)
         with self._lock:
             if key in self._edges:
@@ -134,6 +144,7 @@ class Labeller:
         import cv2
 
         grey, _ = self.edge_slice(axis, params, slice_index)
+        params = self.in_pixels(axis, params)
         if params.smoothing <= 0:
             return grey
         return cv2.GaussianBlur(np.ascontiguousarray(grey, dtype=np.float32), (0, 0), params.smoothing, borderType=cv2.BORDER_REPLICATE)
@@ -143,7 +154,8 @@ class Labeller:
         from workbench.segmentation.snake import fit
 
         grey, gradient = self.edge_slice(axis, params, slice_index)
-        return fit(grey, polygon, preset=params, gradient=gradient, neighbours=neighbours)
+        pixel_mm = self.pixel_mm(axis)
+        return fit(grey, polygon, preset=params.in_pixels(pixel_mm), gradient=gradient, neighbours=neighbours, spacing=pixel_mm)
 
 
 # ----------------------------------------------------------------------------------------------

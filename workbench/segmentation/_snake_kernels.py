@@ -558,3 +558,96 @@ def region_samples(field, reach, inside, lag, stride):
                 na += 1
     return inner[:ni], outer[:no], apart[:nd], adjacent[:na]
 
+
+
+@_jit
+def robust_level(values):
+    """Median and 1.4826 MAD (at least 1e-6) of ``values``, as
+    :func:`workbench.segmentation.septum.tissue_level` (in float64, by selection)."""
+    copy = values.astype(np.float64)
+    centre = np.median(copy)
+    spread = 1.4826 * np.median(np.abs(copy - centre))
+    return centre, max(spread, 1e-6)
+
+
+@_jit
+def linear_quantile(values, q):
+    """The ``q`` quantile of ``values`` with linear interpolation (``np.quantile``'s default)."""
+    return np.quantile(values.astype(np.float64), q)
+
+
+# ----------------------------------------------------------------------------------------------
+# colour
+# ----------------------------------------------------------------------------------------------
+_CBRT_TABLE_SIZE = 8192
+_CBRT_TOP = 1.25  # X/Xn, Y/Yn, Z/Zn of sRGB colours stay below 1.0001
+
+
+def _lab_tables():
+    """Look-up tables of :func:`srgb_to_lab`: the sRGB transfer function of the 256 levels of an
+    8-bit channel, and CIE's ``f(t)`` (cube root above ``(6/29)^3``, linear below) on a
+    uniform grid of ``t`` in ``[0, _CBRT_TOP]``."""
+    level = np.arange(256) / 255.0
+    linear = np.where(level <= 0.04045, level / 12.92, ((level + 0.055) / 1.055) ** 2.4)
+    t = np.linspace(0.0, _CBRT_TOP, _CBRT_TABLE_SIZE + 1)
+    cbrt = np.where(t > (6.0 / 29.0) ** 3, np.cbrt(t), t / (3.0 * (6.0 / 29.0) ** 2) + 4.0 / 29.0)
+    return linear, cbrt
+
+
+_LINEAR_TABLE, _CBRT_TABLE = _lab_tables()
+# sRGB (D65) to XYZ, each row divided by the white point's component (Xn, Yn, Zn)
+_XYZ = np.array([[0.412453, 0.357580, 0.180423], [0.212671, 0.715160, 0.072169], [0.019334, 0.119193, 0.950227]])
+_XYZ_WHITE = _XYZ / np.array([[0.950456], [1.0], [1.088754]])
+
+
+@_jit
+def _lab_f(t, table, top):
+    position = min(max(t, 0.0), top) * ((len(table) - 1) / top)
+    low = min(int(position), len(table) - 2)
+    fraction = position - low
+    return table[low] + fraction * (table[low + 1] - table[low])
+
+
+@_jit
+def _linear(value, scale, is_byte, linear_table):
+    if is_byte:
+        return linear_table[int(value)]
+    v = min(max(float(value) * scale, 0.0), 1.0)
+    return v / 12.92 if v <= 0.04045 else ((v + 0.055) / 1.055) ** 2.4
+
+
+@_jit
+def _srgb_to_lab(rgb, scale, is_byte, linear_table, cbrt_table, top, matrix):
+    height, width = rgb.shape[0], rgb.shape[1]
+    out = np.empty((height, width, 3), dtype=np.float32)
+    m00, m01, m02 = matrix[0, 0], matrix[0, 1], matrix[0, 2]
+    m10, m11, m12 = matrix[1, 0], matrix[1, 1], matrix[1, 2]
+    m20, m21, m22 = matrix[2, 0], matrix[2, 1], matrix[2, 2]
+    for r in range(height):
+        for c in range(width):
+            red = _linear(rgb[r, c, 0], scale, is_byte, linear_table)
+            green = _linear(rgb[r, c, 1], scale, is_byte, linear_table)
+            blue = _linear(rgb[r, c, 2], scale, is_byte, linear_table)
+            fx = _lab_f(m00 * red + m01 * green + m02 * blue, cbrt_table, top)
+            fy = _lab_f(m10 * red + m11 * green + m12 * blue, cbrt_table, top)
+            fz = _lab_f(m20 * red + m21 * green + m22 * blue, cbrt_table, top)
+            out[r, c, 0] = 116.0 * fy - 16.0
+            out[r, c, 1] = 500.0 * (fx - fy)
+            out[r, c, 2] = 200.0 * (fy - fz)
+    return out
+
+
+def srgb_to_lab(rgb):
+    """CIE L*a*b* (D65; L in [0, 100]) ``(h, w, 3)`` float32 of an sRGB image ``(h, w, 3+)``
+    (uint8, uint16 or floats on the 0-255 scale), as ``cv2.cvtColor(rgb / 255, COLOR_RGB2Lab)``
+    (within 0.01), in one compiled pass: the 8-bit transfer function and the cube root are
+    tabulated (the cube root interpolated linearly on 8193 points, error below 1e-5)."""
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3:
+        raise ValueError("srgb_to_lab needs an (h, w, 3) image")
+    rgb = rgb[..., :3]
+    is_byte = rgb.dtype == np.uint8
+    scale = 1.0 / 65535.0 if rgb.dtype == np.uint16 else 1.0 / 255.0
+    if not is_byte and rgb.dtype not in (np.uint16, np.float32, np.float64):
+        rgb = rgb.astype(np.float32)
+    return _srgb_to_lab(rgb, scale, is_byte, _LINEAR_TABLE, _CBRT_TABLE, _CBRT_TOP, _XYZ_WHITE)

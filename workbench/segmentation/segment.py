@@ -39,6 +39,7 @@ def edge_volume(volume: Volume, params, slab, *, polygons=None, projection=None)
     from workbench.segmentation.preprocess import smooth_slices, to_grey
 
     first, stop = slab
+    params = params.in_pixels(float(max(volume.spacing[1:])))  # lengths in mm -> px (no-op if already px)
     array = np.asarray(volume.array[first:stop])
     if volume.is_lazy and not np.isfinite(array).all():
         raise WorkbenchError(f"slices {first}-{stop - 1} contain NaN or infinite values")
@@ -80,7 +81,7 @@ def segment_document(
     ``memory_budget`` bytes (one block, computed once, unless the volume is large); with
     ``channel = auto`` on a colour volume, per structure (label), from the projection of its
     colours learnt over all its rough polygons.  Bounds in mm are converted with the volume's
-    in-plane spacing.  Returns a new document with fitted ``points``, per contour a ``fit``
+    in-plane spacing, and so are the preset's lengths (mm, :meth:`workbench.segmentation.snake.SnakeParameters.in_pixels`).  Returns a new document with fitted ``points``, per contour a ``fit``
     record (iterations, converged, energy, weak fraction, ``verdict``: ``fitted`` / ``partly
     weak`` / ``failed: kept the rough polygon``, ...) and ``confidence``, one value in [0, 1]
     per point (low along weak stretches).
@@ -109,8 +110,10 @@ def segment_document(
     total = len(contours) * (2 if neighbours else 1)
     done = 0
     spacing = tuple(volume.spacing[1:])
+    pixel_mm = float(max(spacing))
     for (name, label), indices in by_preset.items():
-        params = resolve_parameters(name, modality, **overrides)
+        # lengths in mm -> pixels of these slices (the grey slab, septa and fits all use them)
+        params = resolve_parameters(name, modality, **overrides).in_pixels(pixel_mm)
         polygons = defaultdict(list)
         for i in indices:
             polygons[contours[i].slice].append(contours[i].array())

@@ -80,7 +80,7 @@ import numpy as np
 
 from workbench.contours import box_around, perimeter, resample_closed, self_intersections, signed_area
 from workbench.errors import WorkbenchError, plain
-from workbench.segmentation.septum import SeptumFilter, tissue_level
+from workbench.segmentation.septum import SeptumFilter
 
 POLARITIES = ("bright_inside", "dark_inside", "any")
 #: which candidate along a normal is the boundary (:func:`workbench.segmentation._snake_kernels.best_edges`)
@@ -98,6 +98,13 @@ _EVIDENCE_SIGNIFICANCE = 4.0  # robust noise SDs of contrast for an edge to coun
 _WEIGHTED_CONVERGENCE = False
 _NO_WEIGHT = np.empty(0)
 _FREE_STEPS = 10  # steps in which loops may form (and are cut off at once) before none may
+#: the pixel size (mm) the built-in presets were tuned at (the phantom's CT)
+REFERENCE_PIXEL_MM = 0.5
+#: preset keys that are lengths (or lengths per unit time): in mm, converted to pixels with the
+#: slice's pixel size by :meth:`SnakeParameters.in_pixels`
+LENGTH_KEYS = ("smoothing", "capture_range", "region_inset", "side_offset", "point_spacing", "tolerance",
+               "max_excursion", "balloon", "region_speed", "septum_length", "septum_offset")
+_R = REFERENCE_PIXEL_MM
 
 
 # ----------------------------------------------------------------------------------------------
@@ -105,9 +112,16 @@ _FREE_STEPS = 10  # steps in which loops may form (and are cut off at once) befo
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SnakeParameters:
-    """All parameters of a fit; see ``workbench/data/presets.toml`` for their meaning."""
+    """All parameters of a fit; see ``workbench/data/presets.toml`` for their meaning.
 
-    smoothing: float = 1.0
+    Lengths (:data:`LENGTH_KEYS`) are in mm; :meth:`in_pixels` converts them for a slice's
+    pixel size (a fit does so itself, given ``spacing``).  ``reference_pixel_mm`` is the pixel
+    size below which they are physical: on a finer image every length covers as many mm (and
+    so more pixels), on a coarser one it keeps the pixels it has at ``reference_pixel_mm`` --
+    a search or a smoothing cannot shrink below what the pixel grid resolves, and a polygon
+    drawn on a coarse image is as loose in pixels as on a fine one."""
+
+    smoothing: float = 1.0 * _R
     elasticity: float = 0.05
     rigidity: float = 0.02
     speed: float = 1.0
@@ -116,17 +130,17 @@ class SnakeParameters:
     channel: str = "luminance"
     colour: tuple[float, float, float] | None = None
     transverse_weight: float = 0.0
-    capture_range: float = 8.0
+    capture_range: float = 8.0 * _R
     search_decay: float = 0.3
     balloon: float = 0.0
     region_tolerance: float = 0.0
     region_speed: float = 0.0
-    region_inset: float = 1.5
+    region_inset: float = 1.5 * _R
     tangential_smoothing: float = 0.0
     neighbour_weight: float = 0.3
-    point_spacing: float = 1.0
+    point_spacing: float = 1.0 * _R
     max_iterations: int = 200
-    tolerance: float = 0.01
+    tolerance: float = 0.01 * _R
     # anatomical edge choice (workbench.segmentation._snake_kernels.best_edges): which candidate is the
     # boundary, how far either side of it the grey levels are compared, and how significant
     # (in SDs of the noise of that comparison) the contrast must be
@@ -147,14 +161,15 @@ class SnakeParameters:
     # off unless a preset turns it on
     septum_gain: float = 0.0
     septum_polarity: str = SeptumFilter.polarity
-    septum_length: float = SeptumFilter.length
+    septum_length: float = SeptumFilter.length * _R
     septum_depth: float = SeptumFilter.depth
-    septum_offset: float = SeptumFilter.offset
+    septum_offset: float = SeptumFilter.offset * _R
     septum_orientations: int = SeptumFilter.orientations
     septum_foreign: float = SeptumFilter.foreign
     septum_threshold: float = SeptumFilter.threshold
     septum_saturation: float = SeptumFilter.saturation
     septum_sharpness: float = SeptumFilter.sharpness
+    reference_pixel_mm: float = REFERENCE_PIXEL_MM
     description: str = ""
 
     def __post_init__(self):
@@ -182,17 +197,33 @@ class SnakeParameters:
         for name in ("speed", "edge_gain", "capture_range", "point_spacing", "tolerance", "region_inset"):
             if getattr(self, name) <= 0:
                 raise WorkbenchError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.reference_pixel_mm > 0:
+            raise WorkbenchError(f"reference_pixel_mm must be > 0, got {self.reference_pixel_mm}")
         if self.max_iterations < 1:
             raise WorkbenchError(f"max_iterations must be >= 1, got {self.max_iterations}")
         self.septum_filter()  # checks the septum_* parameters
 
     @property
+    def scale(self) -> float:
+        """Pixels of the fitted slice per pixel at ``reference_pixel_mm`` (1 in mm units)."""
+        return 1.0
+
+    @property
     def leash_reach(self) -> float:
-        """How far (px) a point may stray from the user's polygon: the capture range and 2 px,
-        or less if ``max_excursion`` (px) says so (``max_excursion_mm`` needs the pixel size:
-        :func:`_leash_reach`)."""
-        reach = self.capture_range + 2.0
+        """How far a point may stray from the user's polygon (px, of :meth:`in_pixels`'
+        parameters): the capture range and 2 reference pixels, or less if ``max_excursion``
+        says so (``max_excursion_mm`` needs the pixel size: :func:`_leash_reach`)."""
+        reach = self.capture_range + 2.0 * self.scale
         return min(reach, self.max_excursion) if self.max_excursion > 0 else reach
+
+    def in_pixels(self, pixel_mm: float | None = None) -> "PixelParameters":
+        """These parameters for a slice of ``pixel_mm`` mm pixels (``None``: unknown, taken as
+        ``reference_pixel_mm``): every length of :data:`LENGTH_KEYS` divided by
+        ``min(pixel_mm, reference_pixel_mm)``.  The point spacing being a length, a contour
+        on an upsampled image has as many points as on the original, its geometry scaled, so
+        elasticity and rigidity (per point, relative to the edge force) are unchanged and
+        the same preset gives the same contour in mm."""
+        return _in_pixels(self, None if pixel_mm is None else float(pixel_mm))
 
     @property
     def edge_rule_name(self) -> str:
@@ -202,6 +233,33 @@ class SnakeParameters:
     def septum_filter(self):
         """The :class:`workbench.segmentation.septum.SeptumFilter` of the ``septum_*`` parameters."""
         return SeptumFilter.from_parameters(self)
+
+
+@dataclass(frozen=True)
+class PixelParameters(SnakeParameters):
+    """:class:`SnakeParameters` whose lengths are pixels of one slice (:meth:`SnakeParameters.in_pixels`);
+    ``pixel_scale`` is that slice's pixels per pixel at ``reference_pixel_mm``."""
+
+    pixel_scale: float = 1.0
+
+    @property
+    def scale(self) -> float:
+        return self.pixel_scale
+
+    def in_pixels(self, pixel_mm: float | None = None) -> "PixelParameters":
+        """Already in pixels: these parameters."""
+        return self
+
+
+@functools.lru_cache(maxsize=256)
+def _in_pixels(params: SnakeParameters, pixel_mm: float | None) -> PixelParameters:
+    reference = params.reference_pixel_mm
+    if pixel_mm is not None and not (np.isfinite(pixel_mm) and pixel_mm > 0):
+        raise WorkbenchError(f"pixel size must be positive mm, got {plain(pixel_mm)}")
+    size = reference if pixel_mm is None else min(pixel_mm, reference)
+    scale = reference / size
+    values = {name: getattr(params, name) / size for name in LENGTH_KEYS}
+    return PixelParameters(**(params.__dict__ | values), pixel_scale=scale)
 
 
 @functools.cache
@@ -261,6 +319,8 @@ def resolve_parameters(preset: str | SnakeParameters = "bone", modality: str | N
         base = modality_presets()[preset, modality or "ct"]
     if not overrides:
         return base
+    if isinstance(base, PixelParameters):
+        return dataclasses.replace(base, **overrides)
     return _parameters({**base.__dict__, **overrides}, preset if isinstance(preset, str) else "custom")
 
 
@@ -399,7 +459,8 @@ class EdgeField:
     def profiles(self, points: np.ndarray, offsets: np.ndarray):
         """The outward normals of the closed polygon ``points`` (slice ``(row, col)``), and the
         channels ``(N, T, 4)`` and the transverse gradient ``(N, T)`` (empty if unused)
-        sampled bilinearly at ``points + offsets[t] * normals``."""
+        sampled bilinearly at ``points + offsets[t] * normals``.  (OpenCV's remap, SIMD and
+        fixed-point, is 2-3x faster here than a compiled scalar loop.)"""
         import cv2
 
         from workbench.segmentation import _snake_kernels as kernels
@@ -565,10 +626,11 @@ def fit_contour(image, polygon, *, preset="bone", gradient=None, neighbours=(), 
     neighbours : sequence of (K, 2) arrays
         Fitted contours of the same structure on adjacent slices, ``(row, col)``.
     spacing : float or (dy, dx), optional
-        Pixel size in mm: bounds given in mm (``max_excursion_mm``) are converted with it;
-        without it they do not apply.
+        Pixel size in mm (``(dy, dx)``: the larger counts).  The preset's lengths are mm and
+        are converted with it (:meth:`SnakeParameters.in_pixels`); without it the pixel is
+        taken to be ``reference_pixel_mm`` and ``max_excursion_mm`` does not apply.
     **overrides
-        Any preset parameter, e.g. ``elasticity=0.2``.
+        Any preset parameter, e.g. ``elasticity=0.2``; lengths in mm (``capture_range=3.0``).
     """
     return fit(image, polygon, preset=preset, gradient=gradient, neighbours=neighbours, spacing=spacing, **overrides).points
 
@@ -577,8 +639,9 @@ def fit(image, polygon, *, preset="bone", gradient=None, neighbours=(), spacing=
     """:func:`fit_contour` returning the full :class:`SnakeFit` (iterations, convergence, energy,
     per-point edge strength and confidence, weak stretches, verdict)."""
     params = resolve_parameters(preset, modality_of(image) if isinstance(preset, str) else None, **overrides)
+    pixel_mm = _pixel_mm(spacing)
     with _opencv_single_threaded():
-        return _fit(image, polygon, params, gradient, neighbours, _pixel_mm(spacing))
+        return _fit(image, polygon, params.in_pixels(pixel_mm), gradient, neighbours, pixel_mm)
 
 
 def _pixel_mm(spacing) -> float | None:
@@ -600,7 +663,7 @@ def _fit(image, polygon, params: SnakeParameters, gradient, neighbours, pixel_mm
     points = validate_polygon(polygon, shape)
     if signed_area(points) < 0:
         points = points[::-1]
-    box = _search_box(points, shape, _leash_reach(params) + 8.0)
+    box = _search_box(points, shape, _leash_reach(params) + 8.0 * params.scale)
     fill = params.region_tolerance > 0 or params.side_offset > 0
     if gradient is not None:
         gradient = np.asarray(gradient)
@@ -668,8 +731,10 @@ def _grey(image: np.ndarray, params: SnakeParameters, box, polygon=None) -> np.n
     if crop.ndim == 2:
         return crop
     if params.channel == "auto":
+        # CIE Lab once, for learning the projection and applying it
+        lab = _lab(crop)
         shifted = np.asarray(polygon, dtype=float) - (r0, c0)
-        return colour_discriminant(crop, [shifted], params).apply(crop)
+        return _discriminant(*_colour_bands(lab, shifted, _leash_reach(params)), params).project(lab)
     from workbench.segmentation.preprocess import grey_image
 
     return grey_image(crop, channel=params.channel, colour=params.colour)
@@ -699,16 +764,22 @@ class ColourProjection:
 
     def apply(self, rgb: np.ndarray) -> np.ndarray:
         """The grey image ``(...)`` float32 of an sRGB array ``(..., 3)`` (uint8, uint16 or 0-255 floats)."""
-        return (_lab(rgb) @ np.asarray(self.weights, dtype=np.float32)).astype(np.float32)
+        return self.project(_lab(rgb))
+
+    def project(self, lab: np.ndarray) -> np.ndarray:
+        """The grey image ``(...)`` float32 of CIE L*a*b* colours ``(..., 3)`` (:func:`_lab`)."""
+        w0, w1, w2 = (np.float32(w) for w in self.weights)
+        return w0 * lab[..., 0] + w1 * lab[..., 1] + w2 * lab[..., 2]
 
 
 def _lab(rgb: np.ndarray) -> np.ndarray:
-    import cv2
+    """CIE L*a*b* (D65) float32 ``(..., 3)`` of sRGB colours ``(..., 3+)`` (uint8, uint16 or
+    0-255 floats): :func:`workbench.segmentation._snake_kernels.srgb_to_lab`."""
+    from workbench.segmentation import _snake_kernels as kernels
 
     rgb = np.asarray(rgb)[..., :3]
-    scale = 1.0 / 65535.0 if rgb.dtype == np.uint16 else 1.0 / 255.0
-    flat = rgb.reshape(-1, 1, 3).astype(np.float32) * np.float32(scale)
-    return cv2.cvtColor(np.clip(flat, 0.0, 1.0), cv2.COLOR_RGB2Lab).reshape(rgb.shape)
+    flat = rgb.reshape(-1, 1, 3) if rgb.ndim < 3 else rgb.reshape(-1, rgb.shape[-2], 3)
+    return kernels.srgb_to_lab(flat).reshape(rgb.shape)
 
 
 _BAND_SAMPLES = 20000
@@ -748,28 +819,38 @@ def colour_discriminant(rgb: np.ndarray, polygons, params: SnakeParameters, *, s
     whichever way the polygon missed it.  For the ``cortex`` rule the inside is the band
     tissue's colours only (:func:`_band_tissue`): the marrow's colour may be the fat's.  Where
     luminance separates the two sides the discriminant is close to luminance; where it does
-    not (white cortex against yellow fat) it finds the colour difference."""
-    import cv2
-
+    not (white cortex against yellow fat) it finds the colour difference.  The colours are
+    learnt once per contour (or structure), never per step of a fit."""
     band = _leash_reach(params)
     inner, outer, depth = [], [], []
     for k, polygon in enumerate(polygons):
         image = rgb if slices is None else rgb[slices[k]]
         polygon = np.asarray(polygon, dtype=float)
-        box = _search_box(polygon, image.shape[:2], band + 1.0)
-        (r0, r1), (c0, c1) = box
-        local = polygon - (r0, c0)
-        shape = (r1 - r0, c1 - c0)
-        outline = np.full(shape, 255, dtype=np.uint8)
-        cv2.polylines(outline, [_fixed_point(local)], True, 0, thickness=1, lineType=cv2.LINE_8, shift=4)
-        distance = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_3)
-        near = distance <= band
-        inside = _inside(local, (0, 0), shape)
-        lab = _lab(image[r0:r1, c0:c1])
-        inner.append(lab[near & inside])
-        outer.append(lab[near & ~inside])
-        depth.append(distance[near & inside])
-    inner, outer, depth = np.concatenate(inner), np.concatenate(outer), np.concatenate(depth)
+        (r0, r1), (c0, c1) = _search_box(polygon, image.shape[:2], band + 1.0)
+        sides = _colour_bands(_lab(image[r0:r1, c0:c1]), polygon - (r0, c0), band)
+        for collected, values in zip((inner, outer, depth), sides):
+            collected.append(values)
+    return _discriminant(np.concatenate(inner), np.concatenate(outer), np.concatenate(depth), params)
+
+
+def _colour_bands(lab: np.ndarray, polygon: np.ndarray, band: float):
+    """The Lab colours ``(K, 3)`` within ``band`` px inside and outside the closed ``polygon``
+    (``(row, col)`` of the ``lab`` region), and the inner ones' distances (px) to its outline."""
+    import cv2
+
+    shape = lab.shape[:2]
+    outline = np.full(shape, 255, dtype=np.uint8)
+    cv2.polylines(outline, [_fixed_point(polygon)], True, 0, thickness=1, lineType=cv2.LINE_8, shift=4)
+    distance = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_3)
+    near = distance <= band
+    inside = _inside(polygon, (0, 0), shape)
+    within, beyond = near & inside, near & ~inside
+    return lab[within], lab[beyond], distance[within]
+
+
+def _discriminant(inner: np.ndarray, outer: np.ndarray, depth: np.ndarray, params: SnakeParameters) -> ColourProjection:
+    """The Fisher discriminant of ``inner`` against ``outer`` Lab colours (see
+    :func:`colour_discriminant`; ``depth``: the inner colours' distances to the outline)."""
     if len(inner) < 10 or len(outer) < 10:
         return ColourProjection((1.0, 0.0, 0.0), 0.0)  # too little to learn from: lightness
     rng = np.random.default_rng(0)
@@ -902,23 +983,23 @@ class _Search:
         # every other pixel: robust statistics of thousands of pixels need no more
         stride = 2 if field.inside.size > 4000 else 1
         inner, outer, differences, adjacent = kernels.region_samples(field.channels, float(self.reach), field.inside, 2 * self.side, stride)
-        _, contrast_noise = tissue_level(differences)
-        _, pixel_noise = tissue_level(adjacent)
+        _, contrast_noise = kernels.robust_level(differences)
+        _, pixel_noise = kernels.robust_level(adjacent)
         min_contrast = self.params.edge_significance * contrast_noise
         rule, low, high = self.rule, 0.0, 0.0
         if min(len(inner), len(outer)) < 20:
             rule = 0
         elif rule == 1:
             dark = self.polarity == 1
-            background = float(np.quantile(outer, 0.9 if dark else 0.1))
-            body = float(np.median(inner))
+            background = float(kernels.linear_quantile(outer, 0.9 if dark else 0.1))
+            body = float(kernels.robust_level(inner)[0])
             tolerance = max(3.0 * pixel_noise, 0.25 * abs(body - background))
             middle = 0.5 * (body + background)
             low, high = (background - tolerance, middle) if dark else (middle, background + tolerance)
         elif rule == 2:
             dark = self.polarity == 1
-            band = float(np.quantile(inner, 0.05 if dark else 0.95))
-            surround = float(np.median(outer))
+            band = float(kernels.linear_quantile(inner, 0.05 if dark else 0.95))
+            surround = float(kernels.robust_level(outer)[0])
             low = high = 0.5 * (band + surround)
         self.classify = (rule, self.side, float(min_contrast), low, high, self.params.outer_share)
 
@@ -931,9 +1012,13 @@ class _Search:
         """Robust grey level (median, 1.4826 MAD) of the structure: over the user's polygon
         deeper than ``region_inset`` from its outline, where it is the structure even if the
         outline strays into the neighbours (sampling just inside the outline is not)."""
+        from workbench.segmentation import _snake_kernels as kernels
+
         deep = field.inside & (field.dist >= self.inset * _SEARCH_STEP)
         values = field.grey[deep] if np.count_nonzero(deep) >= 20 else field.grey[field.inside]
-        centre, spread = tissue_level(values)
+        if not len(values):
+            raise WorkbenchError("no pixels to learn the structure's grey level from")
+        centre, spread = kernels.robust_level(values)
         # a noise-free structure has no spread: then grey levels within 0.1 % of the region's
         # contrast count as its tissue (a zero spread would match nothing but exact values)
         contrast = float(field.grey.max() - field.grey.min())
@@ -1033,12 +1118,12 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     # muscle takes faint edges, but on a slice without any edge it must not claim success)
     judge = search
     if search.side <= 0 or params.edge_significance < _EVIDENCE_SIGNIFICANCE:
-        judge = _Search(dataclasses.replace(params, side_offset=max(params.side_offset, 1.0),
+        judge = _Search(dataclasses.replace(params, side_offset=max(params.side_offset, params.scale),
                                             edge_significance=max(params.edge_significance, _EVIDENCE_SIGNIFICANCE)), pixel_mm)
         judge.tissue = search.tissue
         judge.learn_levels(field)
     _, offset, strength, _ = judge.best_edges(field, x)
-    confidence = kernels.confidence(strength) * np.clip(1.5 - 0.5 * np.abs(offset), 0.0, 1.0)
+    confidence = kernels.confidence(strength) * np.clip(1.5 - 0.5 * np.abs(offset) / params.scale, 0.0, 1.0)
     weak = confidence < 0.3
     energy = _energy(x, strength, params)
     verdict = VERDICTS[0]
