@@ -117,21 +117,31 @@ class Labeller:
         (:meth:`workbench.segmentation.snake.SnakeParameters.in_pixels`)."""
         return params.in_pixels(self.pixel_mm(axis))
 
-    def edge_slice(self, axis: str, params, slice_index: int) -> tuple[np.ndarray, np.ndarray]:
+    def edge_slice(self, axis: str, params, slice_index: int, septum_polygons=None, *, projection=None) -> tuple[np.ndarray, np.ndarray]:
         """(grey ``(Y, X)``, 3-D Sobel gradient ``(3, Y, X)``) of one slice for ``params``' grey
-        conversion and smoothing -- what ``workbench segment`` computes for the same slice."""
+        conversion and smoothing -- what ``workbench segment`` computes for the same slice.
+
+        With ``septum_polygons`` ({slice: [(N, 2) ``(row, col)`` rough polygons of the preset's
+        structures]} on this slice and its neighbours) and a preset with ``septum_gain`` > 0,
+        the thin septa between those structures are drawn in first, as ``workbench segment``
+        does (:func:`workbench.segmentation.septum.slab_septa`; the filter averages through the
+        neighbouring slices of the volume).  ``projection`` (a
+        :class:`workbench.segmentation.snake.ColourProjection`) turns colour into grey for
+        ``channel = auto``."""
         from workbench.segmentation.segment import edge_volume
 
         slice_index = self.check_slice(axis, slice_index)
         params = self.in_pixels(axis, params)
-        key = (AXES[axis_index(axis)], params.channel, params.colour, params.smoothing, slice_index)
+        septa = septum_polygons if params.septum_gain > 0 and septum_polygons else None
+        key = (AXES[axis_index(axis)], params.channel, params.colour, params.smoothing, slice_index, _polygons_key(septa, params),
+               None if projection is None else projection.weights)
         with self._lock:
             if key in self._edges:
                 self._edges.move_to_end(key)
                 return self._edges[key]
         volume = self.oriented(axis)
         first = max(slice_index - 1, 0)
-        grey, gradient = edge_volume(volume, params, (first, min(slice_index + 2, volume.shape[0])))
+        grey, gradient = edge_volume(volume, params, (first, min(slice_index + 2, volume.shape[0])), polygons=septa, projection=projection)
         entry = (grey[slice_index - first], np.ascontiguousarray(gradient[:, slice_index - first]))
         with self._lock:
             self._edges[key] = entry
@@ -149,13 +159,43 @@ class Labeller:
             return grey
         return cv2.GaussianBlur(np.ascontiguousarray(grey, dtype=np.float32), (0, 0), params.smoothing, borderType=cv2.BORDER_REPLICATE)
 
-    def fit(self, axis: str, params, slice_index: int, polygon, *, neighbours=()):
-        """:func:`workbench.segmentation.snake.fit` of a ``(row, col)`` polygon on one slice."""
-        from workbench.segmentation.snake import fit
+    def fit(self, axis: str, params, slice_index: int, polygon, *, neighbours=(), septum_polygons=None, colour_polygons=None):
+        """:func:`workbench.segmentation.snake.fit` of a ``(row, col)`` polygon on one slice
+        (lengths of ``params`` in mm, converted with the slices' pixel size), on
+        :meth:`edge_slice` (with the septum filter for ``septum_polygons``).  On a colour volume
+        a preset with ``channel = auto`` (the cryosection presets) first learns the structure's
+        colour projection (:func:`workbench.segmentation.snake.colour_discriminant`) from
+        ``polygon`` and ``colour_polygons`` ({slice: [rough polygons of the structure]}, its
+        neighbouring slices'), as ``workbench segment`` learns it from all of them."""
+        from workbench.segmentation.snake import colour_discriminant, fit
 
-        grey, gradient = self.edge_slice(axis, params, slice_index)
         pixel_mm = self.pixel_mm(axis)
-        return fit(grey, polygon, preset=params.in_pixels(pixel_mm), gradient=gradient, neighbours=neighbours, spacing=pixel_mm)
+        params = params.in_pixels(pixel_mm)
+        projection = None
+        if self.volume.is_colour and params.channel == "auto":
+            slice_index = self.check_slice(axis, slice_index)
+            pairs = [(slice_index, np.asarray(polygon, dtype=float))]
+            pairs += [(k, np.asarray(p, dtype=float)) for k, shapes in sorted((colour_polygons or {}).items()) for p in shapes]
+            stack = self.oriented(axis).array
+            projection = colour_discriminant(stack, [p for _, p in pairs], params, slices=[k for k, _ in pairs])
+        grey, gradient = self.edge_slice(axis, params, slice_index, septum_polygons, projection=projection)
+        return fit(grey, polygon, preset=params, gradient=gradient, neighbours=neighbours, spacing=pixel_mm)
+
+
+def _polygons_key(polygons, params) -> tuple:
+    """A cache key for the septum polygons an edge slice was computed with (and the septum
+    settings that use them)."""
+    if not polygons:
+        return ()
+    import hashlib
+
+    digest = hashlib.sha1()
+    for k in sorted(polygons):
+        digest.update(str(k).encode())
+        for polygon in polygons[k]:
+            digest.update(np.ascontiguousarray(polygon, dtype=float).tobytes())
+    settings = tuple(getattr(params, name) for name in params.__dataclass_fields__ if name.startswith("septum_")) + (params.region_inset,)
+    return (digest.hexdigest(), settings)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -175,6 +215,12 @@ class FitJob:
     uid: int | None = None
     neighbours: tuple = ()
     replaces: tuple[int, ...] = ()
+    #: {slice: [(row, col) rough polygons]} of the preset's structures around ``slice`` for the
+    #: septum filter (``None``: the preset has none)
+    septum_polygons: dict | None = None
+    #: {slice: [(row, col) rough polygons]} of the structure on the neighbouring slices, from
+    #: which a colour projection (``channel = auto``) is learnt with ``polygon``
+    colour_polygons: dict | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -194,16 +240,50 @@ def _fitted_neighbours(session: Session, structure: str, axis: str, slice_index:
     )
 
 
+def septum_polygons(session: Session, structure: str, axis: str, slice_index: int, *, extra=()) -> dict | None:
+    """The rough polygons (the drawn ones; the fitted points where none is kept) of every
+    structure with ``structure``'s preset on ``slice_index`` and its neighbouring slices, for
+    the septum filter of presets with ``septum_gain`` > 0 (``None`` otherwise) -- what
+    ``workbench segment`` learns the tissue from and filters around; ``extra`` are
+    ``(slice, polygon)`` pairs not yet in the session (a propagated contour)."""
+    params = session.parameters(structure)
+    if params.septum_gain <= 0:
+        return None
+    preset = session.state.structure(structure).preset
+    names = {s.name for s in session.state.structures if s.preset == preset}
+    polygons: dict[int, list] = {}
+    for k in (slice_index - 1, slice_index, slice_index + 1):
+        for c in session.contours(axis=axis, slice=k):
+            if c.structure in names:
+                polygons.setdefault(k, []).append(np.asarray(c.rough if c.rough is not None else c.points, dtype=float))
+    for k, polygon in extra:
+        polygons.setdefault(int(k), []).append(np.asarray(polygon, dtype=float))
+    return polygons or None
+
+
+def _structure_polygons(session: Session, structure: str, axis: str, slice_index: int) -> dict:
+    """The rough polygons (else the points) of ``structure`` on the slices next to ``slice_index``."""
+    polygons: dict[int, list] = {}
+    for k in (slice_index - 1, slice_index + 1):
+        for c in session.contours(structure=structure, axis=axis, slice=k):
+            polygons.setdefault(k, []).append(np.asarray(c.rough if c.rough is not None else c.points, dtype=float))
+    return polygons
+
+
 def refit_jobs(session: Session, uids) -> list[FitJob]:
-    """Refit contours from their rough polygons with their structure's parameters, neighbour
-    reinforcement from the fitted contours on the adjacent slices."""
+    """Refit contours from their rough polygons with their structure's parameters (for the
+    image's modality), neighbour reinforcement from the fitted contours on the adjacent slices
+    and, for presets with a septum filter, the septa between the preset's structures."""
     jobs = []
     for uid in uids:
         record = session.contour(uid)
-        params = session.state.structure(record.structure).parameters()
+        params = session.parameters(record.structure)
         polygon = record.rough if record.rough is not None else record.points
         neighbours = _fitted_neighbours(session, record.structure, record.axis, record.slice)
-        jobs.append(FitJob(record.structure, record.axis, record.slice, polygon, params, uid=uid, neighbours=neighbours))
+        septa = septum_polygons(session, record.structure, record.axis, record.slice)
+        colours = _structure_polygons(session, record.structure, record.axis, record.slice)
+        jobs.append(FitJob(record.structure, record.axis, record.slice, polygon, params, uid=uid, neighbours=neighbours, septum_polygons=septa,
+                           colour_polygons=colours))
     return jobs
 
 
@@ -224,14 +304,15 @@ def propagate_jobs(session: Session, labeller: Labeller, structure: str, *, axis
 
 def _carry(session: Session, sources: list[ContourRecord], target: int, *, replaces=()) -> list[FitJob]:
     structure, axis = sources[0].structure, sources[0].axis
-    params = session.state.structure(structure).parameters()
+    params = session.parameters(structure)
     beyond = tuple(
         c.points for c in session.contours(structure=structure, axis=axis, slice=target + int(np.sign(target - sources[0].slice)))
         if c.fit is not None
     )
     neighbours = tuple(s.points for s in sources) + beyond
+    septa = septum_polygons(session, structure, axis, target, extra=[(target, s.points) for s in sources])
     return [
-        FitJob(structure, axis, target, source.points, params, neighbours=neighbours, replaces=replaces if i == 0 else ())
+        FitJob(structure, axis, target, source.points, params, neighbours=neighbours, replaces=replaces if i == 0 else (), septum_polygons=septa)
         for i, source in enumerate(sources)
     ]
 
@@ -240,7 +321,8 @@ def run_job(labeller: Labeller, job: FitJob) -> FitOutcome:
     """Fit one job (safe in a worker thread); a polygon the snake rejects becomes an error
     message instead of an exception, so one bad polygon does not stop a batch."""
     try:
-        result = labeller.fit(job.axis, job.params, job.slice, job.polygon, neighbours=job.neighbours)
+        result = labeller.fit(job.axis, job.params, job.slice, job.polygon, neighbours=job.neighbours, septum_polygons=job.septum_polygons,
+                              colour_polygons=job.colour_polygons)
     except WorkbenchError as exc:
         return FitOutcome(job, None, f"{job.structure} on slice {job.slice}: {exc}")
     return FitOutcome(job, result)
@@ -254,7 +336,7 @@ def apply_outcomes(session: Session, outcomes, *, description: str, merge_key=No
             if outcome.result is None:
                 continue
             job, result = outcome.job, outcome.result
-            record = dict(points=result.points, rough=job.polygon, fit=result.info(), weak=result.weak)
+            record = dict(points=result.points, rough=job.polygon, fit=result.info(), weak=result.weak, confidence=result.confidence)
             if job.uid is not None and session.has_contour(job.uid):
                 session.update_contour(job.uid, **record)
                 uids.append(job.uid)
@@ -291,7 +373,8 @@ def fit_range(session: Session, labeller: Labeller, structure: str, *, axis: str
 
 def _with_neighbours(job: FitJob, previous: list[ContourRecord]) -> FitJob:
     extra = tuple(p.points for p in previous)
-    return FitJob(job.structure, job.axis, job.slice, job.polygon, job.params, uid=job.uid, neighbours=extra + job.neighbours)
+    return FitJob(job.structure, job.axis, job.slice, job.polygon, job.params, uid=job.uid, neighbours=extra + job.neighbours,
+                  septum_polygons=job.septum_polygons, colour_polygons=job.colour_polygons)
 
 
 def _as_record(outcome: FitOutcome) -> ContourRecord:
@@ -325,6 +408,43 @@ def weak_stretches(points, weak, *, min_points: int = 3) -> list[np.ndarray]:
     if current:
         runs.append(current)
     return [points[run] for run in runs if len(run) >= min_points]
+
+
+#: confidence below which a point is weak (:class:`workbench.segmentation.snake.SnakeFit`)
+WEAK_CONFIDENCE = 0.3
+_CONFIDENCE_BINS = (0.1, 0.2)
+
+
+def confidence_stretches(points, weak, confidence, *, min_points: int = 3) -> list[tuple[np.ndarray, float]]:
+    """The :func:`weak_stretches` of a closed ``(row, col)`` contour cut where the per-point
+    ``confidence`` changes band (below 0.1, 0.1-0.2, 0.2-0.3), each with its mean confidence:
+    ``[(polyline (K, 2), confidence)]``, consecutive pieces sharing their end point.  Without
+    ``confidence`` (contours fitted before it was kept) each stretch has confidence 0."""
+    stretches = weak_stretches(points, weak, min_points=min_points)
+    if confidence is None or len(confidence) != len(points):
+        return [(run, 0.0) for run in stretches]
+    points = np.asarray(points, dtype=float)
+    confidence = np.asarray(confidence, dtype=float)
+    index = {tuple(p): i for i, p in enumerate(points)}
+    pieces = []
+    for run in stretches:
+        values = np.array([confidence[index[tuple(p)]] for p in run])
+        band = np.digitize(values, _CONFIDENCE_BINS)
+        start = 0
+        for k in range(1, len(run) + 1):
+            if k == len(run) or band[k] != band[start]:
+                stop = min(k + 1, len(run))  # share the next piece's first point: no gap
+                if stop - start >= 2:
+                    pieces.append((run[start:stop], float(values[start:k].mean())))
+                start = k
+    return pieces
+
+
+def confidence_colour(confidence: float) -> tuple[float, float, float, float]:
+    """RGBA of a weak stretch: red where no edge supports it at all (confidence 0), through
+    orange to yellow at the weak threshold (:data:`WEAK_CONFIDENCE`)."""
+    share = float(np.clip(confidence / WEAK_CONFIDENCE, 0.0, 1.0))
+    return (1.0, share, 0.0, 1.0)
 
 
 def quality_text(record: ContourRecord) -> str:

@@ -41,11 +41,13 @@ class Structure:
     preset: str
     overrides: tuple[tuple[str, object], ...] = ()
 
-    def parameters(self):
-        """The :class:`workbench.segmentation.snake.SnakeParameters` this structure is fitted with."""
+    def parameters(self, modality: str | None = None):
+        """The :class:`workbench.segmentation.snake.SnakeParameters` this structure is fitted with,
+        on an image of ``modality`` (``ct`` or ``cryosection``, the preset's variant for colour
+        images; ``None``: CT).  Lengths are in mm."""
         from workbench.segmentation.snake import resolve_parameters
 
-        return resolve_parameters(self.preset, **dict(self.overrides))
+        return resolve_parameters(self.preset, modality, **dict(self.overrides))
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,7 +57,8 @@ class ContourRecord:
     ``points`` are ``(row, col)`` of slice ``slice`` along ``axis``; ``rough`` is the polygon the
     contour was fitted from (refits start there, not from the previous fit); ``fit`` is
     :meth:`workbench.segmentation.snake.SnakeFit.info` (``None`` for a contour not fitted since its last
-    edit) and ``weak`` flags each point where the image edge was weak.
+    edit), ``weak`` flags each point where the image edge was weak and ``confidence`` is the
+    fit's per-point confidence in [0, 1] (:attr:`workbench.segmentation.snake.SnakeFit.confidence`).
     """
 
     uid: int
@@ -66,6 +69,7 @@ class ContourRecord:
     rough: np.ndarray | None = None
     fit: Mapping | None = None
     weak: np.ndarray | None = None
+    confidence: np.ndarray | None = None
 
     def same_points(self, points) -> bool:
         points = np.asarray(points, dtype=float)
@@ -120,6 +124,9 @@ class Session:
         self.sidecar = Path(sidecar) if sidecar is not None else None
         self.saver = saver
         self.image = dict(image or {})
+        #: the labelled image's modality (``ct`` or ``cryosection``: colour), which picks each
+        #: preset's variant (:meth:`parameters`); set by the dock when it opens an image
+        self.modality: str | None = None
         self.state = SessionState()
         self.restore_message = ""
         self._undo: list[tuple[SessionState, str, object]] = []
@@ -211,6 +218,10 @@ class Session:
         return description
 
     # -- structures ----------------------------------------------------------------------------
+    def parameters(self, name: str):
+        """The snake parameters of structure ``name`` for this session's image modality."""
+        return self._current.structure(name).parameters(self.modality)
+
     def add_structure(self, name: str, *, preset: str = "bone", colour: str | None = None) -> Structure:
         """Add a structure (names are unique; the preset must exist)."""
         from workbench.segmentation.snake import resolve_parameters
@@ -267,7 +278,7 @@ class Session:
         structure = state.structure(name)
         overrides = dict(structure.overrides) | {parameter: value}
         candidate = replace(structure, overrides=tuple(sorted(overrides.items())))
-        candidate.parameters()  # raises a WorkbenchError for unknown names or bad values
+        candidate.parameters(self.modality)  # raises a WorkbenchError for unknown names or bad values
         self._replace_structure(state, candidate, f"{name}: {parameter} = {value}")
 
     def reset_parameters(self, name: str) -> None:
@@ -302,22 +313,22 @@ class Session:
         except KeyError:
             raise WorkbenchError(f"no contour with id {uid}") from None
 
-    def add_contour(self, structure: str, *, axis: str, slice: int, points, rough=None, fit=None, weak=None) -> int:
+    def add_contour(self, structure: str, *, axis: str, slice: int, points, rough=None, fit=None, weak=None, confidence=None) -> int:
         """Add a contour; ``points`` ``(N, 2)`` are ``(row, col)`` of slice ``slice`` along
         ``axis``.  Returns its id."""
         state = self._current
         state.structure(structure)
-        record = _record(state.next_uid, structure, axis, slice, points, rough=rough, fit=fit, weak=weak)
+        record = _record(state.next_uid, structure, axis, slice, points, rough=rough, fit=fit, weak=weak, confidence=confidence)
         contours = dict(state.contours) | {record.uid: record}
         self._set(replace(state, contours=contours, next_uid=state.next_uid + 1), f"add {structure} contour")
         return record.uid
 
-    def update_contour(self, uid: int, *, points, rough=None, fit=None, weak=None, slice: int | None = None) -> None:
+    def update_contour(self, uid: int, *, points, rough=None, fit=None, weak=None, confidence=None, slice: int | None = None) -> None:
         """Replace a contour's points (``(row, col)``), rough polygon and fit record (optionally
         moving it to another slice)."""
         state = self._current
         old = self.contour(uid)
-        record = _record(uid, old.structure, old.axis, old.slice if slice is None else slice, points, rough=rough, fit=fit, weak=weak)
+        record = _record(uid, old.structure, old.axis, old.slice if slice is None else slice, points, rough=rough, fit=fit, weak=weak, confidence=confidence)
         self._set(replace(state, contours=dict(state.contours) | {uid: record}), f"edit {old.structure} contour")
 
     def remove_contours(self, uids: Iterable[int]) -> None:
@@ -453,13 +464,15 @@ def _session_json(state: SessionState, image: Mapping) -> dict:
     }
 
 
-def _record(uid, structure, axis, slice_, points, *, rough=None, fit=None, weak=None) -> ContourRecord:
+def _record(uid, structure, axis, slice_, points, *, rough=None, fit=None, weak=None, confidence=None) -> ContourRecord:
     if axis not in AXES:
         raise WorkbenchError(f"unknown axis {axis!r}; choose one of {', '.join(AXES)}")
     points = _frozen(points)
     if points.ndim != 2 or points.shape[1] != 2 or len(points) < 3 or not np.isfinite(points).all():
         raise WorkbenchError(f"{structure} contour: expected >= 3 finite (row, col) points, got shape {points.shape}")
-    return ContourRecord(uid, structure, axis, int(slice_), points, _frozen(rough), fit, _weak_flags(weak))
+    if confidence is not None and len(confidence) != len(points):
+        confidence = None  # belongs to other points (e.g. a fit's, after an edit)
+    return ContourRecord(uid, structure, axis, int(slice_), points, _frozen(rough), fit, _weak_flags(weak), _frozen(confidence))
 
 
 def _record_json(record: ContourRecord) -> dict:
@@ -476,6 +489,8 @@ def _record_json(record: ContourRecord) -> dict:
         data["fit"] = dict(record.fit)
     if record.weak is not None:
         data["weak"] = np.flatnonzero(record.weak).tolist()
+    if record.confidence is not None:
+        data["confidence"] = np.round(record.confidence, 3).tolist()
     return data
 
 
@@ -499,7 +514,8 @@ def _parse_session(sidecar: Path, image: Mapping) -> SessionState:
             if "weak" in c:
                 weak = np.zeros(len(c["points"]), dtype=bool)
                 weak[np.asarray(c["weak"], dtype=int)] = True
-            record = _record(int(c["uid"]), c["structure"], c["axis"], c["slice"], c["points"], rough=c.get("rough"), fit=c.get("fit"), weak=weak)
+            record = _record(int(c["uid"]), c["structure"], c["axis"], c["slice"], c["points"], rough=c.get("rough"), fit=c.get("fit"), weak=weak,
+                             confidence=c.get("confidence"))
             contours[record.uid] = record
         next_uid = max([int(data.get("next_uid", 1)), *(uid + 1 for uid in contours)])
     except (KeyError, TypeError, ValueError, IndexError) as exc:

@@ -227,6 +227,8 @@ class LabellingWidget(Container):
         else:
             self.session = Session(image=image)
             message = "session kept in memory (no autosave file)"
+        # colour volumes are cryosections: each preset's cryosection variant (channel = auto ...)
+        self.session.modality = "cryosection" if volume.is_colour else "ct"
         self._session_bindings.subscribe(self.session, self._on_session_changed)
         self.show_status(message if self.session.state.structures else f"{message}; add a structure to start")
         self.set_axis(self.axis_choice.value, force=True)

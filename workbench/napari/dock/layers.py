@@ -225,7 +225,9 @@ class ContourLayers:
 
     # -- overlays --------------------------------------------------------------------------
     def update_weak_stretches(self) -> None:
-        """Show in magenta where the shown slice's contours found a weak edge."""
+        """Show where the shown slice's contours found a weak edge, coloured by the fit's
+        per-point confidence (red: no edge at all, through orange to yellow near the weak
+        threshold; :func:`workbench.napari.labelling.confidence_stretches`)."""
         dock = self.dock
         if dock.labeller is None:
             return
@@ -234,12 +236,14 @@ class ContourLayers:
         if WEAK_LAYER in self.viewer.layers and _same_records(self._weak_shown, records):
             return
         self._weak_shown = records
-        paths = [labelling.slice_to_data(r.axis, r.slice, run) for r in records for run in labelling.weak_stretches(r.points, r.weak)]
-        layer = self.overlay(WEAK_LAYER, "shapes", edge_color="magenta", edge_width=2 * EDGE_WIDTH, face_color="transparent", ndim=3)
+        pieces = [(r, run, c) for r in records for run, c in labelling.confidence_stretches(r.points, r.weak, r.confidence)]
+        paths = [labelling.slice_to_data(r.axis, r.slice, run) for r, run, _ in pieces]
+        colours = [labelling.confidence_colour(c) for _, _, c in pieces]
+        layer = self.overlay(WEAK_LAYER, "shapes", edge_color="red", edge_width=2 * EDGE_WIDTH, face_color="transparent", ndim=3)
         if len(layer.data) or paths:
             layer.data = []
         if paths:
-            layer.add(paths, shape_type="path", edge_color="magenta", edge_width=2 * EDGE_WIDTH)
+            layer.add(paths, shape_type="path", edge_color=colours, edge_width=2 * EDGE_WIDTH)
 
     def show_snap(self, points, record=None) -> None:
         """Draw (``points`` ``(row, col)`` of ``record``'s slice) or clear the snap preview."""

@@ -10,7 +10,7 @@ from magicgui.widgets import ComboBox, Container, FloatSpinBox, LineEdit, PushBu
 from workbench.errors import WorkbenchError
 from workbench.segmentation.preprocess import CHANNELS
 from workbench.segmentation.septum import SEPTUM_POLARITIES
-from workbench.segmentation.snake import POLARITIES, SnakeParameters
+from workbench.segmentation.snake import LENGTH_KEYS, POLARITIES, SnakeParameters
 
 
 class ParameterPanel(Container):
@@ -21,7 +21,8 @@ class ParameterPanel(Container):
     """
 
     def __init__(self, owner):
-        choices = {"polarity": POLARITIES, "channel": CHANNELS, "septum_polarity": SEPTUM_POLARITIES}
+        # channel "auto": the colour projection learnt from each rough polygon (cryosection presets)
+        choices = {"polarity": POLARITIES, "channel": CHANNELS + ("auto",), "septum_polarity": SEPTUM_POLARITIES}
 
         super().__init__(label="parameters")
         self.owner = owner
@@ -36,7 +37,8 @@ class ParameterPanel(Container):
             elif isinstance(spec.default, int):
                 editor = SpinBox(label=spec.name, min=1, max=100000)
             else:
-                editor = FloatSpinBox(label=spec.name, min=-100.0 if spec.name == "balloon" else 0.0, max=1000.0, step=0.01)
+                label = f"{spec.name} (mm)" if spec.name in LENGTH_KEYS else spec.name  # lengths are mm
+                editor = FloatSpinBox(label=label, min=-100.0 if spec.name == "balloon" else 0.0, max=1000.0, step=0.005)
             if isinstance(editor, LineEdit):  # applied once typed, not at every keystroke
                 editor.native.editingFinished.connect(lambda editor=editor, name=spec.name: self._edited(name, editor.value))
             else:
@@ -52,7 +54,7 @@ class ParameterPanel(Container):
         self.enabled = structure is not None
         if structure is None:
             return
-        params = structure.parameters()
+        params = self.owner.session.parameters(structure.name)  # the image's modality's variant
         overridden = dict(structure.overrides)
         self._loading = True
         try:

@@ -48,7 +48,7 @@ class ViewOptions:
                 layers.remove(PREVIEW_LAYER)
             return
         k = dock.current_slice()
-        params = dock.session.state.structure(dock.structure).parameters()
+        params = dock.session.parameters(dock.structure)
         plane = np.expand_dims(dock.labeller.snake_input(dock.axis, params, k), axis_index(dock.axis))
         geometry = slab_placement(dock.image_layer, dock.axis, k)
         if PREVIEW_LAYER in layers:
