@@ -106,11 +106,13 @@ def main():
     for clock in ("wall", "cpu"):
         sk, wb = statistics.median(times["skimage", clock]), statistics.median(times["workbench", clock])
         print(f"  {clock:>4}: skimage {sk * 1000:7.2f} ms, workbench {wb * 1000:6.2f} ms, ratio {sk / wb:5.1f}x  [target >= 20x]")
-    print("  by preset (wall, median):", ", ".join(
-        f"{preset} {statistics.median(times['skimage', 'wall', preset]) / statistics.median(times['workbench', 'wall', preset]):.1f}x "
-        f"({statistics.median(times['workbench', 'wall', preset]) * 1000:.2f} ms, n={len(times['workbench', 'wall', preset])})"
-        for preset in sorted({key[2] for key in times if len(key) == 3})
-    ))
+    for clock in ("wall", "cpu"):
+        print(f"  by preset ({clock}, median):", ", ".join(
+            f"{preset} {statistics.median(times['skimage', clock, preset]) / statistics.median(times['workbench', clock, preset]):.1f}x "
+            f"(skimage {statistics.median(times['skimage', clock, preset]) * 1000:.2f} ms, "
+            f"workbench {statistics.median(times['workbench', clock, preset]) * 1000:.2f} ms, n={len(times['workbench', clock, preset])})"
+            for preset in sorted({key[2] for key in times if len(key) == 3})
+        ) + "  [target >= 20x each]")
     image = disk_slice(radius=200 / (2 * np.pi))
     centre = np.array([100.0, 100.0])
     t = np.linspace(0, 2 * np.pi, 12, endpoint=False)
@@ -180,6 +182,7 @@ def timed(run, repeats, times, name, preset):
     times[name, "wall"].append(min(wall))
     times[name, "cpu"].append(min(cpu))
     times[name, "wall", preset].append(min(wall))
+    times[name, "cpu", preset].append(min(cpu))
     return result
 
 

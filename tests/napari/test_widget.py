@@ -179,7 +179,7 @@ def test_parameter_panel_edits_and_resets(make_napari_viewer, phantom, ct_copy):
     viewer, widget = open_labelling(make_napari_viewer, ct_copy, autosave=False)
     widget.add_structure("flexors", preset="muscle")
     editor = widget.parameters.editors["capture_range"]
-    assert editor.value == 7.0
+    assert editor.value == 3.5 and editor.label.endswith("(mm)")  # lengths in mm (7 px at 0.5 mm)
     editor.value = 4.5
     assert widget.session.state.structure("flexors").parameters().capture_range == 4.5
     widget.parameters.editors["polarity"].value = "dark_inside"
@@ -194,7 +194,7 @@ def test_parameter_panel_edits_and_resets(make_napari_viewer, phantom, ct_copy):
     params = widget.session.state.structure("flexors").parameters()
     assert params.channel == "colour_distance" and params.colour == (142.0, 40.0, 42.0)
     widget.parameters.reset_button.native.click()
-    assert widget.session.state.structure("flexors").overrides == () and editor.value == 7.0
+    assert widget.session.state.structure("flexors").overrides == () and editor.value == 3.5
     widget.undo()
     assert editor.value == 4.5 and colour.value == "142, 40, 42"
 

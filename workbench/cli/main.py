@@ -105,9 +105,10 @@ def evaluate(
 @app.command()
 def presets():
     """List the snake presets and their parameters per modality (CT; cryosection: colour volumes)."""
-    from workbench.segmentation.snake import MODALITIES, modality_presets, presets as table
+    from workbench.segmentation.snake import LENGTH_KEYS, MODALITIES, modality_presets, presets as table
 
     variants = modality_presets()
+    typer.echo(f"lengths in mm ({', '.join(LENGTH_KEYS)}), converted with each slice's pixel size")
     for name in table():
         base = variants[name, MODALITIES[0]]
         typer.echo(f"{name}: {base.description}")

@@ -1180,7 +1180,7 @@ def _resampled(x: np.ndarray, drift: int, spacing: float, limit: int | None = No
     return x
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=1024)
 def _solver(n: int, alpha: float, beta: float, tau: float) -> CyclicPentadiagonalSolver:
     """Factored systems shared by all fits (contours of one preset have similar lengths, and
     resampling changes a contour's length back and forth)."""
