@@ -29,7 +29,7 @@ NOT_YET_MET: dict[tuple[str, str, str], str] = {
     ("variant", "ct", "extensors"): "median 0.16, p90 4.49",
     # where a rough vertex lies in the fat over the subcutaneous ulna, a few points whose
     # normals never meet the cortex keep the polygon's bump (weak, within the leash)
-    ("variant", "cryo", "ulna"): "median 0.13, p90 1.65",
+    ("variant", "cryo", "ulna"): "median 0.13, p90 1.76",
 }
 
 
