@@ -81,7 +81,9 @@ def segment_document(
     ``memory_budget`` bytes (one block, computed once, unless the volume is large); with
     ``channel = auto`` on a colour volume, per structure (label), from the projection of its
     colours learnt over all its rough polygons.  Bounds in mm are converted with the volume's
-    in-plane spacing, and so are the preset's lengths (mm, :meth:`workbench.segmentation.snake.SnakeParameters.in_pixels`).  Returns a new document with fitted ``points``, per contour a ``fit``
+    in-plane spacing, and so are the preset's lengths (mm,
+    :meth:`workbench.segmentation.snake.SnakeParameters.in_pixels`).  Returns a new document
+    with fitted ``points``, per contour a ``fit``
     record (iterations, converged, energy, weak fraction, ``verdict``: ``fitted`` / ``partly
     weak`` / ``failed: kept the rough polygon``, ...) and ``confidence``, one value in [0, 1]
     per point (low along weak stretches).

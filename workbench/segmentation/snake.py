@@ -711,7 +711,8 @@ def warm_up() -> None:
     """Compile the snake's kernels (:mod:`workbench.segmentation._snake_kernels`) if this is their first use
     since installation (about 15 s), else load them from numba's cache on disk (well under a
     second), by fitting a small synthetic disc along every code path: a 2-D and a 3-D
-    gradient, with and without the region gate, transverse gradient and neighbour springs.
+    gradient, with and without the region gate, transverse gradient and neighbour springs, and
+    a colour slice (the cryosection presets' Lab conversion and colour discriminant).
     ``scripts/setup`` runs it once; the GUI runs it in the background when it opens, so the
     first fit an anatomist asks for is not the one that compiles."""
     rows, cols = np.mgrid[:48, :48]
@@ -721,6 +722,8 @@ def warm_up() -> None:
     fit(image, polygon, preset="bone")
     fit(image, polygon, preset="muscle", neighbours=[polygon])
     fit(image, polygon, preset="muscle", gradient=gradient, transverse_weight=0.5)
+    colour = np.stack([image + 100.0, image + 80.0, 150.0 - image], axis=-1).clip(0, 255).astype(np.uint8)
+    fit(colour, polygon, preset="bone")  # the cryosection variant: CIE Lab and the colour discriminant
 
 
 def _grey(image: np.ndarray, params: SnakeParameters, box, polygon=None) -> np.ndarray:
