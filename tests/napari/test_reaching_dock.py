@@ -62,6 +62,11 @@ def test_the_dock_plays_commands_with_cones_edits_a_cone_and_exports(make_napari
     mesh = trimesh.load(model_path.parent / model.bone("ulna").mesh, force="mesh")
     np.testing.assert_allclose(ulna, (posture.bones["ulna"][:3, :3] @ mesh.vertices.T).T + posture.bones["ulna"][:3, 3], atol=1e-6)
 
+    # play from frame 7 to the end with the button, then it stops by itself
+    widget.play_button.native.click()
+    qtbot.waitUntil(lambda: widget.time.value == widget.time.max and widget._timer is None, timeout=60000)
+    widget.time.value = 7
+
     # edit the GH cone's long half-angle by typing in its box
     widget.cone.value = "GH"
     box = widget.long_angle.native if isinstance(widget.long_angle.native, QDoubleSpinBox) else widget.long_angle.native.findChild(QDoubleSpinBox)

@@ -157,6 +157,7 @@ class ReachingWidget(ModelDock):
         self.commands_file = FileEdit(label="commands", filter="*.toml")
         self.motion_file = FileEdit(label="or motion", filter="*.csv")
         self.time = Slider(label="frame", min=0, max=0, value=0)
+        self.play_button = PushButton(text="Play / pause")
         self.cone = ComboBox(label="cone", choices=self._cone_choices)
         self.long_angle = FloatSpinBox(label="long half-angle (deg)", min=0.5, max=89.5, step=0.5)
         self.short_angle = FloatSpinBox(label="short half-angle (deg)", min=0.5, max=89.5, step=0.5)
@@ -175,11 +176,35 @@ class ReachingWidget(ModelDock):
         for box in (self.long_angle, self.short_angle, self.active):
             box.changed.connect(lambda _value: self.guard(self.edit_cone))
         self.save_button.clicked.connect(lambda: self.guard(self.save))
+        self.play_button.clicked.connect(self.toggle_play)
         self.turn_button.clicked.connect(lambda: self.guard(self.turn_axis, self.turn_x.value, self.turn_y.value))
         self.export_button.clicked.connect(lambda: self.guard(self.export, self.export_to.value))
-        super().__init__(napari_viewer, [self.commands_file, self.motion_file, self.time, self.cone, self.long_angle, self.short_angle,
+        super().__init__(napari_viewer, [self.commands_file, self.motion_file, self.time, self.play_button, self.cone, self.long_angle, self.short_angle,
                                          self.active, self.turn_x, self.turn_y, self.turn_button, self.save_as, self.save_button, self.export_to, self.export_button],
                          model_path=model_path)
+
+    def toggle_play(self, *_):
+        """Play the motion on the slider at its own rate (frames dropped when drawing is
+        slower), or pause it."""
+        from qtpy.QtCore import QTimer
+
+        if getattr(self, "_timer", None) is not None:
+            self._timer.stop()
+            self._timer = None
+            return
+        if self.frames is None:
+            return
+        time = self.frames[0]
+        period_ms = max(40, int(round(1000 * (time[-1] - time[0]) / max(1, len(time) - 1))))
+        self._timer = QTimer(self.native)
+        self._timer.timeout.connect(self._advance)
+        self._timer.start(period_ms)
+
+    def _advance(self):
+        if self.frames is None or self.time.value >= self.time.max:
+            self.toggle_play()
+            return
+        self.time.value = self.time.value + 1
 
     def _cone_choices(self, _widget=None):
         return [] if self.body is None else [j.name for j in self.body.source.joints if j.cone is not None]
