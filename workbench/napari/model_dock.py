@@ -18,10 +18,9 @@ from __future__ import annotations
 from typing import Callable
 
 from magicgui.widgets import Container, FileEdit, Label
-from qtpy.QtCore import QEvent, QObject
 
 from workbench.errors import WorkbenchError
-from workbench.napari.dock.bindings import Bindings
+from workbench.napari.dock.bindings import Bindings, CloseWatch
 
 #: the viewer's layer-list events napari connects a docked widget's ``reset_choices`` to
 RESET_CHOICES_EVENTS = ("inserted", "removed", "reordered", "renamed")
@@ -43,7 +42,7 @@ class ModelDock(Container):
         for name in RESET_CHOICES_EVENTS:  # napari connects these when docking and never disconnects them
             self.bindings.adopt(getattr(viewer.layers.events, name), self.reset_choices)
         # napari gives a plugin's dock widget no close hook: closing its dock unparents the widget
-        self._close_watch = _CloseWatch(self.close)
+        self._close_watch = CloseWatch(self.close)
         self.native.installEventFilter(self._close_watch)
         self.bindings.on_release(lambda: self.native.removeEventFilter(self._close_watch))
         if model_path is not None:
@@ -106,24 +105,3 @@ class ModelDock(Container):
         self.closed = True
         self.bindings.release()
         super().close()
-
-
-class _CloseWatch(QObject):
-    """Calls ``on_close`` when the watched widget leaves the dock it was in (napari's removal) or
-    gets a close event."""
-
-    def __init__(self, on_close: Callable[[], None]):
-        super().__init__()
-        self._on_close = on_close
-        self._docked = False
-
-    def eventFilter(self, watched, event):  # noqa: N802 (Qt's name)
-        kind = event.type()
-        if kind == QEvent.Type.ParentChange:
-            if watched.parent() is not None:
-                self._docked = True
-            elif self._docked:
-                self._on_close()
-        elif kind == QEvent.Type.Close:
-            self._on_close()
-        return False

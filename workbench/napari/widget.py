@@ -31,12 +31,11 @@ import threading
 import numpy as np
 from magicgui.widgets import ComboBox, Container, Label, PushButton
 from napari.layers import Image
-from qtpy.QtCore import QEvent, QObject
 from superqt import QCollapsible
 
 from workbench.errors import WorkbenchError
 from workbench.napari import labelling
-from workbench.napari.dock.bindings import Bindings
+from workbench.napari.dock.bindings import Bindings, CloseWatch
 from workbench.napari.dock.fitting import FittingPanel
 from workbench.napari.dock.layers import SNAP_LAYER, WEAK_LAYER, ContourLayers
 from workbench.napari.dock.parameters import ParameterPanel
@@ -156,7 +155,7 @@ class LabellingWidget(Container):
             b.adopt(getattr(viewer.layers.events, name), self.reset_choices)
         # napari gives a plugin's dock widget no close hook (napari/napari#8023, #8071): closing
         # its dock unparents the widget (``remove_dock_widget``), which Qt reports publicly
-        self._close_watch = _CloseWatch(self)
+        self._close_watch = CloseWatch(self.close)
         self.native.installEventFilter(self._close_watch)
         b.on_release(lambda: self.native.removeEventFilter(self._close_watch))
 
@@ -369,27 +368,6 @@ class LabellingWidget(Container):
 
     def label_colours(self):
         return self.views.label_colours()
-
-
-class _CloseWatch(QObject):
-    """Closes the dock when its widget leaves the dock it was in (napari's removal) or gets a
-    close event (a future napari calling ``close()`` on removal, napari/napari#8598)."""
-
-    def __init__(self, dock: LabellingWidget):
-        super().__init__()
-        self._dock = dock
-        self._docked = False
-
-    def eventFilter(self, watched, event):  # noqa: N802 (Qt's name)
-        kind = event.type()
-        if kind == QEvent.Type.ParentChange:
-            if watched.parent() is not None:
-                self._docked = True
-            elif self._docked:
-                self._dock.close()
-        elif kind == QEvent.Type.Close:
-            self._dock.close()
-        return False
 
 
 _snake_warmed = threading.Event()

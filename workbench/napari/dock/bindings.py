@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from typing import Callable
 
+from qtpy.QtCore import QEvent, QObject
+
 
 class Bindings:
     """A ledger of connections that can all be released at once.
@@ -100,3 +102,25 @@ def _quietly(disconnect, slot) -> None:
         disconnect(slot)
     except (TypeError, RuntimeError, ValueError):
         pass
+
+
+class CloseWatch(QObject):
+    """An event filter calling ``on_close`` when the watched widget leaves the dock it was in
+    (napari's removal) or gets a close event (a future napari calling ``close()`` on removal,
+    napari/napari#8598); install it with ``widget.installEventFilter``."""
+
+    def __init__(self, on_close: Callable[[], None]):
+        super().__init__()
+        self._on_close = on_close
+        self._docked = False
+
+    def eventFilter(self, watched, event):  # noqa: N802 (Qt's name)
+        kind = event.type()
+        if kind == QEvent.Type.ParentChange:
+            if watched.parent() is not None:
+                self._docked = True
+            elif self._docked:
+                self._on_close()
+        elif kind == QEvent.Type.Close:
+            self._on_close()
+        return False
