@@ -193,7 +193,8 @@ def _target_columns(path: Path) -> list[str]:
 @app.command("ik")
 def ik_command(
     model_file: Path = typer.Argument(..., metavar="MODEL.json", help="Model document."),
-    targets_file: Path = typer.Option(..., "--targets", help="TARGETS.csv: time (s), x, y, z (mm, O0) [, rx, ry, rz: the effector bone's rotation vector from rest, deg]."),
+    targets_file: Path = typer.Option(..., "--targets",
+                                      help="TARGETS.csv: time (s), x, y, z (mm, O0) [, rx, ry, rz: the effector bone's rotation vector from rest, deg]."),
     effector: str = typer.Option(..., "--effector", help="BONE:x,y,z -- the point (mm of O0 at rest) to bring to the targets."),
     secondary: str = typer.Option("rest", "--secondary", help="Null-space task: rest | comfort (mid-range) | none."),
     out: Path = typer.Option(..., "--out", help="MOTION.csv: time, every coordinate (deg / mm)."),

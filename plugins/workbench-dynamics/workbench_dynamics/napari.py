@@ -180,7 +180,8 @@ class ReachingWidget(ModelDock):
         self.turn_button.clicked.connect(lambda: self.guard(self.turn_axis, self.turn_x.value, self.turn_y.value))
         self.export_button.clicked.connect(lambda: self.guard(self.export, self.export_to.value))
         super().__init__(napari_viewer, [self.commands_file, self.motion_file, self.time, self.play_button, self.cone, self.long_angle, self.short_angle,
-                                         self.active, self.turn_x, self.turn_y, self.turn_button, self.save_as, self.save_button, self.export_to, self.export_button],
+                                         self.active, self.turn_x, self.turn_y, self.turn_button, self.save_as, self.save_button,
+                                         self.export_to, self.export_button],
                          model_path=model_path)
 
     def toggle_play(self, *_):
