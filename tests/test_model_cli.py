@@ -178,7 +178,10 @@ def test_template_binds_reconstructed_meshes_and_snaps_attachments(template_dir,
     sphere.export(surfaces / "humerus.ply")
     trimesh.creation.icosphere().export(surfaces / "skin.ply")  # not a bone: left out, said so
     out = tmp_path / "bound"
-    assert main(["model", "template", "upper-limb", "--out", str(out), "--meshes", str(surfaces)]) == 0
+    # no registration: the sphere is taken as in the template's place; its attachments lie up to
+    # ~150 mm off it, past the default --max-snap-mm
+    assert main(["model", "template", "upper-limb", "--out", str(out), "--meshes", str(surfaces), "--no-register",
+                 "--max-snap-mm", "1000"]) == 0
     captured = capsys.readouterr()
     assert "bound 1 bone surface(s)" in captured.out and "not bones, left out: skin" in captured.err
     bound = load_model(out / "model.json")

@@ -27,6 +27,12 @@ def template(
     out: Path = typer.Option(..., "--out", help="Folder for model.json and meshes/ (created; replaced only if the workbench wrote it)."),
     meshes: Optional[Path] = typer.Option(None, "--meshes", help="Folder of reconstructed <bone>.ply surfaces (mm, O0) to bind."),
     patch_radius: float = number_option(2.0, "--patch-radius", allowed=ranges.DISTANCE_MM, help="Attachment patch radius on bound meshes"),
+    max_snap: float = number_option(
+        5.0, "--max-snap-mm", allowed=ranges.DISTANCE_MM,
+        help="Refuse (exit 2, nothing written) when an attachment lands farther than this from its bound surface after registration"),
+    register: bool = typer.Option(True, "--register/--no-register",
+                                  help="Register each template bone to its surface (ICP similarity) and re-fit GH, UH, UR; "
+                                       "--no-register takes the surfaces as already in the template's place."),
     density: Optional[float] = number_option(
         None, "--density", allowed=ranges.DENSITY_KG_M3,
         help="Give every moving bone without a rigid body (clavicle, scapula) its mesh's mass and inertia at this density"),
@@ -40,19 +46,27 @@ def template(
         raise WorkbenchError(f"unknown template {name!r}; known: {', '.join(TEMPLATES)}")
     check_replaceable(out, force=force)
     model, files = templates.upper_limb()
+    report = None
     if meshes is not None:
         surfaces = templates.read_bone_meshes(meshes)
-        model, bound, snapped = templates.bind_meshes(model, surfaces, patch_radius_mm=patch_radius)
+        placeholders = {bone.name: files[bone.mesh] for bone in model.bones if bone.mesh in files}
+        model, bound, report = templates.bind_meshes(model, surfaces, patch_radius_mm=patch_radius, register=register,
+                                                     refit=register, template_meshes=placeholders)
         files |= bound
         ignored = sorted(set(surfaces) - {b.name for b in model.bones})
         if ignored:
             typer.echo(f"not bones, left out: {', '.join(ignored)}", err=True)
+        for bone, entry in report["bones"].items():
+            typer.echo(templates.bone_summary(bone, entry, report))
+        report["max_snap_mm"] = max_snap
+        templates.check_snaps(report, max_snap, option="--max-snap-mm")
+        snapped = {name: entry["snap_mm"] for name, entry in report["attachments"].items()}
         if snapped:
             far = max(snapped, key=snapped.get)
             typer.echo(f"bound {len(bound)} bone surface(s); {len(snapped)} attachments snapped, farthest {far} by {snapped[far]:.2f} mm")
     if density is not None:
         model = _fill_rigid_bodies(model, files, density)
-    _write_model_folder(model, files, out, force=force)
+    _write_model_folder(model, files, out, force=force, report=report)
     typer.echo(f"{name}: {len(model.bones)} bones, {len(model.joints)} joints, {len(model.muscles)} muscles, "
                f"{len(model.action_lines)} action lines, {len(model.attachments)} attachments -> {out / 'model.json'}")
 
@@ -77,12 +91,14 @@ def _check_export_target(out: Path, *, folder: bool, force: bool) -> None:
         check_replaceable(out, force=force)
 
 
-def _write_model_folder(model, files: dict, out: Path, *, force: bool) -> None:
-    from workbench.io import atomic_folder
+def _write_model_folder(model, files: dict, out: Path, *, force: bool, report: dict | None = None) -> None:
+    from workbench.io import atomic_folder, write_json
     from workbench.model.entities import save_model
 
     with atomic_folder(out, force=force) as folder:
         save_model(model, folder / "model.json", meshes=files)
+        if report is not None:
+            write_json(folder / "registration.json", report)
 
 
 @app.command()

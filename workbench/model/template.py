@@ -11,8 +11,9 @@ vertebrae) are fixed in ``O0``.  All coordinates mm in ``O0``, angles degrees.
 
 Without reconstructed bones every bone gets placeholder geometry: the convex hull of small
 spheres around its joint centres and attachment points (the thorax: its ellipsoid), flagged
-``placeholder``.  :func:`bind_meshes` swaps in reconstructed surfaces and snaps every attachment
-to the nearest surface patch.
+``placeholder``.  :func:`bind_meshes` registers each placeholder to a reconstructed bone (a
+similarity by ICP), re-fits the GH, UH and UR joints on the real surfaces, swaps the surfaces in
+and snaps every attachment to the nearest surface patch; :func:`check_snaps` refuses far snaps.
 
 Wrapping surfaces (:func:`wrap_surfaces`): the seed's action lines are straight, so several elbow
 muscles' moment arms change sign inside the elbow's range; cylinders about the elbow's hinge axis
@@ -366,39 +367,268 @@ def upper_limb() -> tuple[Model, dict]:
     return model, {mesh_file(name): mesh for name, mesh in meshes.items()}
 
 
-def bind_meshes(model: Model, meshes: dict[str, object], *, patch_radius_mm: float = 2.0) -> tuple[Model, dict, dict]:
-    """Replace bone geometry by reconstructed surfaces and snap attachments onto them.
+#: Joints re-fitted on reconstructed surfaces: joint -> (fit, bone carrying the patch, where the
+#: patch is centred, patch radius as a multiple of the template's wrapping-surface radius).
+#: GH: a sphere on the humeral head, vertices within 1.25 head radii of the GH centre; UH: a
+#: cylinder on the trochlea and capitulum, within two elbow-cylinder radii of the UH centre; UR: a
+#: cylinder on the radial head, within two elbow-cylinder radii of the humero-radial centre.
+REFITS = {
+    "GH": ("sphere", "humerus", "centre", "humeral_head", 1.25),
+    "UH": ("cylinder", "humerus", "centre", "elbow_anterior", 2.0),
+    "UR": ("cylinder", "radius", "humero_radial", "elbow_anterior", 2.0),
+}
+#: A re-fit is kept only when its points lie within this fraction of the fitted radius of the
+#: sphere or cylinder (rms), its axis turns by at most :data:`REFIT_MAX_TURN_DEG` and its centre
+#: (a sphere) or axis (a cylinder) passes within the patch radius of the patch centre;
+#: otherwise the registered frame stays and the report says why.
+REFIT_MAX_RMS_FRACTION = 0.08
+REFIT_MAX_TURN_DEG = 30.0
+#: Default farthest an attachment may be snapped onto a bound surface (mm); see :func:`check_snaps`.
+MAX_SNAP_MM = 5.0
 
-    ``meshes`` maps labels to surfaces in ``O0`` (mm) at the assembly posture (as ``workbench
-    reconstruct`` writes them); labels that name no bone (skin, muscles) are left out.  Each is moved into its bone's geometric frame; every
-    attachment of a bound bone becomes the surface patch nearest its centroid (triangles within
-    ``patch_radius_mm`` of the closest surface point) with that patch's area-weighted centroid.
-    Returns the new model, the mesh files to write and each moved attachment's snap distance (mm).
+
+def refit_patch(model: Model, joint: str) -> tuple[str, str, np.ndarray, float]:
+    """Where joint ``joint`` of ``model`` is re-fitted (see :data:`REFITS`): ``(fit, bone,
+    patch centre (x, y, z) mm in O0 at rest, patch radius mm)``, in the template's own geometry
+    (before any registration)."""
+    fit, bone, where, surface, factor = REFITS[joint]
+    posture = kin.forward_kinematics(model)
+    if where == "centre":
+        centre = posture.reference[joint][:3, 3]
+    else:
+        uh, ur = posture.reference["UH"], posture.reference["UR"]
+        centre = closest_point_of_lines(uh[:3, 3], uh[:3, 2], ur[:3, 3], ur[:3, 2])
+    return fit, bone, np.asarray(centre, float), factor * model.wrap_surface(surface).radius_mm
+
+
+def _scaled_frame(frame, scale: float) -> np.ndarray:
+    frame = np.array(frame, float)
+    frame[:3, 3] *= scale
+    return frame
+
+
+def _angle_deg(a, b) -> float:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.degrees(np.arccos(np.clip(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)), -1.0, 1.0))))
+
+
+def _refit(joint, frame_o0, mesh_o0, centre, radius) -> tuple[np.ndarray, dict]:
+    """Re-fit ``joint``'s reference frame (O0) on the vertices of ``mesh_o0`` within ``radius``
+    of ``centre`` (mm, O0); returns the frame (unchanged when the fit is refused) and its report."""
+    from workbench.model.binding import fit_sphere
+    from workbench.model.geometry import centre_on_axis, fit_cylinder_axis
+
+    fit = REFITS[joint][0]
+    vertices = np.asarray(mesh_o0.vertices, float)
+    points = vertices[np.linalg.norm(vertices - centre, axis=1) <= radius]
+    entry = {"fit": fit, "bone": REFITS[joint][1], "patch_centre_mm": np.round(centre, 4).tolist(), "patch_radius_mm": radius,
+             "patch_points": int(len(points)), "refitted": False}
+    if len(points) < 12:
+        entry["reason"] = f"only {len(points)} surface points within {radius:.1f} mm of the patch centre"
+        return frame_o0, entry
+    if fit == "sphere":
+        fitted_centre, fitted_radius, rms = fit_sphere(points)
+        offset = float(np.linalg.norm(fitted_centre - centre))
+        new = kin.homogeneous(frame_o0[:3, :3], fitted_centre)
+        turn = 0.0
+    else:
+        point, axis, fitted_radius, rms = fit_cylinder_axis(points)
+        offset = float(np.linalg.norm(np.cross(centre - point, axis)))
+        new, _ = centre_on_axis(frame_o0, points)
+        turn = _angle_deg(new[:3, 2], frame_o0[:3, 2])
+    entry.update(fitted_radius_mm=fitted_radius, fit_rms_mm=rms)
+    if rms > REFIT_MAX_RMS_FRACTION * fitted_radius:
+        entry["reason"] = f"the {fit} fits badly (rms {rms:.2f} mm on a radius of {fitted_radius:.1f} mm)"
+    elif turn > REFIT_MAX_TURN_DEG:
+        entry["reason"] = f"the fitted axis turns by {turn:.1f} degrees"
+    elif offset > radius:
+        entry["reason"] = f"the fitted {'centre' if fit == 'sphere' else 'axis'} lies {offset:.1f} mm from the patch centre"
+    else:
+        entry.update(refitted=True, centre_change_mm=float(np.linalg.norm(new[:3, 3] - frame_o0[:3, 3])), axis_change_deg=turn)
+        return new, entry
+    return frame_o0, entry
+
+
+def bind_meshes(model: Model, meshes: dict[str, object], *, patch_radius_mm: float = 2.0, register: bool = True,
+                refit: bool = True, template_meshes: dict[str, object] | None = None) -> tuple[Model, dict, dict]:
+    """Register the template's bones to reconstructed surfaces, re-fit joints on them and snap
+    attachments onto them.
+
+    Parameters
+    ----------
+    model : Model
+        The template (bone frames and joint frames in ``O0`` at rest; coordinates (x, y, z) mm).
+    meshes : dict
+        Label -> reconstructed surface (trimesh) in ``O0`` (mm) at the assembly posture, as
+        ``workbench reconstruct`` writes them; labels that name no bone (skin, muscles) are left
+        out.
+    patch_radius_mm : float
+        An attachment becomes the triangles whose centres lie within this of the closest
+        surface point (:func:`~workbench.model.geometry.surface_patch`).
+    register : bool
+        Register each bound bone's template geometry to its surface first (a similarity by ICP,
+        :func:`workbench.model.binding.register_similarity`).  Without it the surfaces are taken
+        to be in the template's place already (scale 1).
+    refit : bool
+        Re-fit the joints of :data:`REFITS` whose patch bone is bound.
+    template_meshes : dict, optional
+        Bone -> template surface in the bone's geometric frame (default: the placeholders,
+        :func:`placeholder_meshes`).
+
+    Returns
+    -------
+    model : Model
+        The bound model.  A bound bone's frame is its template frame moved by the rigid part of
+        the similarity (origin mapped, axes turned); its attachments, wrapping surfaces, the
+        origins of its joint frames, its sinus cones and its inertial frame are scaled by the
+        similarity's scale in that frame -- so the template's anatomy lands where the
+        similarity puts it.  Each tree joint keeps its rest transform: its reference frame in
+        ``O0`` follows the reference bone when that is bound (else the moving bone), or the
+        re-fit, and its relative frame is that frame times the rest transform.
+    files : dict
+        ``meshes/<bone>.ply`` -> the reconstructed surface in the bone's new geometric frame.
+    report : dict
+        ``bones``: per bound bone the scale, rotation (degrees), translation (mm) and the
+        residuals of :func:`workbench.model.binding.registration_residuals`; ``joints``: per
+        joint touched, the gap between its two bones' registered frames (mm, degrees) and the
+        re-fit (changes in mm and degrees, or why it was refused); ``attachments``: per
+        attachment of a bound bone its bone, its registered centroid before the snap ((x, y, z) mm,
+        O0) and its snap distance (mm).  Refusing far snaps is
+        :func:`check_snaps`.
     """
-    if not set(meshes) & {b.name for b in model.bones}:
+    from workbench.model.binding import registration_residuals, register_similarity
+
+    bound = [b.name for b in model.bones if b.name in meshes]
+    if not bound:
         raise WorkbenchError(f"none of the surfaces ({', '.join(sorted(meshes))}) is named after a bone of the model "
                              f"({', '.join(b.name for b in model.bones)})")
-    bones, files, snapped = [], {}, {}
-    local_meshes = {}
-    for bone in model.bones:
-        if bone.name not in meshes:
-            bones.append(bone)
+    template_meshes = template_meshes if template_meshes is not None else placeholder_meshes(model)
+    posture = kin.forward_kinematics(model)
+    report: dict = {"registered": register, "bones": {}, "joints": {}, "attachments": {}}
+    similarities, frames, scales = {}, {}, {}
+    for name in bound:
+        frame = np.asarray(model.bone(name).frame, float)
+        if register:
+            source = template_meshes[name].copy()
+            source.apply_transform(frame)
+            similarity = register_similarity(source.vertices, meshes[name].vertices)
+            residuals = registration_residuals(source, meshes[name], similarity)
+        else:
+            from workbench.model.binding import Similarity
+
+            similarity = Similarity(np.eye(4), 1.0, np.eye(3), 0, "none")
+            residuals = {}
+        similarities[name], scales[name] = similarity, similarity.scale
+        frames[name] = similarity.rigid(frame)
+        rotation_deg = float(np.degrees(np.arccos(np.clip((np.trace(similarity.rotation) - 1) / 2, -1.0, 1.0))))
+        report["bones"][name] = {"scale": similarity.scale, "rotation_deg": rotation_deg,
+                                 "translation_mm": float(np.linalg.norm(similarity.matrix[:3, 3])),
+                                 "matrix": similarity.matrix.tolist(), "start": similarity.start,
+                                 "iterations": similarity.iterations} | residuals
+
+    document = model.to_json()
+    for bone in document["bones"]:
+        name = bone["name"]
+        if name not in scales:
             continue
-        mesh = meshes[bone.name].copy()
-        mesh.apply_transform(kin.inverse(bone.frame))
-        local_meshes[bone.name] = mesh
-        files[mesh_file(bone.name)] = mesh
-        bones.append(bone.model_copy(update={"mesh": mesh_file(bone.name), "placeholder": False}))
-    attachments = []
-    for attachment in model.attachments:
-        mesh = local_meshes.get(attachment.bone)
+        bone.update(frame=frames[name].tolist(), mesh=mesh_file(name), placeholder=False)
+        if bone.get("rigid_body"):
+            bone["rigid_body"]["inertial_frame"] = _scaled_frame(bone["rigid_body"]["inertial_frame"], scales[name]).tolist()
+    for attachment in document["attachments"]:
+        if attachment["bone"] in scales:
+            attachment["centroid"] = (np.asarray(attachment["centroid"], float) * scales[attachment["bone"]]).tolist()
+    for surface in document.get("wrap_surfaces", []):
+        if surface["bone"] in scales:
+            s = scales[surface["bone"]]
+            surface["frame"] = _scaled_frame(surface["frame"], s).tolist()
+            surface.update({k: surface[k] * s for k in ("radius_mm", "length_mm") if surface.get(k) is not None})
+    new_frame = {b["name"]: np.asarray(b["frame"], float) for b in document["bones"]}
+    tree = {j.name for j in model.tree_joints()}
+    for joint_doc in document["joints"]:
+        joint = model.joint(joint_doc["name"])
+        a, b = joint.reference_bone, joint.moving_bone
+        if a not in scales and b not in scales and not (refit and joint.name in REFITS and REFITS[joint.name][1] in scales):
+            continue
+        reference_o0 = posture.reference[joint.name]
+        relative_o0 = posture.relative[joint.name]
+        if a in scales:
+            reference_o0 = similarities[a].rigid(reference_o0)
+            if joint_doc.get("cone"):
+                joint_doc["cone"]["frame"] = _scaled_frame(joint_doc["cone"]["frame"], scales[a]).tolist()
+        if b in scales:
+            relative_o0 = similarities[b].rigid(relative_o0)
+        if joint.name not in tree:  # a gliding contact: each frame rides on its own bone
+            joint_doc["reference_frame"] = (kin.inverse(new_frame[a]) @ reference_o0).tolist()
+            joint_doc["relative_frame"] = (kin.inverse(new_frame[b]) @ relative_o0).tolist()
+            continue
+        rest = kin.joint_transform(joint, joint.rest())
+        entry: dict = {}
+        if a in scales and b in scales:
+            from_moving = relative_o0 @ kin.inverse(rest)
+            entry["gap_mm"] = float(np.linalg.norm(from_moving[:3, 3] - reference_o0[:3, 3]))
+            entry["gap_deg"] = float(np.degrees(np.arccos(np.clip((np.trace(from_moving[:3, :3].T @ reference_o0[:3, :3]) - 1) / 2, -1.0, 1.0))))
+        elif b in scales:
+            reference_o0 = relative_o0 @ kin.inverse(rest)
+        if refit and joint.name in REFITS and REFITS[joint.name][1] in scales:
+            _, patch_bone, centre, radius = refit_patch(model, joint.name)
+            similarity = similarities[patch_bone]
+            reference_o0, fitted = _refit(joint.name, reference_o0, meshes[patch_bone], similarity.apply(centre)[0],
+                                          radius * similarity.scale)
+            entry["refit"] = fitted
+        relative_o0 = reference_o0 @ rest
+        joint_doc["reference_frame"] = (kin.inverse(new_frame[a]) @ reference_o0).tolist()
+        joint_doc["relative_frame"] = (kin.inverse(new_frame[b]) @ relative_o0).tolist()
+        if entry:
+            report["joints"][joint.name] = entry
+
+    files, local_meshes = {}, {}
+    for name in bound:
+        mesh = meshes[name].copy()
+        mesh.apply_transform(kin.inverse(new_frame[name]))
+        local_meshes[name] = files[mesh_file(name)] = mesh
+    for attachment in document["attachments"]:
+        mesh = local_meshes.get(attachment["bone"])
         if mesh is None:
-            attachments.append(attachment)
             continue
-        triangles, distance = surface_patch(mesh, attachment.centroid, radius_mm=patch_radius_mm)
-        snapped[attachment.name] = distance
-        attachments.append(attachment.model_copy(update={"triangles": triangles.tolist(), "centroid": attachment_centroid(mesh, triangles).tolist()}))
-    return model.model_copy(update={"bones": bones, "attachments": attachments}), files, snapped
+        triangles, distance = surface_patch(mesh, attachment["centroid"], radius_mm=patch_radius_mm)
+        registered = (new_frame[attachment["bone"]] @ np.append(attachment["centroid"], 1.0))[:3]
+        report["attachments"][attachment["name"]] = {"bone": attachment["bone"], "snap_mm": distance,
+                                                     "registered_mm": registered.tolist()}
+        attachment.update(triangles=triangles.tolist(), centroid=attachment_centroid(mesh, triangles).tolist())
+    bound_model = Model.model_validate(document)
+    check_integrity(bound_model)
+    return bound_model, files, report
+
+
+def check_snaps(report: dict, max_snap_mm: float, *, option: str = "max_snap_mm") -> None:
+    """Refuse a binding (:func:`bind_meshes` report) that snapped an attachment farther than
+    ``max_snap_mm`` (mm): a one-line error naming the farthest such attachment, its bone and the
+    distance.  Far snaps mean the template's anatomy did not land on the reconstructed bone
+    (a wrong registration, or a surface that covers only part of the bone)."""
+    from workbench import ranges
+
+    ranges.DISTANCE_MM.check(max_snap_mm, name=option)
+    far = {name: entry for name, entry in report["attachments"].items() if entry["snap_mm"] > max_snap_mm}
+    if far:
+        name = max(far, key=lambda n: far[n]["snap_mm"])
+        raise WorkbenchError(f"attachment {name!r} on bone {far[name]['bone']!r} is {far[name]['snap_mm']:.1f} mm from the bound surface, "
+                             f"farther than {option} {max_snap_mm:g} mm ({len(far)} attachment(s) beyond it); nothing written")
+
+
+def bone_summary(name: str, entry: dict, report: dict) -> str:
+    """One line about one bound bone of a :func:`bind_meshes` report."""
+    snaps = [a["snap_mm"] for a in report["attachments"].values() if a["bone"] == name]
+    text = f"{name}: scale {entry['scale']:.3f}, rotation {entry['rotation_deg']:.1f} deg"
+    if "rms_mm" in entry:
+        text += f", residual rms {entry['rms_mm']:.2f} mm max {entry['max_mm']:.2f} mm (reverse rms {entry['reverse_rms_mm']:.2f} max {entry['reverse_max_mm']:.2f})"
+    for joint, fit in report["joints"].items():
+        refit = fit.get("refit")
+        if refit and refit["bone"] == name:
+            text += (f", {joint} re-fitted ({refit['centre_change_mm']:.2f} mm, {refit['axis_change_deg']:.2f} deg)" if refit["refitted"]
+                     else f", {joint} not re-fitted: {refit['reason']}")
+    if snaps:
+        text += f", {len(snaps)} attachments snapped, farthest {max(snaps):.2f} mm"
+    return text
 
 
 def read_bone_meshes(folder: str | Path) -> dict[str, object]:
