@@ -66,7 +66,7 @@ def test_bind_recovers_a_known_similarity_and_carries_the_anatomy(template):
     for attachment in model.attachments:
         if attachment.bone not in bones:
             continue
-        truth = _moved(rest.bones[attachment.bone] @ np.append(attachment.centroid, 1.0), matrix)
+        truth = _moved((rest.bones[attachment.bone] @ np.append(attachment.centroid, 1.0))[:3], matrix)
         entry = report["attachments"][attachment.name]
         assert np.linalg.norm(np.asarray(entry["registered_mm"]) - truth) < 0.5
         # the snap is the template's own (its placeholder is the hull around the points), scaled
@@ -169,3 +169,29 @@ def test_cli_writes_the_registration_report_and_refuses_far_snaps(template, tmp_
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and "on bone 'ulna' is" in error and "farther than --max-snap-mm 5 mm" in error
     assert not refused.exists()
+
+
+def test_the_phantoms_bones_report_residuals_and_are_refused(phantom, tmp_path, capsys):
+    """The forearm phantom's radius and ulna (reconstructed from its CT truth contours) are a
+    4 cm stretch of each bone at the scan's origin: registered, the template's whole bones shrink
+    onto them and their attachments still miss the surface; unregistered, they lie ~900 mm away.
+    Either way the binding is refused and nothing is written."""
+    from workbench.contours import parse_document
+    from workbench.surfaces.reconstruct import reconstruct
+
+    surfaces = tmp_path / "surfaces"
+    surfaces.mkdir()
+    for label, surface in reconstruct(parse_document(phantom.truth["ct"]), labels=["radius", "ulna"]).items():
+        surface.mesh.export(surfaces / f"{label}.ply")
+    out = tmp_path / "bound"
+    assert main(["model", "template", "upper-limb", "--out", str(out), "--meshes", str(surfaces)]) == 2
+    captured = capsys.readouterr()
+    lines = {line.split(":")[0]: line for line in captured.out.splitlines()}
+    for bone in ("radius", "ulna"):
+        assert "residual rms" in lines[bone] and "attachments snapped" in lines[bone]
+    assert captured.err.count("\n") == 1 and "farther than --max-snap-mm 5 mm" in captured.err
+    assert not out.exists()
+    assert main(["model", "template", "upper-limb", "--out", str(out), "--meshes", str(surfaces), "--no-register"]) == 2
+    error = capsys.readouterr().err
+    distance = float(error.split(" is ")[1].split(" mm")[0])
+    assert distance > 800 and not out.exists()
