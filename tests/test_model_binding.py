@@ -132,6 +132,8 @@ def test_joint_refits_recover_known_centres_and_axes(template):
     assert gh["refitted"] and gh["fitted_radius_mm"] == pytest.approx(24.0 * SCALE, abs=0.05)
     assert np.linalg.norm(posture.reference["GH"][:3, 3] - _moved(head, matrix)) < 0.1
     assert np.linalg.norm(posture.relative["GH"][:3, 3] - _moved(head, matrix)) < 0.1
+    head_frame = posture.bones["humerus"] @ np.asarray(bound.wrap_surface("humeral_head").frame)
+    assert np.linalg.norm(head_frame[:3, 3] - _moved(head, matrix)) < 0.1  # the wrapping sphere follows the re-fit
     uh = report["joints"]["UH"]["refit"]
     assert uh["refitted"] and uh["fitted_radius_mm"] == pytest.approx(10.0 * SCALE, abs=0.05)
     assert uh["axis_change_deg"] == pytest.approx(5.0, abs=0.1)
@@ -188,7 +190,7 @@ def test_the_phantoms_bones_report_residuals_and_are_refused(phantom, tmp_path, 
     captured = capsys.readouterr()
     lines = {line.split(":")[0]: line for line in captured.out.splitlines()}
     for bone in ("radius", "ulna"):
-        assert "residual rms" in lines[bone] and "attachments snapped" in lines[bone]
+        assert "residual rms" in lines[bone] and "attachments snapped" in lines[bone] and "implausible" in lines[bone]
     assert captured.err.count("\n") == 1 and "farther than --max-snap-mm 5 mm" in captured.err
     assert not out.exists()
     assert main(["model", "template", "upper-limb", "--out", str(out), "--meshes", str(surfaces), "--no-register"]) == 2

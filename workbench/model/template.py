@@ -383,6 +383,9 @@ REFITS = {
 #: otherwise the registered frame stays and the report says why.
 REFIT_MAX_RMS_FRACTION = 0.08
 REFIT_MAX_TURN_DEG = 30.0
+#: Registration scales outside this range are flagged in the per-bone summary (adult bones
+#: differ from the template's by far less).
+PLAUSIBLE_SCALE = (0.5, 2.0)
 #: Default farthest an attachment may be snapped onto a bound surface (mm); see :func:`check_snaps`.
 MAX_SNAP_MM = 5.0
 
@@ -449,6 +452,19 @@ def _refit(joint, frame_o0, mesh_o0, centre, radius) -> tuple[np.ndarray, dict]:
     return frame_o0, entry
 
 
+def _follow_sphere_refit(document: dict, bone: str, bone_frame, old_centre, new_centre) -> None:
+    """Move the sphere wrapping surfaces of ``bone`` centred on a re-fitted joint centre (the
+    humeral head on GH) to the new centre (mm, O0; frames in the bone's geometric frame)."""
+    to_local = kin.inverse(bone_frame)
+    for surface in document.get("wrap_surfaces", []):
+        if surface["bone"] != bone or surface["type"] != "sphere":
+            continue
+        frame = np.asarray(surface["frame"], float)
+        if np.linalg.norm((bone_frame @ frame)[:3, 3] - old_centre) <= 1e-6 * (1.0 + np.linalg.norm(old_centre)):
+            frame[:3, 3] = (to_local @ np.append(new_centre, 1.0))[:3]
+            surface["frame"] = frame.tolist()
+
+
 def bind_meshes(model: Model, meshes: dict[str, object], *, patch_radius_mm: float = 2.0, register: bool = True,
                 refit: bool = True, template_meshes: dict[str, object] | None = None) -> tuple[Model, dict, dict]:
     """Register the template's bones to reconstructed surfaces, re-fit joints on them and snap
@@ -482,7 +498,9 @@ def bind_meshes(model: Model, meshes: dict[str, object], *, patch_radius_mm: flo
         the similarity (origin mapped, axes turned); its attachments, wrapping surfaces, the
         origins of its joint frames, its sinus cones and its inertial frame are scaled by the
         similarity's scale in that frame -- so the template's anatomy lands where the
-        similarity puts it.  Each tree joint keeps its rest transform: its reference frame in
+        similarity puts it.  A sphere wrapping surface centred on a re-fitted sphere joint (the
+        humeral head on GH) moves to the fitted centre; the elbow cylinders stay where the
+        registration puts them.  Each tree joint keeps its rest transform: its reference frame in
         ``O0`` follows the reference bone when that is bound (else the moving bone), or the
         re-fit, and its relative frame is that frame times the rest transform.
     files : dict
@@ -572,9 +590,12 @@ def bind_meshes(model: Model, meshes: dict[str, object], *, patch_radius_mm: flo
         if refit and joint.name in REFITS and REFITS[joint.name][1] in scales:
             _, patch_bone, centre, radius = refit_patch(model, joint.name)
             similarity = similarities[patch_bone]
+            registered = reference_o0
             reference_o0, fitted = _refit(joint.name, reference_o0, meshes[patch_bone], similarity.apply(centre)[0],
                                           radius * similarity.scale)
             entry["refit"] = fitted
+            if fitted["refitted"] and fitted["fit"] == "sphere":
+                _follow_sphere_refit(document, patch_bone, new_frame[patch_bone], registered[:3, 3], reference_o0[:3, 3])
         relative_o0 = reference_o0 @ rest
         joint_doc["reference_frame"] = (kin.inverse(new_frame[a]) @ reference_o0).tolist()
         joint_doc["relative_frame"] = (kin.inverse(new_frame[b]) @ relative_o0).tolist()
@@ -619,6 +640,8 @@ def bone_summary(name: str, entry: dict, report: dict) -> str:
     """One line about one bound bone of a :func:`bind_meshes` report."""
     snaps = [a["snap_mm"] for a in report["attachments"].values() if a["bone"] == name]
     text = f"{name}: scale {entry['scale']:.3f}, rotation {entry['rotation_deg']:.1f} deg"
+    if not PLAUSIBLE_SCALE[0] <= entry["scale"] <= PLAUSIBLE_SCALE[1]:
+        text += " (implausible: the surface may cover only part of the bone)"
     if "rms_mm" in entry:
         text += f", residual rms {entry['rms_mm']:.2f} mm max {entry['max_mm']:.2f} mm (reverse rms {entry['reverse_rms_mm']:.2f} max {entry['reverse_max_mm']:.2f})"
     for joint, fit in report["joints"].items():
