@@ -190,8 +190,20 @@ def register_similarity(source, target, *, iterations: int = 60, tolerance_mm: f
 
 
 def surface_residuals(points, mesh) -> tuple[float, float]:
-    """RMS and largest distance (mm) from ``points`` (N, 3 mm) to the surface of ``mesh``
-    (trimesh's exact closest points on the triangles)."""
+    """RMS and largest distance from points to a surface.
+
+    Parameters
+    ----------
+    points : (N, 3) array_like
+        ``(x, y, z)`` mm, in the mesh's frame.
+    mesh : trimesh.Trimesh
+        Vertices ``(x, y, z)`` mm.
+
+    Returns
+    -------
+    rms, largest : float
+        mm; trimesh's exact closest points on the triangles.
+    """
     import trimesh
 
     points = np.asarray(points, float).reshape(-1, 3)
@@ -201,6 +213,23 @@ def surface_residuals(points, mesh) -> tuple[float, float]:
 
 def registration_residuals(template_mesh, reconstruction, similarity: Similarity) -> dict:
     """Surface distances (mm) of a registration, both ways.
+
+    Parameters
+    ----------
+    template_mesh : trimesh.Trimesh
+        The template's surface in ``O0`` (mm) before the similarity.
+    reconstruction : trimesh.Trimesh
+        The reconstructed surface in ``O0`` (mm).
+    similarity : Similarity
+        Template -> reconstruction.
+
+    Returns
+    -------
+    dict
+        The four distances below (mm).
+
+    Notes
+    -----
 
     ``rms_mm`` / ``max_mm``: the vertices of the moved template mesh to the reconstruction's
     surface; ``reverse_rms_mm`` / ``reverse_max_mm``: the reconstruction's vertices to the moved
@@ -217,8 +246,22 @@ def registration_residuals(template_mesh, reconstruction, similarity: Similarity
 
 
 def fit_sphere(points) -> tuple[np.ndarray, float, float]:
-    """Least-squares sphere through surface points (mm): ``(centre, radius_mm, rms_mm)``
-    (trimesh's ``nsphere.fit_nsphere``; rms of the points' distances to the sphere)."""
+    """Least-squares sphere through surface points.
+
+    Parameters
+    ----------
+    points : (N, 3) array_like
+        ``(x, y, z)`` mm, at least 4.
+
+    Returns
+    -------
+    centre : (3,) ndarray
+        mm, the points' frame (trimesh's ``nsphere.fit_nsphere``).
+    radius : float
+        mm.
+    rms : float
+        RMS of the points' distances to the sphere (mm).
+    """
     import trimesh
 
     points = np.asarray(points, float).reshape(-1, 3)

@@ -391,9 +391,26 @@ MAX_SNAP_MM = 5.0
 
 
 def refit_patch(model: Model, joint: str) -> tuple[str, str, np.ndarray, float]:
-    """Where joint ``joint`` of ``model`` is re-fitted (see :data:`REFITS`): ``(fit, bone,
-    patch centre (x, y, z) mm in O0 at rest, patch radius mm)``, in the template's own geometry
-    (before any registration)."""
+    """Where a joint is re-fitted (see :data:`REFITS`), in the template's own geometry.
+
+    Parameters
+    ----------
+    model : Model
+        The template, before any registration.
+    joint : str
+        ``"GH"``, ``"UH"`` or ``"UR"``.
+
+    Returns
+    -------
+    fit : str
+        ``"sphere"`` or ``"cylinder"``.
+    bone : str
+        The bone whose surface carries the patch.
+    centre : (3,) ndarray
+        The patch centre, ``(x, y, z)`` mm in ``O0`` at rest.
+    radius : float
+        The patch radius (mm): surface vertices within it of ``centre`` are fitted.
+    """
     fit, bone, where, surface, factor = REFITS[joint]
     posture = kin.forward_kinematics(model)
     if where == "centre":
@@ -622,10 +639,25 @@ def bind_meshes(model: Model, meshes: dict[str, object], *, patch_radius_mm: flo
 
 
 def check_snaps(report: dict, max_snap_mm: float, *, option: str = "max_snap_mm") -> None:
-    """Refuse a binding (:func:`bind_meshes` report) that snapped an attachment farther than
-    ``max_snap_mm`` (mm): a one-line error naming the farthest such attachment, its bone and the
-    distance.  Far snaps mean the template's anatomy did not land on the reconstructed bone
-    (a wrong registration, or a surface that covers only part of the bone)."""
+    """Refuse a binding that snapped an attachment too far.
+
+    Far snaps mean the template's anatomy did not land on the reconstructed bone (a wrong
+    registration, or a surface that covers only part of the bone).
+
+    Parameters
+    ----------
+    report : dict
+        The report of :func:`bind_meshes` (its ``attachments``: name -> bone, ``snap_mm``).
+    max_snap_mm : float
+        The farthest snap accepted (mm); checked against ``ranges.DISTANCE_MM``.
+    option : str
+        How the limit is named in the message (``--max-snap-mm`` on the command line).
+
+    Raises
+    ------
+    WorkbenchError
+        One line naming the farthest attachment beyond the limit, its bone and its distance.
+    """
     from workbench import ranges
 
     ranges.DISTANCE_MM.check(max_snap_mm, name=option)
@@ -637,13 +669,29 @@ def check_snaps(report: dict, max_snap_mm: float, *, option: str = "max_snap_mm"
 
 
 def bone_summary(name: str, entry: dict, report: dict) -> str:
-    """One line about one bound bone of a :func:`bind_meshes` report."""
+    """One line about one bound bone of a :func:`bind_meshes` report.
+
+    Parameters
+    ----------
+    name : str
+        The bone.
+    entry : dict
+        ``report["bones"][name]``.
+    report : dict
+        The whole report (its joints re-fitted on the bone and its attachments).
+
+    Returns
+    -------
+    str
+        Scale, rotation (degrees), residuals (mm), re-fits (mm, degrees) and the farthest snap.
+    """
     snaps = [a["snap_mm"] for a in report["attachments"].values() if a["bone"] == name]
     text = f"{name}: scale {entry['scale']:.3f}, rotation {entry['rotation_deg']:.1f} deg"
     if not PLAUSIBLE_SCALE[0] <= entry["scale"] <= PLAUSIBLE_SCALE[1]:
         text += " (implausible: the surface may cover only part of the bone)"
     if "rms_mm" in entry:
-        text += f", residual rms {entry['rms_mm']:.2f} mm max {entry['max_mm']:.2f} mm (reverse rms {entry['reverse_rms_mm']:.2f} max {entry['reverse_max_mm']:.2f})"
+        text += (f", residual rms {entry['rms_mm']:.2f} mm max {entry['max_mm']:.2f} mm"
+                 f" (reverse rms {entry['reverse_rms_mm']:.2f} max {entry['reverse_max_mm']:.2f})")
     for joint, fit in report["joints"].items():
         refit = fit.get("refit")
         if refit and refit["bone"] == name:
