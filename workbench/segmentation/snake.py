@@ -801,13 +801,20 @@ def _band_tissue(inner: np.ndarray, outer: np.ndarray, depth: np.ndarray, *, clu
     cv2.setRNGSeed(0)
     _, assigned, centres = cv2.kmeans(np.ascontiguousarray(inner, dtype=np.float32), clusters, None, criteria, 2, cv2.KMEANS_PP_CENTERS)
     assigned = assigned.ravel()
-    nearest = np.argmin(((outer[:, None, :] - centres[None]) ** 2).sum(axis=-1), axis=1)
+    # squared distances to the centres summed channel by channel (the order of numpy's sum
+    # over the last axis) and counted per cluster: the same shares as np.mean(x == c), with
+    # a handful of calls instead of a dozen per cluster
+    difference = outer[:, None, :] - centres[None]
+    difference *= difference
+    nearest = np.argmin(difference[..., 0] + difference[..., 1] + difference[..., 2], axis=1)
+    inside_counts = np.bincount(assigned, minlength=clusters)
+    outside_counts = np.bincount(nearest, minlength=clusters)
     best, best_depth = None, np.inf
     for c in range(clusters):
-        share_inside = np.mean(assigned == c)
+        share_inside = inside_counts[c] / len(assigned)
         if share_inside < 0.05:
             continue
-        if np.mean(nearest == c) < share_inside:
+        if outside_counts[c] / len(nearest) < share_inside:
             mean_depth = float(depth[assigned == c].mean())
             if mean_depth < best_depth:
                 best, best_depth = c, mean_depth
@@ -856,7 +863,7 @@ def _discriminant(inner: np.ndarray, outer: np.ndarray, depth: np.ndarray, param
     :func:`colour_discriminant`; ``depth``: the inner colours' distances to the outline)."""
     if len(inner) < 10 or len(outer) < 10:
         return ColourProjection((1.0, 0.0, 0.0), 0.0)  # too little to learn from: lightness
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(0) if max(len(inner), len(outer)) > _BAND_SAMPLES else None
     if len(inner) > _BAND_SAMPLES:
         pick = rng.choice(len(inner), _BAND_SAMPLES)
         inner, depth = inner[pick], depth[pick]
@@ -864,7 +871,7 @@ def _discriminant(inner: np.ndarray, outer: np.ndarray, depth: np.ndarray, param
     if params.edge_rule_name == "cortex":
         inner = _band_tissue(inner, outer, depth)
     difference = inner.mean(axis=0, dtype=np.float64) - outer.mean(axis=0, dtype=np.float64)
-    pooled = np.cov(inner.T.astype(np.float64)) + np.cov(outer.T.astype(np.float64))
+    pooled = _covariance(inner) + _covariance(outer)
     pooled += np.eye(3) * (1e-3 * np.trace(pooled) / 3 + 1e-6)
     weights = np.linalg.solve(pooled, difference)
     contrast = float(weights @ difference)
@@ -875,6 +882,16 @@ def _discriminant(inner: np.ndarray, outer: np.ndarray, depth: np.ndarray, param
     if params.polarity == "dark_inside" or (params.polarity == "any" and weights[0] < 0):
         weights = -weights
     return ColourProjection(tuple(float(w) for w in weights), float(separation))
+
+
+def _covariance(values: np.ndarray) -> np.ndarray:
+    """``np.cov(values.T)`` in float64 for ``(K, 3)`` samples, the same arithmetic (mean,
+    centring, ``dot``, times ``1 / (K - 1)``) without its argument handling."""
+    centred = values.T.astype(np.float64)
+    centred -= centred.mean(axis=1)[:, None]
+    product = np.dot(centred, centred.T)
+    product *= np.true_divide(1, len(values) - 1)
+    return product
 
 
 def _neighbour_trees(neighbours):
