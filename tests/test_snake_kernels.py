@@ -198,3 +198,13 @@ def test_srgb_to_lab_matches_skimage_for_every_input_type():
     expected = rgb2lab(rgb)
     for image in (rgb, rgb.astype(np.float32), rgb.astype(np.uint16) * 257):
         np.testing.assert_allclose(kernels.srgb_to_lab(image), expected, atol=0.01)
+
+
+@pytest.mark.parametrize("count", [1, 7, 1300])
+def test_nearest_centre_counts_match_numpy_argmin_and_bincount(count):
+    rng = np.random.default_rng(count)
+    colours = (rng.normal(size=(count, 3)) * 40).astype(np.float32)
+    centres = (rng.normal(size=(4, 3)) * 40).astype(np.float32)
+    centres[3] = centres[1]  # a tie goes to the first centre, as np.argmin
+    nearest = np.argmin(((colours[:, None, :] - centres[None]) ** 2).sum(axis=-1), axis=1)
+    assert np.array_equal(kernels.nearest_centre_counts(colours, centres), np.bincount(nearest, minlength=4))

@@ -651,3 +651,24 @@ def srgb_to_lab(rgb):
     if not is_byte and rgb.dtype not in (np.uint16, np.float32, np.float64):
         rgb = rgb.astype(np.float32)
     return _srgb_to_lab(rgb, scale, is_byte, _LINEAR_TABLE, _CBRT_TABLE, _CBRT_TOP, _XYZ_WHITE)
+
+
+@_jit
+def nearest_centre_counts(colours, centres):
+    """How many of the float32 ``colours`` ``(K, 3)`` lie nearest (squared Euclidean distance,
+    in float32, first centre on ties) to each of the float32 ``centres`` ``(C, 3)``: as
+    ``np.bincount(np.argmin(((colours[:, None] - centres[None]) ** 2).sum(-1), 1), minlength=C)``
+    without its broadcasting over a length-3 axis (a numpy loop per colour)."""
+    clusters = len(centres)
+    counts = np.zeros(clusters, dtype=np.int64)
+    for i in range(len(colours)):
+        best, best_distance = 0, np.float32(0.0)
+        for j in range(clusters):
+            d0 = colours[i, 0] - centres[j, 0]
+            d1 = colours[i, 1] - centres[j, 1]
+            d2 = colours[i, 2] - centres[j, 2]
+            distance = d0 * d0 + d1 * d1 + d2 * d2
+            if j == 0 or distance < best_distance:
+                best, best_distance = j, distance
+        counts[best] += 1
+    return counts

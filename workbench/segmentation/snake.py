@@ -452,9 +452,17 @@ class EdgeField:
     def dist(self) -> np.ndarray:
         return self.channels[..., _DIST]
 
+    def __post_init__(self):
+        # the offset as a float64 row once: converting the tuple on every call cost more
+        # than the subtraction (called twice per step)
+        self._origin = np.array(self.offset, dtype=float)
+
     def local(self, points: np.ndarray) -> np.ndarray:
         """Slice ``(row, col)`` points as float64 coordinates relative to the region."""
-        return np.subtract(points, self.offset, dtype=float)
+        points = np.asarray(points)
+        if points.dtype != np.float64:
+            return np.subtract(points, self.offset, dtype=float)
+        return points - self._origin
 
     def profiles(self, points: np.ndarray, offsets: np.ndarray):
         """The outward normals of the closed polygon ``points`` (slice ``(row, col)``), and the
@@ -797,24 +805,22 @@ def _band_tissue(inner: np.ndarray, outer: np.ndarray, depth: np.ndarray, *, clu
     such a cluster, the whole inner band."""
     import cv2
 
+    from workbench.segmentation import _snake_kernels as kernels
+
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
     cv2.setRNGSeed(0)
     _, assigned, centres = cv2.kmeans(np.ascontiguousarray(inner, dtype=np.float32), clusters, None, criteria, 2, cv2.KMEANS_PP_CENTERS)
     assigned = assigned.ravel()
-    # squared distances to the centres summed channel by channel (the order of numpy's sum
-    # over the last axis) and counted per cluster: the same shares as np.mean(x == c), with
-    # a handful of calls instead of a dozen per cluster
-    difference = outer[:, None, :] - centres[None]
-    difference *= difference
-    nearest = np.argmin(difference[..., 0] + difference[..., 1] + difference[..., 2], axis=1)
+    # counted per cluster (the same shares as np.mean(labels == c), without a dozen numpy
+    # passes per cluster; the outer colours' nearest centres in one compiled pass)
     inside_counts = np.bincount(assigned, minlength=clusters)
-    outside_counts = np.bincount(nearest, minlength=clusters)
+    outside_counts = kernels.nearest_centre_counts(np.ascontiguousarray(outer, dtype=np.float32), centres)
     best, best_depth = None, np.inf
     for c in range(clusters):
         share_inside = inside_counts[c] / len(assigned)
         if share_inside < 0.05:
             continue
-        if outside_counts[c] / len(nearest) < share_inside:
+        if outside_counts[c] / len(outer) < share_inside:
             mean_depth = float(depth[assigned == c].mean())
             if mean_depth < best_depth:
                 best, best_depth = c, mean_depth
