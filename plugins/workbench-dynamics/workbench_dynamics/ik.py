@@ -91,6 +91,8 @@ class _ConeRow:
     def row(self, data, angular) -> tuple[float, np.ndarray]:
         """``f`` (<= 0 inside) and ``df/dq`` (1 x nv, per rad / m) after the Jacobians' update;
         ``angular[joint id]`` the world-aligned angular Jacobians (3 x nv; joint 0 absent)."""
+        # workbench.model.cones.excess written out on plain floats: this runs for every cone at
+        # every Gauss-Newton step, where numpy's per-call overhead on 3-vectors is most of the cost
         reference = data.oMi[self.reference_id].rotation @ self.cone_in_joint if self.reference_id else self.cone_in_joint
         axis = data.oMi[self.moving_id].rotation @ self.axis_in_joint
         u = reference.T @ axis
