@@ -4,12 +4,16 @@
 The phantom stack of ``bench_reconstruct.py`` (5 truth labels on 256 x 256 x 24, 0.375 mm
 pixels).  One contour -- of ``--label``, on the first slice whose contour lies strictly inside the
 label's bounding box (so the label's grid stays) -- is shrunk by 2 % about its centre, as a
-user's nudge would, and :func:`workbench.napari.surfaces.build_surfaces` (what the panel runs in
-its worker thread: reconstruct, finish, quality report per label) runs again.  Raw surfaces
+user's nudge would, and the panel's worker (:func:`workbench.napari.surfaces.rebuild_steps`)
+runs again: first the raw surfaces, which the panel shows as soon as they exist ("shown"), then
+finishing and the quality report of the changed labels (:func:`~workbench.napari.surfaces.build_surfaces`
+is both).  Compared in the same run with what a user without the cache would wait for: the
+from-scratch rebuild, and marching cubes on the stacked masks of all labels (the fastest usual
+route, ``bench_reconstruct.py``).  Raw surfaces
 (edge 0, the panel's "edge mm (0 raw)") and remeshed ones (``--edge-length``).  The napari layer
 update after the worker returns is not included (see ``bench_gui_latency.py`` for the canvas).
 Also timed: the reconstruction alone (raw meshes, no finishing or quality report).
-Target (issue 19): <= 300 ms.
+Target (issue 19): <= 300 ms until the edited surface is shown.
 
     python benchmarks/bench_rebuild.py [--label flexors] [--edge-length 1.0] [--repeats 3]
 """
@@ -50,7 +54,9 @@ def main():
     sys.path.insert(0, str(Path(__file__).parent))
     from bench_reconstruct import phantom_stack
 
-    from workbench.napari.surfaces import build_surfaces
+    from bench_reconstruct import rasterised_marching_cubes
+
+    from workbench.napari.surfaces import build_surfaces, raw_surfaces, surface_layer_tuples
     from workbench.surfaces.reconstruct import SurfaceCache, reconstruct
 
     document, _ = phantom_stack()
@@ -64,6 +70,18 @@ def main():
         reconstruct(changed, cache=cache)
         steps.append(time.perf_counter() - start)
     print(f"reconstruct alone (raw meshes, no finish or quality report) after the edit, with the cache: {1000 * statistics.median(steps):.0f} ms")
+    shown, masks = [], []
+    for _ in range(args.repeats):
+        cache = SurfaceCache()
+        build_surfaces(document, edge_length=0.0, cache=cache)
+        start = time.perf_counter()
+        surface_layer_tuples(raw_surfaces(changed, cache=cache))  # the panel's first phase, up to napari's layer data
+        shown.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        {label: rasterised_marching_cubes(changed, label) for label in changed.labels()}
+        masks.append(time.perf_counter() - start)
+    ms, ratio = 1000 * statistics.median(shown), statistics.median(masks) / statistics.median(shown)
+    print(f"edited surfaces shown (raw, with the cache, as layer data): {ms:.0f} ms; masks + MC from scratch {statistics.median(masks):.2f} s ({ratio:.1f}x)")
     for edge in (0.0, args.edge_length):
         cold, warm, scratch = [], [], []
         for _ in range(args.repeats):

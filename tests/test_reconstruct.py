@@ -110,11 +110,90 @@ def test_surface_distance_and_contour_fidelity_beat_marching_cubes(scene_surface
         ours = shapes.surface_distances(surface.mesh, shape, z_range=z_range, count=8000)
         baseline = shapes.surface_distances(shapes.rasterised_marching_cubes(document, label), shape, z_range=z_range, count=8000)
         p95 = {way: np.percentile(d, 95) for way, d in ours.items()}
-        assert max(p95.values()) <= 0.35, p95
+        assert max(p95.values()) <= 0.10, p95  # issue 19's target; rasterised marching cubes: 0.29-0.58
         for way in ours:
             assert p95[way] < np.percentile(baseline[way], 95)
         fidelity = quality_report(surface.mesh, contour_points=surface.contour_points)["contour_fidelity_mm"]
         assert fidelity["mean"] <= 0.10
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_accuracy_holds_on_other_uneven_slice_positions(seed):
+    """The same shapes cut at other uneven positions (1-2.5 mm): p95 <= 0.10 mm both ways,
+    topology right (the positions of the scenes above are not special)."""
+    for name, (labelled, positions) in shapes.benchmark_scenes(seed=seed).items():
+        surfaces = reconstruct(shapes.contour_stack(labelled, positions))
+        for label, shape in labelled.items():
+            surface = surfaces[label]
+            z_range = (positions[min(surface.slices)], positions[max(surface.slices)])
+            distances = shapes.surface_distances(surface.mesh, shape, z_range=z_range, count=8000)
+            p95 = max(np.percentile(d, 95) for d in distances.values())
+            assert p95 <= 0.10, (name, label, p95)
+            assert surface.mesh.euler_number == EULER[name]
+
+
+def test_hermite_slopes_are_exact_on_a_parabola_and_monotone_where_the_data_are():
+    """Interior slopes of the three-point parabola reproduce a quadratic's derivative on
+    uneven nodes; at an extremum of the data the slope is the parabola's (not PCHIP's 0); on
+    monotone data the Hermite pieces stay within their end values."""
+    from scipy.interpolate import CubicHermiteSpline
+
+    from workbench.surfaces.reconstruct import _hermite_excursion, _hermite_slopes
+
+    nodes = np.array([-3.0, -1.2, 0.5, 2.6])
+    values = (nodes - 0.2) ** 2
+    slopes = _hermite_slopes(nodes, values)
+    np.testing.assert_allclose(slopes[1:-1], 2 * (nodes[1:-1] - 0.2), atol=1e-12)
+    np.testing.assert_allclose(slopes[[0, -1]], 2 * (nodes[[0, -1]] - 0.2), atol=1e-12)  # one-sided parabola: exact too
+    steep = np.array([0.0, 0.1, 5.0, 5.1])  # monotone with a jump: the limiter holds the pieces in range
+    piece = CubicHermiteSpline(nodes, steep, _hermite_slopes(nodes, steep))(np.linspace(nodes[0], nodes[-1], 400))
+    assert np.all(np.diff(piece) >= -1e-12)
+    h, a, b, ma, mb = 1.7, -0.4, 2.0, 3.0, -1.0
+    t = np.linspace(0, 1, 2001)
+    chord = a + (b - a) * t
+    cubic = CubicHermiteSpline([0, h], [a, b], [ma, mb])(t * h)
+    assert np.abs(cubic - chord).max() <= _hermite_excursion(h, a, b, ma, mb) + 1e-12
+
+
+@pytest.mark.parametrize("count, k", [(4, 1), (3, 0), (3, 1), (2, 0)])
+def test_compiled_column_test_matches_the_numpy_reference(count, k):
+    """The compiled test of which columns stay on one side gives, column for column, what the
+    numpy functions it transcribes give (slab inside the stack, at either end, alone)."""
+    from workbench.surfaces._slab_kernels import columns_that_stay
+    from workbench.surfaces.reconstruct import _hermite_excursion, _hermite_slopes, _radial_field
+
+    rng = np.random.default_rng(count * 10 + k)
+    nodes = np.cumsum(rng.uniform(1.0, 2.5, count))
+    u = np.linspace(-15, 15, 300)
+    # circles whose radius and centre change from plane to plane, plus a second blob on some
+    fields = np.stack([
+        np.minimum(np.hypot(u[:, None] - rng.uniform(-2, 2), u[None, :]) - rng.uniform(4, 9), np.hypot(u[:, None] - 8, u[None, :] + 3) - rng.uniform(0, 3))
+        for _ in range(count)
+    ]).astype(np.float32)
+    radii = rng.uniform(3, 8, count)
+    reach = 0.7
+    values = _radial_field(fields.reshape(count, -1), radii[:, None])
+    slopes = _hermite_slopes(nodes, values)
+    low, high = fields[k].ravel(), fields[k + 1].ravel()
+    expected = (np.signbit(low) == np.signbit(high)) & (np.minimum(np.abs(low), np.abs(high)) >= reach)
+    expected &= np.minimum(np.abs(values[k]), np.abs(values[k + 1])) > _hermite_excursion(nodes[k + 1] - nodes[k], values[k], values[k + 1], slopes[k], slopes[k + 1])
+    got = columns_that_stay(nodes, fields.reshape(count, -1), radii, k, reach)
+    assert 0.05 < expected.mean() < 0.999
+    np.testing.assert_array_equal(got, expected)
+
+
+def test_radial_field_keeps_the_sign_and_inverts():
+    from workbench.surfaces.reconstruct import _distance_from_radial, _radial_field, _section_radius
+
+    u, v = np.meshgrid(np.arange(-60, 61) * 0.1, np.arange(-60, 61) * 0.1, indexing="ij")
+    field = np.hypot(u - 0.03, v + 0.02) - 3.0  # a circle of radius 3 mm: ring field d = rho - 3
+    radius = _section_radius(field, 0.1)
+    assert -field.min() <= radius <= 3.0 + 0.15
+    rho_squared_minus_r_squared = _radial_field(field, 3.0)
+    np.testing.assert_allclose(rho_squared_minus_r_squared, (u - 0.03) ** 2 + (v + 0.02) ** 2 - 9.0, atol=1e-9)
+    value = _radial_field(field, radius)
+    assert np.array_equal(np.sign(value), np.sign(field))
+    np.testing.assert_allclose(_distance_from_radial(value, radius), field, atol=1e-5)
 
 
 @pytest.mark.parametrize("scene", ["sphere", "torus_along"])
@@ -259,19 +338,25 @@ def test_smoothing_and_decimation_keep_the_surface_closed_and_faithful(scene_sur
 
 # -- narrow band and incremental rebuild ------------------------------------------------------
 def test_narrow_band_gives_the_surface_of_the_exact_distance_everywhere(monkeypatch, scene_surfaces):
-    """Clamping the far field of slabs and masking marching cubes changes nothing: with the
-    exact distance on the whole grid the surface is the same to within 0.1 mm, and the
-    narrow band's far field (a distance transform) moves it by at most a few hundredths on
-    the analytic scene where contours move most between slices."""
+    """Clamping the far columns of slabs and masking marching cubes changes nothing (every
+    column interpolated gives the same mesh, vertex for vertex), and the narrow band's far
+    field (a distance transform) moves the surface by at most a few hundredths of a mm
+    against the exact distance on the whole grid, on the analytic scene where contours move
+    most between slices."""
     from workbench.surfaces import mesh as meshes
     from workbench.surfaces import reconstruct as module
 
     document, _, _, surfaces = scene_surfaces["torus_along"]
+    band = surfaces["ring"].mesh
+    with monkeypatch.context() as patch:
+        patch.setattr(module, "ACTIVE_BAND", 1e9)
+        every_column = reconstruct(document)["ring"].mesh
+    np.testing.assert_array_equal(every_column.faces, band.faces)
+    np.testing.assert_array_equal(every_column.vertices, band.vertices)
     monkeypatch.setattr(module, "EXACT_BAND", 1e9)
     exact = reconstruct(document)["ring"].mesh
-    band = surfaces["ring"].mesh
-    assert len(exact.faces) == len(band.faces)
     distance = meshes.point_distance(exact, band.vertices)
+    assert abs(len(exact.faces) - len(band.faces)) <= 0.001 * len(band.faces)
     assert distance.max() < 0.1 and np.percentile(distance, 95) < 0.02
 
 

@@ -42,6 +42,40 @@ def test_layers_keep_the_physical_winding_in_the_reversed_world_axes():
     assert "ball" in report_text(reports, warnings)
 
 
+def test_the_panel_worker_shows_raw_surfaces_first_then_the_finished_ones():
+    """The rebuild generator yields the raw marching-cubes surfaces (what the panel shows at
+    once), then returns the finished surfaces and reports of :func:`build_surfaces`; after an
+    edit of one label the other label's finished surface is reused as it is."""
+    from workbench.napari.surfaces import rebuild_steps
+    from workbench.surfaces.reconstruct import SurfaceCache, reconstruct
+    from workbench.synthetic import shapes
+
+    labelled = {"ball": shapes.Sphere((0.0, 0.0, 0.0), 6.0), "egg": shapes.Ellipsoid((14.0, 0.0, 0.0), (4.0, 5.0, 6.0))}
+    document = shapes.contour_stack(labelled, np.arange(-5.5, 6.0, 1.5))
+    cache = SurfaceCache()
+
+    def run(document):
+        steps = rebuild_steps(document, edge_length=1.0, cache=cache)
+        raw = next(steps)
+        with pytest.raises(StopIteration) as done:
+            next(steps)
+        return raw, done.value.value
+
+    raw, (finished, reports, _) = run(document)
+    fresh = reconstruct(document)
+    for label in labelled:
+        np.testing.assert_array_equal(raw[label].mesh.vertices, fresh[label].mesh.vertices)
+        assert reports[label]["watertight"] and len(finished[label].mesh.faces) != len(raw[label].mesh.faces)  # remeshed
+    k = next(i for i, c in enumerate(document.contours) if c.label == "ball" and c.slice == 4)
+    points = document.contours[k].array()
+    moved = document.contours[k].model_copy(update={"points": (points.mean(axis=0) + 0.97 * (points - points.mean(axis=0))).tolist()})
+    edited = document.model_copy(update={"contours": document.contours[:k] + [moved] + document.contours[k + 1:]})
+    raw_after, (finished_after, _, _) = run(edited)
+    assert finished_after["egg"] is finished["egg"]  # untouched label: not finished again
+    assert not np.array_equal(raw_after["ball"].mesh.vertices, raw["ball"].mesh.vertices)
+    np.testing.assert_array_equal(raw_after["ball"].mesh.vertices, reconstruct(edited)["ball"].mesh.vertices)
+
+
 @pytest.mark.skipif(gui_unavailable() is not None, reason=str(gui_unavailable()))
 def test_surfaces_panel_rebuilds_closed_surfaces_from_the_session(make_napari_viewer, qtbot, phantom, tmp_path):
     """Import the phantom's true radius/ulna contours, press *Rebuild surfaces*: one Surface layer

@@ -7,6 +7,12 @@
 * :mod:`.common` -- options shared by the commands
 """
 
-from workbench.cli.main import app, main
+import os
+
+# typer renders help through rich when rich is installed, which costs ~0.2 s of imports on every
+# start (half of a `--help`); plain click help unless the user asks for rich
+os.environ.setdefault("TYPER_USE_RICH", "0")
+
+from workbench.cli.main import app, main  # noqa: E402  (after the setting above)
 
 __all__ = ["app", "main"]

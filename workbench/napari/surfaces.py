@@ -77,19 +77,37 @@ def report_text(reports: dict, warnings: dict | None = None) -> str:
 
 def build_surfaces(document, *, caps: str = "rounded", edge_length: float | None = None, cache=None) -> tuple[dict, dict, dict]:
     """Reconstruct and finish every label of ``document``: (surfaces, quality reports, warnings).
-    Pure (no Qt): runs in a napari ``thread_worker``.
+    Pure (no Qt): :func:`raw_surfaces` then :func:`finish_surfaces`.
 
     With a :class:`workbench.surfaces.reconstruct.SurfaceCache` (the panel keeps one), a rebuild
     after an edit recomputes only the slices and slabs the edit touched, and finishes (remeshes)
     and reports only the labels whose raw surface changed."""
+    from workbench.surfaces.reconstruct import SurfaceCache
+
+    cache = cache if cache is not None else SurfaceCache()
+    return finish_surfaces(raw_surfaces(document, caps=caps, cache=cache), edge_length=edge_length, cache=cache)
+
+
+def raw_surfaces(document, *, caps: str = "rounded", cache=None) -> dict:
+    """The raw (marching-cubes) surface of every label with contours on two slices or more,
+    label -> :class:`~workbench.surfaces.reconstruct.Surface` (mm); what the panel shows first,
+    before finishing and the quality report."""
+    from workbench.surfaces.reconstruct import reconstruct_label
+
+    labels = [label for label in document.labels() if len({c.slice for c in document.contours if c.label == label}) >= 2]
+    return {label: reconstruct_label(document, label, caps=caps, cache=cache) for label in labels}
+
+
+def finish_surfaces(raw: dict, *, edge_length: float | None = None, cache=None) -> tuple[dict, dict, dict]:
+    """Finish (remesh to ``edge_length``; 0 keeps the raw mesh) and report every surface of
+    ``raw``: (surfaces, quality reports, warnings); labels whose raw mesh is unchanged since the
+    last call with the same ``cache`` are reused.  Sweeps the cache."""
     from workbench.surfaces.mesh import quality_report
-    from workbench.surfaces.reconstruct import SurfaceCache, finish, reconstruct_label
+    from workbench.surfaces.reconstruct import SurfaceCache, finish
 
     cache = cache if cache is not None else SurfaceCache()
     built, reports, warnings = {}, {}, {}
-    labels = [label for label in document.labels() if len({c.slice for c in document.contours if c.label == label}) >= 2]
-    for label in labels:
-        surface = reconstruct_label(document, label, caps=caps, cache=cache)
+    for label, surface in raw.items():
         key = ("finished", label, edge_length, _mesh_digest(surface.mesh), tuple(surface.warnings))
 
         def finished(surface=surface):
@@ -100,6 +118,21 @@ def build_surfaces(document, *, caps: str = "rounded", edge_length: float | None
         warnings[label] = built[label].warnings
     cache.sweep()  # after the finished surfaces too: the cache holds this rebuild's worth
     return built, reports, warnings
+
+
+def rebuild_steps(document, *, caps: str = "rounded", edge_length: float | None = None, cache=None):
+    """The panel's worker, a generator: yields the raw surfaces (shown at once), then returns
+    what :func:`build_surfaces` returns.  After an edit the raw surfaces come from the cache's
+    slabs in a fraction of a second; finishing and the report follow."""
+    raw = raw_surfaces(document, caps=caps, cache=cache)
+    yield raw
+    return finish_surfaces(raw, edge_length=edge_length, cache=cache)
+
+
+def _same_mesh(current, new) -> bool:
+    """Whether a Surface layer's ``(vertices, faces, ...)`` already holds ``new``'s mesh (an
+    unchanged label is not re-uploaded to the GPU)."""
+    return all(np.shape(a) == np.shape(b) and np.array_equal(a, b) for a, b in zip(current[:2], new[:2]))
 
 
 def _mesh_digest(mesh) -> str:
@@ -147,7 +180,8 @@ class SurfacesPanel:
             from workbench.surfaces.reconstruct import SurfaceCache
 
             self.cache = SurfaceCache()
-        worker = thread_worker(build_surfaces)(document, caps=self.caps.value, edge_length=edge, cache=self.cache)
+        worker = thread_worker(rebuild_steps)(document, caps=self.caps.value, edge_length=edge, cache=self.cache)
+        worker.yielded.connect(self._show_raw)
         worker.returned.connect(self._show)
         worker.errored.connect(self._failed)
         worker.finished.connect(lambda: setattr(self.button, "enabled", True))
@@ -155,20 +189,30 @@ class SurfacesPanel:
         worker.start()
         return worker
 
+    def _show_raw(self, surfaces) -> None:
+        """The raw surfaces, at once; the quality report waits for :meth:`_show`."""
+        self._update_layers(surfaces, {label: None for label in surfaces})
+        self.report.value = f"{len(surfaces)} raw surface(s) shown; finishing and checking ..."
+
     def _show(self, result) -> None:
         surfaces, reports, warnings = result
+        self._update_layers(surfaces, reports)
+        self.report.value = report_text(reports, warnings)
+
+    def _update_layers(self, surfaces: dict, reports: dict) -> None:
         for data, kwargs, _ in surface_layer_tuples(surfaces, colours=self.colours()):
             name = kwargs["name"]
             kwargs["metadata"] = kwargs["metadata"] | {"quality": reports[kwargs["metadata"]["workbench_surface"]]}
             if name in self.viewer.layers:
                 layer = self.viewer.layers[name]
-                layer.data, layer.metadata = data, kwargs["metadata"]
+                if not _same_mesh(layer.data, data):
+                    layer.data = data
+                layer.metadata = kwargs["metadata"]
             else:
                 self.viewer.add_surface(data, **kwargs)
         stale = [layer.name for layer in self.viewer.layers if layer.name.startswith(SURFACE_PREFIX) and layer.name[len(SURFACE_PREFIX):] not in surfaces]
         for name in stale:
             self.viewer.layers.remove(name)
-        self.report.value = report_text(reports, warnings)
 
     def _failed(self, error) -> None:
         self.report.value = f"reconstruction failed: {error}"

@@ -1,7 +1,7 @@
 """Contour stacks to closed surfaces: one watertight triangle mesh per label, in millimetres.
 
 Method (shape-based interpolation of signed distance, after Raya & Udupa 1990 and Herman et
-al. 1992, with an exact in-plane distance and a monotone through-plane interpolant):
+al. 1992, with an exact in-plane distance and a shape-aware through-plane interpolant):
 
 1. On every slice that has contours of the label, a 2-D signed distance field is computed on a
    regular grid: the *exact* Euclidean distance to the drawn polylines within a narrow band
@@ -9,11 +9,18 @@ al. 1992, with an exact in-plane distance and a monotone through-plane interpola
    inside.  The sign follows the even-odd rule over all contours of the label on that slice
    (exact, by scan lines), so several components and holes need no special case.
 2. The fields of consecutive contour slices are interpolated along the stack axis at their real
-   positions (uneven spacing is native) with PCHIP, a piecewise cubic that is monotone on every
-   interval: a grid column that is inside on both slices stays inside between them, and one
-   that changes side crosses zero exactly once.  Branching and merging (1 -> 2, N : M), holes
-   that open or close, and slices without contours inside a structure's range (interpolated
-   across) therefore come out of the interpolation without any correspondence search.
+   positions (uneven spacing is native) by a cubic Hermite interpolant, not of the distance
+   ``d`` itself but of ``d (2 r + d)`` with ``r`` the radius of a disc of the slice's area
+   (:func:`_radial_field`): for round sections that is ``rho^2 - r^2``, which near a pole (and
+   near an elliptic one, up to a factor constant across slices) is a low-order polynomial in
+   ``z`` where ``d`` goes like a square root -- the distance interpolated directly (PCHIP)
+   lagged the surface by up to 0.25 mm at the poles of a 6 mm sphere cut every 2 mm.  The
+   slopes are the three-point parabola's, limited to stay monotone where the data are, free at
+   a data extremum (:func:`_hermite_slopes`), so the bulge of a torus between two slices is
+   followed.  The transform keeps every node's sign, so each plane's contour is unchanged, and
+   branching and merging (1 -> 2, N : M), holes that open or close, and slices without contours
+   inside a structure's range (interpolated across) come out of the interpolation without any
+   correspondence search.
 3. Marching cubes (scikit-image) extracts the zero level set on levels that include every
    contour plane, so the mesh's section at an input plane is the marching-squares contour of
    the exact distance -- the drawn contour to within a few micrometres.  Steps 2 and 3 run slab
@@ -24,7 +31,7 @@ al. 1992, with an exact in-plane distance and a monotone through-plane interpola
 
 Why by hand: no maintained Python library joins planar contours into a surface.  VTK's ruled
 surface filter leaves holes and cannot branch; SlicerRT's planar-contour converter lives only
-inside 3D Slicer.  The heavy lifting is still done by libraries: scipy (k-d tree, PCHIP,
+inside 3D Slicer.  The heavy lifting is still done by libraries: scipy (k-d tree, cubic Hermite,
 distance transform, connected components), scikit-image (masked marching cubes), trimesh.
 Performance: docs/surfaces.md.
 
@@ -344,7 +351,7 @@ def _label_sections(document, label, geometry, *, min_area):
         if geometry.positions is not None and contour.slice >= len(geometry.positions):
             raise WorkbenchError(f"label {label!r}, slice {contour.slice}: no entry in slice_positions")
         area = abs(signed_area(points))
-        if area < min_area or len(np.unique(points, axis=0)) < 3:
+        if area < min_area or not area > 0:  # a non-zero area needs three distinct points
             warnings.append(f"label {label!r}, slice {contour.slice}: contours[{index}] {_degenerate(points, area)}; dropped as degenerate")
             continue
         sections[contour.slice].append(points * scale)
@@ -538,19 +545,21 @@ def _close_subgrid_features(field: np.ndarray, *, tiny: float, largest: int = 2)
 # ----------------------------------------------------------------------------------------------
 # The stack is meshed one slab at a time -- the levels between two consecutive contour planes,
 # both planes included, and one slab per cap.  A slab's interpolated levels depend only on the
-# fields of its two planes and their neighbours (PCHIP's derivatives), so slabs are independent
+# fields of its two planes and their neighbours (the Hermite slopes), so slabs are independent
 # tasks (threads, opt-in: see _run) and a slab
 # whose four fields did not change can be reused as it is.  Vertices on a plane are computed
 # from the plane's field alone, identically by the slab below and the slab above, and merged.
 #
 # Narrow band: a column (grid node across the levels) of a slab whose distance has the same
-# sign on both planes and is at least ACTIVE_BAND steps from zero on both stays on that side
-# everywhere in between (PCHIP is monotone on each interval), and so do its in-plane neighbours
-# (the distance changes by at most one step plus twice the far field's error, less than
-# ACTIVE_BAND steps, from node to node).  No cube touching such a column crosses the surface,
-# so the column is not interpolated: its interior levels hold the clamped value
+# sign on both planes, is at least ACTIVE_BAND steps from zero on both, and whose Hermite piece
+# cannot leave its chord by as much as its smaller end value (_hermite_excursion: then it
+# cannot cross zero) stays on that side everywhere in between, and so do its in-plane
+# neighbours (the distance changes by at most one step plus twice the far field's error, less
+# than ACTIVE_BAND steps, from node to node).  No cube touching such a column crosses the
+# surface, so the column is not interpolated: its interior levels hold the clamped value
 # +-ACTIVE_BAND steps and marching cubes skips it (``mask``).  Only columns within one node
-# of an active column are interpolated and meshed; the result is the one of the full grid.
+# of an active column are interpolated and meshed; the result is the one of the full grid
+# (tests/test_reconstruct.py checks it vertex for vertex).
 
 def _slab_levels(offsets, *, z_step) -> list[np.ndarray]:
     """Per slab between consecutive contour planes, its levels along the stack axis (both
@@ -566,22 +575,92 @@ def _slab_levels(offsets, *, z_step) -> list[np.ndarray]:
 
 def _slab_volume(offsets, fields, j, levels, *, step):
     """The float32 volume of slab ``j`` (``levels`` x grid) and marching cubes' mask
-    (``None``: every cube), PCHIP-interpolated in the active columns only."""
-    from scipy.interpolate import PchipInterpolator
+    (``None``: every cube), interpolated (:func:`_radial_field`, :func:`_hermite_slopes`) in
+    the active columns only."""
+    from scipy.interpolate import CubicHermiteSpline
+
+    from workbench.surfaces._slab_kernels import columns_that_stay
 
     low, high = fields[j], fields[j + 1]
     volume = np.empty((len(levels),) + low.shape, dtype=np.float32)
     volume[0], volume[-1] = low, high
     if len(levels) == 2:
         return volume, None
+    first, last = max(0, j - 1), min(len(fields), j + 3)  # the nodes the slopes at j, j + 1 use
+    nodes = offsets[first:last]
+    radii = np.array([_section_radius(f, step) for f in fields[first:last]])
     reach = np.float32(ACTIVE_BAND * step)
-    active = (np.signbit(low) != np.signbit(high)) | (np.minimum(np.abs(low), np.abs(high)) < reach)
-    active = _dilate(active)
+    planes = fields[first:last].reshape(len(nodes), -1)
+    stays = columns_that_stay(np.asarray(nodes, dtype=float), planes, radii, j - first, float(reach)).reshape(low.shape)
+    active = _dilate(~stays)
     volume[1:-1] = np.where(low < 0, -reach, reach)
-    first, last = max(0, j - 1), min(len(fields), j + 3)  # the nodes PCHIP's derivatives at j, j + 1 use
-    columns = fields[first:last][:, active]
-    volume[1:-1, active] = PchipInterpolator(offsets[first:last], columns, axis=0)(levels[1:-1])
+    values = _radial_field(fields[first:last][:, active], radii[:, None])
+    interpolated = CubicHermiteSpline(nodes, values, _hermite_slopes(nodes, values), axis=0)(levels[1:-1])
+    radius = np.interp(levels[1:-1], nodes, radii)[:, None]
+    volume[1:-1, active] = _distance_from_radial(interpolated, radius)
     return volume, np.broadcast_to(active, volume.shape).copy()
+
+
+def warm_up() -> None:
+    """Compile the slab kernel (:mod:`workbench.surfaces._slab_kernels`) on its first use since
+    installation (a few seconds), else load it from numba's cache; ``scripts/setup`` runs it."""
+    from workbench.surfaces._slab_kernels import columns_that_stay
+
+    columns_that_stay(np.arange(4.0), np.ones((4, 3), dtype=np.float32), np.ones(4), 1, 0.5)
+
+
+def _section_radius(field: np.ndarray, step: float) -> float:
+    """The radius (mm) of the disc with a slice's inside area (its nodes, exact even-odd sign)
+    plus one grid step: never less than the deepest inside distance (an inscribed disc of
+    radius ``r`` holds at least ``pi (r - step / sqrt 2)^2 / step^2`` nodes), so
+    :func:`_radial_field` keeps every node's side.  From the sign alone, so the far field's
+    approximation does not move it."""
+    return math.sqrt(np.count_nonzero(field < 0) / math.pi) * step + step
+
+
+def _radial_field(distance, radius):
+    """``d (2 r + d)``: for a circle of radius ``r`` about a node's column at in-plane distance
+    ``d`` this is ``rho^2 - r^2``, which near a pole, or across a tube, varies with ``z`` as a
+    low-order polynomial where ``d`` itself goes like a square root.  It keeps the sign of
+    ``d`` (inside, ``-d <= r``) and its zero set, so every plane's contour is unchanged."""
+    distance = np.asarray(distance, dtype=float)
+    return distance * (2.0 * radius + distance)
+
+
+def _distance_from_radial(value, radius):
+    """Inverse of :func:`_radial_field` (float32), deep inside where ``r^2 + value < 0``."""
+    return (value / (radius + np.sqrt(np.maximum(radius * radius + value, 0.0)))).astype(np.float32)
+
+
+def _hermite_slopes(nodes, values):
+    """Derivatives along the stack axis for a cubic Hermite interpolant through ``values``
+    (``(nodes, ...)``): the three-point parabola's slope (one-sided at the ends), limited to
+    the Fritsch-Carlson monotonicity region (same sign as the secants, at most three times the
+    smaller one) where the data are monotone; at a data extremum the parabola's slope is kept,
+    so a bulge between two slices (a torus's equator) is followed rather than flattened, as
+    PCHIP would."""
+    h = np.diff(nodes).reshape((-1,) + (1,) * (values.ndim - 1))
+    secants = np.diff(values, axis=0) / h
+    if len(nodes) == 2:
+        return np.concatenate([secants, secants])
+    slopes = np.empty_like(values)
+    slopes[1:-1] = (h[1:] * secants[:-1] + h[:-1] * secants[1:]) / (h[:-1] + h[1:])
+    slopes[0] = ((2 * h[0] + h[1]) * secants[0] - h[0] * secants[1]) / (h[0] + h[1])
+    slopes[-1] = ((2 * h[-1] + h[-2]) * secants[-1] - h[-1] * secants[-2]) / (h[-1] + h[-2])
+    left = np.concatenate([secants[:1], secants])
+    right = np.concatenate([secants, secants[-1:]])
+    monotone = left * right > 0
+    limited = np.sign(left) * np.minimum(np.abs(slopes) * (np.sign(slopes) == np.sign(left)), 3 * np.minimum(np.abs(left), np.abs(right)))
+    return np.where(monotone, limited, slopes)
+
+
+def _hermite_excursion(h, a, b, slope_a, slope_b):
+    """A bound on how far the cubic Hermite piece from ``a`` to ``b`` (slopes ``slope_a``,
+    ``slope_b``, length ``h``) leaves its chord: the piece minus the chord is
+    ``h t (1 - t) [(slope_a - s)(1 - t) - (slope_b - s) t]`` with ``s`` the secant, at most
+    ``4/27 h (|slope_a - s| + |slope_b - s|)``."""
+    secant = (b - a) / h
+    return (4.0 / 27.0) * h * (np.abs(slope_a - secant) + np.abs(slope_b - secant))
 
 
 def _dilate(mask: np.ndarray) -> np.ndarray:
