@@ -6,7 +6,8 @@ model's assembly posture; angles are degrees.  A new joint's frames are placed i
 reference frame on the reference bone, the relative frame on the moving bone -- "blue" and
 "pink" in the seed), converted to each bone's geometric frame, and its rest values are read off
 the assembly ("the resting state of the skeleton was automatically derived from the skeleton
-assembly").  Frame helpers: permute a frame's axes, align it with another frame, centre it on a
+assembly").  Frame helpers: move a frame onto a surface point (z along the surface normal), turn
+it about one of its axes, permute its axes, align it with another frame, centre it on a
 sphere (trimesh's n-sphere fit) or a cylinder axis (scipy least squares, see
 :func:`workbench.model.geometry.fit_cylinder_axis`) fitted to surface points.
 
@@ -22,6 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from workbench.errors import WorkbenchError
 from workbench.model.geometry import centre_on_axis  # noqa: F401  (moved into the model geometry; still importable here)
+from workbench.model.geometry import frame_from_axis
 from workbench.model import kinematics as kin
 from workbench.model.editing import MODEL_ARTEFACT, run_model_edit, with_entity
 from workbench.model.entities import Joint, Model
@@ -77,6 +79,27 @@ def centre_on_sphere(frame, points) -> tuple[np.ndarray, float]:
     return kin.homogeneous(np.asarray(frame, float)[:3, :3], centre), float(radius)
 
 
+def rotate_frame(frame, axis: str, degrees: float) -> np.ndarray:
+    """``frame`` turned by ``degrees`` (right hand) about its own ``axis`` (``"x"``, ``"y"`` or
+    ``"z"``) through its origin: ``R' = R @ R_axis(degrees)``, still direct and orthonormal."""
+    from scipy.spatial.transform import Rotation
+
+    if axis not in _AXES:
+        raise WorkbenchError(f"rotation axis must be x, y or z, not {axis!r}")
+    frame = np.asarray(frame, float)
+    turn = Rotation.from_rotvec(np.radians(degrees) * np.eye(3)[_AXES[axis]]).as_matrix()
+    return kin.homogeneous(frame[:3, :3] @ turn, frame[:3, 3])
+
+
+def frame_on_surface(frame, point, normal=None) -> np.ndarray:
+    """``frame`` moved to the surface ``point`` (mm); with ``normal`` its z axis is laid along
+    that (outward) direction, x as close to the old x as orthogonality allows."""
+    frame = np.asarray(frame, float)
+    if normal is None:
+        return kin.homogeneous(frame[:3, :3], np.asarray(point, float))
+    return frame_from_axis(np.asarray(point, float), normal, x_hint=frame[:3, 0])
+
+
 # ----------------------------------------------------------------------------------------------
 # joints
 # ----------------------------------------------------------------------------------------------
@@ -114,7 +137,8 @@ def create_joint(
         Rest values come from the assembly and widen the limits if they fall outside.
     parameter_names : list of 3 str
         Names for theta (Z), phi (X), psi (Y); default ``theta``, ``phi``, ``psi``.  For an
-        ellipsoid joint: longitude and latitude names (default ``theta``, ``phi``).
+        ellipsoid joint: longitude and latitude names (default ``longitude``, ``latitude``: its
+        fixed Euler parameters already take ``theta``, ``phi``, ``psi``).
     ellipsoid_semi_axes_mm : 3 floats
         Ellipsoid joints only: semi-axes (mm) along the reference frame's axes.
     """
@@ -131,7 +155,7 @@ def create_joint(
         "relative_frame": (kin.inverse(bones[moving_bone].frame) @ relative_o0).tolist(),
     }
     if type == "ellipsoid":
-        names = parameter_names or ["theta", "phi"]
+        names = parameter_names or ["longitude", "latitude"]
         longitude, latitude = _parameters(names, {names[0]: (-180.0, 180.0), names[1]: (-90.0, 90.0)} | limits)
         data["ellipsoid"] = {"semi_axes_mm": list(ellipsoid_semi_axes_mm or ()), "longitude": longitude, "latitude": latitude}
     else:

@@ -4,8 +4,8 @@ action lines from ordered attachments, muscles (headless, testable; the napari d
 
 Brush points are ``(x, y, z)`` mm in ``O0`` at the model's assembly posture (what the 3-D view
 shows before any joint moves); attachments store bone-frame centroids.  :meth:`MuscleEditor.pick`
-turns a click into such a point on a bone surface: the first surface along the view ray in a
-3-D view, the nearest surface point in a 2-D slice view.
+turns a click into such a point on a bone surface (:func:`workbench.model.picking.pick_surface`):
+the first surface along the view ray in a 3-D view, the nearest surface point in a 2-D slice view.
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ import numpy as np
 
 from workbench.model import kinematics as kin
 from workbench.model.entities import Model, load_model, save_model
-from workbench.model.geometry import frame_from_axis, ray_hit
+from workbench.model.geometry import frame_from_axis
+from workbench.model.picking import pick_surface
 from workbench_muscles import add_action_line, add_attachment, add_muscle, add_wrap_surface, bone_mesh, select_triangles
 
 
@@ -67,41 +68,9 @@ class MuscleEditor:
         bones : list of str, optional
             The bones that can be picked (default: every bone with a mesh), e.g. the visible ones.
         """
-        import trimesh
-
-        point = np.asarray(point_o0, float)
         names = [b.name for b in self.model.bones if b.mesh is not None] if bones is None else list(bones)
-        frames = {name: np.asarray(self.model.bone(name).frame, float) for name in names}
-        if direction_o0 is not None:
-            direction = np.asarray(direction_o0, float)
-            direction = direction / np.linalg.norm(direction)
-            # start the ray before every bone along the view: past the farthest box corner (O0)
-            corners = [frames[n][:3, :3] @ corner + frames[n][:3, 3] for n in names
-                       for corner in trimesh.bounds.corners(self.mesh(n).bounds)]
-            reach = max([0.0, *(float((point - c) @ direction) for c in corners)]) + 1.0
-            origin = point - reach * direction
-            best = None
-            for name in names:
-                inverse = kin.inverse(frames[name])
-                hit = ray_hit(self.mesh(name), inverse[:3, :3] @ origin + inverse[:3, 3], inverse[:3, :3] @ direction)
-                if hit is not None and (best is None or hit[2] < best[2]):
-                    best = (name, frames[name][:3, :3] @ hit[0] + frames[name][:3, 3], hit[2])
-            return None if best is None else (best[0], best[1])
-
-        def box_distance(name):
-            local = kin.inverse(frames[name]) @ np.append(point, 1.0)
-            low, high = self.mesh(name).bounds
-            return float(np.linalg.norm(np.clip(local[:3], low, high) - local[:3]))
-
-        best = None
-        for distance, name in sorted((box_distance(n), n) for n in names):
-            if best is not None and distance > best[2]:
-                break  # no nearer surface can lie in a box farther than the best point
-            local = (kin.inverse(frames[name]) @ np.append(point, 1.0))[:3]
-            closest, gap, _ = trimesh.proximity.closest_point(self.mesh(name), local.reshape(1, 3))
-            if best is None or gap[0] < best[2]:
-                best = (name, frames[name][:3, :3] @ closest[0] + frames[name][:3, 3], float(gap[0]))
-        return None if best is None else (best[0], best[1])
+        hit = pick_surface({n: self.mesh(n) for n in names}, {n: self.model.bone(n).frame for n in names}, point_o0, direction_o0)
+        return None if hit is None else (hit.bone, hit.point)
 
     def add_attachment(self, *, name: str, bone: str, kind: str, point_o0=None, triangles=None, radius_mm: float = 2.0) -> None:
         """Add (or replace) an attachment from ``triangles`` or a brush at ``point_o0``."""

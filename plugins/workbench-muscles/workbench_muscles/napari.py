@@ -22,14 +22,13 @@ from workbench.errors import WorkbenchError
 from workbench.model import kinematics as kin
 from workbench.napari.model_view import show, show_model
 from workbench.napari.model_dock import ModelDock
+from workbench.napari.picking import CLICK_TOLERANCE_PX, click_callback  # noqa: F401  (the tolerance was defined here)
 from workbench_muscles.editor import MuscleEditor
 
 BRUSH_LAYER = "attachment brush"
 #: RGBA of a bone's vertices outside and inside the brushed triangles
 BONE_RGBA = (1.0, 1.0, 1.0, 1.0)
 BRUSHED_RGBA = (1.0, 0.45, 0.0, 1.0)
-#: a press and release farther apart than this (canvas pixels) is a drag (camera), not a click
-CLICK_TOLERANCE_PX = 4.0
 
 
 def _names(text: str) -> list[str]:
@@ -43,6 +42,8 @@ class MusclesWidget(ModelDock):
         self.editor: MuscleEditor | None = None
         self.brushed: dict[str, np.ndarray] = {}  # bone -> highlighted triangles
         self._brush_bound = None
+        self._on_press = click_callback(lambda position, direction: self.guard(self.pick_at, position, direction),
+                                        enabled=lambda: self.editor is not None)
         # choices come from the open model, so napari's reset on layer changes keeps them
         self.bone = ComboBox(label="bone", choices=self.names(lambda: [b.name for b in self.editor.model.bones if b.mesh is not None]))
         self.kind = ComboBox(label="kind", choices=["origin", "guide", "insertion"])
@@ -100,20 +101,6 @@ class MusclesWidget(ModelDock):
         self.status.value = f"{len(self.editor.model.attachments)} attachments, {len(self.editor.model.action_lines)} action lines"
 
     # picking ----------------------------------------------------------------------------------
-    def _on_press(self, layer, event):
-        """Brush layer mouse callback: a click (press and release without a drag) picks."""
-        if self.editor is None or event.button != 1:
-            return
-        position, direction, pressed = np.asarray(event.position, float), event.view_direction, np.asarray(event.pos, float)
-        displayed = list(event.dims_displayed)
-        yield
-        dragged = False
-        while event.type == "mouse_move":
-            dragged = dragged or float(np.linalg.norm(np.asarray(event.pos, float) - pressed)) > CLICK_TOLERANCE_PX
-            yield
-        if not dragged:
-            self.guard(self.pick_at, position, direction if len(displayed) == 3 else None)
-
     def pick_at(self, position, view_direction=None) -> None:
         """Brush at the bone surface a click at napari world ``position`` (``(z, y, x)`` mm)
         shows: with ``view_direction`` (3-D view, ``(z, y, x)``) the first visible bone surface
