@@ -377,3 +377,239 @@ def test_an_attachment_brushed_by_a_click_is_saved_and_reopened(make_napari_view
     assert saved.triangles == attachment.triangles and saved.centroid == pytest.approx(attachment.centroid)
     assert reopened.bone.choices == ("ball", "pebble")
     close_with_the_cross(qtbot, dock)
+
+
+# -- joints by hand (issue 17, item 3) ------------------------------------------------------------
+def press(qtbot, button):
+    from qtpy.QtCore import Qt
+
+    qtbot.mouseClick(button.native, Qt.MouseButton.LeftButton)
+
+
+def type_into(qtbot, line_edit, text):
+    from qtpy.QtCore import Qt
+    from qtpy.QtWidgets import QLineEdit
+
+    field = line_edit.native if isinstance(line_edit.native, QLineEdit) else line_edit.native.findChild(QLineEdit)
+    field.setFocus()
+    field.selectAll()
+    qtbot.keyClicks(field, text)
+    qtbot.keyClick(field, Qt.Key.Key_Return)
+
+
+def choose(qtbot, box, value):
+    """Pick ``value`` in a choice box with the arrow keys."""
+    from qtpy.QtCore import Qt
+
+    box.native.setFocus()
+    key = Qt.Key.Key_Down if box.choices.index(value) > box.choices.index(box.value) else Qt.Key.Key_Up
+    while box.value != value:
+        qtbot.keyClick(box.native, key)
+
+
+def look_at_the_ball(viewer, angles=(0.0, 0.0, 90.0)):
+    from qtpy.QtWidgets import QApplication
+
+    viewer.dims.ndisplay = 3
+    camera = camera_of(viewer)
+    camera.perspective = 0.0
+    camera.angles, camera.center, camera.zoom = angles, tuple(CENTRE[::-1]), 12.0
+    QApplication.processEvents()
+    height, width = np.asarray(canvas_of(viewer).size, float)
+    view = np.asarray(camera.view_direction, float)[::-1]
+    up = np.asarray(camera.up_direction, float)[::-1]
+    right = np.cross(view[::-1], up[::-1])[::-1]
+    return camera, (round(width / 2), round(height / 2)), view, up, right
+
+
+def test_a_ball_joint_is_built_by_clicks_saved_and_reopened(make_napari_viewer, qtbot, ball_path, tmp_path):
+    """Open *Joints* from the Plugins menu on the two analytic balls, place the reference frame by
+    a click on the ball (the view ray's entry point), brush a patch by three clicks, centre the
+    frame on the fitted sphere (the ball's centre), create a ball-and-socket joint ball -> pebble
+    by mouse and keys; bad input is a one-line status; the slider swings the pebble about the
+    centre; saved and reopened in a new dock, the joint is the same."""
+    from workbench.model import kinematics as kin
+    from workbench.model.entities import load_model
+    from workbench_joints.napari import BRUSH, HANDLES_LAYER
+
+    viewer = make_napari_viewer(show=True)
+    dock, widget = open_dock(viewer, "workbench-joints", "Joints")
+    widget.path.value = ball_path
+    assert not widget.status.value.startswith("error"), widget.status.value
+    assert viewer.layers.selection.active.name == HANDLES_LAYER
+    assert widget.joint.choices == () and widget.reference_bone.choices == ("ball", "pebble")
+    camera, (col, row), view, up, right = look_at_the_ball(viewer)
+    click(qtbot, viewer, col, row)
+    assert widget.status.value.startswith("reference frame at"), widget.status.value
+    frame = widget.editor.frame("reference")
+    origin = CENTRE + ((col - canvas_of(viewer).size[1] / 2) * right - (row - canvas_of(viewer).size[0] / 2) * up) / camera.zoom
+    assert np.linalg.norm(frame[:3, 3] - sphere_entry(origin, view)) < 0.05  # a facet of the icosphere: within its sagitta
+    assert widget.reference_bone.value == "ball"
+    np.testing.assert_allclose(np.asarray(viewer.layers[HANDLES_LAYER].data)[0, ::-1], frame[:3, 3])
+    widget.click_mode.value = BRUSH
+    for dx, dy in [(0, 0), (-30, 20), (25, -35)]:
+        click(qtbot, viewer, col + dx, row + dy)
+    assert widget.status.value.startswith("patch:"), widget.status.value
+    assert len(viewer.layers["joint patch"].data) > 10
+    press(qtbot, widget.buttons["sphere"])
+    assert widget.status.value.startswith("reference frame centred on the fitted sphere: radius 10.00"), widget.status.value
+    assert np.linalg.norm(widget.editor.frame("reference")[:3, 3] - CENTRE) < 1e-3  # PLY's float32 vertices: 1e-6 mm off the sphere
+    np.testing.assert_allclose(frame[:3, :3], widget.editor.frame("reference")[:3, :3])  # axes kept
+    assert viewer.layers.selection.active.name == HANDLES_LAYER
+    # bad input: one line in the status, nothing created
+    press(qtbot, widget.buttons["create"])
+    assert widget.status.value == "error: name the joint"
+    type_into(qtbot, widget.new_name, "shoulder")
+    press(qtbot, widget.buttons["create"])
+    assert widget.status.value.startswith("error: reference and moving bone are both 'ball'"), widget.status.value
+    choose(qtbot, widget.moving_bone, "pebble")
+    choose(qtbot, widget.new_type, "hinge")
+    press(qtbot, widget.buttons["create"])
+    assert widget.status.value.startswith("error: hinge 'shoulder' has no axis"), widget.status.value
+    assert "\n" not in widget.status.value and widget.editor.model.joints == []
+    choose(qtbot, widget.new_type, "ball_and_socket")
+    press(qtbot, widget.buttons["create"])
+    assert widget.status.value.startswith("joint shoulder: ball_and_socket ball -> pebble"), widget.status.value
+    assert widget.joint.choices == ("shoulder",) and widget.parameter.choices == ("theta", "phi", "psi")
+    assert all(choices_of(widget, ("joint", "parameter", "reference_bone", "moving_bone")).values())
+    joint = widget.editor.model.joint("shoulder")
+    rest = kin.forward_kinematics(widget.editor.model)
+    assert np.linalg.norm(rest.reference["shoulder"][:3, 3] - CENTRE) < 1e-3 and np.linalg.norm(rest.relative["shoulder"][:3, 3] - CENTRE) < 1e-3
+    # the slider swings the pebble about the ball's centre
+    widget.slider.value = 60.0
+    pebble = np.asarray(viewer.layers["bone pebble"].data[0])[:, ::-1]
+    assert np.linalg.norm(pebble.mean(axis=0) - (CENTRE + [0, 40, 0])) > 20.0
+    assert np.linalg.norm(pebble.mean(axis=0) - CENTRE) == pytest.approx(40.0, abs=0.05)
+    target = tmp_path / "built" / "model.json"
+    type_into(qtbot, widget.save_path, str(target))
+    press(qtbot, widget.save_button)
+    assert widget.status.value.startswith("saved"), widget.status.value
+    close_with_the_cross(qtbot, dock)
+    assert widget.closed
+    dock, reopened = open_dock(viewer, "workbench-joints", "Joints")
+    reopened.path.value = target
+    assert reopened.editor.model.joint("shoulder") == joint == load_model(target).joint("shoulder")
+    assert reopened.joint.choices == ("shoulder",) and reopened.parameter.choices == ("theta", "phi", "psi")
+    close_with_the_cross(qtbot, dock)
+
+
+def test_frame_handles_drag_turn_permute_and_align(make_napari_viewer, qtbot, ball_path):
+    """A handle dragged with the mouse in a 2-D slice view (select mode) moves its frame's origin
+    by the drag; the turn, permute and align buttons give the closed-form axes."""
+    from qtpy.QtCore import QPoint, Qt
+    from qtpy.QtWidgets import QApplication
+
+    from workbench_joints.napari import HANDLES_LAYER
+
+    viewer = make_napari_viewer(show=True)
+    dock, widget = open_dock(viewer, "workbench-joints", "Joints")
+    widget.path.value = ball_path
+    viewer.dims.ndisplay = 2
+    viewer.dims.set_point(0, CENTRE[2])
+    camera = camera_of(viewer)
+    camera.center, camera.zoom = tuple(CENTRE[::-1][1:]), 12.0
+    QApplication.processEvents()
+    height, width = np.asarray(canvas_of(viewer).size, float)
+    # a 2-D click on the circle where the slice cuts the ball, at +x from the centre
+    click(qtbot, viewer, width / 2 + RADIUS * camera.zoom, height / 2)
+    start = widget.editor.frame("reference")
+    assert abs(np.linalg.norm(start[:3, 3] - CENTRE) - RADIUS) < 0.05 and abs(start[2, 3] - CENTRE[2]) < 0.05
+    # drag the handle 24 px right and 36 px down: +2 mm in x, +3 mm in y
+    handles = viewer.layers[HANDLES_LAYER]
+    handles.mode = "select"
+    row, col = np.round((start[:3, 3][::-1][1:] - np.asarray(camera.center)[-2:]) * camera.zoom + np.array([height, width]) / 2)
+    canvas = canvas_of(viewer).native
+    begin = QPoint(int(col), int(row))
+    qtbot.mouseMove(canvas, begin)
+    qtbot.mousePress(canvas, Qt.MouseButton.LeftButton, pos=begin)
+    for step in range(1, 7):
+        qtbot.mouseMove(canvas, begin + QPoint(4 * step, 6 * step))
+        QApplication.processEvents()
+    qtbot.mouseRelease(canvas, Qt.MouseButton.LeftButton, pos=begin + QPoint(24, 36))
+    QApplication.processEvents()
+    moved = widget.editor.frame("reference")
+    np.testing.assert_allclose(moved[:3, 3], start[:3, 3] + [2.0, 3.0, 0.0], atol=1e-6)  # by the drag, in the slice plane
+    np.testing.assert_allclose(moved[:3, :3], start[:3, :3])
+    handles.mode = "pan_zoom"
+    # turn about x by the step, twice back: the closed form
+    widget.turn_axis.value, widget.turn_step.value = "x", 30.0
+    press(qtbot, widget.buttons["turn_plus"])
+    c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
+    np.testing.assert_allclose(widget.editor.frame("reference")[:3, :3], start[:3, :3] @ [[1, 0, 0], [0, c, -s], [0, s, c]], atol=1e-12)
+    press(qtbot, widget.buttons["turn_minus"])
+    np.testing.assert_allclose(widget.editor.frame("reference")[:3, :3], start[:3, :3], atol=1e-12)
+    type_into(qtbot, widget.order, "z,x,y")
+    press(qtbot, widget.buttons["permute"])
+    np.testing.assert_allclose(widget.editor.frame("reference")[:3, :3], start[:3, :3][:, [2, 0, 1]])
+    type_into(qtbot, widget.order, "x,z,y")
+    press(qtbot, widget.buttons["permute"])
+    assert "left-handed" in widget.status.value and "\n" not in widget.status.value
+    # the relative frame: its own origin typed in, then aligned with the reference's axes
+    widget.which.value = "relative"
+    type_into(qtbot, widget.origin, "1, 2, 3")
+    press(qtbot, widget.buttons["move_origin"])
+    widget.turn_axis.value = "y"
+    press(qtbot, widget.buttons["turn_plus"])
+    press(qtbot, widget.buttons["align"])
+    relative = widget.editor.frame("relative")
+    np.testing.assert_allclose(relative[:3, 3], [1, 2, 3])
+    np.testing.assert_allclose(relative[:3, :3], widget.editor.frame("reference")[:3, :3])
+    assert len(viewer.layers[HANDLES_LAYER].data) == 2
+    close_with_the_cross(qtbot, dock)
+
+
+def test_a_hinge_is_built_on_the_template_by_a_click(make_napari_viewer, qtbot, template_path, tmp_path):
+    """The template: a 2-D click on a rib (the other bones hidden) places the reference frame on
+    its surface with z along the normal; a hinge thorax -> rib_1 is created, swept by the slider,
+    saved and reopened the same."""
+    import trimesh
+    from qtpy.QtWidgets import QApplication
+
+    from workbench.model.entities import load_model
+
+    model = load_model(template_path)
+    viewer = make_napari_viewer(show=True)
+    dock, widget = open_dock(viewer, "workbench-joints", "Joints")
+    widget.path.value = template_path
+    for layer in viewer.layers:
+        if layer.name.startswith("bone ") and layer.name != "bone rib_1":
+            layer.visible = False
+    mesh = trimesh.load(template_path.parent / model.bone("rib_1").mesh, force="mesh")
+    frame = np.asarray(model.bone("rib_1").frame)
+    top = int(np.argmax(mesh.vertices[:, 0]))
+    vertex = frame[:3, :3] @ mesh.vertices[top] + frame[:3, 3]  # the rib's vertex farthest along the bone's x
+    viewer.dims.ndisplay = 2
+    viewer.dims.set_point(0, vertex[2])
+    camera = camera_of(viewer)
+    camera.center, camera.zoom = tuple(vertex[::-1][1:]), 8.0
+    QApplication.processEvents()
+    height, width = np.asarray(canvas_of(viewer).size, float)
+    widget.along_normal.value = True
+    click(qtbot, viewer, width / 2, height / 2)
+    assert widget.status.value.startswith("reference frame at") and widget.reference_bone.value == "rib_1", widget.status.value
+    placed = widget.editor.frame("reference")
+    assert np.linalg.norm(placed[:3, 3] - vertex) < 0.5
+    type_into(qtbot, widget.new_name, "rib hinge")
+    choose(qtbot, widget.new_type, "hinge")
+    choose(qtbot, widget.reference_bone, "thorax")
+    choose(qtbot, widget.moving_bone, "rib_1")
+    widget.range_min.value, widget.range_max.value = -10.0, 15.0
+    press(qtbot, widget.buttons["create"])
+    assert widget.status.value == "joint rib hinge: hinge thorax -> rib_1 (theta)", widget.status.value
+    assert widget.joint.value == "rib hinge" and (widget.slider.min, widget.slider.max) == (-10.0, 15.0)
+    assert all(choices_of(widget, ("joint", "parameter", "reference_bone", "moving_bone")).values())
+    widget.slider.value = 15.0
+    shown = np.asarray(viewer.layers["bone rib_1"].data[0])[:, ::-1]
+    assert np.linalg.norm(shown[top] - vertex) < 1e-6  # the hinge turns about its origin's z: the clicked vertex stays
+    assert np.abs(shown - (mesh.vertices @ frame[:3, :3].T + frame[:3, 3])).max() > 1.0
+    target = tmp_path / "template_hinge" / "model.json"
+    type_into(qtbot, widget.save_path, str(target))
+    press(qtbot, widget.save_button)
+    assert widget.status.value.startswith("saved"), widget.status.value
+    joint = widget.editor.model.joint("rib hinge")
+    close_with_the_cross(qtbot, dock)
+    dock, reopened = open_dock(viewer, "workbench-joints", "Joints")
+    reopened.path.value = target
+    assert reopened.editor.model.joint("rib hinge") == joint
+    assert "rib hinge" in reopened.joint.choices and len(reopened.joint.choices) == len(model.tree_joints()) + 1
+    close_with_the_cross(qtbot, dock)

@@ -35,3 +35,10 @@ def click_callback(on_click: Callable, *, enabled: Callable[[], bool] = lambda: 
             on_click(position, None if direction is None or len(displayed) != 3 else np.asarray(direction, float))
 
     return on_press
+
+
+def visible_bones(viewer, model, *, prefix: str = "") -> list[str]:
+    """The bones with a mesh whose layer (``"{prefix}bone {name}"``, :mod:`workbench.napari.model_view`)
+    is on ``viewer`` and visible: what a click can pick."""
+    return [bone.name for bone in model.bones if bone.mesh is not None and f"{prefix}bone {bone.name}" in viewer.layers
+            and viewer.layers[f"{prefix}bone {bone.name}"].visible]

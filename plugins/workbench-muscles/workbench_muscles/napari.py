@@ -22,7 +22,7 @@ from workbench.errors import WorkbenchError
 from workbench.model import kinematics as kin
 from workbench.napari.model_view import show, show_model
 from workbench.napari.model_dock import ModelDock
-from workbench.napari.picking import CLICK_TOLERANCE_PX, click_callback  # noqa: F401  (the tolerance was defined here)
+from workbench.napari.picking import CLICK_TOLERANCE_PX, click_callback, visible_bones  # noqa: F401  (the tolerance was defined here)
 from workbench_muscles.editor import MuscleEditor
 
 BRUSH_LAYER = "attachment brush"
@@ -105,8 +105,7 @@ class MusclesWidget(ModelDock):
         """Brush at the bone surface a click at napari world ``position`` (``(z, y, x)`` mm)
         shows: with ``view_direction`` (3-D view, ``(z, y, x)``) the first visible bone surface
         along the view ray, without it (2-D slice view) the nearest bone surface point."""
-        visible = [b.name for b in self.editor.model.bones if b.mesh is not None
-                   and f"bone {b.name}" in self.viewer.layers and self.viewer.layers[f"bone {b.name}"].visible]
+        visible = visible_bones(self.viewer, self.editor.model)
         direction = None if view_direction is None else np.asarray(view_direction, float)[::-1]
         picked = self.editor.pick(np.asarray(position, float)[::-1], direction, bones=visible)
         if picked is None:
