@@ -520,6 +520,16 @@ def test_frame_handles_drag_turn_permute_and_align(make_napari_viewer, qtbot, ba
     row, col = np.round((start[:3, 3][::-1][1:] - np.asarray(camera.center)[-2:]) * camera.zoom + np.array([height, width]) / 2)
     canvas = canvas_of(viewer).native
     begin = QPoint(int(col), int(row))
+    seen = []  # where napari saw the press and the last move (world (z, y, x) mm): the canvas may resize under a drag
+
+    def spy(layer, event):
+        seen.append(np.asarray(event.position, float))
+        yield
+        while event.type == "mouse_move":
+            seen.append(np.asarray(event.position, float))
+            yield
+
+    handles.mouse_drag_callbacks.append(spy)
     qtbot.mouseMove(canvas, begin)
     qtbot.mousePress(canvas, Qt.MouseButton.LeftButton, pos=begin)
     for step in range(1, 7):
@@ -528,7 +538,9 @@ def test_frame_handles_drag_turn_permute_and_align(make_napari_viewer, qtbot, ba
     qtbot.mouseRelease(canvas, Qt.MouseButton.LeftButton, pos=begin + QPoint(24, 36))
     QApplication.processEvents()
     moved = widget.editor.frame("reference")
-    np.testing.assert_allclose(moved[:3, 3], start[:3, 3] + [2.0, 3.0, 0.0], atol=1e-6)  # by the drag, in the slice plane
+    handles.mouse_drag_callbacks.remove(spy)
+    assert len(seen) > 3 and np.linalg.norm(seen[-1] - seen[0]) > 2.0
+    np.testing.assert_allclose(moved[:3, 3], start[:3, 3] + (seen[-1] - seen[0])[::-1], atol=1e-6)  # by the drag, in the slice plane
     np.testing.assert_allclose(moved[:3, :3], start[:3, :3])
     handles.mode = "pan_zoom"
     # turn about x by the step, twice back: the closed form
@@ -540,7 +552,7 @@ def test_frame_handles_drag_turn_permute_and_align(make_napari_viewer, qtbot, ba
     np.testing.assert_allclose(widget.editor.frame("reference")[:3, :3], start[:3, :3], atol=1e-12)
     type_into(qtbot, widget.order, "z,x,y")
     press(qtbot, widget.buttons["permute"])
-    np.testing.assert_allclose(widget.editor.frame("reference")[:3, :3], start[:3, :3][:, [2, 0, 1]])
+    np.testing.assert_allclose(widget.editor.frame("reference")[:3, :3], start[:3, :3][:, [2, 0, 1]], atol=1e-12)
     type_into(qtbot, widget.order, "x,z,y")
     press(qtbot, widget.buttons["permute"])
     assert "left-handed" in widget.status.value and "\n" not in widget.status.value
@@ -589,27 +601,31 @@ def test_a_hinge_is_built_on_the_template_by_a_click(make_napari_viewer, qtbot, 
     assert widget.status.value.startswith("reference frame at") and widget.reference_bone.value == "rib_1", widget.status.value
     placed = widget.editor.frame("reference")
     assert np.linalg.norm(placed[:3, 3] - vertex) < 0.5
-    type_into(qtbot, widget.new_name, "rib hinge")
+    type_into(qtbot, widget.new_name, "rib_hinge")
     choose(qtbot, widget.new_type, "hinge")
     choose(qtbot, widget.reference_bone, "thorax")
     choose(qtbot, widget.moving_bone, "rib_1")
     widget.range_min.value, widget.range_max.value = -10.0, 15.0
     press(qtbot, widget.buttons["create"])
-    assert widget.status.value == "joint rib hinge: hinge thorax -> rib_1 (theta)", widget.status.value
-    assert widget.joint.value == "rib hinge" and (widget.slider.min, widget.slider.max) == (-10.0, 15.0)
+    assert widget.status.value == "joint rib_hinge: hinge thorax -> rib_1 (theta)", widget.status.value
+    assert widget.joint.value == "rib_hinge" and (widget.slider.min, widget.slider.max) == (-10.0, 15.0)
     assert all(choices_of(widget, ("joint", "parameter", "reference_bone", "moving_bone")).values())
     widget.slider.value = 15.0
     shown = np.asarray(viewer.layers["bone rib_1"].data[0])[:, ::-1]
-    assert np.linalg.norm(shown[top] - vertex) < 1e-6  # the hinge turns about its origin's z: the clicked vertex stays
-    assert np.abs(shown - (mesh.vertices @ frame[:3, :3].T + frame[:3, 3])).max() > 1.0
+    rest = mesh.vertices @ frame[:3, :3].T + frame[:3, 3]
+    turn = widget.editor.posture().bones["rib_1"] @ np.linalg.inv(frame)  # rest -> shown, O0
+    np.testing.assert_allclose(shown, rest @ turn[:3, :3].T + turn[:3, 3], atol=1e-6)
+    np.testing.assert_allclose(turn[:3, :3] @ placed[:3, 3] + turn[:3, 3], placed[:3, 3], atol=1e-6)  # about the clicked point
+    np.testing.assert_allclose(turn[:3, :3] @ placed[:3, 2], placed[:3, 2], atol=1e-9)  # and the surface normal there
+    assert np.degrees(np.arccos((np.trace(turn[:3, :3]) - 1) / 2)) == pytest.approx(15.0, abs=1e-6)
     target = tmp_path / "template_hinge" / "model.json"
     type_into(qtbot, widget.save_path, str(target))
     press(qtbot, widget.save_button)
     assert widget.status.value.startswith("saved"), widget.status.value
-    joint = widget.editor.model.joint("rib hinge")
+    joint = widget.editor.model.joint("rib_hinge")
     close_with_the_cross(qtbot, dock)
     dock, reopened = open_dock(viewer, "workbench-joints", "Joints")
     reopened.path.value = target
-    assert reopened.editor.model.joint("rib hinge") == joint
-    assert "rib hinge" in reopened.joint.choices and len(reopened.joint.choices) == len(model.tree_joints()) + 1
+    assert reopened.editor.model.joint("rib_hinge") == joint
+    assert "rib_hinge" in reopened.joint.choices and len(reopened.joint.choices) == len(model.tree_joints()) + 1
     close_with_the_cross(qtbot, dock)
