@@ -146,6 +146,9 @@ def test_the_joint_slider_moves_the_elbow_by_keys(make_napari_viewer, qtbot, tem
         np.testing.assert_allclose(np.asarray(viewer.layers[f"bone {bone.name}"].data[0])[:, ::-1], expected, atol=1e-6)
     lines = viewer.layers["action lines"]
     assert set(lines.shape_type) == {"path"} and len(lines.data) == len(model.action_lines)
+    # the viewer's extent, updated once per redraw, is that of the layers drawn
+    extent = viewer.layers.extent.world
+    np.testing.assert_allclose([r[:2] for r in viewer.dims.range], extent.T)
     for shown, path in zip(lines.data, action_line_paths(model, posture).values()):
         np.testing.assert_allclose(shown, path, atol=1e-9)
     close_with_the_cross(qtbot, dock)

@@ -124,9 +124,12 @@ def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix:
     yellow; dimmer when inactive) and action lines on ``viewer``.
 
     Only bones whose frame changed since they were last drawn get new vertices (a joint slider
-    moves the bones distal to its joint, not the whole skeleton)."""
+    moves the bones distal to its joint, not the whole skeleton), only cones that moved get new
+    vertices, and the viewer's extent is updated once for the whole redraw
+    (:func:`_one_extent_update`).  (Moving a bone by its layer's affine instead saves nothing in
+    napari 0.9: an affine change re-slices the layer and vispy recomputes its normals too.)"""
     moved = [b.name for b in model.bones if b.mesh is not None and _moved(viewer, f"{prefix}bone {b.name}", posture.bones[b.name])]
-    with _unsliced(viewer):
+    with _unsliced(viewer), _one_extent_update(viewer):
         for bone, surface in bone_surfaces(model, model_dir, posture, bones=moved).items():
             layer = show(viewer, "surface", f"{prefix}bone {bone}", surface, opacity=0.6)
             layer.metadata[FRAME_KEY] = np.array(posture.bones[bone], float)
@@ -135,11 +138,49 @@ def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix:
             show(viewer, "vectors", f"{prefix}relative frames", frame_vectors(posture.relative.values()), edge_color=RELATIVE_COLOUR, edge_width=1.5)
         for joint, (vertices, faces) in cone_surfaces(model, posture).items():
             active = model.joint(joint).cone.active
+            if _unchanged(viewer, f"{prefix}cone {joint}", (vertices, faces, np.full(len(vertices), 1.0 if active else 0.4))):
+                continue  # a cone on a bone the slider does not move: no new normals
             show(viewer, "surface", f"{prefix}cone {joint}", (vertices, faces, np.full(len(vertices), 1.0 if active else 0.4)),
                  colormap=CONE_COLOURMAP, contrast_limits=(0.0, 1.0), opacity=CONE_OPACITY, blending="translucent_no_depth")
         paths = list(action_line_paths(model, posture).values())
-        if paths:
+        if paths and not _unchanged(viewer, f"{prefix}action lines", paths):  # lines no moved bone carries keep their tubes
             show(viewer, "shapes", f"{prefix}action lines", paths, shape_type="path", edge_color="crimson", edge_width=1.0)
+
+
+def _unchanged(viewer, name: str, data) -> bool:
+    """Whether layer ``name`` exists and holds ``data`` (a surface's tuple of arrays, a Shapes
+    layer's list of arrays) already."""
+    if name not in viewer.layers:
+        return False
+    shown = viewer.layers[name].data
+    return len(shown) == len(data) and all(np.shape(a) == np.shape(b) and np.array_equal(a, b) for a, b in zip(shown, data))
+
+
+def _all_displayed(viewer) -> bool:
+    return viewer.dims.ndisplay >= viewer.dims.ndim
+
+
+@contextmanager
+def _one_extent_update(viewer):
+    """Hold back the viewer's extent update (napari's ``ViewerModel._on_layers_change``, which
+    every layer's data or affine change calls, ~25 ms each on the template) while a redraw
+    changes several layers, and run it once at the end.  Without that callback (another
+    napari) nothing is held back."""
+    from contextlib import ExitStack
+
+    # a plugin dock's viewer is napari's PublicOnlyProxy, which hides (and wraps) private members:
+    # the callback to hold back is the real viewer's bound method
+    real = getattr(viewer, "__wrapped__", viewer)
+    update = getattr(real, "_on_layers_change", None)
+    if update is None:
+        yield
+        return
+    with ExitStack() as stack:
+        for layer in list(real.layers):
+            for name in ("data", "affine"):
+                stack.enter_context(getattr(layer.events, name).blocker(update))
+        yield
+    update()  # (napari's count of held-back calls is keyed weakly by the bound method: not reliable)
 
 
 @contextmanager
@@ -149,7 +190,7 @@ def _unsliced(viewer):
     (recomputing all bones' normals, ~0.5 s on the template), though a slice of a fully
     displayed layer does not depend on the point.  In a 2-D slice view nothing is held back."""
     dims = viewer.dims
-    if dims.ndisplay < dims.ndim:
+    if not _all_displayed(viewer):
         yield
         return
     with dims.events.point.blocker(), dims.events.current_step.blocker():
