@@ -15,7 +15,8 @@ from support import gui_unavailable
 pytestmark = pytest.mark.skipif(gui_unavailable() is not None, reason=str(gui_unavailable()))
 
 #: (plugin, widget) of every model dock of the npe2 manifests, with the choice boxes it has
-MODEL_DOCKS = {("workbench-joints", "Joints"): ("joint", "parameter"), ("workbench-muscles", "Muscles"): ("bone", "wrap_axis")}
+MODEL_DOCKS = {("workbench-joints", "Joints"): ("joint", "parameter", "reference_bone", "moving_bone", "new_type", "which", "click_mode"),
+               ("workbench-muscles", "Muscles"): ("bone", "wrap_axis")}
 
 
 @pytest.fixture(scope="module")
