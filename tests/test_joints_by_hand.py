@@ -195,10 +195,18 @@ def test_a_cylinder_fitted_to_a_brushed_patch_is_the_analytic_axis(editor):
     assert editor.draft.axis_chosen["reference"]
 
 
-def test_a_fit_needs_a_patch(editor):
+def test_a_fit_needs_a_round_patch(editor):
     editor.draft.frames["reference"] = np.eye(4)
     with pytest.raises(WorkbenchError, match="brush a patch"):
         editor.centre_on_sphere("reference")
+    # the shaft's flat end cap: no sphere or cylinder to centre on, the frame stays
+    end = AXIS_POINT + 30.0 * AXIS
+    brush_around(editor, [end + 0.5 * np.cross(AXIS, [0, 0, 1]) / np.linalg.norm(np.cross(AXIS, [0, 0, 1]))], radius_mm=3.0)
+    assert len(editor.patch_points()) >= 6
+    for fit in (editor.centre_on_sphere, editor.centre_on_cylinder):
+        with pytest.raises(WorkbenchError, match="too flat"):
+            fit("reference")
+        np.testing.assert_array_equal(editor.frame("reference"), np.eye(4))
 
 
 def test_a_hinge_built_by_hand_is_valid_saved_and_reopened(editor, tmp_path):

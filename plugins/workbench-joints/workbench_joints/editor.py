@@ -25,6 +25,9 @@ from workbench_joints import align_to, centre_on_sphere, create_joint, frame_on_
 
 #: the two frames of a joint: on the reference bone (drawn blue) and on the moving bone (pink)
 FRAMES = ("reference", "relative")
+#: a fitted sphere or cylinder whose radius exceeds this many times the patch's extent is refused
+#: (a flat patch: the fit's centre would lie far off in the bone's surroundings)
+FLAT_PATCH_RATIO = 20.0
 #: the rotation parameters a new joint of each type moves (the others are fixed at 0)
 ROTATIONS = {"ball_and_socket": ("theta", "phi", "psi"), "hinge": ("theta",), "ellipsoid": ()}
 
@@ -193,12 +196,25 @@ class JointEditor:
             raise WorkbenchError(f"brush a patch on the bone first ({len(points)} of at least {minimum} surface points)")
         return points
 
+    @staticmethod
+    def _round_enough(points, radius: float, shape: str) -> None:
+        """Refuse a fit to a flat patch: points within 1e-3 of the patch's extent of one plane
+        (no curvature to fit), or a radius over :data:`FLAT_PATCH_RATIO` times the extent."""
+        offsets = points - points.mean(axis=0)
+        extent = float(np.linalg.norm(offsets, axis=1).max())
+        thickness = float(np.linalg.svd(offsets, compute_uv=False)[-1] / np.sqrt(len(points)))
+        if not np.isfinite(radius) or radius > FLAT_PATCH_RATIO * extent or thickness < 1e-3 * extent:
+            raise WorkbenchError(f"the patch is too flat for a {shape} (fitted radius {radius:.3g} mm, patch {extent:.3g} mm across "
+                                 f"and {thickness:.2g} mm thick): brush a rounder patch")
+
     def centre_on_sphere(self, which: str) -> tuple[float, float]:
         """Move ``which`` frame's origin to the centre of the sphere fitted to the patch (axes
-        kept); returns the sphere's radius and rms distance of the patch from it (mm)."""
+        kept); returns the sphere's radius and rms distance of the patch from it (mm).  A patch
+        too flat for the fit (see :data:`FLAT_PATCH_RATIO`) is a one-line error."""
         points = self._patch_or_error(4)
         start = self.frame(which) if self.placed(which) else np.asarray(self.model.bone(self.draft.patch_bone).frame, float)
         frame, radius = centre_on_sphere(start, points)
+        self._round_enough(points, radius, "sphere")
         self._set(which, frame)
         return radius, float(np.sqrt(np.mean((np.linalg.norm(points - frame[:3, 3], axis=1) - radius) ** 2)))
 
@@ -209,6 +225,7 @@ class JointEditor:
         points = self._patch_or_error(6)
         start = self.frame(which) if self.placed(which) else np.asarray(self.model.bone(self.draft.patch_bone).frame, float)
         frame, radius = centre_on_axis(start, points)
+        self._round_enough(points, radius, "cylinder")
         self._set(which, frame, axis_chosen=True)
         return radius
 
