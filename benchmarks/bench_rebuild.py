@@ -50,11 +50,10 @@ def main():
     parser.add_argument("--label", default="flexors")
     parser.add_argument("--edge-length", type=float, default=1.0)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--gui", action="store_true", help="also time the panel in a real napari viewer (needs a display: xvfb-run -a)")
     args = parser.parse_args()
     sys.path.insert(0, str(Path(__file__).parent))
-    from bench_reconstruct import phantom_stack
-
-    from bench_reconstruct import rasterised_marching_cubes
+    from bench_reconstruct import phantom_stack, rasterised_marching_cubes
 
     from workbench.napari.surfaces import build_surfaces, raw_surfaces, surface_layer_tuples
     from workbench.surfaces.reconstruct import SurfaceCache, reconstruct
@@ -82,6 +81,8 @@ def main():
         masks.append(time.perf_counter() - start)
     ms, ratio = 1000 * statistics.median(shown), statistics.median(masks) / statistics.median(shown)
     print(f"edited surfaces shown (raw, with the cache, as layer data): {ms:.0f} ms; masks + MC from scratch {statistics.median(masks):.2f} s ({ratio:.1f}x)")
+    if args.gui:
+        gui_rebuild(document, changed, repeats=args.repeats)
     for edge in (0.0, args.edge_length):
         cold, warm, scratch = [], [], []
         for _ in range(args.repeats):
@@ -100,6 +101,53 @@ def main():
             f"edge {edge:g} mm: first build {statistics.median(cold):.2f} s; after the edit: incremental "
             f"{1000 * statistics.median(warm):.0f} ms, from scratch {statistics.median(scratch):.2f} s (median of {args.repeats})"
         )
+
+
+def gui_rebuild(document, changed, *, repeats):
+    """The panel itself in a shown napari viewer: from *Rebuild surfaces* after the edit to the
+    raw surfaces in their layers with the canvas repainted, and to the finished ones."""
+    import napari
+    from qtpy.QtWidgets import QApplication
+
+    from workbench.napari.surfaces import SurfacesPanel
+
+    current = {"document": document}
+    viewer = napari.Viewer(show=True)
+    viewer.dims.ndisplay = 3
+    panel = SurfacesPanel(viewer, lambda: current["document"])
+    panel.edge_length.value = 0.0
+    shown, finished, layer_update = [], [], []
+    show_raw = panel._show_raw
+
+    def timed_show_raw(surfaces):
+        start = time.perf_counter()
+        show_raw(surfaces)
+        layer_update.append(time.perf_counter() - start)
+
+    panel._show_raw = timed_show_raw
+
+    def run(target):
+        current["document"] = target
+        marks = {}
+        start = time.perf_counter()
+        worker = panel.rebuild()
+        worker.yielded.connect(lambda _: marks.setdefault("shown", time.perf_counter()))
+        while not panel.button.enabled or worker.is_running:
+            QApplication.processEvents()
+            time.sleep(0.002)  # let the worker thread have the GIL
+        viewer.window._qt_viewer.canvas.native.repaint()  # the paint after the layers' update
+        QApplication.processEvents()
+        return marks.get("shown", time.perf_counter()) - start, time.perf_counter() - start
+
+    for _ in range(repeats):
+        run(document)
+        first, done = run(changed)
+        shown.append(first)
+        finished.append(done)
+    print(f"GUI panel (napari, raw edge 0): edited surface in its layer {1000 * statistics.median(shown):.0f} ms; "
+          f"(of which the layers' update {1000 * statistics.median(layer_update[1::2]):.0f} ms); "
+          f"report and all layers done {1000 * statistics.median(finished):.0f} ms (median of {repeats})")
+    viewer.close()
 
 
 if __name__ == "__main__":
