@@ -1,6 +1,7 @@
 """Geometry on bone meshes shared by the template and the annotation plugins: attachment
 centroids from triangle selections, snapping a point to the nearest surface patch, the first
-surface a ray meets (picking), frames from an axis, cylinder inertia.
+surface a ray meets (picking), frames from an axis, cylinder inertia, and drawings of solids
+placed in a frame (the inertia ellipsoid of a rigid body, cylinders and spheres).
 
 Meshes are :class:`trimesh.Trimesh` with vertices ``(x, y, z)`` in mm (in whatever frame the
 caller uses; results are in the same frame).  Closest points and ray-triangle intersections come
@@ -78,6 +79,78 @@ def cylinder_inertia(mass_kg: float, radius_mm: float, height_mm: float) -> np.n
     ``I_x = I_y = m (r^2/4 + h^2/12)``, ``I_z = m r^2 / 2``."""
     transverse = mass_kg * (radius_mm**2 / 4 + height_mm**2 / 12)
     return np.diag([transverse, transverse, mass_kg * radius_mm**2 / 2])
+
+
+def equivalent_ellipsoid(mass_kg: float, inertia_kg_mm2) -> tuple[np.ndarray, np.ndarray]:
+    """Semi-axes (mm) and axes of the homogeneous solid ellipsoid with the mass and the inertia
+    about its centre of a rigid body (its *inertia ellipsoid*, as drawn by biomechanics tools).
+
+    An ellipsoid of semi-axes ``a, b, c`` along x, y, z has ``I_x = m (b^2 + c^2) / 5`` etc., so
+    the principal moments ``I_x, I_y, I_z`` of the body give
+    ``a = sqrt(5 / (2 m) (I_y + I_z - I_x))``, ``b = sqrt(5 / (2 m) (I_z + I_x - I_y))``,
+    ``c = sqrt(5 / (2 m) (I_x + I_y - I_z))``.
+
+    Parameters
+    ----------
+    mass_kg : float
+        Mass (kg), positive.
+    inertia_kg_mm2 : (3, 3) array
+        Inertia (kg mm^2) about the centre of mass, in the body's inertial frame.
+
+    Returns
+    -------
+    semi_axes : (3,) array
+        Semi-axes (mm) along the principal axes, in the order of ``axes``' columns (ascending
+        principal moment, so descending semi-axis).
+    axes : (3, 3) array
+        Principal axes as columns (a rotation, determinant +1), in the inertial frame.
+    """
+    if not mass_kg > 0:
+        raise WorkbenchError(f"an inertia ellipsoid needs a positive mass, got {mass_kg!r} kg")
+    moments, axes = np.linalg.eigh(np.asarray(inertia_kg_mm2, float))
+    squared = 5.0 / (2.0 * mass_kg) * (moments.sum() - 2.0 * moments)
+    if squared.min() < -1e-9 * max(1.0, abs(moments).max() / mass_kg):
+        raise WorkbenchError(f"principal moments {np.round(moments, 6).tolist()} kg mm^2 break the triangle inequality: no body has this inertia")
+    if np.linalg.det(axes) < 0:
+        axes[:, 2] = -axes[:, 2]
+    return np.sqrt(np.clip(squared, 0.0, None)), axes
+
+
+def inertia_ellipsoid(mass_kg: float, inertia_kg_mm2, frame, *, subdivisions: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Drawing of the :func:`equivalent_ellipsoid` of a rigid body: vertices ``(n, 3)``
+    ``(x, y, z)`` mm in the parent of ``frame`` and triangles ``(m, 3)``.
+
+    ``frame`` (4 x 4, mm) is the inertial frame -- its origin the centre of mass, the axes those
+    ``inertia_kg_mm2`` (kg mm^2, about the centre of mass) is written in -- in, e.g., the bone's
+    geometric frame; the ellipsoid is an icosphere of ``subdivisions`` scaled along the
+    principal axes."""
+    semi_axes, axes = equivalent_ellipsoid(mass_kg, inertia_kg_mm2)
+    local = np.eye(4)
+    local[:3, :3] = axes * semi_axes  # the unit sphere onto the ellipsoid, principal axes in the inertial frame
+    return _unit_solid("sphere", np.asarray(frame, float) @ local, subdivisions=subdivisions)
+
+
+def cylinder_surface(radius_mm: float, height_mm: float, frame, *, sections: int = 48) -> tuple[np.ndarray, np.ndarray]:
+    """Drawing of a closed cylinder of ``radius_mm`` and ``height_mm`` along the z axis of
+    ``frame`` (4 x 4, mm), centred at its origin: vertices ``(x, y, z)`` mm in the parent of
+    ``frame`` and triangles."""
+    return _unit_solid("cylinder", np.asarray(frame, float) @ np.diag([radius_mm, radius_mm, height_mm, 1.0]), sections=sections)
+
+
+def sphere_surface(radius_mm: float, frame, *, subdivisions: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Drawing of a sphere of ``radius_mm`` centred at the origin of ``frame`` (4 x 4, mm):
+    vertices ``(x, y, z)`` mm in the parent of ``frame`` and triangles."""
+    return _unit_solid("sphere", np.asarray(frame, float) @ np.diag([radius_mm, radius_mm, radius_mm, 1.0]), subdivisions=subdivisions)
+
+
+def _unit_solid(kind: str, transform, **options) -> tuple[np.ndarray, np.ndarray]:
+    """The unit sphere (radius 1) or unit cylinder (radius 1, height 1, about z) mapped by the
+    affine 4 x 4 ``transform``."""
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(**options) if kind == "sphere" else trimesh.creation.cylinder(radius=1.0, height=1.0, **options)
+    vertices = np.asarray(mesh.vertices, float) @ transform[:3, :3].T + transform[:3, 3]
+    return vertices, np.asarray(mesh.faces)
 
 
 def filled_mesh_body(mesh, density_kg_m3: float) -> tuple[float, np.ndarray, np.ndarray]:

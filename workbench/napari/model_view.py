@@ -5,8 +5,10 @@ headless model package never touches a viewer.
 napari orders world axes like the volume layers of the workbench GUI, ``(z, y, x)`` in mm, so
 every point here is the model's ``(x, y, z)`` mm in ``O0`` reversed.  Bones are posed surfaces,
 joint frames three axis vectors (reference frames drawn blue, relative frames pink, as in the
-seed's modeler), action lines polylines through their attachment centroids and over their
-wrapping surfaces.
+seed's modeler), attachments their centroids (orange points), action lines polylines through
+their attachment centroids and over their wrapping surfaces, wrapping surfaces translucent cyan
+cylinders and spheres, and -- once a dock asks for them -- each rigid body's inertia ellipsoid
+(the homogeneous ellipsoid of its mass and inertia, :func:`workbench.model.geometry.inertia_ellipsoid`).
 :func:`show` adds or refreshes a layer on anything with napari's ``layers`` / ``add_<kind>``
 interface, so the dock widgets of the plugins share one way of drawing.
 """
@@ -20,6 +22,7 @@ import numpy as np
 
 from workbench.surfaces.mesh import read_mesh
 from workbench.model import kinematics as kin
+from workbench.model.geometry import cylinder_surface, inertia_ellipsoid, sphere_surface
 from workbench.model.paths import line_path, path_polyline
 from workbench.model.entities import Model
 
@@ -27,6 +30,13 @@ REFERENCE_COLOUR = "royalblue"
 RELATIVE_COLOUR = "hotpink"
 CONE_COLOURMAP = "yellow"
 CONE_OPACITY = 0.25
+ATTACHMENT_COLOUR = "orange"
+WRAP_COLOURMAP = "cyan"
+WRAP_OPACITY = 0.35
+INERTIA_COLOURMAP = "magenta"
+INERTIA_OPACITY = 0.4
+#: name (after the prefix) of the optional layer of inertia ellipsoids
+INERTIA_LAYER = "inertia ellipsoids"
 #: metadata key of a bone's Surface layer: the 4 x 4 frame (``O0``, mm) its vertices were drawn at
 FRAME_KEY = "workbench_frame"
 #: meshes read by :func:`bone_surfaces`: (file, mtime_ns, size) -> (vertices (x, y, z) mm, faces)
@@ -87,6 +97,61 @@ def cone_surfaces(model: Model, posture: kin.Posture) -> dict[str, tuple[np.ndar
     return out
 
 
+def attachment_points(model: Model, posture: kin.Posture) -> np.ndarray:
+    """``(n, 3)`` napari points of the attachment centroids (bone frame) placed at ``posture``."""
+    points = [(posture.bones[a.bone] @ np.append(np.asarray(a.centroid, float), 1.0))[:3] for a in model.attachments]
+    return to_napari(np.reshape(points, (-1, 3)))
+
+
+def _merged(parts) -> tuple[np.ndarray, np.ndarray] | None:
+    """One mesh ``(vertices, faces)`` of several, or ``None`` for none."""
+    parts = list(parts)
+    if not parts:
+        return None
+    offsets = np.cumsum([0] + [len(vertices) for vertices, _ in parts[:-1]])
+    return np.vstack([v for v, _ in parts]), np.vstack([f + offset for (_, f), offset in zip(parts, offsets)])
+
+
+def wrap_surface_mesh(model: Model, posture: kin.Posture) -> tuple[np.ndarray, np.ndarray] | None:
+    """The model's wrapping surfaces (cylinders of their radius and length about their frame's
+    z, spheres) at ``posture`` as one mesh: ``(vertices (z, y, x) mm, faces)``, or ``None``."""
+    parts = []
+    for surface in model.wrap_surfaces:
+        frame = posture.bones[surface.bone] @ np.asarray(surface.frame, float)
+        if surface.type == "cylinder":
+            vertices, faces = cylinder_surface(surface.radius_mm, surface.length_mm, frame, sections=32)
+        else:
+            vertices, faces = sphere_surface(surface.radius_mm, frame, subdivisions=2)
+        parts.append((to_napari(vertices), faces))
+    return _merged(parts)
+
+
+def inertia_ellipsoid_mesh(model: Model, posture: kin.Posture) -> tuple[np.ndarray, np.ndarray] | None:
+    """Every rigid body's inertia ellipsoid at ``posture`` as one mesh: ``(vertices (z, y, x)
+    mm, faces)``, or ``None`` when no bone has a rigid body.  A body's inertia (kg mm^2) is
+    about its centre of mass in its inertial frame, itself in the bone's geometric frame."""
+    parts = []
+    for bone in model.bones:
+        body = bone.rigid_body
+        if body is not None:
+            frame = posture.bones[bone.name] @ np.asarray(body.inertial_frame, float)
+            vertices, faces = inertia_ellipsoid(body.mass_kg, body.inertia_kg_mm2, frame, subdivisions=2)
+            parts.append((to_napari(vertices), faces))
+    return _merged(parts)
+
+
+def show_inertia(viewer, model: Model, posture: kin.Posture, *, prefix: str = "") -> None:
+    """Draw (or refresh) the inertia ellipsoids layer; no body, no layer."""
+    name = f"{prefix}{INERTIA_LAYER}"
+    mesh = inertia_ellipsoid_mesh(model, posture)
+    if mesh is None:
+        if name in viewer.layers:
+            viewer.layers.remove(name)
+        return
+    show(viewer, "surface", name, (*mesh, np.ones(len(mesh[0]))), colormap=INERTIA_COLOURMAP, contrast_limits=(0.0, 1.0),
+         opacity=INERTIA_OPACITY, blending="translucent_no_depth")
+
+
 def action_line_paths(model: Model, posture: kin.Posture) -> dict[str, np.ndarray]:
     """Action line -> ``(N, 3)`` napari points of its path: attachment centroids in order, its
     wraps over wrapping surfaces sampled on the surfaces."""
@@ -119,12 +184,14 @@ def _moved(viewer, name: str, frame) -> bool:
     return name not in viewer.layers or not np.array_equal(viewer.layers[name].metadata.get(FRAME_KEY), frame)
 
 
-def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix: str = "") -> None:
+def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix: str = "", inertia: bool | None = None) -> None:
     """Bones, joint frames (reference blue, relative pink), joint sinus cones (translucent
-    yellow; dimmer when inactive) and action lines on ``viewer``.
+    yellow; dimmer when inactive), action lines, attachment centroids, wrapping surfaces and,
+    optionally, inertia ellipsoids on ``viewer``.
 
     Only bones whose frame changed since they were last drawn get new vertices (a joint slider
-    moves the bones distal to its joint, not the whole skeleton)."""
+    moves the bones distal to its joint, not the whole skeleton).  ``inertia``: ``True`` draws
+    the inertia ellipsoids layer, ``False`` removes it, ``None`` refreshes it if it is shown."""
     moved = [b.name for b in model.bones if b.mesh is not None and _moved(viewer, f"{prefix}bone {b.name}", posture.bones[b.name])]
     with _unsliced(viewer):
         for bone, surface in bone_surfaces(model, model_dir, posture, bones=moved).items():
@@ -140,6 +207,16 @@ def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix:
         paths = list(action_line_paths(model, posture).values())
         if paths:
             show(viewer, "shapes", f"{prefix}action lines", paths, shape_type="path", edge_color="crimson", edge_width=1.0)
+        if model.attachments:
+            show(viewer, "points", f"{prefix}attachments", attachment_points(model, posture), size=3, face_color=ATTACHMENT_COLOUR)
+        wraps = wrap_surface_mesh(model, posture)
+        if wraps is not None:
+            show(viewer, "surface", f"{prefix}wrap surfaces", (*wraps, np.ones(len(wraps[0]))), colormap=WRAP_COLOURMAP,
+                 contrast_limits=(0.0, 1.0), opacity=WRAP_OPACITY, blending="translucent_no_depth")
+        if inertia or (inertia is None and f"{prefix}{INERTIA_LAYER}" in viewer.layers):
+            show_inertia(viewer, model, posture, prefix=prefix)
+        elif inertia is False and f"{prefix}{INERTIA_LAYER}" in viewer.layers:
+            viewer.layers.remove(f"{prefix}{INERTIA_LAYER}")
 
 
 @contextmanager

@@ -20,7 +20,7 @@ from magicgui.widgets import ComboBox, FileEdit, FloatSpinBox, LineEdit, PushBut
 
 from workbench.errors import WorkbenchError
 from workbench.model import kinematics as kin
-from workbench.napari.model_view import show, show_model
+from workbench.napari.model_view import show_model
 from workbench.napari.model_dock import ModelDock
 from workbench_muscles.editor import MuscleEditor
 
@@ -207,10 +207,5 @@ class MusclesWidget(ModelDock):
         the user works in (drawing a new layer would make it the active one)."""
         active = self.viewer.layers.selection.active
         show_model(self.viewer, self.editor.model, self.editor.model_dir, kin.forward_kinematics(self.editor.model))
-        attachments = self.editor.model.attachments
-        if attachments:
-            posture = kin.forward_kinematics(self.editor.model)
-            centroids = np.array([(posture.bones[a.bone] @ np.append(a.centroid, 1.0))[:3][::-1] for a in attachments])
-            show(self.viewer, "points", "attachments", centroids, size=3, face_color="orange")
         if active is not None and active in self.viewer.layers:
             self.viewer.layers.selection.active = active

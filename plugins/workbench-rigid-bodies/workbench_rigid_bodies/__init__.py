@@ -12,6 +12,13 @@
   (it gives 350 mm instead of the 382.5 mm of the seed's Table 1; the condition gives 382.53 mm).
 * :func:`share_cylinder` -- split one equivalent cylinder into equal shares over several bones
   (the seed's ulna/radius split).
+* :func:`cylinder_volume_mm3`, :func:`mass_from_density`, :func:`density_from_mass` -- a
+  homogeneous body's mass (kg) from its density (kg/m^3) and volume (mm^3), and back.
+* :func:`set_body` -- one bone's rigid body replaced (the bones it shared a cylinder with no
+  longer name it).
+
+The napari dock (*Rigid bodies*, :mod:`workbench_rigid_bodies.napari`) edits a model through
+:class:`workbench_rigid_bodies.editor.RigidBodyEditor`.
 
 Steps (entry point ``workbench_rigid_bodies:STEPS``): ``rigid_bodies.cylinder``,
 ``rigid_bodies.hand_forearm``.
@@ -55,6 +62,29 @@ def cylinder_body(*, mass_kg: float, radius_mm: float, height_mm: float, frame, 
     )
 
 
+#: mm^3 per m^3
+MM3_PER_M3 = 1e9
+
+
+def cylinder_volume_mm3(radius_mm: float, height_mm: float) -> float:
+    """Volume (mm^3) of a cylinder: ``pi r^2 h``."""
+    return float(np.pi * radius_mm**2 * height_mm)
+
+
+def mass_from_density(density_kg_m3: float, volume_mm3: float) -> float:
+    """Mass (kg) of ``volume_mm3`` (mm^3) filled homogeneously at ``density_kg_m3`` (kg/m^3)."""
+    if not (density_kg_m3 > 0 and volume_mm3 > 0):
+        raise WorkbenchError(f"density ({density_kg_m3!r} kg/m^3) and volume ({volume_mm3!r} mm^3) must be positive")
+    return float(density_kg_m3 * volume_mm3 / MM3_PER_M3)
+
+
+def density_from_mass(mass_kg: float, volume_mm3: float) -> float:
+    """Density (kg/m^3) of ``mass_kg`` (kg) spread homogeneously over ``volume_mm3`` (mm^3)."""
+    if not (mass_kg > 0 and volume_mm3 > 0):
+        raise WorkbenchError(f"mass ({mass_kg!r} kg) and volume ({volume_mm3!r} mm^3) must be positive")
+    return float(mass_kg / volume_mm3 * MM3_PER_M3)
+
+
 def hand_forearm_cylinder(*, forearm_mass_kg: float, forearm_length_mm: float, forearm_radius_mm: float,
                           hand_mass_kg: float, hand_length_mm: float, hand_radius_mm: float) -> tuple[float, float, float]:
     """Mass (kg), length (mm) and radius (mm) of the cylinder equivalent to the forearm (2) with
@@ -70,7 +100,8 @@ def hand_forearm_cylinder(*, forearm_mass_kg: float, forearm_length_mm: float, f
     return mass, length, float(np.sqrt(squared))
 
 
-def _bone_mesh(model: Model, model_dir, bone: str):
+def bone_mesh(model: Model, model_dir, bone: str):
+    """The bone's mesh (vertices mm in its geometric frame), read from beside the model."""
     from workbench.surfaces.mesh import read_mesh
 
     entry = model.bone(bone)
@@ -85,6 +116,19 @@ def _with_bodies(model: Model, bodies: dict[str, RigidBody]) -> Model:
         if bone["name"] in bodies:
             bone["rigid_body"] = bodies[bone["name"]].model_dump(mode="json")
     return parse_model(data)
+
+
+def set_body(model: Model, bone: str, body: RigidBody) -> Model:
+    """A copy of ``model`` whose ``bone`` carries ``body``; bones that shared an equivalent
+    body with ``bone`` and are not named in ``body.shared_with`` drop ``bone`` from their
+    ``shared_with`` (their own share is left as it was)."""
+    model.bone(bone)
+    bodies = {bone: body}
+    for other in model.bones:
+        stale = other.rigid_body is not None and bone in other.rigid_body.shared_with and other.name not in body.shared_with
+        if stale and other.name != bone:
+            bodies[other.name] = other.rigid_body.model_copy(update={"shared_with": [b for b in other.rigid_body.shared_with if b != bone]})
+    return _with_bodies(model, bodies)
 
 
 def assign_cylinder(model: Model, *, bone: str, mass_kg: float, mesh, radius_mm: Optional[float] = None,
@@ -140,13 +184,13 @@ class HandForearmParameters(BaseModel):
 
 
 def _cylinder_edit(model, model_dir, p: CylinderParameters):
-    mesh = _bone_mesh(model, model_dir, p.bone)
+    mesh = bone_mesh(model, model_dir, p.bone)
     return assign_cylinder(model, bone=p.bone, mass_kg=p.mass_kg, mesh=mesh, radius_mm=p.radius_mm, height_mm=p.height_mm), {}
 
 
 def _hand_forearm_edit(model, model_dir, p: HandForearmParameters):
     mass, length, radius = hand_forearm_cylinder(**p.model_dump(exclude={"bones"}))
-    meshes = {bone: _bone_mesh(model, model_dir, bone) for bone in p.bones}
+    meshes = {bone: bone_mesh(model, model_dir, bone) for bone in p.bones}
     return share_cylinder(model, meshes=meshes, mass_kg=mass, radius_mm=radius, height_mm=length), {}
 
 
