@@ -7,6 +7,7 @@ releases every callback it bound."""
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -15,7 +16,8 @@ from support import gui_unavailable
 pytestmark = pytest.mark.skipif(gui_unavailable() is not None, reason=str(gui_unavailable()))
 
 #: (plugin, widget) of every model dock of the npe2 manifests, with the choice boxes it has
-MODEL_DOCKS = {("workbench-joints", "Joints"): ("joint", "parameter"), ("workbench-muscles", "Muscles"): ("bone", "wrap_axis")}
+MODEL_DOCKS = {("workbench-joints", "Joints"): ("joint", "parameter"), ("workbench-muscles", "Muscles"): ("bone", "wrap_axis"),
+               ("workbench-rigid-bodies", "Rigid bodies"): ("bone",), ("workbench-skin", "Skin"): ()}
 
 
 @pytest.fixture(scope="module")
@@ -98,6 +100,11 @@ def test_every_model_dock_from_the_plugins_menu_keeps_its_choices(make_napari_vi
     assert joints.parameter.choices == tuple(p.name for p in model.joint(joints.joint.value).parameters() if p.free)
     muscles = docks["Muscles"][1]
     assert muscles.bone.choices == tuple(b.name for b in model.bones if b.mesh is not None)
+    assert docks["Rigid bodies"][1].bone.choices == muscles.bone.choices
+    for skin in model.skins:  # the annotated forearm's skin, coloured by its stored thickness map
+        layer = viewer.layers[f"skin {skin.name}"]
+        assert np.asarray(layer.data[2]).min() == pytest.approx(skin.thickness_mm["min"], abs=1e-5)
+        assert np.asarray(layer.data[2]).max() == pytest.approx(skin.thickness_mm["max"], abs=1e-5)
     for _, widget, boxes in docks.values():
         assert all(choices_of(widget, boxes).values()), choices_of(widget, boxes)
     if which == "stray":  # the stray z is fixed: the hinge offers its one angle
@@ -376,4 +383,152 @@ def test_an_attachment_brushed_by_a_click_is_saved_and_reopened(make_napari_view
     saved = reopened.editor.model.attachment("site")
     assert saved.triangles == attachment.triangles and saved.centroid == pytest.approx(attachment.centroid)
     assert reopened.bone.choices == ("ball", "pebble")
+    close_with_the_cross(qtbot, dock)
+
+
+# -- rigid bodies and skin (issue 17, item 4) -----------------------------------------------------
+def type_into(qtbot, widget, text):
+    """Replace the text of ``widget``'s line edit (a FileEdit's, a spin box's) by typing ``text`` and Return."""
+    from qtpy.QtCore import Qt
+    from qtpy.QtWidgets import QAbstractSpinBox, QLineEdit
+
+    native = widget.native
+    field = native.lineEdit() if isinstance(native, QAbstractSpinBox) else native.findChild(QLineEdit) or native
+    field.setFocus()
+    field.selectAll()
+    qtbot.keyClicks(field, text)
+    qtbot.keyClick(field, Qt.Key.Key_Return)
+
+
+def choose_by_keys(qtbot, combo, value):
+    from qtpy.QtCore import Qt
+
+    combo.native.setFocus()
+    for _ in range(len(combo.choices)):
+        if combo.value == value:
+            return
+        qtbot.keyClick(combo.native, Qt.Key.Key_Down)
+    assert combo.value == value
+
+
+def press(qtbot, button):
+    from qtpy.QtCore import Qt
+
+    qtbot.mouseClick(button.native, Qt.MouseButton.LeftButton)
+
+
+def test_the_rigid_body_dock_sets_a_cylinder_from_a_typed_density(make_napari_viewer, qtbot, template_path, tmp_path):
+    """On the template: choose the humerus by keys, click *fit cylinder* (the green cylinder is
+    the minimum enclosing cylinder of the humerus mesh), type 1100 kg/m^3, click *set rigid body*
+    and *save* to a new file; reopened, the humerus' mass is 1100 x pi r^2 h and its inertia the
+    cylinder's closed form, and its inertia ellipsoid has the closed-form semi-axes
+    r sqrt(5)/2, r sqrt(5)/2, h sqrt(5/12) about its centre of mass."""
+    import trimesh
+
+    from workbench.model import kinematics as kin
+    from workbench.model.entities import load_model
+    from workbench_rigid_bodies import fit_cylinder
+
+    viewer = make_napari_viewer(show=True)
+    dock, widget = open_dock(viewer, "workbench-rigid-bodies", "Rigid bodies")
+    widget.path.value = template_path
+    assert {"inertia ellipsoids", "wrap surfaces", "attachments", "action lines"} <= {layer.name for layer in viewer.layers}
+    choose_by_keys(qtbot, widget.bone, "humerus")
+    press(qtbot, widget.fit_button)
+    assert widget.status.value.startswith("fitted"), widget.status.value
+    _, radius, height = fit_cylinder(trimesh.load(template_path.parent / "meshes" / "humerus.ply", force="mesh"))
+    cylinder = np.asarray(viewer.layers["cylinder"].data[0])[:, ::-1]  # (x, y, z) mm in O0
+    model = load_model(template_path)
+    frame = model.bone("humerus").frame @ widget.editor.cylinder("humerus").frame
+    local = (cylinder - frame[:3, 3]) @ np.asarray(frame)[:3, :3]
+    assert np.abs(local[:, 2]).max() == pytest.approx(height / 2, rel=1e-9)
+    assert np.hypot(local[:, 0], local[:, 1]).max() == pytest.approx(radius, rel=1e-9)
+    assert widget.given.value.startswith("density")
+    type_into(qtbot, widget.amount, "1100")
+    assert widget.amount.value == 1100.0
+    assert widget.preview.value.startswith(f"to set: mass {1100 * np.pi * radius**2 * height * 1e-9:.4g} kg"), widget.preview.value
+    press(qtbot, widget.set_button)
+    assert widget.status.value.startswith("humerus: mass"), widget.status.value
+    target = tmp_path / "bodies" / "model.json"
+    type_into(qtbot, widget.save_path, str(target))
+    press(qtbot, widget.save_button)
+    assert widget.status.value.startswith("saved"), widget.status.value
+    close_with_the_cross(qtbot, dock)
+    dock, reopened = open_dock(viewer, "workbench-rigid-bodies", "Rigid bodies")
+    reopened.path.value = target
+    body = reopened.editor.model.bone("humerus").rigid_body
+    mass = 1100 * np.pi * radius**2 * height * 1e-9  # kg: kg/m^3 x mm^3 x 1e-9 m^3/mm^3
+    assert body.mass_kg == pytest.approx(mass, rel=1e-12)
+    assert (body.cylinder.radius_mm, body.cylinder.height_mm) == pytest.approx((radius, height), rel=1e-12)
+    transverse = mass * (radius**2 / 4 + height**2 / 12)
+    np.testing.assert_allclose(body.inertia_kg_mm2, np.diag([transverse, transverse, mass * radius**2 / 2]), rtol=1e-12)
+    # the humerus' ellipsoid in the drawn layer: centred on the centre of mass, closed-form extents along the cylinder frame
+    drawn = np.asarray(viewer.layers["inertia ellipsoids"].data[0])[:, ::-1]
+    bodies = [b.name for b in reopened.editor.model.bones if b.rigid_body is not None]
+    count = len(drawn) // len(bodies)
+    index = bodies.index("humerus")
+    inertial = kin.forward_kinematics(reopened.editor.model).bones["humerus"] @ np.asarray(body.inertial_frame)
+    local = (drawn[index * count:(index + 1) * count] - inertial[:3, 3]) @ inertial[:3, :3]
+    np.testing.assert_allclose(np.abs(local).max(axis=0), [radius * np.sqrt(5) / 2] * 2 + [height * np.sqrt(5 / 12)], rtol=1e-9)
+    # give the mass instead: the entry converts through the chosen bone's cylinder volume
+    choose_by_keys(qtbot, reopened.bone, "humerus")
+    assert reopened.cylinder_info.value.startswith(f"cylinder r {radius:.2f} mm") and f"now: mass {mass:.4g} kg" in reopened.cylinder_info.value
+    choose_by_keys(qtbot, reopened.given, "mass (kg)")
+    assert reopened.amount.value == pytest.approx(mass, abs=1e-6)
+    close_with_the_cross(qtbot, dock)
+
+
+R_OUTER, R_INNER = 30.0, 26.0
+
+
+@pytest.fixture(scope="module")
+def sphere_files(tmp_path_factory):
+    """Two concentric spheres (r 30 and 26 mm; different subdivisions, so no vertices line up)
+    about a point beside the template's arm, as PLY files; and the inner mesh's largest dip
+    inside its sphere (mm), the thickness map's only error."""
+    import trimesh
+
+    folder = tmp_path_factory.mktemp("skin")
+    centre = np.array([300.0, 100.0, -600.0])
+    outer, inner = trimesh.creation.icosphere(subdivisions=4, radius=R_OUTER), trimesh.creation.icosphere(subdivisions=3, radius=R_INNER)
+    for mesh, name in ((outer, "outer.ply"), (inner, "inner.ply")):
+        mesh.apply_translation(centre)
+        mesh.export(folder / name)
+    dip = R_INNER - float(np.min(np.einsum("ij,ij->i", inner.triangles_center - centre, inner.face_normals)))
+    return folder / "outer.ply", folder / "inner.ply", dip
+
+
+def test_the_skin_dock_attaches_two_spheres_and_shows_their_thickness(make_napari_viewer, qtbot, template_path, sphere_files, tmp_path):
+    """On the template: type the outer and inner sphere files, click *attach*: the outer sphere
+    is drawn coloured by thickness r_out - r_in = 4 mm (to the inner mesh's faceting), the status
+    line gives min / median / max; saved and reopened, the same map is drawn from the file."""
+    outer, inner, dip = sphere_files
+    viewer = make_napari_viewer(show=True)
+    dock, widget = open_dock(viewer, "workbench-skin", "Skin")
+    widget.path.value = template_path
+    assert widget.status.value.startswith("no skin yet"), widget.status.value
+    type_into(qtbot, widget.outer, str(outer))
+    type_into(qtbot, widget.inner, str(inner))
+    press(qtbot, widget.attach_button)
+    assert widget.status.value.startswith("skin skin: thickness min"), widget.status.value
+    layer = viewer.layers["skin skin"]
+    thickness = np.asarray(layer.data[2])
+    assert len(thickness) == len(layer.data[0]) == 2562
+    rounding = 2e-4  # mm: the PLY files hold float32 vertices, 6e-5 mm apart at 600 mm from the origin
+    assert R_OUTER - R_INNER - rounding <= thickness.min() and thickness.max() <= R_OUTER - R_INNER + dip + rounding
+    low, median, high = map(float, re.match(r"skin skin: thickness min ([\d.]+), median ([\d.]+), max ([\d.]+) mm", widget.status.value).groups())
+    assert (low, median, high) == pytest.approx((thickness.min(), np.median(thickness), thickness.max()), abs=0.006)
+    assert tuple(layer.contrast_limits) == pytest.approx((thickness.min(), thickness.max()))
+    target = tmp_path / "skinned" / "model.json"
+    type_into(qtbot, widget.save_path, str(target))
+    press(qtbot, widget.save_button)
+    assert widget.status.value.startswith("saved"), widget.status.value
+    close_with_the_cross(qtbot, dock)
+    viewer.layers.remove("skin skin")
+    dock, reopened = open_dock(viewer, "workbench-skin", "Skin")
+    reopened.path.value = target
+    assert reopened.status.value.startswith("skin skin: thickness min"), reopened.status.value
+    np.testing.assert_allclose(np.asarray(viewer.layers["skin skin"].data[2]), thickness, atol=1e-6)  # float32 in the PLY
+    (skin,) = reopened.editor.model.skins
+    assert skin.thickness_mm["max"] == pytest.approx(thickness.max(), abs=1e-6)
     close_with_the_cross(qtbot, dock)
