@@ -182,9 +182,10 @@ def test_the_model_viewer_docks_both_widgets_on_the_model(make_napari_viewer, st
 
     viewer = make_napari_viewer(show=True)
     widgets = dock_model(viewer, stray_hinge_path)
-    assert set(widgets) == {"Joints", "Muscles"}
+    assert set(widgets) == {"Joints", "Muscles", "Rigid bodies", "Skin"}
     assert widgets["Joints"].joint.choices == ("UR",) and widgets["Joints"].parameter.choices == ("theta_r",)
-    assert {"bone ulna", "bone radius", "reference frames", "relative frames", "action lines"} <= {layer.name for layer in viewer.layers}
+    assert {"bone ulna", "bone radius", "reference frames", "relative frames", "action lines", "attachments", "inertia ellipsoids",
+            "skin skin"} <= {layer.name for layer in viewer.layers}
     assert viewer.dims.ndisplay == 3
 
 

@@ -299,7 +299,7 @@ def gui(
     view: str = typer.Option("slice", "--view", help="With --screenshot: slice | stack (3-D)."),
     slice_index: Optional[int] = number_option(None, "--slice", allowed=ranges.SLICE_INDEX, help="Slice to show first"),
     surfaces: bool = typer.Option(False, "--surfaces", help="Rebuild the structures' surfaces before showing (stack view)."),
-    model: Optional[Path] = typer.Option(None, "--model", help="Open this model.json in the Joints and Muscles docks (3-D view)."),
+    model: Optional[Path] = typer.Option(None, "--model", help="Open this model.json in the Joints, Muscles, Rigid bodies and Skin docks (3-D view)."),
 ):
     """Open the napari labelling application, or with --model the topological modeler (needs
     the gui extra: napari, PyQt6)."""

@@ -12,7 +12,7 @@ VIEWS = ("slice", "stack")
 WINDOW_SIZE = (1500, 950)
 #: the docks ``workbench gui --model`` opens, as (npe2 plugin, widget display name): the same
 #: contributions the Plugins menu lists
-MODEL_DOCKS = (("workbench-joints", "Joints"), ("workbench-muscles", "Muscles"))
+MODEL_DOCKS = (("workbench-joints", "Joints"), ("workbench-muscles", "Muscles"), ("workbench-rigid-bodies", "Rigid bodies"), ("workbench-skin", "Skin"))
 
 
 def open_viewer(

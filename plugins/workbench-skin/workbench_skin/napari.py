@@ -37,7 +37,7 @@ def contrast_limits(summary: dict) -> tuple[float, float]:
 def colour_bar_text(name: str, low: float, high: float) -> str:
     """The colour bar's rich text: the low end's value at the left, the high end's at the right."""
     return (f'<table width="100%"><tr><td align="left">{low:.2f} mm</td><td align="center">thickness of {name}</td>'
-            f'<td align="right">{high:.2f} mm</td></tr></table>')
+            f'<td align="right"><span style="color: black">{high:.2f} mm</span></td></tr></table>')  # black on the bright end
 
 
 def colour_bar_style(colours) -> str:
