@@ -434,6 +434,9 @@ def test_the_rigid_body_dock_sets_a_cylinder_from_a_typed_density(make_napari_vi
     dock, widget = open_dock(viewer, "workbench-rigid-bodies", "Rigid bodies")
     widget.path.value = template_path
     assert {"inertia ellipsoids", "wrap surfaces", "attachments", "action lines"} <= {layer.name for layer in viewer.layers}
+    choose_by_keys(qtbot, widget.bone, "clavicle")
+    press(qtbot, widget.set_button)  # the clavicle has no rigid body and no cylinder: refused in the status line
+    assert widget.status.value == "error: bone 'clavicle' has no cylinder yet: fit one first"
     choose_by_keys(qtbot, widget.bone, "humerus")
     press(qtbot, widget.fit_button)
     assert widget.status.value.startswith("fitted"), widget.status.value
@@ -508,6 +511,8 @@ def test_the_skin_dock_attaches_two_spheres_and_shows_their_thickness(make_napar
     dock, widget = open_dock(viewer, "workbench-skin", "Skin")
     widget.path.value = template_path
     assert widget.status.value.startswith("no skin yet"), widget.status.value
+    press(qtbot, widget.attach_button)
+    assert widget.status.value == "error: choose the outer surface file"
     type_into(qtbot, widget.outer, str(outer))
     type_into(qtbot, widget.inner, str(inner))
     press(qtbot, widget.attach_button)
@@ -533,3 +538,41 @@ def test_the_skin_dock_attaches_two_spheres_and_shows_their_thickness(make_napar
     (skin,) = reopened.editor.model.skins
     assert skin.thickness_mm["max"] == pytest.approx(thickness.max(), abs=1e-6)
     close_with_the_cross(qtbot, dock)
+
+
+def test_the_model_view_draws_every_part_and_redraws_only_what_moved(make_napari_viewer, template_path):
+    """One 3-D scene of the template: bones, frames, cones, action lines, attachments, wrapping
+    surfaces and inertia ellipsoids.  Moving the elbow gives the attachments their new places
+    (those on the ulna and radius moved, the others not) and leaves the wrapping surfaces (on the
+    humerus) and the shoulder's ellipsoids' layer data untouched."""
+    from workbench.model import kinematics as kin
+    from workbench.model.entities import load_model
+    from workbench.napari.model_view import attachment_points, show_model
+
+    model = load_model(template_path)
+    viewer = make_napari_viewer(show=True)
+    viewer.dims.ndisplay = 3
+    show_model(viewer, model, template_path.parent, kin.forward_kinematics(model), inertia=True)
+    names = {layer.name for layer in viewer.layers}
+    assert {"reference frames", "relative frames", "cone GH", "action lines", "attachments", "wrap surfaces", "inertia ellipsoids"} <= names
+    assert {f"bone {b.name}" for b in model.bones} <= names
+    before = np.asarray(viewer.layers["attachments"].data).copy()
+    assert {w.bone for w in model.wrap_surfaces} == {"humerus"}
+    updates = {name: [] for name in ("wrap surfaces", "attachments", "bone humerus", "bone radius")}
+    for name, seen in updates.items():
+        viewer.layers[name].events.data.connect(seen.append)
+    bent = kin.forward_kinematics(model, {"UH": {"theta_u": -120.0}})
+    show_model(viewer, model, template_path.parent, bent)
+    # nothing on the humerus moved: neither it nor its wrapping surfaces were given new data
+    assert not updates["wrap surfaces"] and not updates["bone humerus"] and updates["attachments"] and updates["bone radius"]
+    after = np.asarray(viewer.layers["attachments"].data)
+    np.testing.assert_allclose(after, attachment_points(model, bent))
+    moved = np.linalg.norm(after - before, axis=1) > 1e-9
+    assert moved.tolist() == [a.bone in ("ulna", "radius") for a in model.attachments] and moved.any()
+    radius_com = (bent.bones["radius"] @ np.asarray(model.bone("radius").rigid_body.inertial_frame))[:3, 3]
+    drawn = np.asarray(viewer.layers["inertia ellipsoids"].data[0])[:, ::-1]  # the layer shown follows the pose
+    bodies = [b.name for b in model.bones if b.rigid_body is not None]
+    count = len(drawn) // len(bodies)
+    np.testing.assert_allclose(drawn[bodies.index("radius") * count:(bodies.index("radius") + 1) * count].mean(axis=0), radius_com, atol=1e-6)
+    show_model(viewer, model, template_path.parent, bent, inertia=False)
+    assert "inertia ellipsoids" not in viewer.layers

@@ -39,6 +39,8 @@ INERTIA_OPACITY = 0.4
 INERTIA_LAYER = "inertia ellipsoids"
 #: metadata key of a bone's Surface layer: the 4 x 4 frame (``O0``, mm) its vertices were drawn at
 FRAME_KEY = "workbench_frame"
+#: metadata key of the attachments, wrap surfaces and inertia layers: what they were drawn from
+KEY_KEY = "workbench_drawn_from"
 #: meshes read by :func:`bone_surfaces`: (file, mtime_ns, size) -> (vertices (x, y, z) mm, faces)
 _MESHES: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 _MESH_CACHE_SIZE = 256
@@ -140,16 +142,44 @@ def inertia_ellipsoid_mesh(model: Model, posture: kin.Posture) -> tuple[np.ndarr
     return _merged(parts)
 
 
+def _wrap_key(model: Model, posture: kin.Posture) -> np.ndarray:
+    """What the wrap surfaces drawing depends on: each surface's placed frame, type and size."""
+    return np.array([[*(posture.bones[w.bone] @ np.asarray(w.frame, float)).ravel(), w.type == "cylinder", w.radius_mm, w.length_mm or 0.0]
+                     for w in model.wrap_surfaces]).reshape(-1, 19)
+
+
+def _inertia_key(model: Model, posture: kin.Posture) -> np.ndarray:
+    """What the inertia ellipsoids drawing depends on: each body's placed inertial frame, mass and inertia."""
+    return np.array([[*(posture.bones[b.name] @ np.asarray(b.rigid_body.inertial_frame, float)).ravel(), b.rigid_body.mass_kg,
+                      *np.ravel(b.rigid_body.inertia_kg_mm2)] for b in model.bones if b.rigid_body is not None]).reshape(-1, 26)
+
+
+def _show_changed(viewer, kind: str, name: str, key: np.ndarray, data, **kwargs):
+    """:func:`show` layer ``name`` with ``data()``, unless it was last drawn from an equal
+    ``key`` (kept in its metadata): every layer's new data costs napari a pass over all layers'
+    extents, so layers a joint slider does not move are left alone."""
+    if name in viewer.layers and np.array_equal(viewer.layers[name].metadata.get(KEY_KEY), key):
+        return viewer.layers[name]
+    layer = show(viewer, kind, name, data(), **kwargs)
+    layer.metadata[KEY_KEY] = key
+    return layer
+
+
 def show_inertia(viewer, model: Model, posture: kin.Posture, *, prefix: str = "") -> None:
     """Draw (or refresh) the inertia ellipsoids layer; no body, no layer."""
     name = f"{prefix}{INERTIA_LAYER}"
-    mesh = inertia_ellipsoid_mesh(model, posture)
-    if mesh is None:
+    key = _inertia_key(model, posture)
+    if not len(key):
         if name in viewer.layers:
             viewer.layers.remove(name)
         return
-    show(viewer, "surface", name, (*mesh, np.ones(len(mesh[0]))), colormap=INERTIA_COLOURMAP, contrast_limits=(0.0, 1.0),
-         opacity=INERTIA_OPACITY, blending="translucent_no_depth")
+
+    def data():
+        vertices, faces = inertia_ellipsoid_mesh(model, posture)
+        return vertices, faces, np.ones(len(vertices))
+
+    _show_changed(viewer, "surface", name, key, data, colormap=INERTIA_COLOURMAP, contrast_limits=(0.0, 1.0), opacity=INERTIA_OPACITY,
+                  blending="translucent_no_depth")
 
 
 def action_line_paths(model: Model, posture: kin.Posture) -> dict[str, np.ndarray]:
@@ -208,11 +238,15 @@ def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix:
         if paths:
             show(viewer, "shapes", f"{prefix}action lines", paths, shape_type="path", edge_color="crimson", edge_width=1.0)
         if model.attachments:
-            show(viewer, "points", f"{prefix}attachments", attachment_points(model, posture), size=3, face_color=ATTACHMENT_COLOUR)
-        wraps = wrap_surface_mesh(model, posture)
-        if wraps is not None:
-            show(viewer, "surface", f"{prefix}wrap surfaces", (*wraps, np.ones(len(wraps[0]))), colormap=WRAP_COLOURMAP,
-                 contrast_limits=(0.0, 1.0), opacity=WRAP_OPACITY, blending="translucent_no_depth")
+            points = attachment_points(model, posture)
+            _show_changed(viewer, "points", f"{prefix}attachments", points, lambda: points, size=3, face_color=ATTACHMENT_COLOUR)
+        if model.wrap_surfaces:
+            def wraps():
+                vertices, faces = wrap_surface_mesh(model, posture)
+                return vertices, faces, np.ones(len(vertices))
+
+            _show_changed(viewer, "surface", f"{prefix}wrap surfaces", _wrap_key(model, posture), wraps, colormap=WRAP_COLOURMAP,
+                          contrast_limits=(0.0, 1.0), opacity=WRAP_OPACITY, blending="translucent_no_depth")
         if inertia or (inertia is None and f"{prefix}{INERTIA_LAYER}" in viewer.layers):
             show_inertia(viewer, model, posture, prefix=prefix)
         elif inertia is False and f"{prefix}{INERTIA_LAYER}" in viewer.layers:
