@@ -5,6 +5,8 @@ wrapping surfaces, attachments and inertia ellipsoids."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import trimesh
@@ -238,3 +240,26 @@ def test_the_model_view_places_wrap_surfaces_attachments_and_ellipsoids_at_the_p
     com = (posture.bones["radius"] @ np.asarray(template.bone("radius").rigid_body.inertial_frame))[:3, 3]
     np.testing.assert_allclose(vertices[index * count:(index + 1) * count, ::-1].mean(axis=0), com, atol=1e-6)
     assert inertia_ellipsoid_mesh(Model(), kin.forward_kinematics(Model())) is None
+
+
+# -- the docks' manifests -------------------------------------------------------------------------
+@pytest.mark.parametrize("plugin", sorted(p.parent.parent.name for p in (Path(__file__).parents[1] / "plugins").glob("*/workbench_*/napari.yaml")))
+def test_a_plugins_napari_manifest_is_declared_for_a_fresh_install(plugin):
+    """What ``pip install -e plugins/<name>`` (scripts/setup) registers: the ``napari.manifest``
+    entry point names the package's ``napari.yaml``, which is package data, is a valid npe2
+    manifest of the same name, and names callables (widget classes, readers) that exist."""
+    import importlib
+    import tomllib
+
+    npe2 = pytest.importorskip("npe2")
+    pytest.importorskip("magicgui")
+    folder = Path(__file__).parents[1] / "plugins" / plugin
+    project = tomllib.loads((folder / "pyproject.toml").read_text())
+    package = project["tool"]["setuptools"]["packages"][0]
+    assert project["project"]["entry-points"]["napari.manifest"] == {plugin: f"{package}:napari.yaml"}
+    assert "napari.yaml" in project["tool"]["setuptools"]["package-data"][package]
+    manifest = npe2.PluginManifest.from_file(folder / package / "napari.yaml")
+    assert manifest.name == project["project"]["name"] == plugin
+    for command in manifest.contributions.commands:
+        module, name = command.python_name.split(":")
+        assert callable(getattr(importlib.import_module(module), name))

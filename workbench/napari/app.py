@@ -79,8 +79,9 @@ def open_model_viewer(model: str | Path, *, show: bool = True):
 def dock_model(viewer, model: str | Path) -> dict:
     """Open the model docks (:data:`MODEL_DOCKS`, through their npe2 manifests, as the Plugins
     menu opens them) on ``viewer``, each on the ``model.json`` at ``model``, in the 3-D view;
-    returns ``{display name: dock widget}``.  The docks draw bones, joint frames and action
-    lines (napari ``(z, y, x)`` mm, :mod:`workbench.napari.model_view`)."""
+    returns ``{display name: dock widget}``.  The docks draw bones, joint frames, cones,
+    attachments, action lines, wrapping surfaces, inertia ellipsoids and skins (napari
+    ``(z, y, x)`` mm, :mod:`workbench.napari.model_view`)."""
     viewer.dims.ndisplay = 3
     widgets = {}
     for plugin, name in MODEL_DOCKS:
