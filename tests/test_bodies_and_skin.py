@@ -69,7 +69,7 @@ def test_the_ellipsoid_mesh_lies_on_the_closed_form_ellipsoid_and_has_the_bodys_
     mesh.density = mass / mesh.volume
     np.testing.assert_allclose(mesh.center_mass, frame[:3, 3], atol=1e-6)
     in_frame = frame[:3, :3].T @ mesh.moment_inertia @ frame[:3, :3]
-    np.testing.assert_allclose(in_frame, inertia, atol=0.01 * moments.max())
+    np.testing.assert_allclose(in_frame, inertia, atol=0.003 * moments.max())  # measured 0.12-0.14 %
 
 
 def test_an_inertia_no_body_can_have_is_refused():
