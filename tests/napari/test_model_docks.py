@@ -16,7 +16,7 @@ pytestmark = pytest.mark.skipif(gui_unavailable() is not None, reason=str(gui_un
 
 #: (plugin, widget) of every model dock of the npe2 manifests, with the choice boxes it has
 MODEL_DOCKS = {("workbench-joints", "Joints"): ("joint", "parameter", "reference_bone", "moving_bone", "new_type", "which", "click_mode"),
-               ("workbench-muscles", "Muscles"): ("bone", "wrap_axis")}
+               ("workbench-muscles", "Muscles"): ("bone", "wrap_axis"), ("workbench-rigid-bodies", "Rigid bodies"): ("bone",), ("workbench-skin", "Skin"): ()}
 
 
 @pytest.fixture(scope="module")
@@ -99,6 +99,11 @@ def test_every_model_dock_from_the_plugins_menu_keeps_its_choices(make_napari_vi
     assert joints.parameter.choices == tuple(p.name for p in model.joint(joints.joint.value).parameters() if p.free)
     muscles = docks["Muscles"][1]
     assert muscles.bone.choices == tuple(b.name for b in model.bones if b.mesh is not None)
+    assert docks["Rigid bodies"][1].bone.choices == muscles.bone.choices
+    for skin in model.skins:  # the annotated forearm's skin, coloured by its stored thickness map
+        layer = viewer.layers[f"skin {skin.name}"]
+        assert np.asarray(layer.data[2]).min() == pytest.approx(skin.thickness_mm["min"], abs=1e-5)
+        assert np.asarray(layer.data[2]).max() == pytest.approx(skin.thickness_mm["max"], abs=1e-5)
     for _, widget, boxes in docks.values():
         assert all(choices_of(widget, boxes).values()), choices_of(widget, boxes)
     if which == "stray":  # the stray z is fixed: the hinge offers its one angle
@@ -179,9 +184,10 @@ def test_the_model_viewer_docks_both_widgets_on_the_model(make_napari_viewer, st
 
     viewer = make_napari_viewer(show=True)
     widgets = dock_model(viewer, stray_hinge_path)
-    assert set(widgets) == {"Joints", "Muscles"}
+    assert set(widgets) == {"Joints", "Muscles", "Rigid bodies", "Skin"}
     assert widgets["Joints"].joint.choices == ("UR",) and widgets["Joints"].parameter.choices == ("theta_r",)
-    assert {"bone ulna", "bone radius", "reference frames", "relative frames", "action lines"} <= {layer.name for layer in viewer.layers}
+    assert {"bone ulna", "bone radius", "reference frames", "relative frames", "action lines", "attachments", "inertia ellipsoids",
+            "skin skin"} <= {layer.name for layer in viewer.layers}
     assert viewer.dims.ndisplay == 3
 
 

@@ -5,8 +5,10 @@ headless model package never touches a viewer.
 napari orders world axes like the volume layers of the workbench GUI, ``(z, y, x)`` in mm, so
 every point here is the model's ``(x, y, z)`` mm in ``O0`` reversed.  Bones are posed surfaces,
 joint frames three axis vectors (reference frames drawn blue, relative frames pink, as in the
-seed's modeler), action lines polylines through their attachment centroids and over their
-wrapping surfaces.
+seed's modeler), attachments their centroids (orange points), action lines polylines through
+their attachment centroids and over their wrapping surfaces, wrapping surfaces translucent cyan
+cylinders and spheres, and -- once a dock asks for them -- each rigid body's inertia ellipsoid
+(the homogeneous ellipsoid of its mass and inertia, :func:`workbench.model.geometry.inertia_ellipsoid`).
 :func:`show` adds or refreshes a layer on anything with napari's ``layers`` / ``add_<kind>``
 interface, so the dock widgets of the plugins share one way of drawing.
 """
@@ -20,6 +22,7 @@ import numpy as np
 
 from workbench.surfaces.mesh import read_mesh
 from workbench.model import kinematics as kin
+from workbench.model.geometry import cylinder_surface, inertia_ellipsoid, sphere_surface
 from workbench.model.paths import line_path, path_polyline
 from workbench.model.entities import Model
 
@@ -27,8 +30,17 @@ REFERENCE_COLOUR = "royalblue"
 RELATIVE_COLOUR = "hotpink"
 CONE_COLOURMAP = "yellow"
 CONE_OPACITY = 0.25
+ATTACHMENT_COLOUR = "orange"
+WRAP_COLOURMAP = "cyan"
+WRAP_OPACITY = 0.35
+INERTIA_COLOURMAP = "magenta"
+INERTIA_OPACITY = 0.4
+#: name (after the prefix) of the optional layer of inertia ellipsoids
+INERTIA_LAYER = "inertia ellipsoids"
 #: metadata key of a bone's Surface layer: the 4 x 4 frame (``O0``, mm) its vertices were drawn at
 FRAME_KEY = "workbench_frame"
+#: metadata key of the attachments, wrap surfaces and inertia layers: what they were drawn from
+KEY_KEY = "workbench_drawn_from"
 #: meshes read by :func:`bone_surfaces`: (file, mtime_ns, size) -> (vertices (x, y, z) mm, faces)
 _MESHES: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 _MESH_CACHE_SIZE = 256
@@ -87,6 +99,89 @@ def cone_surfaces(model: Model, posture: kin.Posture) -> dict[str, tuple[np.ndar
     return out
 
 
+def attachment_points(model: Model, posture: kin.Posture) -> np.ndarray:
+    """``(n, 3)`` napari points of the attachment centroids (bone frame) placed at ``posture``."""
+    points = [(posture.bones[a.bone] @ np.append(np.asarray(a.centroid, float), 1.0))[:3] for a in model.attachments]
+    return to_napari(np.reshape(points, (-1, 3)))
+
+
+def _merged(parts) -> tuple[np.ndarray, np.ndarray] | None:
+    """One mesh ``(vertices, faces)`` of several, or ``None`` for none."""
+    parts = list(parts)
+    if not parts:
+        return None
+    offsets = np.cumsum([0] + [len(vertices) for vertices, _ in parts[:-1]])
+    return np.vstack([v for v, _ in parts]), np.vstack([f + offset for (_, f), offset in zip(parts, offsets)])
+
+
+def wrap_surface_mesh(model: Model, posture: kin.Posture) -> tuple[np.ndarray, np.ndarray] | None:
+    """The model's wrapping surfaces (cylinders of their radius and length about their frame's
+    z, spheres) at ``posture`` as one mesh: ``(vertices (z, y, x) mm, faces)``, or ``None``."""
+    parts = []
+    for surface in model.wrap_surfaces:
+        frame = posture.bones[surface.bone] @ np.asarray(surface.frame, float)
+        if surface.type == "cylinder":
+            vertices, faces = cylinder_surface(surface.radius_mm, surface.length_mm, frame, sections=32)
+        else:
+            vertices, faces = sphere_surface(surface.radius_mm, frame, subdivisions=2)
+        parts.append((to_napari(vertices), faces))
+    return _merged(parts)
+
+
+def inertia_ellipsoid_mesh(model: Model, posture: kin.Posture) -> tuple[np.ndarray, np.ndarray] | None:
+    """Every rigid body's inertia ellipsoid at ``posture`` as one mesh: ``(vertices (z, y, x)
+    mm, faces)``, or ``None`` when no bone has a rigid body.  A body's inertia (kg mm^2) is
+    about its centre of mass in its inertial frame, itself in the bone's geometric frame."""
+    parts = []
+    for bone in model.bones:
+        body = bone.rigid_body
+        if body is not None:
+            frame = posture.bones[bone.name] @ np.asarray(body.inertial_frame, float)
+            vertices, faces = inertia_ellipsoid(body.mass_kg, body.inertia_kg_mm2, frame, subdivisions=2)
+            parts.append((to_napari(vertices), faces))
+    return _merged(parts)
+
+
+def _wrap_key(model: Model, posture: kin.Posture) -> np.ndarray:
+    """What the wrap surfaces drawing depends on: each surface's placed frame, type and size."""
+    return np.array([[*(posture.bones[w.bone] @ np.asarray(w.frame, float)).ravel(), w.type == "cylinder", w.radius_mm, w.length_mm or 0.0]
+                     for w in model.wrap_surfaces]).reshape(-1, 19)
+
+
+def _inertia_key(model: Model, posture: kin.Posture) -> np.ndarray:
+    """What the inertia ellipsoids drawing depends on: each body's placed inertial frame, mass and inertia."""
+    return np.array([[*(posture.bones[b.name] @ np.asarray(b.rigid_body.inertial_frame, float)).ravel(), b.rigid_body.mass_kg,
+                      *np.ravel(b.rigid_body.inertia_kg_mm2)] for b in model.bones if b.rigid_body is not None]).reshape(-1, 26)
+
+
+def _show_changed(viewer, kind: str, name: str, key: np.ndarray, data, **kwargs):
+    """:func:`show` layer ``name`` with ``data()``, unless it was last drawn from an equal
+    ``key`` (kept in its metadata): every layer's new data costs napari a pass over all layers'
+    extents, so layers a joint slider does not move are left alone."""
+    if name in viewer.layers and np.array_equal(viewer.layers[name].metadata.get(KEY_KEY), key):
+        return viewer.layers[name]
+    layer = show(viewer, kind, name, data(), **kwargs)
+    layer.metadata[KEY_KEY] = key
+    return layer
+
+
+def show_inertia(viewer, model: Model, posture: kin.Posture, *, prefix: str = "") -> None:
+    """Draw (or refresh) the inertia ellipsoids layer; no body, no layer."""
+    name = f"{prefix}{INERTIA_LAYER}"
+    key = _inertia_key(model, posture)
+    if not len(key):
+        if name in viewer.layers:
+            viewer.layers.remove(name)
+        return
+
+    def data():
+        vertices, faces = inertia_ellipsoid_mesh(model, posture)
+        return vertices, faces, np.ones(len(vertices))
+
+    _show_changed(viewer, "surface", name, key, data, colormap=INERTIA_COLOURMAP, contrast_limits=(0.0, 1.0), opacity=INERTIA_OPACITY,
+                  blending="translucent_no_depth")
+
+
 def action_line_paths(model: Model, posture: kin.Posture) -> dict[str, np.ndarray]:
     """Action line -> ``(N, 3)`` napari points of its path: attachment centroids in order, its
     wraps over wrapping surfaces sampled on the surfaces."""
@@ -119,15 +214,18 @@ def _moved(viewer, name: str, frame) -> bool:
     return name not in viewer.layers or not np.array_equal(viewer.layers[name].metadata.get(FRAME_KEY), frame)
 
 
-def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix: str = "") -> None:
+def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix: str = "", inertia: bool | None = None) -> None:
     """Bones, joint frames (reference blue, relative pink), joint sinus cones (translucent
-    yellow; dimmer when inactive) and action lines on ``viewer``.
+    yellow; dimmer when inactive), action lines, attachment centroids, wrapping surfaces and,
+    optionally, inertia ellipsoids on ``viewer``.
 
     Only bones whose frame changed since they were last drawn get new vertices (a joint slider
     moves the bones distal to its joint, not the whole skeleton), only cones that moved get new
     vertices, and the viewer's extent is updated once for the whole redraw
     (:func:`_one_extent_update`).  (Moving a bone by its layer's affine instead saves nothing in
-    napari 0.9: an affine change re-slices the layer and vispy recomputes its normals too.)"""
+    napari 0.9: an affine change re-slices the layer and vispy recomputes its normals too.)
+    ``inertia``: ``True`` draws the inertia ellipsoids layer, ``False`` removes it, ``None``
+    refreshes it if it is shown."""
     moved = [b.name for b in model.bones if b.mesh is not None and _moved(viewer, f"{prefix}bone {b.name}", posture.bones[b.name])]
     with _unsliced(viewer), _one_extent_update(viewer):
         for bone, surface in bone_surfaces(model, model_dir, posture, bones=moved).items():
@@ -145,6 +243,20 @@ def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix:
         paths = list(action_line_paths(model, posture).values())
         if paths and not _unchanged(viewer, f"{prefix}action lines", paths):  # lines no moved bone carries keep their tubes
             show(viewer, "shapes", f"{prefix}action lines", paths, shape_type="path", edge_color="crimson", edge_width=1.0)
+        if model.attachments:
+            points = attachment_points(model, posture)
+            _show_changed(viewer, "points", f"{prefix}attachments", points, lambda: points, size=3, face_color=ATTACHMENT_COLOUR)
+        if model.wrap_surfaces:
+            def wraps():
+                vertices, faces = wrap_surface_mesh(model, posture)
+                return vertices, faces, np.ones(len(vertices))
+
+            _show_changed(viewer, "surface", f"{prefix}wrap surfaces", _wrap_key(model, posture), wraps, colormap=WRAP_COLOURMAP,
+                          contrast_limits=(0.0, 1.0), opacity=WRAP_OPACITY, blending="translucent_no_depth")
+        if inertia or (inertia is None and f"{prefix}{INERTIA_LAYER}" in viewer.layers):
+            show_inertia(viewer, model, posture, prefix=prefix)
+        elif inertia is False and f"{prefix}{INERTIA_LAYER}" in viewer.layers:
+            viewer.layers.remove(f"{prefix}{INERTIA_LAYER}")
 
 
 def _unchanged(viewer, name: str, data) -> bool:
