@@ -389,6 +389,66 @@ def test_an_attachment_brushed_by_a_click_is_saved_and_reopened(make_napari_view
     close_with_the_cross(qtbot, dock)
 
 
+def test_a_muscle_is_built_by_clicks_on_two_bones_saved_and_reopened(make_napari_viewer, qtbot, ball_path, tmp_path):
+    """An origin clicked on the ball, the ball hidden by its eye, an insertion clicked on the
+    pebble behind it; then an action line over the two and a muscle grouping it, typed and
+    pressed: the reopened file holds them, each attachment within 0.5 mm of where the clicked
+    pixel's view ray enters its sphere, and the line runs between the two centroids."""
+    from workbench.model.entities import load_model
+    from workbench_muscles import action_line_polylines
+
+    viewer = make_napari_viewer(show=True)
+    dock, widget = viewer.window.add_plugin_dock_widget("workbench-muscles", "Muscles")
+    widget.path.value = ball_path
+    camera, centre_pixel, view, _, _ = look_at_the_ball(viewer)
+    click(qtbot, viewer, *centre_pixel)
+    type_into(qtbot, widget.attachment_name, "origin_on_ball")
+    choose(qtbot, widget.kind, "origin")
+    press(qtbot, widget.add_attachment_button)
+    assert widget.status.value.startswith("attachment origin_on_ball:"), widget.status.value
+    pebble = CENTRE + [0.0, 40.0, 0.0]
+    viewer.layers["bone ball"].visible = False  # the user's eye icon: the pebble behind is now what a click meets
+    camera.center = tuple(pebble[::-1])
+    click(qtbot, viewer, *centre_pixel)
+    choose(qtbot, widget.bone, "pebble")
+    type_into(qtbot, widget.radius, "1")  # a small brush for a small bone: the patch's centroid stays near its surface
+    type_into(qtbot, widget.attachment_name, "insertion_on_pebble")
+    choose(qtbot, widget.kind, "insertion")
+    press(qtbot, widget.add_attachment_button)
+    assert widget.status.value.startswith("attachment insertion_on_pebble:"), widget.status.value
+    type_into(qtbot, widget.line_name, "ball_to_pebble")
+    type_into(qtbot, widget.line_attachments, "origin_on_ball, insertion_on_pebble")
+    press(qtbot, widget.add_line_button)
+    assert widget.status.value == "action line ball_to_pebble", widget.status.value
+    type_into(qtbot, widget.muscle_name, "ballista")
+    type_into(qtbot, widget.group_lines, "ball_to_pebble")
+    press(qtbot, widget.add_muscle_button)
+    assert widget.status.value == "muscle ballista", widget.status.value
+    target = tmp_path / "muscle" / "model.json"
+    type_into(qtbot, widget.save_path, str(target))
+    press(qtbot, widget.save_button)
+    assert widget.status.value.startswith("saved"), widget.status.value
+    close_with_the_cross(qtbot, dock)
+
+    saved = load_model(target)
+    line = saved.action_line("ball_to_pebble")
+    assert list(line.attachments) == ["origin_on_ball", "insertion_on_pebble"]
+    assert list(saved.muscle("ballista").action_lines) == ["ball_to_pebble"]
+    origin, insertion = saved.attachment("origin_on_ball"), saved.attachment("insertion_on_pebble")
+    assert (origin.bone, origin.kind, insertion.bone, insertion.kind) == ("ball", "origin", "pebble", "insertion")
+    # attachments are brushed patches: their centroids lie within 0.5 mm of the clicked entry points
+    assert np.linalg.norm(np.asarray(origin.centroid) - sphere_entry(CENTRE - 100 * view, view)) <= 0.5
+    entry = pebble - 4.0 * view / np.linalg.norm(view)
+    assert np.linalg.norm(np.asarray(insertion.centroid) - entry) <= 0.5
+    path = action_line_polylines(saved)["ball_to_pebble"]
+    np.testing.assert_allclose(path[0], origin.centroid, atol=1e-9)
+    np.testing.assert_allclose(path[-1], insertion.centroid, atol=1e-9)
+    dock, reopened = viewer.window.add_plugin_dock_widget("workbench-muscles", "Muscles")
+    reopened.path.value = target
+    assert reopened.editor.model.muscle("ballista").action_lines == saved.muscle("ballista").action_lines
+    close_with_the_cross(qtbot, dock)
+
+
 # -- joints by hand (issue 17, item 3) ------------------------------------------------------------
 def press(qtbot, button):
     from qtpy.QtCore import Qt

@@ -22,6 +22,10 @@ THICKNESS_COLOURMAP = "viridis"
 SURFACE_FILTER = "*.ply *.stl *.obj *.off"
 
 
+#: the skin layer's opacity: the model inside shows through
+SKIN_OPACITY = 0.35
+
+
 def thickness_text(name: str, summary: dict) -> str:
     """The status line of a skin's thickness map (mm)."""
     return f"skin {name}: thickness min {summary['min']:.2f}, median {summary['median']:.2f}, max {summary['max']:.2f} mm"
@@ -85,7 +89,9 @@ class SkinWidget(ModelDock):
         """Draw skin ``name``'s outer surface coloured by thickness; returns the status text."""
         vertices, faces, thickness = self.editor.thickness_map(name)
         summary = thickness_summary(thickness)
-        layer = show(self.viewer, "surface", f"skin {name}", (to_napari(vertices), faces, thickness), colormap=THICKNESS_COLOURMAP)
+        # see-through, so the bones, frames and action lines inside stay visible
+        layer = show(self.viewer, "surface", f"skin {name}", (to_napari(vertices), faces, thickness), colormap=THICKNESS_COLOURMAP,
+                     opacity=SKIN_OPACITY, blending="translucent_no_depth")
         layer.contrast_limits = contrast_limits(summary)
         self.colour_bar.value = colour_bar_text(name, *layer.contrast_limits)
         return thickness_text(name, summary)
