@@ -573,10 +573,10 @@ def _slab_levels(offsets, *, z_step) -> list[np.ndarray]:
     return slabs
 
 
-def _slab_volume(offsets, fields, j, levels, *, step):
+def _slab_volume(offsets, fields, radii, j, levels, *, step):
     """The float32 volume of slab ``j`` (``levels`` x grid) and marching cubes' mask
     (``None``: every cube), interpolated (:func:`_radial_field`, :func:`_hermite_slopes`) in
-    the active columns only."""
+    the active columns only; ``radii`` are the planes' :func:`_section_radius`."""
     from scipy.interpolate import CubicHermiteSpline
 
     from workbench.surfaces._slab_kernels import columns_that_stay
@@ -588,7 +588,7 @@ def _slab_volume(offsets, fields, j, levels, *, step):
         return volume, None
     first, last = max(0, j - 1), min(len(fields), j + 3)  # the nodes the slopes at j, j + 1 use
     nodes = offsets[first:last]
-    radii = np.array([_section_radius(f, step) for f in fields[first:last]])
+    radii = np.asarray(radii[first:last], dtype=float)
     reach = np.float32(ACTIVE_BAND * step)
     planes = fields[first:last].reshape(len(nodes), -1)
     stays = columns_that_stay(np.asarray(nodes, dtype=float), planes, radii, j - first, float(reach)).reshape(low.shape)
@@ -737,8 +737,16 @@ def _stack_surface(offsets, fields, grid: _Grid, geometry: StackGeometry, *, cap
             ends[0] = _cap_slabs(offsets, fields, caps=caps, z_step=z_step)
         return _slab_surface(ends[0][end][1])
 
+    radii = []
+
+    def section_radii():
+        # each plane's radius once for all the slabs that use it, and only if a slab is computed
+        if not radii:
+            radii.append(np.array([_section_radius(f, grid.step) for f in fields]))
+        return radii[0]
+
     def between(j):
-        volume, mask = _slab_volume(offsets, fields, j, slabs[j], step=grid.step)
+        volume, mask = _slab_volume(offsets, fields, section_radii(), j, slabs[j], step=grid.step)
         return _slab_surface(volume, mask)
 
     first, last = [max(0, j - 1) for j in range(len(slabs))], [min(len(fields), j + 3) for j in range(len(slabs))]
