@@ -11,49 +11,9 @@ import re
 import numpy as np
 import pytest
 from support import gui_unavailable
-from test_model_docks import close_with_the_cross, open_dock
+from test_model_docks import choose, close_with_the_cross, open_dock, press, template_path, type_into  # noqa: F401  (template_path: the fixture)
 
 pytestmark = pytest.mark.skipif(gui_unavailable() is not None, reason=str(gui_unavailable()))
-
-
-@pytest.fixture(scope="module")
-def template_path(tmp_path_factory):
-    """The upper-limb template saved with its placeholder meshes."""
-    from workbench.model.entities import save_model
-    from workbench.model.template import upper_limb
-
-    model, meshes = upper_limb()
-    return save_model(model, tmp_path_factory.mktemp("template") / "arm" / "model.json", meshes=meshes)
-
-
-def type_text(qtbot, widget, text):
-    """Replace the text of ``widget``'s line edit (a FileEdit's, a spin box's) by typing ``text`` and Return."""
-    from qtpy.QtCore import Qt
-    from qtpy.QtWidgets import QAbstractSpinBox, QLineEdit
-
-    native = widget.native
-    field = native.lineEdit() if isinstance(native, QAbstractSpinBox) else native.findChild(QLineEdit) or native
-    field.setFocus()
-    field.selectAll()
-    qtbot.keyClicks(field, text)
-    qtbot.keyClick(field, Qt.Key.Key_Return)
-
-
-def choose_with_keys(qtbot, combo, value):
-    from qtpy.QtCore import Qt
-
-    combo.native.setFocus()
-    for _ in range(len(combo.choices)):
-        if combo.value == value:
-            return
-        qtbot.keyClick(combo.native, Qt.Key.Key_Down)
-    assert combo.value == value
-
-
-def click_button(qtbot, button):
-    from qtpy.QtCore import Qt
-
-    qtbot.mouseClick(button.native, Qt.MouseButton.LeftButton)
 
 
 def test_the_rigid_body_dock_sets_a_cylinder_from_a_typed_density(make_napari_viewer, qtbot, template_path, tmp_path):
@@ -72,11 +32,11 @@ def test_the_rigid_body_dock_sets_a_cylinder_from_a_typed_density(make_napari_vi
     dock, widget = open_dock(viewer, "workbench-rigid-bodies", "Rigid bodies")
     widget.path.value = template_path
     assert {"inertia ellipsoids", "wrap surfaces", "attachments", "action lines"} <= {layer.name for layer in viewer.layers}
-    choose_with_keys(qtbot, widget.bone, "clavicle")
-    click_button(qtbot, widget.set_button)  # the clavicle has no rigid body and no cylinder: refused in the status line
+    choose(qtbot, widget.bone, "clavicle")
+    press(qtbot, widget.set_button)  # the clavicle has no rigid body and no cylinder: refused in the status line
     assert widget.status.value == "error: bone 'clavicle' has no cylinder yet: fit one first"
-    choose_with_keys(qtbot, widget.bone, "humerus")
-    click_button(qtbot, widget.fit_button)
+    choose(qtbot, widget.bone, "humerus")
+    press(qtbot, widget.fit_button)
     assert widget.status.value.startswith("fitted"), widget.status.value
     _, radius, height = fit_cylinder(trimesh.load(template_path.parent / "meshes" / "humerus.ply", force="mesh"))
     cylinder = np.asarray(viewer.layers["cylinder"].data[0])[:, ::-1]  # (x, y, z) mm in O0
@@ -86,14 +46,14 @@ def test_the_rigid_body_dock_sets_a_cylinder_from_a_typed_density(make_napari_vi
     assert np.abs(local[:, 2]).max() == pytest.approx(height / 2, rel=1e-9)
     assert np.hypot(local[:, 0], local[:, 1]).max() == pytest.approx(radius, rel=1e-9)
     assert widget.given.value.startswith("density")
-    type_text(qtbot, widget.amount, "1100")
+    type_into(qtbot, widget.amount, "1100")
     assert widget.amount.value == 1100.0
     assert widget.preview.value.startswith(f"to set: mass {1100 * np.pi * radius**2 * height * 1e-9:.4g} kg"), widget.preview.value
-    click_button(qtbot, widget.set_button)
+    press(qtbot, widget.set_button)
     assert widget.status.value.startswith("humerus: mass"), widget.status.value
     target = tmp_path / "bodies" / "model.json"
-    type_text(qtbot, widget.save_path, str(target))
-    click_button(qtbot, widget.save_button)
+    type_into(qtbot, widget.save_path, str(target))
+    press(qtbot, widget.save_button)
     assert widget.status.value.startswith("saved"), widget.status.value
     close_with_the_cross(qtbot, dock)
     dock, reopened = open_dock(viewer, "workbench-rigid-bodies", "Rigid bodies")
@@ -113,9 +73,9 @@ def test_the_rigid_body_dock_sets_a_cylinder_from_a_typed_density(make_napari_vi
     local = (drawn[index * count:(index + 1) * count] - inertial[:3, 3]) @ inertial[:3, :3]
     np.testing.assert_allclose(np.abs(local).max(axis=0), [radius * np.sqrt(5) / 2] * 2 + [height * np.sqrt(5 / 12)], rtol=1e-9)
     # give the mass instead: the entry converts through the chosen bone's cylinder volume
-    choose_with_keys(qtbot, reopened.bone, "humerus")
+    choose(qtbot, reopened.bone, "humerus")
     assert reopened.cylinder_info.value.startswith(f"cylinder r {radius:.2f} mm") and f"now: mass {mass:.4g} kg" in reopened.cylinder_info.value
-    choose_with_keys(qtbot, reopened.given, "mass (kg)")
+    choose(qtbot, reopened.given, "mass (kg)")
     assert reopened.amount.value == pytest.approx(mass, abs=1e-6)
     close_with_the_cross(qtbot, dock)
 
@@ -149,11 +109,11 @@ def test_the_skin_dock_attaches_two_spheres_and_shows_their_thickness(make_napar
     dock, widget = open_dock(viewer, "workbench-skin", "Skin")
     widget.path.value = template_path
     assert widget.status.value.startswith("no skin yet"), widget.status.value
-    click_button(qtbot, widget.attach_button)
+    press(qtbot, widget.attach_button)
     assert widget.status.value == "error: choose the outer surface file"
-    type_text(qtbot, widget.outer, str(outer))
-    type_text(qtbot, widget.inner, str(inner))
-    click_button(qtbot, widget.attach_button)
+    type_into(qtbot, widget.outer, str(outer))
+    type_into(qtbot, widget.inner, str(inner))
+    press(qtbot, widget.attach_button)
     assert widget.status.value.startswith("skin skin: thickness min"), widget.status.value
     layer = viewer.layers["skin skin"]
     thickness = np.asarray(layer.data[2])
@@ -164,8 +124,8 @@ def test_the_skin_dock_attaches_two_spheres_and_shows_their_thickness(make_napar
     assert (low, median, high) == pytest.approx((thickness.min(), np.median(thickness), thickness.max()), abs=0.006)
     assert tuple(layer.contrast_limits) == pytest.approx((thickness.min(), thickness.max()))
     target = tmp_path / "skinned" / "model.json"
-    type_text(qtbot, widget.save_path, str(target))
-    click_button(qtbot, widget.save_button)
+    type_into(qtbot, widget.save_path, str(target))
+    press(qtbot, widget.save_button)
     assert widget.status.value.startswith("saved"), widget.status.value
     close_with_the_cross(qtbot, dock)
     viewer.layers.remove("skin skin")

@@ -21,6 +21,7 @@ MODEL_DOCKS = {("workbench-joints", "Joints"): ("joint", "parameter", "reference
 
 @pytest.fixture(scope="module")
 def template_path(tmp_path_factory):
+    """The upper-limb template saved with its placeholder meshes."""
     from workbench.model.entities import save_model
     from workbench.model.template import upper_limb
 
@@ -221,6 +222,19 @@ def camera_of(viewer):
 def canvas_of(viewer):
     # the vispy canvas's Qt widget, where napari receives mouse events; napari has no public handle on it
     return viewer.window._qt_viewer.canvas
+
+
+def look_at_the_slice(viewer, point, zoom):
+    """A 2-D view of the axial slice through ``point`` ((x, y, z) mm), centred on it at ``zoom``
+    px per mm: the canvas's (height, width) in px."""
+    from qtpy.QtWidgets import QApplication
+
+    viewer.dims.ndisplay = 2
+    viewer.dims.set_point(0, point[2])
+    camera = camera_of(viewer)
+    camera.center, camera.zoom = tuple(np.asarray(point)[::-1][1:]), zoom
+    QApplication.processEvents()
+    return np.asarray(canvas_of(viewer).size, float)
 
 
 def sphere_entry(origin, direction):
@@ -456,11 +470,13 @@ def press(qtbot, button):
     qtbot.mouseClick(button.native, Qt.MouseButton.LeftButton)
 
 
-def type_into(qtbot, line_edit, text):
+def type_into(qtbot, widget, text):
+    """Replace the text of ``widget``'s line edit (a LineEdit's, a FileEdit's, a spin box's) by typing ``text`` and Return."""
     from qtpy.QtCore import Qt
-    from qtpy.QtWidgets import QLineEdit
+    from qtpy.QtWidgets import QAbstractSpinBox, QLineEdit
 
-    field = line_edit.native if isinstance(line_edit.native, QLineEdit) else line_edit.native.findChild(QLineEdit)
+    native = widget.native
+    field = native.lineEdit() if isinstance(native, QAbstractSpinBox) else native if isinstance(native, QLineEdit) else native.findChild(QLineEdit)
     field.setFocus()
     field.selectAll()
     qtbot.keyClicks(field, text)
@@ -574,12 +590,8 @@ def test_frame_handles_drag_turn_permute_and_align(make_napari_viewer, qtbot, ba
     viewer = make_napari_viewer(show=True)
     dock, widget = open_dock(viewer, "workbench-joints", "Joints")
     widget.path.value = ball_path
-    viewer.dims.ndisplay = 2
-    viewer.dims.set_point(0, CENTRE[2])
+    height, width = look_at_the_slice(viewer, CENTRE, 12.0)
     camera = camera_of(viewer)
-    camera.center, camera.zoom = tuple(CENTRE[::-1][1:]), 12.0
-    QApplication.processEvents()
-    height, width = np.asarray(canvas_of(viewer).size, float)
     # a 2-D click on the circle where the slice cuts the ball, at +x from the centre
     click(qtbot, viewer, width / 2 + RADIUS * camera.zoom, height / 2)
     start = widget.editor.frame("reference")
@@ -645,7 +657,6 @@ def test_a_hinge_is_built_on_the_template_by_a_click(make_napari_viewer, qtbot, 
     its surface with z along the normal; a hinge thorax -> rib_1 is created, swept by the slider,
     saved and reopened the same."""
     import trimesh
-    from qtpy.QtWidgets import QApplication
 
     from workbench.model.entities import load_model
 
@@ -660,12 +671,7 @@ def test_a_hinge_is_built_on_the_template_by_a_click(make_napari_viewer, qtbot, 
     frame = np.asarray(model.bone("rib_1").frame)
     top = int(np.argmax(mesh.vertices[:, 0]))
     vertex = frame[:3, :3] @ mesh.vertices[top] + frame[:3, 3]  # the rib's vertex farthest along the bone's x
-    viewer.dims.ndisplay = 2
-    viewer.dims.set_point(0, vertex[2])
-    camera = camera_of(viewer)
-    camera.center, camera.zoom = tuple(vertex[::-1][1:]), 8.0
-    QApplication.processEvents()
-    height, width = np.asarray(canvas_of(viewer).size, float)
+    height, width = look_at_the_slice(viewer, vertex, 8.0)
     widget.along_normal.value = True
     click(qtbot, viewer, width / 2, height / 2)
     assert widget.status.value.startswith("reference frame at") and widget.reference_bone.value == "rib_1", widget.status.value

@@ -7,6 +7,7 @@ load -> edit -> save, so a plugin only writes the edit itself.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -17,6 +18,30 @@ MODEL_ARTEFACT = "topological_model"
 
 #: ``edit(model, model_dir, parameters) -> (new_model, new_mesh_files)``
 ModelEdit = Callable[[Model, Path, object], tuple[Model, dict]]
+
+
+@dataclass
+class ModelEditor:
+    """A model open in an editing dock: ``model`` and the folder its files are relative to.
+    Plugins' editors (joints, muscles, rigid bodies, skin) subclass it and add their own state;
+    :meth:`save` writes the model with :meth:`new_files` and copies its other files."""
+
+    model: Model
+    model_dir: Path
+
+    @classmethod
+    def open(cls, path):
+        """The editor of the ``model.json`` at ``path``."""
+        path = Path(path)
+        return cls(load_model(path), path.parent)
+
+    def new_files(self) -> dict:
+        """Files made by the edits, model-relative name -> mesh, written beside the model."""
+        return {}
+
+    def save(self, path) -> Path:
+        """Write the edited model, its new files and the model's other files atomically to ``path``."""
+        return save_model(self.model, path, meshes=self.new_files() or None, copy_from=self.model_dir)
 
 
 def run_model_edit(context, parameters, edit: ModelEdit) -> dict[str, Path]:

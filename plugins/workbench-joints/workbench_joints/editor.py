@@ -12,13 +12,12 @@ viewer shows.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from workbench.errors import WorkbenchError
 from workbench.model import kinematics as kin
-from workbench.model.entities import Model, load_model, save_model
+from workbench.model.editing import ModelEditor
 from workbench.model.geometry import centre_on_axis, surface_patch
 from workbench.model.picking import SurfacePick, pick_surface
 from workbench_joints import align_to, centre_on_sphere, create_joint, frame_on_surface, permute_axes, rotate_frame, set_limits
@@ -45,20 +44,13 @@ class Draft:
 
 
 @dataclass
-class JointEditor:
+class JointEditor(ModelEditor):
     """A model open for joint editing; ``pose`` holds the slider values (joint -> parameter ->
     value), ``draft`` the joint being built by hand."""
 
-    model: Model
-    model_dir: Path
     pose: dict[str, dict[str, float]] = field(default_factory=dict)
     draft: Draft = field(default_factory=Draft)
     meshes: dict = field(default_factory=dict)
-
-    @classmethod
-    def open(cls, path) -> "JointEditor":
-        path = Path(path)
-        return cls(load_model(path), path.parent)
 
     def posture(self) -> kin.Posture:
         return kin.forward_kinematics(self.model, self.pose)
@@ -90,9 +82,6 @@ class JointEditor:
         if which == "rest":  # the assembly moved to this value: the slider is at rest now
             self.pose.get(joint, {}).pop(parameter, None)
 
-    def save(self, path) -> Path:
-        """Write the edited model (and its meshes) atomically to ``path``."""
-        return save_model(self.model, path, copy_from=self.model_dir)
 
     # picking -------------------------------------------------------------------------------------
     def mesh(self, bone: str):

@@ -11,29 +11,21 @@ the first surface along the view ray in a 3-D view, the nearest surface point in
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from workbench.model import kinematics as kin
-from workbench.model.entities import Model, load_model, save_model
+from workbench.model.editing import ModelEditor
 from workbench.model.geometry import frame_from_axis
 from workbench.model.picking import pick_surface
 from workbench_muscles import add_action_line, add_attachment, add_muscle, add_wrap_surface, bone_mesh, select_triangles
 
 
 @dataclass
-class MuscleEditor:
+class MuscleEditor(ModelEditor):
     """A model open for muscle editing (bone meshes read once, on first use)."""
 
-    model: Model
-    model_dir: Path
     meshes: dict = field(default_factory=dict)
-
-    @classmethod
-    def open(cls, path) -> "MuscleEditor":
-        path = Path(path)
-        return cls(load_model(path), path.parent)
 
     def mesh(self, bone: str):
         if bone not in self.meshes:
@@ -96,6 +88,3 @@ class MuscleEditor:
         frame = kin.inverse(posture.bones[bone]) @ frame_from_axis(np.asarray(point_o0, float), axes[:, 2], x_hint=axes[:, 0])
         self.model = add_wrap_surface(self.model, name=name, bone=bone, frame=frame, **surface)
 
-    def save(self, path) -> Path:
-        """Write the edited model (and its meshes) atomically to ``path``."""
-        return save_model(self.model, path, copy_from=self.model_dir)

@@ -12,13 +12,13 @@ inertial frame (the model's units).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Literal, NamedTuple
 
 import numpy as np
 
 from workbench.errors import WorkbenchError
-from workbench.model.entities import Model, RigidBody, load_model, save_model
+from workbench.model.editing import ModelEditor
+from workbench.model.entities import RigidBody
 from workbench_rigid_bodies import bone_mesh, cylinder_body, cylinder_volume_mm3, fit_cylinder, mass_from_density, set_body
 
 
@@ -36,18 +36,11 @@ class Cylinder(NamedTuple):
 
 
 @dataclass
-class RigidBodyEditor:
+class RigidBodyEditor(ModelEditor):
     """A model open for rigid-body editing; ``fits`` holds the cylinders fitted so far (bone ->
     :class:`Cylinder`), which take the place of the stored ones until a body is set."""
 
-    model: Model
-    model_dir: Path
     fits: dict[str, Cylinder] = field(default_factory=dict)
-
-    @classmethod
-    def open(cls, path) -> "RigidBodyEditor":
-        path = Path(path)
-        return cls(load_model(path), path.parent)
 
     def bones(self) -> list[str]:
         """Bones with a mesh (those a cylinder can be fitted to)."""
@@ -88,6 +81,3 @@ class RigidBodyEditor:
         self.fits.pop(bone, None)
         return body
 
-    def save(self, path) -> Path:
-        """Write the edited model (and its meshes) atomically to ``path``."""
-        return save_model(self.model, path, copy_from=self.model_dir)

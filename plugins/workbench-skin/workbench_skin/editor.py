@@ -9,12 +9,11 @@ vertex of the outer surface (the distance to the inner surface).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from workbench.errors import WorkbenchError
-from workbench.model.entities import Model, load_model, save_model
+from workbench.model.editing import ModelEditor
 from workbench.surfaces.mesh import read_mesh, skin_thickness
 from workbench_skin import attach_skin
 
@@ -28,18 +27,11 @@ def thickness_summary(thickness) -> dict[str, float]:
 
 
 @dataclass
-class SkinEditor:
+class SkinEditor(ModelEditor):
     """A model open for skin editing; ``pending`` holds the surface files of skins attached
     since it was opened (model-relative name -> mesh), written by :meth:`save`."""
 
-    model: Model
-    model_dir: Path
     pending: dict = field(default_factory=dict)
-
-    @classmethod
-    def open(cls, path) -> "SkinEditor":
-        path = Path(path)
-        return cls(load_model(path), path.parent)
 
     def attach(self, outer, inner, *, name: str = "skin") -> dict[str, float]:
         """Attach the outer and inner surface files (``(x, y, z)`` mm, ``O0``) as skin ``name``
@@ -68,7 +60,6 @@ class SkinEditor:
             thickness = skin_thickness(outer, self._surface(skin.inner))
         return np.asarray(outer.vertices, float), np.asarray(outer.faces), np.asarray(thickness, float).ravel()
 
-    def save(self, path) -> Path:
-        """Write the edited model, the attached surfaces and the model's other files atomically
-        to ``path``."""
-        return save_model(self.model, path, meshes=self.pending, copy_from=self.model_dir)
+    def new_files(self) -> dict:
+        """The surface files of the skins attached since the model was opened."""
+        return self.pending
