@@ -117,6 +117,53 @@ def test_presets_and_headless_imports():
     assert probe.stdout.strip() == "[]", probe.stdout + probe.stderr
 
 
+
+def _command_paths(command, context, path=()):
+    """Every command path of the click tree (groups included), listed as a user's shell would."""
+    yield path
+    if hasattr(command, "list_commands"):
+        for name in command.list_commands(context):
+            sub = command.get_command(context, name)
+            yield from _command_paths(sub, sub.context_class(sub, info_name=name, parent=context), (*path, name))
+
+
+def test_every_help_page_is_the_one_the_parser_prints(monkeypatch):
+    """`--help` is formatted without parsing (no pydantic); the page is the parser's own, word for word."""
+    import contextlib
+    import importlib
+    import io
+
+    import typer.main
+
+    cli = importlib.import_module("workbench.cli.main")
+    root = typer.main.get_command(cli.app)
+    paths = list(_command_paths(root, root.context_class(root, info_name="workbench")))
+    assert ("reconstruct",) in paths and ("model", "static-optimization") in paths and ("fe", "mesh") in paths
+    formatted_directly = cli._help_page
+
+    def printed(argv, help_page):
+        monkeypatch.setattr(cli, "_help_page", help_page)
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out):
+            assert cli._run(list(argv)) == 0
+        return out.getvalue()
+
+    for path in paths:
+        fast = printed([*path, "--help"], formatted_directly)
+        assert "Usage: workbench" in fast and fast == printed([*path, "--help"], lambda argv: None), path
+
+
+def test_a_builtin_command_loads_no_plugin_and_help_no_pydantic():
+    """`workbench reconstruct --help` imports neither pydantic nor any plugin; a plugin's command
+    still answers when named, and `workbench --help` lists it."""
+    probe = (
+        "import sys; from workbench.cli.main import main; status = main(['reconstruct', '--help']);"
+        "print(status, sorted(m for m in sys.modules if m.split('.')[0] == 'pydantic' or m.startswith('workbench_'))[:3])"
+    )
+    lean = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert lean.stdout.split("\n")[-2] == "0 []", lean.stdout[-300:] + lean.stderr
+    assert " fe " in run("--help").stdout and "Usage: workbench fe mesh" in run("fe", "mesh", "--help").stdout
+
 # -- reconstruct ------------------------------------------------------------------------------
 def test_reconstruct_folder_has_a_closed_mesh_per_label_and_a_report(tmp_path):
     from workbench.surfaces.mesh import read_mesh

@@ -76,10 +76,12 @@ def test_hostile_json_files_fail_in_one_line(tmp_path, text):
 # every numeric option of every command, and every numeric parameter of every step
 # ----------------------------------------------------------------------------------------------
 def _commands(command, path=()):
-    """``(command path, click command)`` of every leaf command of the ``workbench`` app."""
-    if hasattr(command, "commands"):
-        for name, sub in sorted(command.commands.items()):
-            yield from _commands(sub, (*path, name))
+    """``(command path, click command)`` of every leaf command of the ``workbench`` app (plugins'
+    commands included: a group lists them when asked, as for a user)."""
+    if hasattr(command, "list_commands"):
+        context = command.context_class(command, info_name=path[-1] if path else "workbench")
+        for name in sorted(command.list_commands(context)):
+            yield from _commands(command.get_command(context, name), (*path, name))
     else:
         yield path, command
 

@@ -13,12 +13,15 @@ from pathlib import Path
 from typing import Optional, Tuple
 
 import typer
+import typer.main
 
 from workbench import ranges
 from workbench.cli.common import FORCE_OPTION, number_option, output_file_option
+from workbench.cli.extensions import COMMAND_ERRORS, plugin_command_group, plugin_commands, register_command_groups
 from workbench.errors import WorkbenchError, naming
 
 app = typer.Typer(
+    cls=plugin_command_group(""),
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
@@ -213,6 +216,7 @@ def plugins():
         typer.echo(f"    reads {', '.join(step.reads) or '-'}; writes {', '.join(step.writes) or '-'}; parameters {parameters}")
     for name, problem in sorted(found.errors.items()):
         typer.echo(f"{name}: failed to load ({problem})", err=True)
+    plugin_commands()
     for name, problem in sorted(COMMAND_ERRORS.items()):
         typer.echo(f"{name}: commands left out ({problem})", err=True)
 
@@ -284,9 +288,7 @@ from workbench.cli.model import app as _model_app  # noqa: E402  (the `workbench
 
 app.add_typer(_model_app, name="model")
 
-from workbench.cli.extensions import COMMAND_ERRORS, add_plugin_commands  # noqa: E402  (commands of plugins)
-
-add_plugin_commands({"": app, "model": _model_app})
+register_command_groups({"": app, "model": _model_app})
 
 
 @app.command()
@@ -355,12 +357,38 @@ def end_process(status: int) -> None:
     os._exit(status)
 
 
+def _help_page(argv: list[str]) -> str | None:
+    """The ``--help`` page of the command ``argv`` names, or None (not a help request, or a
+    command name that does not exist: the parser then says so).
+
+    typer 0.29 coerces options through pydantic TypeAdapters while parsing, and its first
+    one imports pydantic: 0.17 s of a 0.6 s ``workbench reconstruct --help``.  A help page
+    needs no option parsed, so it is formatted from the command tree directly, as click's
+    own help option does (``ctx.get_help()``)."""
+    if "--help" not in argv:
+        return None
+    command = typer.main.get_command(app)
+    context = command.context_class(command, info_name="workbench")
+    for token in argv[: argv.index("--help")]:
+        if not hasattr(command, "list_commands"):
+            break  # a leaf command's own arguments and options: help is shown whatever they are
+        subcommand = command.get_command(context, token)
+        if subcommand is None:
+            return None
+        command, context = subcommand, subcommand.context_class(subcommand, info_name=token, parent=context)
+    return context.get_help()
+
+
 def _run(argv: list[str]) -> int:
     """Run the command line ``argv``; a user's error is one line and status 2."""
     from typer._click import exceptions as click_errors
 
     debug = "--debug" in argv
     argv = [a for a in argv if a != "--debug"]
+    page = _help_page(argv)
+    if page is not None:
+        typer.echo(page)
+        return 0
     try:
         result = app(args=argv, prog_name="workbench", standalone_mode=False)
         return int(result or 0) if isinstance(result, int) else 0

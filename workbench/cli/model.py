@@ -14,9 +14,10 @@ import typer
 
 from workbench import ranges
 from workbench.cli.common import FORCE_OPTION, number_option, output_file_option
+from workbench.cli.extensions import plugin_command_group
 from workbench.errors import WorkbenchError, naming
 
-app = typer.Typer(no_args_is_help=True, help="Topological model: template, check, pose, export.")
+app = typer.Typer(cls=plugin_command_group("model"), no_args_is_help=True, help="Topological model: template, check, pose, export.")
 
 TEMPLATES = ("upper-limb",)
 
