@@ -69,11 +69,12 @@ def test_joints_widget_moves_the_elbow_and_sets_limits(viewer, template_path, tm
 
 
 def test_muscles_widget_brushes_attachments_and_builds_a_line(viewer, template_path, tmp_path):
+    from workbench.napari.model_view import polylines_of
     from workbench_muscles.napari import BRUSH_LAYER, MusclesWidget
 
     widget = MusclesWidget(viewer, model_path=template_path)
     model = load_model(template_path)
-    paths_before = len(viewer.layers["action lines"].data)
+    paths_before = len(polylines_of(viewer.layers["action lines"]))
     brush = viewer.layers[BRUSH_LAYER]
     posture = kin.forward_kinematics(model)
     for name, bone, kind, vertex in (("new.origin", "scapula", "origin", 0), ("new.insertion", "humerus", "insertion", 5)):
@@ -88,7 +89,7 @@ def test_muscles_widget_brushes_attachments_and_builds_a_line(viewer, template_p
     widget.line_name.value, widget.line_attachments.value, widget.pcsa.value = "new_line", "new.origin, new.insertion", 2.5
     widget.fibre_length.value, widget.pennation.value = 90.0, 5.0  # the tendon slack left to the default
     widget.add_line_button.clicked()
-    assert len(viewer.layers["action lines"].data) == paths_before + 1
+    assert len(polylines_of(viewer.layers["action lines"])) == paths_before + 1
     widget.muscle_name.value, widget.group_lines.value, widget.strength.value = "new_muscle", "new_line", 0.5
     widget.add_muscle_button.clicked()
     widget.line_attachments.value = "new.insertion, new.origin"  # wrong order: refused, shown
@@ -102,3 +103,23 @@ def test_muscles_widget_brushes_attachments_and_builds_a_line(viewer, template_p
     assert origin.triangles and edited.action_line("new_line").pcsa_cm2 == 2.5
     architecture = edited.action_line("new_line").musculotendon
     assert (architecture.optimal_fibre_length_mm, architecture.tendon_slack_length_mm, architecture.pennation_deg) == (90.0, None, 5.0)
+
+
+def test_polylines_round_trip_through_their_vectors_layer(viewer):
+    """Action lines are one Vectors layer of segments: the paths come back point for point, in
+    order, with their names; a moved path updates in place, an unchanged one leaves the data."""
+    from workbench.napari.model_view import polyline_vectors, polylines_of, show_polylines
+
+    paths = {"a": np.array([[0.0, 0, 0], [1, 2, 3], [4, 4, 4]]), "b": np.array([[5.0, 5, 5], [6, 5, 5]])}
+    vectors, owner = polyline_vectors(paths.values())
+    np.testing.assert_array_equal(owner, [0, 0, 1])
+    np.testing.assert_allclose(vectors[1], [[1, 2, 3], [3, 2, 1]])  # start, displacement
+    layer = show_polylines(viewer, "lines", paths, colour=[[1, 0, 0, 1], [0, 0, 1, 1]], width=1.0)
+    shown = polylines_of(layer)
+    assert list(shown) == ["a", "b"] and all(np.allclose(shown[k], paths[k]) for k in paths)
+    np.testing.assert_allclose(np.asarray(layer.edge_color)[:, 0], [1, 1, 0])
+    data = layer.data
+    assert show_polylines(viewer, "lines", paths, colour="crimson", width=1.0) is layer and layer.data is data
+    moved = paths | {"b": paths["b"] + 1.0}
+    show_polylines(viewer, "lines", moved, colour="crimson", width=1.0)
+    np.testing.assert_allclose(polylines_of(layer)["b"], paths["b"] + 1.0)

@@ -64,6 +64,8 @@ def test_the_dock_plays_a_motion_with_its_torques_and_forces(make_napari_viewer,
     write_table_csv(tmp_path / "forces_normalised.csv", ["time", *lines], np.array([[0.0, *shares], [1.0, *shares]]))
     (tmp_path / "forces.csv").write_text("time\n0\n")
     widget.forces_file.value = tmp_path / "forces.csv"
-    colours = np.asarray(viewer.layers["action line forces"].edge_color)
-    np.testing.assert_allclose(colours[:, 0], shares, atol=1e-6)  # red = F / F_max
-    np.testing.assert_allclose(colours[:, 2], 1 - shares, atol=1e-6)
+    forces = viewer.layers["action line forces"]
+    colours, owners = np.asarray(forces.edge_color), np.asarray(forces.features["line"])
+    assert list(dict.fromkeys(owners)) == lines
+    for line, share in zip(lines, shares):  # every segment of a line: red = F / F_max, blue = 1 - F / F_max
+        np.testing.assert_allclose(colours[owners == line][:, [0, 2]], np.tile([share, 1 - share], ((owners == line).sum(), 1)), atol=1e-6)

@@ -125,7 +125,7 @@ def test_the_joint_slider_moves_the_elbow_by_keys(make_napari_viewer, qtbot, tem
 
     from workbench.model import kinematics as kin
     from workbench.model.entities import load_model
-    from workbench.napari.model_view import action_line_paths
+    from workbench.napari.model_view import action_line_paths, polylines_of
 
     viewer = make_napari_viewer(show=True)
     dock, widget = open_dock(viewer, "workbench-joints", "Joints")
@@ -151,13 +151,13 @@ def test_the_joint_slider_moves_the_elbow_by_keys(make_napari_viewer, qtbot, tem
         frame = posture.bones[bone.name]
         expected = (frame[:3, :3] @ mesh.vertices.T).T + frame[:3, 3]
         np.testing.assert_allclose(np.asarray(viewer.layers[f"bone {bone.name}"].data[0])[:, ::-1], expected, atol=1e-6)
-    lines = viewer.layers["action lines"]
-    assert set(lines.shape_type) == {"path"} and len(lines.data) == len(model.action_lines)
+    lines = polylines_of(viewer.layers["action lines"])
+    assert list(lines) == [line.name for line in model.action_lines]
     # the viewer's extent, updated once per redraw, is that of the layers drawn
     extent = viewer.layers.extent.world
     np.testing.assert_allclose([r[:2] for r in viewer.dims.range], extent.T)
-    for shown, path in zip(lines.data, action_line_paths(model, posture).values()):
-        np.testing.assert_allclose(shown, path, atol=1e-9)
+    for name, path in action_line_paths(model, posture).items():
+        np.testing.assert_allclose(lines[name], path, atol=1e-9)
     close_with_the_cross(qtbot, dock)
 
 

@@ -31,6 +31,7 @@ RELATIVE_COLOUR = "hotpink"
 CONE_COLOURMAP = "yellow"
 CONE_OPACITY = 0.25
 ATTACHMENT_COLOUR = "orange"
+ACTION_LINE_COLOUR = "crimson"
 WRAP_COLOURMAP = "cyan"
 WRAP_OPACITY = 0.35
 INERTIA_COLOURMAP = "magenta"
@@ -39,6 +40,8 @@ INERTIA_OPACITY = 0.4
 INERTIA_LAYER = "inertia ellipsoids"
 #: metadata key of a bone's Surface layer: the 4 x 4 frame (``O0``, mm) its vertices were drawn at
 FRAME_KEY = "workbench_frame"
+#: metadata key of a polylines layer (:func:`show_polylines`): the colour(s) it was drawn in
+COLOUR_KEY = "workbench_colour"
 #: metadata key of the attachments, wrap surfaces and inertia layers: what they were drawn from
 KEY_KEY = "workbench_drawn_from"
 #: meshes read by :func:`bone_surfaces`: (file, mtime_ns, size) -> (vertices (x, y, z) mm, faces)
@@ -188,24 +191,69 @@ def action_line_paths(model: Model, posture: kin.Posture) -> dict[str, np.ndarra
     return {line.name: to_napari(path_polyline(model, posture, line_path(model, posture, line.name))) for line in model.action_lines}
 
 
+def polyline_vectors(paths) -> tuple[np.ndarray, np.ndarray]:
+    """napari vectors ``(M, 2, 3)`` -- each segment's start and displacement -- of the
+    polylines ``paths`` (each ``(N_i, 3)`` napari points), and the index of the polyline each
+    segment belongs to."""
+    arrays = [np.asarray(path, float) for path in paths]
+    owner = np.repeat(np.arange(len(arrays)), [max(len(a) - 1, 0) for a in arrays])
+    if not arrays:
+        return np.zeros((0, 2, 3)), owner
+    vectors = np.stack([np.concatenate([a[:-1] for a in arrays]), np.concatenate([np.diff(a, axis=0) for a in arrays])], axis=1)
+    return vectors, owner
+
+
+def polylines_of(layer) -> dict[str, np.ndarray]:
+    """The polylines a :func:`show_polylines` layer draws, name -> ``(N, 3)`` napari points."""
+    vectors, names = np.asarray(layer.data), np.asarray(layer.features["line"])
+    out = {}
+    for name in dict.fromkeys(names):
+        mine = vectors[names == name]
+        out[str(name)] = np.vstack([mine[:, 0], mine[-1:, 0] + mine[-1:, 1]])
+    return out
+
+
+def show_polylines(viewer, name: str, paths: dict[str, np.ndarray], *, colour, width: float):
+    """Draw the polylines ``paths`` (name -> ``(N, 3)`` napari points) as one Vectors layer, a
+    segment per vector, the polyline's name in the ``line`` feature; ``colour`` is one colour
+    or one RGBA row per polyline.  The layer is refreshed in place when it exists.
+
+    Not a Shapes layer of paths: napari builds a 3-D tube mesh, a mask and a thumbnail for
+    every path on each update (~50 ms for the template's 34 action lines on each slider step);
+    a Vectors layer of line segments is updated as arrays, and only what changed: lines no
+    moved bone carries keep their layer untouched."""
+    vectors, owner = polyline_vectors(list(paths.values()))
+    names = np.asarray(list(paths), dtype=object)[owner]
+    colours = colour if isinstance(colour, str) else np.asarray(colour, float)[owner]
+    if name in viewer.layers and viewer.layers[name].__class__.__name__ != "Vectors":
+        viewer.layers.remove(name)
+    if name not in viewer.layers:
+        layer = viewer.add_vectors(vectors, name=name, features={"line": names}, edge_color=colours, edge_width=width, vector_style="line", length=1.0)
+        layer.metadata[COLOUR_KEY] = colours
+        return layer
+    layer = viewer.layers[name]
+    moved = not (np.shape(layer.data) == vectors.shape and np.array_equal(layer.data, vectors))
+    if moved:
+        layer.data = vectors
+    if not np.array_equal(np.asarray(layer.features["line"], dtype=object), names):
+        layer.features = {"line": names}
+    drawn = layer.metadata.get(COLOUR_KEY)
+    if moved or drawn is None or np.shape(drawn) != np.shape(colours) or not np.all(np.asarray(drawn) == np.asarray(colours)):
+        layer.edge_color = colours
+        layer.metadata[COLOUR_KEY] = colours
+    return layer
+
+
 def show(viewer, kind: str, name: str, data, **kwargs):
     """Refresh layer ``name`` with ``data``, or add it with ``viewer.add_<kind>``.
 
-    A Shapes layer keeps its layer when the number of shapes is unchanged (each shape given its
-    ``shape_type`` again, so paths stay paths) and is replaced otherwise: assigning a different
-    number of shapes would reset their types.  Refreshing in place sends no layer-list events,
-    so the docks' choice boxes and the active layer are left alone.
+    Refreshing in place sends no layer-list events, so the docks' choice boxes and the active
+    layer are left alone.  (Polylines go through :func:`show_polylines`.)
     """
     if name in viewer.layers:
         layer = viewer.layers[name]
-        if kind != "shapes":
-            layer.data = data
-            return layer
-        shape_type = kwargs.get("shape_type")
-        if shape_type is not None and len(layer.data) == len(data) and set(layer.shape_type) <= {shape_type}:
-            layer.data = [(np.asarray(shape), shape_type) for shape in data]
-            return layer
-        viewer.layers.remove(name)
+        layer.data = data
+        return layer
     return getattr(viewer, f"add_{kind}")(data, name=name, **kwargs)
 
 
@@ -240,9 +288,9 @@ def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix:
                 continue  # a cone on a bone the slider does not move: no new normals
             show(viewer, "surface", f"{prefix}cone {joint}", (vertices, faces, np.full(len(vertices), 1.0 if active else 0.4)),
                  colormap=CONE_COLOURMAP, contrast_limits=(0.0, 1.0), opacity=CONE_OPACITY, blending="translucent_no_depth")
-        paths = list(action_line_paths(model, posture).values())
-        if paths and not _unchanged(viewer, f"{prefix}action lines", paths):  # lines no moved bone carries keep their tubes
-            show(viewer, "shapes", f"{prefix}action lines", paths, shape_type="path", edge_color="crimson", edge_width=1.0)
+        paths = action_line_paths(model, posture)
+        if paths:
+            show_polylines(viewer, f"{prefix}action lines", paths, colour=ACTION_LINE_COLOUR, width=1.0)
         if model.attachments:
             points = attachment_points(model, posture)
             _show_changed(viewer, "points", f"{prefix}attachments", points, lambda: points, size=3, face_color=ATTACHMENT_COLOUR)

@@ -19,7 +19,7 @@ from magicgui.widgets import FileEdit, FloatSpinBox, Slider
 
 from workbench.errors import WorkbenchError
 from workbench.napari.model_dock import ModelDock
-from workbench.napari.model_view import show, show_model, to_napari
+from workbench.napari.model_view import show, show_model, show_polylines, to_napari
 
 FORCE_LAYER = "action line forces"
 
@@ -128,9 +128,9 @@ class DynamicsWidget(ModelDock):
         times, lines, values = self.forces
         share = np.array([np.interp(self.motion.time[frame], times, values[:, i]) for i in range(len(lines))])
         posture = forward_kinematics(self.body.source, self.body.pose_of(self.motion.values[frame] * self.body.scales), check=False)
-        paths = [to_napari([p.position for p in line_path(self.body.source, posture, name).points]) for name in lines]
+        paths = {name: to_napari([p.position for p in line_path(self.body.source, posture, name).points]) for name in lines}
         colours = np.column_stack([np.clip(share, 0, 1), np.zeros_like(share), 1 - np.clip(share, 0, 1), np.ones_like(share)])
-        show(self.viewer, "shapes", FORCE_LAYER, paths, shape_type="path", edge_color=colours, edge_width=2.0)
+        show_polylines(self.viewer, FORCE_LAYER, paths, colour=colours, width=2.0)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -249,7 +249,7 @@ class ReachingWidget(ModelDock):
         if targets is not None and np.isfinite(targets).any():
             show(self.viewer, "points", TARGET_LAYER, to_napari(targets[np.isfinite(targets).all(axis=1)]), size=2.0, face_color="lime")
         if path is not None and np.isfinite(path).all():
-            show(self.viewer, "shapes", PATH_LAYER, [to_napari(path)], shape_type="path", edge_color="orange", edge_width=1.0)
+            show_polylines(self.viewer, PATH_LAYER, {"effector": to_napari(path)}, colour="orange", width=1.0)
         with self.time.changed.blocked():
             self.time.max, self.time.value = len(time) - 1, 0
         self.show_frame(0)
