@@ -70,10 +70,20 @@ def open_model_viewer(model: str | Path, *, show: bool = True):
     viewer = napari.Viewer(title="Anatomy workbench -- topological modeler", show=show)
     viewer.window.resize(*WINDOW_SIZE)
     try:
-        return viewer, dock_model(viewer, model)
+        docks = dock_model(viewer, model)
     except WorkbenchError:
         viewer.close()
         raise
+    viewer.reset_view(layers=skeleton_layers(viewer))
+    return viewer, docks
+
+
+def skeleton_layers(viewer) -> list:
+    """The layers the model view is framed on: bones, attachments and action lines -- not the
+    skin, wrapping surfaces or inertia ellipsoids, which can be far larger than the bones (a
+    segment's inertia from the seed's tables on a small phantom) and would shrink them to a dot."""
+    framed = [layer for layer in viewer.layers if layer.name.startswith("bone ") or layer.name in ("attachments", "action lines")]
+    return framed or None
 
 
 def dock_model(viewer, model: str | Path) -> dict:
@@ -138,8 +148,10 @@ def _load_contours(path):
     return load_document(path)
 
 
-def screenshot(viewer, path: str | Path, *, view: str = "slice", slice_index: int | None = None, widget=None, canvas_only: bool = True) -> Path:
-    """Render one frame of ``viewer`` (the canvas, or the whole window) to a PNG, atomically."""
+def screenshot(viewer, path: str | Path, *, view: str = "slice", slice_index: int | None = None, widget=None, canvas_only: bool = True,
+               frame=None) -> Path:
+    """Render one frame of ``viewer`` (the canvas, or the whole window) to a PNG, atomically;
+    the camera fits ``frame`` (layers; default all of them)."""
     import imageio.v3 as iio
 
     from workbench.io import atomic_path
@@ -153,10 +165,12 @@ def screenshot(viewer, path: str | Path, *, view: str = "slice", slice_index: in
     from qtpy.QtWidgets import QApplication
 
     QApplication.processEvents()  # lay out the docked widgets before the frame is grabbed
-    viewer.reset_view()
+    viewer.reset_view(layers=frame)
     if view == "stack":
         camera = viewer.scene.camera if hasattr(viewer, "scene") else viewer.camera  # renamed in napari 0.9
         camera.angles = (-25.0, 30.0, 140.0)
+        if frame is not None and hasattr(viewer, "fit_to_view"):  # the turned box's corners reach further out
+            viewer.fit_to_view(layers=frame, margin=0.2)
     frame = viewer.screenshot(canvas_only=canvas_only, flash=False)
     with atomic_path(path) as tmp:
         iio.imwrite(tmp, frame, extension=".png")
@@ -182,7 +196,7 @@ def run(image=None, *, sample=None, axis="axial", contours=None, screenshot_path
             napari.run()
             return
         try:
-            screenshot(viewer, screenshot_path, view=view, canvas_only=False)
+            screenshot(viewer, screenshot_path, view=view, canvas_only=False, frame=skeleton_layers(viewer))
         finally:
             viewer.close()
         return

@@ -32,6 +32,8 @@ CONE_COLOURMAP = "yellow"
 CONE_OPACITY = 0.25
 ATTACHMENT_COLOUR = "orange"
 ACTION_LINE_COLOUR = "crimson"
+#: the blending of every see-through layer of the model view (drawn beneath the skeleton)
+SEE_THROUGH = "translucent_no_depth"
 WRAP_COLOURMAP = "cyan"
 WRAP_OPACITY = 0.35
 INERTIA_COLOURMAP = "magenta"
@@ -182,7 +184,7 @@ def show_inertia(viewer, model: Model, posture: kin.Posture, *, prefix: str = ""
         return vertices, faces, np.ones(len(vertices))
 
     _show_changed(viewer, "surface", name, key, data, colormap=INERTIA_COLOURMAP, contrast_limits=(0.0, 1.0), opacity=INERTIA_OPACITY,
-                  blending="translucent_no_depth")
+                  blending=SEE_THROUGH)
 
 
 def action_line_paths(model: Model, posture: kin.Posture) -> dict[str, np.ndarray]:
@@ -248,13 +250,19 @@ def show(viewer, kind: str, name: str, data, **kwargs):
     """Refresh layer ``name`` with ``data``, or add it with ``viewer.add_<kind>``.
 
     Refreshing in place sends no layer-list events, so the docks' choice boxes and the active
-    layer are left alone.  (Polylines go through :func:`show_polylines`.)
+    layer are left alone.  A new see-through layer (``blending="translucent_no_depth"``: skin,
+    wrapping surfaces, cones, inertia ellipsoids) goes to the bottom of the layer list: napari
+    draws the list bottom up, and a see-through layer drawn last would veil the bones, frames
+    and action lines it encloses.  (Polylines go through :func:`show_polylines`.)
     """
     if name in viewer.layers:
         layer = viewer.layers[name]
         layer.data = data
         return layer
-    return getattr(viewer, f"add_{kind}")(data, name=name, **kwargs)
+    layer = getattr(viewer, f"add_{kind}")(data, name=name, **kwargs)
+    if kwargs.get("blending") == SEE_THROUGH:
+        viewer.layers.move(viewer.layers.index(layer), 0)
+    return layer
 
 
 def _moved(viewer, name: str, frame) -> bool:
@@ -287,7 +295,7 @@ def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix:
             if _unchanged(viewer, f"{prefix}cone {joint}", (vertices, faces, np.full(len(vertices), 1.0 if active else 0.4))):
                 continue  # a cone on a bone the slider does not move: no new normals
             show(viewer, "surface", f"{prefix}cone {joint}", (vertices, faces, np.full(len(vertices), 1.0 if active else 0.4)),
-                 colormap=CONE_COLOURMAP, contrast_limits=(0.0, 1.0), opacity=CONE_OPACITY, blending="translucent_no_depth")
+                 colormap=CONE_COLOURMAP, contrast_limits=(0.0, 1.0), opacity=CONE_OPACITY, blending=SEE_THROUGH)
         paths = action_line_paths(model, posture)
         if paths:
             show_polylines(viewer, f"{prefix}action lines", paths, colour=ACTION_LINE_COLOUR, width=1.0)
@@ -300,7 +308,7 @@ def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix:
                 return vertices, faces, np.ones(len(vertices))
 
             _show_changed(viewer, "surface", f"{prefix}wrap surfaces", _wrap_key(model, posture), wraps, colormap=WRAP_COLOURMAP,
-                          contrast_limits=(0.0, 1.0), opacity=WRAP_OPACITY, blending="translucent_no_depth")
+                          contrast_limits=(0.0, 1.0), opacity=WRAP_OPACITY, blending=SEE_THROUGH)
         if inertia or (inertia is None and f"{prefix}{INERTIA_LAYER}" in viewer.layers):
             show_inertia(viewer, model, posture, prefix=prefix)
         elif inertia is False and f"{prefix}{INERTIA_LAYER}" in viewer.layers:

@@ -17,7 +17,7 @@ from magicgui.widgets import CheckBox, ComboBox, FileEdit, FloatSpinBox, Label, 
 from workbench.model import kinematics as kin
 from workbench.model.geometry import cylinder_surface, equivalent_ellipsoid
 from workbench.napari.model_dock import ModelDock
-from workbench.napari.model_view import show, show_model, to_napari
+from workbench.napari.model_view import SEE_THROUGH, show, show_model, to_napari
 from workbench_rigid_bodies import density_from_mass, mass_from_density
 from workbench_rigid_bodies.editor import RigidBodyEditor
 
@@ -136,6 +136,6 @@ class RigidBodiesWidget(ModelDock):
         frame = kin.forward_kinematics(self.editor.model).bones[self.bone.value] @ cylinder.frame
         vertices, faces = cylinder_surface(cylinder.radius_mm, cylinder.height_mm, frame)
         layer = show(self.viewer, "surface", CYLINDER_LAYER, (to_napari(vertices), faces, np.ones(len(vertices))), colormap=CYLINDER_COLOURMAP,
-                     contrast_limits=(0.0, 1.0), opacity=0.3, blending="translucent_no_depth")
+                     contrast_limits=(0.0, 1.0), opacity=0.3, blending=SEE_THROUGH)
         layer.visible = True
 

@@ -15,7 +15,7 @@ from magicgui.widgets import FileEdit, Label, LineEdit, PushButton
 
 from workbench.model import kinematics as kin
 from workbench.napari.model_dock import ModelDock
-from workbench.napari.model_view import show, show_model, to_napari
+from workbench.napari.model_view import SEE_THROUGH, show, show_model, to_napari
 from workbench_skin.editor import SkinEditor, thickness_summary
 
 THICKNESS_COLOURMAP = "viridis"
@@ -91,7 +91,7 @@ class SkinWidget(ModelDock):
         summary = thickness_summary(thickness)
         # see-through, so the bones, frames and action lines inside stay visible
         layer = show(self.viewer, "surface", f"skin {name}", (to_napari(vertices), faces, thickness), colormap=THICKNESS_COLOURMAP,
-                     opacity=SKIN_OPACITY, blending="translucent_no_depth")
+                     opacity=SKIN_OPACITY, blending=SEE_THROUGH)
         layer.contrast_limits = contrast_limits(summary)
         self.colour_bar.value = colour_bar_text(name, *layer.contrast_limits)
         return thickness_text(name, summary)
