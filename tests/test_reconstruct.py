@@ -376,11 +376,19 @@ def test_cached_rebuild_after_an_edit_equals_a_fresh_reconstruction():
     cache.hits = cache.misses = 0
     rebuilt = reconstruct(document, cache=cache)
     fresh = reconstruct(document)
-    # the edited (second) slice's field, the three slabs whose interpolation uses it (slabs
-    # 0-2: PCHIP's derivatives reach one plane beyond a slab) and the label's joined mesh;
-    # everything else reused, the other label's mesh as a whole
-    assert cache.misses == 5 and cache.hits > 4 * cache.misses
+    # the edited label's surface, its edited (second) slice's field, the three slabs whose
+    # interpolation uses it (slabs 0-2: PCHIP's derivatives reach one plane beyond a slab) and
+    # its joined mesh; everything else reused, the other label's surface as a whole
+    assert cache.misses == 6 and cache.hits > 2 * cache.misses
     for label in labelled:
         np.testing.assert_array_equal(rebuilt[label].mesh.faces, fresh[label].mesh.faces)
         np.testing.assert_array_equal(rebuilt[label].mesh.vertices, fresh[label].mesh.vertices)
     assert rebuilt["right"].mesh.is_watertight
+    # the same contours in a new document (as the GUI builds one per rebuild): the surfaces themselves
+    cache.hits = cache.misses = 0
+    again = reconstruct(type(document).model_validate(document.model_dump()), cache=cache)
+    assert cache.misses == 0 and all(again[label] is rebuilt[label] for label in labelled)
+    # another slice spacing is another stack: every label is rebuilt
+    spacing = document.spacing or (1.0, 1.0, 1.0)
+    respaced = reconstruct(document.model_copy(update={"spacing": (spacing[0] * 1.5, *spacing[1:])}), cache=cache)
+    assert cache.misses > 0 and all(respaced[label] is not rebuilt[label] for label in labelled)

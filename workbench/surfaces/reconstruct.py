@@ -263,9 +263,45 @@ def reconstruct_label(
     cache: SurfaceCache | None = None,
 ) -> Surface:
     """Reconstruct the closed surface of one label; see :func:`reconstruct` for parameters
-    (``cache`` is not swept here: :meth:`SurfaceCache.sweep` after the last label)."""
+    (``cache`` is not swept here: :meth:`SurfaceCache.sweep` after the last label).
+
+    With a ``cache``, a label whose contours (slice and points, exactly) and stack geometry are
+    those of an earlier call returns that call's surface without converting a single contour:
+    a GUI rebuild after one edit leaves the other labels' ~10 ms each of set-up undone."""
     if caps not in CAPS:
         raise WorkbenchError(f"unknown cap kind {caps!r}; choose one of {', '.join(CAPS)}")
+    options = dict(caps=caps, resolution=resolution, z_step=z_step, min_area=min_area, workers=workers)
+    if cache is None:
+        return _reconstruct_label(document, label, cache=SurfaceCache(), **options)
+    contours = tuple((c.slice, tuple(map(tuple, c.points))) for c in document.contours if c.label == label)
+    stack = _frozen((document.axis, document.spacing, document.origin, document.direction, document.slice_positions))
+    key = _ExactKey(("surface", label, caps, resolution, z_step, min_area, stack, contours))
+    return cache.get(key, lambda: _reconstruct_label(document, label, cache=cache, **options))
+
+
+class _ExactKey:
+    """A cache key compared exactly (no digest to collide) and hashed once: a tuple hashes all
+    its items again on every lookup, three per :meth:`SurfaceCache.get`."""
+
+    __slots__ = ("value", "_hash")
+
+    def __init__(self, value):
+        self.value = value
+        self._hash = hash(value)
+
+    def __hash__(self) -> int:
+        return self._hash
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, _ExactKey) and self._hash == other._hash and self.value == other.value
+
+
+def _frozen(value):
+    """Nested lists and tuples as nested tuples (a cache key)."""
+    return tuple(_frozen(v) for v in value) if isinstance(value, (list, tuple)) else value
+
+
+def _reconstruct_label(document, label, *, caps, resolution, z_step, min_area, workers, cache) -> Surface:
     geometry, warnings = stack_geometry(document)
     sections, dropped = _label_sections(document, label, geometry, min_area=min_area)
     warnings += dropped
@@ -290,7 +326,6 @@ def reconstruct_label(
         raise WorkbenchError(f"label {label!r}: two contour slices lie at the same position")
     grid = _Grid.around(ordered, step=h, margin=_cap_reach(offsets, caps) + 3 * h)
     _check_grid_size(label, grid, offsets, hz, resolution=h)
-    cache = cache if cache is not None else SurfaceCache()
     keys = [("field", grid, _polylines_key(polylines)) for polylines in ordered]
 
     def field(polylines):
