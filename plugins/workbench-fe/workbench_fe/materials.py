@@ -153,7 +153,9 @@ class HumphreyYin(_Material):
             es = np.exp(SERIES_EXPONENT * s)
             g = g + self.T0 * SERIES_SCALE * ((es - 1.0) / SERIES_EXPONENT - s)
             dg = dg + self.T0 * SERIES_SCALE * (es - 1.0)
-            ddg = ddg + self.T0 * SERIES_SCALE * SERIES_EXPONENT * es * (s > 0)
+            # at the kink (a fibre at rest) the tension side's stiffness: the one-sided zero would
+            # leave the resting muscle's first tangent without fibres and its Newton step metres long
+            ddg = ddg + self.T0 * SERIES_SCALE * SERIES_EXPONENT * es * (x >= zeta)
         return g, dg, ddg
 
     def initial_shear_modulus(self):

@@ -24,6 +24,7 @@ import math
 import time
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -32,45 +33,106 @@ from workbench_fe.materials import isochoric_response
 from workbench_fe.tensors import Kinematics
 
 
-def _stiffness_form():
-    from skfem import BilinearForm
-
-    # the vector tangent's (c, d) block: v.grad_i A[c, i, d, j] u.grad_j, written out because a
-    # three-operand einsum per basis pair costs ten times more
-    @BilinearForm
-    def block(u, v, w):
-        A, gu, gv = w["A"].view(np.ndarray), u.grad.view(np.ndarray), v.grad.view(np.ndarray)
-        total = 0.0
-        for i in range(3):
-            total = total + gv[i] * (A[i, 0] * gu[0] + A[i, 1] * gu[1] + A[i, 2] * gu[2])
-        return total
-
-    return block
-
-
-def _coupling_form():
-    from skfem import BilinearForm
-
-    @BilinearForm
-    def block(u, q, w):
-        g, gu = w["g"].view(np.ndarray), u.grad.view(np.ndarray)
-        return q.view(np.ndarray) * (g[0] * gu[0] + g[1] * gu[1] + g[2] * gu[2])
-
-    return block
+@numba.njit(cache=True)
+def _sum_element_stiffness(G, A, volumes, slots, data):
+    """Add every element's ``V ∂_i N_a A[c, i, d, j] ∂_j N_b`` to ``data[slots]`` (slots in
+    (a, c, b, d, element) order): compiled, because the 144-entry element matrices of thousands
+    of elements are too small for numpy's vectorisation to pay."""
+    count = G.shape[2]
+    half = np.empty((4, 3, 3, 3))
+    for e in range(count):
+        for a in range(4):
+            for c in range(3):
+                for d in range(3):
+                    for j in range(3):
+                        half[a, c, d, j] = (G[a, 0, e] * A[c, 0, d, j, e] + G[a, 1, e] * A[c, 1, d, j, e]
+                                            + G[a, 2, e] * A[c, 2, d, j, e])
+        for a in range(4):
+            for c in range(3):
+                for b in range(4):
+                    for d in range(3):
+                        value = half[a, c, d, 0] * G[b, 0, e] + half[a, c, d, 1] * G[b, 1, e] + half[a, c, d, 2] * G[b, 2, e]
+                        data[slots[(((a * 3 + c) * 4 + b) * 3 + d) * count + e]] += volumes[e] * value
 
 
-class _LazyForm:
-    def __init__(self, make):
-        self._make, self._form = make, None
+class _Tetrahedra:
+    """The constant parts of every assembly on linear tetrahedra, taken once from scikit-fem's
+    bases: shape-function gradients, volumes, element degrees of freedom, and the map from
+    element-matrix entries to the slots of the tangent's fixed sparsity pattern.
 
-    def assemble(self, *args, **kwargs):
-        if self._form is None:
-            self._form = self._make()
-        return self._form.assemble(*args, **kwargs)
+    With one quadrature point (``F`` is constant on a P1 tetrahedron) an element's integrals are
+    its volume times the integrand at the centroid, where every shape function is 1/4; a Newton
+    iteration then only recomputes the element matrices and sums them into the cached pattern,
+    ten times faster than re-assembling the forms (most of whose time is the per-basis-pair
+    kernel calls and the COO-to-CSR sort, both identical every iteration).
 
+    Parameters
+    ----------
+    vector_basis, scalar_basis : skfem.Basis
+        The P1 displacement basis and its scalar counterpart, one-point quadrature.
+    """
 
-_stiffness_block = _LazyForm(_stiffness_form)
-_coupling_block = _LazyForm(_coupling_form)
+    def __init__(self, vector_basis, scalar_basis):
+        # (4 nodes, 3 derivatives, elements): shape-function gradients are constant per element
+        self.gradients = np.ascontiguousarray(np.stack([phi[0].grad[..., 0] for phi in scalar_basis.basis]))
+        self.volumes = np.ascontiguousarray(scalar_basis.dx[:, 0])
+        self.nodes = np.ascontiguousarray(scalar_basis.mesh.t)                       # (4, elements)
+        self.dofs = np.ascontiguousarray(vector_basis.nodal_dofs[:, self.nodes].transpose(1, 0, 2))  # (4, 3, elements)
+        self.ndof, self.nnode = vector_basis.N, scalar_basis.N
+        shape = (4, 3, 4, 3, self.nodes.shape[1])
+        rows = np.broadcast_to(self.dofs[:, :, None, None, :], shape).ravel()
+        cols = np.broadcast_to(self.dofs[None, None, :, :, :], shape).ravel()
+        self._stiffness_slots, self._stiffness_pattern = self._pattern(rows, cols, (self.ndof, self.ndof))
+        shape = (4, 4, 3, self.nodes.shape[1])
+        rows = np.broadcast_to(self.nodes[:, None, None, :], shape).ravel()
+        cols = np.broadcast_to(self.dofs[None], shape).ravel()
+        self._coupling_slots, self._coupling_pattern = self._pattern(rows, cols, (self.nnode, self.ndof))
+
+    @staticmethod
+    def _pattern(rows, cols, shape):
+        keys = rows.astype(np.int64) * shape[1] + cols
+        unique, slots = np.unique(keys, return_inverse=True)
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(unique // shape[1], minlength=shape[0]))])
+        return slots, (np.ascontiguousarray(unique % shape[1]).astype(np.int32), indptr.astype(np.int32), shape)
+
+    def _matrix(self, slots, pattern, entries) -> sp.csr_matrix:
+        indices, indptr, shape = pattern
+        data = np.bincount(slots, weights=entries.ravel(), minlength=len(indices))
+        return sp.csr_matrix((data, indices.copy(), indptr.copy()), shape=shape)
+
+    def deformation_gradient(self, u: np.ndarray) -> np.ndarray:
+        """``F = I + ∂u/∂X`` of every element, (3, 3, elements)."""
+        nodal = u[self.dofs]                                        # (4, 3, elements)
+        F = np.einsum("ace,aje->cje", nodal, self.gradients)
+        F[0, 0] += 1.0
+        F[1, 1] += 1.0
+        F[2, 2] += 1.0
+        return F
+
+    def nodal_sum(self, element_values: np.ndarray) -> np.ndarray:
+        """``∫ N_a c dV`` of an element-wise constant ``c``: a quarter of each element's ``c V`` to each of its nodes."""
+        return np.bincount(self.nodes.ravel(), weights=np.tile(0.25 * self.volumes * element_values, 4), minlength=self.nnode)
+
+    def centroid_value(self, nodal_values: np.ndarray) -> np.ndarray:
+        """A P1 nodal field at every element's centroid (the mean of its four nodes)."""
+        return 0.25 * nodal_values[self.nodes].sum(axis=0)
+
+    def internal_force(self, P: np.ndarray) -> np.ndarray:
+        """``∫ P : ∂v/∂X dV`` for every degree of freedom ``v`` (``P`` (3, 3, elements))."""
+        local = self.volumes * np.einsum("dje,bje->bde", P, self.gradients)
+        return np.bincount(self.dofs.ravel(), weights=local.ravel(), minlength=self.ndof)
+
+    def stiffness(self, A: np.ndarray) -> sp.csr_matrix:
+        """``∫ ∂v/∂X : A : ∂u/∂X dV`` (``A[c, i, d, j]`` (3, 3, 3, 3, elements))."""
+        indices, indptr, shape = self._stiffness_pattern
+        data = np.zeros(len(indices))
+        _sum_element_stiffness(self.gradients, np.ascontiguousarray(A), self.volumes, self._stiffness_slots, data)
+        return sp.csr_matrix((data, indices.copy(), indptr.copy()), shape=shape)
+
+    def coupling(self, g: np.ndarray) -> sp.csr_matrix:
+        """``∫ q g : ∂u/∂X dV`` for P1 ``q`` (rows: nodes) and ``u`` (columns: dofs), ``g`` (3, 3, elements)."""
+        local = 0.25 * self.volumes * np.einsum("dje,bje->bde", g, self.gradients)
+        return self._matrix(self._coupling_slots, self._coupling_pattern, np.broadcast_to(local, (4, *local.shape)))
 
 
 class ConvergenceError(RuntimeError):
@@ -159,6 +221,7 @@ class Problem:
         self.vector_basis = Basis(self.mesh, ElementVector(ElementTetP1()), intorder=1)
         self.scalar_basis = Basis(self.mesh, ElementTetP1(), intorder=1)
         self.ndof = self.vector_basis.N
+        self._tetrahedra = _Tetrahedra(self.vector_basis, self.scalar_basis)
         nel = self.mesh.t.shape[1]
         self.fibres = None
         if fibres is not None:
@@ -241,8 +304,7 @@ class Problem:
         """Kinematics of every element (one quadrature point: ``F`` is constant on a P1 tetrahedron),
         as (3, 3, elements) arrays -- the element axis last and contiguous, which makes the
         tensor algebra several times faster than scikit-fem's (…, elements, points) layout."""
-        grad = np.asarray(self.vector_basis.interpolate(u).grad)[..., 0]
-        return Kinematics(np.ascontiguousarray(grad + np.eye(3)[:, :, None]), self.fibres)
+        return Kinematics(self._tetrahedra.deformation_gradient(u), self.fibres)
 
     def _subset(self, kin: Kinematics, mask: np.ndarray) -> Kinematics:
         if mask.all():
@@ -295,56 +357,53 @@ class Problem:
 
     def evaluate(self, u, zeta, history=None, dt=1.0, *, tangent=True):
         """``(Π_internal, internal force vector, stiffness, details)`` at displacement ``u``."""
-        from skfem import Functional, LinearForm
-
+        tets = self._tetrahedra
         kin = self._kinematics(u)
         W, P, A = self._material_response(kin, zeta, history, dt, tangent)
         dJ = kin.J * kin.F_inv_T
-        current = LinearForm(lambda q, w: w["J"] * q).assemble(self.scalar_basis, J=kin.J[:, None])
-        theta = current / self._nodal_volume
+        theta = tets.nodal_sum(kin.J) / self._nodal_volume
         nodal_pressure = self._nodal_bulk * (theta - 1.0)
-        pbar = np.asarray(self.scalar_basis.interpolate(nodal_pressure))[:, 0]
-        energy = Functional(lambda w: w["W"]).assemble(self.vector_basis, W=W[:, None])
+        pbar = tets.centroid_value(nodal_pressure)
+        energy = float(np.sum(tets.volumes * W))
         energy += float(np.sum(self._nodal_volume * self._nodal_bulk / 2.0 * (theta - 1.0) ** 2))
         total_P = P + pbar * dJ
-        force = LinearForm(lambda v, w: np.einsum("ij...,ij...->...", w["P"], v.grad)).assemble(
-            self.vector_basis, P=total_P[..., None])
+        force = tets.internal_force(total_P)
         details = dict(kin=kin, P=total_P, pressure=nodal_pressure)
         if not tangent:
             return energy, force, None, details
-        total_A = A + pbar * kin.volumetric()[1]
-        # major symmetry A_cidj = A_djci: K_dc = K_cdᵀ, so only the six blocks c <= d are assembled
-        blocks = [[None] * 3 for _ in range(3)]
-        for c in range(3):
-            for d in range(c, 3):
-                blocks[c][d] = _stiffness_block.assemble(self.scalar_basis, A=total_A[c, :, d, :, :, None])
-                if d > c:
-                    blocks[d][c] = blocks[c][d].T
-        K = self._vector_matrix(blocks)
-        coupling = self._vector_columns([_coupling_block.assemble(self.scalar_basis, g=dJ[c][..., None])
-                                         for c in range(3)])
-        return energy, force, Tangent(K, coupling, self._nodal_bulk / self._nodal_volume), details
-
-    def _vector_matrix(self, blocks) -> sp.csr_matrix:
-        """The vector stiffness from its 3 x 3 scalar blocks ``K_cd[a, b] = ∂²Π/∂u_{a,c}∂u_{b,d}``,
-        in the vector basis' degree-of-freedom numbering."""
-        coo = sp.bmat(blocks, format="coo")
-        order = self.vector_basis.nodal_dofs.ravel()  # (component, node) -> dof
-        return sp.csr_matrix((coo.data, (order[coo.row], order[coo.col])), shape=(self.ndof, self.ndof))
-
-    def _vector_columns(self, blocks) -> sp.csr_matrix:
-        coo = sp.hstack(blocks, format="coo")
-        order = self.vector_basis.nodal_dofs.ravel()
-        return sp.csr_matrix((coo.data, (coo.row, order[coo.col])), shape=(blocks[0].shape[0], self.ndof))
+        K = tets.stiffness(A + pbar * kin.volumetric()[1])
+        return energy, force, Tangent(K, tets.coupling(dJ), self._nodal_bulk / self._nodal_volume), details
 
     # -- solving -------------------------------------------------------------------------------
     def solve(self, *, steps: int, duration_s: float = None, tolerance: float = 1e-8, max_iterations: int = 30,
-              max_bisections: int = 8, on_step=None) -> list[StepResult]:
-        """Apply the loads and prescribed displacements in ``steps`` equal increments (time
-        ``duration_s``, default one second per step) and return the converged state of every
-        step.  Raises :class:`ConvergenceError` naming the step, after ``on_step`` has seen every
-        converged one."""
+              max_bisections: int = 8, on_step=None, reuse_factorisation: bool = True) -> list[StepResult]:
+        """Apply the loads and prescribed displacements in ``steps`` equal increments and return
+        the converged state of every step.
+
+        Parameters
+        ----------
+        steps : int
+            Number of equal load increments.
+        duration_s : float, optional
+            Time of the whole history (default one second per step); only viscous materials see it.
+        tolerance : float
+            Convergence when the free residual's norm is at most ``tolerance`` times the external load's.
+        max_iterations, max_bisections : int
+            Newton iterations per increment, and halvings of a failed increment before giving up.
+        on_step : callable, optional
+            Called with every converged :class:`StepResult` as soon as it is known.
+        reuse_factorisation : bool
+            Solve each Newton system by GMRES preconditioned with the last factorised tangent,
+            refactorising only when that takes too many iterations (:class:`ReusedFactorisation`);
+            ``False``: factorise every tangent (the exact-Newton route, for comparison).
+
+        Raises
+        ------
+        ConvergenceError
+            Naming the step, after ``on_step`` has seen every converged one.
+        """
         duration_s = float(steps) if duration_s is None else float(duration_s)
+        self._linear_solver = ReusedFactorisation() if reuse_factorisation else None
         u = np.zeros(self.ndof)
         history = self._initial_history()
         results = []
@@ -414,7 +473,16 @@ class Problem:
         prescribed[fixed] = values - u[fixed]
         u = u.copy()
         scale = max(np.linalg.norm(f_ext), 1.0)
+        linear = getattr(self, "_linear_solver", None)
+        state = None   # (energy, force) at u when the line search has already evaluated them
         for iteration in range(1, max_iterations + 1):
+            if state is not None:
+                residual = state[1] - f_ext
+                norm = np.linalg.norm(residual[free])
+                if not np.isfinite(norm):
+                    raise ConvergenceError("the stress became infinite")
+                if norm <= tolerance * scale:
+                    return u, iteration - 1, norm / scale
             energy, force, K, details = self.evaluate(u, zeta, history, dt)
             residual = force - f_ext
             norm = np.linalg.norm(residual[free])
@@ -423,9 +491,15 @@ class Problem:
             if iteration > 1 and norm <= tolerance * scale:
                 return u, iteration - 1, norm / scale
             du = prescribed.copy()
-            du[free] = K.solve(free, -residual[free] - K.product(prescribed)[free])
-            u = self._line_search(u, du, energy - f_ext @ u, residual, zeta, history, dt, f_ext, free,
-                                  moves_supports=bool(np.any(prescribed)))
+            rhs = -residual[free] - K.product(prescribed)[free]
+            if linear is None:
+                du[free] = K.solve(free, rhs)
+            else:
+                # forcing term proportional to the residual: loose far from the solution, where an
+                # exact correction is wasted, tight near it, which keeps Newton's quadratic convergence
+                du[free] = linear.solve(K, free, rhs, relative_tolerance=float(np.clip(norm / scale, 1e-10, linear.relative_tolerance)))
+            u, state = self._line_search(u, du, energy - f_ext @ u, residual, zeta, history, dt, f_ext, free,
+                                         moves_supports=bool(np.any(prescribed)))
             prescribed[:] = 0.0
             if np.max(np.abs(du)) <= 1e-14 * max(1.0, np.max(np.abs(u))) and norm <= 1e3 * tolerance * scale:
                 return u, iteration, norm / scale
@@ -436,9 +510,12 @@ class Problem:
         """Backtrack along ``du`` until the potential decreases enough (Armijo) or, once its
         change is lost in round-off near the solution, the residual does.  A step that moves the
         supports is taken whole (the prescribed values must be reached; the potential of the
-        new support position is not comparable with the old one)."""
+        new support position is not comparable with the old one).
+
+        Returns the new displacement and ``(energy, internal force)`` there, or ``None`` where
+        they were not evaluated (Newton's next iteration evaluates them with the tangent)."""
         if moves_supports:
-            return u + du
+            return u + du, None
         slope = residual @ du
         norm = np.linalg.norm(residual[free])
         step = 1.0
@@ -455,9 +532,9 @@ class Problem:
                 continue
             if slope >= 0 or energy - f_ext @ trial <= potential + 1e-4 * step * slope \
                     or np.linalg.norm((force - f_ext)[free]) < norm:
-                return trial
+                return trial, (energy, force)
             step /= 2.0
-        return u + step * du
+        return u + step * du, None
 
     def _initial_history(self):
         if not any(m.prony for m in self.materials):
@@ -525,16 +602,29 @@ class Tangent:
         return (self.stiffness + self.coupling.T @ sp.diags(self.weights) @ self.coupling).tocsr()
 
     def solve(self, free: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        """The free displacements ``x`` of ``(K + Cᵀ diag(w) C)[free, free] x = rhs``, by a fresh factorisation."""
+        matrix, order = self.saddle_point(free)
+        return self.displacements(_factorise(matrix).solve(self.padded(rhs, order)), order, len(rhs))
+
+    def saddle_point(self, free: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
+        """The saddle-point matrix of the free degrees of freedom and their nodal pressures,
+        symmetrically permuted by the fill-reducing ``order`` it returns with it."""
         K = self.stiffness[free][:, free]
         C = self.coupling[:, free]
         saddle = sp.bmat([[K, C.T], [C, sp.diags(-1.0 / self.weights)]], format="csc")
         order = self._ordering(saddle, free)
-        padded = np.concatenate([rhs, np.zeros(C.shape[0])])
-        lu = spla.splu(saddle[order][:, order].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0,
-                       options={"SymmetricMode": True})
-        solution = np.empty_like(padded)
-        solution[order] = lu.solve(padded[order])
-        x = solution[:len(rhs)]
+        return saddle[order][:, order].tocsc(), order
+
+    def padded(self, rhs: np.ndarray, order: np.ndarray) -> np.ndarray:
+        """``rhs`` with the pressure rows' zeros, in the permuted order of :meth:`saddle_point`."""
+        return np.concatenate([rhs, np.zeros(self.coupling.shape[0])])[order]
+
+    @staticmethod
+    def displacements(solution: np.ndarray, order: np.ndarray, count: int) -> np.ndarray:
+        """The displacement part of a permuted saddle-point ``solution``."""
+        unpermuted = np.empty_like(solution)
+        unpermuted[order] = solution
+        x = unpermuted[:count]
         if not np.all(np.isfinite(x)):
             raise np.linalg.LinAlgError("singular tangent (is the body held against rigid motion?)")
         return x
@@ -547,6 +637,69 @@ class Tangent:
             self._orderings.clear()
             self._orderings[key] = nested_dissection(matrix)
         return self._orderings[key]
+
+
+def _factorise(matrix: sp.csc_matrix):
+    # already permuted for little fill, and quasi-definite enough for symmetric-mode SuperLU to
+    # need no pivoting
+    return spla.splu(matrix, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+
+
+class ReusedFactorisation:
+    """Newton systems solved by GMRES preconditioned with the last factorised tangent.
+
+    Factorising the tangent is most of a Newton iteration (the LU of a 4 k-unknown saddle point
+    has ~1.7 M entries), while the tangents of consecutive iterations -- and of the last
+    iteration of a load step and the first of the next -- differ little: a few GMRES
+    iterations, each one triangular solve, reach the requested accuracy.  When they do not
+    (within ``max_krylov_iterations``), the current tangent is factorised and becomes the
+    preconditioner.  The Newton iteration stays convergent to the same solution: only the
+    accuracy of each correction changes (an inexact Newton method with forcing term
+    ``relative_tolerance``), never the residual that decides convergence.
+
+    Parameters
+    ----------
+    relative_tolerance : float
+        Accuracy of each linear solve, relative to its right-hand side's norm.
+    max_krylov_iterations : int
+        GMRES iterations allowed before refactorising (about 30 of them cost one factorisation).
+    """
+
+    def __init__(self, *, relative_tolerance: float = 1e-2, max_krylov_iterations: int = 25):
+        self.relative_tolerance, self.max_krylov_iterations = relative_tolerance, max_krylov_iterations
+        self._factorisation, self._key = None, None
+        #: counts of what the solves did, for reports and benchmarks
+        self.factorisations, self.krylov_iterations = 0, 0
+
+    def solve(self, tangent: Tangent, free: np.ndarray, rhs: np.ndarray, *, relative_tolerance: float | None = None) -> np.ndarray:
+        """The free displacements ``x`` of ``(K + Cᵀ diag(w) C)[free, free] x = rhs``, to
+        ``relative_tolerance`` (default the solver's) of ``rhs``."""
+        matrix, order = tangent.saddle_point(free)
+        b = tangent.padded(rhs, order)
+        key = (matrix.shape, hash(free.tobytes()))
+        if self._factorisation is not None and key == self._key:
+            x = self._krylov(matrix, b, self.relative_tolerance if relative_tolerance is None else relative_tolerance)
+            if x is not None:
+                return tangent.displacements(x, order, len(rhs))
+        self._factorisation, self._key = _factorise(matrix), key
+        self.factorisations += 1
+        return tangent.displacements(self._factorisation.solve(b), order, len(rhs))
+
+    def _krylov(self, matrix, b, tolerance):
+        # right preconditioning: GMRES then minimises the true residual of the tangent itself
+        # (left preconditioning would minimise the preconditioned one, which is not what Newton
+        # needs to be small for an ill-conditioned saddle point)
+        apply = self._factorisation.solve
+        preconditioned = spla.LinearOperator(matrix.shape, lambda v: matrix @ apply(v))
+        counted = []
+        y, _ = spla.gmres(preconditioned, b, rtol=tolerance, atol=0.0, restart=self.max_krylov_iterations,
+                          maxiter=1, callback=counted.append, callback_type="pr_norm")
+        self.krylov_iterations += len(counted)
+        x = apply(y)
+        # judged on the residual recomputed, whatever GMRES's running estimate said
+        if np.all(np.isfinite(x)) and np.linalg.norm(matrix @ x - b) <= tolerance * np.linalg.norm(b):
+            return x
+        return None
 
 
 def nested_dissection(matrix: sp.spmatrix) -> np.ndarray:
