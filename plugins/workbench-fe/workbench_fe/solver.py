@@ -24,35 +24,13 @@ import math
 import time
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from workbench_fe import kernels
 from workbench_fe.materials import isochoric_response
 from workbench_fe.tensors import Kinematics
-
-
-@numba.njit(cache=True)
-def _sum_element_stiffness(G, A, volumes, slots, data):
-    """Add every element's ``V ∂_i N_a A[c, i, d, j] ∂_j N_b`` to ``data[slots]`` (slots in
-    (a, c, b, d, element) order): compiled, because the 144-entry element matrices of thousands
-    of elements are too small for numpy's vectorisation to pay."""
-    count = G.shape[2]
-    half = np.empty((4, 3, 3, 3))
-    for e in range(count):
-        for a in range(4):
-            for c in range(3):
-                for d in range(3):
-                    for j in range(3):
-                        half[a, c, d, j] = (G[a, 0, e] * A[c, 0, d, j, e] + G[a, 1, e] * A[c, 1, d, j, e]
-                                            + G[a, 2, e] * A[c, 2, d, j, e])
-        for a in range(4):
-            for c in range(3):
-                for b in range(4):
-                    for d in range(3):
-                        value = half[a, c, d, 0] * G[b, 0, e] + half[a, c, d, 1] * G[b, 1, e] + half[a, c, d, 2] * G[b, 2, e]
-                        data[slots[(((a * 3 + c) * 4 + b) * 3 + d) * count + e]] += volumes[e] * value
 
 
 class _Tetrahedra:
@@ -96,9 +74,7 @@ class _Tetrahedra:
         return slots, (np.ascontiguousarray(unique % shape[1]).astype(np.int32), indptr.astype(np.int32), shape)
 
     def _matrix(self, slots, pattern, entries) -> sp.csr_matrix:
-        indices, indptr, shape = pattern
-        data = np.bincount(slots, weights=entries.ravel(), minlength=len(indices))
-        return sp.csr_matrix((data, indices.copy(), indptr.copy()), shape=shape)
+        return self._csr(pattern, np.bincount(slots, weights=entries.ravel(), minlength=len(pattern[0])))
 
     def deformation_gradient(self, u: np.ndarray) -> np.ndarray:
         """``F = I + ∂u/∂X`` of every element, (3, 3, elements)."""
@@ -124,9 +100,22 @@ class _Tetrahedra:
 
     def stiffness(self, A: np.ndarray) -> sp.csr_matrix:
         """``∫ ∂v/∂X : A : ∂u/∂X dV`` (``A[c, i, d, j]`` (3, 3, 3, 3, elements))."""
-        indices, indptr, shape = self._stiffness_pattern
-        data = np.zeros(len(indices))
-        _sum_element_stiffness(self.gradients, np.ascontiguousarray(A), self.volumes, self._stiffness_slots, data)
+        data = np.zeros(len(self._stiffness_pattern[0]))
+        kernels.sum_element_stiffness(self.gradients, np.ascontiguousarray(A), self.volumes, self._stiffness_slots, data)
+        return self._csr(self._stiffness_pattern, data)
+
+    def invariant_stiffness(self, F, fibres, first, second, pressure) -> sp.csr_matrix:
+        """The stiffness of an energy of ``Ī1, Ī2, Ī4`` with derivatives ``first``, ``second``
+        (3, elements) plus the pressure term, without forming the fourth-order tangent
+        (:func:`workbench_fe.kernels.sum_invariant_stiffness`)."""
+        data = np.zeros(len(self._stiffness_pattern[0]))
+        kernels.sum_invariant_stiffness(self.gradients, np.ascontiguousarray(F), fibres, first, second, pressure,
+                                        self.volumes, self._stiffness_slots, data)
+        return self._csr(self._stiffness_pattern, data)
+
+    @staticmethod
+    def _csr(pattern, data) -> sp.csr_matrix:
+        indices, indptr, shape = pattern
         return sp.csr_matrix((data, indices.copy(), indptr.copy()), shape=shape)
 
     def coupling(self, g: np.ndarray) -> sp.csr_matrix:
@@ -332,6 +321,20 @@ class Problem:
                 stiffness[:, :, :, :, mask] = A
         return energy, stress, stiffness
 
+    def _invariant_derivatives(self, kin: Kinematics, zeta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(f'_k, f''_k)`` (3, elements) of every element's material, k = Ī1, Ī2, Ī4."""
+        first, second = np.zeros((3, kin.J.size)), np.zeros((3, kin.J.size))
+        row = {"I1": 0, "I2": 1, "I4": 2}
+        for index, material in enumerate(self.materials):
+            mask = self.element_material == index
+            if not mask.any():
+                continue
+            sub = self._subset(kin, mask)
+            for name, _, df, ddf in material.terms(sub, zeta[mask]):
+                first[row[name], mask] += df
+                second[row[name], mask] += ddf
+        return first, second
+
     @staticmethod
     def _relaxation_split(material, dt):
         decay = [math.exp(-dt / p.tau_s) for p in material.prony]
@@ -359,7 +362,9 @@ class Problem:
         """``(Π_internal, internal force vector, stiffness, details)`` at displacement ``u``."""
         tets = self._tetrahedra
         kin = self._kinematics(u)
-        W, P, A = self._material_response(kin, zeta, history, dt, tangent)
+        # without viscous history the compiled kernel builds the tangent from the invariants' derivatives
+        compiled = tangent and not (history is not None and any(m.prony for m in self.materials))
+        W, P, A = self._material_response(kin, zeta, history, dt, tangent and not compiled)
         dJ = kin.J * kin.F_inv_T
         theta = tets.nodal_sum(kin.J) / self._nodal_volume
         nodal_pressure = self._nodal_bulk * (theta - 1.0)
@@ -371,7 +376,12 @@ class Problem:
         details = dict(kin=kin, P=total_P, pressure=nodal_pressure)
         if not tangent:
             return energy, force, None, details
-        K = tets.stiffness(A + pbar * kin.volumetric()[1])
+        if A is None:
+            first, second = self._invariant_derivatives(kin, zeta)
+            fibres = self.fibres if self.fibres is not None else np.zeros((3, kin.J.size))
+            K = tets.invariant_stiffness(kin.F, fibres, first, second, pbar)
+        else:
+            K = tets.stiffness(A + pbar * kin.volumetric()[1])
         return energy, force, Tangent(K, tets.coupling(dJ), self._nodal_bulk / self._nodal_volume), details
 
     # -- solving -------------------------------------------------------------------------------
@@ -495,9 +505,11 @@ class Problem:
             if linear is None:
                 du[free] = K.solve(free, rhs)
             else:
-                # forcing term proportional to the residual: loose far from the solution, where an
-                # exact correction is wasted, tight near it, which keeps Newton's quadratic convergence
-                du[free] = linear.solve(K, free, rhs, relative_tolerance=float(np.clip(norm / scale, 1e-10, linear.relative_tolerance)))
+                # forcing term proportional to the residual (loose far from the solution, where an
+                # exact correction is wasted; tight near it, which keeps Newton's quadratic
+                # convergence), but never tighter than the final residual needs
+                forcing = max(norm / scale, 0.1 * tolerance * scale / max(norm, 1e-300))
+                du[free] = linear.solve(K, free, rhs, relative_tolerance=min(forcing, linear.relative_tolerance))
             u, state = self._line_search(u, du, energy - f_ext @ u, residual, zeta, history, dt, f_ext, free,
                                          moves_supports=bool(np.any(prescribed)))
             prescribed[:] = 0.0
@@ -590,6 +602,7 @@ class Tangent:
     in symmetric mode -- three times faster than SuperLU's own orderings on these meshes."""
 
     _orderings: dict = {}
+    _layouts: dict = {}
 
     def __init__(self, stiffness, coupling, weights):
         self.stiffness, self.coupling, self.weights = stiffness, coupling, weights
@@ -609,11 +622,32 @@ class Tangent:
     def saddle_point(self, free: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
         """The saddle-point matrix of the free degrees of freedom and their nodal pressures,
         symmetrically permuted by the fill-reducing ``order`` it returns with it."""
-        K = self.stiffness[free][:, free]
-        C = self.coupling[:, free]
-        saddle = sp.bmat([[K, C.T], [C, sp.diags(-1.0 / self.weights)]], format="csc")
-        order = self._ordering(saddle, free)
-        return saddle[order][:, order].tocsc(), order
+        pattern, sources, order = self._layout(free)
+        values = np.concatenate([self.stiffness.data, self.coupling.data, -1.0 / self.weights])
+        indices, indptr, shape = pattern
+        return sp.csc_matrix((values[sources], indices, indptr), shape=shape), order
+
+    def _layout(self, free: np.ndarray):
+        """The permuted saddle point's pattern, and for every entry its source among the
+        concatenated ``K.data, C.data, −1/w`` -- found once per pattern and free set by
+        building the matrix from entry labels, so that each Newton iteration only gathers
+        values instead of slicing, stacking and permuting sparse matrices."""
+        key = (hash(free.tobytes()), hash(self.stiffness.indices.tobytes()), hash(self.coupling.indices.tobytes()),
+               self.stiffness.shape, self.coupling.shape)
+        if key not in self._layouts:
+            self._layouts.clear()
+            K, C = self.stiffness, self.coupling
+            labels = lambda matrix, start: sp.csr_matrix((np.arange(start, start + matrix.nnz, dtype=float), matrix.indices,  # noqa: E731
+                                                         matrix.indptr), shape=matrix.shape)
+            Kf = labels(K, 1)[free][:, free]
+            Cf = labels(C, 1 + K.nnz)[:, free]
+            diagonal = sp.diags(np.arange(1 + K.nnz + C.nnz, 1 + K.nnz + C.nnz + C.shape[0], dtype=float))
+            saddle = sp.bmat([[Kf, Cf.T], [Cf, diagonal]], format="csc")
+            order = self._ordering(saddle, free)
+            saddle = saddle[order][:, order].tocsc()
+            saddle.sort_indices()
+            self._layouts[key] = ((saddle.indices, saddle.indptr, saddle.shape), saddle.data.astype(np.int64) - 1, order)
+        return self._layouts[key]
 
     def padded(self, rhs: np.ndarray, order: np.ndarray) -> np.ndarray:
         """``rhs`` with the pressure rows' zeros, in the permuted order of :meth:`saddle_point`."""
