@@ -6,11 +6,14 @@ Newton iteration and per load step against the mesh size, and mesh convergence, 
 1. **Seed's experiment** (``examples/fe/brachialis_cylinder.toml``): a 200 mm cylinder of 8.4 cm²
    meshed by ``workbench fe mesh`` (fTetWild), 588 N traction then ζ^CE = −7.5 % at held traction;
    the elongation of both phases beside the seed's (5 mm at 588 N; ~8 mm of shortening).
-2. **Speed**: one load step of the active Humphrey-Yin muscle and the time per Newton
-   iteration on structured cylinders of about 5 k, 20 k and 100 k tetrahedra, with the
-   workbench's linear solve (METIS nested dissection + SuperLU on the saddle-point form) beside
-   scipy's default ``spsolve`` of the condensed tangent -- what a scikit-fem user writes -- and
-   the felupe-class figure the issue quotes (1.5 s per solve of ~1000 nodes; felupe is GPL, so it
+2. **Speed**: one load step of the active Humphrey-Yin muscle from rest on structured
+   cylinders of about 5 k, 20 k and 100 k tetrahedra, by the workbench's route (GMRES
+   preconditioned with the last factorised tangent, refactorising when that stalls) beside,
+   in the same run, the route before it (METIS nested dissection + SuperLU on the saddle-point
+   form for every tangent) and, at ~5 k, scipy's ``spsolve`` of the condensed tangent for every
+   Newton system -- what a scikit-fem user writes; the step's split (assembly, factorisation,
+   GMRES), the largest difference between the routes' displacements, the peak memory, and the
+   felupe-class figure the issue quotes (1.5 s per solve of ~1000 nodes; felupe is GPL, so it
    is not run here).
 3. **Mesh convergence**: a square prism clamped at its base and bent by an end load
    (neo-Hookean, κ/μ = 1000), four nested refinements; the error of the tip deflection against
@@ -88,33 +91,87 @@ def seed_experiment(out: Path) -> dict:
             "seconds": time.perf_counter() - started, "seconds_per_step": report["solve_seconds"] / len(steps)}
 
 
-def speed(target_tetrahedra: int) -> dict:
+class CondensedSpsolve:
+    """The route a scikit-fem user writes: every Newton system condensed to displacements and
+    solved by scipy's ``spsolve`` (SuperLU with its default COLAMD ordering)."""
+
+    def __init__(self):
+        self.factorisations, self.krylov_iterations = 0, 0
+        self.factorising_seconds, self.krylov_seconds = 0.0, 0.0
+
+    def solve(self, tangent, free, rhs, *, relative_tolerance=None):
+        started = time.perf_counter()
+        x = spla.spsolve(tangent.condensed()[free][:, free].tocsc(), rhs)
+        self.factorisations += 1
+        self.factorising_seconds += time.perf_counter() - started
+        return x
+
+
+def active_muscle_cylinder(target_tetrahedra: int):
+    """A structured cylinder of about ``target_tetrahedra`` (12 layers or more along its 200 mm)
+    of the active Humphrey-Yin muscle, clamped at z = 0, 0.7 MPa of end traction in one step."""
     layers = 12
     cells = max(2, int(round(np.sqrt(target_tetrahedra / (6 * layers)))))
     while 6 * cells * cells * layers < 0.8 * target_tetrahedra:
         layers += 4
     mesh = structured_cylinder(cells, layers)
     active = {"model": "humphrey_yin", "parameters": dict(c=0.002, b=2.0, A=0.0, a=1.0, T0=0.7, bulk=100.0)}
-    problem, _ = end_loaded(mesh, active, 0.7 * 840.0 / 10, ramp=(1, 1))
-    zeta = np.zeros(len(mesh.tetrahedra))
+    return end_loaded(mesh, active, 0.7 * 840.0 / 10, ramp=(1, 1))
+
+
+def one_step(target_tetrahedra: int, linear_solver=None) -> dict:
+    """One load step from rest: its seconds, Newton iterations and split (assembly = every
+    energy, force and tangent evaluation; the rest is bookkeeping and the line search's vectors)."""
+    from workbench_fe.solver import ReusedFactorisation
+
+    problem, top = active_muscle_cylinder(target_tetrahedra)
+    linear = ReusedFactorisation() if linear_solver is None else linear_solver
+    started, cpu = time.perf_counter(), time.process_time()
+    result = problem.solve(steps=1, linear_solver=linear)[-1]
+    seconds, cpu = time.perf_counter() - started, time.process_time() - cpu
+    return {"step_s": seconds, "cpu_s": cpu, "iterations": result.iterations, "factorisations": linear.factorisations,
+            "krylov_iterations": linear.krylov_iterations, "assembly_s": problem.assembly_seconds,
+            "factorising_s": linear.factorising_seconds, "krylov_s": linear.krylov_seconds,
+            "tip_mm": float(result.displacement[top, 2].mean()), "displacement": result.displacement}
+
+
+def speed(target_tetrahedra: int, *, spsolve_step: bool) -> dict:
+    """Per-step time of the workbench's route (GMRES on the last factorised tangent) beside
+    factorising every tangent (the route before it: METIS + SuperLU on the saddle point) and,
+    where ``spsolve_step``, scipy's ``spsolve`` of the condensed tangent, in the same process;
+    plus the one-tangent figures: assembly, one factorisation, one ``spsolve``."""
+    import resource
+
+    from workbench_fe.solver import FreshFactorisation, _factorise
+
+    problem, _ = active_muscle_cylinder(target_tetrahedra)
+    zeta = np.zeros(len(problem.mesh.t.T))
     u = np.zeros(problem.ndof)
     free = np.setdiff1d(np.arange(problem.ndof), problem.dirichlet[0].dofs)
     started = time.perf_counter()
+    _, force, tangent, _ = problem.evaluate(u, zeta)   # loads the compiled kernels (once per process)
+    first_call = time.perf_counter() - started
+    started = time.perf_counter()
     _, force, tangent, _ = problem.evaluate(u, zeta)
     assembled = time.perf_counter() - started
+    matrix, _ = tangent.saddle_point(free)              # the ordering and layout, once per mesh
     started = time.perf_counter()
-    tangent.solve(free, -force[free])
-    solved = time.perf_counter() - started
-    condensed = tangent.condensed()[free][:, free].tocsc()
-    started = time.perf_counter()
-    spla.spsolve(condensed, -force[free]) if len(free) <= 40000 else None
-    scipy_seconds = time.perf_counter() - started if len(free) <= 40000 else float("nan")
-    started = time.perf_counter()
-    result = problem.solve(steps=1)[-1]
-    step = time.perf_counter() - started
-    return {"nodes": len(mesh.points), "tetrahedra": len(mesh.tetrahedra), "dofs": problem.ndof, "assembly_s": assembled,
-            "solve_s": solved, "scipy_spsolve_s": scipy_seconds, "step_s": step, "iterations": result.iterations,
-            "per_iteration_s": step / max(result.iterations, 1)}
+    _factorise(matrix)
+    factorised = time.perf_counter() - started
+    scipy_seconds = float("nan")
+    if len(free) <= 40000:
+        condensed = tangent.condensed()[free][:, free].tocsc()
+        started = time.perf_counter()
+        spla.spsolve(condensed, -force[free])
+        scipy_seconds = time.perf_counter() - started
+    reused = one_step(target_tetrahedra)
+    fresh = one_step(target_tetrahedra, FreshFactorisation())
+    spsolved = one_step(target_tetrahedra, CondensedSpsolve()) if spsolve_step else None
+    return {"nodes": len(problem.points), "tetrahedra": problem.mesh.t.shape[1], "dofs": problem.ndof,
+            "first_call_s": first_call, "assembly_s": assembled, "factorise_s": factorised, "scipy_spsolve_s": scipy_seconds,
+            "reused": reused, "fresh": fresh, "spsolve": spsolved,
+            "max_difference_mm": float(np.abs(reused["displacement"] - fresh["displacement"]).max()),
+            "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20}
 
 
 def convergence(levels=(1, 2, 4, 8)) -> list[dict]:
@@ -153,15 +210,26 @@ def main(argv=None) -> None:
         for key in ("nodes", "tetrahedra", "elongation_588N_mm", "shortening_mm"):
             print(f"{key:24s}{seed[key]:>12.4g}{SEED[key]:>10.4g}")
         print(f"20 steps, {seed['newton_iterations']} Newton iterations, {seed['seconds_per_step']:.2f} s per step")
-    print("\nspeed: one load step of the active muscle (0.7 MPa end traction), structured cylinders")
-    print(f"{'tets':>8s}{'nodes':>8s}{'dofs':>8s}{'assembly s':>12s}{'solve s':>10s}{'scipy s':>10s}{'ratio':>7s}"
-          f"{'its':>5s}{'s/iter':>8s}{'s/step':>8s}{'felupe-class s/solve':>22s}")
+    print("\nspeed: one load step of the active muscle (0.7 MPa end traction) from rest, structured cylinders")
+    print("one tangent: assembly, one METIS + SuperLU factorisation of the saddle point, one scipy spsolve of the condensed tangent")
+    print(f"{'tets':>8s}{'nodes':>8s}{'dofs':>8s}{'assembly s':>12s}{'factorise s':>13s}{'spsolve s':>11s}{'1st call s':>12s}")
+    rows = []
     for size in (int(s) for s in args.sizes.split(",")):
-        row = speed(size)
-        ratio = row["scipy_spsolve_s"] / row["solve_s"]
-        print(f"{row['tetrahedra']:>8d}{row['nodes']:>8d}{row['dofs']:>8d}{row['assembly_s']:>12.3f}{row['solve_s']:>10.3f}"
-              f"{row['scipy_spsolve_s']:>10.3f}{ratio:>7.1f}{row['iterations']:>5d}{row['per_iteration_s']:>8.3f}"
-              f"{row['step_s']:>8.2f}{FELUPE_SECONDS_PER_SOLVE:>22.1f}")
+        row = speed(size, spsolve_step=size <= 5000)
+        rows.append(row)
+        print(f"{row['tetrahedra']:>8d}{row['nodes']:>8d}{row['dofs']:>8d}{row['assembly_s']:>12.3f}{row['factorise_s']:>13.3f}"
+              f"{row['scipy_spsolve_s']:>11.3f}{row['first_call_s']:>12.2f}")
+    print("one load step (s) by route: GMRES on the last factorised tangent (workbench) | every tangent factorised"
+          " (METIS + SuperLU, the route before) | every tangent condensed and spsolve'd (scipy; ~5 k tets only)")
+    print(f"{'tets':>8s}{'its':>5s}{'LU':>4s}{'GMRES':>7s}{'step s':>8s}{'CPU s':>7s}{'assembly':>10s}{'factorise':>11s}{'GMRES s':>9s}"
+          f"{'s/iter':>8s}{'fresh LU s':>12s}{'ratio':>7s}{'spsolve s':>11s}{'ratio':>7s}{'max |du| mm':>13s}{'felupe-class s/solve':>22s}{'RSS GB':>8s}")
+    for row in rows:
+        r, f, q = row["reused"], row["fresh"], row["spsolve"]
+        spsolve_step = q["step_s"] if q else float("nan")
+        print(f"{row['tetrahedra']:>8d}{r['iterations']:>5d}{r['factorisations']:>4d}{r['krylov_iterations']:>7d}{r['step_s']:>8.2f}{r['cpu_s']:>7.2f}"
+              f"{r['assembly_s']:>10.2f}{r['factorising_s']:>11.2f}{r['krylov_s']:>9.2f}{r['step_s'] / max(r['iterations'], 1):>8.3f}"
+              f"{f['step_s']:>12.2f}{f['step_s'] / r['step_s']:>7.1f}{spsolve_step:>11.2f}{spsolve_step / r['step_s']:>7.1f}"
+              f"{row['max_difference_mm']:>13.1e}{FELUPE_SECONDS_PER_SOLVE:>22.1f}{row['peak_rss_gb']:>8.2f}")
     print("\nmesh convergence: square prism 20 x 20 x 60 mm clamped at its base, 0.02 N transverse end load, neo-Hookean μ = 0.01, κ = 10 MPa")
     print(f"{'level':>6s}{'tets':>8s}{'h mm':>7s}{'tip mm':>12s}{'error mm':>11s}{'order':>7s}")
     for row in convergence():

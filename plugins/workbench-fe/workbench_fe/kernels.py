@@ -22,10 +22,10 @@ import numpy as np
 ALPHA = np.array([-2.0 / 3.0, -4.0 / 3.0, -2.0 / 3.0])
 
 
-@numba.njit(cache=True)
-def _scatter_element(A, G, e, volume, slots, data, count):
-    """``data[slots] += V ∂_i N_a A[c, i, d, j] ∂_j N_b`` for element ``e`` (``A`` (3, 3, 3, 3))."""
-    half = np.empty((4, 3, 3, 3))
+@numba.njit(cache=True, inline="always")
+def _scatter_element(A, G, e, volume, slots, data, count, half):
+    """``data[slots] += V ∂_i N_a A[c, i, d, j] ∂_j N_b`` for element ``e`` (``A`` (3, 3, 3, 3);
+    ``half`` a (4, 3, 3, 3) work array)."""
     for a in range(4):
         for c in range(3):
             for d in range(3):
@@ -55,13 +55,14 @@ def sum_element_stiffness(G, A, volumes, slots, data):
     """
     count = G.shape[2]
     local = np.empty((3, 3, 3, 3))
+    half = np.empty((4, 3, 3, 3))
     for e in range(count):
         for i in range(3):
             for j in range(3):
                 for k in range(3):
                     for m in range(3):
                         local[i, j, k, m] = A[i, j, k, m, e]
-        _scatter_element(local, G, e, volumes[e], slots, data, count)
+        _scatter_element(local, G, e, volumes[e], slots, data, count, half)
 
 
 @numba.njit(cache=True)
@@ -90,6 +91,7 @@ def sum_invariant_stiffness(G, F, fibres, first, second, pressure, volumes, slot
     """
     count = G.shape[2]
     A = np.empty((3, 3, 3, 3))
+    half = np.empty((4, 3, 3, 3))
     f = np.empty((3, 3))
     g = np.empty((3, 3))
     C = np.empty((3, 3))
@@ -161,18 +163,27 @@ def sum_invariant_stiffness(G, F, fibres, first, second, pressure, volumes, slot
                 for j in range(3):
                     for m in range(3):
                         for n in range(3):
-                            # ∂²I_k/∂F_ij∂F_mn
-                            if k == 0:
-                                plain = 2.0 if (i == m and j == n) else 0.0
-                            elif k == 1:
-                                plain = 2.0 * (2.0 * f[i, j] * f[m, n] - f[i, n] * f[m, j])
-                                if i == m:
-                                    plain += 2.0 * ((I1 if j == n else 0.0) - C[j, n])
-                                if j == n:
-                                    plain -= 2.0 * B[i, m]
-                            else:
-                                plain = 2.0 * N[j] * N[n] if i == m else 0.0
-                            A[i, j, m, n] += ddf * dbar[i, j] * dbar[m, n] + c * plain
+                            A[i, j, m, n] += ddf * dbar[i, j] * dbar[m, n]
+            # c ∂²I_k/∂F_ij∂F_mn, only its non-zero entries
+            if k == 0:
+                for i in range(3):
+                    for j in range(3):
+                        A[i, j, i, j] += 2.0 * c
+            elif k == 1:
+                for i in range(3):
+                    for j in range(3):
+                        for m in range(3):
+                            for n in range(3):
+                                A[i, j, m, n] += 2.0 * c * (2.0 * f[i, j] * f[m, n] - f[i, n] * f[m, j])
+                        for n in range(3):
+                            A[i, j, i, n] -= 2.0 * c * C[j, n]
+                            A[i, n, j, n] -= 2.0 * c * B[i, j]
+                        A[i, j, i, j] += 2.0 * c * I1
+            else:
+                for i in range(3):
+                    for j in range(3):
+                        for n in range(3):
+                            A[i, j, i, n] += 2.0 * c * N[j] * N[n]
         pJ = pressure[e] * J
         for i in range(3):
             for j in range(3):
@@ -180,4 +191,4 @@ def sum_invariant_stiffness(G, F, fibres, first, second, pressure, volumes, slot
                     for n in range(3):
                         A[i, j, m, n] += (H[i, j] * g[m, n] + g[i, j] * H[m, n] + (gg + pJ) * g[i, j] * g[m, n]
                                           - (swapped + pJ) * g[i, n] * g[m, j])
-        _scatter_element(A, G, e, volumes[e], slots, data, count)
+        _scatter_element(A, G, e, volumes[e], slots, data, count, half)

@@ -210,6 +210,10 @@ class Problem:
         self.vector_basis = Basis(self.mesh, ElementVector(ElementTetP1()), intorder=1)
         self.scalar_basis = Basis(self.mesh, ElementTetP1(), intorder=1)
         self.ndof = self.vector_basis.N
+        #: what solved the Newton systems of the last :meth:`solve` (its counts of factorisations and Krylov iterations)
+        self.linear_solver = None
+        #: seconds spent evaluating energies, forces and tangents since the problem was made
+        self.assembly_seconds = 0.0
         self._tetrahedra = _Tetrahedra(self.vector_basis, self.scalar_basis)
         nel = self.mesh.t.shape[1]
         self.fibres = None
@@ -360,6 +364,13 @@ class Problem:
 
     def evaluate(self, u, zeta, history=None, dt=1.0, *, tangent=True):
         """``(Π_internal, internal force vector, stiffness, details)`` at displacement ``u``."""
+        started = time.perf_counter()
+        try:
+            return self._evaluate(u, zeta, history, dt, tangent)
+        finally:
+            self.assembly_seconds += time.perf_counter() - started
+
+    def _evaluate(self, u, zeta, history, dt, tangent):
         tets = self._tetrahedra
         kin = self._kinematics(u)
         # without viscous history the compiled kernel builds the tangent from the invariants' derivatives
@@ -386,7 +397,7 @@ class Problem:
 
     # -- solving -------------------------------------------------------------------------------
     def solve(self, *, steps: int, duration_s: float = None, tolerance: float = 1e-8, max_iterations: int = 30,
-              max_bisections: int = 8, on_step=None, reuse_factorisation: bool = True) -> list[StepResult]:
+              max_bisections: int = 8, on_step=None, linear_solver=None) -> list[StepResult]:
         """Apply the loads and prescribed displacements in ``steps`` equal increments and return
         the converged state of every step.
 
@@ -402,10 +413,11 @@ class Problem:
             Newton iterations per increment, and halvings of a failed increment before giving up.
         on_step : callable, optional
             Called with every converged :class:`StepResult` as soon as it is known.
-        reuse_factorisation : bool
-            Solve each Newton system by GMRES preconditioned with the last factorised tangent,
-            refactorising only when that takes too many iterations (:class:`ReusedFactorisation`);
-            ``False``: factorise every tangent (the exact-Newton route, for comparison).
+        linear_solver : ReusedFactorisation or FreshFactorisation, optional
+            What solves the Newton systems (anything with their ``solve(tangent, free, rhs, *,
+            relative_tolerance)``); default a new :class:`ReusedFactorisation`, kept as
+            ``self.linear_solver`` with its counts.  :class:`FreshFactorisation` factorises every
+            tangent (exact Newton corrections; slower, same converged solution).
 
         Raises
         ------
@@ -413,7 +425,7 @@ class Problem:
             Naming the step, after ``on_step`` has seen every converged one.
         """
         duration_s = float(steps) if duration_s is None else float(duration_s)
-        self._linear_solver = ReusedFactorisation() if reuse_factorisation else None
+        self.linear_solver = ReusedFactorisation() if linear_solver is None else linear_solver
         u = np.zeros(self.ndof)
         history = self._initial_history()
         results = []
@@ -483,7 +495,7 @@ class Problem:
         prescribed[fixed] = values - u[fixed]
         u = u.copy()
         scale = max(np.linalg.norm(f_ext), 1.0)
-        linear = getattr(self, "_linear_solver", None)
+        linear = self.linear_solver
         state = None   # (energy, force) at u when the line search has already evaluated them
         for iteration in range(1, max_iterations + 1):
             if state is not None:
@@ -502,14 +514,11 @@ class Problem:
                 return u, iteration - 1, norm / scale
             du = prescribed.copy()
             rhs = -residual[free] - K.product(prescribed)[free]
-            if linear is None:
-                du[free] = K.solve(free, rhs)
-            else:
-                # forcing term proportional to the residual (loose far from the solution, where an
-                # exact correction is wasted; tight near it, which keeps Newton's quadratic
-                # convergence), but never tighter than the final residual needs
-                forcing = max(norm / scale, 0.1 * tolerance * scale / max(norm, 1e-300))
-                du[free] = linear.solve(K, free, rhs, relative_tolerance=min(forcing, linear.relative_tolerance))
+            # forcing term proportional to the residual (loose far from the solution, where an
+            # exact correction is wasted; tight near it, which keeps Newton's quadratic
+            # convergence), but never tighter than the final residual needs
+            forcing = max(norm / scale, 0.1 * tolerance * scale / max(norm, 1e-300))
+            du[free] = linear.solve(K, free, rhs, relative_tolerance=min(forcing, 1e-2))
             u, state = self._line_search(u, du, energy - f_ext @ u, residual, zeta, history, dt, f_ext, free,
                                          moves_supports=bool(np.any(prescribed)))
             prescribed[:] = 0.0
@@ -679,6 +688,23 @@ def _factorise(matrix: sp.csc_matrix):
     return spla.splu(matrix, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
 
 
+class FreshFactorisation:
+    """Every Newton system solved by its own factorisation (METIS + SuperLU on the saddle
+    point): exact Newton corrections, the route before :class:`ReusedFactorisation`."""
+
+    def __init__(self):
+        self.factorisations, self.krylov_iterations = 0, 0
+        self.factorising_seconds, self.krylov_seconds = 0.0, 0.0
+
+    def solve(self, tangent: Tangent, free: np.ndarray, rhs: np.ndarray, *, relative_tolerance: float | None = None) -> np.ndarray:
+        """The free displacements ``x`` of ``(K + Cᵀ diag(w) C)[free, free] x = rhs`` (``relative_tolerance`` unused: exact)."""
+        started = time.perf_counter()
+        self.factorisations += 1
+        x = tangent.solve(free, rhs)
+        self.factorising_seconds += time.perf_counter() - started
+        return x
+
+
 class ReusedFactorisation:
     """Newton systems solved by GMRES preconditioned with the last factorised tangent.
 
@@ -694,7 +720,8 @@ class ReusedFactorisation:
     Parameters
     ----------
     relative_tolerance : float
-        Accuracy of each linear solve, relative to its right-hand side's norm.
+        Accuracy of a linear solve relative to its right-hand side's norm, where the caller
+        names none (Newton names its own forcing term).
     max_krylov_iterations : int
         GMRES iterations allowed before refactorising (about 30 of them cost one factorisation).
     """
@@ -702,8 +729,9 @@ class ReusedFactorisation:
     def __init__(self, *, relative_tolerance: float = 1e-2, max_krylov_iterations: int = 25):
         self.relative_tolerance, self.max_krylov_iterations = relative_tolerance, max_krylov_iterations
         self._factorisation, self._key = None, None
-        #: counts of what the solves did, for reports and benchmarks
+        #: counts and seconds of what the solves did, for reports and benchmarks
         self.factorisations, self.krylov_iterations = 0, 0
+        self.factorising_seconds, self.krylov_seconds = 0.0, 0.0
 
     def solve(self, tangent: Tangent, free: np.ndarray, rhs: np.ndarray, *, relative_tolerance: float | None = None) -> np.ndarray:
         """The free displacements ``x`` of ``(K + Cᵀ diag(w) C)[free, free] x = rhs``, to
@@ -712,12 +740,17 @@ class ReusedFactorisation:
         b = tangent.padded(rhs, order)
         key = (matrix.shape, hash(free.tobytes()))
         if self._factorisation is not None and key == self._key:
+            started = time.perf_counter()
             x = self._krylov(matrix, b, self.relative_tolerance if relative_tolerance is None else relative_tolerance)
+            self.krylov_seconds += time.perf_counter() - started
             if x is not None:
                 return tangent.displacements(x, order, len(rhs))
+        started = time.perf_counter()
         self._factorisation, self._key = _factorise(matrix), key
         self.factorisations += 1
-        return tangent.displacements(self._factorisation.solve(b), order, len(rhs))
+        x = self._factorisation.solve(b)
+        self.factorising_seconds += time.perf_counter() - started
+        return tangent.displacements(x, order, len(rhs))
 
     def _krylov(self, matrix, b, tolerance):
         # right preconditioning: GMRES then minimises the true residual of the tangent itself
