@@ -135,10 +135,11 @@ def one_step(target_tetrahedra: int, linear_solver=None) -> dict:
             "tip_mm": float(result.displacement[top, 2].mean()), "displacement": result.displacement}
 
 
-def speed(target_tetrahedra: int, *, spsolve_step: bool) -> dict:
+def speed(target_tetrahedra: int, *, spsolve_step: bool, fresh_step: bool) -> dict:
     """Per-step time of the workbench's route (GMRES on the last factorised tangent) beside
     factorising every tangent (the route before it: METIS + SuperLU on the saddle point) and,
-    where ``spsolve_step``, scipy's ``spsolve`` of the condensed tangent, in the same process;
+    where ``spsolve_step``, scipy's ``spsolve`` of the condensed tangent, in the same process
+    (``fresh_step`` False skips the route before, too slow to wait for on the largest mesh);
     plus the one-tangent figures: assembly, one factorisation, one ``spsolve``."""
     import resource
 
@@ -165,12 +166,12 @@ def speed(target_tetrahedra: int, *, spsolve_step: bool) -> dict:
         spla.spsolve(condensed, -force[free])
         scipy_seconds = time.perf_counter() - started
     reused = one_step(target_tetrahedra)
-    fresh = one_step(target_tetrahedra, FreshFactorisation())
+    fresh = one_step(target_tetrahedra, FreshFactorisation()) if fresh_step else None
     spsolved = one_step(target_tetrahedra, CondensedSpsolve()) if spsolve_step else None
     return {"nodes": len(problem.points), "tetrahedra": problem.mesh.t.shape[1], "dofs": problem.ndof,
             "first_call_s": first_call, "assembly_s": assembled, "factorise_s": factorised, "scipy_spsolve_s": scipy_seconds,
             "reused": reused, "fresh": fresh, "spsolve": spsolved,
-            "max_difference_mm": float(np.abs(reused["displacement"] - fresh["displacement"]).max()),
+            "max_difference_mm": float(np.abs(reused["displacement"] - fresh["displacement"]).max()) if fresh else float("nan"),
             "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20}
 
 
@@ -215,20 +216,21 @@ def main(argv=None) -> None:
     print(f"{'tets':>8s}{'nodes':>8s}{'dofs':>8s}{'assembly s':>12s}{'factorise s':>13s}{'spsolve s':>11s}{'1st call s':>12s}")
     rows = []
     for size in (int(s) for s in args.sizes.split(",")):
-        row = speed(size, spsolve_step=size <= 5000)
+        row = speed(size, spsolve_step=size <= 5000, fresh_step=size <= 20000)
         rows.append(row)
         print(f"{row['tetrahedra']:>8d}{row['nodes']:>8d}{row['dofs']:>8d}{row['assembly_s']:>12.3f}{row['factorise_s']:>13.3f}"
               f"{row['scipy_spsolve_s']:>11.3f}{row['first_call_s']:>12.2f}")
     print("one load step (s) by route: GMRES on the last factorised tangent (workbench) | every tangent factorised"
-          " (METIS + SuperLU, the route before) | every tangent condensed and spsolve'd (scipy; ~5 k tets only)")
+          " (METIS + SuperLU, the route before; up to ~20 k tets) | every tangent condensed and spsolve'd (scipy; ~5 k tets only)")
     print(f"{'tets':>8s}{'its':>5s}{'LU':>4s}{'GMRES':>7s}{'step s':>8s}{'CPU s':>7s}{'assembly':>10s}{'factorise':>11s}{'GMRES s':>9s}"
           f"{'s/iter':>8s}{'fresh LU s':>12s}{'ratio':>7s}{'spsolve s':>11s}{'ratio':>7s}{'max |du| mm':>13s}{'felupe-class s/solve':>22s}{'RSS GB':>8s}")
     for row in rows:
         r, f, q = row["reused"], row["fresh"], row["spsolve"]
         spsolve_step = q["step_s"] if q else float("nan")
+        fresh_step = f["step_s"] if f else float("nan")
         print(f"{row['tetrahedra']:>8d}{r['iterations']:>5d}{r['factorisations']:>4d}{r['krylov_iterations']:>7d}{r['step_s']:>8.2f}{r['cpu_s']:>7.2f}"
               f"{r['assembly_s']:>10.2f}{r['factorising_s']:>11.2f}{r['krylov_s']:>9.2f}{r['step_s'] / max(r['iterations'], 1):>8.3f}"
-              f"{f['step_s']:>12.2f}{f['step_s'] / r['step_s']:>7.1f}{spsolve_step:>11.2f}{spsolve_step / r['step_s']:>7.1f}"
+              f"{fresh_step:>12.2f}{fresh_step / r['step_s']:>7.1f}{spsolve_step:>11.2f}{spsolve_step / r['step_s']:>7.1f}"
               f"{row['max_difference_mm']:>13.1e}{FELUPE_SECONDS_PER_SOLVE:>22.1f}{row['peak_rss_gb']:>8.2f}")
     print("\nmesh convergence: square prism 20 x 20 x 60 mm clamped at its base, 0.02 N transverse end load, neo-Hookean μ = 0.01, κ = 10 MPa")
     print(f"{'level':>6s}{'tets':>8s}{'h mm':>7s}{'tip mm':>12s}{'error mm':>11s}{'order':>7s}")

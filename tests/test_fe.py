@@ -95,6 +95,46 @@ def test_assembled_stiffness_is_the_derivative_of_the_assembled_force():
         np.testing.assert_allclose(K[:, dof], numeric, rtol=1e-5, atol=1e-7 * np.abs(K).max())
 
 
+@pytest.mark.parametrize("model", sorted(MATERIALS))
+def test_compiled_tangent_equals_the_fourth_order_tensor_route(model):
+    """The compiled kernel builds the tangent from the invariants' derivatives; the reference
+    contracts the (3, 3, 3, 3) tangent of ``isochoric_response`` plus the pressure term."""
+    mesh = box(2, 2, 3)
+    problem = problem_on(mesh, model, {**MATERIALS[model], **({"T0": 0.7} if model == "humphrey_yin" else {})})
+    u = 0.05 * np.random.default_rng(3).standard_normal(problem.ndof)
+    zeta = np.full(len(mesh.tetrahedra), -0.02)
+    _, _, tangent, details = problem.evaluate(u, zeta)
+    kin = details["kin"]
+    _, _, A = isochoric_response(problem.materials[0], kin, zeta)
+    pressure = problem._tetrahedra.centroid_value(details["pressure"])
+    reference = problem._tetrahedra.stiffness(A + pressure * kin.volumetric()[1]).toarray()
+    np.testing.assert_allclose(tangent.stiffness.toarray(), reference, rtol=0, atol=1e-12 * np.abs(reference).max())
+
+
+def test_reused_factorisation_converges_to_the_freshly_factorised_solution():
+    """GMRES on the last factorised tangent (the default) against a factorisation of every
+    tangent: the same displacements to the solver's tolerance, with fewer factorisations."""
+    from workbench_fe.solver import FreshFactorisation, Load, ReusedFactorisation
+
+    mesh = box(3, 3, 6)
+    parameters = dict(c=0.002, b=2.0, A=0.0, a=1.0, T0=0.7, bulk=100.0)
+    solutions, iterations = [], []
+    reusing, fresh_route = ReusedFactorisation(), FreshFactorisation()
+    for linear in (reusing, fresh_route):
+        problem = problem_on(mesh, "humphrey_yin", parameters)
+        uniaxial_supports(problem, mesh.points)
+        top = np.flatnonzero(np.isclose(mesh.points[:, 2], 20.0))
+        problem.traction_load("pull", top, [0.0, 0.0, 0.7 * 100.0], ramp=(1, 2))
+        problem.loads.append(Load("activation", contractile_strain=-0.05, ramp=(3, 3)))
+        results = problem.solve(steps=3, tolerance=1e-10, linear_solver=linear)
+        solutions.append(np.array([r.displacement for r in results]))
+        iterations.append(sum(r.iterations for r in results))
+    reused, fresh = solutions
+    np.testing.assert_allclose(reused, fresh, rtol=0, atol=1e-8 * np.abs(fresh).max())
+    assert fresh_route.factorisations == iterations[1]
+    assert reusing.krylov_iterations > 0 and reusing.factorisations < iterations[0]
+
+
 # -- patch test -------------------------------------------------------------------------------
 @pytest.mark.parametrize("model", ["neo_hookean", "humphrey_yin"])
 def test_patch_test_is_exact(model):
@@ -315,6 +355,8 @@ def test_solve_writes_steps_report_and_plot_matching_the_closed_form(tmp_path):
     assert run.returncode == 0, run.stderr
     report = json.loads((tmp_path / "run" / "report.json").read_text())
     assert report["status"] == "converged" and len(report["steps"]) == 3
+    linear = report["linear_solver"]
+    assert linear["kind"] == "ReusedFactorisation" and 1 <= linear["factorisations"] <= report["newton_iterations"]
     last = report["steps"][-1]
     assert np.isclose(last["load_N"], 4.0) and np.allclose(last["reactions_N"]["bottom"], [0, 0, -4.0], atol=1e-6)
     stretch = 1 + last["elongation_mm"] / 20.0

@@ -78,13 +78,23 @@ def solve_case(case_path: str | Path, out: str | Path, *, force: bool = False,
                   "failure": failure, "nodes": int(len(problem.points)), "tetrahedra": int(problem.mesh.t.shape[1]),
                   "degrees_of_freedom": int(problem.ndof), "setup_seconds": setup_seconds,
                   "solve_seconds": float(sum(s["seconds"] for s in steps)),
-                  "newton_iterations": int(sum(s["newton_iterations"] for s in steps)), "steps": steps}
+                  "newton_iterations": int(sum(s["newton_iterations"] for s in steps)),
+                  "linear_solver": _linear_solver_report(problem), "steps": steps}
         write_json(tmp / "report.json", report)
         if steps:
             plot_force_elongation(steps, tmp / "force_elongation.png")
     if failure:
         raise WorkbenchError(f"{failure}; the {len(steps)} converged steps are in {out}", source=case_path)
     return report
+
+
+def _linear_solver_report(problem) -> dict:
+    """What the Newton systems cost: factorisations, GMRES iterations and the seconds of each
+    part (assembly: every energy, force and tangent evaluation)."""
+    linear = problem.linear_solver
+    return {"kind": type(linear).__name__, "factorisations": int(linear.factorisations),
+            "krylov_iterations": int(linear.krylov_iterations), "assembly_seconds": float(problem.assembly_seconds),
+            "factorising_seconds": float(linear.factorising_seconds), "krylov_seconds": float(linear.krylov_seconds)}
 
 
 def _rescale(problem, magnitudes: dict[str, float], source) -> None:
