@@ -14,6 +14,14 @@ on ``Π``; load steps that fail are bisected.  Quasi-linear viscoelastic materia
 add the Prony history of their isochoric second Piola-Kirchhoff stress, whose incremental
 potential keeps the same scheme.
 
+**Assembly and linear algebra.**  scikit-fem supplies the bases (shape-function gradients,
+volumes, degrees of freedom) once; every Newton iteration recomputes only the element quantities
+and sums them into the tangent's cached sparsity pattern (:class:`_Tetrahedra`, the element
+loops compiled in :mod:`.kernels`).  The Newton systems are saddle points factorised by SuperLU
+after a METIS ordering, and by default the last factorisation preconditions GMRES on the next
+tangents (:class:`ReusedFactorisation`): about one factorisation per load step instead of one
+per iteration, with the same converged solution.
+
 **Units and frames.**  Coordinates and displacements in mm (x, y, z) of the mesh's frame, forces N,
 stresses MPa, time s.
 """
