@@ -99,7 +99,7 @@ class CondensedSpsolve:
         self.factorisations, self.krylov_iterations = 0, 0
         self.factorising_seconds, self.krylov_seconds = 0.0, 0.0
 
-    def solve(self, tangent, free, rhs, *, relative_tolerance=None):
+    def solve(self, tangent, free, rhs, *, relative_tolerance=None, exact=True):
         started = time.perf_counter()
         x = spla.spsolve(tangent.condensed()[free][:, free].tocsc(), rhs)
         self.factorisations += 1

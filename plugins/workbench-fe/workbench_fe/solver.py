@@ -527,6 +527,10 @@ class Problem:
             # convergence), but never tighter than the final residual needs
             forcing = max(norm / scale, 0.1 * tolerance * scale / max(norm, 1e-300))
             du[free] = linear.solve(K, free, rhs, relative_tolerance=min(forcing, 1e-2))
+            if residual @ du >= 0 and not np.any(prescribed):
+                # an inexact correction that does not descend (the line search would take it
+                # whole) is redone exactly: only the exact Newton step may go uphill
+                du[free] = linear.solve(K, free, rhs, exact=True)
             u, state = self._line_search(u, du, energy - f_ext @ u, residual, zeta, history, dt, f_ext, free,
                                          moves_supports=bool(np.any(prescribed)))
             prescribed[:] = 0.0
@@ -537,7 +541,8 @@ class Problem:
 
     def _line_search(self, u, du, potential, residual, zeta, history, dt, f_ext, free, *, moves_supports=False):
         """Backtrack along ``du`` until the potential decreases enough (Armijo) or, once its
-        change is lost in round-off near the solution, the residual does.  A step that moves the
+        change is lost in round-off near the solution or where ``du`` is not a descent
+        direction, the residual does.  A step that moves the
         supports is taken whole (the prescribed values must be reached; the potential of the
         new support position is not comparable with the old one).
 
@@ -559,7 +564,8 @@ class Problem:
             if not (np.isfinite(energy) and np.all(np.isfinite(force))):
                 step /= 2.0
                 continue
-            if slope >= 0 or energy - f_ext @ trial <= potential + 1e-4 * step * slope \
+            # an uphill direction (an indefinite tangent) is judged by the residual alone
+            if (slope < 0 and energy - f_ext @ trial <= potential + 1e-4 * step * slope) \
                     or np.linalg.norm((force - f_ext)[free]) < norm:
                 return trial, (energy, force)
             step /= 2.0
@@ -704,8 +710,10 @@ class FreshFactorisation:
         self.factorisations, self.krylov_iterations = 0, 0
         self.factorising_seconds, self.krylov_seconds = 0.0, 0.0
 
-    def solve(self, tangent: Tangent, free: np.ndarray, rhs: np.ndarray, *, relative_tolerance: float | None = None) -> np.ndarray:
-        """The free displacements ``x`` of ``(K + Cᵀ diag(w) C)[free, free] x = rhs`` (``relative_tolerance`` unused: exact)."""
+    def solve(self, tangent: Tangent, free: np.ndarray, rhs: np.ndarray, *, relative_tolerance: float | None = None,
+              exact: bool = True) -> np.ndarray:
+        """The free displacements ``x`` of ``(K + Cᵀ diag(w) C)[free, free] x = rhs`` (always
+        exact: ``relative_tolerance`` and ``exact`` are accepted for the common signature)."""
         started = time.perf_counter()
         self.factorisations += 1
         x = tangent.solve(free, rhs)
@@ -741,13 +749,15 @@ class ReusedFactorisation:
         self.factorisations, self.krylov_iterations = 0, 0
         self.factorising_seconds, self.krylov_seconds = 0.0, 0.0
 
-    def solve(self, tangent: Tangent, free: np.ndarray, rhs: np.ndarray, *, relative_tolerance: float | None = None) -> np.ndarray:
+    def solve(self, tangent: Tangent, free: np.ndarray, rhs: np.ndarray, *, relative_tolerance: float | None = None,
+              exact: bool = False) -> np.ndarray:
         """The free displacements ``x`` of ``(K + Cᵀ diag(w) C)[free, free] x = rhs``, to
-        ``relative_tolerance`` (default the solver's) of ``rhs``."""
+        ``relative_tolerance`` (default the solver's) of ``rhs``, or by factorising this tangent
+        where ``exact``."""
         matrix, order = tangent.saddle_point(free)
         b = tangent.padded(rhs, order)
         key = (matrix.shape, hash(free.tobytes()))
-        if self._factorisation is not None and key == self._key:
+        if self._factorisation is not None and key == self._key and not exact:
             started = time.perf_counter()
             x = self._krylov(matrix, b, self.relative_tolerance if relative_tolerance is None else relative_tolerance)
             self.krylov_seconds += time.perf_counter() - started
