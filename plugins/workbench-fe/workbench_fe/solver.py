@@ -48,9 +48,9 @@ class _Tetrahedra:
 
     With one quadrature point (``F`` is constant on a P1 tetrahedron) an element's integrals are
     its volume times the integrand at the centroid, where every shape function is 1/4; a Newton
-    iteration then only recomputes the element matrices and sums them into the cached pattern,
-    ten times faster than re-assembling the forms (most of whose time is the per-basis-pair
-    kernel calls and the COO-to-CSR sort, both identical every iteration).
+    iteration then only recomputes the element matrices and sums them into the cached pattern
+    (0.03 s instead of 0.25 s a tangent at 4 608 elements: re-assembling the forms spent most of
+    its time in per-basis-pair kernel calls and the COO-to-CSR sort, the same every iteration).
 
     Parameters
     ----------
