@@ -14,6 +14,14 @@ on ``Π``; load steps that fail are bisected.  Quasi-linear viscoelastic materia
 add the Prony history of their isochoric second Piola-Kirchhoff stress, whose incremental
 potential keeps the same scheme.
 
+**Assembly and linear algebra.**  scikit-fem supplies the bases (shape-function gradients,
+volumes, degrees of freedom) once; every Newton iteration recomputes only the element quantities
+and sums them into the tangent's cached sparsity pattern (:class:`_Tetrahedra`, the element
+loops compiled in :mod:`.kernels`).  The Newton systems are saddle points factorised by SuperLU
+after a METIS ordering, and by default the last factorisation preconditions GMRES on the next
+tangents (:class:`ReusedFactorisation`): about one factorisation per load step instead of one
+per iteration, with the same converged solution.
+
 **Units and frames.**  Coordinates and displacements in mm (x, y, z) of the mesh's frame, forces N,
 stresses MPa, time s.
 """
@@ -28,49 +36,100 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from workbench_fe import kernels
 from workbench_fe.materials import isochoric_response
 from workbench_fe.tensors import Kinematics
 
 
-def _stiffness_form():
-    from skfem import BilinearForm
+class _Tetrahedra:
+    """The constant parts of every assembly on linear tetrahedra, taken once from scikit-fem's
+    bases: shape-function gradients, volumes, element degrees of freedom, and the map from
+    element-matrix entries to the slots of the tangent's fixed sparsity pattern.
 
-    # the vector tangent's (c, d) block: v.grad_i A[c, i, d, j] u.grad_j, written out because a
-    # three-operand einsum per basis pair costs ten times more
-    @BilinearForm
-    def block(u, v, w):
-        A, gu, gv = w["A"].view(np.ndarray), u.grad.view(np.ndarray), v.grad.view(np.ndarray)
-        total = 0.0
-        for i in range(3):
-            total = total + gv[i] * (A[i, 0] * gu[0] + A[i, 1] * gu[1] + A[i, 2] * gu[2])
-        return total
+    With one quadrature point (``F`` is constant on a P1 tetrahedron) an element's integrals are
+    its volume times the integrand at the centroid, where every shape function is 1/4; a Newton
+    iteration then only recomputes the element matrices and sums them into the cached pattern
+    (0.03 s instead of 0.25 s a tangent at 4 608 elements: re-assembling the forms spent most of
+    its time in per-basis-pair kernel calls and the COO-to-CSR sort, the same every iteration).
 
-    return block
+    Parameters
+    ----------
+    vector_basis, scalar_basis : skfem.Basis
+        The P1 displacement basis and its scalar counterpart, one-point quadrature.
+    """
 
+    def __init__(self, vector_basis, scalar_basis):
+        # (4 nodes, 3 derivatives, elements): shape-function gradients are constant per element
+        self.gradients = np.ascontiguousarray(np.stack([phi[0].grad[..., 0] for phi in scalar_basis.basis]))
+        self.volumes = np.ascontiguousarray(scalar_basis.dx[:, 0])
+        self.nodes = np.ascontiguousarray(scalar_basis.mesh.t)                       # (4, elements)
+        self.dofs = np.ascontiguousarray(vector_basis.nodal_dofs[:, self.nodes].transpose(1, 0, 2))  # (4, 3, elements)
+        self.ndof, self.nnode = vector_basis.N, scalar_basis.N
+        shape = (4, 3, 4, 3, self.nodes.shape[1])
+        rows = np.broadcast_to(self.dofs[:, :, None, None, :], shape).ravel()
+        cols = np.broadcast_to(self.dofs[None, None, :, :, :], shape).ravel()
+        self._stiffness_slots, self._stiffness_pattern = self._pattern(rows, cols, (self.ndof, self.ndof))
+        shape = (4, 4, 3, self.nodes.shape[1])
+        rows = np.broadcast_to(self.nodes[:, None, None, :], shape).ravel()
+        cols = np.broadcast_to(self.dofs[None], shape).ravel()
+        self._coupling_slots, self._coupling_pattern = self._pattern(rows, cols, (self.nnode, self.ndof))
 
-def _coupling_form():
-    from skfem import BilinearForm
+    @staticmethod
+    def _pattern(rows, cols, shape):
+        keys = rows.astype(np.int64) * shape[1] + cols
+        unique, slots = np.unique(keys, return_inverse=True)
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(unique // shape[1], minlength=shape[0]))])
+        return slots, (np.ascontiguousarray(unique % shape[1]).astype(np.int32), indptr.astype(np.int32), shape)
 
-    @BilinearForm
-    def block(u, q, w):
-        g, gu = w["g"].view(np.ndarray), u.grad.view(np.ndarray)
-        return q.view(np.ndarray) * (g[0] * gu[0] + g[1] * gu[1] + g[2] * gu[2])
+    def _matrix(self, slots, pattern, entries) -> sp.csr_matrix:
+        return self._csr(pattern, np.bincount(slots, weights=entries.ravel(), minlength=len(pattern[0])))
 
-    return block
+    def deformation_gradient(self, u: np.ndarray) -> np.ndarray:
+        """``F = I + ∂u/∂X`` of every element, (3, 3, elements)."""
+        nodal = u[self.dofs]                                        # (4, 3, elements)
+        F = np.einsum("ace,aje->cje", nodal, self.gradients)
+        F[0, 0] += 1.0
+        F[1, 1] += 1.0
+        F[2, 2] += 1.0
+        return F
 
+    def nodal_sum(self, element_values: np.ndarray) -> np.ndarray:
+        """``∫ N_a c dV`` of an element-wise constant ``c``: a quarter of each element's ``c V`` to each of its nodes."""
+        return np.bincount(self.nodes.ravel(), weights=np.tile(0.25 * self.volumes * element_values, 4), minlength=self.nnode)
 
-class _LazyForm:
-    def __init__(self, make):
-        self._make, self._form = make, None
+    def centroid_value(self, nodal_values: np.ndarray) -> np.ndarray:
+        """A P1 nodal field at every element's centroid (the mean of its four nodes)."""
+        return 0.25 * nodal_values[self.nodes].sum(axis=0)
 
-    def assemble(self, *args, **kwargs):
-        if self._form is None:
-            self._form = self._make()
-        return self._form.assemble(*args, **kwargs)
+    def internal_force(self, P: np.ndarray) -> np.ndarray:
+        """``∫ P : ∂v/∂X dV`` for every degree of freedom ``v`` (``P`` (3, 3, elements))."""
+        local = self.volumes * np.einsum("dje,bje->bde", P, self.gradients)
+        return np.bincount(self.dofs.ravel(), weights=local.ravel(), minlength=self.ndof)
 
+    def stiffness(self, A: np.ndarray) -> sp.csr_matrix:
+        """``∫ ∂v/∂X : A : ∂u/∂X dV`` (``A[c, i, d, j]`` (3, 3, 3, 3, elements))."""
+        data = np.zeros(len(self._stiffness_pattern[0]))
+        kernels.sum_element_stiffness(self.gradients, np.ascontiguousarray(A), self.volumes, self._stiffness_slots, data)
+        return self._csr(self._stiffness_pattern, data)
 
-_stiffness_block = _LazyForm(_stiffness_form)
-_coupling_block = _LazyForm(_coupling_form)
+    def invariant_stiffness(self, F, fibres, first, second, pressure) -> sp.csr_matrix:
+        """The stiffness of an energy of ``Ī1, Ī2, Ī4`` with derivatives ``first``, ``second``
+        (3, elements) plus the pressure term, without forming the fourth-order tangent
+        (:func:`workbench_fe.kernels.sum_invariant_stiffness`)."""
+        data = np.zeros(len(self._stiffness_pattern[0]))
+        kernels.sum_invariant_stiffness(self.gradients, np.ascontiguousarray(F), fibres, first, second, pressure,
+                                        self.volumes, self._stiffness_slots, data)
+        return self._csr(self._stiffness_pattern, data)
+
+    @staticmethod
+    def _csr(pattern, data) -> sp.csr_matrix:
+        indices, indptr, shape = pattern
+        return sp.csr_matrix((data, indices.copy(), indptr.copy()), shape=shape)
+
+    def coupling(self, g: np.ndarray) -> sp.csr_matrix:
+        """``∫ q g : ∂u/∂X dV`` for P1 ``q`` (rows: nodes) and ``u`` (columns: dofs), ``g`` (3, 3, elements)."""
+        local = 0.25 * self.volumes * np.einsum("dje,bje->bde", g, self.gradients)
+        return self._matrix(self._coupling_slots, self._coupling_pattern, np.broadcast_to(local, (4, *local.shape)))
 
 
 class ConvergenceError(RuntimeError):
@@ -159,6 +218,11 @@ class Problem:
         self.vector_basis = Basis(self.mesh, ElementVector(ElementTetP1()), intorder=1)
         self.scalar_basis = Basis(self.mesh, ElementTetP1(), intorder=1)
         self.ndof = self.vector_basis.N
+        #: what solved the Newton systems of the last :meth:`solve` (its counts of factorisations and Krylov iterations)
+        self.linear_solver = None
+        #: seconds spent evaluating energies, forces and tangents since the problem was made
+        self.assembly_seconds = 0.0
+        self._tetrahedra = _Tetrahedra(self.vector_basis, self.scalar_basis)
         nel = self.mesh.t.shape[1]
         self.fibres = None
         if fibres is not None:
@@ -241,8 +305,7 @@ class Problem:
         """Kinematics of every element (one quadrature point: ``F`` is constant on a P1 tetrahedron),
         as (3, 3, elements) arrays -- the element axis last and contiguous, which makes the
         tensor algebra several times faster than scikit-fem's (…, elements, points) layout."""
-        grad = np.asarray(self.vector_basis.interpolate(u).grad)[..., 0]
-        return Kinematics(np.ascontiguousarray(grad + np.eye(3)[:, :, None]), self.fibres)
+        return Kinematics(self._tetrahedra.deformation_gradient(u), self.fibres)
 
     def _subset(self, kin: Kinematics, mask: np.ndarray) -> Kinematics:
         if mask.all():
@@ -270,6 +333,20 @@ class Problem:
                 stiffness[:, :, :, :, mask] = A
         return energy, stress, stiffness
 
+    def _invariant_derivatives(self, kin: Kinematics, zeta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(f'_k, f''_k)`` (3, elements) of every element's material, k = Ī1, Ī2, Ī4."""
+        first, second = np.zeros((3, kin.J.size)), np.zeros((3, kin.J.size))
+        row = {"I1": 0, "I2": 1, "I4": 2}
+        for index, material in enumerate(self.materials):
+            mask = self.element_material == index
+            if not mask.any():
+                continue
+            sub = self._subset(kin, mask)
+            for name, _, df, ddf in material.terms(sub, zeta[mask]):
+                first[row[name], mask] += df
+                second[row[name], mask] += ddf
+        return first, second
+
     @staticmethod
     def _relaxation_split(material, dt):
         decay = [math.exp(-dt / p.tau_s) for p in material.prony]
@@ -295,56 +372,68 @@ class Problem:
 
     def evaluate(self, u, zeta, history=None, dt=1.0, *, tangent=True):
         """``(Π_internal, internal force vector, stiffness, details)`` at displacement ``u``."""
-        from skfem import Functional, LinearForm
+        started = time.perf_counter()
+        try:
+            return self._evaluate(u, zeta, history, dt, tangent)
+        finally:
+            self.assembly_seconds += time.perf_counter() - started
 
+    def _evaluate(self, u, zeta, history, dt, tangent):
+        tets = self._tetrahedra
         kin = self._kinematics(u)
-        W, P, A = self._material_response(kin, zeta, history, dt, tangent)
+        # without viscous history the compiled kernel builds the tangent from the invariants' derivatives
+        compiled = tangent and not (history is not None and any(m.prony for m in self.materials))
+        W, P, A = self._material_response(kin, zeta, history, dt, tangent and not compiled)
         dJ = kin.J * kin.F_inv_T
-        current = LinearForm(lambda q, w: w["J"] * q).assemble(self.scalar_basis, J=kin.J[:, None])
-        theta = current / self._nodal_volume
+        theta = tets.nodal_sum(kin.J) / self._nodal_volume
         nodal_pressure = self._nodal_bulk * (theta - 1.0)
-        pbar = np.asarray(self.scalar_basis.interpolate(nodal_pressure))[:, 0]
-        energy = Functional(lambda w: w["W"]).assemble(self.vector_basis, W=W[:, None])
+        pbar = tets.centroid_value(nodal_pressure)
+        energy = float(np.sum(tets.volumes * W))
         energy += float(np.sum(self._nodal_volume * self._nodal_bulk / 2.0 * (theta - 1.0) ** 2))
         total_P = P + pbar * dJ
-        force = LinearForm(lambda v, w: np.einsum("ij...,ij...->...", w["P"], v.grad)).assemble(
-            self.vector_basis, P=total_P[..., None])
+        force = tets.internal_force(total_P)
         details = dict(kin=kin, P=total_P, pressure=nodal_pressure)
         if not tangent:
             return energy, force, None, details
-        total_A = A + pbar * kin.volumetric()[1]
-        # major symmetry A_cidj = A_djci: K_dc = K_cdᵀ, so only the six blocks c <= d are assembled
-        blocks = [[None] * 3 for _ in range(3)]
-        for c in range(3):
-            for d in range(c, 3):
-                blocks[c][d] = _stiffness_block.assemble(self.scalar_basis, A=total_A[c, :, d, :, :, None])
-                if d > c:
-                    blocks[d][c] = blocks[c][d].T
-        K = self._vector_matrix(blocks)
-        coupling = self._vector_columns([_coupling_block.assemble(self.scalar_basis, g=dJ[c][..., None])
-                                         for c in range(3)])
-        return energy, force, Tangent(K, coupling, self._nodal_bulk / self._nodal_volume), details
-
-    def _vector_matrix(self, blocks) -> sp.csr_matrix:
-        """The vector stiffness from its 3 x 3 scalar blocks ``K_cd[a, b] = ∂²Π/∂u_{a,c}∂u_{b,d}``,
-        in the vector basis' degree-of-freedom numbering."""
-        coo = sp.bmat(blocks, format="coo")
-        order = self.vector_basis.nodal_dofs.ravel()  # (component, node) -> dof
-        return sp.csr_matrix((coo.data, (order[coo.row], order[coo.col])), shape=(self.ndof, self.ndof))
-
-    def _vector_columns(self, blocks) -> sp.csr_matrix:
-        coo = sp.hstack(blocks, format="coo")
-        order = self.vector_basis.nodal_dofs.ravel()
-        return sp.csr_matrix((coo.data, (coo.row, order[coo.col])), shape=(blocks[0].shape[0], self.ndof))
+        if A is None:
+            first, second = self._invariant_derivatives(kin, zeta)
+            fibres = self.fibres if self.fibres is not None else np.zeros((3, kin.J.size))
+            K = tets.invariant_stiffness(kin.F, fibres, first, second, pbar)
+        else:
+            K = tets.stiffness(A + pbar * kin.volumetric()[1])
+        return energy, force, Tangent(K, tets.coupling(dJ), self._nodal_bulk / self._nodal_volume), details
 
     # -- solving -------------------------------------------------------------------------------
     def solve(self, *, steps: int, duration_s: float = None, tolerance: float = 1e-8, max_iterations: int = 30,
-              max_bisections: int = 8, on_step=None) -> list[StepResult]:
-        """Apply the loads and prescribed displacements in ``steps`` equal increments (time
-        ``duration_s``, default one second per step) and return the converged state of every
-        step.  Raises :class:`ConvergenceError` naming the step, after ``on_step`` has seen every
-        converged one."""
+              max_bisections: int = 8, on_step=None, linear_solver=None) -> list[StepResult]:
+        """Apply the loads and prescribed displacements in ``steps`` equal increments and return
+        the converged state of every step.
+
+        Parameters
+        ----------
+        steps : int
+            Number of equal load increments.
+        duration_s : float, optional
+            Time of the whole history (default one second per step); only viscous materials see it.
+        tolerance : float
+            Convergence when the free residual's norm is at most ``tolerance`` times the external load's.
+        max_iterations, max_bisections : int
+            Newton iterations per increment, and halvings of a failed increment before giving up.
+        on_step : callable, optional
+            Called with every converged :class:`StepResult` as soon as it is known.
+        linear_solver : ReusedFactorisation or FreshFactorisation, optional
+            What solves the Newton systems (anything with their ``solve(tangent, free, rhs, *,
+            relative_tolerance)``); default a new :class:`ReusedFactorisation`, kept as
+            ``self.linear_solver`` with its counts.  :class:`FreshFactorisation` factorises every
+            tangent (exact Newton corrections; slower, same converged solution).
+
+        Raises
+        ------
+        ConvergenceError
+            Naming the step, after ``on_step`` has seen every converged one.
+        """
         duration_s = float(steps) if duration_s is None else float(duration_s)
+        self.linear_solver = ReusedFactorisation() if linear_solver is None else linear_solver
         u = np.zeros(self.ndof)
         history = self._initial_history()
         results = []
@@ -414,7 +503,16 @@ class Problem:
         prescribed[fixed] = values - u[fixed]
         u = u.copy()
         scale = max(np.linalg.norm(f_ext), 1.0)
+        linear = self.linear_solver
+        state = None   # (energy, force) at u when the line search has already evaluated them
         for iteration in range(1, max_iterations + 1):
+            if state is not None:
+                residual = state[1] - f_ext
+                norm = np.linalg.norm(residual[free])
+                if not np.isfinite(norm):
+                    raise ConvergenceError("the stress became infinite")
+                if norm <= tolerance * scale:
+                    return u, iteration - 1, norm / scale
             energy, force, K, details = self.evaluate(u, zeta, history, dt)
             residual = force - f_ext
             norm = np.linalg.norm(residual[free])
@@ -423,9 +521,18 @@ class Problem:
             if iteration > 1 and norm <= tolerance * scale:
                 return u, iteration - 1, norm / scale
             du = prescribed.copy()
-            du[free] = K.solve(free, -residual[free] - K.product(prescribed)[free])
-            u = self._line_search(u, du, energy - f_ext @ u, residual, zeta, history, dt, f_ext, free,
-                                  moves_supports=bool(np.any(prescribed)))
+            rhs = -residual[free] - K.product(prescribed)[free]
+            # forcing term proportional to the residual (loose far from the solution, where an
+            # exact correction is wasted; tight near it, which keeps Newton's quadratic
+            # convergence), but never tighter than the final residual needs
+            forcing = max(norm / scale, 0.1 * tolerance * scale / max(norm, 1e-300))
+            du[free] = linear.solve(K, free, rhs, relative_tolerance=min(forcing, 1e-2))
+            if residual @ du >= 0 and not np.any(prescribed):
+                # an inexact correction that does not descend (the line search would take it
+                # whole) is redone exactly: only the exact Newton step may go uphill
+                du[free] = linear.solve(K, free, rhs, exact=True)
+            u, state = self._line_search(u, du, energy - f_ext @ u, residual, zeta, history, dt, f_ext, free,
+                                         moves_supports=bool(np.any(prescribed)))
             prescribed[:] = 0.0
             if np.max(np.abs(du)) <= 1e-14 * max(1.0, np.max(np.abs(u))) and norm <= 1e3 * tolerance * scale:
                 return u, iteration, norm / scale
@@ -434,11 +541,15 @@ class Problem:
 
     def _line_search(self, u, du, potential, residual, zeta, history, dt, f_ext, free, *, moves_supports=False):
         """Backtrack along ``du`` until the potential decreases enough (Armijo) or, once its
-        change is lost in round-off near the solution, the residual does.  A step that moves the
+        change is lost in round-off near the solution or where ``du`` is not a descent
+        direction, the residual does.  A step that moves the
         supports is taken whole (the prescribed values must be reached; the potential of the
-        new support position is not comparable with the old one)."""
+        new support position is not comparable with the old one).
+
+        Returns the new displacement and ``(energy, internal force)`` there, or ``None`` where
+        they were not evaluated (Newton's next iteration evaluates them with the tangent)."""
         if moves_supports:
-            return u + du
+            return u + du, None
         slope = residual @ du
         norm = np.linalg.norm(residual[free])
         step = 1.0
@@ -453,11 +564,12 @@ class Problem:
             if not (np.isfinite(energy) and np.all(np.isfinite(force))):
                 step /= 2.0
                 continue
-            if slope >= 0 or energy - f_ext @ trial <= potential + 1e-4 * step * slope \
+            # an uphill direction (an indefinite tangent) is judged by the residual alone
+            if (slope < 0 and energy - f_ext @ trial <= potential + 1e-4 * step * slope) \
                     or np.linalg.norm((force - f_ext)[free]) < norm:
-                return trial
+                return trial, (energy, force)
             step /= 2.0
-        return u + step * du
+        return u + step * du, None
 
     def _initial_history(self):
         if not any(m.prony for m in self.materials):
@@ -513,6 +625,7 @@ class Tangent:
     in symmetric mode -- three times faster than SuperLU's own orderings on these meshes."""
 
     _orderings: dict = {}
+    _layouts: dict = {}
 
     def __init__(self, stiffness, coupling, weights):
         self.stiffness, self.coupling, self.weights = stiffness, coupling, weights
@@ -525,16 +638,50 @@ class Tangent:
         return (self.stiffness + self.coupling.T @ sp.diags(self.weights) @ self.coupling).tocsr()
 
     def solve(self, free: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-        K = self.stiffness[free][:, free]
-        C = self.coupling[:, free]
-        saddle = sp.bmat([[K, C.T], [C, sp.diags(-1.0 / self.weights)]], format="csc")
-        order = self._ordering(saddle, free)
-        padded = np.concatenate([rhs, np.zeros(C.shape[0])])
-        lu = spla.splu(saddle[order][:, order].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0,
-                       options={"SymmetricMode": True})
-        solution = np.empty_like(padded)
-        solution[order] = lu.solve(padded[order])
-        x = solution[:len(rhs)]
+        """The free displacements ``x`` of ``(K + Cᵀ diag(w) C)[free, free] x = rhs``, by a fresh factorisation."""
+        matrix, order = self.saddle_point(free)
+        return self.displacements(_factorise(matrix).solve(self.padded(rhs, order)), order, len(rhs))
+
+    def saddle_point(self, free: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
+        """The saddle-point matrix of the free degrees of freedom and their nodal pressures,
+        symmetrically permuted by the fill-reducing ``order`` it returns with it."""
+        pattern, sources, order = self._layout(free)
+        values = np.concatenate([self.stiffness.data, self.coupling.data, -1.0 / self.weights])
+        indices, indptr, shape = pattern
+        return sp.csc_matrix((values[sources], indices, indptr), shape=shape), order
+
+    def _layout(self, free: np.ndarray):
+        """The permuted saddle point's pattern, and for every entry its source among the
+        concatenated ``K.data, C.data, −1/w`` -- found once per pattern and free set by
+        building the matrix from entry labels, so that each Newton iteration only gathers
+        values instead of slicing, stacking and permuting sparse matrices."""
+        key = (hash(free.tobytes()), hash(self.stiffness.indices.tobytes()), hash(self.coupling.indices.tobytes()),
+               self.stiffness.shape, self.coupling.shape)
+        if key not in self._layouts:
+            self._layouts.clear()
+            K, C = self.stiffness, self.coupling
+            labels = lambda matrix, start: sp.csr_matrix((np.arange(start, start + matrix.nnz, dtype=float), matrix.indices,  # noqa: E731
+                                                         matrix.indptr), shape=matrix.shape)
+            Kf = labels(K, 1)[free][:, free]
+            Cf = labels(C, 1 + K.nnz)[:, free]
+            diagonal = sp.diags(np.arange(1 + K.nnz + C.nnz, 1 + K.nnz + C.nnz + C.shape[0], dtype=float))
+            saddle = sp.bmat([[Kf, Cf.T], [Cf, diagonal]], format="csc")
+            order = self._ordering(saddle, free)
+            saddle = saddle[order][:, order].tocsc()
+            saddle.sort_indices()
+            self._layouts[key] = ((saddle.indices, saddle.indptr, saddle.shape), saddle.data.astype(np.int64) - 1, order)
+        return self._layouts[key]
+
+    def padded(self, rhs: np.ndarray, order: np.ndarray) -> np.ndarray:
+        """``rhs`` with the pressure rows' zeros, in the permuted order of :meth:`saddle_point`."""
+        return np.concatenate([rhs, np.zeros(self.coupling.shape[0])])[order]
+
+    @staticmethod
+    def displacements(solution: np.ndarray, order: np.ndarray, count: int) -> np.ndarray:
+        """The displacement part of a permuted saddle-point ``solution``."""
+        unpermuted = np.empty_like(solution)
+        unpermuted[order] = solution
+        x = unpermuted[:count]
         if not np.all(np.isfinite(x)):
             raise np.linalg.LinAlgError("singular tangent (is the body held against rigid motion?)")
         return x
@@ -547,6 +694,97 @@ class Tangent:
             self._orderings.clear()
             self._orderings[key] = nested_dissection(matrix)
         return self._orderings[key]
+
+
+def _factorise(matrix: sp.csc_matrix):
+    # already permuted for little fill, and quasi-definite enough for symmetric-mode SuperLU to
+    # need no pivoting
+    return spla.splu(matrix, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+
+
+class FreshFactorisation:
+    """Every Newton system solved by its own factorisation (METIS + SuperLU on the saddle
+    point): exact Newton corrections, the route before :class:`ReusedFactorisation`."""
+
+    def __init__(self):
+        self.factorisations, self.krylov_iterations = 0, 0
+        self.factorising_seconds, self.krylov_seconds = 0.0, 0.0
+
+    def solve(self, tangent: Tangent, free: np.ndarray, rhs: np.ndarray, *, relative_tolerance: float | None = None,
+              exact: bool = True) -> np.ndarray:
+        """The free displacements ``x`` of ``(K + Cᵀ diag(w) C)[free, free] x = rhs`` (always
+        exact: ``relative_tolerance`` and ``exact`` are accepted for the common signature)."""
+        started = time.perf_counter()
+        self.factorisations += 1
+        x = tangent.solve(free, rhs)
+        self.factorising_seconds += time.perf_counter() - started
+        return x
+
+
+class ReusedFactorisation:
+    """Newton systems solved by GMRES preconditioned with the last factorised tangent.
+
+    Factorising the tangent is most of a Newton iteration (the LU of a 4 k-unknown saddle point
+    has ~1.7 M entries), while the tangents of consecutive iterations -- and of the last
+    iteration of a load step and the first of the next -- differ little: a few GMRES
+    iterations, each one triangular solve, reach the requested accuracy.  When they do not
+    (within ``max_krylov_iterations``), the current tangent is factorised and becomes the
+    preconditioner.  The Newton iteration stays convergent to the same solution: only the
+    accuracy of each correction changes (an inexact Newton method with forcing term
+    ``relative_tolerance``), never the residual that decides convergence.
+
+    Parameters
+    ----------
+    relative_tolerance : float
+        Accuracy of a linear solve relative to its right-hand side's norm, where the caller
+        names none (Newton names its own forcing term).
+    max_krylov_iterations : int
+        GMRES iterations allowed before refactorising (about 30 of them cost one factorisation).
+    """
+
+    def __init__(self, *, relative_tolerance: float = 1e-2, max_krylov_iterations: int = 25):
+        self.relative_tolerance, self.max_krylov_iterations = relative_tolerance, max_krylov_iterations
+        self._factorisation, self._key = None, None
+        #: counts and seconds of what the solves did, for reports and benchmarks
+        self.factorisations, self.krylov_iterations = 0, 0
+        self.factorising_seconds, self.krylov_seconds = 0.0, 0.0
+
+    def solve(self, tangent: Tangent, free: np.ndarray, rhs: np.ndarray, *, relative_tolerance: float | None = None,
+              exact: bool = False) -> np.ndarray:
+        """The free displacements ``x`` of ``(K + Cᵀ diag(w) C)[free, free] x = rhs``, to
+        ``relative_tolerance`` (default the solver's) of ``rhs``, or by factorising this tangent
+        where ``exact``."""
+        matrix, order = tangent.saddle_point(free)
+        b = tangent.padded(rhs, order)
+        key = (matrix.shape, hash(free.tobytes()))
+        if self._factorisation is not None and key == self._key and not exact:
+            started = time.perf_counter()
+            x = self._krylov(matrix, b, self.relative_tolerance if relative_tolerance is None else relative_tolerance)
+            self.krylov_seconds += time.perf_counter() - started
+            if x is not None:
+                return tangent.displacements(x, order, len(rhs))
+        started = time.perf_counter()
+        self._factorisation, self._key = _factorise(matrix), key
+        self.factorisations += 1
+        x = self._factorisation.solve(b)
+        self.factorising_seconds += time.perf_counter() - started
+        return tangent.displacements(x, order, len(rhs))
+
+    def _krylov(self, matrix, b, tolerance):
+        # right preconditioning: GMRES then minimises the true residual of the tangent itself
+        # (left preconditioning would minimise the preconditioned one, which is not what Newton
+        # needs to be small for an ill-conditioned saddle point)
+        apply = self._factorisation.solve
+        preconditioned = spla.LinearOperator(matrix.shape, lambda v: matrix @ apply(v))
+        counted = []
+        y, _ = spla.gmres(preconditioned, b, rtol=tolerance, atol=0.0, restart=self.max_krylov_iterations,
+                          maxiter=1, callback=counted.append, callback_type="pr_norm")
+        self.krylov_iterations += len(counted)
+        x = apply(y)
+        # judged on the residual recomputed, whatever GMRES's running estimate said
+        if np.all(np.isfinite(x)) and np.linalg.norm(matrix @ x - b) <= tolerance * np.linalg.norm(b):
+            return x
+        return None
 
 
 def nested_dissection(matrix: sp.spmatrix) -> np.ndarray:
