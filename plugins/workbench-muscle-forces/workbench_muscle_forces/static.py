@@ -4,8 +4,7 @@ Per frame (seed eq. 3.7 / 5.11-5.12), in two stages:
 
 1. **residuals** -- the smallest generalised forces the muscles cannot supply:
    ``r* = tau - A^T F*`` with ``F*`` minimising ``|tau - A^T F|`` over ``0 <= F <= F_max``
-   (bounded-variable least squares, scipy's ``lsq_linear``); ``r* = 0`` whenever the muscles can
-   balance the torques;
+   (bounded-variable least squares); ``r* = 0`` whenever the muscles can balance the torques;
 2. **the criterion** -- ``min sum_i (F_i / PCSA_i)^p`` subject to ``A^T F = tau - r*`` and
    ``0 <= F_i <= k_i PCSA_i``.
 
@@ -15,10 +14,18 @@ default, ``strength`` overrides).  The residual actuators of OpenSim's static op
 weighted penalty; here they are lexicographic -- exactly as small as possible, then the muscles
 share what they can carry -- so no weight has to be tuned and the second stage is always
 feasible and well conditioned.  Coordinates left out of ``coordinates`` are not balanced: their
-whole torque is reported as residual.  ``p = 2`` (Karlsson) is a convex QP in ``x = F / F_max``
-solved by Clarabel (interior point) or OSQP (warm-started from the previous frame) through
-qpsolvers, then polished on its active set; ``p = 3`` (Crowninshield-Brand) is convex on
-``F >= 0`` and solved by scipy's SLSQP from the ``p = 2`` solution.
+whole torque is reported as residual.  ``p = 2`` (Karlsson) is a convex QP in ``x = F / F_max``;
+``p = 3`` (Crowninshield-Brand) is convex on ``F >= 0`` and solved by scipy's SLSQP from the
+``p = 2`` solution.  Two ways to the ``p = 2`` stages (``solver``):
+
+* ``"daqp"`` (default): DAQP, a dual active-set solver for small dense QPs, called directly and
+  warm-started from the previous frame's solution -- first the criterion stage with ``r* = 0``;
+  only when DAQP finds that infeasible the least squares of stage 1 (its Hessian ``A A^T`` is
+  singular, so DAQP's proximal iterations) and then the criterion stage.  An active-set solution
+  is exact on its active set, so nothing is polished;
+* ``"clarabel"`` / ``"osqp"`` (the reference): stage 1 by scipy's ``lsq_linear`` (BVLS), the
+  criterion by Clarabel (interior point) or OSQP (warm-started) through qpsolvers, polished on
+  its active set.
 
 ``force_length`` (``--force-length``, the seed's eq. 5.13: static optimisation "by considering
 the force-length property only") lowers each line's upper bound to ``F_max f_L(l~) cos alpha``,
@@ -49,7 +56,7 @@ from workbench_dynamics.multibody import Multibody
 from workbench_muscle_forces.musculotendon import line_parameters, rigid_tendon_capacity
 
 CRITERIA = {"stress2": 2, "stress3": 3}
-SOLVERS = ("clarabel", "osqp")
+SOLVERS = ("daqp", "clarabel", "osqp")
 #: largest KKT violation (normalised units) accepted for a frame
 KKT_TOLERANCE = 1e-6
 #: tight tolerances: forces must hold the KKT conditions to 1e-6 in normalised units
@@ -57,6 +64,12 @@ SOLVER_OPTIONS = {
     "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "tol_ktratio": 1e-8, "max_iter": 200},
     "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 200000, "polish": True},
 }
+#: DAQP: feasibility to 1e-10 (N m); stage 1's singular Hessian needs proximal iterations, run
+#: until the iterates move less than 1e-12 (a looser eta leaves ~5e-7 N m in the target)
+DAQP_OPTIONS = {"primal_tol": 1e-10}
+DAQP_LEAST_SQUARES_OPTIONS = DAQP_OPTIONS | {"eps_prox": 1e-6, "eta_prox": 1e-12}
+#: DAQP's constraint types and exit flag
+DAQP_INEQUALITY, DAQP_EQUALITY, DAQP_OPTIMAL = 0, 5, 1
 
 
 @dataclass
@@ -108,7 +121,7 @@ class _Frame:
 
 
 def static_optimization(body: Multibody, motion: Motion, *, criterion: str = "stress2", strength_mpa: float | None = None,
-                        lines: list[str] | None = None, coordinates: list[str] | None = None, solver: str = "clarabel",
+                        lines: list[str] | None = None, coordinates: list[str] | None = None, solver: str = "daqp",
                         smoothing: float = 0.0, contact: str = "least-squares", force_length: bool = False) -> StaticResult:
     """Muscle forces along ``motion`` (see the module docstring).
 
@@ -124,8 +137,9 @@ def static_optimization(body: Multibody, motion: Motion, *, criterion: str = "st
         Material strength ``k`` of every line (MPa), instead of each muscle's own.
     lines, coordinates : list of str, optional
         Restrict the problem to these action lines and balanced coordinates (default: all).
-    solver : {"clarabel", "osqp"}
-        The QP solver (the p = 2 problem, and the warm start of p = 3).
+    solver : {"daqp", "clarabel", "osqp"}
+        The QP solver (the p = 2 problem, and the warm start of p = 3): DAQP directly, or the
+        reference -- BVLS then Clarabel or OSQP through qpsolvers.
     force_length : bool
         Bound each line by ``F_max f_L(l~) cos alpha`` at the frame's path length (seed eq. 5.13).
 
@@ -168,7 +182,7 @@ class ForceSharing:
     every control step."""
 
     def __init__(self, body: Multibody, *, criterion: str = "stress2", strength_mpa: float | None = None,
-                 lines: list[str] | None = None, coordinates: list[str] | None = None, solver: str = "clarabel",
+                 lines: list[str] | None = None, coordinates: list[str] | None = None, solver: str = "daqp",
                  force_length: bool = False):
         if criterion not in CRITERIA:
             raise WorkbenchError(f"--criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
@@ -185,19 +199,99 @@ class ForceSharing:
         self.units = line_parameters(model, self.lines, strength_mpa=strength_mpa) if force_length else None
         self.previous = None
         self.bounds = self.max_forces
+        self.active_set = _ActiveSetStages(len(self.lines), reference=self._reference_stages)
 
     def __call__(self, q, tau) -> tuple[np.ndarray, np.ndarray, float]:
-        arms = moment_arms(self.body, q, lines=self.lines)
+        lengths = path_lengths(self.body, q, lines=self.lines) if self.units is not None else None
+        return self.share(moment_arms(self.body, q, lines=self.lines), tau, lengths=lengths)
+
+    def share(self, arms, tau, *, lengths=None) -> tuple[np.ndarray, np.ndarray, float]:
+        """:meth:`__call__` from the frame's moment arms ``arms`` (mm, lines x every coordinate)
+        and, with ``force_length``, the lines' path ``lengths`` (mm) -- what
+        :func:`static_optimization` calls with the moment arms of every frame computed at once."""
         upper = np.ones(len(self.lines))
         if self.units is not None:
-            lengths = path_lengths(self.body, q, lines=self.lines)
             upper = np.array([rigid_tendon_capacity(unit, length) for unit, length in zip(self.units, lengths)])
         self.bounds = upper * self.max_forces
-        problem = _problem(arms[:, self.columns], np.asarray(tau, float)[self.columns], self.max_forces, self.strengths, self.power, upper)
-        solution = _solve(problem, self.solver, self.previous)
+        tau = np.asarray(tau, float)
+        moments = arms[:, self.columns].T * self.max_forces / 1000.0
+        torques = tau[self.columns] / 1000.0
+        if not moments.any():
+            problem, solution = _Frame(self.strengths, moments, np.zeros_like(torques), self.power, upper), np.zeros(len(upper))
+        elif self.solver == "daqp":
+            problem, solution = self.active_set(_Frame(self.strengths, moments, torques, self.power, upper))
+        else:
+            problem = _Frame(self.strengths, moments, _reachable(moments, torques, upper), self.power, upper)
+            solution = _solve_qp(problem, self.solver, self.previous)
         self.previous = solution
+        if self.power != 2:
+            solution = _solve_power(problem, solution)
         forces = solution * self.max_forces
-        return forces, np.asarray(tau, float) - forces @ arms, kkt_violation(problem, solution)
+        return forces, tau - forces @ arms, kkt_violation(problem, solution)
+
+    def _reference_stages(self, problem: _Frame) -> tuple[_Frame, np.ndarray]:
+        """The reference stages (BVLS, then Clarabel), for a frame DAQP fails on."""
+        problem = _Frame(problem.strength, problem.moments, _reachable(problem.moments, problem.target, problem.upper), problem.power,
+                         problem.upper)
+        return problem, _solve_qp(problem, "clarabel", None)
+
+
+class _ActiveSetStages:
+    """The ``p = 2`` stages of one frame by DAQP (see the module docstring), each warm-started
+    from its previous frame's solution; ``reference`` takes a frame DAQP fails on."""
+
+    def __init__(self, count: int, *, reference):
+        self.count, self.reference = count, reference
+        self.previous_criterion = self.previous_residual = None
+
+    def __call__(self, problem: _Frame) -> tuple[_Frame, np.ndarray]:
+        """The frame's problem with its reachable target (stage 1) and the criterion's solution."""
+        # a coordinate no line acts on is an empty row: kept out of DAQP's equalities (its target
+        # is reachable only when zero)
+        acting = np.abs(problem.moments).max(axis=1) > 0
+        if not problem.target[~acting].any():
+            solution = self._criterion(problem, acting)
+            if solution is not None:
+                return problem, solution
+        best = self._least_squares(problem)
+        if best is None:
+            return self.reference(problem)
+        reachable = _Frame(problem.strength, problem.moments, problem.moments @ best, problem.power, problem.upper)
+        solution = self._criterion(reachable, acting)
+        return (reachable, solution) if solution is not None else self.reference(problem)
+
+    def _criterion(self, problem: _Frame, acting: np.ndarray) -> np.ndarray | None:
+        """``min sum (k x)^2`` subject to ``moments x = target`` and the bounds, ``None`` when
+        DAQP finds no solution (infeasible: the residual stage is needed)."""
+        import daqp
+
+        rows = int(acting.sum())
+        sense = np.concatenate([np.full(self.count, DAQP_INEQUALITY, np.int32), np.full(rows, DAQP_EQUALITY, np.int32)])
+        target = problem.target[acting]
+        solution, _, status, _ = daqp.solve(np.diag(2 * problem.strength**2), np.zeros(self.count), np.ascontiguousarray(problem.moments[acting]),
+                                            np.concatenate([problem.upper, target]), np.concatenate([np.zeros(self.count), target]), sense,
+                                            **self._start(self.previous_criterion), **DAQP_OPTIONS)
+        if status != DAQP_OPTIMAL:
+            return None
+        self.previous_criterion = solution = np.clip(solution, 0.0, problem.upper)
+        return solution
+
+    def _least_squares(self, problem: _Frame) -> np.ndarray | None:
+        """Stage 1: ``min |moments x - target|`` over the bounds, ``None`` if DAQP fails."""
+        import daqp
+
+        moments = problem.moments
+        best, _, status, _ = daqp.solve(moments.T @ moments, -moments.T @ problem.target, np.zeros((0, self.count)), problem.upper,
+                                        np.zeros(self.count), np.full(self.count, DAQP_INEQUALITY, np.int32),
+                                        **self._start(self.previous_residual), **DAQP_LEAST_SQUARES_OPTIONS)
+        if status != DAQP_OPTIMAL:
+            return None
+        self.previous_residual = best = np.clip(best, 0.0, problem.upper)
+        return best
+
+    @staticmethod
+    def _start(previous) -> dict:
+        return {} if previous is None else {"primal_start": previous}
 
 
 def chosen_names(names, available: list[str], what: str, option: str) -> list[str]:
@@ -226,28 +320,17 @@ def _capacities(model, lines: list[str], strength_mpa: float | None) -> tuple[np
     return np.array(forces), np.array(strengths)
 
 
-def _problem(arms: np.ndarray, torques: np.ndarray, max_forces: np.ndarray, strengths: np.ndarray, power: int,
-             upper: np.ndarray) -> _Frame:
-    """Stage 1 (the smallest residuals) and the criterion stage's problem, in N m; ``upper`` the
-    bounds of ``x = F / F_max``."""
+def _reachable(moments: np.ndarray, target: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Stage 1 by BVLS (scipy's ``lsq_linear``): the generalised forces (N m) nearest ``target``
+    that ``moments @ x`` reaches over ``0 <= x <= upper``."""
     from scipy.optimize import lsq_linear
 
-    moments = arms.T * max_forces / 1000.0
-    target = torques / 1000.0
-    if not moments.any():
-        return _Frame(strengths, moments, np.zeros_like(target), power, upper)
     # bvls needs lower < upper: a line with no capacity left is held at 0
     free = upper > 1e-12
     best = np.zeros(len(upper))
     if free.any():
         best[free] = lsq_linear(moments[:, free], target, bounds=(0.0, upper[free]), method="bvls", tol=1e-13).x
-    return _Frame(strengths, moments, moments @ np.clip(best, 0.0, upper), power, upper)
-
-
-def _solve(problem: _Frame, solver: str, previous) -> np.ndarray:
-    """The criterion stage: the QP for p = 2, then SLSQP for p > 2."""
-    solution = _solve_qp(problem.strength**2, problem, solver, previous)
-    return solution if problem.power == 2 else _solve_power(problem, solution)
+    return moments @ np.clip(best, 0.0, upper)
 
 
 def _solve_power(problem: _Frame, start: np.ndarray) -> np.ndarray:
@@ -268,11 +351,13 @@ def _solve_power(problem: _Frame, start: np.ndarray) -> np.ndarray:
     return solution
 
 
-def _solve_qp(weights: np.ndarray, problem: _Frame, solver: str, start) -> np.ndarray:
-    """``min sum weights x^2`` subject to ``moments x = target``, ``0 <= x <= upper``, polished."""
+def _solve_qp(problem: _Frame, solver: str, start) -> np.ndarray:
+    """``min sum (k x)^2`` subject to ``moments x = target``, ``0 <= x <= upper`` by ``solver``
+    through qpsolvers, polished."""
     import qpsolvers
     from scipy import sparse
 
+    weights = problem.strength**2
     count = len(weights)
     lower, upper = np.zeros(count), problem.upper
     solution = qpsolvers.solve_qp(sparse.diags(2 * weights).tocsc(), np.zeros(count), A=sparse.csc_matrix(problem.moments),
@@ -306,20 +391,33 @@ def _polish(weights: np.ndarray, problem: _Frame, x: np.ndarray, *, active: floa
 def kkt_violation(problem: _Frame, x: np.ndarray, *, active: float = 1e-6) -> float:
     """Largest violation of the KKT conditions of the criterion stage at ``x`` (normalised
     units): primal feasibility (equality, bounds) and stationarity ``g + M^T nu - mu_low +
-    mu_high = 0`` with ``mu >= 0`` only on the active bounds -- the multipliers found by a
-    non-negative least squares (scipy's ``nnls``), not taken from the solver."""
+    mu_high = 0`` with ``mu >= 0`` only on the active bounds -- the multipliers not taken from the
+    solver but recovered: ``nu`` by least squares on the free variables, the bounds' ``mu`` from
+    it; when those do not certify the point (``nu`` not fixed by the free variables alone), by a
+    non-negative least squares over all of them (scipy's ``nnls``)."""
+    gradient = problem.gradient(x)
+    at_lower, at_upper = x <= active, x >= problem.upper - active
+    scale = max(1.0, float(np.abs(gradient).max()))
+    feasibility = max(float(np.abs(problem.moments @ x - problem.target).max(initial=0.0)),
+                      float(np.clip(-x, 0, None).max()), float(np.clip(x - problem.upper, 0, None).max()))
+    free = ~(at_lower | at_upper)
+    multipliers = np.linalg.lstsq(problem.moments[:, free].T, -gradient[free], rcond=None)[0]
+    # what the bounds' multipliers must absorb: mu_low = stationary on the lower bounds, -mu_high on the upper ones
+    stationary = gradient + problem.moments.T @ multipliers
+    unbalanced = np.where(at_lower, np.clip(-stationary, 0, None), np.where(at_upper, np.clip(stationary, 0, None), np.abs(stationary)))
+    unbalanced[at_lower & at_upper] = 0.0  # a line with no capacity: either sign of mu
+    stationarity = float(unbalanced.max(initial=0.0)) / scale
+    if stationarity > KKT_TOLERANCE:
+        stationarity = min(stationarity, _nnls_stationarity(problem, gradient, np.flatnonzero(at_lower), np.flatnonzero(at_upper)) / scale)
+    return max(feasibility, stationarity)
+
+
+def _nnls_stationarity(problem: _Frame, gradient: np.ndarray, at_lower: np.ndarray, at_upper: np.ndarray) -> float:
+    """The smallest stationarity residual over every admissible set of multipliers."""
     from scipy.optimize import nnls
 
-    gradient = problem.gradient(x)
-    at_lower, at_upper = np.flatnonzero(x <= active), np.flatnonzero(x >= problem.upper - active)
-    count = len(x)
+    count = len(gradient)
     # nu = nu_plus - nu_minus, both >= 0, so that the whole fit is a non-negative least squares
     system = np.hstack([problem.moments.T, -problem.moments.T, -np.eye(count)[:, at_lower], np.eye(count)[:, at_upper]])
     multipliers, _ = nnls(system, -gradient, maxiter=50 * system.shape[1])
-    scale = max(1.0, float(np.abs(gradient).max()))
-    violations = [
-        float(np.abs(problem.moments @ x - problem.target).max(initial=0.0)),
-        float(np.clip(-x, 0, None).max()), float(np.clip(x - problem.upper, 0, None).max()),
-        float(np.abs(system @ multipliers + gradient).max()) / scale,
-    ]
-    return max(violations)
+    return float(np.abs(system @ multipliers + gradient).max())
