@@ -39,10 +39,15 @@ def homogeneous(rotation=None, translation=None) -> np.ndarray:
 
 
 def inverse(frame) -> np.ndarray:
-    """Inverse of a rigid frame (transpose of the rotation, no general matrix inverse)."""
+    """Inverse of a rigid frame, or of each of a stack (``(..., 4, 4)``): transpose of the
+    rotation, no general matrix inverse."""
     frame = np.asarray(frame, dtype=float)
-    rotation = frame[:3, :3].T
-    return homogeneous(rotation, -rotation @ frame[:3, 3])
+    rotation = np.swapaxes(frame[..., :3, :3], -1, -2)
+    result = np.zeros_like(frame)
+    result[..., :3, :3] = rotation
+    result[..., :3, 3] = -np.einsum("...ij,...j->...i", rotation, frame[..., :3, 3])
+    result[..., 3, 3] = 1.0
+    return result
 
 
 def nearest_rigid(frame) -> np.ndarray:

@@ -96,7 +96,9 @@ class Path:
 
 
 # ----------------------------------------------------------------------------------------------
-# wrapping over one cylinder (the cylinder's frame: axis z, centre at the origin, mm)
+# wrapping over one cylinder (the cylinder's frame: axis z, centre at the origin, mm); every
+# function takes a batch of segments (leading axis) so that a line's path at all the frames of
+# a motion is one pass of array operations -- the single-segment functions are batches of one
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class CylinderWrap:
@@ -114,72 +116,109 @@ class CylinderWrap:
         return float(np.linalg.norm(first - np.asarray(start)) + self.arc_mm + np.linalg.norm(np.asarray(end) - last))
 
 
+@dataclass(frozen=True)
+class Wraps:
+    """How each of a batch of ``n`` straight segments wraps over one surface (its frame, mm):
+    ``wraps`` whether it does (``(n,)``), the tangent points (``(n, 2, 3)``), the arcs' lengths
+    (``(n,)``) and ``mandatory`` (``(n,)``, the segment cut the surface); meaningless where
+    ``wraps`` is false."""
+
+    wraps: np.ndarray
+    tangents: np.ndarray
+    arc_mm: np.ndarray
+    mandatory: np.ndarray
+
+    def lengths_mm(self, starts, ends) -> np.ndarray:
+        """The wrapped segments' lengths from ``starts`` to ``ends`` (mm, ``(n,)``)."""
+        return np.linalg.norm(self.tangents[:, 0] - starts, axis=1) + self.arc_mm + np.linalg.norm(ends - self.tangents[:, 1], axis=1)
+
+    def first(self) -> CylinderWrap | None:
+        """The first segment's wrap, ``None`` where it does not wrap."""
+        if not self.wraps[0]:
+            return None
+        return CylinderWrap((self.tangents[0, 0], self.tangents[0, 1]), float(self.arc_mm[0]), bool(self.mandatory[0]))
+
+
 _QUADRANT_AXES = {"+x": (0, 1), "-x": (0, -1), "+y": (1, 1), "-y": (1, -1)}
+#: :func:`_wraps`'s verdicts: the segment must wrap (it cuts), may wrap (an active quadrant), does not
+_MUST, _MAY, _NOT = 1, 0, -1
 
 
-def _side(value: float) -> int:
+def _side(value) -> np.ndarray:
     """OpenSim's ``DSIGN``: +1 for zero and above, else -1."""
-    return 1 if value >= 0 else -1
+    return np.where(value >= 0, 1, -1)
 
 
-def _closest_to_axis(start, end) -> tuple[float, np.ndarray]:
-    """Parameter ``t`` (0 at ``start``, 1 at ``end``) and point of the segment's line nearest the
-    z axis; ``t = nan`` when the line is parallel to the axis."""
+def _dot(a, b) -> np.ndarray:
+    return np.einsum("ni,ni->n", a, b)
+
+
+def _closest_to_axis(start, end) -> tuple[np.ndarray, np.ndarray]:
+    """Parameter ``t`` (0 at ``start``, 1 at ``end``) and point of each segment's line nearest
+    the z axis; ``t = nan`` where the line is parallel to the axis."""
     span = end - start
-    across = float(span[:2] @ span[:2])
-    if across <= 1e-12 * max(1.0, float(span @ span)):
-        return float("nan"), start
-    t = -float(start[:2] @ span[:2]) / across
-    return t, start + t * span
+    across = _dot(span[:, :2], span[:, :2])
+    parallel = across <= 1e-12 * np.maximum(1.0, _dot(span, span))
+    t = np.where(parallel, np.nan, -_dot(start[:, :2], span[:, :2]) / np.where(parallel, 1.0, across))
+    return t, np.where(parallel[:, None], start, start + t[:, None] * span)
 
 
-def _tangent_angles(point, radius: float) -> tuple[float, float]:
-    """Polar angle of ``point`` about the axis and the half-angle ``acos(r / rho)`` (radians)
-    between it and its two tangent points on the circle of ``radius``."""
-    return float(np.arctan2(point[1], point[0])), float(np.arccos(radius / np.hypot(point[0], point[1])))
+def _tangent_angles(point, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Polar angle of each point about the axis and the half-angle ``acos(r / rho)`` (radians)
+    between it and its two tangent points on the circle of ``radius`` (0 for a point inside)."""
+    with np.errstate(divide="ignore"):
+        ratio = radius / np.hypot(point[:, 0], point[:, 1])
+    return np.arctan2(point[:, 1], point[:, 0]), np.arccos(np.minimum(ratio, 1.0))
 
 
-def _wrap_angle(sense: int, angles1, angles2) -> float:
+def _wrap_angle(sense, angles1, angles2) -> np.ndarray:
     """Angle (radians, [0, 2 pi)) the path turns on the surface when it wraps with ``sense``
     (+1 anticlockwise about z) from the tangent point of the first end to that of the second."""
     (phi1, alpha1), (phi2, alpha2) = angles1, angles2
-    return float(np.mod(sense * (phi2 - phi1) - alpha1 - alpha2, 2 * np.pi))
+    return np.mod(sense * (phi2 - phi1) - alpha1 - alpha2, 2 * np.pi)
 
 
-def _constrained_sense(axis: int, sign: int, angles1, angles2) -> int:
+def _constrained_sense(axis: int, sign: int, angles1, angles2) -> np.ndarray:
     """The wrapping sense OpenSim picks on a cylinder with an active quadrant: the first end's
     tangent point on the active side decides, else the second's (``WrapCylinder::wrapLine``)."""
     def active(angle):
-        return _side((np.cos(angle), np.sin(angle))[axis]) == sign
+        return _side(np.cos(angle) if axis == 0 else np.sin(angle)) == sign
 
     (phi1, alpha1), (phi2, alpha2) = angles1, angles2
     first_plus, first_minus = active(phi1 + alpha1), active(phi1 - alpha1)
-    if first_plus != first_minus:
-        return 1 if first_plus else -1
-    if active(phi2 + alpha2):
-        return -1
-    if first_plus or active(phi2 - alpha2):
-        return 1
-    plus = np.cos((phi1 + alpha1) - (phi2 - alpha2))  # neither end has a tangent point on the active side
-    minus = np.cos((phi1 - alpha1) - (phi2 + alpha2))
-    return 1 if plus < minus else -1
+    # neither end has a tangent point on the active side: the shorter way round
+    neither = np.where(np.cos((phi1 + alpha1) - (phi2 - alpha2)) < np.cos((phi1 - alpha1) - (phi2 + alpha2)), 1, -1)
+    second = np.where(active(phi2 + alpha2), -1, np.where(first_plus | active(phi2 - alpha2), 1, neither))
+    return np.where(first_plus != first_minus, np.where(first_plus, 1, -1), second)
 
 
-def _wraps(start, end, radius: float, quadrant: str) -> bool | None:
-    """OpenSim's decision for a segment with both ends outside the cylinder: ``True`` when the
-    segment must wrap (it cuts the cylinder), ``False`` when it wraps without cutting (an active
-    quadrant it would pass on the wrong side of), ``None`` when it does not wrap."""
+def _wraps(start, end, radius: float, quadrant: str) -> np.ndarray:
+    """OpenSim's decision for segments with both ends outside the cylinder: ``_MUST`` where the
+    segment must wrap (it cuts the cylinder), ``_MAY`` where it wraps without cutting (an active
+    quadrant it would pass on the wrong side of), ``_NOT`` where it does not wrap."""
     t, near = _closest_to_axis(start, end)
-    cuts = bool(0 < t < 1 and near[:2] @ near[:2] < radius**2)
+    with np.errstate(invalid="ignore"):
+        cuts = (t > 0) & (t < 1) & (_dot(near[:, :2], near[:, :2]) < radius**2)
     if quadrant == "all":
-        return True if cuts else None
+        return np.where(cuts, _MUST, _NOT)
     axis, sign = _QUADRANT_AXES[quadrant]
-    ends = _side(start[axis]), _side(end[axis])
-    if sign not in ends:
-        return False  # both ends on the inactive side: the path goes round the active side
-    if cuts:
-        return True
-    return False if ends[0] != ends[1] and _side(near[axis]) != sign else None
+    first, second = _side(start[:, axis]), _side(end[:, axis])
+    crosses = (first != second) & (_side(near[:, axis]) != sign)
+    # both ends on the inactive side: the path goes round the active side
+    return np.where((first != sign) & (second != sign), _MAY, np.where(cuts, _MUST, np.where(crosses, _MAY, _NOT)))
+
+
+def cylinder_wraps(starts, ends, radius_mm: float, length_mm: float, quadrant: str = "all") -> Wraps:
+    """:func:`cylinder_wrap` of a batch of segments (``(n, 3)`` each)."""
+    starts, ends = np.asarray(starts, float).reshape(-1, 3), np.asarray(ends, float).reshape(-1, 3)
+    outside = np.minimum(np.hypot(starts[:, 0], starts[:, 1]), np.hypot(ends[:, 0], ends[:, 1])) >= radius_mm
+    verdict = _wraps(starts, ends, radius_mm, quadrant)
+    angles1, angles2 = _tangent_angles(starts, radius_mm), _tangent_angles(ends, radius_mm)
+    if quadrant == "all":
+        sense = np.where(_wrap_angle(1, angles1, angles2) <= _wrap_angle(-1, angles1, angles2), 1, -1)
+    else:
+        sense = _constrained_sense(*_QUADRANT_AXES[quadrant], angles1, angles2)
+    return _geodesic(starts, ends, radius_mm, length_mm, sense, angles1, angles2, outside & (verdict != _NOT), verdict == _MUST)
 
 
 def cylinder_wrap(start, end, radius_mm: float, length_mm: float, quadrant: str = "all") -> CylinderWrap | None:
@@ -195,35 +234,41 @@ def cylinder_wrap(start, end, radius_mm: float, length_mm: float, quadrant: str 
     The wrapped path is the geodesic: tangent points at the 2-D tangents of the circle, their
     heights where the straight line of the unrolled path crosses them, a helix between.
     """
-    start, end = np.asarray(start, float), np.asarray(end, float)
-    if min(np.hypot(*start[:2]), np.hypot(*end[:2])) < radius_mm:
-        return None
-    mandatory = _wraps(start, end, radius_mm, quadrant)
-    if mandatory is None:
-        return None
-    angles1, angles2 = _tangent_angles(start, radius_mm), _tangent_angles(end, radius_mm)
-    if quadrant == "all":
-        sense = min((1, -1), key=lambda s: _wrap_angle(s, angles1, angles2))
-    else:
-        sense = _constrained_sense(*_QUADRANT_AXES[quadrant], angles1, angles2)
-    return _geodesic(start, end, radius_mm, length_mm, sense, angles1, angles2, mandatory)
+    return cylinder_wraps(start, end, radius_mm, length_mm, quadrant).first()
 
 
-def _geodesic(start, end, radius: float, length: float, sense: int, angles1, angles2, mandatory: bool) -> CylinderWrap | None:
+def _geodesic(start, end, radius: float, length: float, sense, angles1, angles2, wraps, mandatory) -> Wraps:
     """Tangent points and helix of the wrap with ``sense``: unrolled, the path is one straight
-    line over the horizontal run ``d1 + r theta + d2`` and the rise ``z2 - z1``."""
+    line over the horizontal run ``d1 + r theta + d2`` and the rise ``z2 - z1``; a wrap whose two
+    tangent points both lie beyond the cylinder's ends is dropped."""
     (phi1, alpha1), (phi2, alpha2) = angles1, angles2
     theta = _wrap_angle(sense, angles1, angles2)
-    runs = [np.sqrt(max(float(p[:2] @ p[:2]) - radius**2, 0.0)) for p in (start, end)]
+    first_run, last_run = (np.sqrt(np.maximum(_dot(p[:, :2], p[:, :2]) - radius**2, 0.0)) for p in (start, end))
     arc_run = radius * theta
-    run = runs[0] + arc_run + runs[1]
-    rise = end[2] - start[2]
-    heights = (start[2] + rise * runs[0] / run, start[2] + rise * (runs[0] + arc_run) / run) if run > 0 else (start[2], end[2])
-    if all(abs(h) > length / 2 for h in heights):
-        return None
+    run = first_run + arc_run + last_run
+    rise = end[:, 2] - start[:, 2]
+    along = np.where(run > 0, run, 1.0)
+    heights = (np.where(run > 0, start[:, 2] + rise * first_run / along, start[:, 2]),
+               np.where(run > 0, start[:, 2] + rise * (first_run + arc_run) / along, end[:, 2]))
+    within = (np.abs(heights[0]) <= length / 2) | (np.abs(heights[1]) <= length / 2)
     angles = (phi1 + sense * alpha1, phi2 - sense * alpha2)
-    tangents = tuple(np.array([radius * np.cos(a), radius * np.sin(a), h]) for a, h in zip(angles, heights))
-    return CylinderWrap(tangents, float(np.hypot(arc_run, heights[1] - heights[0])), mandatory)
+    tangents = np.stack([np.stack([radius * np.cos(a), radius * np.sin(a), h], axis=1) for a, h in zip(angles, heights)], axis=1)
+    return Wraps(wraps & within, tangents, np.hypot(arc_run, heights[1] - heights[0]), mandatory)
+
+
+def sphere_wraps(starts, ends, radius_mm: float) -> Wraps:
+    """:func:`sphere_wrap` of a batch of segments (``(n, 3)`` each)."""
+    starts, ends = np.asarray(starts, float).reshape(-1, 3), np.asarray(ends, float).reshape(-1, 3)
+    normal = np.cross(starts, ends)
+    # a line through the centre: any great circle
+    through = np.linalg.norm(normal, axis=1) < 1e-12 * np.maximum(1.0, _dot(starts, starts))
+    helper = np.where((np.abs(starts[:, 0]) < 0.9 * np.linalg.norm(starts, axis=1))[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    normal = np.where(through[:, None], np.cross(starts, helper), normal)
+    x = starts / np.linalg.norm(starts, axis=1)[:, None]
+    z = normal / np.linalg.norm(normal, axis=1)[:, None]
+    basis = np.stack([x, np.cross(z, x), z], axis=2)  # columns: in-plane x, y; the plane's normal as the cylinder's axis
+    wraps = cylinder_wraps(np.einsum("nij,ni->nj", basis, starts), np.einsum("nij,ni->nj", basis, ends), radius_mm, 4 * radius_mm, "all")
+    return Wraps(wraps.wraps, np.einsum("nij,nkj->nki", basis, wraps.tangents), wraps.arc_mm, wraps.mandatory)
 
 
 def sphere_wrap(start, end, radius_mm: float) -> CylinderWrap | None:
@@ -231,73 +276,139 @@ def sphere_wrap(start, end, radius_mm: float) -> CylinderWrap | None:
     sphere of ``radius_mm``, or ``None`` where the segment does not cut it (OpenSim's
     ``WrapSphere`` with every side active): the great circle in the plane of the centre and the
     two ends, i.e. :func:`cylinder_wrap` in that plane's coordinates."""
-    start, end = np.asarray(start, float), np.asarray(end, float)
-    normal = np.cross(start, end)
-    if np.linalg.norm(normal) < 1e-12 * max(1.0, float(start @ start)):  # the line runs through the centre: any great circle
-        normal = np.cross(start, [1.0, 0.0, 0.0] if abs(start[0]) < 0.9 * np.linalg.norm(start) else [0.0, 1.0, 0.0])
-    x = start / np.linalg.norm(start)
-    z = normal / np.linalg.norm(normal)
-    basis = np.column_stack([x, np.cross(z, x), z])  # in-plane x, y; the plane's normal as the cylinder's axis
-    wrap = cylinder_wrap(basis.T @ start, basis.T @ end, radius_mm, 4 * radius_mm, "all")
-    if wrap is None:
-        return None
-    return CylinderWrap(tuple(basis @ t for t in wrap.tangents), wrap.arc_mm, wrap.mandatory)
+    return sphere_wraps(start, end, radius_mm).first()
+
+
+def surface_wraps(surface: WrapSurface, starts, ends) -> Wraps:
+    """The wraps of a batch of segments (``(n, 3)`` mm each, in ``surface``'s frame) over ``surface``."""
+    if surface.type == "sphere":
+        return sphere_wraps(starts, ends, surface.radius_mm)
+    return cylinder_wraps(starts, ends, surface.radius_mm, surface.length_mm, surface.quadrant)
 
 
 def surface_wrap(surface: WrapSurface, start, end) -> CylinderWrap | None:
     """The wrap of a segment (mm, in ``surface``'s frame) over ``surface``, or ``None``."""
-    if surface.type == "sphere":
-        return sphere_wrap(start, end, surface.radius_mm)
-    return cylinder_wrap(start, end, surface.radius_mm, surface.length_mm, surface.quadrant)
+    return surface_wraps(surface, start, end).first()
 
 
 # ----------------------------------------------------------------------------------------------
 # paths
 # ----------------------------------------------------------------------------------------------
-def _material_point(posture: Posture, bone: str, local, attachment: str | None = None, surface: str | None = None) -> PathPoint:
-    local = np.asarray(local, dtype=float)
-    return PathPoint(bone, local, (posture.bones[bone] @ np.append(local, 1.0))[:3], attachment, surface)
+#: kinds of a :class:`LinePaths` segment: a straight segment, an arc on a wrapping surface, or
+#: one collapsed to a point (a slot for tangent points where that frame's path does not wrap)
+STRAIGHT, ARC, COLLAPSED = 0, 1, 2
 
 
-def _apply(frame, point) -> np.ndarray:
-    return (frame @ np.append(point, 1.0))[:3]
+def _transform(frames, points) -> np.ndarray:
+    """``(n, 3)`` points moved by ``(n, 4, 4)`` frames (or one frame)."""
+    frames = np.asarray(frames, float)
+    return (frames[..., :3, :3] @ np.asarray(points, float)[..., None])[..., 0] + frames[..., :3, 3]
 
 
-def _wrap_over(surface: WrapSurface, posture: Posture, points: list[PathPoint], arcs: list) -> tuple[list, list]:
-    """``points`` and ``arcs`` with the segment ``surface`` wraps (OpenSim's choice: the first
+@dataclass(frozen=True)
+class LinePaths:
+    """The paths of one action line at ``n`` postures, on one layout of ``m`` point slots: per
+    posture and slot the point's bone (an index into ``bones``), its position in the bone's
+    frame and in ``O0`` (mm); ``labels`` the slots' attachment and surface names; per segment
+    between consecutive slots its kind (:data:`STRAIGHT`, :data:`ARC`, :data:`COLLAPSED`) and
+    arc length (mm, 0 unless an arc).  Where a posture's path does not wrap over a surface, its
+    two tangent slots are copies of the segment's first point joined by collapsed segments, so
+    the path keeps its shape without them."""
+
+    line: str
+    bones: list[str]
+    bone: np.ndarray
+    local: np.ndarray
+    position: np.ndarray
+    labels: list[tuple[str | None, str | None]]
+    kinds: np.ndarray
+    arcs: np.ndarray
+
+    def lengths_mm(self) -> np.ndarray:
+        """The path length at each posture (mm, ``(n,)``)."""
+        spans = np.linalg.norm(np.diff(self.position, axis=1), axis=2)
+        return np.where(self.kinds == STRAIGHT, spans, 0.0).sum(axis=1) + self.arcs.sum(axis=1)
+
+    def path(self, index: int) -> Path:
+        """The path at posture ``index``, without the collapsed slots."""
+        def point(slot):
+            attachment, surface = self.labels[slot]
+            return PathPoint(self.bones[self.bone[index, slot]], self.local[index, slot], self.position[index, slot], attachment, surface)
+
+        points, arcs = [point(0)], []
+        for segment, kind in enumerate(self.kinds[index]):
+            if kind != COLLAPSED:
+                points.append(point(segment + 1))
+                arcs.append(float(self.arcs[index, segment]) if kind == ARC else None)
+        return Path(self.line, points, arcs)
+
+
+def _wrap_over(surface: WrapSurface, frames: dict[str, np.ndarray], paths: LinePaths) -> LinePaths:
+    """``paths`` with, at each posture, the segment ``surface`` wraps (OpenSim's choice: the first
     it must wrap, else the least lengthening) replaced by tangent point, helix, tangent point."""
-    to_surface = inverse(posture.bones[surface.bone] @ np.asarray(surface.frame, float))
-    best, best_change = None, np.inf
-    for index, (a, b, arc) in enumerate(zip(points, points[1:], arcs)):
-        if arc is not None:
+    surface_frame = np.asarray(surface.frame, float)
+    to_surface = inverse(frames[surface.bone] @ surface_frame)
+    count, segments = paths.kinds.shape
+    chosen, best_change, settled = np.full(count, -1), np.full(count, np.inf), np.zeros(count, bool)
+    wraps = {}
+    for index in range(segments):
+        candidate = paths.kinds[:, index] == STRAIGHT
+        if not candidate.any():
             continue
-        start, end = _apply(to_surface, a.position), _apply(to_surface, b.position)
-        wrap = surface_wrap(surface, start, end)
-        if wrap is None:
+        start, end = _transform(to_surface, paths.position[:, index]), _transform(to_surface, paths.position[:, index + 1])
+        wraps[index] = wrap = surface_wraps(surface, start, end)
+        change = wrap.lengths_mm(start, end) - np.linalg.norm(end - start, axis=1)
+        wrapping = candidate & wrap.wraps & ~settled
+        better = wrapping & (wrap.mandatory | (change < best_change))
+        chosen[better], best_change[better] = index, change[better]
+        settled |= wrapping & wrap.mandatory
+    if (chosen < 0).all():
+        return paths
+    # every segment i becomes i -> tangent -> tangent -> i + 1: slot 3 i is the old point i
+    bone, local, position = (np.concatenate([np.repeat(a[:, :-1], 3, axis=1), a[:, -1:]], axis=1)
+                             for a in (paths.bone, paths.local, paths.position))
+    kinds = np.repeat(paths.kinds, 3, axis=1)
+    kinds[:, 0::3] = kinds[:, 1::3] = COLLAPSED
+    arcs = np.zeros_like(kinds, dtype=float)
+    arcs[:, 2::3] = paths.arcs
+    surface_bone = paths.bones.index(surface.bone)
+    for index, wrap in wraps.items():
+        rows = np.flatnonzero(chosen == index)
+        if not rows.size:
             continue
-        change = wrap.length_mm(start, end) - float(np.linalg.norm(end - start))
-        if wrap.mandatory or change < best_change:
-            best, best_change = (index, wrap), change
-        if wrap.mandatory:
-            break
-    if best is None:
-        return points, arcs
-    index, wrap = best
-    frame = np.asarray(surface.frame, float)
-    tangents = [_material_point(posture, surface.bone, _apply(frame, t), surface=surface.name) for t in wrap.tangents]
-    return points[:index + 1] + tangents + points[index + 1:], arcs[:index] + [None, wrap.arc_mm, None] + arcs[index + 1:]
+        for offset in (1, 2):
+            local[rows, 3 * index + offset] = _transform(surface_frame, wrap.tangents[rows, offset - 1])
+            position[rows, 3 * index + offset] = _transform(frames[surface.bone][rows], local[rows, 3 * index + offset])
+            bone[rows, 3 * index + offset] = surface_bone
+        kinds[rows, 3 * index:3 * index + 3] = (STRAIGHT, ARC, STRAIGHT)
+        arcs[rows, 3 * index + 1], arcs[rows, 3 * index + 2] = wrap.arc_mm[rows], 0.0
+    tangent_labels = [(None, surface.name)] * 2
+    labels = [label for slot in paths.labels[:-1] for label in (slot, *tangent_labels)] + paths.labels[-1:]
+    return LinePaths(paths.line, paths.bones, bone, local, position, labels, kinds, arcs)
+
+
+def line_paths(model: Model, frames: dict[str, np.ndarray], line_name: str) -> LinePaths:
+    """The paths of action line ``line_name`` at ``n`` postures at once: ``frames`` every bone's
+    geometric frames in ``O0`` (``(n, 4, 4)``, mm); straight segments through the attachment
+    centroids (seed eq. 5.4), wrapped over the line's wrapping surfaces in order."""
+    line = model.action_line(line_name)
+    attachments = [model.attachment(name) for name in line.attachments]
+    bones = list(frames)
+    count = len(next(iter(frames.values())))
+    local = np.broadcast_to(np.array([a.centroid for a in attachments], float), (count, len(attachments), 3)).copy()
+    position = np.stack([_transform(frames[a.bone], local[:, slot]) for slot, a in enumerate(attachments)], axis=1)
+    bone = np.tile([bones.index(a.bone) for a in attachments], (count, 1))
+    paths = LinePaths(line.name, bones, bone, local, position, [(a.name, None) for a in attachments],
+                      np.full((count, len(attachments) - 1), STRAIGHT), np.zeros((count, len(attachments) - 1)))
+    for name in line.wrap_surfaces:
+        paths = _wrap_over(model.wrap_surface(name), frames, paths)
+    return paths
 
 
 def line_path(model: Model, posture: Posture, line_name: str) -> Path:
     """The path of action line ``line_name`` at ``posture`` (from
-    :func:`workbench.model.kinematics.forward_kinematics`): straight segments through the
-    attachment centroids (seed eq. 5.4), wrapped over the line's wrapping surfaces in order."""
-    line = model.action_line(line_name)
-    points = [_material_point(posture, a.bone, a.centroid, a.name) for a in map(model.attachment, line.attachments)]
-    arcs: list[float | None] = [None] * (len(points) - 1)
-    for name in line.wrap_surfaces:
-        points, arcs = _wrap_over(model.wrap_surface(name), posture, points, arcs)
-    return Path(line.name, points, arcs)
+    :func:`workbench.model.kinematics.forward_kinematics`): :func:`line_paths` at one posture."""
+    return line_paths(model, {bone: frame[None] for bone, frame in posture.bones.items()}, line_name).path(0)
 
 
 def path_polyline(model: Model, posture: Posture, path: Path, *, step_mm: float = 2.0) -> np.ndarray:
@@ -319,7 +430,7 @@ def _arc_points(surface: WrapSurface, posture: Posture, previous: PathPoint, a: 
 
     frame = posture.bones[surface.bone] @ np.asarray(surface.frame, float)
     to_surface = inverse(frame)
-    start, end, before = (_apply(to_surface, p.position) for p in (a, b, previous))
+    start, end, before = (_transform(to_surface, p.position) for p in (a, b, previous))
     rise = end[2] - start[2] if surface.type == "cylinder" else 0.0
     if surface.type == "cylinder":
         axis = np.array([0.0, 0.0, 1.0]) * np.sign(np.cross(start, start - before)[2])
@@ -331,7 +442,7 @@ def _arc_points(surface: WrapSurface, posture: Posture, previous: PathPoint, a: 
     count = max(int(arc / step_mm), 1)
     for t in np.arange(1, count) / count:
         point = Rotation.from_rotvec(t * turn * axis).apply(base) + [0.0, 0.0, start[2] * (surface.type == "cylinder") + t * rise]
-        yield _apply(frame, point)
+        yield _transform(frame, point)
 
 
 def line_lengths(model: Model, posture: Posture) -> dict[str, float]:

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from workbench.model.kinematics import Posture, forward_kinematics
-from workbench.model.paths import line_path
+from workbench.model.kinematics import forward_kinematics
+from workbench.model.paths import STRAIGHT, line_path, line_paths
 
 from workbench_dynamics.multibody import MM, Multibody
 
@@ -39,31 +39,54 @@ def moment_arms(body: Multibody, q, *, lines: list[str] | None = None) -> np.nda
     >>> bool(abs(arms[0, column]) > 5)  # brachialis crosses the elbow
     True
     """
+    return moment_arms_along(body, np.asarray(q, float)[None], lines=lines)[0]
+
+
+def moment_arms_along(body: Multibody, qs, *, lines: list[str] | None = None) -> np.ndarray:
+    """:func:`moment_arms` at every row of ``qs`` (``(frames, nq)``, rad / m) at once: ``(frames,
+    lines, coordinates)``, mm -- each line's paths at all the frames in one pass
+    (:func:`workbench.model.paths.line_paths`), Pinocchio called once per frame."""
     model = body.source
     names = lines if lines is not None else [line.name for line in model.action_lines]
-    posture = Posture(body.bone_frames(q), {}, {})  # the bones are all a path needs
-    body.update_jacobians(q)
-    rows, units, points, joints, signs = [], [], [], [], []
+    qs = np.atleast_2d(np.asarray(qs, float))
+    used = _bones_of(model, names)
+    frames, jacobians = body.kinematics_along(qs, bones=used)
+    joint_of = {bone: body.bone_placements[bone][0] for bone in used}
+    # every line's segments side by side (frames x segments), then all the rates at once
+    starts, ends, start_joints, end_joints, straight, line_of = [], [], [], [], [], []
     for row, name in enumerate(names):
-        for start, end, unit in line_path(model, posture, name).straight_segments():
-            for point, sign in ((end, 1.0), (start, -1.0)):
-                rows.append(row)
-                units.append(unit)
-                points.append(point.position)
-                joints.append(body.bone_placements[point.bone][0])
-                signs.append(sign)
-    arms = np.zeros((len(names), len(body.coordinates)))
-    if rows:
-        # d|p_end - p_start| / dq = u . (J(p_end) - J(p_start)), J(p) = J_v - [p - o]x J_w for the
-        # point's joint: u . J(p) = u . J_v + ((p - o) x u) . J_w, all segments at once
-        linear, angular, origins = body.joint_jacobians(np.unique(joints))
-        joints = np.asarray(joints)
-        units = np.asarray(units) * np.asarray(signs)[:, None]
-        lever = np.asarray(points) * MM - origins[joints]
-        rates = np.einsum("si,sin->sn", units, linear[joints]) + np.einsum("si,sin->sn", np.cross(lever, units), angular[joints])
-        np.add.at(arms, np.asarray(rows), -rates)
+        paths = line_paths(model, frames, name)
+        joints = np.array([joint_of[bone] for bone in paths.bones])[paths.bone]
+        starts.append(paths.position[:, :-1])
+        ends.append(paths.position[:, 1:])
+        start_joints.append(joints[:, :-1])
+        end_joints.append(joints[:, 1:])
+        straight.append(paths.kinds == STRAIGHT)
+        line_of += [row] * paths.kinds.shape[1]
+    starts, ends, straight = np.concatenate(starts, axis=1), np.concatenate(ends, axis=1), np.concatenate(straight, axis=1)
+    spans = ends - starts
+    lengths = np.linalg.norm(spans, axis=2)
+    straight &= lengths > 0
+    units = np.where(straight[..., None], spans / np.where(straight, lengths, 1.0)[..., None], 0.0)
+    # d|p_end - p_start| / dq = u . (J(p_end) - J(p_start)); with the world Jacobian (linear part
+    # at O0's origin) u . J(p) = (u . J_v + (p x u) . J_w) on the columns that move p's joint
+    rates = 0.0
+    for points, joints, sign in ((ends, end_joints, 1.0), (starts, start_joints, -1.0)):
+        along = units @ jacobians[:, :3] + np.cross(points * MM, units) @ jacobians[:, 3:]
+        rates = rates + sign * along * body.supports[np.concatenate(joints, axis=1)]
+    # each line's row: minus the sum of its segments' rates
+    arms = -((np.arange(len(names))[:, None] == np.array(line_of)) @ rates)
     # the Jacobians are in m per rad (or m per m): convert the length change to mm
     return arms / MM * np.array([1.0 if c.rotational else MM for c in body.coordinates])
+
+
+def _bones_of(model, lines: list[str]) -> list[str]:
+    """The bones ``lines``' paths can touch: their attachments' and wrapping surfaces' bones."""
+    bones = []
+    for name in lines:
+        line = model.action_line(name)
+        bones += [model.attachment(a).bone for a in line.attachments] + [model.wrap_surface(w).bone for w in line.wrap_surfaces]
+    return list(dict.fromkeys(bones))
 
 
 def path_lengths(body: Multibody, q, *, lines: list[str] | None = None) -> np.ndarray:

@@ -25,6 +25,7 @@ that density (kg/m^3; trimesh's mass properties).
 
 from __future__ import annotations
 
+from functools import cached_property
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -149,6 +150,39 @@ class Multibody:
             frame[:3, 3] /= MM
             frames[bone] = frame
         return frames
+
+    def kinematics_along(self, qs, *, bones) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """At each row of ``qs`` (rad / m): ``bones``' geometric frames (``(frames, 4, 4)`` each,
+        mm) and Pinocchio's world Jacobian (``(frames, 6, nv)``, m and rad: column ``k`` the
+        motion of coordinate ``k``, its linear part the velocity of the point at ``O0``'s origin;
+        a point carried by joint ``j`` moves only by the columns ``supports[j]``) -- one Pinocchio
+        pass per row."""
+        joints = sorted({self.bone_placements[bone][0] for bone in bones})
+        qs = np.atleast_2d(qs)
+        placed = np.empty((len(qs), len(joints), 4, 4))
+        jacobians = np.empty((len(qs), 6, self.pin_model.nv))
+        for row, q in enumerate(qs):
+            self.update_jacobians(q)
+            placed[row] = [self.data.oMi[joint_id].homogeneous for joint_id in joints]
+            jacobians[row] = self.data.J
+        frames = {}
+        for bone in bones:
+            joint_id, placement = self.bone_placements[bone]
+            frames[bone] = placed[:, joints.index(joint_id)] @ placement
+            frames[bone][:, :3, 3] /= MM
+        return frames, jacobians
+
+    @cached_property
+    def supports(self) -> np.ndarray:
+        """``(njoints, nv)``: which coordinates move the points carried by each joint (its own
+        and its ancestors'; none for joint 0, the ground)."""
+        model = self.pin_model
+        moved = np.zeros((model.njoints, model.nv), bool)
+        for joint_id in range(1, model.njoints):
+            for ancestor in list(model.supports[joint_id])[1:]:
+                joint = model.joints[ancestor]
+                moved[joint_id, joint.idx_v:joint.idx_v + joint.nv] = True
+        return moved
 
     def joint_jacobians(self, joint_ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Linear and angular Jacobians (``(n_joints, 3, nv)``, world-aligned, at each joint's

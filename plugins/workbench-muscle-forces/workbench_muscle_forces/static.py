@@ -49,7 +49,7 @@ from workbench.errors import WorkbenchError
 from workbench.model.export import max_isometric_force
 
 from workbench_dynamics.inverse import inverse_dynamics
-from workbench_dynamics.moment_arms import moment_arms, path_lengths
+from workbench_dynamics.moment_arms import moment_arms, moment_arms_along, path_lengths
 from workbench_dynamics.motion import Motion, derivatives
 from workbench_dynamics.multibody import Multibody
 
@@ -166,8 +166,11 @@ def static_optimization(body: Multibody, motion: Motion, *, criterion: str = "st
     residuals = np.zeros((len(motion.time), len(body.names)))
     kkt = np.zeros(len(motion.time))
     bounds = np.zeros_like(forces)
+    postures = values * body.scales
+    arms = moment_arms_along(body, postures, lines=sharing.lines)
     for frame in range(len(motion.time)):
-        forces[frame], residuals[frame], kkt[frame] = sharing(values[frame] * body.scales, torques[frame])
+        lengths = path_lengths(body, postures[frame], lines=sharing.lines) if force_length else None
+        forces[frame], residuals[frame], kkt[frame] = sharing.share(arms[frame], torques[frame], lengths=lengths)
         bounds[frame] = sharing.bounds
     return StaticResult(motion.time, sharing.lines, list(body.names), forces, residuals, sharing.max_forces, criterion, kkt,
                         sharing.balanced, bounds)
@@ -199,7 +202,7 @@ class ForceSharing:
         self.units = line_parameters(model, self.lines, strength_mpa=strength_mpa) if force_length else None
         self.previous = None
         self.bounds = self.max_forces
-        self.active_set = _ActiveSetStages(len(self.lines), reference=self._reference_stages)
+        self.active_set = _ActiveSetStages(self.strengths, reference=self._reference_stages)
 
     def __call__(self, q, tau) -> tuple[np.ndarray, np.ndarray, float]:
         lengths = path_lengths(self.body, q, lines=self.lines) if self.units is not None else None
@@ -216,10 +219,13 @@ class ForceSharing:
         tau = np.asarray(tau, float)
         moments = arms[:, self.columns].T * self.max_forces / 1000.0
         torques = tau[self.columns] / 1000.0
+        witness = None
         if not moments.any():
             problem, solution = _Frame(self.strengths, moments, np.zeros_like(torques), self.power, upper), np.zeros(len(upper))
         elif self.solver == "daqp":
+            self.active_set.multipliers = None
             problem, solution = self.active_set(_Frame(self.strengths, moments, torques, self.power, upper))
+            witness = self.active_set.multipliers if self.power == 2 else None
         else:
             problem = _Frame(self.strengths, moments, _reachable(moments, torques, upper), self.power, upper)
             solution = _solve_qp(problem, self.solver, self.previous)
@@ -227,7 +233,7 @@ class ForceSharing:
         if self.power != 2:
             solution = _solve_power(problem, solution)
         forces = solution * self.max_forces
-        return forces, tau - forces @ arms, kkt_violation(problem, solution)
+        return forces, tau - forces @ arms, kkt_violation(problem, solution, multipliers=witness)
 
     def _reference_stages(self, problem: _Frame) -> tuple[_Frame, np.ndarray]:
         """The reference stages (BVLS, then Clarabel), for a frame DAQP fails on."""
@@ -238,18 +244,24 @@ class ForceSharing:
 
 class _ActiveSetStages:
     """The ``p = 2`` stages of one frame by DAQP (see the module docstring), each warm-started
-    from its previous frame's solution; ``reference`` takes a frame DAQP fails on."""
+    from the previous frame's; ``reference`` takes a frame DAQP fails on."""
 
-    def __init__(self, count: int, *, reference):
-        self.count, self.reference = count, reference
+    def __init__(self, strengths: np.ndarray, *, reference):
+        self.count, self.reference = len(strengths), reference
+        self.hessian = np.diag(2 * strengths**2)
         self.previous_criterion = self.previous_residual = None
+        #: whether the previous frame had residuals: then its neighbour most likely has too, and
+        #: trying the criterion stage on the whole torque first would only find it infeasible
+        self.had_residuals = False
+        #: the last criterion stage's equality multipliers (N m per unit stress^2; 0 on empty rows)
+        self.multipliers = None
 
     def __call__(self, problem: _Frame) -> tuple[_Frame, np.ndarray]:
         """The frame's problem with its reachable target (stage 1) and the criterion's solution."""
         # a coordinate no line acts on is an empty row: kept out of DAQP's equalities (its target
         # is reachable only when zero)
         acting = np.abs(problem.moments).max(axis=1) > 0
-        if not problem.target[~acting].any():
+        if not self.had_residuals and not problem.target[~acting].any():
             solution = self._criterion(problem, acting)
             if solution is not None:
                 return problem, solution
@@ -257,6 +269,7 @@ class _ActiveSetStages:
         if best is None:
             return self.reference(problem)
         reachable = _Frame(problem.strength, problem.moments, problem.moments @ best, problem.power, problem.upper)
+        self.had_residuals = bool(np.abs(reachable.target - problem.target).max() > DAQP_OPTIONS["primal_tol"])
         solution = self._criterion(reachable, acting)
         return (reachable, solution) if solution is not None else self.reference(problem)
 
@@ -268,13 +281,15 @@ class _ActiveSetStages:
         rows = int(acting.sum())
         sense = np.concatenate([np.full(self.count, DAQP_INEQUALITY, np.int32), np.full(rows, DAQP_EQUALITY, np.int32)])
         target = problem.target[acting]
-        solution, _, status, _ = daqp.solve(np.diag(2 * problem.strength**2), np.zeros(self.count), np.ascontiguousarray(problem.moments[acting]),
-                                            np.concatenate([problem.upper, target]), np.concatenate([np.zeros(self.count), target]), sense,
-                                            **self._start(self.previous_criterion), **DAQP_OPTIONS)
+        solution, _, status, info = daqp.solve(self.hessian, np.zeros(self.count), np.ascontiguousarray(problem.moments[acting]),
+                                               np.concatenate([problem.upper, target]), np.concatenate([np.zeros(self.count), target]), sense,
+                                               **self._start_criterion(rows), **DAQP_OPTIONS)
         if status != DAQP_OPTIMAL:
             return None
-        self.previous_criterion = solution = np.clip(solution, 0.0, problem.upper)
-        return solution
+        self.previous_criterion = info["lam"]
+        self.multipliers = np.zeros(len(acting))
+        self.multipliers[acting] = info["lam"][self.count:]
+        return np.clip(solution, 0.0, problem.upper)
 
     def _least_squares(self, problem: _Frame) -> np.ndarray | None:
         """Stage 1: ``min |moments x - target|`` over the bounds, ``None`` if DAQP fails."""
@@ -283,15 +298,18 @@ class _ActiveSetStages:
         moments = problem.moments
         best, _, status, _ = daqp.solve(moments.T @ moments, -moments.T @ problem.target, np.zeros((0, self.count)), problem.upper,
                                         np.zeros(self.count), np.full(self.count, DAQP_INEQUALITY, np.int32),
-                                        **self._start(self.previous_residual), **DAQP_LEAST_SQUARES_OPTIONS)
+                                        **({} if self.previous_residual is None else {"primal_start": self.previous_residual}),
+                                        **DAQP_LEAST_SQUARES_OPTIONS)
         if status != DAQP_OPTIMAL:
             return None
         self.previous_residual = best = np.clip(best, 0.0, problem.upper)
         return best
 
-    @staticmethod
-    def _start(previous) -> dict:
-        return {} if previous is None else {"primal_start": previous}
+    def _start_criterion(self, rows: int) -> dict:
+        """The previous frame's multipliers as the criterion stage's start (its active set):
+        measured ~2x faster than its solution as a primal start."""
+        previous = self.previous_criterion
+        return {"dual_start": previous} if previous is not None and len(previous) == self.count + rows else {}
 
 
 def chosen_names(names, available: list[str], what: str, option: str) -> list[str]:
@@ -388,20 +406,23 @@ def _polish(weights: np.ndarray, problem: _Frame, x: np.ndarray, *, active: floa
     return x
 
 
-def kkt_violation(problem: _Frame, x: np.ndarray, *, active: float = 1e-6) -> float:
+def kkt_violation(problem: _Frame, x: np.ndarray, *, multipliers: np.ndarray | None = None, active: float = 1e-6) -> float:
     """Largest violation of the KKT conditions of the criterion stage at ``x`` (normalised
     units): primal feasibility (equality, bounds) and stationarity ``g + M^T nu - mu_low +
-    mu_high = 0`` with ``mu >= 0`` only on the active bounds -- the multipliers not taken from the
-    solver but recovered: ``nu`` by least squares on the free variables, the bounds' ``mu`` from
-    it; when those do not certify the point (``nu`` not fixed by the free variables alone), by a
-    non-negative least squares over all of them (scipy's ``nnls``)."""
+    mu_high = 0`` with ``mu >= 0`` only on the active bounds.  The conditions are evaluated here,
+    whatever produced ``x``: ``multipliers`` is only a candidate ``nu`` (the solver's; by least
+    squares on the free variables when ``None``), the bounds' ``mu`` follow from it, and when it
+    does not certify the point the multipliers are recovered by a non-negative least squares
+    over all of them (scipy's ``nnls``), so a bad candidate cannot hide a violation -- it can
+    only cost the nnls."""
     gradient = problem.gradient(x)
     at_lower, at_upper = x <= active, x >= problem.upper - active
     scale = max(1.0, float(np.abs(gradient).max()))
     feasibility = max(float(np.abs(problem.moments @ x - problem.target).max(initial=0.0)),
                       float(np.clip(-x, 0, None).max()), float(np.clip(x - problem.upper, 0, None).max()))
     free = ~(at_lower | at_upper)
-    multipliers = np.linalg.lstsq(problem.moments[:, free].T, -gradient[free], rcond=None)[0]
+    if multipliers is None:
+        multipliers = np.linalg.lstsq(problem.moments[:, free].T, -gradient[free], rcond=None)[0]
     # what the bounds' multipliers must absorb: mu_low = stationary on the lower bounds, -mu_high on the upper ones
     stationary = gradient + problem.moments.T @ multipliers
     unbalanced = np.where(at_lower, np.clip(-stationary, 0, None), np.where(at_upper, np.clip(stationary, 0, None), np.abs(stationary)))
