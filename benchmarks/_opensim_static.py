@@ -1,13 +1,13 @@
 """OpenSim's static optimisation of a motion, run by ``bench_muscle_forces.py`` in an interpreter
 that has OpenSim (not in the workbench's process: OpenSim and CasADi cannot share one).
 
-    python _opensim_static.py MODEL.osim MOTION.mot FREE_COORDINATE OUT_DIR
+    python _opensim_static.py MODEL.osim MOTION.mot FREE OUT_DIR
 
-Every coordinate but FREE_COORDINATE is locked, so OpenSim balances that one alone; muscles
+FREE: one coordinate (every other locked, so OpenSim balances that one alone) or ``all``; muscles
 become ideal force generators on their paths (PathActuators, F = a F_max, 0 <= a <= 1), the
-criterion ``sum a^2``;
-one reserve actuator on the free coordinate, of optimal force 1 N m, so it carries only what
-the muscles cannot.  Writes OUT_DIR/forces.json: times, muscle names, forces (N), the seconds
+criterion ``sum a^2``; one reserve actuator on each free coordinate, of optimal force 1 N m, so
+it carries mostly what the muscles cannot (a penalty: a residual of 1 N m costs as much as one
+line at full force).  Writes OUT_DIR/forces.json: times, muscle names, forces (N), the seconds
 per frame of the analysis.
 """
 
@@ -40,17 +40,20 @@ def main(model_path, motion_path, free, out_dir):
     out_dir = Path(out_dir)
     model = osim.Model(model_path)
     coordinates = model.getCoordinateSet()
+    names = [coordinates.get(index).getName() for index in range(coordinates.getSize())]
+    chosen = names if free == "all" else [free]
     for index in range(coordinates.getSize()):
         coordinate = coordinates.get(index)
-        coordinate.set_locked(coordinate.getName() != free)
+        coordinate.set_locked(coordinate.getName() not in chosen)
         coordinate.set_clamped(False)
     _ideal_actuators(model)
-    reserve = osim.CoordinateActuator(free)
-    reserve.setName(f"reserve_{free}")
-    reserve.setOptimalForce(1.0)
-    reserve.setMinControl(-1e6)
-    reserve.setMaxControl(1e6)
-    model.addForce(reserve)
+    for name in chosen:
+        reserve = osim.CoordinateActuator(name)
+        reserve.setName(f"reserve_{name}")
+        reserve.setOptimalForce(1.0)
+        reserve.setMinControl(-1e6)
+        reserve.setMaxControl(1e6)
+        model.addForce(reserve)
     motion = osim.Storage(motion_path)
     start, end = motion.getFirstTime(), motion.getLastTime()
     model.printToXML(str(out_dir / "model_with_reserve.osim"))

@@ -1,23 +1,29 @@
 """Static optimisation of the upper-limb template against OpenSim's, in one run.
 
-    python benchmarks/bench_muscle_forces.py [--opensim-python PATH]
+    python benchmarks/bench_muscle_forces.py [--opensim-python PATH] [--repeats 5] [--skip-dynamic]
 
 The elbow flexion of ``bench_dynamics.py`` (-10 -> -100 deg in 1 s, 101 frames) with 2 kg at the
-wrist, the elbow (UH.theta_u) balanced alone by the 34 action lines, criterion sum (F/F_max)^2:
+wrist, 34 action lines, criterion sum (F/F_max)^2, two problems:
 
-* workbench: ``static_optimization(..., coordinates=["UH.theta_u"])`` (Clarabel), and the full
-  11-coordinate problem;
-* OpenSim 4.6 (its own interpreter, ``--opensim-python`` or ``$WORKBENCH_OPENSIM_PYTHON``):
-  AnalyzeTool + StaticOptimization on the exported ``.osim``, every other coordinate locked, the
-  muscles as ideal force generators on the same (wrapped) paths -- ``_opensim_static.py``.
+* "elbow alone": ``static_optimization(..., coordinates=["UH.theta_u"])``;
+* "all 11 coordinates" (the issue's "10 DOF x 34 lines" case; the template has 11): every
+  coordinate balanced, the girdle's with residuals (stage 1) where the lines cannot.
 
-Prints the largest force difference (% of F_max), time per frame and the ratio.
+Ours: DAQP (the default), best of ``--repeats`` runs after a warm-up, per frame: the moment arms
+of all frames (wrapped paths, Pinocchio), the solve (both stages and the KKT check) and the whole
+``static_optimization`` call (inverse dynamics included); the largest force difference from the
+reference solver (BVLS + Clarabel through qpsolvers, % of F_max).
+OpenSim 4.6 (its own interpreter, ``--opensim-python`` or ``$WORKBENCH_OPENSIM_PYTHON``):
+AnalyzeTool + StaticOptimization on the exported ``.osim``, the problem's other coordinates
+locked, the muscles as ideal force generators on the same (wrapped) paths, a reserve actuator
+(1 N m) on each free coordinate -- ``_opensim_static.py``; its seconds per frame, the ratio
+OpenSim / ours (whole call) and the largest force difference (% of F_max).
 
-Then the dynamic optimisation (CasADi + IPOPT) of the seed's 1-DOF elbow -- biceps long head,
-brachialis, brachioradialis; UH.theta_u -45 -> -135 deg in 1 s, minimum jerk -- with 2 kg and
-with the seed's 10 kg at the wrist, 21 nodes: wall time, IPOPT iterations, largest tracking error
-(deg), largest reserve (N mm) and the largest force difference from the static optimisation with
-force-length at the same nodes (% of its peak).
+Then (unless ``--skip-dynamic``) the dynamic optimisation (CasADi + IPOPT) of the seed's 1-DOF
+elbow -- biceps long head, brachialis, brachioradialis; UH.theta_u -45 -> -135 deg in 1 s,
+minimum jerk -- with 2 kg and with the seed's 10 kg at the wrist, 21 nodes: wall time, IPOPT
+iterations, largest tracking error (deg), largest reserve (N mm) and the largest force difference
+from the static optimisation with force-length at the same nodes (% of its peak).
 """
 
 from __future__ import annotations
@@ -76,27 +82,43 @@ def difference_percent(ours, theirs) -> float:
     return worst * 100
 
 
+#: the problems timed: label, the balanced coordinates (None: all), OpenSim's free coordinates
+PROBLEMS = (("elbow alone", ["UH.theta_u"], "theta_u"), ("all 11 coordinates", None, "all"))
+
+
+def best_run(body, motion, coordinates, repeats: int):
+    """The fastest of ``repeats`` runs (after one to warm up imports and caches)."""
+    static_optimization(body, motion, coordinates=coordinates)
+    return min((static_optimization(body, motion, coordinates=coordinates) for _ in range(repeats)), key=lambda r: sum(r.seconds.values()))
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--opensim-python", default=os.environ.get("WORKBENCH_OPENSIM_PYTHON"))
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--skip-dynamic", action="store_true", help="only the static optimisation")
     args = parser.parse_args()
     model, body, motion = loaded_flexion()
     frames = len(motion.time)
-    print(f"machine: {os.cpu_count()} cores; elbow flexion with 2 kg, {frames} frames, 34 action lines")
-    timings = {}
-    for label, coordinates in (("elbow alone", ["UH.theta_u"]), ("all 11 coordinates", None)):
-        began = time.perf_counter()
-        result = static_optimization(body, motion, coordinates=coordinates)
-        timings[label] = ((time.perf_counter() - began) / frames, result)
-    print(f"{'problem':20} {'workbench ms/frame':>19} {'KKT max':>9} {'OpenSim ms/frame':>17} {'ratio':>6} {'|diff| % F_max':>15}")
-    for label, (seconds, result) in timings.items():
-        row = f"{label:20} {seconds * 1e3:19.1f} {result.kkt.max():9.1e}"
-        if args.opensim_python and label == "elbow alone":
+    print(f"machine: {os.cpu_count()} cores, load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}; "
+          f"elbow flexion with 2 kg, {frames} frames, 34 action lines; ms per frame, best of {args.repeats}")
+    print(f"{'problem':20} {'moment arms':>11} {'solve':>7} {'whole':>7} {'KKT max':>9} {'vs Clarabel %':>13} "
+          f"{'OpenSim':>8} {'ratio':>6} {'vs OpenSim %':>12}")
+    for label, coordinates, free in PROBLEMS:
+        result = best_run(body, motion, coordinates, args.repeats)
+        reference = static_optimization(body, motion, coordinates=coordinates, solver="clarabel")
+        per_frame = {phase: seconds / frames * 1e3 for phase, seconds in result.seconds.items()}
+        whole = sum(per_frame.values())
+        row = (f"{label:20} {per_frame['moment arms']:11.3f} {per_frame['solve']:7.3f} {whole:7.3f} {result.kkt.max():9.1e} "
+               f"{np.abs(result.normalised - reference.normalised).max() * 100:13.1e}")
+        if args.opensim_python:
             with tempfile.TemporaryDirectory() as folder:
-                theirs = opensim_static(args.opensim_python, model, body, motion, "theta_u", Path(folder))
-            row += f" {theirs['seconds_per_frame'] * 1e3:17.1f} {theirs['seconds_per_frame'] / seconds:6.1f} {difference_percent(result, theirs):15.3f}"
+                theirs = opensim_static(args.opensim_python, model, body, motion, free, Path(folder))
+            opensim_ms = theirs["seconds_per_frame"] * 1e3
+            row += f" {opensim_ms:8.1f} {opensim_ms / whole:6.0f} {difference_percent(result, theirs):12.3f}"
         print(row)
-    dynamic_elbow()
+    if not args.skip_dynamic:
+        dynamic_elbow()
 
 
 def dynamic_elbow():

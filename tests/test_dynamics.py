@@ -18,7 +18,7 @@ from workbench.model.entities import Model  # noqa: E402
 from workbench.model.kinematics import forward_kinematics  # noqa: E402
 from workbench.model.template import upper_limb  # noqa: E402
 from workbench_dynamics.inverse import inverse_dynamics  # noqa: E402
-from workbench_dynamics.moment_arms import moment_arms, moment_arms_by_differences  # noqa: E402
+from workbench_dynamics.moment_arms import moment_arms, moment_arms_along, moment_arms_by_differences  # noqa: E402
 from workbench_dynamics.motion import Motion, minimum_jerk  # noqa: E402
 from workbench_dynamics.multibody import STANDARD_GRAVITY, PointLoad, build_multibody, merge_point_mass, rest_frames_agree  # noqa: E402
 from workbench_dynamics.simulate import SimulationOptions, simulate  # noqa: E402
@@ -95,6 +95,15 @@ def test_moment_arms_equal_minus_dl_dq(arm):
         numeric = moment_arms_by_differences(arm, q)
         scale = np.abs(analytic).max()
         assert np.abs(analytic - numeric).max() <= 1e-6 * scale
+
+
+def test_moment_arms_of_many_frames_at_once_equal_minus_dl_dq_at_each(arm):
+    """The batched paths mix, frame by frame, wrapped and unwrapped segments of one line."""
+    poses = np.array([arm.rest(), *random_poses(arm, 20, seed=2)])
+    batched = moment_arms_along(arm, poses)
+    for q, analytic in zip(poses, batched):
+        numeric = moment_arms_by_differences(arm, q)
+        assert np.abs(analytic - numeric).max() <= 1e-6 * np.abs(analytic).max()
 
 
 def test_moment_arm_is_the_seed_formula_for_a_straight_line(arm):

@@ -51,6 +51,22 @@ def test_two_solvers_agree(loaded_arm, flexion):
     assert np.abs(clarabel.normalised - osqp.normalised).max() <= 1e-3
 
 
+@pytest.mark.parametrize("coordinates", [None, ["UH.theta_u"]])
+def test_the_daqp_path_equals_the_reference_on_the_benchmark_motion(loaded_arm, coordinates):
+    """DAQP (the default: warm-started, the residual stage only where needed, the moment arms of
+    all frames at once) against BVLS + Clarabel through qpsolvers, on bench_muscle_forces.py's
+    101 frames."""
+    time, values = minimum_jerk([-10.0], [-100.0], 1.0, rate_hz=100)
+    table = np.tile([c.rest for c in loaded_arm.coordinates], (len(time), 1))
+    table[:, loaded_arm.names.index("UH.theta_u")] = values[:, 0]
+    motion = Motion(time, list(loaded_arm.names), table)
+    fast = static_optimization(loaded_arm, motion, coordinates=coordinates)
+    reference = static_optimization(loaded_arm, motion, coordinates=coordinates, solver="clarabel")
+    assert (fast.kkt <= 1e-6).all()
+    assert np.abs(fast.normalised - reference.normalised).max() <= 1e-3
+    assert np.abs(fast.residuals - reference.residuals).max() <= 1e-3 * np.abs(reference.residuals).max()
+
+
 def test_one_coordinate_has_the_closed_form(loaded_arm, flexion):
     """min sum (k x)^2 s.t. sum m_i x_i = t, x >= 0: x_i = t m_i / sum_S m_j^2 on the lines S
     pulling the torque's way (none saturated here)."""

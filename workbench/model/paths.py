@@ -130,7 +130,7 @@ class Wraps:
 
     def lengths_mm(self, starts, ends) -> np.ndarray:
         """The wrapped segments' lengths from ``starts`` to ``ends`` (mm, ``(n,)``)."""
-        return np.linalg.norm(self.tangents[:, 0] - starts, axis=1) + self.arc_mm + np.linalg.norm(ends - self.tangents[:, 1], axis=1)
+        return _norm(self.tangents[:, 0] - starts) + self.arc_mm + _norm(ends - self.tangents[:, 1])
 
     def first(self) -> CylinderWrap | None:
         """The first segment's wrap, ``None`` where it does not wrap."""
@@ -149,8 +149,17 @@ def _side(value) -> np.ndarray:
     return np.where(value >= 0, 1, -1)
 
 
+# row-wise products of (n, 3) arrays: np.linalg.norm and np.cross cost 3-4x more at these sizes
 def _dot(a, b) -> np.ndarray:
     return np.einsum("ni,ni->n", a, b)
+
+
+def _norm(a) -> np.ndarray:
+    return np.sqrt(_dot(a, a))
+
+
+def _cross(a, b) -> np.ndarray:
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2], a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
 
 
 def _closest_to_axis(start, end) -> tuple[np.ndarray, np.ndarray]:
@@ -259,14 +268,14 @@ def _geodesic(start, end, radius: float, length: float, sense, angles1, angles2,
 def sphere_wraps(starts, ends, radius_mm: float) -> Wraps:
     """:func:`sphere_wrap` of a batch of segments (``(n, 3)`` each)."""
     starts, ends = np.asarray(starts, float).reshape(-1, 3), np.asarray(ends, float).reshape(-1, 3)
-    normal = np.cross(starts, ends)
+    normal = _cross(starts, ends)
     # a line through the centre: any great circle
-    through = np.linalg.norm(normal, axis=1) < 1e-12 * np.maximum(1.0, _dot(starts, starts))
-    helper = np.where((np.abs(starts[:, 0]) < 0.9 * np.linalg.norm(starts, axis=1))[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
-    normal = np.where(through[:, None], np.cross(starts, helper), normal)
-    x = starts / np.linalg.norm(starts, axis=1)[:, None]
-    z = normal / np.linalg.norm(normal, axis=1)[:, None]
-    basis = np.stack([x, np.cross(z, x), z], axis=2)  # columns: in-plane x, y; the plane's normal as the cylinder's axis
+    through = _norm(normal) < 1e-12 * np.maximum(1.0, _dot(starts, starts))
+    helper = np.where((np.abs(starts[:, 0]) < 0.9 * _norm(starts))[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    normal = np.where(through[:, None], _cross(starts, helper), normal)
+    x = starts / _norm(starts)[:, None]
+    z = normal / _norm(normal)[:, None]
+    basis = np.stack([x, _cross(z, x), z], axis=2)  # columns: in-plane x, y; the plane's normal as the cylinder's axis
     wraps = cylinder_wraps(np.einsum("nij,ni->nj", basis, starts), np.einsum("nij,ni->nj", basis, ends), radius_mm, 4 * radius_mm, "all")
     return Wraps(wraps.wraps, np.einsum("nij,nkj->nki", basis, wraps.tangents), wraps.arc_mm, wraps.mandatory)
 
@@ -357,7 +366,7 @@ def _wrap_over(surface: WrapSurface, frames: dict[str, np.ndarray], paths: LineP
             continue
         start, end = _transform(to_surface, paths.position[:, index]), _transform(to_surface, paths.position[:, index + 1])
         wraps[index] = wrap = surface_wraps(surface, start, end)
-        change = wrap.lengths_mm(start, end) - np.linalg.norm(end - start, axis=1)
+        change = wrap.lengths_mm(start, end) - _norm(end - start)
         wrapping = candidate & wrap.wraps & ~settled
         better = wrapping & (wrap.mandatory | (change < best_change))
         chosen[better], best_change[better] = index, change[better]

@@ -41,7 +41,8 @@ solver that produced it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -75,8 +76,10 @@ DAQP_INEQUALITY, DAQP_EQUALITY, DAQP_OPTIMAL = 0, 5, 1
 @dataclass
 class StaticResult:
     """Forces (N, frames x lines), residuals (N mm, frames x coordinates), the lines' maximal
-    forces (N), each frame's KKT violation (normalised units) and the forces' upper bounds (N,
-    frames x lines: ``F_max``, or ``F_max f_L cos alpha`` with ``force_length``)."""
+    forces (N), each frame's KKT violation (normalised units), the forces' upper bounds (N,
+    frames x lines: ``F_max``, or ``F_max f_L cos alpha`` with ``force_length``) and the wall
+    time of each phase (s: ``"inverse dynamics"``, ``"moment arms"``, ``"solve"`` -- the two
+    stages and the KKT check of every frame)."""
 
     time: np.ndarray
     lines: list[str]
@@ -88,6 +91,7 @@ class StaticResult:
     kkt: np.ndarray
     balanced: list[str]
     bounds: np.ndarray | None = None
+    seconds: dict[str, float] = field(default_factory=dict)
 
     @property
     def normalised(self) -> np.ndarray:
@@ -160,20 +164,25 @@ def static_optimization(body: Multibody, motion: Motion, *, criterion: str = "st
     """
     sharing = ForceSharing(body, criterion=criterion, strength_mpa=strength_mpa, lines=lines, coordinates=coordinates, solver=solver,
                            force_length=force_length)
+    began = time.perf_counter()
     torques = inverse_dynamics(body, motion, smoothing=smoothing, contact=contact).tau
-    values = derivatives(motion, smoothing=smoothing)[0]
+    postures = derivatives(motion, smoothing=smoothing)[0] * body.scales
+    seconds = {"inverse dynamics": time.perf_counter() - began}
+    began = time.perf_counter()
+    arms = moment_arms_along(body, postures, lines=sharing.lines)
+    seconds["moment arms"] = time.perf_counter() - began
+    began = time.perf_counter()
     forces = np.zeros((len(motion.time), len(sharing.lines)))
     residuals = np.zeros((len(motion.time), len(body.names)))
     kkt = np.zeros(len(motion.time))
     bounds = np.zeros_like(forces)
-    postures = values * body.scales
-    arms = moment_arms_along(body, postures, lines=sharing.lines)
     for frame in range(len(motion.time)):
         lengths = path_lengths(body, postures[frame], lines=sharing.lines) if force_length else None
         forces[frame], residuals[frame], kkt[frame] = sharing.share(arms[frame], torques[frame], lengths=lengths)
         bounds[frame] = sharing.bounds
+    seconds["solve"] = time.perf_counter() - began
     return StaticResult(motion.time, sharing.lines, list(body.names), forces, residuals, sharing.max_forces, criterion, kkt,
-                        sharing.balanced, bounds)
+                        sharing.balanced, bounds, seconds)
 
 
 class ForceSharing:
