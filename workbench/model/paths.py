@@ -316,47 +316,51 @@ def _transform(frames, points) -> np.ndarray:
 
 @dataclass(frozen=True)
 class LinePaths:
-    """The paths of one action line at ``n`` postures, on one layout of ``m`` point slots: per
-    posture and slot the point's bone (an index into ``bones``), its position in the bone's
-    frame and in ``O0`` (mm); ``labels`` the slots' attachment and surface names; per segment
-    between consecutive slots its kind (:data:`STRAIGHT`, :data:`ARC`, :data:`COLLAPSED`) and
-    arc length (mm, 0 unless an arc).  Where a posture's path does not wrap over a surface, its
-    two tangent slots are copies of the segment's first point joined by collapsed segments, so
-    the path keeps its shape without them."""
+    """The paths of ``k`` action lines of one structure (:func:`line_groups`) at ``n`` postures:
+    ``k n`` rows, line by line (row ``i n + j``: line ``i`` at posture ``j``), on one layout of
+    ``m`` point slots.  Per row and slot the point's bone (an index into ``bones``), its position
+    in the bone's frame and in ``O0`` (mm); ``labels[i]`` line ``i``'s slots' attachment and
+    surface names; per row and segment between consecutive slots its kind (:data:`STRAIGHT`,
+    :data:`ARC`, :data:`COLLAPSED`) and arc length (mm, 0 unless an arc).  Where a posture's path
+    does not wrap over a surface, its two tangent slots are copies of the segment's first point
+    joined by collapsed segments, so the path keeps its shape without them."""
 
-    line: str
+    lines: list[str]
     bones: list[str]
     bone: np.ndarray
     local: np.ndarray
     position: np.ndarray
-    labels: list[tuple[str | None, str | None]]
+    labels: list[list[tuple[str | None, str | None]]]
     kinds: np.ndarray
     arcs: np.ndarray
 
     def lengths_mm(self) -> np.ndarray:
-        """The path length at each posture (mm, ``(n,)``)."""
+        """The path length of each row (mm, ``(k n,)``)."""
         spans = np.linalg.norm(np.diff(self.position, axis=1), axis=2)
         return np.where(self.kinds == STRAIGHT, spans, 0.0).sum(axis=1) + self.arcs.sum(axis=1)
 
-    def path(self, index: int) -> Path:
-        """The path at posture ``index``, without the collapsed slots."""
+    def path(self, posture: int, line: int = 0) -> Path:
+        """Line ``line``'s path at posture ``posture``, without the collapsed slots."""
+        row = line * (len(self.kinds) // len(self.lines)) + posture
+
         def point(slot):
-            attachment, surface = self.labels[slot]
-            return PathPoint(self.bones[self.bone[index, slot]], self.local[index, slot], self.position[index, slot], attachment, surface)
+            attachment, surface = self.labels[line][slot]
+            return PathPoint(self.bones[self.bone[row, slot]], self.local[row, slot], self.position[row, slot], attachment, surface)
 
         points, arcs = [point(0)], []
-        for segment, kind in enumerate(self.kinds[index]):
+        for segment, kind in enumerate(self.kinds[row]):
             if kind != COLLAPSED:
                 points.append(point(segment + 1))
-                arcs.append(float(self.arcs[index, segment]) if kind == ARC else None)
-        return Path(self.line, points, arcs)
+                arcs.append(float(self.arcs[row, segment]) if kind == ARC else None)
+        return Path(self.lines[line], points, arcs)
 
 
 def _wrap_over(surface: WrapSurface, frames: dict[str, np.ndarray], paths: LinePaths) -> LinePaths:
-    """``paths`` with, at each posture, the segment ``surface`` wraps (OpenSim's choice: the first
+    """``paths`` with, in each row, the segment ``surface`` wraps (OpenSim's choice: the first
     it must wrap, else the least lengthening) replaced by tangent point, helix, tangent point."""
     surface_frame = np.asarray(surface.frame, float)
-    to_surface = inverse(frames[surface.bone] @ surface_frame)
+    bone_frames = np.tile(frames[surface.bone], (len(paths.lines), 1, 1))
+    to_surface = inverse(bone_frames @ surface_frame)
     count, segments = paths.kinds.shape
     chosen, best_change, settled = np.full(count, -1), np.full(count, np.inf), np.zeros(count, bool)
     wraps = {}
@@ -387,29 +391,46 @@ def _wrap_over(surface: WrapSurface, frames: dict[str, np.ndarray], paths: LineP
             continue
         for offset in (1, 2):
             local[rows, 3 * index + offset] = _transform(surface_frame, wrap.tangents[rows, offset - 1])
-            position[rows, 3 * index + offset] = _transform(frames[surface.bone][rows], local[rows, 3 * index + offset])
+            position[rows, 3 * index + offset] = _transform(bone_frames[rows], local[rows, 3 * index + offset])
             bone[rows, 3 * index + offset] = surface_bone
         kinds[rows, 3 * index:3 * index + 3] = (STRAIGHT, ARC, STRAIGHT)
         arcs[rows, 3 * index + 1], arcs[rows, 3 * index + 2] = wrap.arc_mm[rows], 0.0
     tangent_labels = [(None, surface.name)] * 2
-    labels = [label for slot in paths.labels[:-1] for label in (slot, *tangent_labels)] + paths.labels[-1:]
-    return LinePaths(paths.line, paths.bones, bone, local, position, labels, kinds, arcs)
+    labels = [[label for slot in line[:-1] for label in (slot, *tangent_labels)] + line[-1:] for line in paths.labels]
+    return LinePaths(paths.lines, paths.bones, bone, local, position, labels, kinds, arcs)
 
 
-def line_paths(model: Model, frames: dict[str, np.ndarray], line_name: str) -> LinePaths:
-    """The paths of action line ``line_name`` at ``n`` postures at once: ``frames`` every bone's
-    geometric frames in ``O0`` (``(n, 4, 4)``, mm); straight segments through the attachment
-    centroids (seed eq. 5.4), wrapped over the line's wrapping surfaces in order."""
-    line = model.action_line(line_name)
-    attachments = [model.attachment(name) for name in line.attachments]
+def line_groups(model: Model, names: list[str]) -> list[list[str]]:
+    """``names`` grouped by structure -- the number of attachments and the wrapping surfaces in
+    order -- each group one call of :func:`line_paths`."""
+    groups: dict[tuple, list[str]] = {}
+    for name in names:
+        line = model.action_line(name)
+        groups.setdefault((len(line.attachments), tuple(line.wrap_surfaces)), []).append(name)
+    return list(groups.values())
+
+
+def line_paths(model: Model, frames: dict[str, np.ndarray], names: list[str]) -> LinePaths:
+    """The paths of the action lines ``names`` (one structure, :func:`line_groups`) at ``n``
+    postures at once: ``frames`` every bone's geometric frames in ``O0`` (``(n, 4, 4)``, mm);
+    straight segments through the attachment centroids (seed eq. 5.4), wrapped over the lines'
+    wrapping surfaces in order."""
+    lines = [model.action_line(name) for name in names]
+    if len({(len(line.attachments), tuple(line.wrap_surfaces)) for line in lines}) != 1:
+        raise ValueError(f"line_paths: {', '.join(names)} differ in attachments or wrapping surfaces")
+    attachments = [[model.attachment(name) for name in line.attachments] for line in lines]
     bones = list(frames)
     count = len(next(iter(frames.values())))
-    local = np.broadcast_to(np.array([a.centroid for a in attachments], float), (count, len(attachments), 3)).copy()
-    position = np.stack([_transform(frames[a.bone], local[:, slot]) for slot, a in enumerate(attachments)], axis=1)
-    bone = np.tile([bones.index(a.bone) for a in attachments], (count, 1))
-    paths = LinePaths(line.name, bones, bone, local, position, [(a.name, None) for a in attachments],
-                      np.full((count, len(attachments) - 1), STRAIGHT), np.zeros((count, len(attachments) - 1)))
-    for name in line.wrap_surfaces:
+    centroids = np.array([[a.centroid for a in line] for line in attachments], float)
+    local = np.repeat(centroids, count, axis=0)
+    # every line's every attachment at every posture in one product: (lines, slots, n, 3)
+    placed = _transform(np.stack([[frames[a.bone] for a in line] for line in attachments]), centroids[:, :, None])
+    position = np.swapaxes(placed, 1, 2).reshape(len(lines) * count, -1, 3)
+    bone = np.repeat([[bones.index(a.bone) for a in line] for line in attachments], count, axis=0)
+    segments = (len(position), local.shape[1] - 1)
+    paths = LinePaths([line.name for line in lines], bones, bone, local, position, [[(a.name, None) for a in line] for line in attachments],
+                      np.full(segments, STRAIGHT), np.zeros(segments))
+    for name in lines[0].wrap_surfaces:
         paths = _wrap_over(model.wrap_surface(name), frames, paths)
     return paths
 
@@ -417,7 +438,7 @@ def line_paths(model: Model, frames: dict[str, np.ndarray], line_name: str) -> L
 def line_path(model: Model, posture: Posture, line_name: str) -> Path:
     """The path of action line ``line_name`` at ``posture`` (from
     :func:`workbench.model.kinematics.forward_kinematics`): :func:`line_paths` at one posture."""
-    return line_paths(model, {bone: frame[None] for bone, frame in posture.bones.items()}, line_name).path(0)
+    return line_paths(model, {bone: frame[None] for bone, frame in posture.bones.items()}, [line_name]).path(0)
 
 
 def path_polyline(model: Model, posture: Posture, path: Path, *, step_mm: float = 2.0) -> np.ndarray:

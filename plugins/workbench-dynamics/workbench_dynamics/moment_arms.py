@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from workbench.model.kinematics import forward_kinematics
-from workbench.model.paths import STRAIGHT, line_path, line_paths
+from workbench.model.paths import STRAIGHT, line_groups, line_path, line_paths
 
 from workbench_dynamics.multibody import MM, Multibody
 
@@ -51,18 +51,17 @@ def moment_arms_along(body: Multibody, qs, *, lines: list[str] | None = None) ->
     qs = np.atleast_2d(np.asarray(qs, float))
     used = _bones_of(model, names)
     frames, jacobians = body.kinematics_along(qs, bones=used)
-    joint_of = {bone: body.bone_placements[bone][0] for bone in used}
+    # the paths index bones in the order of ``frames``, i.e. of ``used``
+    joint_of_bone = np.array([body.bone_placements[bone][0] for bone in used])
     # every line's segments side by side (frames x segments), then all the rates at once
     starts, ends, start_joints, end_joints, straight, line_of = [], [], [], [], [], []
-    for row, name in enumerate(names):
-        paths = line_paths(model, frames, name)
-        joints = np.array([joint_of[bone] for bone in paths.bones])[paths.bone]
-        starts.append(paths.position[:, :-1])
-        ends.append(paths.position[:, 1:])
-        start_joints.append(joints[:, :-1])
-        end_joints.append(joints[:, 1:])
-        straight.append(paths.kinds == STRAIGHT)
-        line_of += [row] * paths.kinds.shape[1]
+    for group in line_groups(model, names):
+        paths = line_paths(model, frames, group)
+        joints = joint_of_bone[paths.bone]
+        for stack, rows in ((starts, paths.position[:, :-1]), (ends, paths.position[:, 1:]), (start_joints, joints[:, :-1]),
+                            (end_joints, joints[:, 1:]), (straight, paths.kinds == STRAIGHT)):
+            stack.append(_by_frame(rows, len(group)))
+        line_of += [names.index(name) for name in group for _ in range(paths.kinds.shape[1])]
     starts, ends, straight = np.concatenate(starts, axis=1), np.concatenate(ends, axis=1), np.concatenate(straight, axis=1)
     spans = ends - starts
     lengths = np.linalg.norm(spans, axis=2)
@@ -70,14 +69,21 @@ def moment_arms_along(body: Multibody, qs, *, lines: list[str] | None = None) ->
     units = np.where(straight[..., None], spans / np.where(straight, lengths, 1.0)[..., None], 0.0)
     # d|p_end - p_start| / dq = u . (J(p_end) - J(p_start)); with the world Jacobian (linear part
     # at O0's origin) u . J(p) = (u . J_v + (p x u) . J_w) on the columns that move p's joint
-    rates = 0.0
-    for points, joints, sign in ((ends, end_joints, 1.0), (starts, start_joints, -1.0)):
-        along = units @ jacobians[:, :3] + np.cross(points * MM, units) @ jacobians[:, 3:]
-        rates = rates + sign * along * body.supports[np.concatenate(joints, axis=1)]
+    linear = units @ jacobians[:, :3]
+    end_rates, start_rates = ((linear + np.cross(points * MM, units) @ jacobians[:, 3:]) * body.supports[np.concatenate(joints, axis=1)]
+                              for points, joints in ((ends, end_joints), (starts, start_joints)))
+    rates = end_rates - start_rates
     # each line's row: minus the sum of its segments' rates
     arms = -((np.arange(len(names))[:, None] == np.array(line_of)) @ rates)
     # the Jacobians are in m per rad (or m per m): convert the length change to mm
     return arms / MM * np.array([1.0 if c.rotational else MM for c in body.coordinates])
+
+
+def _by_frame(rows: np.ndarray, lines: int) -> np.ndarray:
+    """``(lines n, segments, ...)`` rows of :class:`~workbench.model.paths.LinePaths` as
+    ``(n, lines segments, ...)``: each frame's segments of all the lines side by side."""
+    grouped = rows.reshape(lines, -1, *rows.shape[1:])
+    return np.moveaxis(grouped, 0, 1).reshape(grouped.shape[1], lines * rows.shape[1], *rows.shape[2:])
 
 
 def _bones_of(model, lines: list[str]) -> list[str]:

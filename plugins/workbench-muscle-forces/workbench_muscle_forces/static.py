@@ -124,6 +124,19 @@ class _Frame:
         return float(np.sum((self.strength * np.abs(x)) ** self.power))
 
 
+@dataclass(frozen=True)
+class _Solved:
+    """One frame's solution before its KKT check: the criterion stage's problem and solution
+    (normalised), the solver's candidate equality multipliers (or ``None``), the forces (N) and
+    the residuals (N mm)."""
+
+    problem: _Frame
+    solution: np.ndarray
+    multipliers: np.ndarray | None
+    forces: np.ndarray
+    residuals: np.ndarray
+
+
 def static_optimization(body: Multibody, motion: Motion, *, criterion: str = "stress2", strength_mpa: float | None = None,
                         lines: list[str] | None = None, coordinates: list[str] | None = None, solver: str = "daqp",
                         smoothing: float = 0.0, contact: str = "least-squares", force_length: bool = False) -> StaticResult:
@@ -174,12 +187,13 @@ def static_optimization(body: Multibody, motion: Motion, *, criterion: str = "st
     began = time.perf_counter()
     forces = np.zeros((len(motion.time), len(sharing.lines)))
     residuals = np.zeros((len(motion.time), len(body.names)))
-    kkt = np.zeros(len(motion.time))
     bounds = np.zeros_like(forces)
+    solved = []
     for frame in range(len(motion.time)):
         lengths = path_lengths(body, postures[frame], lines=sharing.lines) if force_length else None
-        forces[frame], residuals[frame], kkt[frame] = sharing.share(arms[frame], torques[frame], lengths=lengths)
-        bounds[frame] = sharing.bounds
+        solved.append(sharing.solve(arms[frame], torques[frame], lengths=lengths))
+        forces[frame], residuals[frame], bounds[frame] = solved[-1].forces, solved[-1].residuals, sharing.bounds
+    kkt = kkt_violations([s.problem for s in solved], np.array([s.solution for s in solved]), [s.multipliers for s in solved])
     seconds["solve"] = time.perf_counter() - began
     return StaticResult(motion.time, sharing.lines, list(body.names), forces, residuals, sharing.max_forces, criterion, kkt,
                         sharing.balanced, bounds, seconds)
@@ -219,8 +233,13 @@ class ForceSharing:
 
     def share(self, arms, tau, *, lengths=None) -> tuple[np.ndarray, np.ndarray, float]:
         """:meth:`__call__` from the frame's moment arms ``arms`` (mm, lines x every coordinate)
-        and, with ``force_length``, the lines' path ``lengths`` (mm) -- what
-        :func:`static_optimization` calls with the moment arms of every frame computed at once."""
+        and, with ``force_length``, the lines' path ``lengths`` (mm)."""
+        solved = self.solve(arms, tau, lengths=lengths)
+        return solved.forces, solved.residuals, kkt_violation(solved.problem, solved.solution, multipliers=solved.multipliers)
+
+    def solve(self, arms, tau, *, lengths=None) -> _Solved:
+        """:meth:`share` without the KKT check -- what :func:`static_optimization` calls at each
+        frame before checking all of them at once."""
         upper = np.ones(len(self.lines))
         if self.units is not None:
             upper = np.array([rigid_tendon_capacity(unit, length) for unit, length in zip(self.units, lengths)])
@@ -242,7 +261,7 @@ class ForceSharing:
         if self.power != 2:
             solution = _solve_power(problem, solution)
         forces = solution * self.max_forces
-        return forces, tau - forces @ arms, kkt_violation(problem, solution, multipliers=witness)
+        return _Solved(problem, solution, witness, forces, tau - forces @ arms)
 
     def _reference_stages(self, problem: _Frame) -> tuple[_Frame, np.ndarray]:
         """The reference stages (BVLS, then Clarabel), for a frame DAQP fails on."""
@@ -415,7 +434,7 @@ def _polish(weights: np.ndarray, problem: _Frame, x: np.ndarray, *, active: floa
     return x
 
 
-def kkt_violation(problem: _Frame, x: np.ndarray, *, multipliers: np.ndarray | None = None, active: float = 1e-6) -> float:
+def kkt_violation(problem: _Frame, x: np.ndarray, *, multipliers: np.ndarray | None = None) -> float:
     """Largest violation of the KKT conditions of the criterion stage at ``x`` (normalised
     units): primal feasibility (equality, bounds) and stationarity ``g + M^T nu - mu_low +
     mu_high = 0`` with ``mu >= 0`` only on the active bounds.  The conditions are evaluated here,
@@ -424,22 +443,33 @@ def kkt_violation(problem: _Frame, x: np.ndarray, *, multipliers: np.ndarray | N
     does not certify the point the multipliers are recovered by a non-negative least squares
     over all of them (scipy's ``nnls``), so a bad candidate cannot hide a violation -- it can
     only cost the nnls."""
-    gradient = problem.gradient(x)
-    at_lower, at_upper = x <= active, x >= problem.upper - active
-    scale = max(1.0, float(np.abs(gradient).max()))
-    feasibility = max(float(np.abs(problem.moments @ x - problem.target).max(initial=0.0)),
-                      float(np.clip(-x, 0, None).max()), float(np.clip(x - problem.upper, 0, None).max()))
+    return float(kkt_violations([problem], np.asarray(x)[None], [multipliers])[0])
+
+
+def kkt_violations(problems: list[_Frame], solutions: np.ndarray, multipliers: list, *, active: float = 1e-6) -> np.ndarray:
+    """:func:`kkt_violation` of many frames of one problem (same lines, coordinates and
+    criterion) at once: ``solutions`` one row per frame, ``multipliers`` a candidate (or
+    ``None``) per frame."""
+    moments = np.stack([p.moments for p in problems])
+    targets = np.stack([p.target for p in problems])
+    uppers = np.stack([p.upper for p in problems])
+    gradients = problems[0].gradient(solutions)
+    at_lower, at_upper = solutions <= active, solutions >= uppers - active
     free = ~(at_lower | at_upper)
-    if multipliers is None:
-        multipliers = np.linalg.lstsq(problem.moments[:, free].T, -gradient[free], rcond=None)[0]
+    candidates = np.stack([np.linalg.lstsq(p.moments[:, f].T, -g[f], rcond=None)[0] if nu is None else nu
+                           for p, f, g, nu in zip(problems, free, gradients, multipliers)])
+    scales = np.maximum(1.0, np.abs(gradients).max(axis=1))
+    feasibility = np.maximum.reduce([np.abs(np.einsum("fmn,fn->fm", moments, solutions) - targets).max(axis=1, initial=0.0),
+                                     np.clip(-solutions, 0, None).max(axis=1), np.clip(solutions - uppers, 0, None).max(axis=1)])
     # what the bounds' multipliers must absorb: mu_low = stationary on the lower bounds, -mu_high on the upper ones
-    stationary = gradient + problem.moments.T @ multipliers
+    stationary = gradients + np.einsum("fmn,fm->fn", moments, candidates)
     unbalanced = np.where(at_lower, np.clip(-stationary, 0, None), np.where(at_upper, np.clip(stationary, 0, None), np.abs(stationary)))
     unbalanced[at_lower & at_upper] = 0.0  # a line with no capacity: either sign of mu
-    stationarity = float(unbalanced.max(initial=0.0)) / scale
-    if stationarity > KKT_TOLERANCE:
-        stationarity = min(stationarity, _nnls_stationarity(problem, gradient, np.flatnonzero(at_lower), np.flatnonzero(at_upper)) / scale)
-    return max(feasibility, stationarity)
+    stationarity = unbalanced.max(axis=1) / scales
+    for frame in np.flatnonzero(stationarity > KKT_TOLERANCE):
+        fitted = _nnls_stationarity(problems[frame], gradients[frame], np.flatnonzero(at_lower[frame]), np.flatnonzero(at_upper[frame]))
+        stationarity[frame] = min(stationarity[frame], fitted / scales[frame])
+    return np.maximum(feasibility, stationarity)
 
 
 def _nnls_stationarity(problem: _Frame, gradient: np.ndarray, at_lower: np.ndarray, at_upper: np.ndarray) -> float:
