@@ -220,7 +220,7 @@ class ForceSharing:
         self.body, self.power, self.solver = body, CRITERIA[criterion], solver
         self.lines = chosen_names(lines, [line.name for line in model.action_lines], "action line", "--lines")
         self.balanced = chosen_names(coordinates, body.names, "coordinate", "--coordinates")
-        self.columns = [body.names.index(n) for n in self.balanced]
+        self.columns = np.array([body.names.index(n) for n in self.balanced])
         self.max_forces, self.strengths = _capacities(model, self.lines, strength_mpa)
         self.units = line_parameters(model, self.lines, strength_mpa=strength_mpa) if force_length else None
         self.previous = None
@@ -277,6 +277,10 @@ class _ActiveSetStages:
     def __init__(self, strengths: np.ndarray, *, reference):
         self.count, self.reference = len(strengths), reference
         self.hessian = np.diag(2 * strengths**2)
+        # the arrays every frame's DAQP calls share
+        self.zeros, self.no_rows = np.zeros(self.count), np.zeros((0, self.count))
+        self.bounds_only = np.full(self.count, DAQP_INEQUALITY, np.int32)
+        self.senses: dict[int, np.ndarray] = {}
         self.previous_criterion = self.previous_residual = None
         #: whether the previous frame had residuals: then its neighbour most likely has too, and
         #: trying the criterion stage on the whole torque first would only find it infeasible
@@ -307,10 +311,11 @@ class _ActiveSetStages:
         import daqp
 
         rows = int(acting.sum())
-        sense = np.concatenate([np.full(self.count, DAQP_INEQUALITY, np.int32), np.full(rows, DAQP_EQUALITY, np.int32)])
+        if rows not in self.senses:
+            self.senses[rows] = np.concatenate([self.bounds_only, np.full(rows, DAQP_EQUALITY, np.int32)])
         target = problem.target[acting]
-        solution, _, status, info = daqp.solve(self.hessian, np.zeros(self.count), np.ascontiguousarray(problem.moments[acting]),
-                                               np.concatenate([problem.upper, target]), np.concatenate([np.zeros(self.count), target]), sense,
+        solution, _, status, info = daqp.solve(self.hessian, self.zeros, np.ascontiguousarray(problem.moments[acting]),
+                                               np.concatenate([problem.upper, target]), np.concatenate([self.zeros, target]), self.senses[rows],
                                                **self._start_criterion(rows), **DAQP_OPTIONS)
         if status != DAQP_OPTIMAL:
             return None
@@ -324,8 +329,7 @@ class _ActiveSetStages:
         import daqp
 
         moments = problem.moments
-        best, _, status, _ = daqp.solve(moments.T @ moments, -moments.T @ problem.target, np.zeros((0, self.count)), problem.upper,
-                                        np.zeros(self.count), np.full(self.count, DAQP_INEQUALITY, np.int32),
+        best, _, status, _ = daqp.solve(moments.T @ moments, -moments.T @ problem.target, self.no_rows, problem.upper, self.zeros, self.bounds_only,
                                         **({} if self.previous_residual is None else {"primal_start": self.previous_residual}),
                                         **DAQP_LEAST_SQUARES_OPTIONS)
         if status != DAQP_OPTIMAL:
