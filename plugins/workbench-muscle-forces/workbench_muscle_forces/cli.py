@@ -45,7 +45,7 @@ def static_optimization_command(
     strength: Optional[float] = number_option(None, "--strength", allowed=STRENGTH_MPA, help="Material strength k of every line (default: each muscle's, 0.7)"),
     coordinates: Optional[str] = typer.Option(None, "--coordinates", help="Balance only these coordinates (comma-separated); the rest go to residuals."),
     lines: Optional[str] = typer.Option(None, "--lines", help="Use only these action lines (comma-separated)."),
-    solver: str = typer.Option("clarabel", "--solver", help="QP solver: clarabel | osqp."),
+    solver: str = typer.Option("daqp", "--solver", help="QP solver: daqp (active set, direct) | clarabel | osqp (the reference, through qpsolvers)."),
     force_length: bool = typer.Option(False, "--force-length", help="Bound each line by F_max f_L(l_M) cos(alpha) at its current length (seed eq. 5.13)."),
     loads: Optional[list[str]] = LOAD_OPTION,
     density: Optional[float] = DENSITY_OPTION,
