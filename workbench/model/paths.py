@@ -363,13 +363,18 @@ def _wrap_over(surface: WrapSurface, frames: dict[str, np.ndarray], paths: LineP
     to_surface = inverse(bone_frames @ surface_frame)
     count, segments = paths.kinds.shape
     chosen, best_change, settled = np.full(count, -1), np.full(count, np.inf), np.zeros(count, bool)
+    # every segment's wrap in one call (segment-major rows), then OpenSim's choice segment by segment
+    ends = np.swapaxes(_transform(to_surface[:, None], paths.position), 0, 1)
+    starts, ends = ends[:-1].reshape(-1, 3), ends[1:].reshape(-1, 3)
+    every = surface_wraps(surface, starts, ends)
     wraps = {}
     for index in range(segments):
         candidate = paths.kinds[:, index] == STRAIGHT
         if not candidate.any():
             continue
-        start, end = _transform(to_surface, paths.position[:, index]), _transform(to_surface, paths.position[:, index + 1])
-        wraps[index] = wrap = surface_wraps(surface, start, end)
+        rows = slice(index * count, (index + 1) * count)
+        start, end = starts[rows], ends[rows]
+        wraps[index] = wrap = Wraps(every.wraps[rows], every.tangents[rows], every.arc_mm[rows], every.mandatory[rows])
         change = wrap.lengths_mm(start, end) - _norm(end - start)
         wrapping = candidate & wrap.wraps & ~settled
         better = wrapping & (wrap.mandatory | (change < best_change))

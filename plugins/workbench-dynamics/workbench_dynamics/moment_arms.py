@@ -17,8 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from workbench.model.kinematics import forward_kinematics
-from workbench.model.paths import STRAIGHT, line_groups, line_path, line_paths
+from workbench.model.paths import STRAIGHT, line_groups, line_paths
 
 from workbench_dynamics.multibody import MM, Multibody
 
@@ -46,17 +45,10 @@ def moment_arms_along(body: Multibody, qs, *, lines: list[str] | None = None) ->
     """:func:`moment_arms` at every row of ``qs`` (``(frames, nq)``, rad / m) at once: ``(frames,
     lines, coordinates)``, mm -- each line's paths at all the frames in one pass
     (:func:`workbench.model.paths.line_paths`), Pinocchio called once per frame."""
-    model = body.source
-    names = lines if lines is not None else [line.name for line in model.action_lines]
-    qs = np.atleast_2d(np.asarray(qs, float))
-    used = _bones_of(model, names)
-    frames, jacobians = body.kinematics_along(qs, bones=used)
-    # the paths index bones in the order of ``frames``, i.e. of ``used``
-    joint_of_bone = np.array([body.bone_placements[bone][0] for bone in used])
+    names, groups, jacobians, joint_of_bone = _paths_along(body, qs, lines)
     # every line's segments side by side (frames x segments), then all the rates at once
     starts, ends, start_joints, end_joints, straight, line_of = [], [], [], [], [], []
-    for group in line_groups(model, names):
-        paths = line_paths(model, frames, group)
+    for group, paths in groups:
         joints = joint_of_bone[paths.bone]
         for stack, rows in ((starts, paths.position[:, :-1]), (ends, paths.position[:, 1:]), (start_joints, joints[:, :-1]),
                             (end_joints, joints[:, 1:]), (straight, paths.kinds == STRAIGHT)):
@@ -97,10 +89,29 @@ def _bones_of(model, lines: list[str]) -> list[str]:
 
 def path_lengths(body: Multibody, q, *, lines: list[str] | None = None) -> np.ndarray:
     """Path length (mm) of each action line at ``q`` (rad / m)."""
+    return path_lengths_along(body, np.asarray(q, float)[None], lines=lines)[0]
+
+
+def path_lengths_along(body: Multibody, qs, *, lines: list[str] | None = None) -> np.ndarray:
+    """:func:`path_lengths` at every row of ``qs`` at once: ``(frames, lines)``, mm."""
+    names, groups, _, _ = _paths_along(body, qs, lines)
+    lengths = np.zeros((len(np.atleast_2d(qs)), len(names)))
+    for group, paths in groups:
+        lengths[:, [names.index(name) for name in group]] = paths.lengths_mm().reshape(len(group), -1).T
+    return lengths
+
+
+def _paths_along(body: Multibody, qs, lines: list[str] | None):
+    """What :func:`moment_arms_along` and :func:`path_lengths_along` share: the line names,
+    ``(group, LinePaths)`` per group of structurally equal lines at every row of ``qs``, the world
+    Jacobians (one Pinocchio pass per row) and the joint id of each bone the paths index."""
     model = body.source
     names = lines if lines is not None else [line.name for line in model.action_lines]
-    posture = forward_kinematics(model, body.pose_of(q), check=False)
-    return np.array([line_path(model, posture, name).length_mm for name in names])
+    used = _bones_of(model, names)
+    frames, jacobians = body.kinematics_along(np.atleast_2d(np.asarray(qs, float)), bones=used)
+    groups = [(group, line_paths(model, frames, group)) for group in line_groups(model, names)]
+    # the paths index bones in the order of ``frames``, i.e. of ``used``
+    return names, groups, jacobians, np.array([body.bone_placements[bone][0] for bone in used])
 
 
 def moment_arms_by_differences(body: Multibody, q, *, lines: list[str] | None = None, step: float = 1e-6) -> np.ndarray:

@@ -47,7 +47,7 @@ import numpy as np
 
 from workbench.errors import WorkbenchError
 
-from workbench_dynamics.moment_arms import moment_arms, path_lengths
+from workbench_dynamics.moment_arms import moment_arms_along, path_lengths_along
 from workbench_dynamics.motion import Motion, Trajectory
 from workbench_dynamics.multibody import Multibody
 
@@ -346,28 +346,29 @@ class _Problem:
             full[self.columns] = iterate[key][k]
         return state
 
-    def _geometry(self, q, k):
+    def _geometry(self, qs, nodes):
         """Exact ``(A over the optimised coordinates mm, l_MT mm, path rates mm/s the prescribed
-        coordinates cause at node k)`` at ``q`` (rad / m)."""
-        arms = moment_arms(self.body, q, lines=self.names)
-        rates = self.qd_ref[k, self.others] * self.length_units[self.others]
-        return arms[:, self.columns], path_lengths(self.body, q, lines=self.names), -arms[:, self.others] @ rates
+        coordinates cause)`` at each row of ``qs`` (rad / m), row ``i`` at node ``nodes[i]``: one
+        array over the rows each, all the rows' paths computed at once."""
+        arms = moment_arms_along(self.body, qs, lines=self.names)
+        rates = self.qd_ref[nodes][:, self.others] * self.length_units[self.others]
+        prescribed = -np.einsum("rlo,ro->rl", arms[:, :, self.others], rates)
+        return arms[:, :, self.columns], path_lengths_along(self.body, qs, lines=self.names), prescribed
 
     def _expansion(self, k, iterate):
         """The local models of node ``k`` around the iterate (numpy coefficients)."""
         import pinocchio as pin
 
         q, qd, qdd = self._full(k, iterate)
-        arms, lengths, prescribed = self._geometry(q, k)
         count = len(self.columns)
-        hessians = np.zeros((len(self.names), count, count))
-        prescribed_slope = np.zeros((len(self.names), count))
-        for index, j in enumerate(self.columns):
-            delta = np.zeros_like(q)
-            delta[j] = FD_STEP
-            plus, minus = self._geometry(q + delta, k), self._geometry(q - delta, k)
-            hessians[:, :, index] = -(plus[0] - minus[0]) / (2 * FD_STEP)
-            prescribed_slope[:, index] = (plus[2] - minus[2]) / (2 * FD_STEP)
+        # rows: q, then q + delta and q - delta along each optimised coordinate
+        steps = np.zeros((count, len(q)))
+        steps[np.arange(count), self.columns] = FD_STEP
+        postures = np.concatenate([q[None], (q + steps[:, None] * [[1.0], [-1.0]]).reshape(-1, len(q))])
+        arms, lengths, prescribed = self._geometry(postures, np.full(len(postures), k))
+        hessians = -(arms[1::2] - arms[2::2]).transpose(1, 2, 0) / (2 * FD_STEP)
+        prescribed_slope = (prescribed[1::2] - prescribed[2::2]).T / (2 * FD_STEP)
+        arms, lengths, prescribed = arms[0], lengths[0], prescribed[0]
         hessians = (hessians + hessians.transpose(0, 2, 1)) / 2
         dq, dv, da = pin.computeRNEADerivatives(self.body.pin_model, self.body.data, q, qd, qdd)
         mass = np.triu(da) + np.triu(da, 1).T
@@ -484,13 +485,10 @@ class _Problem:
 
     def exact_paths(self, iterate) -> tuple[np.ndarray, np.ndarray]:
         """Path lengths (mm) and their rates (mm/s), nodes x lines, of the iterate on the exact geometry."""
-        lengths, rates = [], []
-        for k in range(len(self.q_ref)):
-            q, qd, _ = self._full(k, iterate)
-            arms, length, prescribed = self._geometry(q, k)
-            lengths.append(length)
-            rates.append(-arms @ (qd[self.columns] * self.length_units[self.columns]) + prescribed)
-        return np.array(lengths), np.array(rates)
+        states = [self._full(k, iterate) for k in range(len(self.q_ref))]
+        arms, lengths, prescribed = self._geometry(np.array([q for q, _, _ in states]), np.arange(len(states)))
+        speeds = np.array([qd[self.columns] for _, qd, _ in states]) * self.length_units[self.columns]
+        return lengths, -np.einsum("klc,kc->kl", arms, speeds) + prescribed
 
     def rigid_fibres(self, iterate) -> tuple[np.ndarray, np.ndarray]:
         """Normalised fibre lengths and velocities (nodes x lines) of rigid tendons along the
@@ -526,10 +524,10 @@ class _Problem:
         import pinocchio as pin
 
         forces = self.exact_forces(iterate)
+        states = [self._full(k, iterate) for k in range(len(self.q_ref))]
+        arms = self._geometry(np.array([q for q, _, _ in states]), np.arange(len(states)))[0]
         worst = 0.0
-        for k in range(len(self.q_ref)):
-            q, qd, qdd = self._full(k, iterate)
-            arms = self._geometry(q, k)[0]
+        for k, (q, qd, qdd) in enumerate(states):
             tau = pin.rnea(self.body.pin_model, self.body.data, q, qd, qdd)[self.columns]
-            worst = max(worst, float(np.abs(tau - arms.T @ forces[k] / self.force_scales - iterate["r"][k]).max()))
+            worst = max(worst, float(np.abs(tau - arms[k].T @ forces[k] / self.force_scales - iterate["r"][k]).max()))
         return worst

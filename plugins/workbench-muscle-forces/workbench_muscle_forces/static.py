@@ -50,7 +50,7 @@ from workbench.errors import WorkbenchError
 from workbench.model.export import max_isometric_force
 
 from workbench_dynamics.inverse import inverse_dynamics
-from workbench_dynamics.moment_arms import moment_arms, moment_arms_along, path_lengths
+from workbench_dynamics.moment_arms import moment_arms, moment_arms_along, path_lengths, path_lengths_along
 from workbench_dynamics.motion import Motion, derivatives
 from workbench_dynamics.multibody import Multibody
 
@@ -78,8 +78,8 @@ class StaticResult:
     """Forces (N, frames x lines), residuals (N mm, frames x coordinates), the lines' maximal
     forces (N), each frame's KKT violation (normalised units), the forces' upper bounds (N,
     frames x lines: ``F_max``, or ``F_max f_L cos alpha`` with ``force_length``) and the wall
-    time of each phase (s: ``"inverse dynamics"``, ``"moment arms"``, ``"solve"`` -- the two
-    stages and the KKT check of every frame)."""
+    time of each phase (s: ``"inverse dynamics"``, ``"moment arms"`` -- with the path lengths
+    when ``force_length`` --, ``"solve"`` -- the two stages and the KKT check of every frame)."""
 
     time: np.ndarray
     lines: list[str]
@@ -183,6 +183,7 @@ def static_optimization(body: Multibody, motion: Motion, *, criterion: str = "st
     seconds = {"inverse dynamics": time.perf_counter() - began}
     began = time.perf_counter()
     arms = moment_arms_along(body, postures, lines=sharing.lines)
+    lengths = path_lengths_along(body, postures, lines=sharing.lines) if force_length else [None] * len(postures)
     seconds["moment arms"] = time.perf_counter() - began
     began = time.perf_counter()
     forces = np.zeros((len(motion.time), len(sharing.lines)))
@@ -190,8 +191,7 @@ def static_optimization(body: Multibody, motion: Motion, *, criterion: str = "st
     bounds = np.zeros_like(forces)
     solved = []
     for frame in range(len(motion.time)):
-        lengths = path_lengths(body, postures[frame], lines=sharing.lines) if force_length else None
-        solved.append(sharing.solve(arms[frame], torques[frame], lengths=lengths))
+        solved.append(sharing.solve(arms[frame], torques[frame], lengths=lengths[frame]))
         forces[frame], residuals[frame], bounds[frame] = solved[-1].forces, solved[-1].residuals, sharing.bounds
     kkt = kkt_violations([s.problem for s in solved], np.array([s.solution for s in solved]), [s.multipliers for s in solved])
     seconds["solve"] = time.perf_counter() - began
