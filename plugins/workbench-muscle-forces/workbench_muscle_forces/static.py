@@ -33,9 +33,13 @@ the fully active isometric force of its rigid-tendon Zajac unit at the frame's p
 (:func:`workbench_muscle_forces.musculotendon.rigid_tendon_capacity`; the passive force is left
 out, as the seed's static problem did).
 
-:func:`kkt_violation` checks a frame's solution against the Karush-Kuhn-Tucker conditions
-itself (multipliers recovered by least squares on the free variables), independently of the
-solver that produced it.
+:func:`kkt_violation` (:func:`kkt_violations` for all frames at once) checks a frame's
+solution against the Karush-Kuhn-Tucker conditions itself, independently of the solver that
+produced it: the solver's multipliers are only a candidate, and where they do not certify the
+frame the multipliers are recovered by a non-negative least squares.
+
+The moment arms of all frames are computed at once
+(:func:`workbench_dynamics.moment_arms.moment_arms_along`) before the per-frame solves.
 """
 
 from __future__ import annotations
