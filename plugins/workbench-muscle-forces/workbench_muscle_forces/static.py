@@ -230,6 +230,9 @@ class ForceSharing:
         self.previous = None
         self.bounds = self.max_forces
         self.active_set = _ActiveSetStages(self.strengths, reference=self._reference_stages)
+        # every frame's bounds without force-length, and the factor from the moment arms (mm) to
+        # the normalised problem's N m per unit x
+        self.full_capacity, self.newton_metres = np.ones(len(self.lines)), self.max_forces / 1000.0
 
     def __call__(self, q, tau) -> tuple[np.ndarray, np.ndarray, float]:
         lengths = path_lengths(self.body, q, lines=self.lines) if self.units is not None else None
@@ -244,12 +247,12 @@ class ForceSharing:
     def solve(self, arms, tau, *, lengths=None) -> _Solved:
         """:meth:`share` without the KKT check -- what :func:`static_optimization` calls at each
         frame before checking all of them at once."""
-        upper = np.ones(len(self.lines))
+        upper = self.full_capacity
         if self.units is not None:
             upper = np.array([rigid_tendon_capacity(unit, length) for unit, length in zip(self.units, lengths)])
         self.bounds = upper * self.max_forces
         tau = np.asarray(tau, float)
-        moments = arms[:, self.columns].T * self.max_forces / 1000.0
+        moments = arms[:, self.columns].T * self.newton_metres
         torques = tau[self.columns] / 1000.0
         witness = None
         if not moments.any():
@@ -296,7 +299,7 @@ class _ActiveSetStages:
         """The frame's problem with its reachable target (stage 1) and the criterion's solution."""
         # a coordinate no line acts on is an empty row: kept out of DAQP's equalities (its target
         # is reachable only when zero)
-        acting = np.abs(problem.moments).max(axis=1) > 0
+        acting = problem.moments.any(axis=1)
         if not self.had_residuals and not problem.target[~acting].any():
             solution = self._criterion(problem, acting)
             if solution is not None:
@@ -317,15 +320,19 @@ class _ActiveSetStages:
         rows = int(acting.sum())
         if rows not in self.senses:
             self.senses[rows] = np.concatenate([self.bounds_only, np.full(rows, DAQP_EQUALITY, np.int32)])
-        target = problem.target[acting]
-        solution, _, status, info = daqp.solve(self.hessian, self.zeros, np.ascontiguousarray(problem.moments[acting]),
+        every = rows == len(acting)
+        target = problem.target if every else problem.target[acting]
+        solution, _, status, info = daqp.solve(self.hessian, self.zeros, np.ascontiguousarray(problem.moments if every else problem.moments[acting]),
                                                np.concatenate([problem.upper, target]), np.concatenate([self.zeros, target]), self.senses[rows],
                                                **self._start_criterion(rows), **DAQP_OPTIONS)
         if status != DAQP_OPTIMAL:
             return None
         self.previous_criterion = info["lam"]
-        self.multipliers = np.zeros(len(acting))
-        self.multipliers[acting] = info["lam"][self.count:]
+        if every:
+            self.multipliers = info["lam"][self.count:]
+        else:
+            self.multipliers = np.zeros(len(acting))
+            self.multipliers[acting] = info["lam"][self.count:]
         return np.clip(solution, 0.0, problem.upper)
 
     def _least_squares(self, problem: _Frame) -> np.ndarray | None:
