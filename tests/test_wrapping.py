@@ -19,7 +19,7 @@ from workbench.errors import WorkbenchError
 from workbench.model import kinematics as kin
 from workbench.model.entities import load_model, parse_model, save_model
 from workbench.model.export import osim_document
-from workbench.model.paths import cylinder_wrap, line_path, sphere_wrap
+from workbench.model.paths import COLLAPSED, cylinder_wrap, line_groups, line_path, line_paths, sphere_wrap
 from workbench.model.template import upper_limb
 
 HERE = Path(__file__).parent
@@ -209,18 +209,17 @@ def test_lengths_are_continuous_as_wrapping_engages(model):
         p = coordinate(model, joint, parameter)
         values = np.linspace(p.min, p.max, 600)
         step = np.radians(values[1] - values[0])
-        wrapped, lengths = {}, {line: [] for line in lines}
-        for value in values:
-            posture = kin.forward_kinematics(model, {joint: {parameter: value}})
-            for line in lines:
-                path = line_path(model, posture, line)
-                lengths[line].append(path.length_mm)
-                wrapped.setdefault(line, set()).add(len(path.points) > len(model.action_line(line).attachments))
-        for line in lines:
-            jumps = np.abs(np.diff(lengths[line]))
-            assert jumps.max() < 100.0 * step, f"{line} over {joint}.{parameter}: length jumps {jumps.max():.3f} mm"
-            if wrapped[line] == {True, False}:
-                engaged.add(line)
+        postures = [kin.forward_kinematics(model, {joint: {parameter: value}}).bones for value in values]
+        frames = {bone: np.stack([posture[bone] for posture in postures]) for bone in postures[0]}
+        for group in line_groups(model, lines):  # every posture of a structure's lines in one call
+            paths = line_paths(model, frames, group)
+            lengths = paths.lengths_mm().reshape(len(group), len(values))
+            points = ((paths.kinds != COLLAPSED).sum(axis=1) + 1).reshape(len(group), len(values))
+            for line, length, count in zip(group, lengths, points):
+                jumps = np.abs(np.diff(length))
+                assert jumps.max() < 100.0 * step, f"{line} over {joint}.{parameter}: length jumps {jumps.max():.3f} mm"
+                if set(count > len(model.action_line(line).attachments)) == {True, False}:
+                    engaged.add(line)
     assert {"brachialis", "brachioradialis", "pronator_teres", "triceps_long_head"} <= engaged  # wrapping did engage
 
 
