@@ -23,7 +23,7 @@ import numpy as np
 from workbench.surfaces.mesh import read_mesh
 from workbench.model import kinematics as kin
 from workbench.model.geometry import cylinder_surface, inertia_ellipsoid, sphere_surface
-from workbench.model.paths import line_path, path_polyline
+from workbench.model.paths import line_groups, line_paths, path_polyline
 from workbench.model.entities import Model
 
 REFERENCE_COLOUR = "royalblue"
@@ -190,7 +190,14 @@ def show_inertia(viewer, model: Model, posture: kin.Posture, *, prefix: str = ""
 def action_line_paths(model: Model, posture: kin.Posture) -> dict[str, np.ndarray]:
     """Action line -> ``(N, 3)`` napari points of its path: attachment centroids in order, its
     wraps over wrapping surfaces sampled on the surfaces."""
-    return {line.name: to_napari(path_polyline(model, posture, line_path(model, posture, line.name))) for line in model.action_lines}
+    frames = {bone: frame[None] for bone, frame in posture.bones.items()}
+    names = [line.name for line in model.action_lines]
+    polylines = {}
+    for group in line_groups(model, names):  # one batched call per structure, not one per line
+        paths = line_paths(model, frames, group)
+        for index, name in enumerate(group):
+            polylines[name] = to_napari(path_polyline(model, posture, paths.path(0, index)))
+    return {name: polylines[name] for name in names}
 
 
 def polyline_vectors(paths) -> tuple[np.ndarray, np.ndarray]:
