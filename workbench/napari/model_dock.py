@@ -87,6 +87,14 @@ class ModelDock(Container):
             raise WorkbenchError("choose where to save the model (the 'save to' field)")
         return target
 
+    def when_changed(self, widget, action, *, with_value: bool = False) -> None:
+        """Run ``action`` (given the new value when ``with_value``) through :meth:`guard`
+        whenever ``widget`` changes (a button's click, a field's edit)."""
+        if with_value:
+            widget.changed.connect(lambda value: self.guard(action, value))
+        else:
+            widget.changed.connect(lambda _=None: self.guard(action))
+
     def guard(self, action, *args) -> bool:
         """Run ``action``; a :class:`WorkbenchError` (or a value a control refuses) is shown in
         the status line, never raised into Qt (which aborts the process on an exception in a

@@ -246,8 +246,7 @@ def show_polylines(viewer, name: str, paths: dict[str, np.ndarray], *, colour, w
         layer.data = vectors
     if not np.array_equal(np.asarray(layer.features["line"], dtype=object), names):
         layer.features = {"line": names}
-    drawn = layer.metadata.get(COLOUR_KEY)
-    if moved or drawn is None or np.shape(drawn) != np.shape(colours) or not np.all(np.asarray(drawn) == np.asarray(colours)):
+    if moved or not np.array_equal(layer.metadata.get(COLOUR_KEY), colours):
         layer.edge_color = colours
         layer.metadata[COLOUR_KEY] = colours
     return layer
@@ -323,8 +322,7 @@ def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix:
 
 
 def _unchanged(viewer, name: str, data) -> bool:
-    """Whether layer ``name`` exists and holds ``data`` (a surface's tuple of arrays, a Shapes
-    layer's list of arrays) already."""
+    """Whether layer ``name`` exists and holds ``data`` (a surface's tuple of arrays) already."""
     if name not in viewer.layers:
         return False
     shown = viewer.layers[name].data

@@ -184,22 +184,6 @@ class Multibody:
                 moved[joint_id, joint.idx_v:joint.idx_v + joint.nv] = True
         return moved
 
-    def joint_jacobians(self, joint_ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Linear and angular Jacobians (``(n_joints, 3, nv)``, world-aligned, at each joint's
-        origin) and the origins (``(n_joints, 3)``, m), indexed by joint id (joint 0, the
-        ground, has zeros); needs :meth:`update_jacobians` at the posture."""
-        import pinocchio as pin
-
-        size = self.pin_model.njoints
-        linear, angular, origins = np.zeros((size, 3, self.pin_model.nv)), np.zeros((size, 3, self.pin_model.nv)), np.zeros((size, 3))
-        for joint_id in joint_ids:
-            if joint_id == 0:
-                continue
-            jacobian = pin.getJointJacobian(self.pin_model, self.data, int(joint_id), pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-            jacobian = jacobian.reshape(6, self.pin_model.nv)
-            linear[joint_id], angular[joint_id], origins[joint_id] = jacobian[:3], jacobian[3:], self.data.oMi[int(joint_id)].translation
-        return linear, angular, origins
-
     def update_jacobians(self, q) -> None:
         """Forward kinematics and every joint Jacobian at ``q`` (rad / m)."""
         import pinocchio as pin

@@ -68,10 +68,10 @@ class JointsWidget(ModelDock):
         self.save_button = PushButton(text="save")
         self.joint.changed.connect(lambda _: self._parameters())
         self.parameter.changed.connect(lambda _: self._range())
-        self.slider.changed.connect(lambda value: self.guard(self._move, value))
+        self.when_changed(self.slider, self._move, with_value=True)
         for which, button in self.limit_buttons.items():
             button.changed.connect(lambda _=None, which=which: self.guard(self._set_limit, which))
-        self.save_button.changed.connect(lambda _=None: self.guard(self._save))
+        self.when_changed(self.save_button, self._save)
         super().__init__(napari_viewer, [*controls, self.save_path, self.save_button], model_path=model_path)
 
     def _build_controls(self) -> list:

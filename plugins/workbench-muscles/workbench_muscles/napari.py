@@ -72,19 +72,19 @@ class MusclesWidget(ModelDock):
         self.add_wrap_button = PushButton(text="add wrap surface")
         self.save_path = FileEdit(label="save to (empty: the model)", mode="w", filter="*.json", nullable=True)
         self.save_button = PushButton(text="save")
-        self.add_attachment_button.changed.connect(lambda _=None: self.guard(self._add_attachment))
-        self.add_line_button.changed.connect(lambda _=None: self.guard(self._add_line))
-        self.add_muscle_button.changed.connect(lambda _=None: self.guard(self._add_muscle))
-        self.add_wrap_button.changed.connect(lambda _=None: self.guard(self._add_wrap))
-        self.save_button.changed.connect(lambda _=None: self.guard(self._save))
+        self.when_changed(self.add_attachment_button, self._add_attachment)
+        self.when_changed(self.add_line_button, self._add_line)
+        self.when_changed(self.add_muscle_button, self._add_muscle)
+        self.when_changed(self.add_wrap_button, self._add_wrap)
+        self.when_changed(self.save_button, self._save)
         controls = [self.bone, self.kind, self.attachment_name, self.radius, self.add_attachment_button, self.line_name,
                     self.line_attachments, self.muscle_name, self.pcsa, self.fibre_length, self.tendon_slack, self.pennation,
                     self.add_line_button, self.strength, self.group_lines,
                     self.add_muscle_button, self.wrap_name, self.wrap_type, self.wrap_axis, self.wrap_radius, self.wrap_length,
                     self.wrap_quadrant, self.wrap_lines, self.add_wrap_button, self.save_path, self.save_button]
         super().__init__(napari_viewer, controls, model_path=model_path)
-        self.radius.changed.connect(lambda _=None: self.guard(self.highlight))
-        self.bone.changed.connect(lambda _=None: self.guard(self.highlight))
+        self.when_changed(self.radius, self.highlight)
+        self.when_changed(self.bone, self.highlight)
 
     def load(self, path):
         self.editor = MuscleEditor.open(path)

@@ -66,8 +66,8 @@ class SkinWidget(ModelDock):
         self.colour_bar.native.setStyleSheet(colour_bar_style(ensure_colormap(THICKNESS_COLOURMAP).map(np.linspace(0.0, 1.0, 9))))
         self.save_path = FileEdit(label="save to (empty: the model)", mode="w", filter="*.json", nullable=True)
         self.save_button = PushButton(text="save")
-        self.attach_button.changed.connect(lambda _=None: self.guard(self._attach))
-        self.save_button.changed.connect(lambda _=None: self.guard(self._save))
+        self.when_changed(self.attach_button, self._attach)
+        self.when_changed(self.save_button, self._save)
         controls = [self.outer, self.inner, self.skin_name, self.attach_button, self.colour_bar, self.save_path, self.save_button]
         super().__init__(napari_viewer, controls, model_path=model_path)
 
