@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from workbench.errors import WorkbenchError
+from workbench.napari import _vispy_normals
 
 VIEWS = ("slice", "stack")
 WINDOW_SIZE = (1500, 950)
@@ -43,6 +44,7 @@ def open_viewer(
         layer_data = read_volume_layers(image)
     document = _load_contours(contours) if contours is not None else None
     viewer = napari.Viewer(title="Anatomy workbench", show=show)
+    _vispy_normals.install()
     viewer.window.resize(*WINDOW_SIZE)
     data, kwargs, _ = layer_data[0]
     viewer.add_image(data, **kwargs)
@@ -68,6 +70,7 @@ def open_model_viewer(model: str | Path, *, show: bool = True):
     if not model.is_file():
         raise WorkbenchError("no such model file", source=model)
     viewer = napari.Viewer(title="Anatomy workbench -- topological modeler", show=show)
+    _vispy_normals.install()
     viewer.window.resize(*WINDOW_SIZE)
     try:
         docks = dock_model(viewer, model)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench.napari import _vispy_normals
 from workbench.surfaces.mesh import read_mesh
 from workbench.model import kinematics as kin
 from workbench.model.geometry import cylinder_surface, inertia_ellipsoid, sphere_surface
@@ -261,6 +262,8 @@ def show(viewer, kind: str, name: str, data, **kwargs):
     draws the list bottom up, and a see-through layer drawn last would veil the bones, frames
     and action lines it encloses.  (Polylines go through :func:`show_polylines`.)
     """
+    if kind == "surface":
+        _vispy_normals.install()
     if name in viewer.layers:
         layer = viewer.layers[name]
         layer.data = data

@@ -200,6 +200,9 @@ class SurfacesPanel:
         self.report.value = report_text(reports, warnings)
 
     def _update_layers(self, surfaces: dict, reports: dict) -> None:
+        from workbench.napari import _vispy_normals
+
+        _vispy_normals.install()
         for data, kwargs, _ in surface_layer_tuples(surfaces, colours=self.colours()):
             name = kwargs["name"]
             kwargs["metadata"] = kwargs["metadata"] | {"quality": reports[kwargs["metadata"]["workbench_surface"]]}

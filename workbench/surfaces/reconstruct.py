@@ -48,6 +48,7 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -770,7 +771,8 @@ def _stack_surface(offsets, fields, grid: _Grid, geometry: StackGeometry, *, cap
     def cap(end):
         if ends[0] is None:
             ends[0] = _cap_slabs(offsets, fields, caps=caps, z_step=z_step)
-        return _slab_surface(ends[0][end][1])
+        levels, volume = ends[0][end]
+        return _piece(_slab_surface(volume), levels, grid, below=end == 1, above=end == 0)
 
     radii = []
 
@@ -782,7 +784,7 @@ def _stack_surface(offsets, fields, grid: _Grid, geometry: StackGeometry, *, cap
 
     def between(j):
         volume, mask = _slab_volume(offsets, fields, section_radii(), j, slabs[j], step=grid.step)
-        return _slab_surface(volume, mask)
+        return _piece(_slab_surface(volume, mask), slabs[j], grid, below=True, above=True)
 
     first, last = [max(0, j - 1) for j in range(len(slabs))], [min(len(fields), j + 3) for j in range(len(slabs))]
     tasks = [lambda: cache.get(("cap", "before", grid, caps, z_step, tuple(offsets[:2]), keys[0]), lambda: cap(0))]
@@ -791,9 +793,7 @@ def _stack_surface(offsets, fields, grid: _Grid, geometry: StackGeometry, *, cap
         for j in range(len(slabs))
     ]
     tasks += [lambda: cache.get(("cap", "after", grid, caps, z_step, tuple(offsets[-2:]), keys[-1]), lambda: cap(1))]
-    pieces = _run(tasks, workers)
-    levels = _cap_slabs(offsets, np.zeros((len(fields), 1, 1), np.float32), caps=caps, z_step=z_step)  # the caps' levels only
-    return _join(pieces, [levels[0][0]] + slabs + [levels[1][0]], grid, geometry)
+    return _join(_run(tasks, workers), geometry)
 
 
 class SurfaceCache:
@@ -854,51 +854,67 @@ def _polylines_key(polylines) -> str:
     return digest.hexdigest()
 
 
-def _join(pieces, levels, grid: _Grid, geometry: StackGeometry):
-    """One outward-oriented trimesh from the meshes of consecutive slabs (``pieces``, in
-    order along the stack axis, with their ``levels``): the vertices on the plane between two
-    slabs, computed identically by both from the plane's field, are merged."""
+class _Piece(NamedTuple):
+    """One slab's or cap's marching-cubes mesh, ready to join (cached with its slab): vertex
+    positions in stack mm ``(t, u, v)``, which of them lie on a plane shared with a neighbouring
+    piece, faces, and the signed volume the faces span with the stack origin (the pieces' sum
+    is the joined surface's, so orienting it needs no pass over the whole mesh)."""
+
+    positions: np.ndarray
+    shared: np.ndarray
+    faces: np.ndarray
+    volume: float
+
+
+def _piece(mesh, levels, grid: _Grid, *, below: bool, above: bool) -> _Piece:
+    """``mesh`` (from :func:`_slab_surface`, over ``levels``) as a :class:`_Piece`; ``below`` /
+    ``above``: whether a piece follows across its first / last level."""
+    local, faces = mesh
+    shared = np.zeros(len(local), dtype=bool)
+    if below:
+        shared |= local[:, 0] == 0
+    if above:
+        shared |= local[:, 0] == len(levels) - 1
+    along = np.interp(local[:, 0], np.arange(len(levels)), levels)  # exactly the plane's offset on a plane
+    positions = np.column_stack([along, grid.u0 + grid.step * local[:, 1], grid.v0 + grid.step * local[:, 2]])
+    return _Piece(positions, shared, faces, float(_signed_volumes(positions, faces).sum()))
+
+
+def _join(pieces, geometry: StackGeometry):
+    """One outward-oriented trimesh in physical mm from consecutive :class:`_Piece` s: the
+    vertices on the plane between two pieces, computed identically by both from the plane's
+    field (so at bit-equal positions), are merged."""
     import trimesh
 
-    vertices, faces, keys, start = [], [], [], 0
-    for p, ((local, triangles), along) in enumerate(zip(pieces, levels)):
-        plane = np.full(len(local), -1)
-        if p > 0:
-            plane[local[:, 0] == 0] = p - 1
-        if p < len(pieces) - 1:
-            plane[local[:, 0] == len(along) - 1] = p
-        keys.append(np.column_stack([plane, local[:, 1:]]))
-        t = np.interp(local[:, 0], np.arange(len(along)), along)
-        vertices.append(np.column_stack([t, grid.u0 + grid.step * local[:, 1], grid.v0 + grid.step * local[:, 2]]))
-        faces.append(triangles + start)
-        start += len(local)
-    keys, vertices, faces = np.concatenate(keys), np.concatenate(vertices), np.concatenate(faces)
-    shared = keys[:, 0] >= 0
+    starts = np.cumsum([0] + [len(piece.positions) for piece in pieces[:-1]])
+    positions = np.concatenate([piece.positions for piece in pieces])
+    shared = np.concatenate([piece.shared for piece in pieces])
+    faces = np.concatenate([piece.faces + start for piece, start in zip(pieces, starts)])
     own = int((~shared).sum())
-    on_plane = keys[shared]
+    on_plane = positions[shared]
     order = np.lexsort(on_plane.T[::-1])
     ordered = on_plane[order]
     new = np.concatenate([[True], (ordered[1:] != ordered[:-1]).any(axis=1)])
     group = np.empty(len(order), dtype=np.int64)
     group[order] = np.cumsum(new) - 1
-    index = np.empty(len(keys), dtype=np.int64)
+    index = np.empty(len(positions), dtype=np.int64)
     index[~shared] = np.arange(own)
     index[shared] = own + group
-    vertices = np.concatenate([vertices[~shared], vertices[shared][order[new]]])
+    vertices = np.concatenate([positions[~shared], on_plane[order[new]]])
     faces = index[faces]
-    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
-    vertices = geometry.to_physical(vertices)
-    if _signed_volumes(vertices, faces).sum() < 0:
+    first, second, third = faces.T
+    faces = faces[(first != second) & (second != third) & (first != third)]
+    if geometry.handedness * sum(piece.volume for piece in pieces) < 0:
         faces = faces[:, ::-1]
-    return trimesh.Trimesh(vertices, np.ascontiguousarray(faces), process=False)
+    return trimesh.Trimesh(geometry.to_physical(vertices), np.ascontiguousarray(faces), process=False)
 
 
 def _signed_volumes(vertices, faces) -> np.ndarray:
     """Per face, the signed volume of the tetrahedron it spans with the origin (sum: the
     enclosed volume of a closed surface, positive when it is oriented outwards)."""
-    a, b, c = (vertices[faces[:, k]] for k in range(3))
-    return (a[:, 0] * (b[:, 1] * c[:, 2] - b[:, 2] * c[:, 1]) + a[:, 1] * (b[:, 2] * c[:, 0] - b[:, 0] * c[:, 2])
-            + a[:, 2] * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0])) / 6.0
+    x, y, z = (np.ascontiguousarray(coordinate)[faces] for coordinate in np.asarray(vertices).T)  # each (F, 3): by corner
+    return (x[:, 0] * (y[:, 1] * z[:, 2] - y[:, 2] * z[:, 1]) + x[:, 1] * (y[:, 2] * z[:, 0] - y[:, 0] * z[:, 2])
+            + x[:, 2] * (y[:, 0] * z[:, 1] - y[:, 1] * z[:, 0])) / 6.0
 
 
 def _run(tasks, workers=None) -> list:
