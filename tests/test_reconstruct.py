@@ -392,3 +392,25 @@ def test_cached_rebuild_after_an_edit_equals_a_fresh_reconstruction():
     spacing = document.spacing or (1.0, 1.0, 1.0)
     respaced = reconstruct(document.model_copy(update={"spacing": (spacing[0] * 1.5, *spacing[1:])}), cache=cache)
     assert cache.misses > 0 and all(respaced[label] is not rebuilt[label] for label in labelled)
+
+
+def test_connected_surfaces_skip_the_speck_search_and_separate_bodies_keep_it(scene_surfaces, monkeypatch):
+    """The join proves a surface connected from its cached pieces (each one component, each
+    joined to the next); the full component search must agree wherever it is skipped, and a
+    label of two separate rods must still be searched, keeping both."""
+    from workbench.surfaces import reconstruct as module
+
+    for document, _, _, surfaces in scene_surfaces.values():
+        for surface in surfaces.values():
+            kept, dropped = module._drop_specks(surface.mesh, cell_volume=1e-9)
+            assert dropped == 0 and kept is surface.mesh
+    searched = []
+    real = module._drop_specks
+    monkeypatch.setattr(module, "_drop_specks", lambda mesh, **options: searched.append(mesh) or real(mesh, **options))
+    t = np.linspace(0, 2 * np.pi, 60, endpoint=False)
+    rods = [np.column_stack([20 + 5 * np.sin(t), c + 5 * np.cos(t)]).tolist() for c in (20, 60)]
+    document = _document([{"label": "rod", "slice": k, "points": rod} for k in range(3) for rod in rods])
+    mesh = reconstruct_label(document, "rod", caps="flat").mesh
+    assert len(searched) == 1 and mesh.body_count == 2
+    assert mesh.volume == pytest.approx(2 * np.pi * 2.5**2 * 4.0, rel=0.02)  # radius 5 px of 0.5 mm, 2 slices 2 mm apart, flat caps
+    assert reconstruct_label(_two_disks(3), "rod").mesh.body_count == 1 and len(searched) == 1

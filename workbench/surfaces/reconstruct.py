@@ -344,8 +344,8 @@ def _reconstruct_label(document, label, *, caps, resolution, z_step, min_area, w
             )
 
     def surface():
-        mesh = _stack_surface(offsets, fields, grid, geometry, caps=caps, z_step=hz, workers=workers, cache=cache, keys=keys)
-        return _drop_specks(mesh, cell_volume=h * h * hz)
+        mesh, connected = _stack_surface(offsets, fields, grid, geometry, caps=caps, z_step=hz, workers=workers, cache=cache, keys=keys)
+        return (mesh, 0) if connected else _drop_specks(mesh, cell_volume=h * h * hz)
 
     # the whole label's mesh is reused when none of its fields and levels changed
     mesh, specks = cache.get(("label", grid, caps, hz, tuple(offsets), tuple(keys), geometry.axis, geometry.origin, geometry.direction.tobytes()), surface)
@@ -762,7 +762,8 @@ def _slab_surface(volume, mask=None):
 def _stack_surface(offsets, fields, grid: _Grid, geometry: StackGeometry, *, caps, z_step, workers=None, cache=None, keys=None):
     """The closed zero level set of the interpolated stack, mapped to physical mm and
     oriented outwards: both caps and every slab meshed (in threads; from ``cache`` when their
-    levels and the fields they depend on, named by ``keys``, are unchanged), then joined."""
+    levels and the fields they depend on, named by ``keys``, are unchanged), then joined;
+    with whether it is known to be connected (:func:`_join`)."""
     cache = cache if cache is not None else SurfaceCache()
     keys = keys if keys is not None else [("field", id(f)) for f in fields]
     slabs = _slab_levels(offsets, z_step=z_step)
@@ -857,13 +858,16 @@ def _polylines_key(polylines) -> str:
 class _Piece(NamedTuple):
     """One slab's or cap's marching-cubes mesh, ready to join (cached with its slab): vertex
     positions in stack mm ``(t, u, v)``, which of them lie on a plane shared with a neighbouring
-    piece, faces, and the signed volume the faces span with the stack origin (the pieces' sum
-    is the joined surface's, so orienting it needs no pass over the whole mesh)."""
+    piece, faces, the signed volume the faces span with the stack origin (the pieces' sum
+    is the joined surface's, so orienting it needs no pass over the whole mesh), and whether
+    the piece is one connected component (if every piece is and each is joined to the next,
+    so is the surface: no search for specks)."""
 
     positions: np.ndarray
     shared: np.ndarray
     faces: np.ndarray
     volume: float
+    connected: bool
 
 
 def _piece(mesh, levels, grid: _Grid, *, below: bool, above: bool) -> _Piece:
@@ -877,13 +881,13 @@ def _piece(mesh, levels, grid: _Grid, *, below: bool, above: bool) -> _Piece:
         shared |= local[:, 0] == len(levels) - 1
     along = np.interp(local[:, 0], np.arange(len(levels)), levels)  # exactly the plane's offset on a plane
     positions = np.column_stack([along, grid.u0 + grid.step * local[:, 1], grid.v0 + grid.step * local[:, 2]])
-    return _Piece(positions, shared, faces, float(_signed_volumes(positions, faces).sum()))
+    return _Piece(positions, shared, faces, float(_signed_volumes(positions, faces).sum()), _components(faces, len(local))[0] == 1)
 
 
 def _join(pieces, geometry: StackGeometry):
-    """One outward-oriented trimesh in physical mm from consecutive :class:`_Piece` s: the
+    """One outward-oriented trimesh in physical mm from consecutive :class:`_Piece` s (the
     vertices on the plane between two pieces, computed identically by both from the plane's
-    field (so at bit-equal positions), are merged."""
+    field, so at bit-equal positions, are merged), and whether it is known to be connected."""
     import trimesh
 
     starts = np.cumsum([0] + [len(piece.positions) for piece in pieces[:-1]])
@@ -903,10 +907,25 @@ def _join(pieces, geometry: StackGeometry):
     vertices = np.concatenate([positions[~shared], on_plane[order[new]]])
     faces = index[faces]
     first, second, third = faces.T
-    faces = faces[(first != second) & (second != third) & (first != third)]
+    proper = (first != second) & (second != third) & (first != third)
+    connected = bool(proper.all()) and all(piece.connected for piece in pieces) and _consecutive_joined(pieces, shared, order, new)
+    faces = faces[proper]
     if geometry.handedness * sum(piece.volume for piece in pieces) < 0:
         faces = faces[:, ::-1]
-    return trimesh.Trimesh(geometry.to_physical(vertices), np.ascontiguousarray(faces), process=False)
+    return trimesh.Trimesh(geometry.to_physical(vertices), np.ascontiguousarray(faces), process=False), connected
+
+
+def _consecutive_joined(pieces, shared, order, new) -> bool:
+    """Whether every piece shares a merged vertex with the next (``shared``, ``order``, ``new``:
+    the shared vertices, their sorted order and its group starts, as :func:`_join` has them)."""
+    if len(pieces) < 2:
+        return True
+    starts = np.flatnonzero(new)
+    if not len(starts):
+        return False
+    piece_of = np.repeat(np.arange(len(pieces)), [len(piece.positions) for piece in pieces])[shared][order]
+    low, high = np.minimum.reduceat(piece_of, starts), np.maximum.reduceat(piece_of, starts)
+    return bool(np.isin(np.arange(len(pieces) - 1), low[high == low + 1]).all())
 
 
 def _signed_volumes(vertices, faces) -> np.ndarray:
@@ -937,17 +956,23 @@ def _run(tasks, workers=None) -> list:
         return list(pool.map(lambda task: task(), tasks))
 
 
+def _components(faces, count: int) -> tuple[int, np.ndarray]:
+    """Connected components of the ``count`` vertices joined by ``faces``: their number and
+    each vertex's component."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    edges = np.concatenate([faces[:, :2], faces[:, 1:]])
+    return connected_components(coo_matrix((np.ones(len(edges), dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(count, count)), directed=False)
+
+
 def _drop_specks(mesh, *, cell_volume: float):
     """Remove closed pieces smaller than a few grid cells: marching cubes turns a feature
     thinner than the grid (a spike of a contour on an end plane) into isolated blobs."""
     import trimesh
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
 
     faces = mesh.faces
-    n = len(mesh.vertices)
-    edges = np.concatenate([faces[:, :2], faces[:, 1:]])
-    count, component = connected_components(coo_matrix((np.ones(len(edges), dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n)), directed=False)
+    count, component = _components(faces, len(mesh.vertices))
     if count <= 1:
         return mesh, 0
     of_face = component[faces[:, 0]]
