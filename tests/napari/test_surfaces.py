@@ -109,6 +109,14 @@ def test_surfaces_panel_rebuilds_closed_surfaces_from_the_session(make_napari_vi
     low, high = np.asarray(image.extent.world)
     vertices = np.asarray(viewer.layers["surface: radius"].data[0])
     assert (vertices >= low - 3).all() and (vertices <= high + 3).all()
+    # a rebuild with nothing edited re-uploads nothing; a layer the user deleted comes back
+    shown = {name: viewer.layers[name].data for name in ("surface: radius", "surface: ulna")}
+    viewer.layers.remove("surface: ulna")
+    panel.rebuild()
+    qtbot.waitUntil(lambda: "surface: ulna" in viewer.layers and panel.button.enabled, timeout=60000)
+    assert all(after is before for after, before in zip(viewer.layers["surface: radius"].data, shown["surface: radius"]))
+    for before, after in zip(shown["surface: ulna"][:2], viewer.layers["surface: ulna"].data[:2]):
+        np.testing.assert_array_equal(before, after)
 
 
 def test_mesh_files_open_as_surface_layers_with_the_thickness_map(tmp_path):

@@ -10,6 +10,7 @@ the rendered orientation is the physical one (outward normals, correct lighting)
 
 from __future__ import annotations
 
+import threading
 from typing import Callable
 
 import numpy as np
@@ -120,12 +121,18 @@ def finish_surfaces(raw: dict, *, edge_length: float | None = None, cache=None) 
     return built, reports, warnings
 
 
-def rebuild_steps(document, *, caps: str = "rounded", edge_length: float | None = None, cache=None):
+def rebuild_steps(document, *, caps: str = "rounded", edge_length: float | None = None, cache=None, shown=None):
     """The panel's worker, a generator: yields the raw surfaces (shown at once), then returns
     what :func:`build_surfaces` returns.  After an edit the raw surfaces come from the cache's
-    slabs in a fraction of a second; finishing and the report follow."""
+    slabs in a fraction of a second; finishing and the report follow.
+
+    ``shown``: a ``threading.Event`` the GUI sets once the raw surfaces are in their layers;
+    finishing waits for it (at most 10 s), so that it does not hold the GIL against the layer
+    update the user is waiting for (measured: the update took 2-3x longer alongside it)."""
     raw = raw_surfaces(document, caps=caps, cache=cache)
     yield raw
+    if shown is not None:
+        shown.wait(timeout=10.0)
     return finish_surfaces(raw, edge_length=edge_length, cache=cache)
 
 
@@ -164,6 +171,9 @@ class SurfacesPanel:
         self.button.changed.connect(lambda *_: self.rebuild())
         self.worker = None
         self.cache = None  # a SurfaceCache, made on the first rebuild (keeps Qt-free imports lazy)
+        self._raw_shown = threading.Event()  # set when a rebuild's raw surfaces are shown; its finishing waits for it
+        self._shown: dict = {}  # layer name -> (layer, raw mesh, mesh shown): an unchanged label is skipped
+        self._raw: dict = {}  # the last rebuild's raw surfaces
 
     def rebuild(self):
         """Start reconstructing in the background; layers and report update when it returns."""
@@ -180,7 +190,8 @@ class SurfacesPanel:
             from workbench.surfaces.reconstruct import SurfaceCache
 
             self.cache = SurfaceCache()
-        worker = thread_worker(rebuild_steps)(document, caps=self.caps.value, edge_length=edge, cache=self.cache)
+        self._raw_shown = threading.Event()
+        worker = thread_worker(rebuild_steps)(document, caps=self.caps.value, edge_length=edge, cache=self.cache, shown=self._raw_shown)
         worker.yielded.connect(self._show_raw)
         worker.returned.connect(self._show)
         worker.errored.connect(self._failed)
@@ -191,31 +202,48 @@ class SurfacesPanel:
 
     def _show_raw(self, surfaces) -> None:
         """The raw surfaces, at once; the quality report waits for :meth:`_show`."""
-        self._update_layers(surfaces, {label: None for label in surfaces})
-        self.report.value = f"{len(surfaces)} raw surface(s) shown; finishing and checking ..."
+        try:
+            self._raw = surfaces
+            self._update_layers(surfaces, {label: None for label in surfaces})
+            self.report.value = f"{len(surfaces)} raw surface(s) shown; finishing and checking ..."
+        finally:
+            self._raw_shown.set()
 
     def _show(self, result) -> None:
         surfaces, reports, warnings = result
-        self._update_layers(surfaces, reports)
+        self._update_layers(surfaces, reports, raw=self._raw)
         self.report.value = report_text(reports, warnings)
 
-    def _update_layers(self, surfaces: dict, reports: dict) -> None:
+    def _update_layers(self, surfaces: dict, reports: dict, *, raw: dict | None = None) -> None:
+        """Show ``surfaces`` (label -> surface; ``raw``: label -> the raw surface each was
+        finished from, if they are finished).  A label whose mesh is the one its layer shows, or
+        (raw) the one the shown finished mesh was made from, is left alone: nothing re-uploaded."""
         from workbench.napari import _vispy_normals
 
         _vispy_normals.install()
-        for data, kwargs, _ in surface_layer_tuples(surfaces, colours=self.colours()):
-            name = kwargs["name"]
-            kwargs["metadata"] = kwargs["metadata"] | {"quality": reports[kwargs["metadata"]["workbench_surface"]]}
-            if name in self.viewer.layers:
-                layer = self.viewer.layers[name]
+        colours = self.colours()
+        for label, surface in surfaces.items():
+            name, mesh = f"{SURFACE_PREFIX}{label}", getattr(surface, "mesh", surface)
+            source = getattr(raw[label], "mesh", raw[label]) if raw and label in raw else mesh
+            layer = self.viewer.layers[name] if name in self.viewer.layers else None
+            shown_layer, shown_source, shown_mesh = self._shown.get(name, (None, None, None))
+            if layer is not None and layer is shown_layer and source is shown_source and (mesh is shown_mesh or mesh is source):
+                if reports[label] is not None:
+                    layer.metadata = layer.metadata | {"quality": reports[label]}
+                continue
+            [(data, kwargs, _)] = surface_layer_tuples({label: surface}, colours=colours)
+            kwargs["metadata"] = kwargs["metadata"] | {"quality": reports[label]}
+            if layer is None:
+                layer = self.viewer.add_surface(data, **kwargs)
+            else:
                 if not _same_mesh(layer.data, data):
                     layer.data = data
                 layer.metadata = kwargs["metadata"]
-            else:
-                self.viewer.add_surface(data, **kwargs)
+            self._shown[name] = (layer, source, mesh)
         stale = [layer.name for layer in self.viewer.layers if layer.name.startswith(SURFACE_PREFIX) and layer.name[len(SURFACE_PREFIX):] not in surfaces]
         for name in stale:
             self.viewer.layers.remove(name)
+            self._shown.pop(name, None)
 
     def _failed(self, error) -> None:
         self.report.value = f"reconstruction failed: {error}"

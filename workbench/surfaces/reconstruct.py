@@ -276,19 +276,21 @@ def reconstruct_label(
         return _reconstruct_label(document, label, cache=SurfaceCache(), **options)
     contours = tuple((c.slice, tuple(map(tuple, c.points))) for c in document.contours if c.label == label)
     stack = _frozen((document.axis, document.spacing, document.origin, document.direction, document.slice_positions))
-    key = _ExactKey(("surface", label, caps, resolution, z_step, min_area, stack, contours))
+    sample = tuple((slice_, len(points), points[:1], points[len(points) // 2:][:1]) for slice_, points in contours)
+    key = _ExactKey(("surface", label, caps, resolution, z_step, min_area, stack, contours), sample=(label, stack, sample))
     return cache.get(key, lambda: _reconstruct_label(document, label, cache=cache, **options))
 
 
 class _ExactKey:
-    """A cache key compared exactly (no digest to collide) and hashed once: a tuple hashes all
-    its items again on every lookup, three per :meth:`SurfaceCache.get`."""
+    """A cache key compared exactly (no digest to collide), hashed once and from ``sample``, a
+    part of it: hashing every point of a label's contours costs more than comparing them, which
+    a lookup does only when the samples' hashes match (equal keys have equal samples)."""
 
     __slots__ = ("value", "_hash")
 
-    def __init__(self, value):
+    def __init__(self, value, *, sample):
         self.value = value
-        self._hash = hash(value)
+        self._hash = hash(sample)
 
     def __hash__(self) -> int:
         return self._hash
@@ -858,13 +860,17 @@ def _polylines_key(polylines) -> str:
 class _Piece(NamedTuple):
     """One slab's or cap's marching-cubes mesh, ready to join (cached with its slab): vertex
     positions in stack mm ``(t, u, v)``, which of them lie on a plane shared with a neighbouring
-    piece, faces, the signed volume the faces span with the stack origin (the pieces' sum
+    piece (``shared``; for those, in order, their in-plane grid position as one sortable
+    ``uint64``, the bits of the float32 ``(u, v)`` marching cubes gave, and whether they lie on
+    the piece's last level), faces, the signed volume the faces span with the stack origin (the pieces' sum
     is the joined surface's, so orienting it needs no pass over the whole mesh), and whether
     the piece is one connected component (if every piece is and each is joined to the next,
     so is the surface: no search for specks)."""
 
     positions: np.ndarray
     shared: np.ndarray
+    keys: np.ndarray
+    above: np.ndarray
     faces: np.ndarray
     volume: float
     connected: bool
@@ -881,7 +887,11 @@ def _piece(mesh, levels, grid: _Grid, *, below: bool, above: bool) -> _Piece:
         shared |= local[:, 0] == len(levels) - 1
     along = np.interp(local[:, 0], np.arange(len(levels)), levels)  # exactly the plane's offset on a plane
     positions = np.column_stack([along, grid.u0 + grid.step * local[:, 1], grid.v0 + grid.step * local[:, 2]])
-    return _Piece(positions, shared, faces, float(_signed_volumes(positions, faces).sum()), _components(faces, len(local))[0] == 1)
+    # grid positions are >= 0, where float32 bit patterns (with -0.0 made 0.0) sort as the values do
+    in_plane = (np.asarray(local[shared, 1:], dtype=np.float32) + np.float32(0.0)).view(np.uint32).astype(np.uint64)
+    keys = (in_plane[:, 0] << np.uint64(32)) | in_plane[:, 1]
+    above = local[shared, 0] != 0
+    return _Piece(positions, shared, keys, above, faces, float(_signed_volumes(positions, faces).sum()), _components(faces, len(local))[0] == 1)
 
 
 def _join(pieces, geometry: StackGeometry):
@@ -896,9 +906,12 @@ def _join(pieces, geometry: StackGeometry):
     faces = np.concatenate([piece.faces + start for piece, start in zip(pieces, starts)])
     own = int((~shared).sum())
     on_plane = positions[shared]
-    order = np.lexsort(on_plane.T[::-1])
-    ordered = on_plane[order]
-    new = np.concatenate([[True], (ordered[1:] != ordered[:-1]).any(axis=1)])
+    plane = np.concatenate([p - 1 + piece.above for p, piece in enumerate(pieces)])  # the plane between pieces k and k + 1 is k
+    keys = np.concatenate([piece.keys for piece in pieces])
+    order = np.argsort(keys, kind="stable")
+    order = order[np.argsort(plane[order], kind="stable")]
+    plane, keys = plane[order], keys[order]
+    new = np.concatenate([[True], (plane[1:] != plane[:-1]) | (keys[1:] != keys[:-1])])
     group = np.empty(len(order), dtype=np.int64)
     group[order] = np.cumsum(new) - 1
     index = np.empty(len(positions), dtype=np.int64)
@@ -908,8 +921,10 @@ def _join(pieces, geometry: StackGeometry):
     faces = index[faces]
     first, second, third = faces.T
     proper = (first != second) & (second != third) & (first != third)
-    connected = bool(proper.all()) and all(piece.connected for piece in pieces) and _consecutive_joined(pieces, shared, order, new)
-    faces = faces[proper]
+    everything_proper = bool(proper.all())
+    connected = everything_proper and all(piece.connected for piece in pieces) and _consecutive_joined(pieces, shared, order, new)
+    if not everything_proper:
+        faces = faces[proper]
     if geometry.handedness * sum(piece.volume for piece in pieces) < 0:
         faces = faces[:, ::-1]
     return trimesh.Trimesh(geometry.to_physical(vertices), np.ascontiguousarray(faces), process=False), connected
