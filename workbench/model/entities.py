@@ -320,27 +320,45 @@ class Attachment(_Entity):
 
 
 class WrapSurface(_Entity):
-    """A wrapping surface fixed to a bone, as OpenSim's ``WrapCylinder`` or ``WrapSphere``.
+    """A wrapping surface fixed to a bone, as OpenSim's ``WrapCylinder``, ``WrapSphere`` or
+    ``WrapEllipsoid``.
 
     ``frame`` (4 x 4, mm) is the surface's frame in the geometric frame of ``bone``: a cylinder of
     ``radius_mm`` and ``length_mm`` lies along its z axis, a sphere of ``radius_mm`` is centred at
-    its origin.  ``quadrant`` (OpenSim's wrap quadrant, cylinders only) restricts wrapping to the
-    side of the frame's x or y axis it names; see :func:`workbench.model.paths.cylinder_wrap` for
-    when a path wraps.  Action lines name the surfaces they wrap over
-    (:attr:`ActionLine.wrap_surfaces`).
+    its origin, an ellipsoid of ``semi_axes_mm`` (its semi-axes along the frame's x, y and z, mm)
+    is centred at its origin.  ``quadrant`` (OpenSim's wrap quadrant, cylinders only) restricts
+    wrapping to the side of the frame's x or y axis it names; see
+    :func:`workbench.model.paths.cylinder_wrap` for when a path wraps.  Action lines name the
+    surfaces they wrap over (:attr:`ActionLine.wrap_surfaces`).
     """
 
     name: Name
     bone: Name
-    type: Literal["cylinder", "sphere"] = "cylinder"
+    type: Literal["cylinder", "sphere", "ellipsoid"] = "cylinder"
     frame: Frame = Field(default_factory=_identity)
-    radius_mm: float = Field(gt=0)
+    radius_mm: Optional[float] = Field(None, gt=0)
     length_mm: Optional[float] = Field(None, gt=0)
+    semi_axes_mm: Optional[list[float]] = None
     quadrant: Literal[WRAP_QUADRANTS] = "all"
     description: str = ""
 
+    @field_validator("semi_axes_mm")
+    @classmethod
+    def _semi_axes(cls, value):
+        if value is not None and (len(value) != 3 or not all(np.isfinite(v) and v > 0 for v in value)):
+            raise ValueError(f"must be three positive lengths (mm along the frame's x, y, z), got {list(value)}")
+        return value
+
     @model_validator(mode="after")
     def _shape(self):
+        if self.type == "ellipsoid":
+            if self.semi_axes_mm is None or self.radius_mm is not None or self.length_mm is not None or self.quadrant != "all":
+                raise ValueError("an ellipsoid has semi_axes_mm only and wraps on every side (no radius_mm or length_mm, quadrant 'all')")
+            return self
+        if self.semi_axes_mm is not None:
+            raise ValueError(f"only an ellipsoid has semi_axes_mm (this surface is a {self.type})")
+        if self.radius_mm is None:
+            raise ValueError(f"a {self.type} needs radius_mm")
         if self.type == "cylinder" and self.length_mm is None:
             raise ValueError("a cylinder needs length_mm")
         if self.type == "sphere" and (self.length_mm is not None or self.quadrant != "all"):
@@ -462,8 +480,9 @@ class Model(_Entity):
         return _tree_order(self)
 
     def to_json(self) -> dict:
-        """The document; empty ``wrap_surfaces`` lists and unset ``musculotendon`` entries are
-        left out, so a model without them reads as it did before they existed."""
+        """The document; empty ``wrap_surfaces`` lists, unset ``musculotendon`` entries and a wrap
+        surface's unset ``radius_mm`` / ``semi_axes_mm`` are left out, so a model without them
+        reads and writes as it did before they existed."""
         data = self.model_dump(mode="json")
         for entry in (data, *data["action_lines"]):
             if not entry["wrap_surfaces"]:
@@ -474,6 +493,10 @@ class Model(_Entity):
         for entry in data["joints"]:
             if entry["cone"] is None:
                 del entry["cone"]
+        for entry in data.get("wrap_surfaces", []):
+            for key in ("radius_mm", "semi_axes_mm"):
+                if entry[key] is None:
+                    del entry[key]
         return data
 
 

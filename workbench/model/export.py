@@ -10,8 +10,9 @@ coordinates with their ranges (radians / metres) and rest as default; every acti
 force is ``F = k * PCSA`` (k = the muscle's material strength, 0.7 MN/m^2 unless set).  The seed
 gives no fibre/tendon architecture, so optimal fibre length and tendon slack length split the
 rest path length 60 / 40 (stated in each muscle's comment).  Every wrapping surface is a
-``WrapCylinder`` or ``WrapSphere`` in its bone's ``WrapObjectSet`` (its frame as ``translation``
-and body-fixed XYZ ``xyz_body_rotation``, radius, length, ``quadrant``), and every line that wraps
+``WrapCylinder``, ``WrapSphere`` or ``WrapEllipsoid`` in its bone's ``WrapObjectSet`` (its frame as
+``translation`` and body-fixed XYZ ``xyz_body_rotation``, radius, length or an ellipsoid's
+semi-axes as ``dimensions``, ``quadrant``), and every line that wraps
 over it names it in a ``PathWrap`` of its ``GeometryPath``, in the line's order.  Meshes are written as STL beside the
 ``.osim`` (OpenSim reads STL, not PLY), scaled mm -> m.  The scapulo-thoracic gliding contact
 (an ellipsoid joint) closes a loop and has no OpenSim joint equivalent; it is left out, with a
@@ -150,10 +151,13 @@ def _body(parent, bone, geometry_folder, surfaces=()) -> None:
 
 
 def _wrap_object(parent, surface) -> None:
-    element = _sub(parent, {"cylinder": "WrapCylinder", "sphere": "WrapSphere"}[surface.type], name=surface.name)
+    element = _sub(parent, {"cylinder": "WrapCylinder", "sphere": "WrapSphere", "ellipsoid": "WrapEllipsoid"}[surface.type], name=surface.name)
     _sub(element, "xyz_body_rotation", _orientation(surface.frame))
     _sub(element, "translation", _vec(np.asarray(surface.frame)[:3, 3], MM))
     _sub(element, "quadrant", surface.quadrant)
+    if surface.type == "ellipsoid":
+        _sub(element, "dimensions", _vec(surface.semi_axes_mm, MM))
+        return
     _sub(element, "radius", f"{surface.radius_mm * MM:.10g}")
     if surface.length_mm is not None:
         _sub(element, "length", f"{surface.length_mm * MM:.10g}")

@@ -143,6 +143,12 @@ def sphere_surface(radius_mm: float, frame, *, subdivisions: int = 3) -> tuple[n
     return _unit_solid("sphere", np.asarray(frame, float) @ np.diag([radius_mm, radius_mm, radius_mm, 1.0]), subdivisions=subdivisions)
 
 
+def ellipsoid_surface(semi_axes_mm, frame, *, subdivisions: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Drawing of an ellipsoid of ``semi_axes_mm`` (mm, along the x, y, z axes of ``frame``, 4 x 4
+    mm) centred at its origin: ``(vertices (x, y, z) mm, faces)``."""
+    return _unit_solid("sphere", np.asarray(frame, float) @ np.diag([*np.asarray(semi_axes_mm, float), 1.0]), subdivisions=subdivisions)
+
+
 def _unit_solid(kind: str, transform, **options) -> tuple[np.ndarray, np.ndarray]:
     """The unit sphere (radius 1) or unit cylinder (radius 1, height 1, about z) mapped by the
     affine 4 x 4 ``transform``."""

@@ -14,9 +14,10 @@ points as fixed to the surface's bone is exact.  So a consumer -- the dynamics p
 Pinocchio's point Jacobians -- needs only the points' bones, their local positions and which
 segments are straight.
 
-Wrapping (:func:`cylinder_wrap`, :func:`sphere_wrap`): an action line names the wrapping surfaces
-it wraps over (``ActionLine.wrap_surfaces``, each a cylinder or a sphere fixed to a bone, as
-OpenSim's ``WrapCylinder`` and ``WrapSphere``).  For each, in that order, the segments of the
+Wrapping (:func:`cylinder_wrap`, :func:`sphere_wrap`, :func:`ellipsoid_wrap`): an action line
+names the wrapping surfaces it wraps over (``ActionLine.wrap_surfaces``, each a cylinder, a sphere
+or an ellipsoid fixed to a bone, as OpenSim's ``WrapCylinder``, ``WrapSphere`` and
+``WrapEllipsoid``).  For each, in that order, the segments of the
 current path are tried as OpenSim's ``GeometryPath::applyWrapObjects`` does: the first segment the
 surface *must* wrap (the straight segment cuts it) wins, else the one whose wrap lengthens the path
 least; that segment becomes straight segment -- arc -- straight segment, the two tangent points
@@ -32,15 +33,40 @@ order (OpenSim iterates up to 8 passes when a path has more than one).
 * Sphere (every side active): a segment that cuts it wraps along the great circle in the plane of
   the centre and the segment's ends, as OpenSim's ``WrapSphere`` (exact there too); in that
   plane's coordinates it is a cylinder's cross-section with no rise.
-* Ellipsoids (OpenSim's ``WrapEllipsoid``, iterative) are not implemented.
+* Ellipsoid (every side active): a segment that cuts it wraps, as OpenSim's ``WrapEllipsoid``
+  decides.  The path is the shortest one outside the ellipsoid -- straight to a tangent point, a
+  geodesic of the surface, straight from a second tangent point -- which has no closed form.  It
+  is found by shooting (:func:`_ellipsoid_shoot`): the first tangent point is one angle along the
+  circle where the cone of tangents from the start touches the surface (a circle of the unit
+  sphere in coordinates scaled by the semi-axes), the geodesic leaving it along the straight
+  part is integrated (SciPy's DOP853, relative tolerance 1e-12) with its variational equation
+  for its length ``s``, and Newton's method solves for (angle, ``s``) so that the line from its
+  end to the segment's end is tangent there (residuals < 1e-12).  Tangent, geodesic, tangent
+  joined smoothly is a critical point of the length, so the envelope-theorem moment arms hold to
+  the shooting's convergence (measured 1e-9 relative; ``tests/test_wrapping_ellipsoid.py``).
+  Newton starts from the planar wraps of a fan of half-planes through the segment (each a
+  feasible path: the ellipse the plane cuts, its 2-D tangents and arc), one start per local
+  minimum -- a way round -- keeping the shortest geodesic that is no longer than its planar
+  start, and skipping a way round whose lower bound (the smallest semi-axis times the scaled
+  sphere's wrap that way) already exceeds the best found.  The arc is stored as its length like
+  the others; :func:`path_polyline` re-integrates the geodesic from the first tangent point along
+  the incoming straight part's direction.  Each wrapping segment is one shooting (about 20-60 ms),
+  a loop over the wrapping rows inside the batched :func:`line_paths`.  OpenSim's own
+  ``WrapEllipsoid`` is a planar curve of an approximate construction: its lengths differ from
+  these by -0.002 to +0.05 mm on the test model.
 
-What is hand-written and why: no Python library computes muscle wrapping over cylinders or
-spheres with OpenSim's semantics (OpenSim's own is C++ behind a whole-model API), so the geometry
-below -- 2-D tangents, the side rules and the unrolled-cylinder geodesic -- is written here.
+What is hand-written and why: no Python library computes muscle wrapping over cylinders,
+spheres or ellipsoids with OpenSim's semantics (OpenSim's own is C++ behind a whole-model API),
+so the geometry below -- 2-D tangents, the side rules, the unrolled-cylinder geodesic, the
+ellipsoid's geodesic equation, its variational equation and the shooting -- is written here;
+SciPy integrates the ellipsoid's geodesics (``solve_ivp``).  Geodesic libraries such as
+GeographicLib solve geodesics on ellipsoids of revolution (two equal semi-axes) between given
+points, not the triaxial case nor the tangency conditions of a wrap.
 
 Conventions: points are ``(x, y, z)`` millimetres; ``local`` in the geometric frame of ``bone``,
 ``position`` in ``O0`` at the posture; lengths mm.  A surface's own coordinates are those of its
-``frame`` (cylinder axis z, centred at the origin; sphere centred at the origin).
+``frame`` (cylinder axis z, centred at the origin; sphere and ellipsoid centred at the origin,
+the ellipsoid's semi-axes along x, y, z).
 """
 
 from __future__ import annotations
@@ -288,10 +314,284 @@ def sphere_wrap(start, end, radius_mm: float) -> CylinderWrap | None:
     return sphere_wraps(start, end, radius_mm).first()
 
 
+# ----------------------------------------------------------------------------------------------
+# wrapping over one ellipsoid (its frame: semi-axes along x, y, z, centred at the origin, mm)
+# ----------------------------------------------------------------------------------------------
+#: the shooting's convergence: residuals (sines of the angles by which the last straight part
+#: misses tangency) below this are converged; the length is stationary to second order in them
+ELLIPSOID_TOLERANCE = 1e-12
+#: the geodesic integration's relative and absolute (in units of the largest semi-axis) tolerance
+_GEODESIC_RTOL = 1e-12
+
+
+def _geodesic_rate(_s, state, inverse_squares):
+    """The geodesic equation on ``x^T A x = 1`` (``A = diag(inverse_squares)``) by arc length:
+    ``x'' = -(x'^T A x') / |A x|^2 A x`` -- the surface's normal curvature along ``x'`` and nothing
+    tangential."""
+    x, v = state[:3], state[3:]
+    normal = inverse_squares * x
+    return np.concatenate([v, -(v @ (inverse_squares * v)) / (normal @ normal) * normal])
+
+
+def ellipsoid_geodesic(point, direction, length_mm: float, semi_axes_mm, samples=None) -> tuple[np.ndarray, np.ndarray]:
+    """The geodesic of an ellipsoid leaving ``point`` along ``direction`` for ``length_mm``.
+
+    Parameters
+    ----------
+    point, direction : (3,) array_like
+        A point on the ellipsoid and a tangent direction there (normalised here), in the
+        ellipsoid's frame (mm; semi-axes along x, y, z, centred at the origin).
+    length_mm : float
+        Arc length to follow (mm, >= 0).
+    semi_axes_mm : (3,) array_like
+        The semi-axes (mm).
+    samples : array_like of float, optional
+        Arc lengths (mm, within ``[0, length_mm]``) at which to return points as well.
+
+    Returns
+    -------
+    end : (6,) ndarray
+        The end point (mm) and unit tangent there, both in the ellipsoid's frame.
+    points : (len(samples), 3) ndarray
+        The geodesic's points at ``samples`` (empty without them).
+
+    Notes
+    -----
+    Integrated by SciPy's DOP853 to relative tolerance :data:`_GEODESIC_RTOL`; the end point is
+    moved back onto the surface along its radius (a drift of that order).
+    """
+    from scipy.integrate import solve_ivp
+
+    semi_axes = np.asarray(semi_axes_mm, float)
+    inverse_squares = 1.0 / semi_axes**2
+    direction = np.asarray(direction, float)
+    state = np.concatenate([np.asarray(point, float), direction / np.linalg.norm(direction)])
+    if length_mm <= 0:
+        return state, np.repeat(state[None, :3], 0 if samples is None else len(samples), axis=0)
+    evaluate = np.zeros(0) if samples is None else np.clip(np.asarray(samples, float), 0.0, length_mm)
+    last = len(evaluate) and evaluate[-1] == length_mm  # t_eval must increase strictly
+    solution = solve_ivp(_geodesic_rate, (0.0, length_mm), state, method="DOP853", rtol=_GEODESIC_RTOL,
+                         atol=_GEODESIC_RTOL * semi_axes.max(), t_eval=evaluate if last else np.append(evaluate, length_mm),
+                         args=(inverse_squares,))
+    end = solution.y[:, -1].copy()
+    end[:3] /= np.sqrt(end[:3] @ (inverse_squares * end[:3]))
+    return end, solution.y[:3].T if last else solution.y[:3, :-1].T
+
+
+def _geodesic_variation(_s, state, inverse_squares):
+    """:func:`_geodesic_rate` with its linearisation: ``state`` the point, direction and one
+    variation of both (12); the variation obeys the geodesic equation's Jacobian (Jacobi's
+    equation written in the ambient coordinates).  Scalar arithmetic: at this size 4-5x faster
+    than NumPy's small-array calls."""
+    x0, x1, x2, v0, v1, v2, dx0, dx1, dx2, dv0, dv1, dv2 = state.tolist()
+    a0, a1, a2 = inverse_squares
+    n0, n1, n2 = a0 * x0, a1 * x1, a2 * x2
+    c0, c1, c2 = a0 * v0, a1 * v1, a2 * v2
+    squared = n0 * n0 + n1 * n1 + n2 * n2
+    k = (v0 * c0 + v1 * c1 + v2 * c2) / squared
+    # the acceleration -k A x and its derivatives in x and v
+    dk = (2 * (c0 * dv0 + c1 * dv1 + c2 * dv2) - 2 * k * (n0 * a0 * dx0 + n1 * a1 * dx1 + n2 * a2 * dx2)) / squared
+    return np.array([v0, v1, v2, -k * n0, -k * n1, -k * n2, dv0, dv1, dv2,
+                     -k * a0 * dx0 - dk * n0, -k * a1 * dx1 - dk * n1, -k * a2 * dx2 - dk * n2])
+
+
+def _ellipsoid_shoot(start, end, semi_axes, guess_first, guess_arc) -> tuple[np.ndarray, np.ndarray, float, float] | None:
+    """The shortest path's tangent points and geodesic between them, by shooting.
+
+    The path leaves ``start`` on a straight line that touches the ellipsoid at ``T1``; ``T1``
+    lies on the circle where the cone of tangents from ``start`` touches it (in the scaled
+    coordinates ``u = x / semi_axes`` the unit sphere's circle ``u . u_start = 1``), one angle
+    ``phi`` along it.  The geodesic leaving ``T1`` along the straight line's direction, followed
+    for ``s``, ends at ``T2``; the two unknowns ``(phi, s)`` solve the two conditions that the
+    line from ``T2`` to ``end`` lies in the tangent plane at ``T2`` and along the geodesic's
+    direction there.  Then the path -- straight, geodesic, straight, each joined tangentially --
+    is a critical point of the length (the first variation of a geodesic with tangent ends
+    vanishes), which is what the envelope-theorem moment arms need.  Newton's method, damped,
+    with the Jacobian from the geodesic's variational equation integrated alongside (one
+    integration per iteration), converged to residuals below :data:`ELLIPSOID_TOLERANCE`.
+    Returns ``(T1, T2, s, worst residual)`` or ``None`` where it finds no forward solution."""
+    from scipy.integrate import solve_ivp
+
+    inverse_squares = 1.0 / semi_axes**2
+    squares_tuple = tuple(inverse_squares.tolist())
+    scale = float(semi_axes.max())
+    scaled = start / semi_axes
+    distance2 = scaled @ scaled
+    centre, radius = scaled / distance2, np.sqrt(max(1.0 - 1.0 / distance2, 0.0))
+    first_axis = guess_first / semi_axes - centre
+    first_axis -= (first_axis @ scaled) / distance2 * scaled
+    first_axis /= np.linalg.norm(first_axis)
+    second_axis = np.cross(scaled, first_axis)
+    second_axis /= np.linalg.norm(second_axis)
+
+    e0, e1, e2 = end.tolist()
+    a0, a1, a2 = squares_tuple
+
+    def residual(state):
+        """Sines of the angles by which ``end`` misses the tangent plane and the geodesic's
+        heading at the state's point (scalar arithmetic: called 13 times an iteration)."""
+        x0, x1, x2, h0, h1, h2 = state[:6].tolist()
+        n0, n1, n2 = a0 * x0, a1 * x1, a2 * x2
+        t0, t1, t2 = e0 - x0, e1 - x1, e2 - x2
+        scale_ = 1.0 / (np.sqrt(n0 * n0 + n1 * n1 + n2 * n2) * np.sqrt(t0 * t0 + t1 * t1 + t2 * t2))
+        return np.array([(t0 * n0 + t1 * n1 + t2 * n2) * scale_,
+                         (t0 * (n1 * h2 - n2 * h1) + t1 * (n2 * h0 - n0 * h2) + t2 * (n0 * h1 - n1 * h0)) * scale_])
+
+    def shoot(phi, arc, rtol):
+        """The residual, its Jacobian in (phi, arc / scale), the tangent point and the end state."""
+        turn = np.cos(phi) * first_axis + np.sin(phi) * second_axis
+        first = semi_axes * (centre + radius * turn)
+        d_first = semi_axes * radius * (np.cos(phi) * second_axis - np.sin(phi) * first_axis)
+        line = first - start
+        heading = line / np.linalg.norm(line)
+        d_heading = (d_first - heading * (heading @ d_first)) / np.linalg.norm(line)
+        state = np.concatenate([first, heading, d_first, d_heading])
+        if arc != 0:
+            solution = solve_ivp(_geodesic_variation, (0.0, arc), state, method="DOP853", rtol=rtol, atol=rtol * scale, args=(squares_tuple,))
+            state = solution.y[:, -1]
+        value = residual(state)
+        # d residual / d state by central differences (a cheap function), then the chain rule
+        step = 1e-7
+        by_state = np.stack([(residual(state[:6] + step * e) - residual(state[:6] - step * e)) / (2 * step) for e in np.eye(6)], axis=1)
+        rate = _geodesic_rate(0.0, state[:6], inverse_squares)
+        jacobian = np.stack([by_state @ state[6:], scale * (by_state @ rate)], axis=1)
+        return value, jacobian, first, state[:6]
+
+    # integrated loosely until Newton is close, then to :data:`_GEODESIC_RTOL`
+    phi, arc, rtol = 0.0, float(guess_arc), 1e-8
+    value, jacobian, first, state = shoot(phi, arc, rtol)
+    for _ in range(40):
+        if rtol > _GEODESIC_RTOL and np.abs(value).max() < 1e-5:
+            rtol = _GEODESIC_RTOL
+            value, jacobian, first, state = shoot(phi, arc, rtol)
+        if np.abs(value).max() < ELLIPSOID_TOLERANCE and rtol == _GEODESIC_RTOL:
+            break
+        try:
+            step = np.linalg.solve(jacobian, -value)
+        except np.linalg.LinAlgError:
+            return None
+        step *= min(1.0, 0.5 / max(np.abs(step).max(), 1e-300))  # at most half a radian / half the largest semi-axis
+        for _ in range(30):  # halve the step until the residual drops
+            trial = shoot(phi + step[0], arc + step[1] * scale, rtol)
+            if np.abs(trial[0]).max() < np.abs(value).max() or np.abs(step).max() < 1e-14:
+                break
+            step /= 2
+        phi, arc = phi + step[0], arc + step[1] * scale
+        value, jacobian, first, state = trial
+    point, heading = state[:3], state[3:]
+    point = point / np.sqrt(point @ (inverse_squares * point))
+    if arc < -1e-9 * scale or (end - point) @ heading <= 0 or np.abs(value).max() > 1e-9:
+        return None
+    return first, point, max(arc, 0.0), float(np.abs(value).max())
+
+
+#: half-planes through a segment sampled for the planar wraps that start the shooting
+_FAN = 48
+
+
+def _planar_candidates(start, end, semi_axes) -> list[tuple[float, float, np.ndarray, float]]:
+    """First guesses for the shooting: planar wraps in a fan of half-planes bounded by the
+    segment's line.
+
+    A plane through the segment cuts the ellipsoid in an ellipse (in coordinates scaled by the
+    semi-axes, the unit sphere in a circle); the path round that ellipse on the half-plane's side
+    -- 2-D tangents and the ellipse's arc -- lies in the plane and outside the ellipsoid, so it is
+    a feasible path.  Its length over :data:`_FAN` half-planes has a local minimum per way round
+    (two for a sphere, at its great circle; more where the segment passes near the centre of a
+    flat ellipsoid, round its thin and its thick side).  Returns, per local minimum, shortest
+    first, ``(length (mm), a lower bound of any path round that side (mm), first tangent point
+    (mm, the ellipsoid's frame), the arc's length (mm))``; the bound is the smallest semi-axis
+    times the scaled length of the sphere's great-circle wrap on that side of the line."""
+    p, q = start / semi_axes, end / semi_axes
+    along = (q - p) / np.linalg.norm(q - p)
+    helper = np.eye(3)[np.argmin(np.abs(along))]
+    f1 = np.cross(along, helper)
+    f1 /= np.linalg.norm(f1)
+    f2 = np.cross(along, f1)
+    psi = np.linspace(0.0, 2 * np.pi, _FAN, endpoint=False)
+    e2 = np.cos(psi)[:, None] * f1 + np.sin(psi)[:, None] * f2  # each half-plane's direction off the line
+    # 2-D coordinates (u along the line from p, v into the half-plane) of the circle's centre
+    cu, cv = -(p @ along), -(e2 @ p)
+    radius = np.sqrt(np.maximum(1.0 - (p @ p - cu**2 - cv**2), 1e-300))
+    span = np.linalg.norm(q - p)
+    # going over the circle's part in v > 0 from p (u = 0) to q (u = span): clockwise
+    phi1, phi2 = np.arctan2(-cv, -cu), np.arctan2(-cv, span - cu)
+    alpha1 = np.arccos(np.minimum(radius / np.hypot(cu, cv), 1.0))
+    alpha2 = np.arccos(np.minimum(radius / np.hypot(span - cu, cv), 1.0))
+    first = phi1 - alpha1
+    turn = np.mod(phi1 - phi2 - alpha1 - alpha2, 2 * np.pi)
+    theta = first[:, None] - turn[:, None] * np.linspace(0.0, 1.0, 65)
+    centre = p + cu * along + cv[:, None] * e2
+    arc = (centre[:, None] + radius[:, None, None] * (np.cos(theta)[..., None] * along + np.sin(theta)[..., None] * e2[:, None])) * semi_axes
+    # the arc's length: 64 chords, Richardson-extrapolated with 32 (error ~1e-7 relative)
+    arc_mm = (4 * np.linalg.norm(np.diff(arc, axis=1), axis=2).sum(axis=1) - np.linalg.norm(np.diff(arc[:, ::2], axis=1), axis=2).sum(axis=1)) / 3
+    lengths = np.linalg.norm(arc[:, 0] - start, axis=1) + arc_mm + np.linalg.norm(end - arc[:, -1], axis=1)
+    # the sphere's wraps each way round, scaled lengths: the short way bulges away from the centre
+    nearest = p - (p @ along) * along
+    outward = nearest / np.linalg.norm(nearest) if np.linalg.norm(nearest) > 1e-12 else f1
+    tangents = np.sqrt(p @ p - 1) + np.sqrt(q @ q - 1)
+    # the great circle's turn between the tangent points each way: gamma - alpha1 - alpha2 and
+    # 2 pi - gamma - alpha1 - alpha2, gamma the angle between the ends seen from the centre
+    gamma = np.arccos(np.clip(p @ q / (np.linalg.norm(p) * np.linalg.norm(q)), -1.0, 1.0))
+    ends = np.arccos(1 / np.linalg.norm(p)) + np.arccos(1 / np.linalg.norm(q))
+    great = {1: tangents + gamma - ends, -1: tangents + 2 * np.pi - gamma - ends}
+    side = np.where(e2 @ outward >= 0, 1, -1)
+    minima = [i for i in range(_FAN) if lengths[i] <= lengths[i - 1] and lengths[i] <= lengths[(i + 1) % _FAN]]
+    out = [(float(lengths[i]), float(semi_axes.min() * great[int(side[i])]), arc[i, 0], float(arc_mm[i])) for i in minima]
+    return sorted(out, key=lambda candidate: candidate[0])
+
+
+def ellipsoid_wraps(starts, ends, semi_axes_mm) -> Wraps:
+    """:func:`ellipsoid_wrap` of a batch of segments (``(n, 3)`` each): which wrap for all of
+    them at once, then the shooting of each wrapping segment in a loop (about 0.02-0.2 s each)."""
+    starts, ends = np.asarray(starts, float).reshape(-1, 3), np.asarray(ends, float).reshape(-1, 3)
+    semi_axes = np.asarray(semi_axes_mm, float)
+    # scaled by the semi-axes the ellipsoid is the unit sphere: a segment cuts one iff it cuts
+    # the other and an end is inside one iff inside the other -- the sphere's decision
+    decision = sphere_wraps(starts / semi_axes, ends / semi_axes, 1.0)
+    tangents = np.zeros((len(starts), 2, 3))
+    arcs = np.zeros(len(starts))
+    for row in np.flatnonzero(decision.wraps):
+        best = None
+        for planar, bound, guess_first, guess_arc in _planar_candidates(starts[row], ends[row], semi_axes):
+            if best is not None and bound >= best[0]:
+                continue  # no path round that side can be shorter
+            found = _ellipsoid_shoot(starts[row], ends[row], semi_axes, guess_first, guess_arc)
+            if found is None:
+                continue
+            length = np.linalg.norm(found[0] - starts[row]) + found[2] + np.linalg.norm(ends[row] - found[1])
+            # a geodesic longer than the planar path it started from is not that side's shortest
+            if length <= planar * (1 + 1e-6) and (best is None or length < best[0]):
+                best = (length, found)
+        if best is None:
+            raise RuntimeError(f"ellipsoid wrap (semi-axes {semi_axes.tolist()} mm) of the segment {starts[row].tolist()} -> "
+                               f"{ends[row].tolist()} mm: the geodesic shooting did not converge")
+        tangents[row, 0], tangents[row, 1], arcs[row], _ = best[1]
+    return Wraps(decision.wraps, tangents, arcs, decision.mandatory)
+
+
+def ellipsoid_wrap(start, end, semi_axes_mm) -> CylinderWrap | None:
+    """The wrap of the straight segment ``start`` -> ``end`` (``(x, y, z)`` mm in the
+    ellipsoid's frame) over the ellipsoid of semi-axes ``semi_axes_mm`` (mm, along the frame's x,
+    y, z, centred at the origin), or ``None`` where it does not wrap.
+
+    As OpenSim's ``WrapEllipsoid`` with every side active, a segment wraps when it cuts the
+    ellipsoid (both ends outside).  The wrapped path is the shortest one outside the ellipsoid on
+    the side of the plane through the centre and the two ends (for a sphere, exactly
+    :func:`sphere_wrap`'s great circle): straight to a tangent point, a geodesic of the surface,
+    straight from the second tangent point.  It has no closed form and is computed by shooting
+    geodesics (:func:`_ellipsoid_shoot`), warm-started from the sphere's wrap in coordinates
+    scaled by the semi-axes; ``arc_mm`` is the geodesic's length.
+    """
+    return ellipsoid_wraps(start, end, semi_axes_mm).first()
+
+
 def surface_wraps(surface: WrapSurface, starts, ends) -> Wraps:
     """The wraps of a batch of segments (``(n, 3)`` mm each, in ``surface``'s frame) over ``surface``."""
     if surface.type == "sphere":
         return sphere_wraps(starts, ends, surface.radius_mm)
+    if surface.type == "ellipsoid":
+        return ellipsoid_wraps(starts, ends, surface.semi_axes_mm)
     return cylinder_wraps(starts, ends, surface.radius_mm, surface.length_mm, surface.quadrant)
 
 
@@ -448,8 +748,8 @@ def line_path(model: Model, posture: Posture, line_name: str) -> Path:
 
 def path_polyline(model: Model, posture: Posture, path: Path, *, step_mm: float = 2.0) -> np.ndarray:
     """``(N, 3)`` points (mm, ``O0``) along ``path``: its points, with every arc sampled about
-    every ``step_mm`` on its surface (a helix on a cylinder, a great circle on a sphere) -- what a
-    3-D view draws."""
+    every ``step_mm`` on its surface (a helix on a cylinder, a great circle on a sphere, a geodesic
+    on an ellipsoid, integrated again from its first tangent point) -- what a 3-D view draws."""
     out = [path.points[0].position]
     for previous, a, b, arc in zip([None, *path.points], path.points, path.points[1:], path.arcs):
         if arc is not None:
@@ -466,6 +766,11 @@ def _arc_points(surface: WrapSurface, posture: Posture, previous: PathPoint, a: 
     frame = posture.bones[surface.bone] @ np.asarray(surface.frame, float)
     to_surface = inverse(frame)
     start, end, before = (_transform(to_surface, p.position) for p in (a, b, previous))
+    count = max(int(arc / step_mm), 1)
+    if surface.type == "ellipsoid":  # the geodesic leaving a along the path's direction there
+        _, points = ellipsoid_geodesic(start, start - before, arc, surface.semi_axes_mm, samples=np.arange(1, count) / count * arc)
+        yield from (_transform(frame, point) for point in points)
+        return
     rise = end[2] - start[2] if surface.type == "cylinder" else 0.0
     if surface.type == "cylinder":
         axis = np.array([0.0, 0.0, 1.0]) * np.sign(np.cross(start, start - before)[2])
@@ -474,7 +779,6 @@ def _arc_points(surface: WrapSurface, posture: Posture, previous: PathPoint, a: 
         axis, base = np.cross(start, start - before), start
         axis = axis / np.linalg.norm(axis)
     turn = np.sqrt(max(arc**2 - rise**2, 0.0)) / surface.radius_mm
-    count = max(int(arc / step_mm), 1)
     for t in np.arange(1, count) / count:
         point = Rotation.from_rotvec(t * turn * axis).apply(base) + [0.0, 0.0, start[2] * (surface.type == "cylinder") + t * rise]
         yield _transform(frame, point)

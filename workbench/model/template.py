@@ -418,7 +418,9 @@ def refit_patch(model: Model, joint: str) -> tuple[str, str, np.ndarray, float]:
     else:
         uh, ur = posture.reference["UH"], posture.reference["UR"]
         centre = closest_point_of_lines(uh[:3, 3], uh[:3, 2], ur[:3, 3], ur[:3, 2])
-    return fit, bone, np.asarray(centre, float), factor * model.wrap_surface(surface).radius_mm
+    wrap = model.wrap_surface(surface)
+    size = wrap.radius_mm if wrap.radius_mm is not None else float(np.mean(wrap.semi_axes_mm))  # an ellipsoid: its mean semi-axis
+    return fit, bone, np.asarray(centre, float), factor * size
 
 
 def _scaled_frame(frame, scale: float) -> np.ndarray:
@@ -470,11 +472,11 @@ def _refit(joint, frame_o0, mesh_o0, centre, radius) -> tuple[np.ndarray, dict]:
 
 
 def _follow_sphere_refit(document: dict, bone: str, bone_frame, old_centre, new_centre) -> None:
-    """Move the sphere wrapping surfaces of ``bone`` centred on a re-fitted joint centre (the
-    humeral head on GH) to the new centre (mm, O0; frames in the bone's geometric frame)."""
+    """Move the sphere (and ellipsoid) wrapping surfaces of ``bone`` centred on a re-fitted joint
+    centre (the humeral head on GH) to the new centre (mm, O0; frames in the bone's geometric frame)."""
     to_local = kin.inverse(bone_frame)
     for surface in document.get("wrap_surfaces", []):
-        if surface["bone"] != bone or surface["type"] != "sphere":
+        if surface["bone"] != bone or surface["type"] not in ("sphere", "ellipsoid"):
             continue
         frame = np.asarray(surface["frame"], float)
         if np.linalg.norm((bone_frame @ frame)[:3, 3] - old_centre) <= 1e-6 * (1.0 + np.linalg.norm(old_centre)):
@@ -577,6 +579,8 @@ def bind_meshes(model: Model, meshes: dict[str, object], *, patch_radius_mm: flo
             s = scales[surface["bone"]]
             surface["frame"] = _scaled_frame(surface["frame"], s).tolist()
             surface.update({k: surface[k] * s for k in ("radius_mm", "length_mm") if surface.get(k) is not None})
+            if surface.get("semi_axes_mm") is not None:
+                surface["semi_axes_mm"] = [v * s for v in surface["semi_axes_mm"]]
     new_frame = {b["name"]: np.asarray(b["frame"], float) for b in document["bones"]}
     tree = {j.name for j in model.tree_joints()}
     for joint_doc in document["joints"]:

@@ -23,7 +23,7 @@ import numpy as np
 from workbench.napari import _vispy_normals
 from workbench.surfaces.mesh import read_mesh
 from workbench.model import kinematics as kin
-from workbench.model.geometry import cylinder_surface, inertia_ellipsoid, sphere_surface
+from workbench.model.geometry import cylinder_surface, ellipsoid_surface, inertia_ellipsoid, sphere_surface
 from workbench.model.paths import line_groups, line_paths, path_polyline
 from workbench.model.entities import Model
 
@@ -122,12 +122,14 @@ def _merged(parts) -> tuple[np.ndarray, np.ndarray] | None:
 
 def wrap_surface_mesh(model: Model, posture: kin.Posture) -> tuple[np.ndarray, np.ndarray] | None:
     """The model's wrapping surfaces (cylinders of their radius and length about their frame's
-    z, spheres) at ``posture`` as one mesh: ``(vertices (z, y, x) mm, faces)``, or ``None``."""
+    z, spheres, ellipsoids) at ``posture`` as one mesh: ``(vertices (z, y, x) mm, faces)``, or ``None``."""
     parts = []
     for surface in model.wrap_surfaces:
         frame = posture.bones[surface.bone] @ np.asarray(surface.frame, float)
         if surface.type == "cylinder":
             vertices, faces = cylinder_surface(surface.radius_mm, surface.length_mm, frame, sections=32)
+        elif surface.type == "ellipsoid":
+            vertices, faces = ellipsoid_surface(surface.semi_axes_mm, frame, subdivisions=2)
         else:
             vertices, faces = sphere_surface(surface.radius_mm, frame, subdivisions=2)
         parts.append((to_napari(vertices), faces))
@@ -150,8 +152,8 @@ def inertia_ellipsoid_mesh(model: Model, posture: kin.Posture) -> tuple[np.ndarr
 
 def _wrap_key(model: Model, posture: kin.Posture) -> np.ndarray:
     """What the wrap surfaces drawing depends on: each surface's placed frame, type and size."""
-    return np.array([[*(posture.bones[w.bone] @ np.asarray(w.frame, float)).ravel(), w.type == "cylinder", w.radius_mm, w.length_mm or 0.0]
-                     for w in model.wrap_surfaces]).reshape(-1, 19)
+    return np.array([[*(posture.bones[w.bone] @ np.asarray(w.frame, float)).ravel(), w.type == "cylinder", w.radius_mm or 0.0, w.length_mm or 0.0,
+                      *(w.semi_axes_mm or (0.0, 0.0, 0.0))] for w in model.wrap_surfaces]).reshape(-1, 22)
 
 
 def _inertia_key(model: Model, posture: kin.Posture) -> np.ndarray:

@@ -107,15 +107,17 @@ def add_muscle(model: Model, *, name: str, action_lines: list[str], material_str
     return parse_model(data)
 
 
-def add_wrap_surface(model: Model, *, name: str, bone: str, radius_mm: float, type: Literal["cylinder", "sphere"] = "cylinder",
-                     frame=None, length_mm: Optional[float] = None, quadrant: str = "all", lines: tuple[str, ...] = (),
-                     description: str = "") -> Model:
+def add_wrap_surface(model: Model, *, name: str, bone: str, radius_mm: Optional[float] = None,
+                     type: Literal["cylinder", "sphere", "ellipsoid"] = "cylinder", frame=None, length_mm: Optional[float] = None,
+                     semi_axes_mm=None, quadrant: str = "all", lines: tuple[str, ...] = (), description: str = "") -> Model:
     """A copy of ``model`` with wrapping surface ``name`` on ``bone`` (``frame``: 4 x 4 mm in the
-    bone's geometric frame, a cylinder along its z axis, a sphere at its origin) and each of
-    ``lines`` wrapping over it (appended to the lines' surfaces, in the order they are applied)."""
+    bone's geometric frame, a cylinder along its z axis, a sphere or an ellipsoid -- semi-axes
+    ``semi_axes_mm`` along the frame's x, y, z, mm -- at its origin) and each of ``lines``
+    wrapping over it (appended to the lines' surfaces, in the order they are applied)."""
     try:
         surface = WrapSurface(name=name, bone=bone, type=type, frame=np.eye(4).tolist() if frame is None else np.asarray(frame).tolist(),
-                              radius_mm=radius_mm, length_mm=length_mm, quadrant=quadrant, description=description)
+                              radius_mm=radius_mm, length_mm=length_mm, quadrant=quadrant, description=description,
+                              semi_axes_mm=None if semi_axes_mm is None else [float(v) for v in semi_axes_mm])
     except ValidationError as exc:
         error = exc.errors()[0]
         where = ".".join(str(part) for part in error["loc"])
@@ -180,15 +182,17 @@ class MuscleParameters(BaseModel):
 
 
 class WrapSurfaceParameters(BaseModel):
-    """``muscles.wrap_surface``: a cylinder (radius, length, quadrant) or sphere (radius) on a
-    bone, its frame (4 x 4, mm, bone frame; default identity), the action lines wrapping over it."""
+    """``muscles.wrap_surface``: a cylinder (radius, length, quadrant), sphere (radius) or
+    ellipsoid (``semi_axes_mm``) on a bone, its frame (4 x 4, mm, bone frame; default identity),
+    the action lines wrapping over it."""
 
     model_config = ConfigDict(extra="forbid")
     name: str
     bone: str
-    type: Literal["cylinder", "sphere"] = "cylinder"
-    radius_mm: float = Field(gt=0)
+    type: Literal["cylinder", "sphere", "ellipsoid"] = "cylinder"
+    radius_mm: Optional[float] = Field(None, gt=0)
     length_mm: Optional[float] = Field(None, gt=0)
+    semi_axes_mm: Optional[list[float]] = None
     quadrant: Literal["all", "+x", "-x", "+y", "-y"] = "all"
     frame: Optional[list[list[float]]] = None
     lines: list[str] = Field(default_factory=list)
@@ -218,5 +222,5 @@ STEPS = [
     FunctionStep("muscles.wrap_surface",
                  lambda c, p: run_model_edit(c, p, lambda m, _d, q: (add_wrap_surface(m, **q.model_dump() | {"lines": tuple(q.lines)}), {})),
                  WrapSurfaceParameters, reads=(MODEL_ARTEFACT,), writes=(MODEL_ARTEFACT,), version=__version__,
-                 summary="wrapping surface (cylinder or sphere, as OpenSim's) on a bone, and the action lines wrapping over it"),
+                 summary="wrapping surface (cylinder, sphere or ellipsoid, as OpenSim's) on a bone, and the action lines wrapping over it"),
 ]

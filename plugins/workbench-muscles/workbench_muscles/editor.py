@@ -80,9 +80,9 @@ class MuscleEditor(ModelEditor):
 
     def add_wrap_surface(self, *, name: str, bone: str, point_o0, axis_joint: str | None = None, **surface) -> None:
         """Add (or replace) a wrapping surface on ``bone`` centred at ``point_o0`` (mm, ``O0`` at
-        the assembly posture), a cylinder's axis along the z axis of joint ``axis_joint``'s
-        reference frame (a hinge's axis) and its x axis (which the quadrant names) along that
-        frame's x; see :func:`workbench_muscles.add_wrap_surface`."""
+        the assembly posture), a cylinder's axis (an ellipsoid's z semi-axis) along the z axis of
+        joint ``axis_joint``'s reference frame (a hinge's axis) and its x axis (which the quadrant
+        names) along that frame's x; see :func:`workbench_muscles.add_wrap_surface`."""
         posture = kin.forward_kinematics(self.model)
         axes = posture.reference[axis_joint][:3, :3] if axis_joint else np.eye(3)
         frame = kin.inverse(posture.bones[bone]) @ frame_from_axis(np.asarray(point_o0, float), axes[:, 2], x_hint=axes[:, 0])

@@ -8,7 +8,8 @@ triangles within the brush radius of the clicks are highlighted on the bone (ver
 A drag still turns the camera.  *add attachment* makes the highlighted triangles of the chosen
 bone the attachment (points put into the brush layer by other means are snapped to that bone)
 and clears the brush; the brush layer stays the active layer.  *add wrap surface* places a cylinder (axis along a joint's
-Z axis) or a sphere centred at the last brush point, on the chosen bone, for the listed lines.  Bones, joint frames and the action lines (polylines
+Z axis), a sphere or an ellipsoid (semi-axes along a joint's x, y, Z) centred at the last brush point, on the chosen bone,
+for the listed lines.  Bones, joint frames and the action lines (polylines
 through the attachment centroids) are drawn with :mod:`workbench.napari.model_view`; the logic is
 :class:`workbench_muscles.editor.MuscleEditor`.  Registered through ``napari.yaml`` (npe2).
 """
@@ -63,11 +64,13 @@ class MusclesWidget(ModelDock):
         self.group_lines = LineEdit(label="muscle's action lines")
         self.add_muscle_button = PushButton(text="group into muscle")
         self.wrap_name = LineEdit(label="wrap surface")
-        self.wrap_type = ComboBox(label="type", choices=["cylinder", "sphere"])
-        self.wrap_axis = ComboBox(label="cylinder axis: Z of joint", choices=self.names(lambda: [j.name for j in self.editor.model.tree_joints()]))
+        self.wrap_type = ComboBox(label="type", choices=["cylinder", "sphere", "ellipsoid"])
+        self.wrap_axis = ComboBox(label="cylinder axis / ellipsoid z: Z of joint",
+                                  choices=self.names(lambda: [j.name for j in self.editor.model.tree_joints()]))
         self.wrap_radius = FloatSpinBox(label="radius (mm)", value=10.0, min=0.1, max=200.0, step=0.5)
         self.wrap_length = FloatSpinBox(label="length (mm)", value=50.0, min=0.1, max=500.0, step=1.0)
         self.wrap_quadrant = ComboBox(label="quadrant", choices=["all", "+x", "-x", "+y", "-y"])
+        self.wrap_semi_axes = LineEdit(label="ellipsoid semi-axes (mm: x y z)", value="10 10 20")
         self.wrap_lines = LineEdit(label="lines wrapping over it")
         self.add_wrap_button = PushButton(text="add wrap surface")
         self.save_path = FileEdit(label="save to (empty: the model)", mode="w", filter="*.json", nullable=True)
@@ -81,7 +84,7 @@ class MusclesWidget(ModelDock):
                     self.line_attachments, self.muscle_name, self.pcsa, self.fibre_length, self.tendon_slack, self.pennation,
                     self.add_line_button, self.strength, self.group_lines,
                     self.add_muscle_button, self.wrap_name, self.wrap_type, self.wrap_axis, self.wrap_radius, self.wrap_length,
-                    self.wrap_quadrant, self.wrap_lines, self.add_wrap_button, self.save_path, self.save_button]
+                    self.wrap_quadrant, self.wrap_semi_axes, self.wrap_lines, self.add_wrap_button, self.save_path, self.save_button]
         super().__init__(napari_viewer, controls, model_path=model_path)
         self.when_changed(self.radius, self.highlight)
         self.when_changed(self.bone, self.highlight)
@@ -177,9 +180,17 @@ class MusclesWidget(ModelDock):
         points = np.asarray(self.viewer.layers[BRUSH_LAYER].data)
         if not len(points):
             raise WorkbenchError("click the surface's centre into the 'attachment brush' layer first")
-        name, cylinder = self.wrap_name.value.strip(), self.wrap_type.value == "cylinder"
-        self.editor.add_wrap_surface(name=name, bone=self.bone.value, point_o0=points[-1][::-1], type=self.wrap_type.value,
-                                     axis_joint=self.wrap_axis.value if cylinder else None, radius_mm=self.wrap_radius.value,
+        name, kind = self.wrap_name.value.strip(), self.wrap_type.value
+        cylinder, ellipsoid = kind == "cylinder", kind == "ellipsoid"
+        semi_axes = None
+        if ellipsoid:
+            try:
+                semi_axes = [float(v) for v in self.wrap_semi_axes.value.replace(",", " ").split()]
+            except ValueError:
+                raise WorkbenchError(f"wrap surface {name!r}: semi-axes {self.wrap_semi_axes.value!r} are not three numbers (mm)") from None
+        self.editor.add_wrap_surface(name=name, bone=self.bone.value, point_o0=points[-1][::-1], type=kind,
+                                     axis_joint=self.wrap_axis.value if cylinder or ellipsoid else None,
+                                     radius_mm=None if ellipsoid else self.wrap_radius.value, semi_axes_mm=semi_axes,
                                      length_mm=self.wrap_length.value if cylinder else None,
                                      quadrant=self.wrap_quadrant.value if cylinder else "all", lines=tuple(_names(self.wrap_lines.value)))
         self.status.value = f"wrap surface {name} on {self.bone.value}: {', '.join(self.editor.model.lines_over(name)) or 'no line'}"
