@@ -705,3 +705,40 @@ def test_a_hinge_is_built_on_the_template_by_a_click(make_napari_viewer, qtbot, 
     assert reopened.editor.model.joint("rib_hinge") == joint
     assert "rib_hinge" in reopened.joint.choices and len(reopened.joint.choices) == len(model.tree_joints()) + 1
     close_with_the_cross(qtbot, dock)
+
+
+def test_the_muscle_dock_places_a_wrap_ellipsoid(make_napari_viewer, qtbot, template_path):
+    """*add wrap surface* with the ellipsoid type: its semi-axes typed as three numbers, its z
+    semi-axis along the chosen joint's Z, centred at the last brush point, the listed line
+    wrapping over it; semi-axes that are not three positive numbers are refused in the status
+    line, naming the surface."""
+    from workbench.model import kinematics as kin
+    from workbench_muscles.napari import BRUSH_LAYER
+
+    viewer = make_napari_viewer(show=True)
+    dock, widget = viewer.window.add_plugin_dock_widget("workbench-muscles", "Muscles")
+    widget.path.value = template_path
+    choose(qtbot, widget.bone, "humerus")
+    posture = kin.forward_kinematics(widget.editor.model)
+    viewer.layers[BRUSH_LAYER].data = posture.reference["UH"][:3, 3][None, ::-1]
+    centre = np.asarray(viewer.layers[BRUSH_LAYER].data)[-1][::-1]  # where the brush put it
+    type_into(qtbot, widget.wrap_name, "elbow_ellipsoid")
+    choose(qtbot, widget.wrap_type, "ellipsoid")
+    choose(qtbot, widget.wrap_axis, "UH")
+    type_into(qtbot, widget.wrap_lines, "brachialis")
+    type_into(qtbot, widget.wrap_semi_axes, "9.7 x 60")
+    press(qtbot, widget.add_wrap_button)
+    assert widget.status.value.startswith("error: wrap surface 'elbow_ellipsoid': semi-axes '9.7 x 60'"), widget.status.value
+    type_into(qtbot, widget.wrap_semi_axes, "9.7 0 60")
+    press(qtbot, widget.add_wrap_button)
+    assert widget.status.value.startswith("error: wrap surface 'elbow_ellipsoid': semi_axes_mm: must be three positive"), widget.status.value
+    type_into(qtbot, widget.wrap_semi_axes, "9.7, 12, 60")
+    press(qtbot, widget.add_wrap_button)
+    assert widget.status.value.startswith("wrap surface elbow_ellipsoid on humerus: brachialis"), widget.status.value
+    surface = widget.editor.model.wrap_surface("elbow_ellipsoid")
+    assert surface.type == "ellipsoid" and surface.semi_axes_mm == [9.7, 12.0, 60.0] and surface.radius_mm is None
+    placed = posture.bones["humerus"] @ np.asarray(surface.frame)
+    np.testing.assert_allclose(placed[:3, 3], centre, atol=1e-6)
+    np.testing.assert_allclose(placed[:3, 2], posture.reference["UH"][:3, 2], atol=1e-9)
+    assert "elbow_ellipsoid" in widget.editor.model.action_line("brachialis").wrap_surfaces
+    close_with_the_cross(qtbot, dock)

@@ -75,6 +75,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from workbench.errors import WorkbenchError
 from workbench.model.entities import Model, WrapSurface
 from workbench.model.kinematics import Posture, inverse
 
@@ -564,7 +565,7 @@ def ellipsoid_wraps(starts, ends, semi_axes_mm) -> Wraps:
             if length <= planar * (1 + 1e-6) and (best is None or length < best[0]):
                 best = (length, found)
         if best is None:
-            raise RuntimeError(f"ellipsoid wrap (semi-axes {semi_axes.tolist()} mm) of the segment {starts[row].tolist()} -> "
+            raise WorkbenchError(f"ellipsoid wrap (semi-axes {semi_axes.tolist()} mm) of the segment {starts[row].tolist()} -> "
                                f"{ends[row].tolist()} mm: the geodesic shooting did not converge")
         tangents[row, 0], tangents[row, 1], arcs[row], _ = best[1]
     return Wraps(decision.wraps, tangents, arcs, decision.mandatory)
