@@ -26,14 +26,14 @@ from workbench.model.template import upper_limb
 
 HERE = Path(__file__).parent
 #: moment arms by virtual work through the tangent points against -dl/dq by central differences
-#: (step 1e-4 rad): measured 2e-10 .. 2.2e-8 relative, the central differences' truncation (it falls as
-#: the step squared, to 1e-10 .. 1.4e-9 at 1e-5 rad -- the shooting's floor)
+#: (step 1e-4 rad): measured 1.2e-9 .. 6.9e-9 relative, the central differences' truncation (it falls
+#: as the step squared, to 2e-10 .. 9e-9 at 1e-5 rad, where the shooting's convergence is the floor)
 MOMENT_ARM_RTOL = 1e-7
 
 
 def ellipsoid_model():
     """The template with its anterior elbow cylinder and its humeral-head sphere made ellipsoids
-    in the same frames: (r, 1.4 r, 0.6 length) and (1.1 r, 0.9 r, 1.25 r)."""
+    in the same frames: (r, 1.4 r, 0.6 length) and (1.1 r, 0.9 r, r) -- no attachment inside."""
     model, meshes = upper_limb()
     data = model.to_json()
     for surface in data["wrap_surfaces"]:
@@ -43,7 +43,7 @@ def ellipsoid_model():
         elif surface["name"] == "humeral_head":
             radius = surface.pop("radius_mm")
             surface.pop("length_mm")
-            surface.update(type="ellipsoid", semi_axes_mm=[1.1 * radius, 0.9 * radius, 1.25 * radius])
+            surface.update(type="ellipsoid", semi_axes_mm=[1.1 * radius, 0.9 * radius, radius])
     return parse_model(data), meshes
 
 
@@ -201,6 +201,28 @@ def test_the_length_is_never_shorter_than_the_straight_line():
     assert ellipsoid_wrap(inside, [0.0, 100.0, 0.0], [10.0, 12.0, 14.0]) is None
 
 
+def test_the_length_lies_between_the_inscribed_and_the_circumscribed_spheres():
+    """A path outside the circumscribed sphere (radius the largest semi-axis) is outside the
+    ellipsoid, so its great-circle wrap (or the straight line, where it misses) is a feasible
+    path and bounds the wrap from above; every path outside the ellipsoid is outside the
+    inscribed sphere (the smallest semi-axis), whose wrap bounds it from below."""
+    rng = np.random.default_rng(23)
+    checked = 0
+    while checked < 25:
+        semi_axes = rng.uniform(4, 30, size=3)
+        start, end = _random_segment(rng, semi_axes)
+        if min(np.linalg.norm(start), np.linalg.norm(end)) <= semi_axes.max():
+            continue
+        wrap = ellipsoid_wrap(start, end, semi_axes)
+        length = np.linalg.norm(end - start) if wrap is None else wrap.length_mm(start, end)
+        outer, inner = sphere_wrap(start, end, semi_axes.max()), sphere_wrap(start, end, semi_axes.min())
+        upper = np.linalg.norm(end - start) if outer is None else outer.length_mm(start, end)
+        lower = np.linalg.norm(end - start) if inner is None else inner.length_mm(start, end)
+        assert lower - 1e-9 <= length <= upper + 1e-9, (lower, length, upper)
+        checked += wrap is not None
+    assert checked == 25
+
+
 def _feasible_length(start, end, semi_axes, wrap, shift1, shift2, bulge, count=4000):
     """The length of a path outside the ellipsoid near the wrapped one: its tangent points moved
     by angles ``shift1`` / ``shift2`` along the circles where the cones of tangents from the ends
@@ -328,6 +350,33 @@ def test_batched_paths_are_the_per_posture_paths_and_continuous(model):
     assert np.abs(np.diff(lengths)).max() < 20.0 * step
 
 
+def test_paths_never_enter_the_ellipsoids(model):
+    """Random elbow, forearm and shoulder poses: sampled points of every straight segment of
+    every line over an ellipsoid stay outside it (x^T A x >= 1), and its length is at least the
+    straight line through its attachments."""
+    rng = np.random.default_rng(5)
+    lines = sorted({line for name in ("elbow_anterior", "humeral_head") for line in model.lines_over(name)})
+    wrapped = 0
+    for _ in range(12):
+        pose = {"UH": {"theta_u": rng.uniform(-140, 0)}, "UR": {"theta_r": rng.uniform(0, 180)},
+                "GH": {p.name: rng.uniform(p.min, p.max) for p in model.joint("GH").rotation if p.free}}
+        posture = kin.forward_kinematics(model, pose)
+        for line in lines:
+            path = line_path(model, posture, line)
+            wrapped += any(a is not None for a in path.arcs)
+            ends = [posture.bones[model.attachment(a).bone] @ np.append(model.attachment(a).centroid, 1) for a in model.action_line(line).attachments]
+            assert path.length_mm >= sum(np.linalg.norm(b[:3] - a[:3]) for a, b in zip(ends, ends[1:])) - 1e-9
+            for name in model.action_line(line).wrap_surfaces:
+                surface = model.wrap_surface(name)
+                to_surface = kin.inverse(posture.bones[surface.bone] @ np.asarray(surface.frame))
+                for a, b, _ in path.straight_segments():
+                    t = np.linspace(0, 1, 400)[:, None]
+                    local = (to_surface @ np.c_[a.position + t * (b.position - a.position), np.ones(len(t))].T).T[:, :3]
+                    levels = np.einsum("ni,ni->n", local, local / np.asarray(surface.semi_axes_mm) ** 2)
+                    assert levels.min() >= 1 - 1e-9, f"{line} enters {name} at {pose}"
+    assert wrapped >= 5
+
+
 def test_path_polyline_follows_the_geodesic_on_the_ellipsoid(model):
     """The drawn polyline: the arc re-integrated from its first tangent point ends at the second,
     lies on the ellipsoid and, dense, has the path's length."""
@@ -343,7 +392,7 @@ def test_path_polyline_follows_the_geodesic_on_the_ellipsoid(model):
         levels = np.einsum("ni,ni->n", local, local / np.asarray(surface.semi_axes_mm) ** 2)
         assert levels.min() >= 1 - 1e-9
         on_arc = np.abs(levels - 1) < 1e-9
-        assert on_arc.sum() > 100  # the arc's samples are on the surface
+        assert on_arc.sum() >= int(path.arcs[arc] / 0.01) - 2  # the arc's samples are on the surface
 
 
 # ----------------------------------------------------------------------------------------------
@@ -422,7 +471,7 @@ def test_muscles_plugin_places_a_wrap_ellipsoid():
 OPENSIM_PYTHON = os.environ.get("WORKBENCH_OPENSIM_PYTHON")
 
 
-#: OpenSim 4.6's WrapEllipsoid against ours, measured by the test below over 33 wrapped samples
+#: OpenSim 4.6's WrapEllipsoid against ours, measured by the test below over 30 wrapped samples
 #: (mm): its length minus ours from -0.0022 (brachialis, -45 deg) to +0.053 (pronator teres,
 #: -15 deg); its computeMomentArm minus our -dl/dq up to 0.49 mm in size (pronator teres, -15
 #: deg) and its own -dL/dq (central differences of its lengths) up to 0.84 mm (brachialis, -25

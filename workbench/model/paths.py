@@ -43,7 +43,7 @@ order (OpenSim iterates up to 8 passes when a path has more than one).
   for its length ``s``, and Newton's method solves for (angle, ``s``) so that the line from its
   end to the segment's end is tangent there (residuals < 1e-12).  Tangent, geodesic, tangent
   joined smoothly is a critical point of the length, so the envelope-theorem moment arms hold to
-  the shooting's convergence (measured 1e-9 relative; ``tests/test_wrapping_ellipsoid.py``).
+  the shooting's convergence (measured ~1e-9 relative; ``tests/test_wrapping_ellipsoid.py``).
   Newton starts from the planar wraps of a fan of half-planes through the segment (each a
   feasible path: the ellipse the plane cuts, its 2-D tangents and arc), one start per local
   minimum -- a way round -- keeping the shortest geodesic that is no longer than its planar
