@@ -47,8 +47,8 @@ order (OpenSim iterates up to 8 passes when a path has more than one).
   Newton starts from the planar wraps of a fan of half-planes through the segment (each a
   feasible path: the ellipse the plane cuts, its 2-D tangents and arc), one start per local
   minimum -- a way round -- keeping the shortest geodesic that is no longer than its planar
-  start, and skipping a way round whose lower bound (the smallest semi-axis times the scaled
-  sphere's wrap that way) already exceeds the best found.  The arc is stored as its length like
+  start (for a sphere the first is its great circle, which meets the lower bound of every path,
+  the smallest semi-axis times the scaled sphere's wrap, and ends the search).  The arc is stored as its length like
   the others; :func:`path_polyline` re-integrates the geodesic from the first tangent point along
   the incoming straight part's direction.  Each wrapping segment is one shooting (about 20-60 ms),
   a loop over the wrapping rows inside the batched :func:`line_paths`.  OpenSim's own
@@ -59,9 +59,9 @@ What is hand-written and why: no Python library computes muscle wrapping over cy
 spheres or ellipsoids with OpenSim's semantics (OpenSim's own is C++ behind a whole-model API),
 so the geometry below -- 2-D tangents, the side rules, the unrolled-cylinder geodesic, the
 ellipsoid's geodesic equation, its variational equation and the shooting -- is written here;
-SciPy integrates the ellipsoid's geodesics (``solve_ivp``).  Geodesic libraries such as
-GeographicLib solve geodesics on ellipsoids of revolution (two equal semi-axes) between given
-points, not the triaxial case nor the tangency conditions of a wrap.
+SciPy integrates the ellipsoid's geodesics (``solve_ivp``) and nothing else is borrowed: geodesy's
+Python libraries (GeographicLib's ``geographiclib``) solve geodesics between given points of an
+ellipsoid of revolution, not a triaxial one's and not a wrap's tangency conditions.
 
 Conventions: points are ``(x, y, z)`` millimetres; ``local`` in the geometric frame of ``bone``,
 ``position`` in ``O0`` at the posture; lengths mm.  A surface's own coordinates are those of its
@@ -490,7 +490,7 @@ def _ellipsoid_shoot(start, end, semi_axes, guess_first, guess_arc) -> tuple[np.
 _FAN = 48
 
 
-def _planar_candidates(start, end, semi_axes) -> list[tuple[float, float, np.ndarray, float]]:
+def _planar_candidates(start, end, semi_axes) -> tuple[list[tuple[float, np.ndarray, float]], float]:
     """First guesses for the shooting: planar wraps in a fan of half-planes bounded by the
     segment's line.
 
@@ -500,9 +500,9 @@ def _planar_candidates(start, end, semi_axes) -> list[tuple[float, float, np.nda
     a feasible path.  Its length over :data:`_FAN` half-planes has a local minimum per way round
     (two for a sphere, at its great circle; more where the segment passes near the centre of a
     flat ellipsoid, round its thin and its thick side).  Returns, per local minimum, shortest
-    first, ``(length (mm), a lower bound of any path round that side (mm), first tangent point
-    (mm, the ellipsoid's frame), the arc's length (mm))``; the bound is the smallest semi-axis
-    times the scaled length of the sphere's great-circle wrap on that side of the line."""
+    first, ``(length (mm), first tangent point (mm, the ellipsoid's frame), the arc's length
+    (mm))``, and a lower bound of every path outside the ellipsoid (mm): the smallest semi-axis
+    times the scaled length of the unit sphere's wrap (the shortest path outside it there)."""
     p, q = start / semi_axes, end / semi_axes
     along = (q - p) / np.linalg.norm(q - p)
     helper = np.eye(3)[np.argmin(np.abs(along))]
@@ -527,19 +527,14 @@ def _planar_candidates(start, end, semi_axes) -> list[tuple[float, float, np.nda
     # the arc's length: 64 chords, Richardson-extrapolated with 32 (error ~1e-7 relative)
     arc_mm = (4 * np.linalg.norm(np.diff(arc, axis=1), axis=2).sum(axis=1) - np.linalg.norm(np.diff(arc[:, ::2], axis=1), axis=2).sum(axis=1)) / 3
     lengths = np.linalg.norm(arc[:, 0] - start, axis=1) + arc_mm + np.linalg.norm(end - arc[:, -1], axis=1)
-    # the sphere's wraps each way round, scaled lengths: the short way bulges away from the centre
-    nearest = p - (p @ along) * along
-    outward = nearest / np.linalg.norm(nearest) if np.linalg.norm(nearest) > 1e-12 else f1
-    tangents = np.sqrt(p @ p - 1) + np.sqrt(q @ q - 1)
-    # the great circle's turn between the tangent points each way: gamma - alpha1 - alpha2 and
-    # 2 pi - gamma - alpha1 - alpha2, gamma the angle between the ends seen from the centre
+    # a path outside the ellipsoid, scaled, is outside the unit sphere and at most 1 / (smallest
+    # semi-axis) times as long: at least the sphere's wrap, tangents plus the great circle's turn
+    # gamma - alpha1 - alpha2 (gamma the angle between the ends seen from the centre)
     gamma = np.arccos(np.clip(p @ q / (np.linalg.norm(p) * np.linalg.norm(q)), -1.0, 1.0))
-    ends = np.arccos(1 / np.linalg.norm(p)) + np.arccos(1 / np.linalg.norm(q))
-    great = {1: tangents + gamma - ends, -1: tangents + 2 * np.pi - gamma - ends}
-    side = np.where(e2 @ outward >= 0, 1, -1)
+    sphere = np.sqrt(p @ p - 1) + np.sqrt(q @ q - 1) + gamma - np.arccos(1 / np.linalg.norm(p)) - np.arccos(1 / np.linalg.norm(q))
     minima = [i for i in range(_FAN) if lengths[i] <= lengths[i - 1] and lengths[i] <= lengths[(i + 1) % _FAN]]
-    out = [(float(lengths[i]), float(semi_axes.min() * great[int(side[i])]), arc[i, 0], float(arc_mm[i])) for i in minima]
-    return sorted(out, key=lambda candidate: candidate[0])
+    out = sorted(((float(lengths[i]), arc[i, 0], float(arc_mm[i])) for i in minima), key=lambda candidate: candidate[0])
+    return out, float(semi_axes.min() * sphere)
 
 
 def ellipsoid_wraps(starts, ends, semi_axes_mm) -> Wraps:
@@ -554,9 +549,10 @@ def ellipsoid_wraps(starts, ends, semi_axes_mm) -> Wraps:
     arcs = np.zeros(len(starts))
     for row in np.flatnonzero(decision.wraps):
         best = None
-        for planar, bound, guess_first, guess_arc in _planar_candidates(starts[row], ends[row], semi_axes):
-            if best is not None and bound >= best[0]:
-                continue  # no path round that side can be shorter
+        candidates, bound = _planar_candidates(starts[row], ends[row], semi_axes)
+        for planar, guess_first, guess_arc in candidates:
+            if best is not None and best[0] <= bound * (1 + 1e-12):
+                break  # no path can be shorter (a sphere: its great circle)
             found = _ellipsoid_shoot(starts[row], ends[row], semi_axes, guess_first, guess_arc)
             if found is None:
                 continue
@@ -577,12 +573,14 @@ def ellipsoid_wrap(start, end, semi_axes_mm) -> CylinderWrap | None:
     y, z, centred at the origin), or ``None`` where it does not wrap.
 
     As OpenSim's ``WrapEllipsoid`` with every side active, a segment wraps when it cuts the
-    ellipsoid (both ends outside).  The wrapped path is the shortest one outside the ellipsoid on
-    the side of the plane through the centre and the two ends (for a sphere, exactly
-    :func:`sphere_wrap`'s great circle): straight to a tangent point, a geodesic of the surface,
-    straight from the second tangent point.  It has no closed form and is computed by shooting
-    geodesics (:func:`_ellipsoid_shoot`), warm-started from the sphere's wrap in coordinates
-    scaled by the semi-axes; ``arc_mm`` is the geodesic's length.
+    ellipsoid (both ends outside).  The wrapped path is the shortest one outside the ellipsoid
+    (for a sphere, :func:`sphere_wrap`'s great circle): straight to a tangent point, a geodesic
+    of the surface, straight from the second tangent point.  It has no closed form and is
+    computed by shooting geodesics (:func:`_ellipsoid_shoot`), started from each local minimum
+    of the planar wraps over a fan of planes through the segment (:func:`_planar_candidates`, one
+    per way round) and the shortest kept; ``arc_mm`` is the geodesic's length.  "Shortest" is
+    over those ways round: a fan of :data:`_FAN` half-planes finds every way round that is not
+    narrower than about 8 degrees of it.
     """
     return ellipsoid_wraps(start, end, semi_axes_mm).first()
 
