@@ -299,10 +299,16 @@ def test_wrap_surfaces_round_trip_and_are_checked(model, tmp_path):
     assert "wrap_surfaces" not in plain.to_json()  # a model without wrapping reads and writes as before
 
 
-def test_osim_export_has_the_wrap_cylinders_and_path_wraps(model):
+def humerus_wrap_objects(model) -> dict:
+    """The exported ``.osim``'s wrap objects on the humerus, by name."""
     xml_model = osim_document(model).getroot().find("Model")
     humerus = next(b for b in xml_model.iter("Body") if b.get("name") == "humerus")
-    objects = {c.get("name"): c for c in humerus.find("WrapObjectSet/objects")}
+    return {c.get("name"): c for c in humerus.find("WrapObjectSet/objects")}
+
+
+def test_osim_export_has_the_wrap_cylinders_and_path_wraps(model):
+    xml_model = osim_document(model).getroot().find("Model")
+    objects = humerus_wrap_objects(model)
     assert {name: element.tag for name, element in objects.items()} == {
         "elbow_anterior": "WrapCylinder", "elbow_posterior": "WrapCylinder", "humeral_head": "WrapSphere"}
     for name, element in objects.items():
