@@ -174,3 +174,46 @@ def test_the_model_view_draws_every_part_and_redraws_only_what_moved(make_napari
     np.testing.assert_allclose(drawn[bodies.index("radius") * count:(bodies.index("radius") + 1) * count].mean(axis=0), radius_com, atol=1e-6)
     show_model(viewer, model, template_path.parent, bent, inertia=False)
     assert "inertia ellipsoids" not in viewer.layers
+
+
+def test_a_redraw_gives_the_moved_layers_the_posture_s_data_and_keeps_the_others(make_napari_viewer, template_path):
+    """After a joint move (the elbow): each moved bone's vertices are its mesh placed by forward
+    kinematics, its layer's other arrays and every layer of an unmoved part keep their data
+    objects (no new data sent); the action lines (some groups reused from the last redraw) are
+    the paths computed afresh; an attachment edited at the same posture moves its lines."""
+    import trimesh
+
+    from workbench.model import kinematics as kin
+    from workbench.model.entities import load_model
+    from workbench.napari.model_view import action_line_paths, polylines_of, show_model
+
+    model = load_model(template_path)
+    viewer = make_napari_viewer(show=True)
+    viewer.dims.ndisplay = 3
+    show_model(viewer, model, template_path.parent, kin.forward_kinematics(model))
+    kept = ["bone humerus", "bone thorax", "bone scapula", "wrap surfaces", "cone GH"]
+    data = {name: viewer.layers[name].data[0] for name in kept}  # (a Surface's data is a new tuple of its arrays each time)
+    radius_faces = viewer.layers["bone radius"].data[1]
+    bent = kin.forward_kinematics(model, {"UH": {"theta_u": -100.0}})
+    show_model(viewer, model, template_path.parent, bent)
+    assert [name for name in kept if viewer.layers[name].data[0] is not data[name]] == []
+    for bone in ("radius", "ulna"):
+        mesh = trimesh.load(template_path.parent / model.bone(bone).mesh, force="mesh")
+        frame = bent.bones[bone]
+        np.testing.assert_allclose(np.asarray(viewer.layers[f"bone {bone}"].data[0])[:, ::-1], mesh.vertices @ frame[:3, :3].T + frame[:3, 3],
+                                   atol=1e-6)
+    np.testing.assert_array_equal(viewer.layers["bone radius"].data[1], radius_faces)
+    lines = polylines_of(viewer.layers["action lines"])
+    fresh = action_line_paths(model, bent)
+    assert list(lines) == list(fresh)
+    for name, path in fresh.items():
+        np.testing.assert_allclose(lines[name], path, atol=1e-9)
+    # the same posture, an edited model: a moved attachment on the (unmoved) humerus moves its lines
+    attachment = next(a for a in model.attachments if a.bone == "humerus")
+    edited = model.model_copy(deep=True)
+    edited.attachment(attachment.name).centroid = tuple(np.asarray(attachment.centroid) + 5.0)
+    show_model(viewer, edited, template_path.parent, bent)
+    lines = polylines_of(viewer.layers["action lines"])
+    for name, path in action_line_paths(edited, bent).items():
+        np.testing.assert_allclose(lines[name], path, atol=1e-9)
+    assert any(attachment.name in line.attachments and not np.allclose(lines[line.name], fresh[line.name]) for line in model.action_lines)

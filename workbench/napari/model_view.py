@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.napari import _vispy_normals
+from workbench.napari import _vectors_thumbnail, _vispy_normals
 from workbench.surfaces.mesh import read_mesh
 from workbench.model import kinematics as kin
 from workbench.model.geometry import cylinder_surface, inertia_ellipsoid, sphere_surface
@@ -47,9 +47,44 @@ FRAME_KEY = "workbench_frame"
 COLOUR_KEY = "workbench_colour"
 #: metadata key of the attachments, wrap surfaces and inertia layers: what they were drawn from
 KEY_KEY = "workbench_drawn_from"
+#: metadata key of the action lines layer: its groups' paths and what they were computed from (:func:`action_line_paths`)
+PATHS_KEY = "workbench_paths"
 #: meshes read by :func:`bone_surfaces`: (file, mtime_ns, size) -> (vertices (x, y, z) mm, faces)
 _MESHES: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 _MESH_CACHE_SIZE = 256
+
+
+class _Layers:
+    """The viewer's layers by name, read once for a redraw: napari's ``name in viewer.layers``
+    and ``viewer.layers[name]`` are linear scans comparing names (and, through a plugin's
+    viewer proxy, wrap every layer they return), ~0.3 ms each on the template's layer list, and a
+    redraw asks for each of its ~35 layers several times.  The drawing functions here keep it in
+    step with the layers they add or remove; nothing else changes the layer list during a redraw."""
+
+    def __init__(self, viewer):
+        self.viewer = viewer
+        self.by_name = {layer.name: layer for layer in viewer.layers}
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.by_name
+
+    def __getitem__(self, name: str):
+        return self.by_name[name]
+
+    def get(self, name: str):
+        return self.by_name.get(name)
+
+    def added(self, layer):
+        self.by_name[layer.name] = layer
+        return layer
+
+    def remove(self, name: str) -> None:
+        self.viewer.layers.remove(name)
+        del self.by_name[name]
+
+
+def _layers(viewer, layers: _Layers | None) -> _Layers:
+    return layers if layers is not None and layers.viewer is viewer else _Layers(viewer)
 
 
 def _mesh_arrays(file: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -78,7 +113,8 @@ def bone_surfaces(model: Model, model_dir, posture: kin.Posture, *, bones=None) 
             continue
         vertices, faces = _mesh_arrays(Path(model_dir) / bone.mesh)
         frame = posture.bones[bone.name]
-        out[bone.name] = (to_napari(vertices @ frame[:3, :3].T + frame[:3, 3]), faces)
+        # contiguous (not the reversed view): napari's extent and slicing read it faster
+        out[bone.name] = (np.ascontiguousarray(to_napari(vertices @ frame[:3, :3].T + frame[:3, 3])), faces)
     return out
 
 
@@ -160,44 +196,74 @@ def _inertia_key(model: Model, posture: kin.Posture) -> np.ndarray:
                       *np.ravel(b.rigid_body.inertia_kg_mm2)] for b in model.bones if b.rigid_body is not None]).reshape(-1, 26)
 
 
-def _show_changed(viewer, kind: str, name: str, key: np.ndarray, data, **kwargs):
+def _show_changed(viewer, kind: str, name: str, key: np.ndarray, data, *, layers: _Layers | None = None, **kwargs):
     """:func:`show` layer ``name`` with ``data()``, unless it was last drawn from an equal
     ``key`` (kept in its metadata): every layer's new data costs napari a pass over all layers'
     extents, so layers a joint slider does not move are left alone."""
-    if name in viewer.layers and np.array_equal(viewer.layers[name].metadata.get(KEY_KEY), key):
-        return viewer.layers[name]
-    layer = show(viewer, kind, name, data(), **kwargs)
+    layers = _layers(viewer, layers)
+    if name in layers and np.array_equal(layers[name].metadata.get(KEY_KEY), key):
+        return layers[name]
+    layer = show(viewer, kind, name, data(), layers=layers, **kwargs)
     layer.metadata[KEY_KEY] = key
     return layer
 
 
-def show_inertia(viewer, model: Model, posture: kin.Posture, *, prefix: str = "") -> None:
+def show_inertia(viewer, model: Model, posture: kin.Posture, *, prefix: str = "", layers: _Layers | None = None) -> None:
     """Draw (or refresh) the inertia ellipsoids layer; no body, no layer."""
+    layers = _layers(viewer, layers)
     name = f"{prefix}{INERTIA_LAYER}"
     key = _inertia_key(model, posture)
     if not len(key):
-        if name in viewer.layers:
-            viewer.layers.remove(name)
+        if name in layers:
+            layers.remove(name)
         return
 
     def data():
         vertices, faces = inertia_ellipsoid_mesh(model, posture)
         return vertices, faces, np.ones(len(vertices))
 
-    _show_changed(viewer, "surface", name, key, data, colormap=INERTIA_COLOURMAP, contrast_limits=(0.0, 1.0), opacity=INERTIA_OPACITY,
-                  blending=SEE_THROUGH)
+    _show_changed(viewer, "surface", name, key, data, layers=layers, colormap=INERTIA_COLOURMAP, contrast_limits=(0.0, 1.0),
+                  opacity=INERTIA_OPACITY, blending=SEE_THROUGH)
 
 
-def action_line_paths(model: Model, posture: kin.Posture) -> dict[str, np.ndarray]:
+def _group_key(model: Model, posture: kin.Posture, group: list[str]) -> tuple:
+    """What the paths of the action lines ``group`` depend on: their attachments' bones,
+    centroids and placed frames, their wrapping surfaces (every field) and placed frames."""
+    key = []
+    for name in group:
+        line = model.action_line(name)
+        for attachment in (model.attachment(a) for a in line.attachments):
+            key.append((attachment.bone, tuple(attachment.centroid), posture.bones[attachment.bone].tobytes()))
+        for surface in (model.wrap_surface(w) for w in line.wrap_surfaces):
+            key.append((surface.model_dump_json(), posture.bones[surface.bone].tobytes()))
+    return tuple(key)
+
+
+def action_line_paths(model: Model, posture: kin.Posture, *, cache: dict | None = None) -> dict[str, np.ndarray]:
     """Action line -> ``(N, 3)`` napari points of its path: attachment centroids in order, its
-    wraps over wrapping surfaces sampled on the surfaces."""
+    wraps over wrapping surfaces sampled on the surfaces.
+
+    ``cache`` (a dict this fills; :func:`show_model` keeps one in the action lines layer's
+    metadata) keeps each group of lines' paths with what they were computed from
+    (:func:`_group_key`): a group whose bones did not move since (the lines a joint slider does
+    not carry) is not computed again."""
     frames = {bone: frame[None] for bone, frame in posture.bones.items()}
     names = [line.name for line in model.action_lines]
     polylines = {}
+    kept = {}
     for group in line_groups(model, names):  # one batched call per structure, not one per line
+        key = _group_key(model, posture, group) if cache is not None else None
+        if cache is not None and tuple(group) in cache and cache[tuple(group)][0] == key:
+            polylines.update(cache[tuple(group)][1])
+            kept[tuple(group)] = cache[tuple(group)]
+            continue
         paths = line_paths(model, frames, group)
-        for index, name in enumerate(group):
-            polylines[name] = to_napari(path_polyline(model, posture, paths.path(0, index)))
+        mine = {name: to_napari(path_polyline(model, posture, paths.path(0, index))) for index, name in enumerate(group)}
+        polylines.update(mine)
+        kept[tuple(group)] = (key, mine)
+    if cache is not None:
+        cache.clear()
+        cache.update(kept)
     return {name: polylines[name] for name in names}
 
 
@@ -223,7 +289,7 @@ def polylines_of(layer) -> dict[str, np.ndarray]:
     return out
 
 
-def show_polylines(viewer, name: str, paths: dict[str, np.ndarray], *, colour, width: float):
+def show_polylines(viewer, name: str, paths: dict[str, np.ndarray], *, colour, width: float, layers: _Layers | None = None):
     """Draw the polylines ``paths`` (name -> ``(N, 3)`` napari points) as one Vectors layer, a
     segment per vector, the polyline's name in the ``line`` feature; ``colour`` is one colour
     or one RGBA row per polyline.  The layer is refreshed in place when it exists.
@@ -231,29 +297,38 @@ def show_polylines(viewer, name: str, paths: dict[str, np.ndarray], *, colour, w
     Not a Shapes layer of paths: napari builds a 3-D tube mesh, a mask and a thumbnail for
     every path on each update (~50 ms for the template's 34 action lines on each slider step);
     a Vectors layer of line segments is updated as arrays, and only what changed: lines no
-    moved bone carries keep their layer untouched."""
+    moved bone carries keep their layer untouched.  Segments that only moved (same lines, same
+    segment counts, same colours) keep their colours: napari's Vectors keeps one colour per
+    vector while their number is unchanged, so the colours are not set again."""
+    _vectors_thumbnail.install()
+    layers = _layers(viewer, layers)
     vectors, owner = polyline_vectors(list(paths.values()))
     names = np.asarray(list(paths), dtype=object)[owner]
     colours = colour if isinstance(colour, str) else np.asarray(colour, float)[owner]
-    if name in viewer.layers and viewer.layers[name].__class__.__name__ != "Vectors":
-        viewer.layers.remove(name)
-    if name not in viewer.layers:
-        layer = viewer.add_vectors(vectors, name=name, features={"line": names}, edge_color=colours, edge_width=width, vector_style="line", length=1.0)
+    if name in layers and layers[name].__class__.__name__ != "Vectors":
+        layers.remove(name)
+    if name not in layers:
+        layer = layers.added(viewer.add_vectors(vectors, name=name, features={"line": names}, edge_color=colours, edge_width=width,
+                                                vector_style="line", length=1.0))
         layer.metadata[COLOUR_KEY] = colours
         return layer
-    layer = viewer.layers[name]
-    moved = not (np.shape(layer.data) == vectors.shape and np.array_equal(layer.data, vectors))
+    layer = layers[name]
+    resized = np.shape(layer.data) != vectors.shape
+    moved = resized or not np.array_equal(layer.data, vectors)
     if moved:
         layer.data = vectors
-    if not np.array_equal(np.asarray(layer.features["line"], dtype=object), names):
+    relabelled = not np.array_equal(np.asarray(layer.features["line"], dtype=object), names)
+    if relabelled:
         layer.features = {"line": names}
-    if moved or not np.array_equal(layer.metadata.get(COLOUR_KEY), colours):
+    recoloured = not (isinstance(colours, str) == isinstance(layer.metadata.get(COLOUR_KEY), str)
+                      and np.array_equal(layer.metadata.get(COLOUR_KEY), colours))
+    if resized or relabelled or recoloured:
         layer.edge_color = colours
         layer.metadata[COLOUR_KEY] = colours
     return layer
 
 
-def show(viewer, kind: str, name: str, data, **kwargs):
+def show(viewer, kind: str, name: str, data, *, layers: _Layers | None = None, **kwargs):
     """Refresh layer ``name`` with ``data``, or add it with ``viewer.add_<kind>``.
 
     Refreshing in place sends no layer-list events, so the docks' choice boxes and the active
@@ -264,19 +339,23 @@ def show(viewer, kind: str, name: str, data, **kwargs):
     """
     if kind == "surface":
         _vispy_normals.install()
-    if name in viewer.layers:
-        layer = viewer.layers[name]
+    elif kind == "vectors":
+        _vectors_thumbnail.install()
+    layer = viewer.layers[name] if layers is None and name in viewer.layers else layers.get(name) if layers is not None else None
+    if layer is not None:
         layer.data = data
         return layer
     layer = getattr(viewer, f"add_{kind}")(data, name=name, **kwargs)
+    if layers is not None:
+        layers.added(layer)
     if kwargs.get("blending") == SEE_THROUGH:
         viewer.layers.move(viewer.layers.index(layer), 0)
     return layer
 
 
-def _moved(viewer, name: str, frame) -> bool:
+def _moved(layers: _Layers, name: str, frame) -> bool:
     """Whether bone layer ``name`` is missing or was drawn at a frame other than ``frame``."""
-    return name not in viewer.layers or not np.array_equal(viewer.layers[name].metadata.get(FRAME_KEY), frame)
+    return name not in layers or not np.array_equal(layers[name].metadata.get(FRAME_KEY), frame)
 
 
 def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix: str = "", inertia: bool | None = None) -> None:
@@ -291,44 +370,52 @@ def show_model(viewer, model: Model, model_dir, posture: kin.Posture, *, prefix:
     napari 0.9: an affine change re-slices the layer and vispy recomputes its normals too.)
     ``inertia``: ``True`` draws the inertia ellipsoids layer, ``False`` removes it, ``None``
     refreshes it if it is shown."""
-    moved = [b.name for b in model.bones if b.mesh is not None and _moved(viewer, f"{prefix}bone {b.name}", posture.bones[b.name])]
-    with _unsliced(viewer), _one_extent_update(viewer):
+    layers = _Layers(viewer)
+    moved = [b.name for b in model.bones if b.mesh is not None and _moved(layers, f"{prefix}bone {b.name}", posture.bones[b.name])]
+    with _unsliced(viewer), _one_extent_update(viewer, layers):
         for bone, surface in bone_surfaces(model, model_dir, posture, bones=moved).items():
-            layer = show(viewer, "surface", f"{prefix}bone {bone}", surface, opacity=0.6)
+            layer = show(viewer, "surface", f"{prefix}bone {bone}", surface, layers=layers, opacity=0.6)
             layer.metadata[FRAME_KEY] = np.array(posture.bones[bone], float)
         if posture.reference:
-            show(viewer, "vectors", f"{prefix}reference frames", frame_vectors(posture.reference.values()), edge_color=REFERENCE_COLOUR, edge_width=1.5)
-            show(viewer, "vectors", f"{prefix}relative frames", frame_vectors(posture.relative.values()), edge_color=RELATIVE_COLOUR, edge_width=1.5)
+            for which, frames, colour in (("reference", posture.reference, REFERENCE_COLOUR), ("relative", posture.relative, RELATIVE_COLOUR)):
+                vectors = frame_vectors(frames.values())
+                if not _unchanged(layers, f"{prefix}{which} frames", vectors):  # the frames on bones that did not move: no new data
+                    show(viewer, "vectors", f"{prefix}{which} frames", vectors, layers=layers, edge_color=colour, edge_width=1.5)
         for joint, (vertices, faces) in cone_surfaces(model, posture).items():
             active = model.joint(joint).cone.active
-            if _unchanged(viewer, f"{prefix}cone {joint}", (vertices, faces, np.full(len(vertices), 1.0 if active else 0.4))):
+            if _unchanged(layers, f"{prefix}cone {joint}", (vertices, faces, np.full(len(vertices), 1.0 if active else 0.4))):
                 continue  # a cone on a bone the slider does not move: no new normals
-            show(viewer, "surface", f"{prefix}cone {joint}", (vertices, faces, np.full(len(vertices), 1.0 if active else 0.4)),
+            show(viewer, "surface", f"{prefix}cone {joint}", (vertices, faces, np.full(len(vertices), 1.0 if active else 0.4)), layers=layers,
                  colormap=CONE_COLOURMAP, contrast_limits=(0.0, 1.0), opacity=CONE_OPACITY, blending=SEE_THROUGH)
-        paths = action_line_paths(model, posture)
+        shown = layers.get(f"{prefix}action lines")
+        cache = dict(shown.metadata.get(PATHS_KEY, {})) if shown is not None else {}
+        paths = action_line_paths(model, posture, cache=cache)
         if paths:
-            show_polylines(viewer, f"{prefix}action lines", paths, colour=ACTION_LINE_COLOUR, width=1.0)
+            show_polylines(viewer, f"{prefix}action lines", paths, colour=ACTION_LINE_COLOUR, width=1.0, layers=layers).metadata[PATHS_KEY] = cache
         if model.attachments:
             points = attachment_points(model, posture)
-            _show_changed(viewer, "points", f"{prefix}attachments", points, lambda: points, size=3, face_color=ATTACHMENT_COLOUR)
+            _show_changed(viewer, "points", f"{prefix}attachments", points, lambda: points, layers=layers, size=3, face_color=ATTACHMENT_COLOUR)
         if model.wrap_surfaces:
             def wraps():
                 vertices, faces = wrap_surface_mesh(model, posture)
                 return vertices, faces, np.ones(len(vertices))
 
-            _show_changed(viewer, "surface", f"{prefix}wrap surfaces", _wrap_key(model, posture), wraps, colormap=WRAP_COLOURMAP,
+            _show_changed(viewer, "surface", f"{prefix}wrap surfaces", _wrap_key(model, posture), wraps, layers=layers, colormap=WRAP_COLOURMAP,
                           contrast_limits=(0.0, 1.0), opacity=WRAP_OPACITY, blending=SEE_THROUGH)
-        if inertia or (inertia is None and f"{prefix}{INERTIA_LAYER}" in viewer.layers):
-            show_inertia(viewer, model, posture, prefix=prefix)
-        elif inertia is False and f"{prefix}{INERTIA_LAYER}" in viewer.layers:
-            viewer.layers.remove(f"{prefix}{INERTIA_LAYER}")
+        if inertia or (inertia is None and f"{prefix}{INERTIA_LAYER}" in layers):
+            show_inertia(viewer, model, posture, prefix=prefix, layers=layers)
+        elif inertia is False and f"{prefix}{INERTIA_LAYER}" in layers:
+            layers.remove(f"{prefix}{INERTIA_LAYER}")
 
 
-def _unchanged(viewer, name: str, data) -> bool:
-    """Whether layer ``name`` exists and holds ``data`` (a surface's tuple of arrays) already."""
-    if name not in viewer.layers:
+def _unchanged(layers: _Layers, name: str, data) -> bool:
+    """Whether layer ``name`` exists and holds ``data`` (a surface's tuple of arrays, or one
+    array) already."""
+    if name not in layers:
         return False
-    shown = viewer.layers[name].data
+    shown = layers[name].data
+    if not isinstance(data, tuple):
+        return np.shape(shown) == np.shape(data) and np.array_equal(shown, data)
     return len(shown) == len(data) and all(np.shape(a) == np.shape(b) and np.array_equal(a, b) for a, b in zip(shown, data))
 
 
@@ -337,7 +424,7 @@ def _all_displayed(viewer) -> bool:
 
 
 @contextmanager
-def _one_extent_update(viewer):
+def _one_extent_update(viewer, layers: _Layers | None = None):
     """Hold back the viewer's extent update (napari's ``ViewerModel._on_layers_change``, which
     every layer's data or affine change calls, ~25 ms each on the template) while a redraw
     changes several layers, and run it once at the end.  Without that callback (another
@@ -352,7 +439,7 @@ def _one_extent_update(viewer):
         yield
         return
     with ExitStack() as stack:
-        for layer in list(real.layers):
+        for layer in list(layers.by_name.values() if layers is not None else real.layers):
             for name in ("data", "affine"):
                 stack.enter_context(getattr(layer.events, name).blocker(update))
         yield
