@@ -890,8 +890,8 @@ def _piece(mesh, levels, grid: _Grid, *, below: bool, above: bool) -> _Piece:
     # grid positions are >= 0, where float32 bit patterns (with -0.0 made 0.0) sort as the values do
     in_plane = (np.asarray(local[shared, 1:], dtype=np.float32) + np.float32(0.0)).view(np.uint32).astype(np.uint64)
     keys = (in_plane[:, 0] << np.uint64(32)) | in_plane[:, 1]
-    above = local[shared, 0] != 0
-    return _Piece(positions, shared, keys, above, faces, float(_signed_volumes(positions, faces).sum()), _components(faces, len(local))[0] == 1)
+    on_last_level = local[shared, 0] != 0
+    return _Piece(positions, shared, keys, on_last_level, faces, float(_signed_volumes(positions, faces).sum()), _components(faces, len(local))[0] == 1)
 
 
 def _join(pieces, geometry: StackGeometry):
