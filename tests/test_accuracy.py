@@ -15,7 +15,8 @@ TARGETS = {  # (modality, label): (median px, p90 px)
 # targets not met yet: (modality, label) -> the measured numbers, e.g. "median 0.07, p90 1.94"
 # (strict expected failures, so that they turn red once met).  The CT muscles' p90 was 1.94 /
 # 1.62 px on seed 0 until the septum between them (a 50 HU, 0.6 mm line under 12 HU noise,
-# about half the noise per pixel) was drawn in by workbench.segmentation.septum: now 0.67 / 0.82.
+# about half the noise per pixel) was drawn in by workbench.segmentation.septum: then 0.67 /
+# 0.82, and 0.63 / 0.64 since the phantom paints the septum without a seam of fat beside it.
 NOT_YET_MET: dict[tuple[str, str], str] = {}
 MUSCLES = ("flexors", "extensors")
 
@@ -59,15 +60,14 @@ def _muscle_distances(volume, rough, truth, *, neighbours):
     return np.concatenate([boundary_distances(points, reference) for _, points, reference in pairs])
 
 
-def test_neighbour_reinforcement_helps_the_touching_muscles(phantom):
-    # on CT the septum between flexors and extensors is faint (and on some slices, where it
-    # falls between two rows of pixels, invisible), so each slice's fit there depends on its
-    # own rough polygon and what the septum filter finds; the fitted neighbours average those
-    # errors out
+def test_neighbour_reinforcement_costs_the_touching_muscles_nothing(phantom):
+    # the neighbours pull only where a slice's own edge is weak (tests/test_snake.py); where the
+    # septum filter finds the septum on every slice, the fits of the touching muscles need no
+    # help and the pull must not drag them off the septum
     rough = parse_document(phantom.rough["ct"])
     rough = rough.model_copy(update={"contours": [c for c in rough.contours if c.label in MUSCLES]})
     truth = parse_document(phantom.truth["ct"])
     alone = _muscle_distances(phantom.ct, rough, truth, neighbours=False)
     helped = _muscle_distances(phantom.ct, rough, truth, neighbours=True)
-    assert np.percentile(helped, 90) < 0.9 * np.percentile(alone, 90)
+    assert np.percentile(helped, 90) <= np.percentile(alone, 90) + 0.02
     assert np.median(helped) <= np.median(alone) + 0.01

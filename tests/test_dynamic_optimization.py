@@ -166,8 +166,48 @@ def test_compliant_tendons_stretch_as_their_closed_form_and_barely_change_the_fo
     assert (np.abs(result.forces - rigid.forces) <= 0.02 * rigid.forces.max(axis=0)).all()
 
 
-@pytest.mark.xfail(strict=True, reason="with 10 kg the three lines cannot carry the flexion beyond ~125 deg in this model: the static "
-                                       "optimisation with force-length needs residuals of up to 10.9 N m there (docs/muscle_forces.md)")
+def _capacity_and_demand(kg):
+    """Along the reference flexion (every 0.05 s): the flexing torque (N m) the three lines give
+    at full activation -- rigid tendons, force-length-velocity and passive force on the exact
+    wrapped paths (``musculotendon.rigid_tendon_force``) -- and the inverse-dynamics torque the
+    motion needs (Pinocchio's RNEA; minimum-jerk rates and accelerations in closed form)."""
+    import pinocchio as pin
+
+    body = _arm(kg)
+    units = mt.line_parameters(body.source, THREE)
+    column = body.names.index(ELBOW)
+    time, (angle, rate, acceleration) = np.linspace(0.0, 1.0, 21), ([], [], [])
+    for t in time:  # theta(t) = -45 - 90 s(t), s = 10 t^3 - 15 t^4 + 6 t^5
+        angle.append(np.radians(-45 - 90 * (10 * t**3 - 15 * t**4 + 6 * t**5)))
+        rate.append(np.radians(-90 * (30 * t**2 - 60 * t**3 + 30 * t**4)))
+        acceleration.append(np.radians(-90 * (60 * t - 180 * t**2 + 120 * t**3)))
+    capacity, demand = [], []
+    for q_u, qd_u, qdd_u in zip(angle, rate, acceleration):
+        q, qd, qdd = body.rest(), np.zeros(len(body.names)), np.zeros(len(body.names))
+        q[column], qd[column], qdd[column] = q_u, qd_u, qdd_u
+        arms = moment_arms(body, q, lines=THREE)[:, column]  # mm, flexion negative
+        lengths = path_lengths(body, q, lines=THREE)
+        forces = [mt.rigid_tendon_force(u, 1.0, lengths[i], -arms[i] * qd_u) for i, u in enumerate(units)]
+        capacity.append(-(arms @ forces) / 1000)
+        demand.append(-pin.rnea(body.pin_model, body.data, q, qd, qdd)[column])
+    return time, np.array(capacity), np.array(demand)
+
+
+def test_ten_kilograms_exceed_what_the_three_lines_can_give():
+    """Why the seed's 10 kg case is an expected failure here: at full activation the three
+    lines' flexing torque is below what the motion needs from 0.15 s to the end (shortening
+    fibres lose force, and beyond ~120 deg the fibres are short), so no optimiser can track it
+    without reserves; with 2 kg the same lines have more than twice the torque needed."""
+    time, capacity, demand = _capacity_and_demand(10.0)
+    short = time >= 0.15
+    assert (capacity[short] < demand[short]).all(), np.c_[time, capacity, demand]
+    assert capacity[-1] < 0.6 * demand[-1]  # 135 deg: about half
+    _, capacity, demand = _capacity_and_demand(2.0)
+    assert (capacity > 1.7 * demand).all(), np.c_[time, capacity, demand]
+
+
+@pytest.mark.xfail(strict=True, reason="with 10 kg the three lines at full activation give less torque than the motion needs from 0.15 s "
+                                       "on (test_ten_kilograms_exceed_what_the_three_lines_can_give; docs/muscle_forces.md)")
 def test_the_seeds_ten_kilogram_case():
     body = _arm(10.0)
     result = dynamic_optimization(body, _flexion(), lines=THREE, nodes=21)

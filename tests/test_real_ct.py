@@ -35,9 +35,9 @@ def largest(lines):
 @pytest.mark.parametrize(
     "k",
     [
-        # slice 10 (shoulders, with the table): p90 about 3.5 px, the snake and the iso-contour
-        # part ways where the body touches the table and along the shoulders -- in the notes
-        pytest.param(10, marks=pytest.mark.xfail(reason="shoulders and table contact, p90 about 3.5 px", strict=True)),
+        # slice 10 (shoulders, with the table): p90 1.9 px (4.4 px before the skin preset joined
+        # the clicks by a spline), where the body touches the table and along the shoulders
+        pytest.param(10, marks=pytest.mark.xfail(reason="shoulders and table contact, p90 about 1.9 px", strict=True)),
         25, 40, 55, 70,
     ],
 )
@@ -48,7 +48,7 @@ def test_snake_fits_skin(volume, k):
     result = fit(image, start, preset="skin")
     d = boundary_distances(result.points, reference)
     before = boundary_distances(start, reference)
-    assert len(self_intersections(result.points)) == 0
+    assert len(self_intersections(result.points)) == 0 and result.converged, result.iterations
     assert np.median(d) < 0.6 and np.percentile(d, 90) < 1.5, (np.median(d), np.percentile(d, 90))
     assert np.median(d) < 0.3 * np.median(before)
 
@@ -66,6 +66,9 @@ def test_snake_fits_mandible(volume):
     d = boundary_distances(result.points, reference)
     before = boundary_distances(start, reference)
     assert np.median(d) < 0.8, np.median(d)
+    # p90 0.96 px: a bone rule that takes the opposite cortex across the thin ramus loses it
+    # (p90 19 px) with the median still 0.53
+    assert np.percentile(d, 90) < 1.5, np.percentile(d, 90)
     assert np.median(d) < 0.5 * np.median(before)
 
 

@@ -174,3 +174,53 @@ def test_muscle_snake_fits_a_noise_free_structure():
     result = fit(image, [[12, 12], [12, 52], [52, 52], [52, 12]], preset="muscle")
     distances = boundary_distances(result.points, square)
     assert np.median(distances) < 0.1 and np.percentile(distances, 90) < 0.5, (np.median(distances), np.percentile(distances, 90))
+
+
+def test_a_skin_outline_of_few_clicks_is_the_curve_through_them():
+    """Eight clicks 3 px inside a disc of radius 80 px: the chords between them cut up to
+    3 + 80 (1 - cos 22.5 deg) = 9.1 px into it, beyond the 6 px leash.  The skin preset joins
+    the clicks by a closed spline (deviation from the circle under 0.2 px) and finds the edge
+    all round; joined by chords, the middles of the chords cannot reach it."""
+    centre, radius = (100.3, 99.6), 80.0
+    image = disk_image(shape=(200, 200), centre=centre, radius=radius)
+    clicks = circle(centre, radius - 3.0, n=8)
+    truth = circle(centre, radius)
+    spline = boundary_distances(fit(image, clicks, preset="skin").points, truth)
+    chords = boundary_distances(fit(image, clicks, preset="skin", polygon_curve="straight").points, truth)
+    assert np.median(spline) < 0.15 and np.percentile(spline, 90) < 0.3
+    assert np.percentile(chords, 90) > 1.0
+
+
+def test_a_loop_is_cut_off_by_area_not_by_point_count():
+    """A disc of 100 points with a thin fold of 400 points hanging from it across a crossing:
+    the repair keeps the disc (the larger area), though the fold has more points."""
+    from workbench.segmentation.snake import _repair
+
+    disc = circle((50.0, 50.0), 20.0, n=100)
+    start = disc[0] + np.array([0.0, 0.0])
+    out = np.linspace(0, 30, 200)[1:]
+    # from the disc's first point a needle runs out to the right and back, crossing the disc's
+    # first edge: a loop of tiny area
+    needle = np.vstack([start + np.column_stack([0.3 + 0.01 * out, out]), start + np.column_stack([-0.3 - 0.01 * out[::-1], out[::-1]])])
+    contour = np.vstack([disc[:1], needle, disc[1:]])
+    assert len(self_intersections(contour))
+    kept = _repair(contour)
+    assert not len(self_intersections(kept))
+    assert abs(signed_area(kept)) == pytest.approx(abs(signed_area(disc)), rel=0.05)
+
+
+def test_a_fit_that_lost_most_of_the_outline_is_not_called_fitted():
+    """_uncovered: where no fitted point is within the leash of the polygon, that stretch
+    of the polygon is uncovered -- a fragment covers little of the polygon."""
+    from workbench.segmentation.snake import _uncovered
+
+    polygon = circle((50.0, 50.0), 30.0, n=400)
+    assert not _uncovered(polygon, circle((50.0, 50.0), 33.0, n=300), 6.0).any()
+    fragment = circle((50.0, 80.0), 3.0, n=30)
+    assert _uncovered(polygon, fragment, 6.0).mean() > 0.8  # the arc within 6 + 1 + 3 px of it is covered
+
+
+def test_an_unknown_polygon_curve_is_refused_in_one_line():
+    image = disk_image()
+    with pytest.raises(WorkbenchError, match=r"^polygon_curve must be one of straight, spline, got 'bezier'$"):
+        fit(image, rough_circle((80.3, 77.6), 35.2), preset="skin", polygon_curve="bezier")

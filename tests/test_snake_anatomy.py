@@ -21,15 +21,12 @@ BONE_SKIN_CT, MUSCLE_CT, CRYO = (0.4, 0.8), (0.5, 1.0), (0.6, 1.2)
 LABELS = ("skin", "flexors", "extensors", "radius", "ulna")
 CASES = [(make, modality) for make in ("standard", "variant") for modality in ("ct", "cryo")]
 # (make, modality, label) -> measured numbers of targets not met yet (strict expected failures)
-# The variant's CT septum between the muscle groups (+25 HU, 0.7 mm, under 15 HU noise: half
-# the standard phantom's contrast-to-noise) is mostly not detected by workbench.segmentation.septum, and the
-# muscle snakes cross it into the neighbouring group.
 NOT_YET_MET: dict[tuple[str, str, str], str] = {
-    ("variant", "ct", "flexors"): "median 0.13, p90 3.60",
-    ("variant", "ct", "extensors"): "median 0.16, p90 4.49",
-    # where a rough vertex lies in the fat over the subcutaneous ulna, a few points whose
-    # normals never meet the cortex keep the polygon's bump (weak, within the leash)
-    ("variant", "cryo", "ulna"): "median 0.13, p90 1.76",
+    # the fit leaks into the fat over the subcutaneous ulna (white cortex, yellow fat of equal
+    # luminance) on some slices; how far depends on the colour projection learnt from the rough
+    # polygons: p90 0.41 before the phantom painted the septum (cortex-coloured, touching the
+    # ulna) without its seam of fat
+    ("variant", "cryo", "ulna"): "median 0.13, p90 3.67",
 }
 
 
@@ -112,16 +109,22 @@ def test_segment_records_verdicts_and_per_point_confidence(results, make, modali
 def ring_image(shape=(96, 96), centre=(48.3, 47.6), outer=20.0, inner=17.0, values=(1000.0, 60.0, 10.0), noise=8.0, seed=1):
     """A bone-like cross-section: marrow (``values[2]``) inside a cortex (``values[0]``) of
     ``outer - inner`` px in soft tissue (``values[1]``), partial volume, blur, noise."""
+    return disc_image(shape, [(centre, outer, values[0]), (centre, inner, values[2])], values[1], noise=noise, seed=seed)
+
+
+def disc_image(shape, discs, background, *, noise=8.0, seed=1):
+    """Discs ``[(centre, radius, value), ...]`` painted in turn over ``background``: partial
+    volume (8x8 supersampling), blur, noise."""
     from scipy.ndimage import gaussian_filter
 
     s = 8
     rows = (np.arange(shape[0] * s) + 0.5) / s - 0.5
     cols = (np.arange(shape[1] * s) + 0.5) / s - 0.5
     r, c = np.meshgrid(rows, cols, indexing="ij")
-    radius = np.hypot(r - centre[0], c - centre[1])
-    cortex = (radius < outer).reshape(shape[0], s, shape[1], s).mean((1, 3))
-    marrow = (radius < inner).reshape(shape[0], s, shape[1], s).mean((1, 3))
-    image = values[1] + (values[0] - values[1]) * cortex + (values[2] - values[0]) * marrow
+    fine = np.full(r.shape, float(background))
+    for centre, radius, value in discs:
+        fine[np.hypot(r - centre[0], c - centre[1]) < radius] = value
+    image = fine.reshape(shape[0], s, shape[1], s).mean((1, 3))
     return (gaussian_filter(image, 0.7) + np.random.default_rng(seed).normal(0, noise, shape)).astype(np.float32)
 
 
@@ -144,17 +147,47 @@ def test_bone_finds_the_outer_cortical_surface_from_vertices_in_the_cortex_and_m
     assert result.verdict == "fitted"
 
 
+def _meets_the_target_where_the_strongest_edge_fails(image, polygon, preset, truth):
+    """The preset's fit meets the CT target (median 0.4 / p90 0.8 px); the same fit taking the
+    strongest edge does not (p90 > 1 px): the case is a real test of the order rule."""
+    d = boundary_distances(fit(image, polygon, preset=preset).points, truth)
+    assert np.median(d) <= 0.4 and np.percentile(d, 90) <= 0.8, (np.median(d), np.percentile(d, 90))
+    strongest = fit(image, polygon, preset=preset, edge_rule="strongest")
+    assert np.percentile(boundary_distances(strongest.points, truth), 90) > 1.0
+
+
+def test_bone_takes_its_own_surface_not_a_stronger_bright_band_outside_it():
+    # a subcutaneous bone: marrow | 3 px cortex | 4 px fat | 3 px of skin as bright as the
+    # cortex (as a cryosection's colour projection may make it; or a tendon, the next bone) |
+    # a dark background, whose edge is the strongest; the polygon's vertices on that side lie
+    # in the skin
+    centre, outer = (48.3, 47.6), 20.0
+    body = (centre[0], centre[1] + outer + 7.0 - 60.0)  # a body of radius 60 whose skin passes the bone
+    discs = [(body, 60.0, 900.0), (body, 57.0, 60.0), (centre, outer, 1000.0), (centre, outer - 3.0, 10.0)]
+    image = disc_image((96, 96), discs, -500.0)
+    polygon = star_polygon(centre, outer, [6.0, 5.0, 1.0, -1.5, 2.0, -2.0, 1.5, -1.0, 2.5, -2.5, 1.0, 5.5])
+    _meets_the_target_where_the_strongest_edge_fails(image, polygon, "bone", circle(centre, outer))
+
+
+def test_thin_bone_keeps_its_surface_not_the_opposite_cortex_across_the_marrow():
+    # a 7 px bone, vertices down in its marrow: inwards, across the marrow, the opposite
+    # cortex has an edge of the right sides (band inside, dark outside) -- facing the marrow,
+    # which the cortex encloses, not the exterior
+    centre, outer = (48.3, 47.6), 7.0
+    image = ring_image(centre=centre, outer=outer, inner=4.0)
+    polygon = star_polygon(centre, outer, [-4.0, 1.0, -3.5, 2.0, -4.0, 0.0, -3.0, 2.5])
+    result = fit(image, polygon, preset="bone")
+    d = boundary_distances(result.points, circle(centre, outer))
+    assert np.median(d) <= 0.4 and np.percentile(d, 90) <= 0.8, (np.median(d), np.percentile(d, 90))
+
+
 def test_skin_takes_the_outermost_edge_not_the_stronger_scalp_on_skull():
     # air | 4 px of scalp (70) | a bright skull (200) | brain: the scalp/skull edge is the stronger
     centre, skin = (64.0, 64.2), 40.0
     image = ring_image(shape=(128, 128), centre=centre, outer=skin, inner=skin - 4.0, values=(70.0, 2.0, 200.0), noise=3.0)
     image = np.where(np.hypot(*np.mgrid[:128, :128] - np.array(centre)[:, None, None]) < skin - 9.0, 90.0, image).astype(np.float32)
     polygon = star_polygon(centre, skin, [-4.0, 3.0, -3.5, 5.0, -4.5, 2.0, -3.0, 4.0, -4.0, 3.0, -2.5, 5.0])
-    result = fit(image, polygon, preset="skin")
-    d = boundary_distances(result.points, circle(centre, skin))
-    assert np.median(d) <= 0.4 and np.percentile(d, 90) <= 0.8, (np.median(d), np.percentile(d, 90))
-    strongest = fit(image, polygon, preset="skin", edge_rule="strongest")
-    assert np.percentile(boundary_distances(strongest.points, circle(centre, skin)), 90) > 1.0  # the case is a real test
+    _meets_the_target_where_the_strongest_edge_fails(image, polygon, "skin", circle(centre, skin))
 
 
 def test_white_cortex_on_yellow_fat_of_equal_luminance_is_found_in_colour():

@@ -256,3 +256,69 @@ def test_nearest_centre_counts_match_numpy_argmin_and_bincount(count):
     centres[3] = centres[1]  # a tie goes to the first centre, as np.argmin
     nearest = np.argmin(((colours[:, None, :] - centres[None]) ** 2).sum(axis=-1), axis=1)
     assert np.array_equal(kernels.nearest_centre_counts(colours, centres), np.bincount(nearest, minlength=4))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_uncovered_matches_scipy_nearest_neighbours(seed):
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.uniform(0, 2 * np.pi, 300))
+    polygon = np.column_stack([50 + 30 * np.sin(t), 50 + 30 * np.cos(t)])
+    keep = np.sort(rng.uniform(0, 2 * np.pi, 120))
+    keep = keep[(keep < 2.0) | (keep > 4.0)]  # a stretch of the outline without points
+    points = np.column_stack([50 + (30 + rng.normal(0, 2, len(keep))) * np.sin(keep), 50 + 30 * np.cos(keep)])
+    expected = cKDTree(points).query(polygon)[0] > 4.0
+    assert expected.any() and not expected.all()
+    assert np.array_equal(kernels.uncovered(polygon, points, 4.0), expected)
+    assert kernels.uncovered(polygon, points[:0], 4.0).all()
+
+
+def test_catmull_rom_matches_scipy_hermite_segments_with_centripetal_tangents():
+    """Each segment of the centripetal Catmull-Rom curve is the cubic Hermite segment (scipy)
+    whose end tangents are the non-uniform Catmull-Rom ones, in the knot parameter
+    ``t_{k+1} = t_k + |P_{k+1} - P_k|^0.5``; the curve passes through every vertex."""
+    from scipy.interpolate import CubicHermiteSpline
+
+    rng = np.random.default_rng(3)
+    angles = np.sort(rng.uniform(0, 2 * np.pi, 9))
+    vertices = np.column_stack([60 + 40 * np.sin(angles), 60 + 25 * np.cos(angles)]) + rng.normal(0, 2, (9, 2))
+    per_vertex = 6
+    curve = kernels.catmull_rom_closed(vertices, per_vertex)
+    n = len(vertices)
+    for i in range(n):
+        p0, p1, p2, p3 = (vertices[(i + k) % n] for k in (-1, 0, 1, 2))
+        t1 = np.linalg.norm(p1 - p0) ** 0.5
+        t2 = t1 + np.linalg.norm(p2 - p1) ** 0.5
+        t3 = t2 + np.linalg.norm(p3 - p2) ** 0.5
+        m1 = (p1 - p0) / t1 - (p2 - p0) / t2 + (p2 - p1) / (t2 - t1)
+        m2 = (p2 - p1) / (t2 - t1) - (p3 - p1) / (t3 - t1) + (p3 - p2) / (t3 - t2)
+        segment = CubicHermiteSpline([t1, t2], np.vstack([p1, p2]), np.vstack([m1, m2]))
+        t = t1 + (t2 - t1) * np.arange(per_vertex) / per_vertex
+        np.testing.assert_allclose(curve[i * per_vertex : (i + 1) * per_vertex], segment(t), atol=1e-9)
+    np.testing.assert_allclose(curve[::per_vertex], vertices, atol=1e-12)
+
+
+@pytest.mark.parametrize("same_band", [False, True])
+def test_the_cortex_rule_takes_a_deeper_surface_only_of_another_band(same_band):
+    """Along each normal (inside -> outside): a band | a gap of exterior | a band | the dark
+    exterior, whose edge is the strongest.  A deeper surface facing the exterior replaces the
+    strongest only if its band is another one (the bone under a bright skin); if both bands are
+    one (a thin bone's two cortices, its marrow open to the exterior) the strongest stays."""
+    points = _circle(30)
+    normals = kernels.outward_normals(points)
+    offsets = np.arange(-8.0, 9.0)
+    grey = np.where(offsets <= -4, 1000.0, np.where(offsets <= 0, 60.0, np.where(offsets <= 3, 1000.0, -500.0)))
+    along = np.gradient(grey)
+    samples = np.zeros((30, len(offsets), 4), dtype=np.float32)
+    samples[..., 0] = along[None, :] * normals[:, :1]
+    samples[..., 1] = along[None, :] * normals[:, 1:]
+    samples[..., 2] = grey[None, :]
+    exterior = np.tile(((offsets > -4) & (offsets <= 0)) | (offsets > 3), (30, 1)).astype(np.float32)
+    bands = np.tile(np.where(offsets <= -4, 1.0, np.where((offsets > 0) & (offsets <= 3), 1.0 if same_band else 2.0, 0.0)), (30, 1)).astype(np.float32)
+    empty = np.zeros((0, 0), np.float32)
+    offset, strength, _ = kernels.best_edges(samples, empty, normals, offsets, np.ones_like(offsets), 0, 50.0, np.ones(1), 0.0, 1.0, 0.0, 1,
+                                             2, 1, 100.0, 0.0, 500.0, 0.3, exterior, bands)
+    assert (strength > 0).all()
+    expected = 3.5 if same_band else -3.5
+    np.testing.assert_allclose(offset, expected, atol=0.5)

@@ -245,13 +245,16 @@ def profile_coordinates(points, offsets):
 
 
 @_jit
-def _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high):
+def _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high, exterior):
     """Whether candidate ``t`` of profile ``i`` passes :func:`best_edges`' anatomical
     classification (``side`` > 0).  The inside is read as the extreme (brightest for bright
     inside) of the ``2 side`` samples inside the candidate -- the peak of a thin band blurred
     below its true level -- and the contrast up to the opposite extreme of the ``2 side``
     samples outside; the single sample ``side`` outside says whether the outside is the
-    background (``outermost``) or not the band (``cortex``)."""
+    background (``outermost``) or not the band (``cortex``).  For ``cortex`` with ``exterior``
+    samples ``(N, T)`` (not empty) one of the ``2 side`` samples outside must also lie in the
+    exterior: the non-band region connected to the far surroundings, not a marrow cavity or
+    another hole the band encloses."""
     if score[i, t] <= 0.0 or score[i, t] < score[i, t - 1] or score[i, t] < score[i, t + 1]:
         return False
     sign = -1.0 if polarity == 1 else 1.0
@@ -274,15 +277,74 @@ def _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_
     if rule == 2:
         # the inside is the band, the outside (side samples out) is not
         if polarity == 1:
-            return -inner_peak <= level_low < samples[i, t + side, 2]
-        return inner_peak >= level_high > samples[i, t + side, 2]
+            banded = -inner_peak <= level_low < samples[i, t + side, 2]
+        else:
+            banded = inner_peak >= level_high > samples[i, t + side, 2]
+        if not banded or exterior.size == 0:
+            return banded
+        for d in range(1, 2 * side + 1):
+            if exterior[i, t + d] >= 0.5:
+                return True
+        return False
     return True
+
+
+@_jit
+def _band_inside(bands, i, t, side):
+    """The band label (:func:`best_edges`' ``bands``) nearest inside candidate ``t`` of
+    profile ``i`` within ``2 side`` samples, 0 if none."""
+    for d in range(1, 2 * side + 1):
+        if bands[i, t - d] > 0.0:
+            return bands[i, t - d]
+    return 0.0
+
+
+@_jit
+def _ordered_pick(samples, score, prior, i, first, last, reach, outward, polarity, side, min_contrast, rule,
+                  level_low, level_high, share, exterior, bands):
+    """The order rules of :func:`best_edges` on profile ``i``, among the candidates ``first``
+    to ``last - 1`` within ``reach`` that pass :func:`_classified` (without the ``exterior``
+    test): ``outward``, the outermost whose preference (score x prior) is at least ``share``
+    of the best one's; else the innermost such candidate that also passes the ``exterior``
+    test and whose band (``bands``, labels ``(N, T)``; empty: not checked) is another than the
+    best one's, or the best one if none does.  Returns ``(index, preference)``, ``(0, 0.0)`` if no
+    candidate passes.
+
+    The share keeps a faint edge that merely passes the test (texture, a partial-volume
+    step) from beating a clear one just because it lies further out (in).  Inwards the best
+    candidate needs no exterior test, only a deeper one does: where the exterior is not
+    what it seems (a cavity open to the surroundings only below the threshold, two bones
+    enclosing soft tissue between them) the rule falls back to the strongest edge."""
+    unchecked = exterior[:0]
+    top, top_index = 0.0, 0
+    for t in range(first, last):
+        if samples[i, t, 3] > reach or prior[t] <= 0.0:
+            continue
+        preference = score[i, t] * prior[t]
+        if preference > top and _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high, unchecked):
+            top, top_index = preference, t
+    if top <= 0.0:
+        return 0, 0.0
+    start, stop, step = (last - 1, first - 1, -1) if outward else (first, top_index, 1)
+    top_band = _band_inside(bands, i, top_index, side) if bands.size > 0 else 0.0
+    for t in range(start, stop, step):
+        if samples[i, t, 3] > reach or prior[t] <= 0.0:
+            continue
+        preference = score[i, t] * prior[t]
+        if preference >= share * top and _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high,
+                                                     unchecked if outward else exterior):
+            # inwards, only the surface of another band than the strongest one's: the same
+            # band's deeper surface is the opposite cortex of a thin bone seen across its marrow
+            if outward or bands.size == 0 or _band_inside(bands, i, t, side) != top_band:
+                return t, preference
+    return top_index, top
 
 
 @_jit
 def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, along_weights,
                tissue_centre, tissue_spread, tissue_tolerance, inset,
-               rule=0, side=0, min_contrast=0.0, level_low=0.0, level_high=0.0, outer_share=0.3):
+               rule=0, side=0, min_contrast=0.0, level_low=0.0, level_high=0.0, outer_share=0.3,
+               exterior=np.empty((0, 0), dtype=np.float32), bands=np.empty((0, 0), dtype=np.float32)):
     """Signed offset (px along the normal) and strength of the strongest edge on each
     point's profile, and the samples at the point itself (``offsets == 0``).
 
@@ -310,11 +372,27 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
       least ``outer_share`` of the best such candidate's (for dark inside ``go >= level_low``,
       ``gi <= level_high``); where no candidate borders the background, the strongest of
       the polarity and contrast;
-    * 2 (``cortex``, bone) -- the strongest whose inside is the bright band and whose outside
-      is not: ``gi >= level_high > go`` (``gi <= level_low < go`` for dark inside), i.e.
-      ``level_high`` is the midpoint between the band's and the surroundings' grey level.  From
-      a point in the band or in the marrow beyond it the band's inner edge has the wrong sides
-      and only the outer surface remains.
+    * 2 (``cortex``, bone) -- the strongest candidate whose inside is the bright band and
+      whose outside is not: ``gi >= level_high > go`` (``gi <= level_low < go`` for dark
+      inside), i.e. ``level_high`` is the midpoint between the band's and the surroundings'
+      grey level; or, in its place, the innermost deeper such candidate whose preference is
+      at least ``outer_share`` of the strongest's, whose outside, with ``exterior``
+      samples, is the exterior and whose band, with ``bands`` samples (connected-component
+      labels), is another than the strongest's (see :func:`_classified` and
+      :func:`_ordered_pick`).  From a
+      point in the band or in the marrow beyond it the band's inner edge has the wrong sides
+      and only the outer surface remains.  A deeper surface wins because other bright bands
+      lie outside a bone, within the reach of a loosely drawn polygon: the skin over a
+      subcutaneous bone (whose edge against air or the embedding medium is the stronger, and
+      whose colour a cryosection's projection may make as bright as the cortex), a tendon
+      on it, the neighbouring bone at a joint.  Inside the bone the same profile can hold a
+      band and a dark gap before the surface -- the opposite cortex across the marrow of a
+      thin bone, trabeculae around a cavity -- and grey levels cannot tell that gap (marrow)
+      from the fat between a bone and the skin: only the topology can, the marrow being
+      enclosed by the band and the fat connected to the far surroundings (and where a porous
+      marrow is open to them, the opposite cortex is still the same band).
+
+    The order rules (1, 2) do not apply the region gate.
     """
     n, count = samples.shape[0], samples.shape[1]
     use_transverse = transverse.size > 0
@@ -364,27 +442,13 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
         best, best_preference = 0, 0.0
         first = first_candidate
         last = count - 2 * side if side > 0 else count
-        if rule == 1:
-            # the outermost acceptable candidate: first the best preference, then the
-            # outermost within outer_share of it
-            top = 0.0
-            for t in range(first, last):
-                if samples[i, t, 3] > reach or prior[t] <= 0.0:
-                    continue
-                preference = score[i, t] * prior[t]
-                if preference > top and _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high):
-                    top = preference
-            if top > 0.0:
-                for t in range(last - 1, first - 1, -1):
-                    if samples[i, t, 3] > reach or prior[t] <= 0.0:
-                        continue
-                    preference = score[i, t] * prior[t]
-                    if preference >= outer_share * top and _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high):
-                        best, best_preference = t, preference
-                        break
+        if rule == 1 or rule == 2:
+            best, best_preference = _ordered_pick(samples, score, prior, i, first, last, reach, rule == 1, polarity, side,
+                                                  min_contrast, rule, level_low, level_high, outer_share, exterior, bands)
+            if rule == 2 or best_preference > 0.0:
                 last = first  # the loop below has nothing left to do
-            # else no edge borders the background here (a fold of the skin, a bulge the
-            # polygon cut off beyond the leash): the strongest edge of the polarity, below
+            # else (outermost) no edge borders the background here (a fold of the skin, a bulge
+            # the polygon cut off beyond the leash): the strongest edge of the polarity, below
         point_rule = 0 if rule == 1 else rule
         for t in range(first, last):
             if samples[i, t, 3] > reach:
@@ -403,7 +467,7 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
                 preference *= math.exp(-0.5 * (near * near + deep * deep)) * leaving
                 if preference <= best_preference:
                     continue
-            if side > 0 and not _classified(samples, score, i, t, polarity, side, min_contrast, point_rule, level_low, level_high):
+            if side > 0 and not _classified(samples, score, i, t, polarity, side, min_contrast, point_rule, level_low, level_high, exterior):
                 continue
             if preference > best_preference:
                 best, best_preference = t, preference
@@ -416,6 +480,57 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
         offset[i] = offsets[best] + shift * step
         strength[i] = max(centre - 0.25 * (left - right) * shift, 0.0)
     return offset, strength, here
+
+
+@_jit
+def catmull_rom_closed(vertices, per_vertex):
+    """``per_vertex`` points per vertex of the closed centripetal Catmull-Rom spline through
+    ``vertices`` ``(N, 2)`` (N >= 4), from each vertex towards the next: knots at the square
+    roots of the chord lengths, the Barry-Goldman pyramid per segment."""
+    n = len(vertices)
+    curve = np.empty((n * per_vertex, 2))
+    for i in range(n):
+        p = (vertices[(i - 1) % n], vertices[i], vertices[(i + 1) % n], vertices[(i + 2) % n])
+        t0 = 0.0
+        t1 = t0 + max(math.hypot(p[1][0] - p[0][0], p[1][1] - p[0][1]), 1e-9) ** 0.5
+        t2 = t1 + max(math.hypot(p[2][0] - p[1][0], p[2][1] - p[1][1]), 1e-9) ** 0.5
+        t3 = t2 + max(math.hypot(p[3][0] - p[2][0], p[3][1] - p[2][1]), 1e-9) ** 0.5
+        for k in range(per_vertex):
+            t = t1 + (t2 - t1) * k / per_vertex
+            for a in range(2):
+                a1 = ((t1 - t) * p[0][a] + (t - t0) * p[1][a]) / (t1 - t0)
+                a2 = ((t2 - t) * p[1][a] + (t - t1) * p[2][a]) / (t2 - t1)
+                a3 = ((t3 - t) * p[2][a] + (t - t2) * p[3][a]) / (t3 - t2)
+                b1 = ((t2 - t) * a1 + (t - t0) * a2) / (t2 - t0)
+                b2 = ((t3 - t) * a2 + (t - t1) * a3) / (t3 - t1)
+                curve[i * per_vertex + k, a] = ((t2 - t) * b1 + (t - t1) * b2) / (t2 - t1)
+    return curve
+
+
+@_jit
+def uncovered(polygon, points, limit):
+    """Per vertex of ``polygon``: whether no point of ``points`` lies within ``limit`` px.
+    Both are ordered along one outline, so each search starts from the previous vertex's
+    nearest point and walks both ways: a pass over the points, unless most are uncovered."""
+    n, m = len(polygon), len(points)
+    out = np.zeros(n, dtype=np.bool_)
+    if m == 0:
+        out[:] = True
+        return out
+    squared = limit * limit
+    last = 0
+    for i in range(n):
+        found = False
+        for k in range(m // 2 + 1):
+            for j in ((last + k) % m, (last - k) % m):
+                dr, dc = points[j, 0] - polygon[i, 0], points[j, 1] - polygon[i, 1]
+                if dr * dr + dc * dc <= squared:
+                    last, found = j, True
+                    break
+            if found:
+                break
+        out[i] = not found
+    return out
 
 
 @_jit
@@ -501,7 +616,9 @@ def settle(moved, points, last_step, gain, max_row, max_col, weight=np.empty(0))
     ``weight`` values and at least a fifth of the points are held: the rest merely follow
     their neighbours, creeping for many steps by amounts that change nothing; the oscillation
     guard halves ``gain`` where the step reversed and raises it by 25 % elsewhere, within
-    [0.05, 1] (in place)."""
+    [0.01, 1] (in place).  The floor is low enough that a point flipping between two edges
+    (real-CT skin against a head rest's cloth) soon steps by less than the tolerance: with
+    0.05 such points, 5 % of the contour, kept two of the test slices from converging."""
     n = len(points)
     step = np.empty((n, 2))
     largest = np.empty(n)
@@ -511,7 +628,7 @@ def settle(moved, points, last_step, gain, max_row, max_col, weight=np.empty(0))
         step[i, 0] = moved[i, 0] - points[i, 0]
         step[i, 1] = moved[i, 1] - points[i, 1]
         reversed_ = step[i, 0] * last_step[i, 0] + step[i, 1] * last_step[i, 1] < 0
-        gain[i] = min(max(gain[i] * (0.5 if reversed_ else 1.25), 0.05), 1.0)
+        gain[i] = min(max(gain[i] * (0.5 if reversed_ else 1.25), 0.01), 1.0)
         largest[i] = max(abs(step[i, 0]), abs(step[i, 1]))
     if len(weight) == n:
         held = 0

@@ -31,9 +31,14 @@ The model (Kass et al. 1987, discrete form, as in the CHARM labelling tool):
   preset's order rule picks the boundary among those left -- ``outermost`` (skin: the
   outermost edge whose outside is the background and whose inside the body), ``cortex``
   (bone: the outer surface of the bright band, whichever side of it the rough vertex fell
-  on).  The statistics (background, body, band and surroundings levels, noise) are learnt
-  from the bands inside and outside the rough polygon.  A point with no acceptable
-  candidate gets no edge force and follows its neighbours;
+  on; in its place a deeper surface whose outside is the exterior -- connected to the far
+  surroundings, not a marrow cavity -- and whose band is another connected band than the
+  strongest's, since other bright bands, such as the skin over a subcutaneous bone, lie
+  outside a bone); both prefer the outermost (deeper) candidate only if its contrast is at
+  least ``outer_share`` of the best one's.  The statistics
+  (background, body, band and surroundings levels, noise, the exterior) are learnt from the
+  bands inside and outside the rough polygon.  A point with no acceptable candidate gets no
+  edge force and follows its neighbours;
 * colour slices are reduced to grey per preset and modality: ``channel = auto`` (the
   cryosection presets) is the Fisher discriminant of CIE L*a*b* colours just inside vs just
   outside the rough polygon (:func:`colour_discriminant`; for bone, the cortex's colours
@@ -89,6 +94,8 @@ from workbench.segmentation.septum import SeptumFilter
 # handling (microseconds, and the hot functions run several times per step).
 
 POLARITIES = ("bright_inside", "dark_inside", "any")
+#: how the rough polygon's vertices are joined: chords, or a closed spline through them
+POLYGON_CURVES = ("straight", "spline")
 #: which candidate along a normal is the boundary (:func:`workbench.segmentation._snake_kernels.best_edges`)
 EDGE_RULES = ("strongest", "outermost", "cortex")
 _RULE_CODES = {"strongest": 0, "outermost": 1, "cortex": 2}
@@ -152,6 +159,10 @@ class SnakeParameters:
     # a name of EDGE_RULES or its number (1, 2, 3), stored as the number: editors that build
     # a widget per field (the GUI's parameter panel) know numbers, not this choice
     edge_rule: int = 1
+    # "spline": the rough polygon is the closed curve through its vertices (as 3D Slicer's
+    # closed curves), not its chords -- a skin outline of a dozen clicks cuts 7-13 px into a
+    # convex body between them, beyond the leash of the true edge
+    polygon_curve: str = "straight"
     side_offset: float = 0.0
     edge_significance: float = 0.0
     outer_share: float = 0.3
@@ -189,6 +200,8 @@ class SnakeParameters:
             object.__setattr__(self, "edge_rule", int(rule))
         if self.edge_rule_name != "strongest" and (self.polarity == "any" or self.side_offset <= 0):
             raise WorkbenchError(f"edge_rule {self.edge_rule_name!r} needs a polarity and a side_offset > 0")
+        if self.polygon_curve not in POLYGON_CURVES:
+            raise WorkbenchError(f"polygon_curve must be one of {', '.join(POLYGON_CURVES)}, got {self.polygon_curve!r}")
         for name in ("side_offset", "edge_significance", "max_excursion", "max_excursion_mm"):
             if getattr(self, name) < 0:
                 raise WorkbenchError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -476,20 +489,24 @@ class EdgeField:
             return np.subtract(points, self.offset, dtype=float)
         return points - self._origin
 
-    def profiles(self, points: np.ndarray, offsets: np.ndarray):
+    def profiles(self, points: np.ndarray, offsets: np.ndarray, extra: np.ndarray | None = None, labels: np.ndarray | None = None):
         """The outward normals of the closed polygon ``points`` (slice ``(row, col)``), and the
-        channels ``(N, T, 4)`` and the transverse gradient ``(N, T)`` (empty if unused)
-        sampled bilinearly at ``points + offsets[t] * normals``.  (OpenCV's remap, SIMD and
-        fixed-point, is 2-3x faster here than a compiled scalar loop.)"""
+        channels ``(N, T, 4)``, the transverse gradient ``(N, T)`` and the float32 plane
+        ``extra`` of the region ``(N, T)`` sampled bilinearly at ``points + offsets[t] *
+        normals``, and the float32 plane of labels ``labels`` ``(N, T)`` at the nearest pixels
+        (each of the last three empty if unused).  (OpenCV's remap, SIMD and fixed-point, is
+        2-3x faster here than a compiled scalar loop.)"""
         import cv2
 
         import workbench.segmentation._snake_kernels as kernels
 
         normals, rows, cols = kernels.profile_coordinates(self.local(points), offsets)
         samples = cv2.remap(self.channels, cols, rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        if self.transverse is None:
-            return normals, samples, _NO_TRANSVERSE
-        return normals, samples, cv2.remap(self.transverse, cols, rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        planes = [
+            _NO_TRANSVERSE if plane is None else cv2.remap(plane, cols, rows, interpolation=interpolation, borderMode=cv2.BORDER_REPLICATE)
+            for plane, interpolation in ((self.transverse, cv2.INTER_LINEAR), (extra, cv2.INTER_LINEAR), (labels, cv2.INTER_NEAREST))
+        ]
+        return normals, samples, *planes
 
     def hold(self, x: np.ndarray, reach: float) -> np.ndarray:
         """``x`` with every point further than ``reach`` px from the user's polygon moved back
@@ -664,6 +681,23 @@ def fit(image, polygon, *, preset="bone", gradient=None, neighbours=(), spacing=
         return _fit(image, polygon, params.in_pixels(pixel_mm), gradient, neighbours, pixel_mm)
 
 
+def _through_vertices(vertices: np.ndarray, shape, per_vertex: int = 8) -> np.ndarray:
+    """The closed centripetal Catmull-Rom spline through the polygon's vertices (``per_vertex``
+    points per vertex, inside the slice ``shape``); the vertices themselves where it crosses
+    itself.  Centripetal (knots at the square roots of the chord lengths), because unlike an
+    interpolating cubic spline it never overshoots into a cusp or a loop where clicks are
+    unevenly spaced (Yuksel et al. 2011) -- at the neck-shoulder corner of a real CT slice the
+    periodic cubic spline swung 10 px into the body.  Hand-written (compiled,
+    :func:`workbench.segmentation._snake_kernels.catmull_rom_closed`): scipy has no Catmull-Rom."""
+    import workbench.segmentation._snake_kernels as kernels
+
+    if len(vertices) < 4:
+        return vertices
+    curve = kernels.catmull_rom_closed(np.ascontiguousarray(vertices, dtype=float), per_vertex)
+    curve = np.clip(curve, 0.0, np.asarray(shape, float) - 1.0)
+    return vertices if len(self_intersections(curve)) else curve
+
+
 def _pixel_mm(spacing) -> float | None:
     """The in-plane pixel size (mm) of ``spacing`` (a number or ``(dy, dx)``; the larger
     counts), ``None`` if unknown."""
@@ -683,6 +717,9 @@ def _fit(image, polygon, params: SnakeParameters, gradient, neighbours, pixel_mm
     points = validate_polygon(polygon, shape)
     if signed_area(points) < 0:
         points = points[::-1]
+    drawn = points
+    if params.polygon_curve == "spline":
+        points = _through_vertices(points, shape)
     box = _search_box(points, shape, _leash_reach(params) + 8.0 * params.scale)
     fill = params.region_tolerance > 0 or params.side_offset > 0
     if gradient is not None:
@@ -697,7 +734,7 @@ def _fit(image, polygon, params: SnakeParameters, gradient, neighbours, pixel_mm
         # the box (the margin itself is never sampled)
         margin_box = _grow(box, int(np.ceil(3 * params.smoothing)) + 2, shape)
         edge_field = EdgeField.from_image(_grey(image, params, margin_box, points), margin_box, points, smoothing=params.smoothing, shape=shape, fill=fill)
-    return _evolve(points, edge_field, _neighbour_trees(neighbours), params, shape, pixel_mm)
+    return _evolve(points, edge_field, _neighbour_trees(neighbours), params, shape, pixel_mm, drawn=drawn)
 
 
 _opencv_threads_lock = threading.Lock()
@@ -997,6 +1034,8 @@ class _Search:
         # the anatomical classification: rule code, least contrast, levels (learn_levels)
         self.rule = _RULE_CODES[params.edge_rule_name]
         self.classify = (0, 0, 0.0, 0.0, 0.0, params.outer_share)
+        self.exterior = None  # cortex: the region's exterior (learn_levels)
+        self.bands = None  # cortex: the band's connected components, labelled (learn_levels)
 
     def learn_levels(self, field: EdgeField) -> None:
         """The statistics of the structure and its surroundings that classify candidate edges
@@ -1011,7 +1050,9 @@ class _Search:
           outside lies within a quarter of the way from it to the body (at least 3 SDs of the
           pixel noise), and its inside is the body's if it lies beyond their midpoint;
         * ``cortex``: the band is the bright (dark) tail of the inner band, the surroundings
-          the outer band's median, and their midpoint separates the two.
+          the outer band's median, and their midpoint separates the two; the exterior is
+          the part of the region beyond that midpoint connected to the region's border
+          (:func:`_band_topology`).
 
         Without enough pixels in either band the rule falls back to ``strongest``."""
         if self.side <= 0 or field.inside is None:
@@ -1039,6 +1080,7 @@ class _Search:
             band = float(kernels.linear_quantile(inner, 0.05 if dark else 0.95))
             surround = float(kernels.robust_level(outer)[0])
             low = high = 0.5 * (band + surround)
+            self.exterior, self.bands = _band_topology(field.grey, low, dark)
         self.classify = (rule, self.side, float(min_contrast), low, high, self.params.outer_share)
 
     @property
@@ -1079,15 +1121,47 @@ class _Search:
         import workbench.segmentation._snake_kernels as kernels
 
         window = self.window
-        normals, samples, transverse = field.profiles(points, window.offsets)
+        normals, samples, transverse, exterior, bands = field.profiles(points, window.offsets, self.exterior, self.bands)
         offset, strength, here = kernels.best_edges(
             samples, transverse, normals, window.offsets, window.prior, self.polarity, self.reach,
-            _along_weights(self.tangential, len(points)), *self.tissue, self.gated, self.inset, *self.classify,
+            _along_weights(self.tangential, len(points)), *self.tissue, self.gated, self.inset, *self.classify, exterior, bands,
         )
         return normals, offset, strength, here
 
 
-def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, shape, pixel_mm=None) -> SnakeFit:
+def _band_topology(grey: np.ndarray, level: float, dark: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The exterior and the band's components of the region ``grey``: a float32 mask (1 =
+    exterior) of the pixels that are not the band (below ``level``, above it for a ``dark``
+    band) and are connected (4-connectivity) to the region's border, and the band's labels.
+
+    The region reaches beyond the leash on every side, so its border lies in the
+    structure's far surroundings: what the outer surface of a bone faces is connected to it,
+    the marrow, enclosed by the cortex, is not -- trabeculae or bright specks in the marrow
+    do not open it, and a diagonal gap in a blurred cortex does not either (4-connectivity).
+    A region enclosed by bands but not by the bone's alone (the fat between a finger's
+    phalanx and its skin, where the box holds the whole finger) counts as enclosed too: the
+    cortex rule then keeps its strongest edge, as it would without the exterior.
+
+    The band's connected components (8-connectivity) are labelled 1, 2, ... as a float32
+    plane (0 off the band): a deeper surface replaces the strongest only if it belongs
+    to another band than the strongest one's -- the skin is another band than the bone under
+    it, while the opposite cortex of a thin bone (the mandible's arch, whose porous marrow is
+    open to the exterior through its sockets) is the same bone."""
+    import cv2
+
+    outside = (grey > level) if dark else (grey < level)
+    count, regions = cv2.connectedComponents(outside.view(np.uint8), connectivity=4)
+    reaches = np.zeros(count, dtype=np.float32)
+    for edge in (regions[0], regions[-1], regions[:, 0], regions[:, -1]):
+        reaches[edge] = 1.0
+    reaches[0] = 0.0  # label 0: the band
+    _, bands = cv2.connectedComponents((~outside).view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+    return reaches[regions], bands.astype(np.float32)
+
+
+def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, shape, pixel_mm=None, drawn=None) -> SnakeFit:
+    """The fit from ``points`` (the polygon, or the curve through its vertices); ``drawn``
+    (default ``points``) is the polygon as drawn, which a failed fit returns."""
     import workbench.segmentation._snake_kernels as kernels
 
     search = _Search(params, pixel_mm)
@@ -1167,11 +1241,13 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     weak = confidence < 0.3
     energy = _energy(x, strength, params)
     verdict = VERDICTS[0]
-    if weak.mean() > params.failed_fraction:
+    lacking = max(weak.mean(), _uncovered(rough, x, reach).mean())
+    if lacking > params.failed_fraction:
         # too little evidence to move the user's polygon: keep it, and say so
-        x, strength, confidence, weak = rough, np.zeros(len(rough)), np.zeros(len(rough)), np.ones(len(rough), dtype=bool)
+        x = rough if drawn is None else resample_closed(drawn, spacing=params.point_spacing)
+        strength, confidence, weak = np.zeros(len(x)), np.zeros(len(x)), np.ones(len(x), dtype=bool)
         verdict = VERDICTS[2]
-    elif weak.mean() > params.partly_weak_fraction:
+    elif lacking > params.partly_weak_fraction:
         verdict = VERDICTS[1]
     return SnakeFit(x, iteration, converged, energy, strength, weak, confidence, verdict)
 
@@ -1217,7 +1293,10 @@ def _neighbour_pull(x: np.ndarray, trees, params: SnakeParameters) -> np.ndarray
 
 
 def _repair(x: np.ndarray) -> np.ndarray:
-    """Cut off the loops formed where the contour crosses itself, keeping the larger part."""
+    """Cut off the loops formed where the contour crosses itself, keeping the part that encloses
+    the larger area.  Not the part with more points: a jagged contour's long thin folds can
+    outnumber the body they hang from (a real-CT shoulder slice once kept a 20-point fragment
+    of a 1600-point skin contour)."""
     for _ in range(8):
         crossings = self_intersections(x)
         if not len(crossings):
@@ -1225,8 +1304,20 @@ def _repair(x: np.ndarray) -> np.ndarray:
         i, j = crossings[0]
         inner = x[i + 1 : j + 1]
         outer = np.vstack([x[: i + 1], x[j + 1 :]])
-        x = outer if len(outer) >= len(inner) and len(outer) >= 5 else inner
+        keep_outer = len(inner) < 5 or (len(outer) >= 5 and abs(signed_area(outer)) >= abs(signed_area(inner)))
+        x = outer if keep_outer else inner
     return x
+
+
+def _uncovered(rough: np.ndarray, x: np.ndarray, reach: float) -> np.ndarray:
+    """Per point of the (resampled) rough polygon: whether the fitted contour ``x`` passes
+    further than the leash from it.  Every fitted point is held within the leash of the
+    polygon, but not every stretch of the polygon keeps a fitted contour near it: where loops
+    were cut off, part of the structure is gone, and no point is left to be marked weak."""
+    import workbench.segmentation._snake_kernels as kernels
+
+    # the fitted *points* are tested, not its polyline: 1 px of slack covers their spacing
+    return kernels.uncovered(rough, x, reach + 2.0)
 
 
 def _energy(x: np.ndarray, strength: np.ndarray, params: SnakeParameters) -> float:

@@ -309,12 +309,31 @@ def _rendered_coverage(anatomy, shape, spacing, origin, direction, to_world=None
     return {k: v / 3.0 for k, v in total.items()}
 
 
+#: regions that tile one region side by side (the compartment: two muscle groups and the septum
+#: between them); painted as one layer, see :func:`_composite`
+_TILES = ("flexors", "extensors", "fascia")
+
+
 def _composite(coverage, values, background):
+    """Paint the layers in order, each over what lies under it with its coverage.  Regions that
+    tile a region side by side are one layer whose colour is their coverage-weighted mix: painted
+    one over the other, a pixel half muscle and half septum would show a quarter of the fat
+    under both (an over-painting's ``(1 - a) * (1 - b)``), a dark seam of fat between two
+    muscles that lie against the septum."""
     shape = next(iter(coverage.values())).shape
     image = np.broadcast_to(np.asarray(background, dtype=float), shape + np.shape(background)).copy()
+    colour = image.ndim == len(shape) + 1
+    tiles = [(n, t) for n, t in _LAYERS if n in _TILES]
     for name, tissue in _LAYERS:
-        alpha = coverage[name][..., None] if image.ndim == len(shape) + 1 else coverage[name]
-        image = image * (1.0 - alpha) + np.asarray(values[tissue], dtype=float) * alpha
+        if name in _TILES and name != tiles[0][0]:
+            continue  # painted with the first of the tiles
+        parts = tiles if name in _TILES else [(name, tissue)]
+        total = sum(coverage[n] for n, _ in parts)
+        alpha = np.clip(total, 0.0, 1.0)
+        # the parts' shares of the layer (their coverages overlap only within the blur of rounding)
+        share = alpha / np.maximum(total, 1e-12)
+        paint = sum((coverage[n] * share)[..., None] * np.asarray(values[t], dtype=float) if colour else coverage[n] * share * values[t] for n, t in parts)
+        image = image * (1.0 - (alpha[..., None] if colour else alpha)) + paint
     return image
 
 

@@ -10,7 +10,7 @@ from magicgui.widgets import ComboBox, Container, FloatSpinBox, LineEdit, PushBu
 from workbench.errors import WorkbenchError
 from workbench.segmentation.preprocess import CHANNELS
 from workbench.segmentation.septum import SEPTUM_POLARITIES
-from workbench.segmentation.snake import LENGTH_KEYS, POLARITIES, SnakeParameters
+from workbench.segmentation.snake import LENGTH_KEYS, POLARITIES, POLYGON_CURVES, SnakeParameters
 
 
 class ParameterPanel(Container):
@@ -22,7 +22,8 @@ class ParameterPanel(Container):
 
     def __init__(self, owner):
         # channel "auto": the colour projection learnt from each rough polygon (cryosection presets)
-        choices = {"polarity": POLARITIES, "channel": CHANNELS + ("auto",), "septum_polarity": SEPTUM_POLARITIES}
+        choices = {"polarity": POLARITIES, "channel": CHANNELS + ("auto",), "septum_polarity": SEPTUM_POLARITIES,
+                   "polygon_curve": POLYGON_CURVES}
 
         super().__init__(label="parameters")
         self.owner = owner
