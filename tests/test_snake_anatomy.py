@@ -22,11 +22,6 @@ LABELS = ("skin", "flexors", "extensors", "radius", "ulna")
 CASES = [(make, modality) for make in ("standard", "variant") for modality in ("ct", "cryo")]
 # (make, modality, label) -> measured numbers of targets not met yet (strict expected failures)
 NOT_YET_MET: dict[tuple[str, str, str], str] = {
-    # the fit leaks into the fat over the subcutaneous ulna (white cortex, yellow fat of equal
-    # luminance) on some slices; how far depends on the colour projection learnt from the rough
-    # polygons: p90 0.41 before the phantom painted the septum (cortex-coloured, touching the
-    # ulna) without its seam of fat
-    ("variant", "cryo", "ulna"): "median 0.13, p90 3.67",
 }
 
 
@@ -114,18 +109,23 @@ def ring_image(shape=(96, 96), centre=(48.3, 47.6), outer=20.0, inner=17.0, valu
 
 def disc_image(shape, discs, background, *, noise=8.0, seed=1):
     """Discs ``[(centre, radius, value), ...]`` painted in turn over ``background``: partial
-    volume (8x8 supersampling), blur, noise."""
+    volume (8x8 supersampling), blur, noise.  Values may be grey levels or sRGB colours
+    (then a ``(Y, X, 3)`` uint8 slice, the blur per channel)."""
     from scipy.ndimage import gaussian_filter
 
     s = 8
     rows = (np.arange(shape[0] * s) + 0.5) / s - 0.5
     cols = (np.arange(shape[1] * s) + 0.5) / s - 0.5
     r, c = np.meshgrid(rows, cols, indexing="ij")
-    fine = np.full(r.shape, float(background))
+    channels = np.shape(background)
+    fine = np.empty(r.shape + channels)
+    fine[...] = background
     for centre, radius, value in discs:
         fine[np.hypot(r - centre[0], c - centre[1]) < radius] = value
-    image = fine.reshape(shape[0], s, shape[1], s).mean((1, 3))
-    return (gaussian_filter(image, 0.7) + np.random.default_rng(seed).normal(0, noise, shape)).astype(np.float32)
+    image = fine.reshape(shape[0], s, shape[1], s, *channels).mean((1, 3))
+    image = gaussian_filter(image, (0.7, 0.7) + (0,) * len(channels))
+    image = image + np.random.default_rng(seed).normal(0, noise, image.shape)
+    return np.clip(image, 0, 255).astype(np.uint8) if channels else image.astype(np.float32)
 
 
 def star_polygon(centre, radius, offsets):
@@ -206,6 +206,50 @@ def test_white_cortex_on_yellow_fat_of_equal_luminance_is_found_in_colour():
     d = boundary_distances(result.points, circle(centre, outer))
     assert np.median(d) < 0.4 and np.percentile(d, 90) < 0.8, (np.median(d), np.percentile(d, 90))
     assert resolve_parameters("bone", "cryosection").channel == "auto"
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_subcutaneous_bone_on_a_cryosection_keeps_its_cortex_not_the_skin_beside_it(seed):
+    # the variant phantom's colours: muscle | white cortex (3 px) over yellow marrow | 2 px of
+    # fat | 2 px of pale skin | blue embedding medium; the polygon's vertices on the skin side
+    # lie on the skin.  The colour projection brings the skin within a third of the cortex's
+    # level, so at the midpoint the skin is band and its outer edge passes for the cortex's
+    from workbench.synthetic.phantom import COLOURS_VARIANT
+
+    colours = {k: np.asarray(v, float) for k, v in COLOURS_VARIANT.items()}
+    centre, outer, radius = (48.3, 47.6), 14.0, 80.0
+    body = (centre[0], centre[1] + outer + 4.0 - radius)
+    discs = [(body, radius, colours["skin"]), (body, radius - 2.0, colours["fat"]), (body, radius - 6.0, colours["muscle"]),
+             (centre, outer, colours["cortex"]), (centre, outer - 3.0, colours["marrow"])]
+    rgb = disc_image((96, 96), discs, colours["medium"], noise=5.0, seed=0)
+    offsets = np.random.default_rng(seed).uniform(-2.0, 2.0, 12)
+    offsets[[11, 0, 1]] = 2.0  # towards the skin
+    polygon = star_polygon(centre, outer, offsets)
+    truth = circle(centre, outer)
+    assert resolve_parameters("bone", "cryosection").band_level == 0.7
+    d = boundary_distances(fit(rgb, polygon, preset="bone").points, truth)
+    assert np.median(d) <= 0.6 and np.percentile(d, 90) <= 1.2, (np.median(d), np.percentile(d, 90))
+    at_midpoint = boundary_distances(fit(rgb, polygon, preset="bone", band_level=0.5).points, truth)
+    assert np.percentile(at_midpoint, 90) > 2.0  # the case tests the band level
+
+
+def test_the_band_tissue_is_the_palest_of_the_structure_s_colours():
+    # Lab colours inside a bone's polygon: white cortex, yellow marrow (the fat's colour) and the
+    # blur of the cortex into red muscle, nearest the outline; outside: muscle, some blur, fat
+    from workbench.segmentation.snake import _band_tissue
+
+    rng = np.random.default_rng(0)
+    cortex, marrow, muscle, fat = np.array([85.0, 2.0, 5.0]), np.array([72.0, 8.0, 46.0]), np.array([39.0, 42.0, 27.0]), np.array([86.0, -1.0, 34.0])
+    blend = 0.5 * (cortex + muscle)
+
+    def samples(colour, count):
+        return colour + rng.normal(0, 2.0, (count, 3))
+
+    inner = np.vstack([samples(cortex, 300), samples(marrow, 400), samples(blend, 300)]).astype(np.float32)
+    outer = np.vstack([samples(muscle, 700), samples(blend, 100), samples(fat, 200)]).astype(np.float32)
+    picked = _band_tissue(inner, outer)
+    assert len(picked) == 300
+    assert np.abs(picked.mean(axis=0) - cortex).max() < 0.5
 
 
 @pytest.mark.parametrize("preset", ["bone", "skin", "muscle", "fascia"])

@@ -166,6 +166,10 @@ class SnakeParameters:
     side_offset: float = 0.0
     edge_significance: float = 0.0
     outer_share: float = 0.3
+    # cortex: the fraction of the way from the surroundings' grey level to the band's at which
+    # a pixel is the band (the candidates' inside, the band's components); the exterior stays
+    # beyond the midpoint
+    band_level: float = 0.5
     # never worse than the polygon: how far (px and mm; 0 = no bound beyond the leash) a point
     # may end from the rough polygon, and the weak fractions that make a fit "partly weak" or
     # "failed" (then the rough polygon is kept)
@@ -209,6 +213,8 @@ class SnakeParameters:
             raise WorkbenchError("need 0 < partly_weak_fraction <= failed_fraction <= 1")
         if not 0 < self.outer_share <= 1:
             raise WorkbenchError(f"outer_share must be in (0, 1], got {self.outer_share}")
+        if not 0 < self.band_level < 1:
+            raise WorkbenchError(f"band_level must be in (0, 1), got {self.band_level}")
         for name in ("smoothing", "elasticity", "rigidity", "transverse_weight", "neighbour_weight", "tangential_smoothing"):
             if getattr(self, name) < 0:
                 raise WorkbenchError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -845,13 +851,16 @@ def _lab(rgb: np.ndarray) -> np.ndarray:
 _BAND_SAMPLES = 20000
 
 
-def _band_tissue(inner: np.ndarray, outer: np.ndarray, depth: np.ndarray, *, clusters: int = 4) -> np.ndarray:
-    """The colours of the band tissue (cortex) among the ``inner`` band's (Lab, ``depth`` px
-    inside the outline): of the inner band's colour clusters (k-means), those more frequent
-    inside than in ``outer`` are the structure's tissues (the surroundings' are more frequent
-    outside, however loosely the polygon was drawn), and of these the band is the one nearest
-    the outline -- the cortex encloses the marrow, whose colour may be the fat's.  Without
-    such a cluster, the whole inner band."""
+def _band_tissue(inner: np.ndarray, outer: np.ndarray, *, clusters: int = 4) -> np.ndarray:
+    """The colours of the band tissue (cortex) among the ``inner`` band's (Lab): of the inner
+    band's colour clusters (k-means), those more frequent inside than in ``outer`` are the
+    structure's tissues (the surroundings' are more frequent outside, however loosely the
+    polygon was drawn), and of these the band is the palest (least chroma, ``hypot(a*, b*)``):
+    cortical bone is white, the marrow and fat yellow, muscle red, and the blur of the
+    cortex into its neighbours a blend of their colours, more saturated than the cortex --
+    the nearest the outline would be that blend where the cortex is thin, or the fat where the
+    polygon was drawn into the fat around a subcutaneous bone.  Without such a cluster, the
+    whole inner band."""
     import cv2
 
     import workbench.segmentation._snake_kernels as kernels
@@ -864,15 +873,15 @@ def _band_tissue(inner: np.ndarray, outer: np.ndarray, depth: np.ndarray, *, clu
     # passes per cluster; the outer colours' nearest centres in one compiled pass)
     inside_counts = np.bincount(assigned, minlength=clusters)
     outside_counts = kernels.nearest_centre_counts(np.ascontiguousarray(outer, dtype=np.float32), centres)
-    best, best_depth = None, np.inf
+    best, best_chroma = None, np.inf
     for c in range(clusters):
         share_inside = inside_counts[c] / len(assigned)
         if share_inside < 0.05:
             continue
         if outside_counts[c] / len(outer) < share_inside:
-            mean_depth = float(depth[assigned == c].mean())
-            if mean_depth < best_depth:
-                best, best_depth = c, mean_depth
+            chroma = float(np.hypot(centres[c, 1], centres[c, 2]))
+            if chroma < best_chroma:
+                best, best_chroma = c, chroma
     return inner if best is None else inner[assigned == best]
 
 
@@ -887,20 +896,20 @@ def colour_discriminant(rgb: np.ndarray, polygons, params: SnakeParameters, *, s
     not (white cortex against yellow fat) it finds the colour difference.  The colours are
     learnt once per contour (or structure), never per step of a fit."""
     band = _leash_reach(params)
-    inner, outer, depth = [], [], []
+    inner, outer = [], []
     for k, polygon in enumerate(polygons):
         image = rgb if slices is None else rgb[slices[k]]
         polygon = np.asarray(polygon, dtype=float)
         (r0, r1), (c0, c1) = _search_box(polygon, image.shape[:2], band + 1.0)
-        sides = _colour_bands(_lab(image[r0:r1, c0:c1]), polygon - (r0, c0), band)
-        for collected, values in zip((inner, outer, depth), sides):
-            collected.append(values)
-    return _discriminant(np.concatenate(inner), np.concatenate(outer), np.concatenate(depth), params)
+        inside, outside = _colour_bands(_lab(image[r0:r1, c0:c1]), polygon - (r0, c0), band)
+        inner.append(inside)
+        outer.append(outside)
+    return _discriminant(np.concatenate(inner), np.concatenate(outer), params)
 
 
 def _colour_bands(lab: np.ndarray, polygon: np.ndarray, band: float):
     """The Lab colours ``(K, 3)`` within ``band`` px inside and outside the closed ``polygon``
-    (``(row, col)`` of the ``lab`` region), and the inner ones' distances (px) to its outline."""
+    (``(row, col)`` of the ``lab`` region)."""
     import cv2
 
     shape = lab.shape[:2]
@@ -910,21 +919,20 @@ def _colour_bands(lab: np.ndarray, polygon: np.ndarray, band: float):
     near = distance <= band
     inside = _inside(polygon, (0, 0), shape)
     within, beyond = near & inside, near & ~inside
-    return lab[within], lab[beyond], distance[within]
+    return lab[within], lab[beyond]
 
 
-def _discriminant(inner: np.ndarray, outer: np.ndarray, depth: np.ndarray, params: SnakeParameters) -> ColourProjection:
+def _discriminant(inner: np.ndarray, outer: np.ndarray, params: SnakeParameters) -> ColourProjection:
     """The Fisher discriminant of ``inner`` against ``outer`` Lab colours (see
-    :func:`colour_discriminant`; ``depth``: the inner colours' distances to the outline)."""
+    :func:`colour_discriminant`)."""
     if len(inner) < 10 or len(outer) < 10:
         return ColourProjection((1.0, 0.0, 0.0), 0.0)  # too little to learn from: lightness
     rng = np.random.default_rng(0) if max(len(inner), len(outer)) > _BAND_SAMPLES else None
     if len(inner) > _BAND_SAMPLES:
-        pick = rng.choice(len(inner), _BAND_SAMPLES)
-        inner, depth = inner[pick], depth[pick]
+        inner = inner[rng.choice(len(inner), _BAND_SAMPLES)]
     outer = outer[rng.choice(len(outer), _BAND_SAMPLES)] if len(outer) > _BAND_SAMPLES else outer
     if params.edge_rule_name == "cortex":
-        inner = _band_tissue(inner, outer, depth)
+        inner = _band_tissue(inner, outer)
     difference = inner.mean(axis=0, dtype=np.float64) - outer.mean(axis=0, dtype=np.float64)
     pooled = _covariance(inner) + _covariance(outer)
     pooled += np.eye(3) * (1e-3 * np.trace(pooled) / 3 + 1e-6)
@@ -1050,9 +1058,13 @@ class _Search:
           outside lies within a quarter of the way from it to the body (at least 3 SDs of the
           pixel noise), and its inside is the body's if it lies beyond their midpoint;
         * ``cortex``: the band is the bright (dark) tail of the inner band, the surroundings
-          the outer band's median, and their midpoint separates the two; the exterior is
-          the part of the region beyond that midpoint connected to the region's border
-          (:func:`_band_topology`).
+          the outer band's median; a pixel is the band beyond ``band_level`` of the way from
+          the surroundings to the band, and the exterior is the part of the region beyond
+          their midpoint (towards the surroundings) connected to the region's border
+          (:func:`_band_topology`).  A ``band_level`` above the midpoint keeps a paler band
+          touching the bone -- the skin over a subcutaneous bone on a cryosection, which the
+          colour projection brings within a third of the cortex's level -- from passing for
+          the cortex or joining it.
 
         Without enough pixels in either band the rule falls back to ``strongest``."""
         if self.side <= 0 or field.inside is None:
@@ -1079,8 +1091,8 @@ class _Search:
             dark = self.polarity == 1
             band = float(kernels.linear_quantile(inner, 0.05 if dark else 0.95))
             surround = float(kernels.robust_level(outer)[0])
-            low = high = 0.5 * (band + surround)
-            self.exterior, self.bands = _band_topology(field.grey, low, dark)
+            low = high = surround + self.params.band_level * (band - surround)
+            self.exterior, self.bands = _band_topology(field.grey, 0.5 * (band + surround), dark, low)
         self.classify = (rule, self.side, float(min_contrast), low, high, self.params.outer_share)
 
     @property
@@ -1129,10 +1141,11 @@ class _Search:
         return normals, offset, strength, here
 
 
-def _band_topology(grey: np.ndarray, level: float, dark: bool) -> tuple[np.ndarray, np.ndarray]:
+def _band_topology(grey: np.ndarray, level: float, dark: bool, band_level: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The exterior and the band's components of the region ``grey``: a float32 mask (1 =
     exterior) of the pixels that are not the band (below ``level``, above it for a ``dark``
-    band) and are connected (4-connectivity) to the region's border, and the band's labels.
+    band) and are connected (4-connectivity) to the region's border, and the labels of the
+    band's pixels (beyond ``band_level``, default ``level``).
 
     The region reaches beyond the leash on every side, so its border lies in the
     structure's far surroundings: what the outer surface of a bone faces is connected to it,
@@ -1155,7 +1168,11 @@ def _band_topology(grey: np.ndarray, level: float, dark: bool) -> tuple[np.ndarr
     for edge in (regions[0], regions[-1], regions[:, 0], regions[:, -1]):
         reaches[edge] = 1.0
     reaches[0] = 0.0  # label 0: the band
-    _, bands = cv2.connectedComponents((~outside).view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+    if band_level is None or band_level == level:
+        band = ~outside
+    else:
+        band = (grey <= band_level) if dark else (grey >= band_level)
+    _, bands = cv2.connectedComponents(band.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
     return reaches[regions], bands.astype(np.float32)
 
 
