@@ -147,6 +147,20 @@ def test_bone_finds_the_outer_cortical_surface_from_vertices_in_the_cortex_and_m
     assert result.verdict == "fitted"
 
 
+@pytest.mark.parametrize("cortex", [1.5, 2.0, 2.5])
+def test_a_thin_cortex_is_found_at_its_surface_not_where_its_blur_peaks(cortex):
+    # the issue's cortex of 2-5 px, and thinner: blurred, the gradient maximum of a 2 px cortex
+    # lies ~0.6 px outside its surface; the blurred-band model of the bone preset puts it back
+    centre, outer = (48.3, 47.6), 20.0
+    image = ring_image(centre=centre, outer=outer, inner=outer - cortex, values=(1100.0, 55.0, 10.0))
+    polygon = star_polygon(centre, outer, np.random.default_rng(0).uniform(-2.0, 4.0, 12))
+    truth = circle(centre, outer)
+    d = boundary_distances(fit(image, polygon, preset="bone").points, truth)
+    assert np.median(d) <= 0.2 and np.percentile(d, 90) <= 0.5, (np.median(d), np.percentile(d, 90))
+    at_gradient_maximum = fit(image, polygon, preset="bone", band_model_width=0.0).points
+    assert np.median(boundary_distances(at_gradient_maximum, truth)) > 0.3  # the case tests the model
+
+
 def _meets_the_target_where_the_strongest_edge_fails(image, polygon, preset, truth):
     """The preset's fit meets the CT target (median 0.4 / p90 0.8 px); the same fit taking the
     strongest edge does not (p90 > 1 px): the case is a real test of the order rule."""

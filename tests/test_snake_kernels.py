@@ -322,3 +322,34 @@ def test_the_cortex_rule_takes_a_deeper_surface_only_of_another_band(same_band):
     assert (strength > 0).all()
     expected = 3.5 if same_band else -3.5
     np.testing.assert_allclose(offset, expected, atol=0.5)
+
+
+def _blurred_band(offsets, inner, outer, blur, levels):
+    """The analytic profile of a band from ``inner`` to ``outer`` (px along the normal) between
+    levels ``(inside, band, outside)``, blurred by a Gaussian of SD ``blur``: scipy's normal CDF."""
+    from scipy.special import ndtr
+
+    inside, band, outside = levels
+    return inside + (band - inside) * ndtr((offsets - inner) / blur) + (outside - band) * ndtr((offsets - outer) / blur)
+
+
+@pytest.mark.parametrize("width, blur, bias", [(1.5, 1.0, 0.35), (2.0, 1.3, 0.3), (3.0, 1.0, -0.2)])
+def test_thin_band_offsets_find_the_surface_of_a_blurred_band(width, blur, bias):
+    # the edge search left the point ``bias`` px from the true outer surface (the gradient
+    # maximum of a thin band lies outside it); the model must say where the surface is
+    offsets = np.arange(-9.5, 2.0001, 0.25)
+    surface = -bias
+    grey = np.stack([_blurred_band(offsets, surface - width, surface, blur, levels)
+                     for levels in ((10.0, 1000.0, 55.0), (-30.0, 600.0, 40.0))])
+    exact = kernels.thin_band_offsets(grey, offsets, np.zeros(2, dtype=bool), 3.5, 2.0)
+    assert np.abs(exact - surface).max() < 1e-3, exact
+    # one profile's fit is noisy (a thin band's height, width and blur trade off), which is why
+    # the snake averages the offsets along the contour; noise of 0.2-0.3 % of the contrast:
+    noisy = np.repeat(grey, 16, axis=0) + np.random.default_rng(0).normal(0, 2.0, (32, len(offsets)))
+    found = kernels.thin_band_offsets(noisy, offsets, np.zeros(32, dtype=bool), 3.5, 2.0)
+    assert abs(found.mean() - surface) < 0.08 and np.abs(found - surface).max() < 0.25, found
+    # wider than the limit, skipped, or without an inner surface: left alone
+    assert (kernels.thin_band_offsets(grey, offsets, np.zeros(2, dtype=bool), 0.5 * width, 2.0) == 0).all()
+    assert (kernels.thin_band_offsets(grey, offsets, np.ones(2, dtype=bool), 3.5, 2.0) == 0).all()
+    step = _blurred_band(offsets, -50.0, surface, blur, (1000.0, 1000.0, 55.0))[None]
+    assert kernels.thin_band_offsets(step, offsets, np.zeros(1, dtype=bool), 3.5, 2.0)[0] == 0.0

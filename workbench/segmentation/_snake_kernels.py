@@ -896,3 +896,115 @@ def nearest_centre_counts(colours, centres):
                 best, best_distance = j, distance
         counts[best] += 1
     return counts
+
+
+# ----------------------------------------------------------------------------------------------
+# the outer surface of a thin band, from a model of its blurred profile
+# ----------------------------------------------------------------------------------------------
+@_jit
+def _band_model(t, params, jacobian):
+    """The blurred band ``c_in + (h - c_in) Phi((t - t_i) / s) + (c_out - h) Phi((t - t_o) / s)``
+    at the offsets ``t`` for ``params = (c_in, h, c_out, t_i, t_o, s)``, with its Jacobian
+    (``jacobian`` ``(T, 6)``, written)."""
+    c_in, h, c_out, t_i, t_o, s = params
+    values = np.empty(len(t))
+    root = 1.0 / math.sqrt(2.0)
+    density = 1.0 / math.sqrt(2.0 * math.pi)
+    for k in range(len(t)):
+        u_i, u_o = (t[k] - t_i) / s, (t[k] - t_o) / s
+        step_i, step_o = 0.5 * math.erfc(-u_i * root), 0.5 * math.erfc(-u_o * root)
+        bump_i, bump_o = density * math.exp(-0.5 * u_i * u_i) / s, density * math.exp(-0.5 * u_o * u_o) / s
+        values[k] = c_in + (h - c_in) * step_i + (c_out - h) * step_o
+        jacobian[k, 0] = 1.0 - step_i
+        jacobian[k, 1] = step_i - step_o
+        jacobian[k, 2] = step_o
+        jacobian[k, 3] = -(h - c_in) * bump_i
+        jacobian[k, 4] = -(c_out - h) * bump_o
+        jacobian[k, 5] = -(h - c_in) * bump_i * u_i - (c_out - h) * bump_o * u_o
+    return values
+
+
+@_jit
+def _fit_band(t, g, t_i, iterations):
+    """Levenberg-Marquardt fit of :func:`_band_model` to the profile ``g`` at ``t`` from an
+    inner surface near ``t_i`` and an outer one near 0; ``(t_o, t_i, ok)``."""
+    n = len(t)
+    params = np.array([g[0], 0.0, g[n - 1], t_i, 0.0, 1.0])
+    params[1] = g[0]
+    for k in range(n):
+        if t_i <= t[k] <= 0.0 and g[k] > params[1]:
+            params[1] = g[k]
+    jacobian = np.empty((n, 6))
+    residual = g - _band_model(t, params, jacobian)
+    cost = (residual * residual).sum()
+    damping = 1e-2
+    trial_jacobian = np.empty((n, 6))
+    for _ in range(iterations):
+        normal = jacobian.T @ jacobian
+        gradient = jacobian.T @ residual
+        for a in range(6):
+            normal[a, a] *= 1.0 + damping
+            normal[a, a] += 1e-9
+        step = np.linalg.solve(normal, gradient)
+        trial = params + step
+        trial[5] = min(max(trial[5], 0.3), 3.0)
+        trial_residual = g - _band_model(t, trial, trial_jacobian)
+        trial_cost = (trial_residual * trial_residual).sum()
+        if trial_cost < cost:
+            converged = cost - trial_cost < 1e-10 * (1.0 + cost)
+            params, cost, residual = trial, trial_cost, trial_residual
+            jacobian[:, :] = trial_jacobian
+            damping = max(damping * 0.3, 1e-7)
+            if converged:
+                break
+        else:
+            damping *= 10.0
+            if damping > 1e7:
+                break
+    c_in, h, c_out, t_i, t_o, _ = params
+    ok = h > c_in and h > c_out and 0.0 < t_o - t_i and abs(t_o) <= 1.5
+    return t_o, t_i, ok
+
+
+@_jit
+def thin_band_offsets(grey, offsets, skip, max_width, outside_reach):
+    """Per profile ``i`` of ``grey`` ``(N, T)`` (bright band inside, sampled at ``offsets``
+    px along the outward normal; offset 0 on the band's outer surface as an edge search found
+    it), where the outer surface of the band really lies: the ``t_o`` of a blurred band
+    (:func:`_band_model`) fitted to the samples from 3 px inside its inner surface (the
+    strongest rise inwards, within ``max_width`` + 3 px) to ``outside_reach`` px outside, or 0
+    where the band is wider than ``max_width`` px, has no inner surface, or ``skip[i]``.
+
+    The maximum of the gradient of a band a few pixels thin, blurred, lies outside its surface
+    -- the two flanks' blurs overlap and push the maxima apart (+0.6 px for a 2 px cortex
+    blurred by ~1.3 px) -- while a model of both flanks is unbiased."""
+    n, count = grey.shape
+    result = np.zeros(n)
+    centre = 0
+    for k in range(count):
+        if abs(offsets[k]) < abs(offsets[centre]):
+            centre = k
+    step = offsets[1] - offsets[0]
+    for i in range(n):
+        if skip[i]:
+            continue
+        outer_slope = abs(grey[i, min(centre + 1, count - 1)] - grey[i, max(centre - 1, 0)])
+        best, rise = -1, 0.0
+        for k in range(1, centre):
+            if offsets[k] > -0.5 or offsets[k] < -(max_width + 3.0):
+                continue
+            slope = grey[i, k + 1] - grey[i, k - 1]
+            if slope > rise:
+                best, rise = k, slope
+        if best < 0 or rise <= 0.25 * outer_slope:
+            continue  # an isolated step: its gradient maximum is unbiased
+        first = best
+        while first > 0 and offsets[first] > offsets[best] - 3.0:
+            first -= 1
+        last = centre
+        while last < count - 1 and offsets[last] < outside_reach - 0.5 * step:
+            last += 1
+        t_o, t_i, ok = _fit_band(offsets[first:last + 1], grey[i, first:last + 1].astype(np.float64), offsets[best], 30)
+        if ok and t_o - t_i <= max_width:
+            result[i] = t_o
+    return result

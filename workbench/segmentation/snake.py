@@ -115,7 +115,7 @@ REFERENCE_PIXEL_MM = 0.5
 #: preset keys that are lengths (or lengths per unit time): in mm, converted to pixels with the
 #: slice's pixel size by :meth:`SnakeParameters.in_pixels`
 LENGTH_KEYS = ("smoothing", "capture_range", "region_inset", "side_offset", "point_spacing", "tolerance",
-               "max_excursion", "balloon", "region_speed", "septum_length", "septum_offset")
+               "max_excursion", "balloon", "region_speed", "septum_length", "septum_offset", "band_model_width")
 _R = REFERENCE_PIXEL_MM
 
 
@@ -170,6 +170,9 @@ class SnakeParameters:
     # a pixel is the band (the candidates' inside, the band's components); the exterior stays
     # beyond the midpoint
     band_level: float = 0.5
+    # cortex: bands up to this wide (mm; 0 = off) have their outer surface placed by a model
+    # of the blurred band, not at the gradient maximum, which a thin band's blur pushes out
+    band_model_width: float = 0.0
     # never worse than the polygon: how far (px and mm; 0 = no bound beyond the leash) a point
     # may end from the rough polygon, and the weak fractions that make a fit "partly weak" or
     # "failed" (then the rough polygon is kept)
@@ -206,7 +209,7 @@ class SnakeParameters:
             raise WorkbenchError(f"edge_rule {self.edge_rule_name!r} needs a polarity and a side_offset > 0")
         if self.polygon_curve not in POLYGON_CURVES:
             raise WorkbenchError(f"polygon_curve must be one of {', '.join(POLYGON_CURVES)}, got {self.polygon_curve!r}")
-        for name in ("side_offset", "edge_significance", "max_excursion", "max_excursion_mm"):
+        for name in ("side_offset", "edge_significance", "max_excursion", "max_excursion_mm", "band_model_width"):
             if getattr(self, name) < 0:
                 raise WorkbenchError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 0 < self.partly_weak_fraction <= self.failed_fraction <= 1:
@@ -1266,7 +1269,38 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
         verdict = VERDICTS[2]
     elif lacking > params.partly_weak_fraction:
         verdict = VERDICTS[1]
+    if verdict != VERDICTS[2] and params.band_model_width > 0 and search.classify[0] == 2:
+        x = _thin_band_surface(x, field, weak, params)
     return SnakeFit(x, iteration, converged, energy, strength, weak, confidence, verdict)
+
+
+#: px between the samples of a band's profile for :func:`_thin_band_surface`, and how far
+#: outside its surface they reach
+_BAND_PROFILE_STEP, _BAND_PROFILE_OUTSIDE = 0.25, 2.0
+
+
+def _thin_band_surface(x: np.ndarray, field: EdgeField, weak: np.ndarray, params: SnakeParameters) -> np.ndarray:
+    """``x`` (on a band's outer surface, as the edge search placed it) with the points of
+    every stretch of band up to ``band_model_width`` px wide moved to the surface of a
+    blurred-band model fitted across it
+    (:func:`workbench.segmentation._snake_kernels.thin_band_offsets`); the offsets are averaged
+    over a few neighbouring points (the fit of one profile is noisy)."""
+    import workbench.segmentation._snake_kernels as kernels
+
+    width = params.band_model_width
+    offsets = np.arange(-(width + 6.0), _BAND_PROFILE_OUTSIDE + 1e-9, _BAND_PROFILE_STEP)
+    normals, samples, *_ = field.profiles(x, offsets)
+    grey = samples[..., _GREY]
+    if params.polarity == "dark_inside":
+        grey = -grey
+    shift = kernels.thin_band_offsets(np.ascontiguousarray(grey), offsets, weak, float(width), _BAND_PROFILE_OUTSIDE)
+    if not shift.any():
+        return x
+    shift = _smooth_along_contour(shift[:, None], _BAND_SHIFT_SMOOTHING)[:, 0]
+    return x + shift[:, None] * normals
+
+
+_BAND_SHIFT_SMOOTHING = 3.0  # points
 
 
 def _respace(x: np.ndarray, spacing: float, limit: int | None = None) -> np.ndarray:
