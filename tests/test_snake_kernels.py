@@ -322,3 +322,27 @@ def test_the_cortex_rule_takes_a_deeper_surface_only_of_another_band(same_band):
     assert (strength > 0).all()
     expected = 3.5 if same_band else -3.5
     np.testing.assert_allclose(offset, expected, atol=0.5)
+
+
+def test_profiles_sampled_in_one_pass_are_opencv_remap_values():
+    """remap_profiles against profile_coordinates + cv2.remap (bilinear for the field and a
+    plane, nearest for labels, border replicated), profiles reaching past every border."""
+    rng = np.random.default_rng(11)
+    channels = (rng.normal(size=(41, 53, 4)) * 300).astype(np.float32)
+    plane = rng.normal(size=(41, 53)).astype(np.float32)
+    labels = rng.integers(0, 5, size=(41, 53)).astype(np.float32)
+    points = _circle(90, radius=22.0, centre=(20.0, 26.0)) + rng.normal(0, 0.3, (90, 2))
+    offsets = np.arange(-9.0, 10.0)
+    normals, rows, cols = kernels.profile_coordinates(points, offsets)
+    remapped = [cv2.remap(image, cols, rows, interpolation=mode, borderMode=cv2.BORDER_REPLICATE)
+                for image, mode in ((channels, cv2.INTER_LINEAR), (plane, cv2.INTER_LINEAR), (labels, cv2.INTER_NEAREST))]
+    got_normals, samples, across, extra, labelled = kernels.remap_profiles(channels, plane, plane, labels, points, offsets)
+    np.testing.assert_array_equal(got_normals, normals)
+    np.testing.assert_allclose(samples, remapped[0], rtol=1e-6, atol=1e-4)
+    np.testing.assert_allclose(across, remapped[1], rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(extra, across)
+    # nearest: a coordinate within rounding of a half-pixel may go either way
+    assert np.mean(labelled == remapped[2]) > 0.999
+    empty = np.zeros((0, 0), np.float32)
+    _, _, none, _, _ = kernels.remap_profiles(channels, empty, empty, empty, points, offsets)
+    assert none.shape == (0, len(offsets))

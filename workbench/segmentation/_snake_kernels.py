@@ -21,7 +21,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from workbench.polygon_kernels import resample_closed, self_intersections  # noqa: F401  (used by the snake's tidying)
 
@@ -244,27 +247,141 @@ def profile_coordinates(points, offsets):
     return normals, rows, cols
 
 
+# OpenCV (4.11 on) interpolates a float32 image bilinearly with fused multiply-adds,
+# horizontally first: top = fma(fx, p01 - p00, p00), bottom likewise, value = fma(fy, bottom -
+# top, top).  The kernels below do the same, so that a profile sampled here has the very
+# values cv2.remap gave (the snake's results stay bit-identical), in one compiled pass.
+_FLOAT4 = ir.VectorType(ir.FloatType(), 4)
+
+
+def _fma_function(builder, kind, name):
+    """LLVM's ``fma`` intrinsic of float32 values of ``kind`` (scalar ``f32``, vector ``v4f32``)."""
+    return cgutils.get_or_insert_function(builder.module, ir.FunctionType(kind, [kind, kind, kind]), f"llvm.fma.{name}")
+
+
+def _lerp_codegen(builder, fma, fx, fy, p00, p01, p10, p11):
+    top = builder.call(fma, [fx, builder.fsub(p01, p00), p00])
+    bottom = builder.call(fma, [fx, builder.fsub(p11, p10), p10])
+    return builder.call(fma, [fy, builder.fsub(bottom, top), top])
+
+
+@intrinsic
+def _bilinear(typingctx, fx, fy, p00, p01, p10, p11):
+    """The float32 bilinear interpolation of four pixels ``p00`` (row 0, column 0) ... ``p11``
+    at the float32 fractions ``fx`` (along the row) and ``fy``, OpenCV's way (see above)."""
+    signature = types.float32(fx, fy, p00, p01, p10, p11)
+
+    def codegen(context, builder, sig, args):
+        return _lerp_codegen(builder, _fma_function(builder, ir.FloatType(), "f32"), *args)
+
+    return signature, codegen
+
+
+@intrinsic
+def _bilinear_pixel(typingctx, source, o00, o01, o10, o11, fx, fy, target, at):
+    """Interpolate the four float32 channels of the pixels at flat offsets ``o00`` ...
+    ``o11`` of the flat array ``source`` (:func:`_bilinear`, the four channels at once as
+    one vector) and store them at flat offset ``at`` of ``target``.  (Numba leaves the
+    superword vectoriser off; channel by channel, the loads and arithmetic took twice as
+    long as ``cv2.remap``.)"""
+    signature = types.none(source, o00, o01, o10, o11, fx, fy, target, at)
+
+    def codegen(context, builder, sig, args):
+        source_data = context.make_array(sig.args[0])(context, builder, args[0]).data
+        target_data = context.make_array(sig.args[7])(context, builder, args[7]).data
+
+        def pixel(offset):
+            return builder.load(builder.bitcast(builder.gep(source_data, [offset]), _FLOAT4.as_pointer()), align=4)
+
+        def splat(value):
+            vector = ir.Constant(_FLOAT4, None)
+            for k in range(4):
+                vector = builder.insert_element(vector, value, ir.Constant(ir.IntType(32), k))
+            return vector
+
+        value = _lerp_codegen(builder, _fma_function(builder, _FLOAT4, "v4f32"), splat(args[5]), splat(args[6]), *(pixel(o) for o in args[1:5]))
+        builder.store(value, builder.bitcast(builder.gep(target_data, [args[8]]), _FLOAT4.as_pointer()), align=4)
+        return context.get_dummy_value()
+
+    return signature, codegen
+
+
 @_jit
-def _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high, exterior):
+def _remap_cell(size, position):
+    """The two clamped indices and the float32 fraction of a float32 ``position`` on an axis
+    of ``size`` samples, as ``cv2.remap`` (``INTER_LINEAR``, ``BORDER_REPLICATE``) takes them:
+    the fraction of the unclamped position, the indices clamped into the axis."""
+    floor = np.floor(position)  # float32 (math.floor of a float32 is a slow library call)
+    low = int(floor)
+    return min(max(low, 0), size - 1), min(max(low + 1, 0), size - 1), position - floor
+
+
+@_jit
+def _remap_plane(plane, r0, r1, fr, c0, c1, fc):
+    """The float32 ``plane`` ``(h, w)`` interpolated between rows ``r0``, ``r1`` and columns
+    ``c0``, ``c1`` at the fractions ``fr``, ``fc``, as ``cv2.remap``."""
+    return _bilinear(fc, fr, plane[r0, c0], plane[r0, c1], plane[r1, c0], plane[r1, c1])
+
+
+@_jit
+def remap_profiles(channels, transverse, extra, labels, points, offsets):
+    """The outward normals of the closed polygon ``points`` (region ``(row, col)``) and its
+    profiles ``points + offsets[t] * normals`` sampled as :func:`profile_coordinates` and
+    ``cv2.remap`` (``BORDER_REPLICATE``) sample them (the same float32 values): ``channels``
+    ``(h, w, 4)`` (C-contiguous) and the float32 planes ``transverse`` and ``extra`` ``(h,
+    w)`` bilinearly (``(N, T, 4)``, ``(N, T)``), the float32 ``labels`` ``(h, w)`` at the
+    nearest pixel (``(N, T)``; each plane's profiles empty if the plane is).  One compiled
+    pass instead of the coordinate maps and a ``cv2.remap`` per plane (each call's overhead
+    was as much as its sampling)."""
+    normals = outward_normals(points)
+    n, count = len(points), len(offsets)
+    height, width = channels.shape[0], channels.shape[1]
+    flat = channels.reshape(-1)
+    samples = np.empty((n, count, 4), dtype=np.float32)
+    flat_samples = samples.reshape(-1)
+    across = np.empty((n if transverse.size else 0, count), dtype=np.float32)
+    extras = np.empty((n if extra.size else 0, count), dtype=np.float32)
+    labelled = np.empty((n if labels.size else 0, count), dtype=np.float32)
+    for i in range(n):
+        for t in range(count):
+            row = np.float32(points[i, 0] + offsets[t] * normals[i, 0])
+            col = np.float32(points[i, 1] + offsets[t] * normals[i, 1])
+            r0, r1, fr = _remap_cell(height, row)
+            c0, c1, fc = _remap_cell(width, col)
+            above, below = 4 * width * r0, 4 * width * r1
+            _bilinear_pixel(flat, above + 4 * c0, above + 4 * c1, below + 4 * c0, below + 4 * c1, fc, fr, flat_samples, 4 * (i * count + t))
+            if transverse.size:
+                across[i, t] = _remap_plane(transverse, r0, r1, fr, c0, c1, fc)
+            if extra.size:
+                extras[i, t] = _remap_plane(extra, r0, r1, fr, c0, c1, fc)
+            if labels.size:
+                # cvRound: halves to even, as np.rint
+                labelled[i, t] = labels[min(max(int(np.rint(row)), 0), height - 1), min(max(int(np.rint(col)), 0), width - 1)]
+    return normals, samples, across, extras, labelled
+
+
+@_jit
+def _classified(grey, score, i, t, polarity, side, min_contrast, rule, level_low, level_high, exterior):
     """Whether candidate ``t`` of profile ``i`` passes :func:`best_edges`' anatomical
-    classification (``side`` > 0).  The inside is read as the extreme (brightest for bright
-    inside) of the ``2 side`` samples inside the candidate -- the peak of a thin band blurred
-    below its true level -- and the contrast up to the opposite extreme of the ``2 side``
-    samples outside; the single sample ``side`` outside says whether the outside is the
-    background (``outermost``) or not the band (``cortex``).  For ``cortex`` with ``exterior``
-    samples ``(N, T)`` (not empty) one of the ``2 side`` samples outside must also lie in the
-    exterior: the non-band region connected to the far surroundings, not a marrow cavity or
-    another hole the band encloses."""
-    if score[i, t] <= 0.0 or score[i, t] < score[i, t - 1] or score[i, t] < score[i, t + 1]:
+    classification (``side`` > 0), ``grey`` ``(N, T)`` being the profiles' smoothed grey
+    levels and ``score`` ``(T, N)`` their scores.  The inside is read as the extreme
+    (brightest for bright inside) of the ``2 side`` samples inside the candidate -- the peak
+    of a thin band blurred below its true level -- and the contrast up to the opposite
+    extreme of the ``2 side`` samples outside; the single sample ``side`` outside says
+    whether the outside is the background (``outermost``) or not the band (``cortex``).  For
+    ``cortex`` with ``exterior`` samples ``(N, T)`` (not empty) one of the ``2 side`` samples
+    outside must also lie in the exterior: the non-band region connected to the far
+    surroundings, not a marrow cavity or another hole the band encloses."""
+    if score[t, i] <= 0.0 or score[t, i] < score[t - 1, i] or score[t, i] < score[t + 1, i]:
         return False
     sign = -1.0 if polarity == 1 else 1.0
     inner_peak = -1e300
     outer_low = 1e300
     for d in range(1, 2 * side + 1):
-        inner_peak = max(inner_peak, sign * samples[i, t - d, 2])
-        outer_low = min(outer_low, sign * samples[i, t + d, 2])
+        inner_peak = max(inner_peak, sign * grey[i, t - d])
+        outer_low = min(outer_low, sign * grey[i, t + d])
     if polarity == 2:
-        difference = abs(samples[i, t - side, 2] - samples[i, t + side, 2])
+        difference = abs(grey[i, t - side] - grey[i, t + side])
     else:
         difference = inner_peak - outer_low
     if difference < min_contrast:
@@ -272,14 +389,14 @@ def _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_
     if rule == 1:
         # the outside borders the background, the inside reaches the body
         if polarity == 1:
-            return samples[i, t + side, 2] >= level_low and -inner_peak <= level_high
-        return samples[i, t + side, 2] <= level_high and inner_peak >= level_low
+            return grey[i, t + side] >= level_low and -inner_peak <= level_high
+        return grey[i, t + side] <= level_high and inner_peak >= level_low
     if rule == 2:
         # the inside is the band, the outside (side samples out) is not
         if polarity == 1:
-            banded = -inner_peak <= level_low < samples[i, t + side, 2]
+            banded = -inner_peak <= level_low < grey[i, t + side]
         else:
-            banded = inner_peak >= level_high > samples[i, t + side, 2]
+            banded = inner_peak >= level_high > grey[i, t + side]
         if not banded or exterior.size == 0:
             return banded
         for d in range(1, 2 * side + 1):
@@ -300,15 +417,16 @@ def _band_inside(bands, i, t, side):
 
 
 @_jit
-def _ordered_pick(samples, score, prior, i, first, last, reach, outward, polarity, side, min_contrast, rule,
+def _ordered_pick(grey, dist, score, prior, i, first, last, reach, outward, polarity, side, min_contrast, rule,
                   level_low, level_high, share, exterior, bands):
-    """The order rules of :func:`best_edges` on profile ``i``, among the candidates ``first``
-    to ``last - 1`` within ``reach`` that pass :func:`_classified` (without the ``exterior``
-    test): ``outward``, the outermost whose preference (score x prior) is at least ``share``
-    of the best one's; else the innermost such candidate that also passes the ``exterior``
-    test and whose band (``bands``, labels ``(N, T)``; empty: not checked) is another than the
-    best one's, or the best one if none does.  Returns ``(index, preference)``, ``(0, 0.0)`` if no
-    candidate passes.
+    """The order rules of :func:`best_edges` on profile ``i`` (``grey`` and ``dist`` ``(N,
+    T)``, ``score`` ``(T, N)``), among the candidates ``first`` to ``last - 1`` within
+    ``reach`` that pass :func:`_classified` (without the ``exterior`` test): ``outward``, the
+    outermost whose preference (score x prior) is at least ``share`` of the best one's; else
+    the innermost such candidate that also passes the ``exterior`` test and whose band
+    (``bands``, labels ``(N, T)``; empty: not checked) is another than the best one's, or the
+    best one if none does.  Returns ``(index, preference)``, ``(0, 0.0)`` if no candidate
+    passes.
 
     The share keeps a faint edge that merely passes the test (texture, a partial-volume
     step) from beating a clear one just because it lies further out (in).  Inwards the best
@@ -318,26 +436,71 @@ def _ordered_pick(samples, score, prior, i, first, last, reach, outward, polarit
     unchecked = exterior[:0]
     top, top_index = 0.0, 0
     for t in range(first, last):
-        if samples[i, t, 3] > reach or prior[t] <= 0.0:
+        if dist[i, t] > reach or prior[t] <= 0.0:
             continue
-        preference = score[i, t] * prior[t]
-        if preference > top and _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high, unchecked):
+        preference = score[t, i] * prior[t]
+        if preference > top and _classified(grey, score, i, t, polarity, side, min_contrast, rule, level_low, level_high, unchecked):
             top, top_index = preference, t
     if top <= 0.0:
         return 0, 0.0
     start, stop, step = (last - 1, first - 1, -1) if outward else (first, top_index, 1)
     top_band = _band_inside(bands, i, top_index, side) if bands.size > 0 else 0.0
     for t in range(start, stop, step):
-        if samples[i, t, 3] > reach or prior[t] <= 0.0:
+        if dist[i, t] > reach or prior[t] <= 0.0:
             continue
-        preference = score[i, t] * prior[t]
-        if preference >= share * top and _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high,
+        preference = score[t, i] * prior[t]
+        if preference >= share * top and _classified(grey, score, i, t, polarity, side, min_contrast, rule, level_low, level_high,
                                                      unchecked if outward else exterior):
             # inwards, only the surface of another band than the strongest one's: the same
             # band's deeper surface is the opposite cortex of a thin bone seen across its marrow
             if outward or bands.size == 0 or _band_inside(bands, i, t, side) != top_band:
                 return t, preference
     return top_index, top
+
+
+@_jit
+def _smooth_rows_cyclic(values, start, weights):
+    """Each row from ``start`` on of ``values`` ``(T, N)`` convolved cyclically with the
+    odd-length ``weights`` (in place): as :func:`smooth_cyclic` of the transpose, summed in
+    the same order (so the same values), but along contiguous rows, which vectorises."""
+    count, n = values.shape
+    half = len(weights) // 2
+    smoothed = np.empty(n)
+    for t in range(start, count):
+        row = values[t]
+        smoothed[:] = 0.0
+        for k in range(len(weights)):
+            w = weights[k]
+            shift = k - half  # smoothed[i] takes row[(i + shift) % n]
+            low = min(max(-shift, 0), n)
+            high = max(min(n - shift, n), low)
+            for i in range(low):
+                smoothed[i] += w * row[(i + shift) % n]
+            # slices, so that both indices are loop counters: numba then knows them
+            # non-negative, skips its wrap-around test and the loop vectorises
+            target, source = smoothed[low:high], row[low + shift : high + shift]
+            for i in range(high - low):
+                target[i] += w * source[i]
+            for i in range(high, n):
+                smoothed[i] += w * row[(i + shift) % n]
+        row[:] = smoothed
+
+
+@_jit
+def _scored(along, transverse, polarity):
+    """The candidates' scores ``(T, N)`` of the gradient ``along`` the normals ``(N, T)``: its
+    contrast with ``polarity``, combined by ``hypot`` with ``transverse`` ``(N, T)`` unless it
+    is empty."""
+    n, count = along.shape
+    use_transverse = transverse.size > 0
+    score = np.empty((count, n))
+    for i in range(n):
+        for t in range(count):
+            value = _contrast(along[i, t], polarity)
+            if use_transverse:
+                value = math.hypot(value, transverse[i, t])
+            score[t, i] = value
+    return score
 
 
 @_jit
@@ -392,25 +555,64 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
       enclosed by the band and the fat connected to the far surroundings (and where a porous
       marrow is open to them, the opposite cortex is still the same band).
 
-    The order rules (1, 2) do not apply the region gate.
+    The order rules (1, 2) do not apply the region gate.  :func:`sampled_edges` is the same
+    search sampling the profiles itself.
     """
     n, count = samples.shape[0], samples.shape[1]
-    use_transverse = transverse.size > 0
-    smoothing = len(along_weights) > 1
-    score = np.empty((n, count))
     along = np.empty((n, count))
-    centre_index = 0
-    for t in range(count):
-        if offsets[t] == 0.0:
-            centre_index = t
     for i in range(n):
         for t in range(count):
-            projected = samples[i, t, 0] * normals[i, 0] + samples[i, t, 1] * normals[i, 1]
-            value = _contrast(projected, polarity)
-            if use_transverse:
-                value = math.hypot(value, transverse[i, t])
-            along[i, t] = projected
-            score[i, t] = value
+            along[i, t] = samples[i, t, 0] * normals[i, 0] + samples[i, t, 1] * normals[i, 1]
+    centre_index = _centre_index(offsets)
+    here = np.empty((n, 4))
+    for i in range(n):
+        for a in range(4):
+            here[i, a] = samples[i, centre_index, a]
+    offset, strength = _chosen_edges(samples[:, :, 2], samples[:, :, 3], along, _scored(along, transverse, polarity), offsets, prior, polarity, reach,
+                                     along_weights, tissue_centre, tissue_spread, tissue_tolerance, inset,
+                                     rule, side, min_contrast, level_low, level_high, outer_share, exterior, bands)
+    return offset, strength, here
+
+
+@_jit
+def sampled_edges(channels, transverse, extra, labels, points, origin, offsets, prior, polarity, reach, along_weights,
+                  tissue_centre, tissue_spread, tissue_tolerance, inset,
+                  rule, side, min_contrast, level_low, level_high, outer_share):
+    """:func:`best_edges` of the profiles of the slice ``points`` ``(N, 2)`` in a region
+    whose first pixel is the slice's ``origin`` ``(2,)``, sampled by :func:`remap_profiles`
+    (``channels``, ``transverse``, the exterior ``extra``, the band ``labels``; empty planes
+    unused): the outward normals, offsets, strengths and the samples at the points, in one
+    compiled call per snake step."""
+    local = np.empty_like(points)
+    for i in range(len(points)):
+        for a in range(2):
+            local[i, a] = points[i, a] - origin[a]
+    normals, samples, across, exterior, bands = remap_profiles(channels, transverse, extra, labels, local, offsets)
+    offset, strength, here = best_edges(samples, across, normals, offsets, prior, polarity, reach, along_weights,
+                                        tissue_centre, tissue_spread, tissue_tolerance, inset,
+                                        rule, side, min_contrast, level_low, level_high, outer_share, exterior, bands)
+    return normals, offset, strength, here
+
+
+@_jit
+def _centre_index(offsets):
+    """The index of ``offsets == 0`` (the point itself), 0 if there is none."""
+    centre_index = 0
+    for t in range(len(offsets)):
+        if offsets[t] == 0.0:
+            centre_index = t
+    return centre_index
+
+
+@_jit
+def _chosen_edges(grey, dist, along, score, offsets, prior, polarity, reach, along_weights,
+                  tissue_centre, tissue_spread, tissue_tolerance, inset,
+                  rule, side, min_contrast, level_low, level_high, outer_share, exterior, bands):
+    """:func:`best_edges` from the profiles' grey levels, distances to the user's polygon and
+    gradients along the normals ``(N, T)`` and their scores ``(T, N)`` (smoothed here, in
+    place): the offset and strength per profile."""
+    n, count = grey.shape
+    smoothing = len(along_weights) > 1
     gated = tissue_tolerance > 0
     # the first sample that can be a candidate (the same on every profile); the smoothed
     # score is read from the one before it on (the parabola's and the peak test's left
@@ -421,29 +623,25 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
     if side > 0:
         first_candidate = max(first_candidate, 2 * side)
     if smoothing:
-        read_from = min(max(first_candidate - 1, 0), count)
-        score[:, read_from:] = smooth_cyclic(score[:, read_from:].copy(), along_weights)
+        _smooth_rows_cyclic(score, min(max(first_candidate - 1, 0), count), along_weights)
     level = np.empty((0, 0))
     if gated:
-        level = np.empty((n, max(count - inset, 0)))
+        level = np.empty((max(count - inset, 0), n))
         for i in range(n):
             for t in range(count - inset):
-                level[i, t] = samples[i, t, 2]
+                level[t, i] = grey[i, t]
         if smoothing:
-            level = smooth_cyclic(level, along_weights)
+            _smooth_rows_cyclic(level, 0, along_weights)
     offset = np.zeros(n)
     strength = np.zeros(n)
-    here = np.empty((n, 4))
     step = offsets[1] - offsets[0]
     width = tissue_tolerance * tissue_spread
     for i in range(n):
-        for a in range(4):
-            here[i, a] = samples[i, centre_index, a]
         best, best_preference = 0, 0.0
         first = first_candidate
         last = count - 2 * side if side > 0 else count
         if rule == 1 or rule == 2:
-            best, best_preference = _ordered_pick(samples, score, prior, i, first, last, reach, rule == 1, polarity, side,
+            best, best_preference = _ordered_pick(grey, dist, score, prior, i, first, last, reach, rule == 1, polarity, side,
                                                   min_contrast, rule, level_low, level_high, outer_share, exterior, bands)
             if rule == 2 or best_preference > 0.0:
                 last = first  # the loop below has nothing left to do
@@ -451,35 +649,35 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
             # the polygon cut off beyond the leash): the strongest edge of the polarity, below
         point_rule = 0 if rule == 1 else rule
         for t in range(first, last):
-            if samples[i, t, 3] > reach:
+            if dist[i, t] > reach:
                 continue
-            preference = score[i, t] * prior[t]
+            preference = score[t, i] * prior[t]
             # the gate is at most 1: a candidate that cannot win is not gated (saves the exps)
             if preference <= best_preference:
                 continue
             if gated:
                 direction = 1.0 if along[i, t] > 0 else (-1.0 if along[i, t] < 0 else 0.0)
-                leaving = min(max(direction * (samples[i, t, 2] - tissue_centre) / tissue_spread, 0.0), 1.0)
+                leaving = min(max(direction * (grey[i, t] - tissue_centre) / tissue_spread, 0.0), 1.0)
                 if leaving <= 0.0:
                     continue
-                near = (level[i, t - inset] - tissue_centre) / width
-                deep = (level[i, t - 2 * inset] - tissue_centre) / width
+                near = (level[t - inset, i] - tissue_centre) / width
+                deep = (level[t - 2 * inset, i] - tissue_centre) / width
                 preference *= math.exp(-0.5 * (near * near + deep * deep)) * leaving
                 if preference <= best_preference:
                     continue
-            if side > 0 and not _classified(samples, score, i, t, polarity, side, min_contrast, point_rule, level_low, level_high, exterior):
+            if side > 0 and not _classified(grey, score, i, t, polarity, side, min_contrast, point_rule, level_low, level_high, exterior):
                 continue
             if preference > best_preference:
                 best, best_preference = t, preference
         if best_preference <= 0.0:
             continue
         best = min(max(best, 1), count - 2)
-        left, centre, right = score[i, best - 1], score[i, best], score[i, best + 1]
+        left, centre, right = score[best - 1, i], score[best, i], score[best + 1, i]
         curvature = left - 2.0 * centre + right
         shift = min(max(0.5 * (left - right) / curvature, -0.5), 0.5) if curvature < 0 else 0.0
         offset[i] = offsets[best] + shift * step
         strength[i] = max(centre - 0.25 * (left - right) * shift, 0.0)
-    return offset, strength, here
+    return offset, strength
 
 
 @_jit

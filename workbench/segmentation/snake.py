@@ -529,6 +529,11 @@ class EdgeField:
 _NO_TRANSVERSE = np.zeros((0, 0), dtype=np.float32)
 
 
+def _plane_or_none(plane: np.ndarray | None) -> np.ndarray:
+    """``plane``, or an empty float32 plane for none (what the kernels take for "unused")."""
+    return _NO_TRANSVERSE if plane is None else plane
+
+
 def _coarse_distance(polygon: np.ndarray, offset, shape) -> np.ndarray:
     """Distance (px) from the outline of ``polygon`` (slice ``(row, col)``) on a grid of half
     the resolution of a region of ``shape`` at ``offset``; coarse pixel ``k`` is region
@@ -1121,12 +1126,11 @@ class _Search:
         import workbench.segmentation._snake_kernels as kernels
 
         window = self.window
-        normals, samples, transverse, exterior, bands = field.profiles(points, window.offsets, self.exterior, self.bands)
-        offset, strength, here = kernels.best_edges(
-            samples, transverse, normals, window.offsets, window.prior, self.polarity, self.reach,
-            _along_weights(self.tangential, len(points)), *self.tissue, self.gated, self.inset, *self.classify, exterior, bands,
+        return kernels.sampled_edges(
+            field.channels, _plane_or_none(field.transverse), _plane_or_none(self.exterior), _plane_or_none(self.bands),
+            np.ascontiguousarray(points, dtype=float), field._origin, window.offsets, window.prior, self.polarity, self.reach,
+            _along_weights(self.tangential, len(points)), *self.tissue, self.gated, self.inset, *self.classify,
         )
-        return normals, offset, strength, here
 
 
 def _band_topology(grey: np.ndarray, level: float, dark: bool) -> tuple[np.ndarray, np.ndarray]:
