@@ -307,20 +307,46 @@ def _bilinear_pixel(typingctx, source, o00, o01, o10, o11, fx, fy, target, at):
 
 
 @_jit
-def _remap_cell(size, position):
-    """The two clamped indices and the float32 fraction of a float32 ``position`` on an axis
-    of ``size`` samples, as ``cv2.remap`` (``INTER_LINEAR``, ``BORDER_REPLICATE``) takes them:
-    the fraction of the unclamped position, the indices clamped into the axis."""
-    floor = np.floor(position)  # float32 (math.floor of a float32 is a slow library call)
-    low = int(floor)
-    return min(max(low, 0), size - 1), min(max(low + 1, 0), size - 1), position - floor
+def _remap_cells(points, normals, i, offsets, height, width, corners, fractions, nearest):
+    """The pixels and fractions of profile ``i`` (``points[i] + offsets[t] * normals[i]``,
+    rounded to float32 as the maps of ``cv2.remap``) as ``cv2.remap`` (``INTER_LINEAR``,
+    ``BORDER_REPLICATE``) takes them: the fractions of the unclamped positions, the pixels
+    clamped into the region, written to ``corners`` ``(T, 4)`` (int32 offsets of the four
+    pixels in a flat four-channel ``(height, width, 4)`` array) and ``fractions`` ``(T, 2)``
+    (float32, along the column and the row), and to ``nearest`` ``(T,)`` (unless it is
+    empty) the offset of the nearest pixel in a flat ``(height, width)`` plane, as
+    ``INTER_NEAREST`` (cvRound: halves to even).  Int32 and one pass per profile, so that it
+    vectorises (the rounding, clamping and offsets were half the sampling's time)."""
+    zero, one, four = np.int32(0), np.int32(1), np.int32(4)
+    last_row, last_col, row_size = np.int32(height - 1), np.int32(width - 1), np.int32(4 * width)
+    pr, pc, nr, nc = points[i, 0], points[i, 1], normals[i, 0], normals[i, 1]
+    for t in range(len(offsets)):
+        row = np.float32(pr + offsets[t] * nr)
+        col = np.float32(pc + offsets[t] * nc)
+        row_floor, col_floor = np.floor(row), np.floor(col)  # float32 (math.floor is a library call)
+        fractions[t, 0] = col - col_floor
+        fractions[t, 1] = row - row_floor
+        r, c = np.int32(row_floor), np.int32(col_floor)
+        above = min(max(r, zero), last_row) * row_size
+        below = min(max(r + one, zero), last_row) * row_size
+        left = min(max(c, zero), last_col) * four
+        right = min(max(c + one, zero), last_col) * four
+        corners[t, 0] = above + left
+        corners[t, 1] = above + right
+        corners[t, 2] = below + left
+        corners[t, 3] = below + right
+        if nearest.size:
+            # rounding half to even: up from a fraction over a half, or of a half from an odd pixel
+            down_to = r + np.int32(fractions[t, 1] > 0.5 or (fractions[t, 1] == 0.5 and r & one))
+            across_to = c + np.int32(fractions[t, 0] > 0.5 or (fractions[t, 0] == 0.5 and c & one))
+            nearest[t] = min(max(down_to, zero), last_row) * np.int32(width) + min(max(across_to, zero), last_col)
 
 
 @_jit
-def _remap_plane(plane, r0, r1, fr, c0, c1, fc):
-    """The float32 ``plane`` ``(h, w)`` interpolated between rows ``r0``, ``r1`` and columns
-    ``c0``, ``c1`` at the fractions ``fr``, ``fc``, as ``cv2.remap``."""
-    return _bilinear(fc, fr, plane[r0, c0], plane[r0, c1], plane[r1, c0], plane[r1, c1])
+def _remap_plane(flat, corners, fx, fy):
+    """A float32 plane ``(h, w)``, flattened, at the pixels ``corners`` of :func:`_remap_cells`
+    (offsets in a four-channel array, so four times the plane's), as ``cv2.remap``."""
+    return _bilinear(fx, fy, flat[corners[0] >> 2], flat[corners[1] >> 2], flat[corners[2] >> 2], flat[corners[3] >> 2])
 
 
 @_jit
@@ -333,6 +359,8 @@ def remap_profiles(channels, transverse, extra, labels, points, offsets):
     nearest pixel (``(N, T)``; each plane's profiles empty if the plane is).  One compiled
     pass instead of the coordinate maps and a ``cv2.remap`` per plane (each call's overhead
     was as much as its sampling)."""
+    if channels.size >= 2**31:
+        raise ValueError("remap_profiles: region too large for int32 offsets")
     normals = outward_normals(points)
     n, count = len(points), len(offsets)
     height, width = channels.shape[0], channels.shape[1]
@@ -342,21 +370,24 @@ def remap_profiles(channels, transverse, extra, labels, points, offsets):
     across = np.empty((n if transverse.size else 0, count), dtype=np.float32)
     extras = np.empty((n if extra.size else 0, count), dtype=np.float32)
     labelled = np.empty((n if labels.size else 0, count), dtype=np.float32)
+    corners = np.empty((count, 4), dtype=np.int32)
+    fractions = np.empty((count, 2), dtype=np.float32)
+    flat_transverse, flat_extra, flat_labels = transverse.reshape(-1), extra.reshape(-1), labels.reshape(-1)
+    nearest = np.empty(count if labels.size else 0, dtype=np.int32)
     for i in range(n):
+        _remap_cells(points, normals, i, offsets, height, width, corners, fractions, nearest)
+        at = 4 * i * count
         for t in range(count):
-            row = np.float32(points[i, 0] + offsets[t] * normals[i, 0])
-            col = np.float32(points[i, 1] + offsets[t] * normals[i, 1])
-            r0, r1, fr = _remap_cell(height, row)
-            c0, c1, fc = _remap_cell(width, col)
-            above, below = 4 * width * r0, 4 * width * r1
-            _bilinear_pixel(flat, above + 4 * c0, above + 4 * c1, below + 4 * c0, below + 4 * c1, fc, fr, flat_samples, 4 * (i * count + t))
-            if transverse.size:
-                across[i, t] = _remap_plane(transverse, r0, r1, fr, c0, c1, fc)
-            if extra.size:
-                extras[i, t] = _remap_plane(extra, r0, r1, fr, c0, c1, fc)
-            if labels.size:
-                # cvRound: halves to even, as np.rint
-                labelled[i, t] = labels[min(max(int(np.rint(row)), 0), height - 1), min(max(int(np.rint(col)), 0), width - 1)]
+            _bilinear_pixel(flat, corners[t, 0], corners[t, 1], corners[t, 2], corners[t, 3], fractions[t, 0], fractions[t, 1],
+                            flat_samples, at + 4 * t)
+        if transverse.size:
+            for t in range(count):
+                across[i, t] = _remap_plane(flat_transverse, corners[t], fractions[t, 0], fractions[t, 1])
+        if extra.size:
+            for t in range(count):
+                extras[i, t] = _remap_plane(flat_extra, corners[t], fractions[t, 0], fractions[t, 1])
+        for t in range(len(nearest)):
+            labelled[i, t] = flat_labels[nearest[t]]
     return normals, samples, across, extras, labelled
 
 
@@ -595,6 +626,52 @@ def sampled_edges(channels, transverse, extra, labels, points, origin, offsets, 
 
 
 @_jit
+def _region_gate(grey, along, level, i, t, inset, tissue_centre, tissue_spread, width):
+    """The region gate of candidate ``t`` of profile ``i`` (see :func:`best_edges`), in [0,
+    1]: whether the grey level at the candidate leaves the tissue in the direction the
+    gradient ``along`` says, times how well the smoothed grey ``level`` ``(T, N)`` ``inset``
+    and ``2 inset`` samples inside matches the tissue."""
+    direction = 1.0 if along[i, t] > 0 else (-1.0 if along[i, t] < 0 else 0.0)
+    leaving = min(max(direction * (grey[i, t] - tissue_centre) / tissue_spread, 0.0), 1.0)
+    if leaving <= 0.0:
+        return 0.0
+    near = (level[t - inset, i] - tissue_centre) / width
+    deep = (level[t - 2 * inset, i] - tissue_centre) / width
+    return math.exp(-0.5 * (near * near + deep * deep)) * leaving
+
+
+@_jit
+def _strongest_gated(grey, dist, along, score, level, prior, i, first, last, reach, inset, tissue_centre, tissue_spread, width,
+                     polarity, side, min_contrast, rule, level_low, level_high, exterior, raw):
+    """The candidate ``first`` to ``last - 1`` of profile ``i`` within ``reach`` whose
+    preference (score x prior x :func:`_region_gate`) is the largest (the first of equals)
+    and that passes :func:`_classified` if ``side`` > 0: ``(index, preference)``, ``(0,
+    0.0)`` if there is none.
+
+    The candidates are gated strongest first (``raw``, scratch of ``T`` values, holds their
+    ungated preferences): the gate being at most 1, once the next one's ungated preference is
+    below the best gated one none can win, so most profiles take one or two exps where a
+    scan along the profile took one per rising sample."""
+    for t in range(first, last):
+        raw[t] = score[t, i] * prior[t] if dist[i, t] <= reach else 0.0
+    best, best_preference = 0, 0.0
+    while True:
+        pick, top = -1, 0.0
+        for t in range(first, last):
+            if raw[t] > top:
+                pick, top = t, raw[t]
+        if pick < 0 or top < best_preference:
+            return best, best_preference
+        raw[pick] = 0.0
+        preference = top * _region_gate(grey, along, level, i, pick, inset, tissue_centre, tissue_spread, width)
+        if preference <= 0.0 or preference < best_preference or (preference == best_preference and pick > best):
+            continue
+        if side > 0 and not _classified(grey, score, i, pick, polarity, side, min_contrast, rule, level_low, level_high, exterior):
+            continue
+        best, best_preference = pick, preference
+
+
+@_jit
 def _centre_index(offsets):
     """The index of ``offsets == 0`` (the point itself), 0 if there is none."""
     centre_index = 0
@@ -636,6 +713,7 @@ def _chosen_edges(grey, dist, along, score, offsets, prior, polarity, reach, alo
     strength = np.zeros(n)
     step = offsets[1] - offsets[0]
     width = tissue_tolerance * tissue_spread
+    raw = np.empty(count)  # scratch of _strongest_gated
     for i in range(n):
         best, best_preference = 0, 0.0
         first = first_candidate
@@ -648,27 +726,19 @@ def _chosen_edges(grey, dist, along, score, offsets, prior, polarity, reach, alo
             # else (outermost) no edge borders the background here (a fold of the skin, a bulge
             # the polygon cut off beyond the leash): the strongest edge of the polarity, below
         point_rule = 0 if rule == 1 else rule
-        for t in range(first, last):
+        if gated and first < last:
+            best, best_preference = _strongest_gated(grey, dist, along, score, level, prior, i, first, last, reach, inset,
+                                                     tissue_centre, tissue_spread, width, polarity, side, min_contrast,
+                                                     point_rule, level_low, level_high, exterior, raw)
+        for t in range(first, last if not gated else first):
             if dist[i, t] > reach:
                 continue
             preference = score[t, i] * prior[t]
-            # the gate is at most 1: a candidate that cannot win is not gated (saves the exps)
             if preference <= best_preference:
                 continue
-            if gated:
-                direction = 1.0 if along[i, t] > 0 else (-1.0 if along[i, t] < 0 else 0.0)
-                leaving = min(max(direction * (grey[i, t] - tissue_centre) / tissue_spread, 0.0), 1.0)
-                if leaving <= 0.0:
-                    continue
-                near = (level[t - inset, i] - tissue_centre) / width
-                deep = (level[t - 2 * inset, i] - tissue_centre) / width
-                preference *= math.exp(-0.5 * (near * near + deep * deep)) * leaving
-                if preference <= best_preference:
-                    continue
             if side > 0 and not _classified(grey, score, i, t, polarity, side, min_contrast, point_rule, level_low, level_high, exterior):
                 continue
-            if preference > best_preference:
-                best, best_preference = t, preference
+            best, best_preference = t, preference
         if best_preference <= 0.0:
             continue
         best = min(max(best, 1), count - 2)
