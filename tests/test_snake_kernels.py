@@ -346,3 +346,16 @@ def test_profiles_sampled_in_one_pass_are_opencv_remap_values():
     empty = np.zeros((0, 0), np.float32)
     _, _, none, _, _ = kernels.remap_profiles(channels, empty, empty, empty, points, offsets)
     assert none.shape == (0, len(offsets))
+
+
+def test_colour_bands_are_numpy_masks_in_row_major_order():
+    rng = np.random.default_rng(4)
+    lab = rng.normal(size=(30, 40, 3)).astype(np.float32)
+    distance = rng.uniform(0, 20, (30, 40)).astype(np.float32)
+    distance[0, :5] = np.float32(7.1)  # exactly the band: a float32 comparison, as numpy's
+    inside = rng.uniform(size=(30, 40)) < 0.4
+    near = distance <= 7.1
+    inner, outer, depth = kernels.colour_bands(lab, distance, inside, np.float32(7.1))
+    np.testing.assert_array_equal(inner, lab[near & inside])
+    np.testing.assert_array_equal(outer, lab[near & ~inside])
+    np.testing.assert_array_equal(depth, distance[near & inside])

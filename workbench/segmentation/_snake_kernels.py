@@ -31,6 +31,9 @@ from workbench.polygon_kernels import resample_closed, self_intersections  # noq
 POLARITY_CODES = {"bright_inside": 0, "dark_inside": 1, "any": 2}
 
 _jit = njit(cache=True, nogil=True)
+# for the helpers of the per-candidate loops: called once per candidate with a dozen arrays
+# (each passed as its data pointer, shape and strides), a call cost more than its work
+_inlined = njit(cache=True, nogil=True, inline="always")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -391,7 +394,7 @@ def remap_profiles(channels, transverse, extra, labels, points, offsets):
     return normals, samples, across, extras, labelled
 
 
-@_jit
+@_inlined
 def _classified(grey, score, i, t, polarity, side, min_contrast, rule, level_low, level_high, exterior):
     """Whether candidate ``t`` of profile ``i`` passes :func:`best_edges`' anatomical
     classification (``side`` > 0), ``grey`` ``(N, T)`` being the profiles' smoothed grey
@@ -437,7 +440,7 @@ def _classified(grey, score, i, t, polarity, side, min_contrast, rule, level_low
     return True
 
 
-@_jit
+@_inlined
 def _band_inside(bands, i, t, side):
     """The band label (:func:`best_edges`' ``bands``) nearest inside candidate ``t`` of
     profile ``i`` within ``2 side`` samples, 0 if none."""
@@ -447,7 +450,7 @@ def _band_inside(bands, i, t, side):
     return 0.0
 
 
-@_jit
+@_inlined
 def _ordered_pick(grey, dist, score, prior, i, first, last, reach, outward, polarity, side, min_contrast, rule,
                   level_low, level_high, share, exterior, bands):
     """The order rules of :func:`best_edges` on profile ``i`` (``grey`` and ``dist`` ``(N,
@@ -625,7 +628,7 @@ def sampled_edges(channels, transverse, extra, labels, points, origin, offsets, 
     return normals, offset, strength, here
 
 
-@_jit
+@_inlined
 def _region_gate(grey, along, level, i, t, inset, tissue_centre, tissue_spread, width):
     """The region gate of candidate ``t`` of profile ``i`` (see :func:`best_edges`), in [0,
     1]: whether the grey level at the candidate leaves the tissue in the direction the
@@ -640,7 +643,7 @@ def _region_gate(grey, along, level, i, t, inset, tissue_centre, tissue_spread, 
     return math.exp(-0.5 * (near * near + deep * deep)) * leaving
 
 
-@_jit
+@_inlined
 def _strongest_gated(grey, dist, along, score, level, prior, i, first, last, reach, inset, tissue_centre, tissue_spread, width,
                      polarity, side, min_contrast, rule, level_low, level_high, exterior, raw):
     """The candidate ``first`` to ``last - 1`` of profile ``i`` within ``reach`` whose
@@ -1164,3 +1167,37 @@ def nearest_centre_counts(colours, centres):
                 best, best_distance = j, distance
         counts[best] += 1
     return counts
+
+
+@_jit
+def colour_bands(lab, distance, inside, band):
+    """The colours of ``lab`` ``(h, w, 3)`` where ``distance`` ``(h, w)`` (float32, to a
+    polygon's outline) is at most the float32 ``band``, split by the polygon's filled mask
+    ``inside`` ``(h, w)``: the inner colours ``(K, 3)``, the outer ones ``(M, 3)`` and the
+    inner ones' distances ``(K,)``, in row-major order -- what ``lab[near & inside]``,
+    ``lab[near & ~inside]`` and ``distance[near & inside]`` give, in one pass instead of
+    four masks and three gathers."""
+    height, width = distance.shape
+    inner_count = outer_count = 0
+    for r in range(height):
+        for c in range(width):
+            if distance[r, c] <= band:
+                if inside[r, c]:
+                    inner_count += 1
+                else:
+                    outer_count += 1
+    inner = np.empty((inner_count, 3), dtype=lab.dtype)
+    outer = np.empty((outer_count, 3), dtype=lab.dtype)
+    depth = np.empty(inner_count, dtype=distance.dtype)
+    k = m = 0
+    for r in range(height):
+        for c in range(width):
+            if distance[r, c] <= band:
+                if inside[r, c]:
+                    inner[k] = lab[r, c]
+                    depth[k] = distance[r, c]
+                    k += 1
+                else:
+                    outer[m] = lab[r, c]
+                    m += 1
+    return inner, outer, depth

@@ -908,14 +908,14 @@ def _colour_bands(lab: np.ndarray, polygon: np.ndarray, band: float):
     (``(row, col)`` of the ``lab`` region), and the inner ones' distances (px) to its outline."""
     import cv2
 
+    import workbench.segmentation._snake_kernels as kernels
+
     shape = lab.shape[:2]
     outline = np.full(shape, 255, dtype=np.uint8)
     cv2.polylines(outline, [_fixed_point(polygon)], True, 0, thickness=1, lineType=cv2.LINE_8, shift=4)
     distance = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_3)
-    near = distance <= band
-    inside = _inside(polygon, (0, 0), shape)
-    within, beyond = near & inside, near & ~inside
-    return lab[within], lab[beyond], distance[within]
+    # float32, as numpy compares a float32 array with a Python float
+    return kernels.colour_bands(lab, distance, _inside(polygon, (0, 0), shape), np.float32(band))
 
 
 def _discriminant(inner: np.ndarray, outer: np.ndarray, depth: np.ndarray, params: SnakeParameters) -> ColourProjection:
@@ -1068,7 +1068,6 @@ class _Search:
         stride = 2 if field.inside.size > 4000 else 1
         inner, outer, differences, adjacent = kernels.region_samples(field.channels, float(self.reach), field.inside, 2 * self.side, stride)
         _, contrast_noise = kernels.robust_level(differences)
-        _, pixel_noise = kernels.robust_level(adjacent)
         min_contrast = self.params.edge_significance * contrast_noise
         rule, low, high = self.rule, 0.0, 0.0
         if min(len(inner), len(outer)) < 20:
@@ -1077,6 +1076,7 @@ class _Search:
             dark = self.polarity == 1
             background = float(kernels.linear_quantile(outer, 0.9 if dark else 0.1))
             body = float(kernels.robust_level(inner)[0])
+            _, pixel_noise = kernels.robust_level(adjacent)  # only this rule needs it
             tolerance = max(3.0 * pixel_noise, 0.25 * abs(body - background))
             middle = 0.5 * (body + background)
             low, high = (background - tolerance, middle) if dark else (middle, background + tolerance)
@@ -1236,8 +1236,7 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     # muscle takes faint edges, but on a slice without any edge it must not claim success)
     judge = search
     if search.side <= 0 or params.edge_significance < _EVIDENCE_SIGNIFICANCE:
-        judge = _Search(dataclasses.replace(params, side_offset=max(params.side_offset, params.scale),
-                                            edge_significance=max(params.edge_significance, _EVIDENCE_SIGNIFICANCE)), pixel_mm)
+        judge = _Search(_judge_parameters(params), pixel_mm)
         judge.tissue = search.tissue
         judge.learn_levels(field)
     _, offset, strength, _ = judge.best_edges(field, x)
@@ -1254,6 +1253,16 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     elif lacking > params.partly_weak_fraction:
         verdict = VERDICTS[1]
     return SnakeFit(x, iteration, converged, energy, strength, weak, confidence, verdict)
+
+
+@functools.lru_cache(maxsize=256)
+def _judge_parameters(params: SnakeParameters) -> SnakeParameters:
+    """``params`` with the classification that judges the evidence of a fitted contour: a
+    side offset of at least a reference pixel and a significance of at least
+    :data:`_EVIDENCE_SIGNIFICANCE` (cached: replacing a field validates every parameter
+    again, a tenth of a millisecond per fit)."""
+    return dataclasses.replace(params, side_offset=max(params.side_offset, params.scale),
+                               edge_significance=max(params.edge_significance, _EVIDENCE_SIGNIFICANCE))
 
 
 def _respace(x: np.ndarray, spacing: float, limit: int | None = None) -> np.ndarray:
