@@ -359,3 +359,17 @@ def test_colour_bands_are_numpy_masks_in_row_major_order():
     np.testing.assert_array_equal(inner, lab[near & inside])
     np.testing.assert_array_equal(outer, lab[near & ~inside])
     np.testing.assert_array_equal(depth, distance[near & inside])
+
+
+@pytest.mark.parametrize("count", [3, 40])
+def test_row_smoothing_is_the_cyclic_smoothing_of_the_transpose(count):
+    """_smooth_rows_cyclic (rows from a start on, in place) against scipy's wrap-around
+    correlation, also with weights reaching more than once round a short contour."""
+    values = RNG.normal(size=(6, count))
+    weights = RNG.uniform(size=13)
+    smoothed = values.copy()
+    kernels._smooth_rows_cyclic(smoothed, 2, weights)
+    expected = ndimage.correlate1d(np.tile(values, 5), weights, axis=1, mode="wrap")[:, 2 * count : 3 * count]
+    np.testing.assert_array_equal(smoothed[:2], values[:2])
+    np.testing.assert_allclose(smoothed[2:], expected[2:], atol=1e-12)
+    np.testing.assert_array_equal(smoothed[2:], kernels.smooth_cyclic(np.ascontiguousarray(values[2:].T), weights).T)

@@ -496,27 +496,37 @@ def _ordered_pick(grey, dist, score, prior, i, first, last, reach, outward, pola
 def _smooth_rows_cyclic(values, start, weights):
     """Each row from ``start`` on of ``values`` ``(T, N)`` convolved cyclically with the
     odd-length ``weights`` (in place): as :func:`smooth_cyclic` of the transpose, summed in
-    the same order (so the same values), but along contiguous rows, which vectorises."""
+    the same order (so the same values), but along contiguous rows, which vectorises.  Each
+    row is copied with its wrap-around (``half`` values either side) so that the passes need
+    no index arithmetic, and a pass adds four weights' terms, in order, to each sum: a
+    quarter of the loads and stores of the sums."""
     count, n = values.shape
-    half = len(weights) // 2
+    taps = len(weights)
+    half = taps // 2
     smoothed = np.empty(n)
+    wrapped = np.empty(n + 2 * half)
     for t in range(start, count):
         row = values[t]
+        if half <= n:
+            wrapped[half : half + n] = row
+            wrapped[:half] = row[n - half :]
+            wrapped[half + n :] = row[:half]
+        else:  # weights reaching more than once round the contour
+            for j in range(n + 2 * half):
+                wrapped[j] = row[(j - half) % n]
         smoothed[:] = 0.0
-        for k in range(len(weights)):
-            w = weights[k]
-            shift = k - half  # smoothed[i] takes row[(i + shift) % n]
-            low = min(max(-shift, 0), n)
-            high = max(min(n - shift, n), low)
-            for i in range(low):
-                smoothed[i] += w * row[(i + shift) % n]
-            # slices, so that both indices are loop counters: numba then knows them
-            # non-negative, skips its wrap-around test and the loop vectorises
-            target, source = smoothed[low:high], row[low + shift : high + shift]
-            for i in range(high - low):
-                target[i] += w * source[i]
-            for i in range(high, n):
-                smoothed[i] += w * row[(i + shift) % n]
+        k = 0
+        while k + 4 <= taps:
+            w0, w1, w2, w3 = weights[k], weights[k + 1], weights[k + 2], weights[k + 3]
+            a, b, c, d = wrapped[k : k + n], wrapped[k + 1 : k + 1 + n], wrapped[k + 2 : k + 2 + n], wrapped[k + 3 : k + 3 + n]
+            for i in range(n):
+                smoothed[i] = smoothed[i] + w0 * a[i] + w1 * b[i] + w2 * c[i] + w3 * d[i]
+            k += 4
+        while k < taps:
+            w, a = weights[k], wrapped[k : k + n]
+            for i in range(n):
+                smoothed[i] += w * a[i]
+            k += 1
         row[:] = smoothed
 
 
