@@ -373,3 +373,31 @@ def test_row_smoothing_is_the_cyclic_smoothing_of_the_transpose(count):
     np.testing.assert_array_equal(smoothed[:2], values[:2])
     np.testing.assert_allclose(smoothed[2:], expected[2:], atol=1e-12)
     np.testing.assert_array_equal(smoothed[2:], kernels.smooth_cyclic(np.ascontiguousarray(values[2:].T), weights).T)
+
+
+def test_sampled_edges_are_best_edges_of_the_remapped_profiles():
+    """The fused edge search against its two parts: remap_profiles, then best_edges on the
+    profiles (region gate, smoothing along the contour and the cortex rule's planes on)."""
+    rng = np.random.default_rng(12)
+    rows, cols = np.mgrid[:60, :70]
+    grey = np.where(np.hypot(rows - 30.0, cols - 35.0) < 18.0, 100.0, 20.0) + rng.normal(0, 3, (60, 70))
+    grey = cv2.GaussianBlur(grey.astype(np.float32), (0, 0), 1.0)
+    channels = np.ascontiguousarray(np.stack([*np.gradient(grey), grey, rng.uniform(0, 5, grey.shape).astype(np.float32)], -1), dtype=np.float32)
+    exterior = (grey < 60).astype(np.float32)
+    bands = (grey >= 60).astype(np.float32)
+    origin = np.array([5.0, 7.0])
+    points = _circle(80, radius=15.0, centre=(35.0, 42.0))
+    offsets = np.arange(-10.0, 9.0)
+    prior = np.clip(1.0 - 0.05 * np.abs(offsets), 0.0, None)
+    prior[:2] = 0.0
+    weights = np.array([0.25, 0.5, 0.25])
+    empty = np.zeros((0, 0), np.float32)
+    for rule, extra, labels, gate in ((0, empty, empty, 3.0), (2, exterior, bands, 0.0)):
+        settings = (prior, 0, 4.5, weights, 100.0, 5.0, gate, 2, rule, 1, 1.0, 60.0, 60.0, 0.3)
+        normals, offset, strength, here = kernels.sampled_edges(channels, empty, extra, labels, points, origin, offsets, *settings)
+        expected_normals, samples, across, exterior_samples, band_samples = kernels.remap_profiles(channels, empty, extra, labels, points - origin, offsets)
+        expected = kernels.best_edges(samples, across, expected_normals, offsets, *settings, exterior_samples, band_samples)
+        np.testing.assert_array_equal(normals, expected_normals)
+        for got, wanted in zip((offset, strength, here), expected):
+            np.testing.assert_array_equal(got, wanted)
+        assert (strength > 0).mean() > 0.5

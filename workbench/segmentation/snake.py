@@ -3,12 +3,13 @@
 Written by hand because no library offers this model: ``skimage.segmentation.active_contour``
 inverts a dense N x N matrix, follows the gradient of a smoothed image (no search for the
 maximum-contrast point, no polarity, no 3-D gradient, no neighbour slices) and is slow.  The
-pieces that libraries do well are theirs: OpenCV smooths, rasterises the polygon, computes its
-distance field and samples everything bilinearly (one ``cv2.remap`` of a four-channel field per
-step), :func:`workbench.segmentation.gradient.sobel3d` differentiates volumes, LAPACK factors the banded
-system.  The per-step arithmetic on the points -- scoring the profiles, the step targets, the
-banded sweeps, settling and tidying -- is compiled by numba in :mod:`workbench.segmentation._snake_kernels`
-(as numpy calls, their overhead was most of a fit's time).
+pieces that libraries do well are theirs: OpenCV smooths, rasterises the polygon and computes its
+distance field, :func:`workbench.segmentation.gradient.sobel3d` differentiates volumes, LAPACK factors the banded
+system.  The per-step work on the points -- sampling the profiles bilinearly (with
+``cv2.remap``'s own arithmetic, so its values), scoring them, the step targets, the banded
+sweeps, settling and tidying -- is compiled by numba in :mod:`workbench.segmentation._snake_kernels`,
+one call for the edge search and one for the step (as numpy and OpenCV calls, their overhead
+was most of a fit's time).
 
 The model (Kass et al. 1987, discrete form, as in the CHARM labelling tool):
 
@@ -415,8 +416,8 @@ def cyclic_matrix(n: int, alpha: float, beta: float, tau: float) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 # the edge field sampled by the snake
 # ----------------------------------------------------------------------------------------------
-# channels of the field, all sampled by one cv2.remap per step (four: OpenCV's vectorised
-# path; three or five channels take a generic one several times slower)
+# channels of the field, interleaved: a profile sample interpolates all four as one vector
+# (workbench.segmentation._snake_kernels.remap_profiles)
 _GY, _GX, _GREY, _DIST = range(4)
 
 
@@ -494,19 +495,13 @@ class EdgeField:
         channels ``(N, T, 4)``, the transverse gradient ``(N, T)`` and the float32 plane
         ``extra`` of the region ``(N, T)`` sampled bilinearly at ``points + offsets[t] *
         normals``, and the float32 plane of labels ``labels`` ``(N, T)`` at the nearest pixels
-        (each of the last three empty if unused).  (OpenCV's remap, SIMD and fixed-point, is
-        2-3x faster here than a compiled scalar loop.)"""
-        import cv2
-
+        (each of the last three empty if unused): the values of ``cv2.remap`` with
+        ``BORDER_REPLICATE`` (:func:`workbench.segmentation._snake_kernels.remap_profiles`; a fit
+        samples them inside its compiled edge search, :meth:`_Search.best_edges`)."""
         import workbench.segmentation._snake_kernels as kernels
 
-        normals, rows, cols = kernels.profile_coordinates(self.local(points), offsets)
-        samples = cv2.remap(self.channels, cols, rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        planes = [
-            _NO_TRANSVERSE if plane is None else cv2.remap(plane, cols, rows, interpolation=interpolation, borderMode=cv2.BORDER_REPLICATE)
-            for plane, interpolation in ((self.transverse, cv2.INTER_LINEAR), (extra, cv2.INTER_LINEAR), (labels, cv2.INTER_NEAREST))
-        ]
-        return normals, samples, *planes
+        return kernels.remap_profiles(self.channels, _plane_or_none(self.transverse), _plane_or_none(extra), _plane_or_none(labels),
+                                      self.local(points), offsets)
 
     def hold(self, x: np.ndarray, reach: float) -> np.ndarray:
         """``x`` with every point further than ``reach`` px from the user's polygon moved back
@@ -1122,7 +1117,8 @@ class _Search:
         for the structure), and where across it the profile leaves that level in the direction
         the gradient says (which rejects the far flank of a thin septum between two structures
         of the same tissue, whose inside is the septum).  A point without any candidate gets
-        strength 0.  See :func:`workbench.segmentation._snake_kernels.best_edges`."""
+        strength 0.  See :func:`workbench.segmentation._snake_kernels.best_edges`; the profiles
+        are sampled in the same compiled call (:func:`workbench.segmentation._snake_kernels.sampled_edges`)."""
         import workbench.segmentation._snake_kernels as kernels
 
         window = self.window
