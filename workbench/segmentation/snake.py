@@ -1212,10 +1212,9 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
             break
         # cusps smoothed: a few points moved, their last steps still belong to them
         x = unfolded
-        if iteration <= _FREE_STEPS or iteration % 10 == 0:
-            tidy = _respace(_repair(x), params.point_spacing, limit)
-        else:
-            tidy = _resampled(x, drift, params.point_spacing, limit)
+        repaired = _repair(x) if iteration <= _FREE_STEPS or iteration % 10 == 0 else x
+        # advance judged the spacing of x already: only a cut contour needs judging again
+        tidy = _resampled(x, drift, params.point_spacing, limit) if repaired is x else _respace(repaired, params.point_spacing, limit)
         if tidy is not x:
             settled = 0
             # cut or resampled: the last steps no longer belong to these points -- except late
