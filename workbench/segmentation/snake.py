@@ -500,7 +500,7 @@ class EdgeField:
         samples them inside its compiled edge search, :meth:`_Search.best_edges`)."""
         import workbench.segmentation._snake_kernels as kernels
 
-        return kernels.remap_profiles(self.channels, _plane_or_none(self.transverse), _plane_or_none(extra), _plane_or_none(labels),
+        return kernels.remap_profiles(self.channels, _plane_or_empty(self.transverse), _plane_or_empty(extra), _plane_or_empty(labels),
                                       self.local(points), offsets)
 
     def hold(self, x: np.ndarray, reach: float) -> np.ndarray:
@@ -524,7 +524,7 @@ class EdgeField:
 _NO_TRANSVERSE = np.zeros((0, 0), dtype=np.float32)
 
 
-def _plane_or_none(plane: np.ndarray | None) -> np.ndarray:
+def _plane_or_empty(plane: np.ndarray | None) -> np.ndarray:
     """``plane``, or an empty float32 plane for none (what the kernels take for "unused")."""
     return _NO_TRANSVERSE if plane is None else plane
 
@@ -1123,7 +1123,7 @@ class _Search:
 
         window = self.window
         return kernels.sampled_edges(
-            field.channels, _plane_or_none(field.transverse), _plane_or_none(self.exterior), _plane_or_none(self.bands),
+            field.channels, _plane_or_empty(field.transverse), _plane_or_empty(self.exterior), _plane_or_empty(self.bands),
             np.ascontiguousarray(points, dtype=float), field._origin, window.offsets, window.prior, self.polarity, self.reach,
             _along_weights(self.tangential, len(points)), *self.tissue, self.gated, self.inset, *self.classify,
         )
