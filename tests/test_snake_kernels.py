@@ -353,3 +353,81 @@ def test_thin_band_offsets_find_the_surface_of_a_blurred_band(width, blur, bias)
     assert (kernels.thin_band_offsets(grey, offsets, np.ones(2, dtype=bool), 3.5, 2.0) == 0).all()
     step = _blurred_band(offsets, -50.0, surface, blur, (1000.0, 1000.0, 55.0))[None]
     assert kernels.thin_band_offsets(step, offsets, np.zeros(1, dtype=bool), 3.5, 2.0)[0] == 0.0
+
+
+def test_profiles_sampled_in_one_pass_are_opencv_remap_values():
+    """remap_profiles against profile_coordinates + cv2.remap (bilinear for the field and a
+    plane, nearest for labels, border replicated), profiles reaching past every border."""
+    rng = np.random.default_rng(11)
+    channels = (rng.normal(size=(41, 53, 4)) * 300).astype(np.float32)
+    plane = rng.normal(size=(41, 53)).astype(np.float32)
+    labels = rng.integers(0, 5, size=(41, 53)).astype(np.float32)
+    points = _circle(90, radius=22.0, centre=(20.0, 26.0)) + rng.normal(0, 0.3, (90, 2))
+    offsets = np.arange(-9.0, 10.0)
+    normals, rows, cols = kernels.profile_coordinates(points, offsets)
+    remapped = [cv2.remap(image, cols, rows, interpolation=mode, borderMode=cv2.BORDER_REPLICATE)
+                for image, mode in ((channels, cv2.INTER_LINEAR), (plane, cv2.INTER_LINEAR), (labels, cv2.INTER_NEAREST))]
+    got_normals, samples, across, extra, labelled = kernels.remap_profiles(channels, plane, plane, labels, points, offsets)
+    np.testing.assert_array_equal(got_normals, normals)
+    np.testing.assert_allclose(samples, remapped[0], rtol=1e-6, atol=1e-4)
+    np.testing.assert_allclose(across, remapped[1], rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(extra, across)
+    # nearest: a coordinate within rounding of a half-pixel may go either way
+    assert np.mean(labelled == remapped[2]) > 0.999
+    empty = np.zeros((0, 0), np.float32)
+    _, _, none, _, _ = kernels.remap_profiles(channels, empty, empty, empty, points, offsets)
+    assert none.shape == (0, len(offsets))
+
+
+def test_colour_bands_are_numpy_masks_in_row_major_order():
+    rng = np.random.default_rng(4)
+    lab = rng.normal(size=(30, 40, 3)).astype(np.float32)
+    distance = rng.uniform(0, 20, (30, 40)).astype(np.float32)
+    distance[0, :5] = np.float32(7.1)  # exactly the band: a float32 comparison, as numpy's
+    inside = rng.uniform(size=(30, 40)) < 0.4
+    near = distance <= 7.1
+    inner, outer = kernels.colour_bands(lab, distance, inside, np.float32(7.1))
+    np.testing.assert_array_equal(inner, lab[near & inside])
+    np.testing.assert_array_equal(outer, lab[near & ~inside])
+
+
+@pytest.mark.parametrize("count", [3, 40])
+def test_row_smoothing_is_the_cyclic_smoothing_of_the_transpose(count):
+    """_smooth_rows_cyclic (rows from a start on, in place) against scipy's wrap-around
+    correlation, also with weights reaching more than once round a short contour."""
+    values = RNG.normal(size=(6, count))
+    weights = RNG.uniform(size=13)
+    smoothed = values.copy()
+    kernels._smooth_rows_cyclic(smoothed, 2, weights)
+    expected = ndimage.correlate1d(np.tile(values, 5), weights, axis=1, mode="wrap")[:, 2 * count : 3 * count]
+    np.testing.assert_array_equal(smoothed[:2], values[:2])
+    np.testing.assert_allclose(smoothed[2:], expected[2:], atol=1e-12)
+    np.testing.assert_array_equal(smoothed[2:], kernels.smooth_cyclic(np.ascontiguousarray(values[2:].T), weights).T)
+
+
+def test_sampled_edges_are_best_edges_of_the_remapped_profiles():
+    """The fused edge search against its two parts: remap_profiles, then best_edges on the
+    profiles (region gate, smoothing along the contour and the cortex rule's planes on)."""
+    rng = np.random.default_rng(12)
+    rows, cols = np.mgrid[:60, :70]
+    grey = np.where(np.hypot(rows - 30.0, cols - 35.0) < 18.0, 100.0, 20.0) + rng.normal(0, 3, (60, 70))
+    grey = cv2.GaussianBlur(grey.astype(np.float32), (0, 0), 1.0)
+    channels = np.ascontiguousarray(np.stack([*np.gradient(grey), grey, rng.uniform(0, 5, grey.shape).astype(np.float32)], -1), dtype=np.float32)
+    exterior = (grey < 60).astype(np.float32)
+    bands = (grey >= 60).astype(np.float32)
+    origin = np.array([5.0, 7.0])
+    points = _circle(80, radius=15.0, centre=(35.0, 42.0))
+    offsets = np.arange(-10.0, 9.0)
+    prior = np.clip(1.0 - 0.05 * np.abs(offsets), 0.0, None)
+    prior[:2] = 0.0
+    weights = np.array([0.25, 0.5, 0.25])
+    empty = np.zeros((0, 0), np.float32)
+    for rule, extra, labels, gate in ((0, empty, empty, 3.0), (2, exterior, bands, 0.0)):
+        settings = (prior, 0, 4.5, weights, 100.0, 5.0, gate, 2, rule, 1, 1.0, 60.0, 60.0, 0.3)
+        normals, offset, strength, here = kernels.sampled_edges(channels, empty, extra, labels, points, origin, offsets, *settings)
+        expected_normals, samples, across, exterior_samples, band_samples = kernels.remap_profiles(channels, empty, extra, labels, points - origin, offsets)
+        expected = kernels.best_edges(samples, across, expected_normals, offsets, *settings, exterior_samples, band_samples)
+        np.testing.assert_array_equal(normals, expected_normals)
+        for got, wanted in zip((offset, strength, here), expected):
+            np.testing.assert_array_equal(got, wanted)
+        assert (strength > 0).mean() > 0.5

@@ -21,13 +21,19 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from workbench.polygon_kernels import resample_closed, self_intersections  # noqa: F401  (used by the snake's tidying)
 
 POLARITY_CODES = {"bright_inside": 0, "dark_inside": 1, "any": 2}
 
 _jit = njit(cache=True, nogil=True)
+# for the helpers of the per-candidate loops: called once per candidate with a dozen arrays
+# (each passed as its data pointer, shape and strides), a call cost more than its work
+_inlined = njit(cache=True, nogil=True, inline="always")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -244,27 +250,172 @@ def profile_coordinates(points, offsets):
     return normals, rows, cols
 
 
+# OpenCV (4.11 on) interpolates a float32 image bilinearly with fused multiply-adds,
+# horizontally first: top = fma(fx, p01 - p00, p00), bottom likewise, value = fma(fy, bottom -
+# top, top).  The kernels below do the same, so that a profile sampled here has the very
+# values cv2.remap gave (the snake's results stay bit-identical), in one compiled pass.
+_FLOAT4 = ir.VectorType(ir.FloatType(), 4)
+
+
+def _fma_function(builder, kind, name):
+    """LLVM's ``fma`` intrinsic of float32 values of ``kind`` (scalar ``f32``, vector ``v4f32``)."""
+    return cgutils.get_or_insert_function(builder.module, ir.FunctionType(kind, [kind, kind, kind]), f"llvm.fma.{name}")
+
+
+def _lerp_codegen(builder, fma, fx, fy, p00, p01, p10, p11):
+    top = builder.call(fma, [fx, builder.fsub(p01, p00), p00])
+    bottom = builder.call(fma, [fx, builder.fsub(p11, p10), p10])
+    return builder.call(fma, [fy, builder.fsub(bottom, top), top])
+
+
+@intrinsic
+def _bilinear(typingctx, fx, fy, p00, p01, p10, p11):
+    """The float32 bilinear interpolation of four pixels ``p00`` (row 0, column 0) ... ``p11``
+    at the float32 fractions ``fx`` (along the row) and ``fy``, OpenCV's way (see above)."""
+    signature = types.float32(fx, fy, p00, p01, p10, p11)
+
+    def codegen(context, builder, sig, args):
+        return _lerp_codegen(builder, _fma_function(builder, ir.FloatType(), "f32"), *args)
+
+    return signature, codegen
+
+
+@intrinsic
+def _bilinear_pixel(typingctx, source, o00, o01, o10, o11, fx, fy, target, at):
+    """Interpolate the four float32 channels of the pixels at flat offsets ``o00`` ...
+    ``o11`` of the flat array ``source`` (:func:`_bilinear`, the four channels at once as
+    one vector) and store them at flat offset ``at`` of ``target``.  (Numba leaves the
+    superword vectoriser off; channel by channel, the loads and arithmetic took twice as
+    long as ``cv2.remap``.)"""
+    signature = types.none(source, o00, o01, o10, o11, fx, fy, target, at)
+
+    def codegen(context, builder, sig, args):
+        source_data = context.make_array(sig.args[0])(context, builder, args[0]).data
+        target_data = context.make_array(sig.args[7])(context, builder, args[7]).data
+
+        def pixel(offset):
+            return builder.load(builder.bitcast(builder.gep(source_data, [offset]), _FLOAT4.as_pointer()), align=4)
+
+        def splat(value):
+            vector = ir.Constant(_FLOAT4, None)
+            for k in range(4):
+                vector = builder.insert_element(vector, value, ir.Constant(ir.IntType(32), k))
+            return vector
+
+        value = _lerp_codegen(builder, _fma_function(builder, _FLOAT4, "v4f32"), splat(args[5]), splat(args[6]), *(pixel(o) for o in args[1:5]))
+        builder.store(value, builder.bitcast(builder.gep(target_data, [args[8]]), _FLOAT4.as_pointer()), align=4)
+        return context.get_dummy_value()
+
+    return signature, codegen
+
+
 @_jit
-def _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high, exterior):
+def _remap_cells(points, normals, i, offsets, height, width, corners, fractions, nearest):
+    """The pixels and fractions of profile ``i`` (``points[i] + offsets[t] * normals[i]``,
+    rounded to float32 as the maps of ``cv2.remap``) as ``cv2.remap`` (``INTER_LINEAR``,
+    ``BORDER_REPLICATE``) takes them: the fractions of the unclamped positions, the pixels
+    clamped into the region, written to ``corners`` ``(T, 4)`` (int32 offsets of the four
+    pixels in a flat four-channel ``(height, width, 4)`` array) and ``fractions`` ``(T, 2)``
+    (float32, along the column and the row), and to ``nearest`` ``(T,)`` (unless it is
+    empty) the offset of the nearest pixel in a flat ``(height, width)`` plane, as
+    ``INTER_NEAREST`` (cvRound: halves to even).  Int32 and one pass per profile, so that it
+    vectorises (the rounding, clamping and offsets were half the sampling's time)."""
+    zero, one, four = np.int32(0), np.int32(1), np.int32(4)
+    last_row, last_col, row_size = np.int32(height - 1), np.int32(width - 1), np.int32(4 * width)
+    pr, pc, nr, nc = points[i, 0], points[i, 1], normals[i, 0], normals[i, 1]
+    for t in range(len(offsets)):
+        row = np.float32(pr + offsets[t] * nr)
+        col = np.float32(pc + offsets[t] * nc)
+        row_floor, col_floor = np.floor(row), np.floor(col)  # float32 (math.floor is a library call)
+        fractions[t, 0] = col - col_floor
+        fractions[t, 1] = row - row_floor
+        r, c = np.int32(row_floor), np.int32(col_floor)
+        above = min(max(r, zero), last_row) * row_size
+        below = min(max(r + one, zero), last_row) * row_size
+        left = min(max(c, zero), last_col) * four
+        right = min(max(c + one, zero), last_col) * four
+        corners[t, 0] = above + left
+        corners[t, 1] = above + right
+        corners[t, 2] = below + left
+        corners[t, 3] = below + right
+        if nearest.size:
+            # rounding half to even: up from a fraction over a half, or of a half from an odd pixel
+            down_to = r + np.int32(fractions[t, 1] > 0.5 or (fractions[t, 1] == 0.5 and r & one))
+            across_to = c + np.int32(fractions[t, 0] > 0.5 or (fractions[t, 0] == 0.5 and c & one))
+            nearest[t] = min(max(down_to, zero), last_row) * np.int32(width) + min(max(across_to, zero), last_col)
+
+
+@_jit
+def _remap_plane(flat, corners, fx, fy):
+    """A float32 plane ``(h, w)``, flattened, at the pixels ``corners`` of :func:`_remap_cells`
+    (offsets in a four-channel array, so four times the plane's), as ``cv2.remap``."""
+    return _bilinear(fx, fy, flat[corners[0] >> 2], flat[corners[1] >> 2], flat[corners[2] >> 2], flat[corners[3] >> 2])
+
+
+@_jit
+def remap_profiles(channels, transverse, extra, labels, points, offsets):
+    """The outward normals of the closed polygon ``points`` (region ``(row, col)``) and its
+    profiles ``points + offsets[t] * normals`` sampled as :func:`profile_coordinates` and
+    ``cv2.remap`` (``BORDER_REPLICATE``) sample them (the same float32 values): ``channels``
+    ``(h, w, 4)`` (C-contiguous) and the float32 planes ``transverse`` and ``extra`` ``(h,
+    w)`` bilinearly (``(N, T, 4)``, ``(N, T)``), the float32 ``labels`` ``(h, w)`` at the
+    nearest pixel (``(N, T)``; each plane's profiles empty if the plane is).  One compiled
+    pass instead of the coordinate maps and a ``cv2.remap`` per plane (each call's overhead
+    was as much as its sampling)."""
+    if channels.size >= 2**31:
+        raise ValueError("remap_profiles: region too large for int32 offsets")
+    normals = outward_normals(points)
+    n, count = len(points), len(offsets)
+    height, width = channels.shape[0], channels.shape[1]
+    flat = channels.reshape(-1)
+    samples = np.empty((n, count, 4), dtype=np.float32)
+    flat_samples = samples.reshape(-1)
+    across = np.empty((n if transverse.size else 0, count), dtype=np.float32)
+    extras = np.empty((n if extra.size else 0, count), dtype=np.float32)
+    labelled = np.empty((n if labels.size else 0, count), dtype=np.float32)
+    corners = np.empty((count, 4), dtype=np.int32)
+    fractions = np.empty((count, 2), dtype=np.float32)
+    flat_transverse, flat_extra, flat_labels = transverse.reshape(-1), extra.reshape(-1), labels.reshape(-1)
+    nearest = np.empty(count if labels.size else 0, dtype=np.int32)
+    for i in range(n):
+        _remap_cells(points, normals, i, offsets, height, width, corners, fractions, nearest)
+        at = 4 * i * count
+        for t in range(count):
+            _bilinear_pixel(flat, corners[t, 0], corners[t, 1], corners[t, 2], corners[t, 3], fractions[t, 0], fractions[t, 1],
+                            flat_samples, at + 4 * t)
+        if transverse.size:
+            for t in range(count):
+                across[i, t] = _remap_plane(flat_transverse, corners[t], fractions[t, 0], fractions[t, 1])
+        if extra.size:
+            for t in range(count):
+                extras[i, t] = _remap_plane(flat_extra, corners[t], fractions[t, 0], fractions[t, 1])
+        for t in range(len(nearest)):
+            labelled[i, t] = flat_labels[nearest[t]]
+    return normals, samples, across, extras, labelled
+
+
+@_inlined
+def _classified(grey, score, i, t, polarity, side, min_contrast, rule, level_low, level_high, exterior):
     """Whether candidate ``t`` of profile ``i`` passes :func:`best_edges`' anatomical
-    classification (``side`` > 0).  The inside is read as the extreme (brightest for bright
-    inside) of the ``2 side`` samples inside the candidate -- the peak of a thin band blurred
-    below its true level -- and the contrast up to the opposite extreme of the ``2 side``
-    samples outside; the single sample ``side`` outside says whether the outside is the
-    background (``outermost``) or not the band (``cortex``).  For ``cortex`` with ``exterior``
-    samples ``(N, T)`` (not empty) one of the ``2 side`` samples outside must also lie in the
-    exterior: the non-band region connected to the far surroundings, not a marrow cavity or
-    another hole the band encloses."""
-    if score[i, t] <= 0.0 or score[i, t] < score[i, t - 1] or score[i, t] < score[i, t + 1]:
+    classification (``side`` > 0), ``grey`` ``(N, T)`` being the profiles' smoothed grey
+    levels and ``score`` ``(T, N)`` their scores.  The inside is read as the extreme
+    (brightest for bright inside) of the ``2 side`` samples inside the candidate -- the peak
+    of a thin band blurred below its true level -- and the contrast up to the opposite
+    extreme of the ``2 side`` samples outside; the single sample ``side`` outside says
+    whether the outside is the background (``outermost``) or not the band (``cortex``).  For
+    ``cortex`` with ``exterior`` samples ``(N, T)`` (not empty) one of the ``2 side`` samples
+    outside must also lie in the exterior: the non-band region connected to the far
+    surroundings, not a marrow cavity or another hole the band encloses."""
+    if score[t, i] <= 0.0 or score[t, i] < score[t - 1, i] or score[t, i] < score[t + 1, i]:
         return False
     sign = -1.0 if polarity == 1 else 1.0
     inner_peak = -1e300
     outer_low = 1e300
     for d in range(1, 2 * side + 1):
-        inner_peak = max(inner_peak, sign * samples[i, t - d, 2])
-        outer_low = min(outer_low, sign * samples[i, t + d, 2])
+        inner_peak = max(inner_peak, sign * grey[i, t - d])
+        outer_low = min(outer_low, sign * grey[i, t + d])
     if polarity == 2:
-        difference = abs(samples[i, t - side, 2] - samples[i, t + side, 2])
+        difference = abs(grey[i, t - side] - grey[i, t + side])
     else:
         difference = inner_peak - outer_low
     if difference < min_contrast:
@@ -272,14 +423,14 @@ def _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_
     if rule == 1:
         # the outside borders the background, the inside reaches the body
         if polarity == 1:
-            return samples[i, t + side, 2] >= level_low and -inner_peak <= level_high
-        return samples[i, t + side, 2] <= level_high and inner_peak >= level_low
+            return grey[i, t + side] >= level_low and -inner_peak <= level_high
+        return grey[i, t + side] <= level_high and inner_peak >= level_low
     if rule == 2:
         # the inside is the band, the outside (side samples out) is not
         if polarity == 1:
-            banded = -inner_peak <= level_low < samples[i, t + side, 2]
+            banded = -inner_peak <= level_low < grey[i, t + side]
         else:
-            banded = inner_peak >= level_high > samples[i, t + side, 2]
+            banded = inner_peak >= level_high > grey[i, t + side]
         if not banded or exterior.size == 0:
             return banded
         for d in range(1, 2 * side + 1):
@@ -289,7 +440,7 @@ def _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_
     return True
 
 
-@_jit
+@_inlined
 def _band_inside(bands, i, t, side):
     """The band label (:func:`best_edges`' ``bands``) nearest inside candidate ``t`` of
     profile ``i`` within ``2 side`` samples, 0 if none."""
@@ -299,16 +450,17 @@ def _band_inside(bands, i, t, side):
     return 0.0
 
 
-@_jit
-def _ordered_pick(samples, score, prior, i, first, last, reach, outward, polarity, side, min_contrast, rule,
+@_inlined
+def _ordered_pick(grey, dist, score, prior, i, first, last, reach, outward, polarity, side, min_contrast, rule,
                   level_low, level_high, share, exterior, bands):
-    """The order rules of :func:`best_edges` on profile ``i``, among the candidates ``first``
-    to ``last - 1`` within ``reach`` that pass :func:`_classified` (without the ``exterior``
-    test): ``outward``, the outermost whose preference (score x prior) is at least ``share``
-    of the best one's; else the innermost such candidate that also passes the ``exterior``
-    test and whose band (``bands``, labels ``(N, T)``; empty: not checked) is another than the
-    best one's, or the best one if none does.  Returns ``(index, preference)``, ``(0, 0.0)`` if no
-    candidate passes.
+    """The order rules of :func:`best_edges` on profile ``i`` (``grey`` and ``dist`` ``(N,
+    T)``, ``score`` ``(T, N)``), among the candidates ``first`` to ``last - 1`` within
+    ``reach`` that pass :func:`_classified` (without the ``exterior`` test): ``outward``, the
+    outermost whose preference (score x prior) is at least ``share`` of the best one's; else
+    the innermost such candidate that also passes the ``exterior`` test and whose band
+    (``bands``, labels ``(N, T)``; empty: not checked) is another than the best one's, or the
+    best one if none does.  Returns ``(index, preference)``, ``(0, 0.0)`` if no candidate
+    passes.
 
     The share keeps a faint edge that merely passes the test (texture, a partial-volume
     step) from beating a clear one just because it lies further out (in).  Inwards the best
@@ -318,26 +470,81 @@ def _ordered_pick(samples, score, prior, i, first, last, reach, outward, polarit
     unchecked = exterior[:0]
     top, top_index = 0.0, 0
     for t in range(first, last):
-        if samples[i, t, 3] > reach or prior[t] <= 0.0:
+        if dist[i, t] > reach or prior[t] <= 0.0:
             continue
-        preference = score[i, t] * prior[t]
-        if preference > top and _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high, unchecked):
+        preference = score[t, i] * prior[t]
+        if preference > top and _classified(grey, score, i, t, polarity, side, min_contrast, rule, level_low, level_high, unchecked):
             top, top_index = preference, t
     if top <= 0.0:
         return 0, 0.0
     start, stop, step = (last - 1, first - 1, -1) if outward else (first, top_index, 1)
     top_band = _band_inside(bands, i, top_index, side) if bands.size > 0 else 0.0
     for t in range(start, stop, step):
-        if samples[i, t, 3] > reach or prior[t] <= 0.0:
+        if dist[i, t] > reach or prior[t] <= 0.0:
             continue
-        preference = score[i, t] * prior[t]
-        if preference >= share * top and _classified(samples, score, i, t, polarity, side, min_contrast, rule, level_low, level_high,
+        preference = score[t, i] * prior[t]
+        if preference >= share * top and _classified(grey, score, i, t, polarity, side, min_contrast, rule, level_low, level_high,
                                                      unchecked if outward else exterior):
             # inwards, only the surface of another band than the strongest one's: the same
             # band's deeper surface is the opposite cortex of a thin bone seen across its marrow
             if outward or bands.size == 0 or _band_inside(bands, i, t, side) != top_band:
                 return t, preference
     return top_index, top
+
+
+@_jit
+def _smooth_rows_cyclic(values, start, weights):
+    """Each row from ``start`` on of ``values`` ``(T, N)`` convolved cyclically with the
+    odd-length ``weights`` (in place): as :func:`smooth_cyclic` of the transpose, summed in
+    the same order (so the same values), but along contiguous rows, which vectorises.  Each
+    row is copied with its wrap-around (``half`` values either side) so that the passes need
+    no index arithmetic, and a pass adds four weights' terms, in order, to each sum: a
+    quarter of the loads and stores of the sums."""
+    count, n = values.shape
+    taps = len(weights)
+    half = taps // 2
+    smoothed = np.empty(n)
+    wrapped = np.empty(n + 2 * half)
+    for t in range(start, count):
+        row = values[t]
+        if half <= n:
+            wrapped[half : half + n] = row
+            wrapped[:half] = row[n - half :]
+            wrapped[half + n :] = row[:half]
+        else:  # weights reaching more than once round the contour
+            for j in range(n + 2 * half):
+                wrapped[j] = row[(j - half) % n]
+        smoothed[:] = 0.0
+        k = 0
+        while k + 4 <= taps:
+            w0, w1, w2, w3 = weights[k], weights[k + 1], weights[k + 2], weights[k + 3]
+            a, b, c, d = wrapped[k : k + n], wrapped[k + 1 : k + 1 + n], wrapped[k + 2 : k + 2 + n], wrapped[k + 3 : k + 3 + n]
+            for i in range(n):
+                smoothed[i] = smoothed[i] + w0 * a[i] + w1 * b[i] + w2 * c[i] + w3 * d[i]
+            k += 4
+        while k < taps:
+            w, a = weights[k], wrapped[k : k + n]
+            for i in range(n):
+                smoothed[i] += w * a[i]
+            k += 1
+        row[:] = smoothed
+
+
+@_jit
+def _scored(along, transverse, polarity):
+    """The candidates' scores ``(T, N)`` of the gradient ``along`` the normals ``(N, T)``: its
+    contrast with ``polarity``, combined by ``hypot`` with ``transverse`` ``(N, T)`` unless it
+    is empty."""
+    n, count = along.shape
+    use_transverse = transverse.size > 0
+    score = np.empty((count, n))
+    for i in range(n):
+        for t in range(count):
+            value = _contrast(along[i, t], polarity)
+            if use_transverse:
+                value = math.hypot(value, transverse[i, t])
+            score[t, i] = value
+    return score
 
 
 @_jit
@@ -392,25 +599,110 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
       enclosed by the band and the fat connected to the far surroundings (and where a porous
       marrow is open to them, the opposite cortex is still the same band).
 
-    The order rules (1, 2) do not apply the region gate.
+    The order rules (1, 2) do not apply the region gate.  :func:`sampled_edges` is the same
+    search sampling the profiles itself.
     """
     n, count = samples.shape[0], samples.shape[1]
-    use_transverse = transverse.size > 0
-    smoothing = len(along_weights) > 1
-    score = np.empty((n, count))
     along = np.empty((n, count))
-    centre_index = 0
-    for t in range(count):
-        if offsets[t] == 0.0:
-            centre_index = t
     for i in range(n):
         for t in range(count):
-            projected = samples[i, t, 0] * normals[i, 0] + samples[i, t, 1] * normals[i, 1]
-            value = _contrast(projected, polarity)
-            if use_transverse:
-                value = math.hypot(value, transverse[i, t])
-            along[i, t] = projected
-            score[i, t] = value
+            along[i, t] = samples[i, t, 0] * normals[i, 0] + samples[i, t, 1] * normals[i, 1]
+    centre_index = _centre_index(offsets)
+    here = np.empty((n, 4))
+    for i in range(n):
+        for a in range(4):
+            here[i, a] = samples[i, centre_index, a]
+    offset, strength = _chosen_edges(samples[:, :, 2], samples[:, :, 3], along, _scored(along, transverse, polarity), offsets, prior, polarity, reach,
+                                     along_weights, tissue_centre, tissue_spread, tissue_tolerance, inset,
+                                     rule, side, min_contrast, level_low, level_high, outer_share, exterior, bands)
+    return offset, strength, here
+
+
+@_jit
+def sampled_edges(channels, transverse, extra, labels, points, origin, offsets, prior, polarity, reach, along_weights,
+                  tissue_centre, tissue_spread, tissue_tolerance, inset,
+                  rule, side, min_contrast, level_low, level_high, outer_share):
+    """:func:`best_edges` of the profiles of the slice ``points`` ``(N, 2)`` in a region
+    whose first pixel is the slice's ``origin`` ``(2,)``, sampled by :func:`remap_profiles`
+    (``channels``, ``transverse``, the exterior ``extra``, the band ``labels``; empty planes
+    unused): the outward normals, offsets, strengths and the samples at the points, in one
+    compiled call per snake step."""
+    local = np.empty_like(points)
+    for i in range(len(points)):
+        for a in range(2):
+            local[i, a] = points[i, a] - origin[a]
+    normals, samples, across, exterior, bands = remap_profiles(channels, transverse, extra, labels, local, offsets)
+    offset, strength, here = best_edges(samples, across, normals, offsets, prior, polarity, reach, along_weights,
+                                        tissue_centre, tissue_spread, tissue_tolerance, inset,
+                                        rule, side, min_contrast, level_low, level_high, outer_share, exterior, bands)
+    return normals, offset, strength, here
+
+
+@_inlined
+def _region_gate(grey, along, level, i, t, inset, tissue_centre, tissue_spread, width):
+    """The region gate of candidate ``t`` of profile ``i`` (see :func:`best_edges`), in [0,
+    1]: whether the grey level at the candidate leaves the tissue in the direction the
+    gradient ``along`` says, times how well the smoothed grey ``level`` ``(T, N)`` ``inset``
+    and ``2 inset`` samples inside matches the tissue."""
+    direction = 1.0 if along[i, t] > 0 else (-1.0 if along[i, t] < 0 else 0.0)
+    leaving = min(max(direction * (grey[i, t] - tissue_centre) / tissue_spread, 0.0), 1.0)
+    if leaving <= 0.0:
+        return 0.0
+    near = (level[t - inset, i] - tissue_centre) / width
+    deep = (level[t - 2 * inset, i] - tissue_centre) / width
+    return math.exp(-0.5 * (near * near + deep * deep)) * leaving
+
+
+@_inlined
+def _strongest_gated(grey, dist, along, score, level, prior, i, first, last, reach, inset, tissue_centre, tissue_spread, width,
+                     polarity, side, min_contrast, rule, level_low, level_high, exterior, raw):
+    """The candidate ``first`` to ``last - 1`` of profile ``i`` within ``reach`` whose
+    preference (score x prior x :func:`_region_gate`) is the largest (the first of equals)
+    and that passes :func:`_classified` if ``side`` > 0: ``(index, preference)``, ``(0,
+    0.0)`` if there is none.
+
+    The candidates are gated strongest first (``raw``, scratch of ``T`` values, holds their
+    ungated preferences): the gate being at most 1, once the next one's ungated preference is
+    below the best gated one none can win, so most profiles take one or two exps where a
+    scan along the profile took one per rising sample."""
+    for t in range(first, last):
+        raw[t] = score[t, i] * prior[t] if dist[i, t] <= reach else 0.0
+    best, best_preference = 0, 0.0
+    while True:
+        pick, top = -1, 0.0
+        for t in range(first, last):
+            if raw[t] > top:
+                pick, top = t, raw[t]
+        if pick < 0 or top < best_preference:
+            return best, best_preference
+        raw[pick] = 0.0
+        preference = top * _region_gate(grey, along, level, i, pick, inset, tissue_centre, tissue_spread, width)
+        if preference <= 0.0 or preference < best_preference or (preference == best_preference and pick > best):
+            continue
+        if side > 0 and not _classified(grey, score, i, pick, polarity, side, min_contrast, rule, level_low, level_high, exterior):
+            continue
+        best, best_preference = pick, preference
+
+
+@_jit
+def _centre_index(offsets):
+    """The index of ``offsets == 0`` (the point itself), 0 if there is none."""
+    centre_index = 0
+    for t in range(len(offsets)):
+        if offsets[t] == 0.0:
+            centre_index = t
+    return centre_index
+
+
+@_jit
+def _chosen_edges(grey, dist, along, score, offsets, prior, polarity, reach, along_weights,
+                  tissue_centre, tissue_spread, tissue_tolerance, inset,
+                  rule, side, min_contrast, level_low, level_high, outer_share, exterior, bands):
+    """:func:`best_edges` from the profiles' grey levels, distances to the user's polygon and
+    gradients along the normals ``(N, T)`` and their scores ``(T, N)`` (smoothed here, in
+    place): the offset and strength per profile."""
+    n, count = grey.shape
+    smoothing = len(along_weights) > 1
     gated = tissue_tolerance > 0
     # the first sample that can be a candidate (the same on every profile); the smoothed
     # score is read from the one before it on (the parabola's and the peak test's left
@@ -421,65 +713,54 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
     if side > 0:
         first_candidate = max(first_candidate, 2 * side)
     if smoothing:
-        read_from = min(max(first_candidate - 1, 0), count)
-        score[:, read_from:] = smooth_cyclic(score[:, read_from:].copy(), along_weights)
+        _smooth_rows_cyclic(score, min(max(first_candidate - 1, 0), count), along_weights)
     level = np.empty((0, 0))
     if gated:
-        level = np.empty((n, max(count - inset, 0)))
+        level = np.empty((max(count - inset, 0), n))
         for i in range(n):
             for t in range(count - inset):
-                level[i, t] = samples[i, t, 2]
+                level[t, i] = grey[i, t]
         if smoothing:
-            level = smooth_cyclic(level, along_weights)
+            _smooth_rows_cyclic(level, 0, along_weights)
     offset = np.zeros(n)
     strength = np.zeros(n)
-    here = np.empty((n, 4))
     step = offsets[1] - offsets[0]
     width = tissue_tolerance * tissue_spread
+    raw = np.empty(count)  # scratch of _strongest_gated
     for i in range(n):
-        for a in range(4):
-            here[i, a] = samples[i, centre_index, a]
         best, best_preference = 0, 0.0
         first = first_candidate
         last = count - 2 * side if side > 0 else count
         if rule == 1 or rule == 2:
-            best, best_preference = _ordered_pick(samples, score, prior, i, first, last, reach, rule == 1, polarity, side,
+            best, best_preference = _ordered_pick(grey, dist, score, prior, i, first, last, reach, rule == 1, polarity, side,
                                                   min_contrast, rule, level_low, level_high, outer_share, exterior, bands)
             if rule == 2 or best_preference > 0.0:
                 last = first  # the loop below has nothing left to do
             # else (outermost) no edge borders the background here (a fold of the skin, a bulge
             # the polygon cut off beyond the leash): the strongest edge of the polarity, below
         point_rule = 0 if rule == 1 else rule
-        for t in range(first, last):
-            if samples[i, t, 3] > reach:
+        if gated and first < last:
+            best, best_preference = _strongest_gated(grey, dist, along, score, level, prior, i, first, last, reach, inset,
+                                                     tissue_centre, tissue_spread, width, polarity, side, min_contrast,
+                                                     point_rule, level_low, level_high, exterior, raw)
+        for t in range(first, last if not gated else first):
+            if dist[i, t] > reach:
                 continue
-            preference = score[i, t] * prior[t]
-            # the gate is at most 1: a candidate that cannot win is not gated (saves the exps)
+            preference = score[t, i] * prior[t]
             if preference <= best_preference:
                 continue
-            if gated:
-                direction = 1.0 if along[i, t] > 0 else (-1.0 if along[i, t] < 0 else 0.0)
-                leaving = min(max(direction * (samples[i, t, 2] - tissue_centre) / tissue_spread, 0.0), 1.0)
-                if leaving <= 0.0:
-                    continue
-                near = (level[i, t - inset] - tissue_centre) / width
-                deep = (level[i, t - 2 * inset] - tissue_centre) / width
-                preference *= math.exp(-0.5 * (near * near + deep * deep)) * leaving
-                if preference <= best_preference:
-                    continue
-            if side > 0 and not _classified(samples, score, i, t, polarity, side, min_contrast, point_rule, level_low, level_high, exterior):
+            if side > 0 and not _classified(grey, score, i, t, polarity, side, min_contrast, point_rule, level_low, level_high, exterior):
                 continue
-            if preference > best_preference:
-                best, best_preference = t, preference
+            best, best_preference = t, preference
         if best_preference <= 0.0:
             continue
         best = min(max(best, 1), count - 2)
-        left, centre, right = score[i, best - 1], score[i, best], score[i, best + 1]
+        left, centre, right = score[best - 1, i], score[best, i], score[best + 1, i]
         curvature = left - 2.0 * centre + right
         shift = min(max(0.5 * (left - right) / curvature, -0.5), 0.5) if curvature < 0 else 0.0
         offset[i] = offsets[best] + shift * step
         strength[i] = max(centre - 0.25 * (left - right) * shift, 0.0)
-    return offset, strength, here
+    return offset, strength
 
 
 @_jit
@@ -1008,3 +1289,34 @@ def thin_band_offsets(grey, offsets, skip, max_width, outside_reach):
         if ok and t_o - t_i <= max_width:
             result[i] = t_o
     return result
+
+
+@_jit
+def colour_bands(lab, distance, inside, band):
+    """The colours of ``lab`` ``(h, w, 3)`` where ``distance`` ``(h, w)`` (float32, to a
+    polygon's outline) is at most the float32 ``band``, split by the polygon's filled mask
+    ``inside`` ``(h, w)``: the inner colours ``(K, 3)`` and the outer ones ``(M, 3)``, in
+    row-major order -- what ``lab[near & inside]`` and ``lab[near & ~inside]`` give, in one
+    pass instead of four masks and two gathers."""
+    height, width = distance.shape
+    inner_count = outer_count = 0
+    for r in range(height):
+        for c in range(width):
+            if distance[r, c] <= band:
+                if inside[r, c]:
+                    inner_count += 1
+                else:
+                    outer_count += 1
+    inner = np.empty((inner_count, 3), dtype=lab.dtype)
+    outer = np.empty((outer_count, 3), dtype=lab.dtype)
+    k = m = 0
+    for r in range(height):
+        for c in range(width):
+            if distance[r, c] <= band:
+                if inside[r, c]:
+                    inner[k] = lab[r, c]
+                    k += 1
+                else:
+                    outer[m] = lab[r, c]
+                    m += 1
+    return inner, outer

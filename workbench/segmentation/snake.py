@@ -3,12 +3,13 @@
 Written by hand because no library offers this model: ``skimage.segmentation.active_contour``
 inverts a dense N x N matrix, follows the gradient of a smoothed image (no search for the
 maximum-contrast point, no polarity, no 3-D gradient, no neighbour slices) and is slow.  The
-pieces that libraries do well are theirs: OpenCV smooths, rasterises the polygon, computes its
-distance field and samples everything bilinearly (one ``cv2.remap`` of a four-channel field per
-step), :func:`workbench.segmentation.gradient.sobel3d` differentiates volumes, LAPACK factors the banded
-system.  The per-step arithmetic on the points -- scoring the profiles, the step targets, the
-banded sweeps, settling and tidying -- is compiled by numba in :mod:`workbench.segmentation._snake_kernels`
-(as numpy calls, their overhead was most of a fit's time).
+pieces that libraries do well are theirs: OpenCV smooths, rasterises the polygon and computes its
+distance field, :func:`workbench.segmentation.gradient.sobel3d` differentiates volumes, LAPACK factors the banded
+system.  The per-step work on the points -- sampling the profiles bilinearly (with
+``cv2.remap``'s own arithmetic, so its values), scoring them, the step targets, the banded
+sweeps, settling and tidying -- is compiled by numba in :mod:`workbench.segmentation._snake_kernels`,
+one call for the edge search and one for the step (as numpy and OpenCV calls, their overhead
+was most of a fit's time).
 
 The model (Kass et al. 1987, discrete form, as in the CHARM labelling tool):
 
@@ -424,8 +425,8 @@ def cyclic_matrix(n: int, alpha: float, beta: float, tau: float) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 # the edge field sampled by the snake
 # ----------------------------------------------------------------------------------------------
-# channels of the field, all sampled by one cv2.remap per step (four: OpenCV's vectorised
-# path; three or five channels take a generic one several times slower)
+# channels of the field, interleaved: a profile sample interpolates all four as one vector
+# (workbench.segmentation._snake_kernels.remap_profiles)
 _GY, _GX, _GREY, _DIST = range(4)
 
 
@@ -503,19 +504,13 @@ class EdgeField:
         channels ``(N, T, 4)``, the transverse gradient ``(N, T)`` and the float32 plane
         ``extra`` of the region ``(N, T)`` sampled bilinearly at ``points + offsets[t] *
         normals``, and the float32 plane of labels ``labels`` ``(N, T)`` at the nearest pixels
-        (each of the last three empty if unused).  (OpenCV's remap, SIMD and fixed-point, is
-        2-3x faster here than a compiled scalar loop.)"""
-        import cv2
-
+        (each of the last three empty if unused): the values of ``cv2.remap`` with
+        ``BORDER_REPLICATE`` (:func:`workbench.segmentation._snake_kernels.remap_profiles`; a fit
+        samples them inside its compiled edge search, :meth:`_Search.best_edges`)."""
         import workbench.segmentation._snake_kernels as kernels
 
-        normals, rows, cols = kernels.profile_coordinates(self.local(points), offsets)
-        samples = cv2.remap(self.channels, cols, rows, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        planes = [
-            _NO_TRANSVERSE if plane is None else cv2.remap(plane, cols, rows, interpolation=interpolation, borderMode=cv2.BORDER_REPLICATE)
-            for plane, interpolation in ((self.transverse, cv2.INTER_LINEAR), (extra, cv2.INTER_LINEAR), (labels, cv2.INTER_NEAREST))
-        ]
-        return normals, samples, *planes
+        return kernels.remap_profiles(self.channels, _plane_or_empty(self.transverse), _plane_or_empty(extra), _plane_or_empty(labels),
+                                      self.local(points), offsets)
 
     def hold(self, x: np.ndarray, reach: float) -> np.ndarray:
         """``x`` with every point further than ``reach`` px from the user's polygon moved back
@@ -536,6 +531,11 @@ class EdgeField:
 
 
 _NO_TRANSVERSE = np.zeros((0, 0), dtype=np.float32)
+
+
+def _plane_or_empty(plane: np.ndarray | None) -> np.ndarray:
+    """``plane``, or an empty float32 plane for none (what the kernels take for "unused")."""
+    return _NO_TRANSVERSE if plane is None else plane
 
 
 def _coarse_distance(polygon: np.ndarray, offset, shape) -> np.ndarray:
@@ -915,14 +915,14 @@ def _colour_bands(lab: np.ndarray, polygon: np.ndarray, band: float):
     (``(row, col)`` of the ``lab`` region)."""
     import cv2
 
+    import workbench.segmentation._snake_kernels as kernels
+
     shape = lab.shape[:2]
     outline = np.full(shape, 255, dtype=np.uint8)
     cv2.polylines(outline, [_fixed_point(polygon)], True, 0, thickness=1, lineType=cv2.LINE_8, shift=4)
     distance = cv2.distanceTransform(outline, cv2.DIST_L2, cv2.DIST_MASK_3)
-    near = distance <= band
-    inside = _inside(polygon, (0, 0), shape)
-    within, beyond = near & inside, near & ~inside
-    return lab[within], lab[beyond]
+    # float32, as numpy compares a float32 array with a Python float
+    return kernels.colour_bands(lab, distance, _inside(polygon, (0, 0), shape), np.float32(band))
 
 
 def _discriminant(inner: np.ndarray, outer: np.ndarray, params: SnakeParameters) -> ColourProjection:
@@ -1078,7 +1078,6 @@ class _Search:
         stride = 2 if field.inside.size > 4000 else 1
         inner, outer, differences, adjacent = kernels.region_samples(field.channels, float(self.reach), field.inside, 2 * self.side, stride)
         _, contrast_noise = kernels.robust_level(differences)
-        _, pixel_noise = kernels.robust_level(adjacent)
         min_contrast = self.params.edge_significance * contrast_noise
         rule, low, high = self.rule, 0.0, 0.0
         if min(len(inner), len(outer)) < 20:
@@ -1087,6 +1086,7 @@ class _Search:
             dark = self.polarity == 1
             background = float(kernels.linear_quantile(outer, 0.9 if dark else 0.1))
             body = float(kernels.robust_level(inner)[0])
+            _, pixel_noise = kernels.robust_level(adjacent)  # only this rule needs it
             tolerance = max(3.0 * pixel_noise, 0.25 * abs(body - background))
             middle = 0.5 * (body + background)
             low, high = (background - tolerance, middle) if dark else (middle, background + tolerance)
@@ -1132,16 +1132,16 @@ class _Search:
         for the structure), and where across it the profile leaves that level in the direction
         the gradient says (which rejects the far flank of a thin septum between two structures
         of the same tissue, whose inside is the septum).  A point without any candidate gets
-        strength 0.  See :func:`workbench.segmentation._snake_kernels.best_edges`."""
+        strength 0.  See :func:`workbench.segmentation._snake_kernels.best_edges`; the profiles
+        are sampled in the same compiled call (:func:`workbench.segmentation._snake_kernels.sampled_edges`)."""
         import workbench.segmentation._snake_kernels as kernels
 
         window = self.window
-        normals, samples, transverse, exterior, bands = field.profiles(points, window.offsets, self.exterior, self.bands)
-        offset, strength, here = kernels.best_edges(
-            samples, transverse, normals, window.offsets, window.prior, self.polarity, self.reach,
-            _along_weights(self.tangential, len(points)), *self.tissue, self.gated, self.inset, *self.classify, exterior, bands,
+        return kernels.sampled_edges(
+            field.channels, _plane_or_empty(field.transverse), _plane_or_empty(self.exterior), _plane_or_empty(self.bands),
+            np.ascontiguousarray(points, dtype=float), field._origin, window.offsets, window.prior, self.polarity, self.reach,
+            _along_weights(self.tangential, len(points)), *self.tissue, self.gated, self.inset, *self.classify,
         )
-        return normals, offset, strength, here
 
 
 def _band_topology(grey: np.ndarray, level: float, dark: bool, band_level: float | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -1232,10 +1232,9 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
             break
         # cusps smoothed: a few points moved, their last steps still belong to them
         x = unfolded
-        if iteration <= _FREE_STEPS or iteration % 10 == 0:
-            tidy = _respace(_repair(x), params.point_spacing, limit)
-        else:
-            tidy = _resampled(x, drift, params.point_spacing, limit)
+        repaired = _repair(x) if iteration <= _FREE_STEPS or iteration % 10 == 0 else x
+        # advance judged the spacing of x already: only a cut contour needs judging again
+        tidy = _resampled(x, drift, params.point_spacing, limit) if repaired is x else _respace(repaired, params.point_spacing, limit)
         if tidy is not x:
             settled = 0
             # cut or resampled: the last steps no longer belong to these points -- except late
@@ -1252,8 +1251,7 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     # muscle takes faint edges, but on a slice without any edge it must not claim success)
     judge = search
     if search.side <= 0 or params.edge_significance < _EVIDENCE_SIGNIFICANCE:
-        judge = _Search(dataclasses.replace(params, side_offset=max(params.side_offset, params.scale),
-                                            edge_significance=max(params.edge_significance, _EVIDENCE_SIGNIFICANCE)), pixel_mm)
+        judge = _Search(_judge_parameters(params), pixel_mm)
         judge.tissue = search.tissue
         judge.learn_levels(field)
     _, offset, strength, _ = judge.best_edges(field, x)
@@ -1301,6 +1299,16 @@ def _thin_band_surface(x: np.ndarray, field: EdgeField, weak: np.ndarray, params
 
 
 _BAND_SHIFT_SMOOTHING = 3.0  # points
+
+
+@functools.lru_cache(maxsize=256)
+def _judge_parameters(params: SnakeParameters) -> SnakeParameters:
+    """``params`` with the classification that judges the evidence of a fitted contour: a
+    side offset of at least a reference pixel and a significance of at least
+    :data:`_EVIDENCE_SIGNIFICANCE` (cached: replacing a field validates every parameter
+    again, a tenth of a millisecond per fit)."""
+    return dataclasses.replace(params, side_offset=max(params.side_offset, params.scale),
+                               edge_significance=max(params.edge_significance, _EVIDENCE_SIGNIFICANCE))
 
 
 def _respace(x: np.ndarray, spacing: float, limit: int | None = None) -> np.ndarray:
