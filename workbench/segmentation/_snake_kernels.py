@@ -1183,62 +1183,106 @@ def nearest_centre_counts(colours, centres):
 # the outer surface of a thin band, from a model of its blurred profile
 # ----------------------------------------------------------------------------------------------
 @_jit
-def _band_model(t, params, jacobian):
-    """The blurred band ``c_in + (h - c_in) Phi((t - t_i) / s) + (c_out - h) Phi((t - t_o) / s)``
-    at the offsets ``t`` for ``params = (c_in, h, c_out, t_i, t_o, s)``, with its Jacobian
-    (``jacobian`` ``(T, 6)``, written)."""
+def _band_normal_equations(t, g, params, normal, gradient):
+    """The squared residual of the blurred band ``c_in + (h - c_in) Phi((t - t_i) / s) +
+    (c_out - h) Phi((t - t_o) / s)`` (``params = (c_in, h, c_out, t_i, t_o, s)``) against the
+    profile ``g`` at ``t``; with ``normal`` ``(6, 6)`` not empty, its Gauss-Newton normal
+    equations ``J^T J`` and ``J^T r`` written into ``normal`` and ``gradient`` (summed sample
+    by sample: no Jacobian is stored)."""
     c_in, h, c_out, t_i, t_o, s = params
-    values = np.empty(len(t))
     root = 1.0 / math.sqrt(2.0)
-    density = 1.0 / math.sqrt(2.0 * math.pi)
+    density = 1.0 / (math.sqrt(2.0 * math.pi) * s)
+    with_normal = normal.size > 0
+    if with_normal:
+        normal[:, :] = 0.0
+        gradient[:] = 0.0
+    row = np.empty(6)
+    cost = 0.0
     for k in range(len(t)):
         u_i, u_o = (t[k] - t_i) / s, (t[k] - t_o) / s
         step_i, step_o = 0.5 * math.erfc(-u_i * root), 0.5 * math.erfc(-u_o * root)
-        bump_i, bump_o = density * math.exp(-0.5 * u_i * u_i) / s, density * math.exp(-0.5 * u_o * u_o) / s
-        values[k] = c_in + (h - c_in) * step_i + (c_out - h) * step_o
-        jacobian[k, 0] = 1.0 - step_i
-        jacobian[k, 1] = step_i - step_o
-        jacobian[k, 2] = step_o
-        jacobian[k, 3] = -(h - c_in) * bump_i
-        jacobian[k, 4] = -(c_out - h) * bump_o
-        jacobian[k, 5] = -(h - c_in) * bump_i * u_i - (c_out - h) * bump_o * u_o
-    return values
+        residual = g[k] - (c_in + (h - c_in) * step_i + (c_out - h) * step_o)
+        cost += residual * residual
+        if not with_normal:
+            continue
+        bump_i, bump_o = density * math.exp(-0.5 * u_i * u_i), density * math.exp(-0.5 * u_o * u_o)
+        row[0], row[1], row[2] = 1.0 - step_i, step_i - step_o, step_o
+        row[3], row[4] = -(h - c_in) * bump_i, -(c_out - h) * bump_o
+        row[5] = -(h - c_in) * bump_i * u_i - (c_out - h) * bump_o * u_o
+        for a in range(6):
+            gradient[a] += row[a] * residual
+            for b in range(a + 1):
+                normal[a, b] += row[a] * row[b]
+    return cost
+
+
+@_jit
+def _damped_step(normal, gradient, damping, step):
+    """``step`` solving ``(N + damping diag N) step = gradient`` for the lower triangle of
+    the symmetric ``normal`` (Cholesky in place on a copy); False if it is not positive."""
+    n = len(gradient)
+    factor = np.empty((n, n))
+    for a in range(n):
+        for b in range(a + 1):
+            factor[a, b] = normal[a, b]
+        factor[a, a] = normal[a, a] * (1.0 + damping) + 1e-9
+    for a in range(n):
+        for b in range(a + 1):
+            total = factor[a, b]
+            for c in range(b):
+                total -= factor[a, c] * factor[b, c]
+            if a == b:
+                if total <= 0.0:
+                    return False
+                factor[a, a] = math.sqrt(total)
+            else:
+                factor[a, b] = total / factor[b, b]
+    for a in range(n):
+        total = gradient[a]
+        for c in range(a):
+            total -= factor[a, c] * step[c]
+        step[a] = total / factor[a, a]
+    for a in range(n - 1, -1, -1):
+        total = step[a]
+        for c in range(a + 1, n):
+            total -= factor[c, a] * step[c]
+        step[a] = total / factor[a, a]
+    return True
 
 
 @_jit
 def _fit_band(t, g, t_i, iterations):
-    """Levenberg-Marquardt fit of :func:`_band_model` to the profile ``g`` at ``t`` from an
-    inner surface near ``t_i`` and an outer one near 0; ``(t_o, t_i, ok)``."""
+    """Levenberg-Marquardt fit of the blurred band (:func:`_band_normal_equations`) to the
+    profile ``g`` at ``t`` from an inner surface near ``t_i`` and an outer one near 0, until
+    the outer surface moves by under 1e-3 px; ``(t_o, t_i, ok)``."""
     n = len(t)
-    params = np.array([g[0], 0.0, g[n - 1], t_i, 0.0, 1.0])
-    params[1] = g[0]
+    params = np.array([g[0], g[0], g[n - 1], t_i, 0.0, 1.0])
     for k in range(n):
         if t_i <= t[k] <= 0.0 and g[k] > params[1]:
             params[1] = g[k]
-    jacobian = np.empty((n, 6))
-    residual = g - _band_model(t, params, jacobian)
-    cost = (residual * residual).sum()
+    normal, gradient = np.empty((6, 6)), np.empty(6)
+    step, trial = np.empty(6), np.empty(6)
+    unused = np.empty((0, 0))
+    cost = _band_normal_equations(t, g, params, normal, gradient)
     damping = 1e-2
-    trial_jacobian = np.empty((n, 6))
     for _ in range(iterations):
-        normal = jacobian.T @ jacobian
-        gradient = jacobian.T @ residual
+        if not _damped_step(normal, gradient, damping, step):
+            damping *= 10.0
+            continue
         for a in range(6):
-            normal[a, a] *= 1.0 + damping
-            normal[a, a] += 1e-9
-        step = np.linalg.solve(normal, gradient)
-        trial = params + step
+            trial[a] = params[a] + step[a]
         trial[5] = min(max(trial[5], 0.3), 3.0)
-        trial_residual = g - _band_model(t, trial, trial_jacobian)
-        trial_cost = (trial_residual * trial_residual).sum()
+        trial_cost = _band_normal_equations(t, g, trial, unused, gradient)
         if trial_cost < cost:
-            converged = cost - trial_cost < 1e-10 * (1.0 + cost)
-            params, cost, residual = trial, trial_cost, trial_residual
-            jacobian[:, :] = trial_jacobian
+            moved = abs(trial[4] - params[4])
+            params[:] = trial
+            cost = _band_normal_equations(t, g, params, normal, gradient)
             damping = max(damping * 0.3, 1e-7)
-            if converged:
+            if moved < 1e-3:
                 break
         else:
+            # the gradient was overwritten by the trial's evaluation: the current point's again
+            _band_normal_equations(t, g, params, normal, gradient)
             damping *= 10.0
             if damping > 1e7:
                 break
@@ -1252,13 +1296,15 @@ def thin_band_offsets(grey, offsets, skip, max_width, outside_reach):
     """Per profile ``i`` of ``grey`` ``(N, T)`` (bright band inside, sampled at ``offsets``
     px along the outward normal; offset 0 on the band's outer surface as an edge search found
     it), where the outer surface of the band really lies: the ``t_o`` of a blurred band
-    (:func:`_band_model`) fitted to the samples from 3 px inside its inner surface (the
-    strongest rise inwards, within ``max_width`` + 3 px) to ``outside_reach`` px outside, or 0
+    (:func:`_band_normal_equations`) fitted to the samples from 3 px inside its inner surface (the
+    strongest rise inwards, within ``max_width`` + 0.5 px) to ``outside_reach`` px outside, or 0
     where the band is wider than ``max_width`` px, has no inner surface, or ``skip[i]``.
 
     The maximum of the gradient of a band a few pixels thin, blurred, lies outside its surface
     -- the two flanks' blurs overlap and push the maxima apart (+0.6 px for a 2 px cortex
-    blurred by ~1.3 px) -- while a model of both flanks is unbiased."""
+    blurred by ~1.3 px) -- while a model of both flanks is unbiased.  (Written here: a
+    six-parameter least-squares fit per profile, hundreds per contour, is what scipy's
+    ``least_squares`` would take a millisecond per profile for.)"""
     n, count = grey.shape
     result = np.zeros(n)
     centre = 0
@@ -1271,14 +1317,17 @@ def thin_band_offsets(grey, offsets, skip, max_width, outside_reach):
             continue
         outer_slope = abs(grey[i, min(centre + 1, count - 1)] - grey[i, max(centre - 1, 0)])
         best, rise = -1, 0.0
-        for k in range(1, centre):
-            if offsets[k] > -0.5 or offsets[k] < -(max_width + 3.0):
+        for k in range(2, centre):
+            # the gradient maxima of a thin band lie up to ~0.7 px outside each surface
+            if offsets[k] > -0.5 or offsets[k] < -(max_width + 0.5):
                 continue
             slope = grey[i, k + 1] - grey[i, k - 1]
             if slope > rise:
                 best, rise = k, slope
-        if best < 0 or rise <= 0.25 * outer_slope:
-            continue  # an isolated step: its gradient maximum is unbiased
+        if best < 0 or rise <= 0.25 * outer_slope or grey[i, best] - grey[i, best - 2] > rise:
+            # an isolated step (its gradient maximum is unbiased), or a rise that goes on
+            # inwards beyond the window: a band wider than max_width
+            continue
         first = best
         while first > 0 and offsets[first] > offsets[best] - 3.0:
             first -= 1

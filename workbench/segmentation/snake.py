@@ -1274,7 +1274,7 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
 
 #: px between the samples of a band's profile for :func:`_thin_band_surface`, and how far
 #: outside its surface they reach
-_BAND_PROFILE_STEP, _BAND_PROFILE_OUTSIDE = 0.25, 2.0
+_BAND_PROFILE_STEP, _BAND_PROFILE_OUTSIDE = 0.5, 2.0
 
 
 def _thin_band_surface(x: np.ndarray, field: EdgeField, weak: np.ndarray, params: SnakeParameters) -> np.ndarray:
