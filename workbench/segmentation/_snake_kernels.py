@@ -1299,6 +1299,7 @@ def thin_band_offsets(grey, offsets, skip, max_width, outside_reach):
     (:func:`_band_normal_equations`) fitted to the samples from 3 px inside its inner surface (the
     strongest rise inwards, within ``max_width`` + 0.5 px) to ``outside_reach`` px outside, or 0
     where the band is wider than ``max_width`` px, has no inner surface, or ``skip[i]``.
+    Every other profile is fitted; those between take their fitted neighbours' mean.
 
     The maximum of the gradient of a band a few pixels thin, blurred, lies outside its surface
     -- the two flanks' blurs overlap and push the maxima apart (+0.6 px for a 2 px cortex
@@ -1307,12 +1308,13 @@ def thin_band_offsets(grey, offsets, skip, max_width, outside_reach):
     ``least_squares`` would take a millisecond per profile for.)"""
     n, count = grey.shape
     result = np.zeros(n)
+    fitted = np.zeros(n, dtype=np.bool_)
     centre = 0
     for k in range(count):
         if abs(offsets[k]) < abs(offsets[centre]):
             centre = k
     step = offsets[1] - offsets[0]
-    for i in range(n):
+    for i in range(0, n, 2):
         if skip[i]:
             continue
         outer_slope = abs(grey[i, min(centre + 1, count - 1)] - grey[i, max(centre - 1, 0)])
@@ -1337,6 +1339,16 @@ def thin_band_offsets(grey, offsets, skip, max_width, outside_reach):
         t_o, t_i, ok = _fit_band(offsets[first:last + 1], grey[i, first:last + 1].astype(np.float64), offsets[best], 30)
         if ok and t_o - t_i <= max_width:
             result[i] = t_o
+            fitted[i] = True
+    # the profiles in between from their neighbours' fits: the offsets are averaged along the
+    # contour anyway, and a fit per profile costs ~10 us
+    for i in range(1, n, 2):
+        if skip[i]:
+            continue
+        after = (i + 1) % n
+        count_fitted = int(fitted[i - 1]) + int(fitted[after])
+        if count_fitted > 0:
+            result[i] = (result[i - 1] + result[after]) / count_fitted
     return result
 
 
