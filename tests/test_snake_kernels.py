@@ -356,7 +356,7 @@ def test_thin_band_offsets_find_the_surface_of_a_blurred_band(width, blur, bias)
 
 
 def test_profiles_sampled_in_one_pass_are_opencv_remap_values():
-    """remap_profiles against profile_coordinates + cv2.remap (bilinear for the field and a
+    """remap_profiles against cv2.remap at the profiles' float32 coordinates (bilinear for the field and a
     plane, nearest for labels, border replicated), profiles reaching past every border."""
     rng = np.random.default_rng(11)
     channels = (rng.normal(size=(41, 53, 4)) * 300).astype(np.float32)
@@ -364,7 +364,9 @@ def test_profiles_sampled_in_one_pass_are_opencv_remap_values():
     labels = rng.integers(0, 5, size=(41, 53)).astype(np.float32)
     points = _circle(90, radius=22.0, centre=(20.0, 26.0)) + rng.normal(0, 0.3, (90, 2))
     offsets = np.arange(-9.0, 10.0)
-    normals, rows, cols = kernels.profile_coordinates(points, offsets)
+    normals = kernels.outward_normals(points)
+    rows = (points[:, :1] + offsets * normals[:, :1]).astype(np.float32)
+    cols = (points[:, 1:] + offsets * normals[:, 1:]).astype(np.float32)
     remapped = [cv2.remap(image, cols, rows, interpolation=mode, borderMode=cv2.BORDER_REPLICATE)
                 for image, mode in ((channels, cv2.INTER_LINEAR), (plane, cv2.INTER_LINEAR), (labels, cv2.INTER_NEAREST))]
     got_normals, samples, across, extra, labelled = kernels.remap_profiles(channels, plane, plane, labels, points, offsets)

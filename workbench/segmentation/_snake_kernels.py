@@ -234,22 +234,6 @@ def _contrast(along, polarity):
     return abs(along)
 
 
-@_jit
-def profile_coordinates(points, offsets):
-    """The outward normals of a closed polygon (:func:`outward_normals`) and the float32
-    ``(rows, cols)`` ``(N, T)`` of its profiles ``points + offsets[t] * normals`` (the maps of
-    ``cv2.remap``)."""
-    normals = outward_normals(points)
-    n, count = len(points), len(offsets)
-    rows = np.empty((n, count), dtype=np.float32)
-    cols = np.empty((n, count), dtype=np.float32)
-    for i in range(n):
-        for t in range(count):
-            rows[i, t] = points[i, 0] + offsets[t] * normals[i, 0]
-            cols[i, t] = points[i, 1] + offsets[t] * normals[i, 1]
-    return normals, rows, cols
-
-
 # OpenCV (4.11 on) interpolates a float32 image bilinearly with fused multiply-adds,
 # horizontally first: top = fma(fx, p01 - p00, p00), bottom likewise, value = fma(fy, bottom -
 # top, top).  The kernels below do the same, so that a profile sampled here has the very
@@ -355,8 +339,8 @@ def _remap_plane(flat, corners, fx, fy):
 @_jit
 def remap_profiles(channels, transverse, extra, labels, points, offsets):
     """The outward normals of the closed polygon ``points`` (region ``(row, col)``) and its
-    profiles ``points + offsets[t] * normals`` sampled as :func:`profile_coordinates` and
-    ``cv2.remap`` (``BORDER_REPLICATE``) sample them (the same float32 values): ``channels``
+    profiles ``points + offsets[t] * normals`` sampled as ``cv2.remap``
+    (``BORDER_REPLICATE``) samples them, given those coordinates in float32 (the same float32 values): ``channels``
     ``(h, w, 4)`` (C-contiguous) and the float32 planes ``transverse`` and ``extra`` ``(h,
     w)`` bilinearly (``(N, T, 4)``, ``(N, T)``), the float32 ``labels`` ``(h, w)`` at the
     nearest pixel (``(N, T)``; each plane's profiles empty if the plane is).  One compiled
@@ -556,7 +540,7 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
     point's profile, and the samples at the point itself (``offsets == 0``).
 
     ``samples`` ``(N, T, 4)`` are ``(d/drow, d/dcol, grey, distance to the user's polygon)``
-    at :func:`profile_coordinates`.  A candidate's score is the gradient's contrast along the
+    at ``points + offsets[t] * normals`` (:func:`remap_profiles`).  A candidate's score is the gradient's contrast along the
     normal with ``polarity`` (0 bright inside, 1 dark inside, 2 any), combined by ``hypot``
     with ``transverse`` ``(N, T)`` if it is not empty, and averaged over neighbouring points
     with ``along_weights`` (cyclic; a single weight means none).  Its preference is the score

@@ -1095,7 +1095,7 @@ class _Search:
             band = float(kernels.linear_quantile(inner, 0.05 if dark else 0.95))
             surround = float(kernels.robust_level(outer)[0])
             low = high = surround + self.params.band_level * (band - surround)
-            self.exterior, self.bands = _band_topology(field.grey, 0.5 * (band + surround), dark, low)
+            self.exterior, self.bands = _band_topology(field.grey, 0.5 * (band + surround), low, dark)
         self.classify = (rule, self.side, float(min_contrast), low, high, self.params.outer_share)
 
     @property
@@ -1144,11 +1144,11 @@ class _Search:
         )
 
 
-def _band_topology(grey: np.ndarray, level: float, dark: bool, band_level: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def _band_topology(grey: np.ndarray, level: float, band_level: float, dark: bool) -> tuple[np.ndarray, np.ndarray]:
     """The exterior and the band's components of the region ``grey``: a float32 mask (1 =
     exterior) of the pixels that are not the band (below ``level``, above it for a ``dark``
     band) and are connected (4-connectivity) to the region's border, and the labels of the
-    band's pixels (beyond ``band_level``, default ``level``).
+    band's pixels (beyond ``band_level``).
 
     The region reaches beyond the leash on every side, so its border lies in the
     structure's far surroundings: what the outer surface of a bone faces is connected to it,
@@ -1171,10 +1171,7 @@ def _band_topology(grey: np.ndarray, level: float, dark: bool, band_level: float
     for edge in (regions[0], regions[-1], regions[:, 0], regions[:, -1]):
         reaches[edge] = 1.0
     reaches[0] = 0.0  # label 0: the band
-    if band_level is None or band_level == level:
-        band = ~outside
-    else:
-        band = (grey <= band_level) if dark else (grey >= band_level)
+    band = (grey <= band_level) if dark else (grey >= band_level)
     _, bands = cv2.connectedComponents(band.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
     return reaches[regions], bands.astype(np.float32)
 
@@ -1272,9 +1269,9 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
     return SnakeFit(x, iteration, converged, energy, strength, weak, confidence, verdict)
 
 
-#: px between the samples of a band's profile for :func:`_thin_band_surface`, and how far
-#: outside its surface they reach
-_BAND_PROFILE_STEP, _BAND_PROFILE_OUTSIDE = 0.5, 2.0
+#: px between the samples of a band's profile for :func:`_thin_band_surface`, how far outside
+#: its surface they reach, and over how many points (Gaussian SD) the offsets are averaged
+_BAND_PROFILE_STEP, _BAND_PROFILE_OUTSIDE, _BAND_SHIFT_SMOOTHING = 0.5, 2.0, 3.0
 
 
 def _thin_band_surface(x: np.ndarray, field: EdgeField, weak: np.ndarray, params: SnakeParameters) -> np.ndarray:
@@ -1297,8 +1294,6 @@ def _thin_band_surface(x: np.ndarray, field: EdgeField, weak: np.ndarray, params
     shift = _smooth_along_contour(shift[:, None], _BAND_SHIFT_SMOOTHING)[:, 0]
     return x + shift[:, None] * normals
 
-
-_BAND_SHIFT_SMOOTHING = 3.0  # points
 
 
 @functools.lru_cache(maxsize=256)
