@@ -34,12 +34,9 @@ def largest(lines):
 
 @pytest.mark.parametrize(
     "k",
-    [
-        # slice 10 (shoulders, with the table): p90 1.9 px (4.4 px before the skin preset joined
-        # the clicks by a spline), where the body touches the table and along the shoulders
-        pytest.param(10, marks=pytest.mark.xfail(reason="shoulders and table contact, p90 about 1.9 px", strict=True)),
-        25, 40, 55, 70,
-    ],
+    # slice 10 (shoulders on the table): p90 1.4 px, 1.9 before the skin rule required the
+    # body behind an edge (the pads under the back, which the iso-30 reference partly follows)
+    [10, 25, 40, 55, 70],
 )
 def test_snake_fits_skin(volume, k):
     image = volume.array[k]
@@ -51,6 +48,26 @@ def test_snake_fits_skin(volume, k):
     assert len(self_intersections(result.points)) == 0 and result.converged, result.iterations
     assert np.median(d) < 0.6 and np.percentile(d, 90) < 1.5, (np.median(d), np.percentile(d, 90))
     assert np.median(d) < 0.3 * np.median(before)
+
+
+def test_skin_meets_the_target_on_every_third_slice_from_the_neck_up(volume):
+    """Slices 25-79, every third: polygons with a vertex every ~25 px of outline (an
+    anatomist's clicks along a neck; the 8-16 vertices above cannot follow the shoulders), up
+    to 5 px off.  The issue's target, skin <= 0.5 / 1.0 px, converged, on each slice.  Before
+    the skin rule required the body behind an edge, 2 of these 19 fits missed it (slice 76,
+    p90 1.14 px; 79, p90 1.61 px, unconverged: the head rest's cloth, a thin bright line beyond
+    an air gap, taken as the skin)."""
+    misses = []
+    for k in range(25, 80, 3):
+        image = volume.array[k]
+        reference = iso_contour(image, 30.0, largest)[:-1]
+        count = int(np.sum(np.linalg.norm(np.diff(reference, axis=0, append=reference[:1]), axis=1)) / 25.0)
+        start = rough_polygon(reference, np.random.default_rng(k), max_offset=5.0, vertices=(int(0.8 * count), int(1.2 * count)))
+        result = fit(image, start, preset="skin")
+        d = boundary_distances(result.points, reference)
+        if not (np.median(d) <= 0.5 and np.percentile(d, 90) <= 1.0 and result.converged):
+            misses.append((k, round(float(np.median(d)), 2), round(float(np.percentile(d, 90)), 2), result.iterations))
+    assert not misses, misses
 
 
 def test_snake_fits_mandible(volume):

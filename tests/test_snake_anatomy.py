@@ -204,6 +204,25 @@ def test_skin_takes_the_outermost_edge_not_the_stronger_scalp_on_skull():
     _meets_the_target_where_the_strongest_edge_fails(image, polygon, "skin", circle(centre, skin))
 
 
+def test_skin_is_the_body_s_edge_not_a_sheet_lying_on_it():
+    # body (65) | 2.5 px of air | a 3 px sheet (45) under the lower half, as a head rest's
+    # cloth on the real CT | air; half the polygon's vertices there lie beyond the sheet.  The
+    # sheet's edge against the air borders the background and is the outermost; behind it lies
+    # air again, not the body.  Before the skin rule required the body 1-2 side offsets in:
+    # median / p90 2.64 / 5.80 px
+    centre, skin, gap, sheet = (64.0, 64.2), 40.0, 2.5, 3.0
+    wrapped = disc_image((128, 128), [(centre, skin + gap + sheet, 45.0), (centre, skin + gap, 4.0), (centre, skin, 65.0)], 4.0, noise=6.0)
+    bare = disc_image((128, 128), [(centre, skin, 65.0)], 4.0, noise=6.0)
+    image = np.where(np.mgrid[:128, :128][0] > centre[0], wrapped, bare)
+    angles = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    offsets = [-3.0, 2.0, -2.5, 3.0, -2.0, 2.5, -3.0, 2.0, -2.0, 3.0, -2.5, 2.0]
+    offsets = [gap + sheet + 1.5 if np.sin(a) > 0 and k % 2 else o for k, (o, a) in enumerate(zip(offsets, angles))]
+    result = fit(image, star_polygon(centre, skin, offsets), preset="skin")
+    d = boundary_distances(result.points, circle(centre, skin))
+    assert np.median(d) <= 0.4 and np.percentile(d, 90) <= 0.8, (np.median(d), np.percentile(d, 90))
+    assert result.converged
+
+
 def test_white_cortex_on_yellow_fat_of_equal_luminance_is_found_in_colour():
     from workbench.synthetic.phantom import COLOURS_VARIANT
     from workbench.segmentation.preprocess import grey_image

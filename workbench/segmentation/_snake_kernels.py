@@ -404,11 +404,16 @@ def _classified(grey, score, i, t, polarity, side, min_contrast, rule, level_low
         difference = inner_peak - outer_low
     if difference < min_contrast:
         return False
-    if rule == 1:
-        # the outside borders the background, the inside reaches the body
+    if rule == 1 or rule == 3:
+        # the inside is the body, through and through from side to 2 side samples in (not a
+        # thin layer outside it: a sheet or a pad's edge, an air gap behind it), and (rule 1)
+        # the outside borders the background
+        deep = min(sign * grey[i, t - side], sign * grey[i, t - 2 * side])
         if polarity == 1:
-            return grey[i, t + side] >= level_low and -inner_peak <= level_high
-        return grey[i, t + side] <= level_high and inner_peak >= level_low
+            inside = -inner_peak <= level_high and -deep <= level_high
+            return inside and (rule == 3 or grey[i, t + side] >= level_low)
+        inside = inner_peak >= level_low and deep >= level_low
+        return inside and (rule == 3 or grey[i, t + side] <= level_high)
     if rule == 2:
         # the inside is the band, the outside (side samples out) is not
         if polarity == 1:
@@ -558,11 +563,15 @@ def best_edges(samples, transverse, normals, offsets, prior, polarity, reach, al
 
     * 0 -- the strongest (times ``prior``), as without classification;
     * 1 (``outermost``, skin) -- the outermost candidate whose outside borders the background
-      (``go`` at most ``level_high``) and whose inside is the body (``gi`` at least
-      ``level_low``, the midpoint between body and background), and whose preference is at
-      least ``outer_share`` of the best such candidate's (for dark inside ``go >= level_low``,
-      ``gi <= level_high``); where no candidate borders the background, the strongest of
-      the polarity and contrast;
+      (``go`` at most ``level_high``) and whose inside is the body (at least ``level_low``,
+      the midpoint between body and background, ``side`` and ``2 side`` samples in), and
+      whose preference is at least ``outer_share`` of the best such candidate's (for dark
+      inside ``go >= level_low``, the inside at most ``level_high``); where no candidate
+      borders the background, the strongest whose inside is the body; where none is, the
+      strongest of the polarity and contrast (from a start beyond the window's reach of the
+      body).  The inside is read twice because a thin layer on the skin -- a sheet or a head
+      rest's cloth, an air gap behind it -- has the body's grey level and the background
+      beyond it, but air again a few px in;
     * 2 (``cortex``, bone) -- the strongest candidate whose inside is the bright band and
       whose outside is not: ``gi >= level_high > go`` (``gi <= level_low < go`` for dark
       inside), i.e. ``level_high`` is the midpoint between the band's and the surroundings'
@@ -668,6 +677,25 @@ def _strongest_gated(grey, dist, along, score, level, prior, i, first, last, rea
         best, best_preference = pick, preference
 
 
+@_inlined
+def _strongest_classified(grey, dist, score, prior, i, first, last, reach, polarity, side, min_contrast, rule,
+                          level_low, level_high, exterior):
+    """The candidate ``first`` to ``last - 1`` of profile ``i`` within ``reach`` of the
+    largest preference (score x prior; the first of equals) that passes :func:`_classified`
+    with ``rule`` if ``side`` > 0: ``(index, preference)``, ``(0, 0.0)`` if there is none."""
+    best, best_preference = 0, 0.0
+    for t in range(first, last):
+        if dist[i, t] > reach:
+            continue
+        preference = score[t, i] * prior[t]
+        if preference <= best_preference:
+            continue
+        if side > 0 and not _classified(grey, score, i, t, polarity, side, min_contrast, rule, level_low, level_high, exterior):
+            continue
+        best, best_preference = t, preference
+    return best, best_preference
+
+
 @_jit
 def _centre_index(offsets):
     """The index of ``offsets == 0`` (the point itself), 0 if there is none."""
@@ -722,20 +750,19 @@ def _chosen_edges(grey, dist, along, score, offsets, prior, polarity, reach, alo
                 last = first  # the loop below has nothing left to do
             # else (outermost) no edge borders the background here (a fold of the skin, a bulge
             # the polygon cut off beyond the leash): the strongest edge of the polarity, below
-        point_rule = 0 if rule == 1 else rule
+        point_rule = 3 if rule == 1 else rule  # outermost: the inside must still be the body
         if gated and first < last:
             best, best_preference = _strongest_gated(grey, dist, along, score, level, prior, i, first, last, reach, inset,
                                                      tissue_centre, tissue_spread, width, polarity, side, min_contrast,
                                                      point_rule, level_low, level_high, exterior, raw)
-        for t in range(first, last if not gated else first):
-            if dist[i, t] > reach:
-                continue
-            preference = score[t, i] * prior[t]
-            if preference <= best_preference:
-                continue
-            if side > 0 and not _classified(grey, score, i, t, polarity, side, min_contrast, point_rule, level_low, level_high, exterior):
-                continue
-            best, best_preference = t, preference
+        elif first < last:
+            best, best_preference = _strongest_classified(grey, dist, score, prior, i, first, last, reach, polarity, side,
+                                                          min_contrast, point_rule, level_low, level_high, exterior)
+            if rule == 1 and best_preference <= 0.0:
+                # no body within the window either (the start lies beyond its reach, outside
+                # a sheet or pad on the skin): the strongest edge of the polarity, towards it
+                best, best_preference = _strongest_classified(grey, dist, score, prior, i, first, last, reach, polarity, side,
+                                                              min_contrast, 0, level_low, level_high, exterior)
         if best_preference <= 0.0:
             continue
         best = min(max(best, 1), count - 2)
