@@ -107,9 +107,12 @@ VERDICTS = ("fitted", "partly weak", "failed: kept the rough polygon")
 _SEARCH_STEP = 1.0  # px between samples along a normal
 _CORNER_ROUNDING = 2.0  # points, Gaussian sigma along the user's polygon before the fit
 _EVIDENCE_SIGNIFICANCE = 4.0  # robust noise SDs of contrast for an edge to count as evidence
-# convergence judged on the points an edge holds only (kernels.settle): several times fewer
-# steps for muscles, but their CT p90 on the phantom rose from 0.90 to 1.00 px -- off
-_WEIGHTED_CONVERGENCE = False
+# convergence judged on the points an edge holds only (kernels.settle): the others merely
+# follow their neighbours, creeping by amounts that change nothing.  Muscles take 9 steps
+# (median over both phantoms' rough polygons, every third slice) instead of 16.5; their CT p90
+# on the phantoms (segment_document, seeds 0-7) moves by -0.02 to +0.05 px, within 0.5 / 1.0.
+# (It was off while the muscles' p90 was 0.90 px: it rose to 1.00.)
+_WEIGHTED_CONVERGENCE = True
 _FREE_STEPS = 10  # steps in which loops may form (and are cut off at once) before none may
 #: the pixel size (mm) the built-in presets were tuned at (the phantom's CT)
 REFERENCE_PIXEL_MM = 0.5
