@@ -133,6 +133,15 @@ def test_robust_level_is_numpy_median_and_mad(kind):
         assert kernels.robust_level(sample) == (centre, spread)
 
 
+@pytest.mark.parametrize("count", [2, 7, 20000])
+def test_mean_and_covariance_are_numpy_s(count):
+    # Lab-like colours, float32 as the colour bands are, far from zero (lightness ~70)
+    values = (RNG.normal(size=(count, 3)) * [4.0, 9.0, 2.0] + [70.0, 12.0, -5.0]).astype(np.float32)
+    mean, covariance = kernels.mean_and_covariance(values)
+    np.testing.assert_allclose(mean, values.mean(axis=0, dtype=np.float64), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(covariance, np.cov(values.T.astype(np.float64)), rtol=1e-10, atol=1e-12)
+
+
 def test_untangled_holds_back_the_points_around_a_new_crossing():
     points = _circle(40)
     moved = points.copy()

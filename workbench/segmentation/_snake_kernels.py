@@ -1364,6 +1364,34 @@ def thin_band_offsets(grey, offsets, skip, max_width, outside_reach):
 
 
 @_jit
+def mean_and_covariance(values):
+    """The mean ``(3,)`` and the sample covariance ``(3, 3)`` (``np.cov(values.T)``, divisor
+    ``K - 1``) of ``values`` ``(K, 3)`` (K >= 2), in float64: two passes, the second over the
+    centred values, in one compiled call (numpy's mean and ``cov`` of two colour bands took
+    half a millisecond of a cryosection fit)."""
+    count = values.shape[0]
+    mean = np.zeros(3)
+    for k in range(count):
+        for a in range(3):
+            mean[a] += values[k, a]
+    mean /= count
+    covariance = np.zeros((3, 3))
+    for k in range(count):
+        d0, d1, d2 = values[k, 0] - mean[0], values[k, 1] - mean[1], values[k, 2] - mean[2]
+        covariance[0, 0] += d0 * d0
+        covariance[0, 1] += d0 * d1
+        covariance[0, 2] += d0 * d2
+        covariance[1, 1] += d1 * d1
+        covariance[1, 2] += d1 * d2
+        covariance[2, 2] += d2 * d2
+    for a in range(3):
+        for b in range(a):
+            covariance[a, b] = covariance[b, a]
+    covariance /= count - 1
+    return mean, covariance
+
+
+@_jit
 def colour_bands(lab, distance, inside, band):
     """The colours of ``lab`` ``(h, w, 3)`` where ``distance`` ``(h, w)`` (float32, to a
     polygon's outline) is at most the float32 ``band``, split by the polygon's filled mask

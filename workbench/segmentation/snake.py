@@ -939,8 +939,12 @@ def _discriminant(inner: np.ndarray, outer: np.ndarray, params: SnakeParameters)
     outer = outer[rng.choice(len(outer), _BAND_SAMPLES)] if len(outer) > _BAND_SAMPLES else outer
     if params.edge_rule_name == "cortex":
         inner = _band_tissue(inner, outer)
-    difference = inner.mean(axis=0, dtype=np.float64) - outer.mean(axis=0, dtype=np.float64)
-    pooled = _covariance(inner) + _covariance(outer)
+    import workbench.segmentation._snake_kernels as kernels
+
+    inner_mean, inner_covariance = kernels.mean_and_covariance(np.ascontiguousarray(inner))
+    outer_mean, outer_covariance = kernels.mean_and_covariance(np.ascontiguousarray(outer))
+    difference = inner_mean - outer_mean
+    pooled = inner_covariance + outer_covariance
     pooled += np.eye(3) * (1e-3 * np.trace(pooled) / 3 + 1e-6)
     weights = np.linalg.solve(pooled, difference)
     contrast = float(weights @ difference)
@@ -951,16 +955,6 @@ def _discriminant(inner: np.ndarray, outer: np.ndarray, params: SnakeParameters)
     if params.polarity == "dark_inside" or (params.polarity == "any" and weights[0] < 0):
         weights = -weights
     return ColourProjection(tuple(float(w) for w in weights), float(separation))
-
-
-def _covariance(values: np.ndarray) -> np.ndarray:
-    """``np.cov(values.T)`` in float64 for ``(K, 3)`` samples, the same arithmetic (mean,
-    centring, ``dot``, times ``1 / (K - 1)``) without its argument handling."""
-    centred = values.T.astype(np.float64)
-    centred -= centred.mean(axis=1)[:, None]
-    product = np.dot(centred, centred.T)
-    product *= np.true_divide(1, len(values) - 1)
-    return product
 
 
 def _neighbour_trees(neighbours):
