@@ -138,6 +138,25 @@ def test_segment_stops_at_the_near_flank_of_a_septum_below_the_noise():
     assert np.percentile(with_filter, 90) < np.percentile(without, 90)
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_twice_the_ct_noise_draws_no_false_septa_along_the_muscles_rims(seed):
+    # the variant phantom at 30 HU of CT noise (its own is 15): the septum between the muscle
+    # groups is then hardly visible, but the filter must not draw false septa along the muscles'
+    # rims (with the side tolerance in raw spreads: extensors p90 6.24 px on seed 0, against the
+    # rough polygons' 4.29)
+    from workbench.contours import parse_document
+    from workbench.segmentation.metrics import accuracy_table, match_contours
+    from workbench.synthetic.phantom import make_phantom, variant_spec
+
+    phantom = make_phantom(seed, variant_spec(ct_noise_hu=30.0))
+    rough, truth = parse_document(phantom.rough["ct"]), parse_document(phantom.truth["ct"])
+    fitted = accuracy_table(match_contours(segment_document(phantom.ct, rough), truth))
+    drawn = accuracy_table(match_contours(rough, truth))
+    for muscle in ("flexors", "extensors"):
+        assert fitted[muscle]["median"] < 0.3, (muscle, fitted[muscle])
+        assert fitted[muscle]["p90"] < 0.75 * drawn[muscle]["p90"], (muscle, fitted[muscle], drawn[muscle])
+
+
 def test_septum_parameters_are_checked():
     assert resolve_parameters("muscle").septum_gain > 0
     assert resolve_parameters("bone").septum_gain == 0

@@ -24,8 +24,11 @@ Gaussian through the slices (sigma ``septum_depth`` slices), per slice and per o
   across it (sigma 0.5 px: the septum's profile is kept) -- one FFT product;
 * ``P``, ``M`` = ``L`` at ``+-septum_offset`` px across ``theta`` (rounded to whole pixels);
 * ``S = min(L - P, L - M) * max(0, 1 - ((P - c)^2 + (M - c)^2) / T^2)``, ``T =
-  region_tolerance * s``: brighter than *both* sides, so a step edge gives nothing, and only
-  between two sides of the structure's tissue.
+  region_tolerance * s'``: brighter than *both* sides, so a step edge gives nothing, and only
+  between two sides of the structure's tissue.  ``s'`` is the tissue's spread after the 1 px
+  Gaussian (at most ``s``): the sides are smoothed values, and in raw spreads, which grow with
+  the pixel noise, the blurred fat beside a muscle passed for muscle at 30 HU of CT noise
+  (false septa along the muscles' rims; variant phantom, extensors p90 6.2 px).
 
 The strongest orientation wins.  Its significance ``z = S / sigma`` (``sigma``: the robust
 spread of ``L - P`` over the polygons' interiors -- the filter's own noise, however correlated
@@ -168,7 +171,13 @@ def line_strength(volume, tissue, septum: SeptumFilter, *, noise_mask=None, slic
     limit = septum.foreign * spread
     # dark septa are bright ones of the mirrored image
     values = (image - np.float32(centre)) * np.float32(1.0 if septum.polarity == "bright" else -1.0)
-    foreign = _foreign(values, limit)
+    smooth = _lightly_smoothed(values)
+    foreign = _foreign(smooth, limit)
+    # the side tolerance below in spreads of the smoothed tissue (the module docstring's s')
+    interior = noise_mask if noise_mask is not None and np.count_nonzero(noise_mask) >= _MIN_NOISE_SAMPLES else ~foreign
+    side_spread = spread
+    if np.count_nonzero(interior) >= _MIN_NOISE_SAMPLES:
+        side_spread = min(spread, max(_robust_sigma(smooth[interior]), 1e-6))
     # another tissue (bone, fat; a septum already plain to see) counts as the structure's own
     # level, so that it neither leaks into the averages along a line nor ends one that runs
     # into it, and its rim is no line
@@ -176,7 +185,7 @@ def line_strength(volume, tissue, septum: SeptumFilter, *, noise_mask=None, slic
     values = _smooth_through_slices(values, septum.depth)
     if noise_mask is None or np.count_nonzero(noise_mask) < _MIN_NOISE_SAMPLES:
         noise_mask = ~foreign
-    tolerance = np.float32(-1.0 / (septum.tolerance * spread) ** 2)
+    tolerance = np.float32(-1.0 / (septum.tolerance * side_spread) ** 2)
     strength = np.zeros_like(values)
     noise = []
     bank = _kernel_bank(values.shape[1:], septum.length, septum.orientations, septum.offset)
@@ -339,16 +348,23 @@ def _oriented_smoothings(image: np.ndarray, bank: _Bank):
         yield crop(0, 0), crop(d_row, d_col), crop(-d_row, -d_col)
 
 
-def _foreign(values: np.ndarray, limit: float) -> np.ndarray:
-    """Pixels of another tissue: lightly smoothed (the noise must not trigger it), further than
-    ``limit`` from the tissue, and their immediate neighbours (the blurred rim)."""
+def _lightly_smoothed(values: np.ndarray) -> np.ndarray:
+    """``values`` ``(Z, Y, X)`` after a 1 px Gaussian per slice: the noise must not trigger the
+    test for another tissue."""
+    import cv2
+
+    return np.stack([cv2.GaussianBlur(image, (0, 0), 1.0, borderType=cv2.BORDER_REPLICATE) for image in values])
+
+
+def _foreign(smooth: np.ndarray, limit: float) -> np.ndarray:
+    """Pixels of another tissue: of the lightly smoothed values (:func:`_lightly_smoothed`)
+    further than ``limit`` from the tissue, and their immediate neighbours (the blurred rim)."""
     import cv2
 
     ring = np.ones((3, 3), np.uint8)
-    foreign = np.empty(values.shape, dtype=bool)
-    for k, image in enumerate(values):
-        smooth = cv2.GaussianBlur(image, (0, 0), 1.0, borderType=cv2.BORDER_REPLICATE)
-        far = (np.abs(smooth) > limit).view(np.uint8)
+    foreign = np.empty(smooth.shape, dtype=bool)
+    for k, image in enumerate(smooth):
+        far = (np.abs(image) > limit).view(np.uint8)
         foreign[k] = cv2.dilate(far, ring).view(bool)
     return foreign
 
