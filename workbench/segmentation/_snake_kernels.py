@@ -1272,8 +1272,10 @@ def _fit_band(t, g, t_i, iterations):
         if t_i <= t[k] <= 0.0 and g[k] > params[1]:
             params[1] = g[k]
     normal, gradient = np.empty((6, 6)), np.empty(6)
+    # the trial's normal equations are built with its cost (one pass of the model's erfc and
+    # exp per trial, not two): an accepted trial's become the current ones
+    trial_normal, trial_gradient = np.empty((6, 6)), np.empty(6)
     step, trial = np.empty(6), np.empty(6)
-    unused = np.empty((0, 0))
     cost = _band_normal_equations(t, g, params, normal, gradient)
     damping = 1e-2
     for _ in range(iterations):
@@ -1283,17 +1285,17 @@ def _fit_band(t, g, t_i, iterations):
         for a in range(6):
             trial[a] = params[a] + step[a]
         trial[5] = min(max(trial[5], 0.3), 3.0)
-        trial_cost = _band_normal_equations(t, g, trial, unused, gradient)
+        trial_cost = _band_normal_equations(t, g, trial, trial_normal, trial_gradient)
         if trial_cost < cost:
             moved = abs(trial[4] - params[4])
             params[:] = trial
-            cost = _band_normal_equations(t, g, params, normal, gradient)
+            cost = trial_cost
+            normal, trial_normal = trial_normal, normal
+            gradient, trial_gradient = trial_gradient, gradient
             damping = max(damping * 0.3, 1e-7)
             if moved < 1e-3:
                 break
         else:
-            # the gradient was overwritten by the trial's evaluation: the current point's again
-            _band_normal_equations(t, g, params, normal, gradient)
             damping *= 10.0
             if damping > 1e7:
                 break
