@@ -410,10 +410,8 @@ def _classified(grey, score, i, t, polarity, side, min_contrast, rule, level_low
         # the outside borders the background
         deep = min(sign * grey[i, t - side], sign * grey[i, t - 2 * side])
         if polarity == 1:
-            inside = -inner_peak <= level_high and -deep <= level_high
-            return inside and (rule == 3 or grey[i, t + side] >= level_low)
-        inside = inner_peak >= level_low and deep >= level_low
-        return inside and (rule == 3 or grey[i, t + side] <= level_high)
+            return -deep <= level_high and (rule == 3 or grey[i, t + side] >= level_low)
+        return deep >= level_low and (rule == 3 or grey[i, t + side] <= level_high)
     if rule == 2:
         # the inside is the band, the outside (side samples out) is not
         if polarity == 1:
@@ -749,7 +747,8 @@ def _chosen_edges(grey, dist, along, score, offsets, prior, polarity, reach, alo
             if rule == 2 or best_preference > 0.0:
                 last = first  # the loop below has nothing left to do
             # else (outermost) no edge borders the background here (a fold of the skin, a bulge
-            # the polygon cut off beyond the leash): the strongest edge of the polarity, below
+            # the polygon cut off beyond the leash, a pad pressed against the skin): the
+            # strongest edge with the body inside, below
         point_rule = 3 if rule == 1 else rule  # outermost: the inside must still be the body
         if gated and first < last:
             best, best_preference = _strongest_gated(grey, dist, along, score, level, prior, i, first, last, reach, inset,
@@ -969,14 +968,14 @@ def untangled(moved, points):
 @_jit
 def advance(points, normals, offset, strength, here, pull, gain, last_step, speed, tau, neighbour_weight,
             balloon, region_speed, tissue_centre, tissue_spread, tissue_tolerance, reach, capture_range,
-            factor, correction, untangle, max_row, max_col, weighted_convergence, spacing):
+            factor, correction, untangle, max_row, max_col, spacing):
     """One semi-implicit snake step after the edge search, in one call (each compiled call
     from Python costs microseconds of dispatch; a step made five of them): the
     :func:`step_targets`, the banded solve (:func:`solve_cyclic` with a
     :class:`workbench.segmentation.snake.CyclicPentadiagonalSolver`'s ``factor`` and
     ``correction``), with ``untangle`` :func:`untangled`, the oscillation guard and clamping
-    of :func:`settle` (``gain`` updated in place; judged on the edges' weights if
-    ``weighted_convergence``) and :func:`unfold_and_check_spacing` of the result.
+    of :func:`settle` (``gain`` updated in place; the step judged on the points the edges
+    hold, by their weights) and :func:`unfold_and_check_spacing` of the result.
 
     Returns the moved points ``(N, 2)`` ``(row, col)``, their unfolded copy, its spacing
     drift, the step ``(N, 2)``, the step's 95th percentile and the edges' weights ``(N,)``."""
@@ -985,7 +984,7 @@ def advance(points, normals, offset, strength, here, pull, gain, last_step, spee
     moved = solve_cyclic(factor, correction, target)
     if untangle:
         moved = untangled(moved, points)
-    step, largest = settle(moved, points, last_step, gain, max_row, max_col, weight if weighted_convergence else np.empty(0))
+    step, largest = settle(moved, points, last_step, gain, max_row, max_col, weight)
     unfolded, drift = unfold_and_check_spacing(moved, spacing)
     return moved, unfolded, drift, step, largest, weight
 

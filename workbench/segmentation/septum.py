@@ -173,18 +173,17 @@ def line_strength(volume, tissue, septum: SeptumFilter, *, noise_mask=None, slic
     values = (image - np.float32(centre)) * np.float32(1.0 if septum.polarity == "bright" else -1.0)
     smooth = _lightly_smoothed(values)
     foreign = _foreign(smooth, limit)
+    if noise_mask is None or np.count_nonzero(noise_mask) < _MIN_NOISE_SAMPLES:
+        noise_mask = ~foreign
     # the side tolerance below in spreads of the smoothed tissue (the module docstring's s')
-    interior = noise_mask if noise_mask is not None and np.count_nonzero(noise_mask) >= _MIN_NOISE_SAMPLES else ~foreign
     side_spread = spread
-    if np.count_nonzero(interior) >= _MIN_NOISE_SAMPLES:
-        side_spread = min(spread, max(_robust_sigma(smooth[interior]), 1e-6))
+    if np.count_nonzero(noise_mask) >= _MIN_NOISE_SAMPLES:
+        side_spread = min(spread, max(_robust_sigma(smooth[noise_mask]), 1e-6))
     # another tissue (bone, fat; a septum already plain to see) counts as the structure's own
     # level, so that it neither leaks into the averages along a line nor ends one that runs
     # into it, and its rim is no line
     values[foreign] = 0.0
     values = _smooth_through_slices(values, septum.depth)
-    if noise_mask is None or np.count_nonzero(noise_mask) < _MIN_NOISE_SAMPLES:
-        noise_mask = ~foreign
     tolerance = np.float32(-1.0 / (septum.tolerance * side_spread) ** 2)
     strength = np.zeros_like(values)
     noise = []

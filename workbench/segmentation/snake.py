@@ -107,12 +107,6 @@ VERDICTS = ("fitted", "partly weak", "failed: kept the rough polygon")
 _SEARCH_STEP = 1.0  # px between samples along a normal
 _CORNER_ROUNDING = 2.0  # points, Gaussian sigma along the user's polygon before the fit
 _EVIDENCE_SIGNIFICANCE = 4.0  # robust noise SDs of contrast for an edge to count as evidence
-# convergence judged on the points an edge holds only (kernels.settle): the others merely
-# follow their neighbours, creeping by amounts that change nothing.  Muscles take 9 steps
-# (median over both phantoms' rough polygons, every third slice) instead of 16.5; their CT p90
-# on the phantoms (segment_document, seeds 0-7) moves by -0.02 to +0.05 px, within 0.5 / 1.0.
-# (It was off while the muscles' p90 was 0.90 px: it rose to 1.00.)
-_WEIGHTED_CONVERGENCE = True
 _FREE_STEPS = 10  # steps in which loops may form (and are cut off at once) before none may
 #: the pixel size (mm) the built-in presets were tuned at (the phantom's CT)
 REFERENCE_PIXEL_MM = 0.5
@@ -1217,9 +1211,13 @@ def _evolve(points, field: EdgeField, neighbour_trees, params: SnakeParameters, 
         x, unfolded, drift, last_step, largest, weight = kernels.advance(
             x, normals, offset, strength, here, pull, gain, last_step, params.speed, tau, params.neighbour_weight,
             params.balloon, region_speed, tissue_centre, tissue_spread, gated, reach, params.capture_range,
-            *solver.factors, iteration > _FREE_STEPS, max_row, max_col, _WEIGHTED_CONVERGENCE, params.point_spacing,
+            *solver.factors, iteration > _FREE_STEPS, max_row, max_col, params.point_spacing,
         )
-        # converged when the targets stop moving: with full steps the points follow them
+        # converged when the targets stop moving: with full steps the points follow them.
+        # Judged on the points an edge holds (kernels.settle): the others merely follow their
+        # neighbours, creeping by amounts that change nothing -- muscles take 9 steps, not
+        # 16.5 (both phantoms' rough polygons, every third slice), their CT p90 within
+        # -0.02 / +0.05 px of judging every point
         settled = settled + 1 if largest < params.tolerance else 0
         if settled >= 2:
             converged = True
